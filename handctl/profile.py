@@ -1,0 +1,443 @@
+"""Hand profiles: a hand described as data.
+
+A profile (``profiles/H1.toml``, ``profiles/H2.toml`` or any file a user writes) says which
+motors the hand has, how each motor drives its joints (a tendon through several joints, or
+one joint directly), the servo and sensor models, the close schedule and the torque
+thresholds. The simulated hand is built from it, the controllers read their limits and
+thresholds from it, and the safety layer clamps every command to it. A new hand is a new
+file, never new code.
+
+Units are in the key names: ``_mm``, ``_deg``, ``_s``, ``_nm`` (N*m), ``_lbin`` (lb-in),
+``_g``, ``_hz``. Motor angles are servo degrees, as in the source work.
+
+Frames (the hand frame, used by the simulated hand and the object placement): the origin is
+the index finger's metacarpal joint; +x points along the extended fingers, +y out of the
+palm (the side objects are held on), +z up, towards the index side of the hand. Object
+height H, as in the source, is measured from the index metacarpal, positive downwards: an
+object at height H has its lowest point at z = -H.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+from functools import cached_property
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from handctl.errors import ProfileError
+from handctl.units import in_to_m, lbin_to_nm
+
+Vec3 = tuple[float, float, float]
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+
+
+class _Strict(BaseModel):
+    """Base for every profile table: unknown keys are errors, models are immutable."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ServoModel(_Strict):
+    """A hobby position servo (defaults: TowerPro MG996R as used in H1 and H2)."""
+
+    stall_torque_lbin: Positive = 9.5
+    stall_current_a: Positive = 2.5
+    no_load_current_a: NonNegative = 0.7
+    speed_s_per_60deg: Positive = 0.17
+    deadband_deg: NonNegative = 4.0
+    frame_hz: Positive = 50.0
+    inrush_current_a: NonNegative = 1.5
+    """Extra current drawn for a moment when the servo starts to move (A)."""
+    inrush_s: NonNegative = 0.03
+    torque_lbin_per_a: Positive = 5.3
+    """Motor torque per ampere above the no-load current (the source's fit, lb-in/A)."""
+
+    @property
+    def stall_torque_nm(self) -> float:
+        return lbin_to_nm(self.stall_torque_lbin)
+
+    @property
+    def max_speed_deg_s(self) -> float:
+        return 60.0 / self.speed_s_per_60deg
+
+
+class CurrentSensorModel(_Strict):
+    """A Hall current sensor read by a 10-bit ADC (defaults: Allegro ACS712 5 A part).
+
+    ``sensitivity_v_per_a``/``zero_v`` describe the physical part (what the simulated hand
+    produces); ``calibration`` is what the controller believes and uses to turn ADC counts
+    back into current and torque. They start equal; ``handctl calibrate current`` measures the
+    latter on a real hand.
+    """
+
+    model: str = "ACS712ELCTR-05B"
+    sensitivity_v_per_a: Positive = 0.185
+    zero_v: float = 2.5
+    noise_vpp_v: NonNegative = 0.021
+    adc_bits: Annotated[int, Field(ge=6, le=16)] = 10
+    adc_vref_v: Positive = 5.0
+    calibration: CurrentCalibration = Field(default_factory=lambda: CurrentCalibration())
+
+
+class CurrentCalibration(_Strict):
+    """ADC volts to motor torque: tau = k_tau * ((v - zero_v) / sensitivity - no_load_a)."""
+
+    zero_v: float = 2.5
+    sensitivity_v_per_a: Positive = 0.185
+    no_load_current_a: NonNegative = 0.7
+    torque_lbin_per_a: Positive = 5.3
+
+
+CurrentSensorModel.model_rebuild()
+
+
+class PadModel(_Strict):
+    """A QTC force pad: a binary flag that fires only for firm, near-normal contact."""
+
+    force_threshold_n: Positive = 2.0
+    max_angle_deg: Annotated[float, Field(gt=0, le=90)] = 25.0
+    size_mm: tuple[Positive, Positive] = (10.0, 10.0)
+
+
+class Link(_Strict):
+    """One revolute joint and the phalanx that follows it (a box along the joint's +x)."""
+
+    joint: str
+    axis: Vec3 = (0.0, 0.0, 1.0)
+    rpy_deg: Vec3 = (0.0, 0.0, 0.0)
+    """Rotation of this joint's frame relative to the end of the previous link (deg)."""
+    lower_deg: float = 0.0
+    upper_deg: float = 90.0
+    length_mm: Positive
+    width_mm: Positive = 18.0
+    thickness_mm: Positive = 16.0
+    mass_g: Positive = 10.0
+    armature_kgm2: NonNegative = 0.0
+    """Extra rotational inertia about the joint: reflected servo, tendon and pulley inertia."""
+    damping_nms_per_rad: NonNegative = 0.002
+    friction_nm: NonNegative = 0.0
+    pads: Annotated[int, Field(ge=0, le=2)] = 0
+    """QTC pads on the palmar face of this phalanx."""
+
+    @model_validator(mode="after")
+    def _limits(self) -> Link:
+        if self.upper_deg <= self.lower_deg:
+            raise ValueError(f"upper_deg {self.upper_deg} must exceed lower_deg {self.lower_deg}")
+        return self
+
+
+class Finger(_Strict):
+    """A serial chain of links rooted on the palm."""
+
+    name: str
+    base_mm: Vec3
+    base_rpy_deg: Vec3 = (0.0, 0.0, 0.0)
+    links: list[Link] = Field(min_length=1)
+
+
+class Palm(_Strict):
+    """The palm: a box whose palmar face is the plane y = 0 of the hand frame."""
+
+    size_mm: tuple[Positive, Positive, Positive] = (95.0, 20.0, 100.0)
+    """Extent along x (wrist to knuckles), y (thickness), z (index side to pinky side)."""
+    center_mm: Vec3 = (-45.0, -10.0, -35.0)
+    mass_g: Positive = 200.0
+
+
+class TendonDrive(_Strict):
+    """A servo horn pulling one tendon over the pulleys of several joints in series.
+
+    Tension T = k * max(0, r_m * theta_m - sum r_j * theta_j); joint torque r_j * T minus its
+    return spring k_s * theta_j + preload; the horn carries r_m * T. Distal springs stiffer
+    than proximal ones make the finger close proximal joint first, then wrap.
+    """
+
+    joints: list[str] = Field(min_length=1)
+    horn_mm: Positive
+    pulleys_mm: list[Positive]
+    stiffness_n_per_m: Positive = 7000.0
+    damping_ns_per_m: NonNegative = 4.0
+    spring_nm_per_rad: list[NonNegative]
+    preload_nm: list[NonNegative]
+
+    @model_validator(mode="after")
+    def _lengths(self) -> TendonDrive:
+        n = len(self.joints)
+        for key in ("pulleys_mm", "spring_nm_per_rad", "preload_nm"):
+            if len(getattr(self, key)) != n:
+                raise ValueError(f"{key} needs one value per joint ({n}: {self.joints})")
+        return self
+
+
+class DirectDrive(_Strict):
+    """A servo that sets one or more joints directly: joint_deg = ratio * (servo - zero_deg).
+
+    Several joints with ratios describe rigidly coupled joints (exported as URDF ``<mimic>``).
+    """
+
+    joints: list[str] = Field(min_length=1)
+    ratios: list[float]
+    zero_deg: float = 0.0
+    kp: Positive = 0.6
+    """Position-loop stiffness of the servo acting on the joint, N*m per rad."""
+
+    @model_validator(mode="after")
+    def _lengths(self) -> DirectDrive:
+        if len(self.ratios) != len(self.joints):
+            raise ValueError(f"ratios needs one value per joint ({len(self.joints)})")
+        return self
+
+
+class Motor(_Strict):
+    """One actuator as the operator sees it: a name, a servo, limits, sensing, threshold."""
+
+    name: str
+    finger: str
+    servo: str = "MG996R"
+    servos: Annotated[int, Field(ge=1, le=4)] = 1
+    """Servos ganged on this motor (H2's T1 uses two, doubling its torque)."""
+    min_deg: float = 0.0
+    max_deg: float = 180.0
+    open_deg: float | None = None
+    """Angle the hand opens to; defaults to min_deg."""
+    sensor: str | None = None
+    """Key into [sensors]; None for a motor with no current sensor (the source's thumbs)."""
+    threshold_lbin: Positive | None = None
+    teach_torque_lbin: Positive | None = None
+    """Torque the simulated operator closes an unsensed motor to while teaching."""
+    tendon: TendonDrive | None = None
+    direct: DirectDrive | None = None
+
+    @model_validator(mode="after")
+    def _checks(self) -> Motor:
+        if (self.tendon is None) == (self.direct is None):
+            raise ValueError("needs exactly one of [motor.tendon] or [motor.direct]")
+        if self.max_deg <= self.min_deg:
+            raise ValueError(f"max_deg {self.max_deg} must exceed min_deg {self.min_deg}")
+        if not self.min_deg <= self.rest_deg <= self.max_deg:
+            raise ValueError(f"open_deg {self.open_deg} outside [{self.min_deg}, {self.max_deg}]")
+        if self.sensor is not None and self.threshold_lbin is None:
+            raise ValueError("a sensed motor needs threshold_lbin")
+        return self
+
+    @property
+    def rest_deg(self) -> float:
+        return self.min_deg if self.open_deg is None else self.open_deg
+
+    @property
+    def joints(self) -> list[str]:
+        drive = self.tendon if self.tendon is not None else self.direct
+        assert drive is not None
+        return list(drive.joints)
+
+    @property
+    def threshold_nm(self) -> float | None:
+        return None if self.threshold_lbin is None else lbin_to_nm(self.threshold_lbin)
+
+
+class Schedule(_Strict):
+    """When each motor starts its cubic, and how long the cubic lasts (s)."""
+
+    t_f_s: Positive = 5.0
+    start_s: dict[str, NonNegative]
+
+
+class Control(_Strict):
+    """Control-loop settings shared by every controller and backend."""
+
+    rate_hz: Positive = 50.0
+    physics_hz: Positive = 400.0
+    stage2_step_deg: Positive = 0.5
+    filter_samples: Annotated[int, Field(ge=1, le=50)] = 3
+    confirm_samples: Annotated[int, Field(ge=1, le=50)] = 3
+    inrush_ignore_s: NonNegative = 0.06
+    settle_s: NonNegative = 0.3
+    reopen_faulty: bool = True
+
+
+class Safety(_Strict):
+    """Limits the safety layer enforces on every command, whatever sent it."""
+
+    torque_cutoff_lbin: Positive = 6.0
+    """Estimated torque above which a motor may not close further."""
+    stall_release_s: Positive = 0.25
+    """A motor drawing stall-level current this long is released (opened)."""
+    max_step_deg: Positive = 30.0
+    """Largest change of one motor's command in one control period."""
+
+
+class Dimensions(_Strict):
+    """The hand's graspable range, used for normalisation (source: D_h, L_h)."""
+
+    D_h_in: Positive = 3.70
+    L_h_in: Positive = 3.75
+    min_diameter_mm: Positive = 28.5
+    max_height_in: Positive = 5.0
+    """Largest object height H the hand can be asked to grasp at (from the index, downwards)."""
+
+
+class Scene(_Strict):
+    """Where the simulated operator hangs an object relative to the hand frame."""
+
+    object_x_mm: float = -30.0
+    """x of the object's axis; y is set so the object just clears the palm."""
+    palm_gap_mm: NonNegative = 3.0
+    default_mass_g: Positive = 80.0
+    default_friction: Positive = 0.8
+
+
+class UrdfSource(_Strict):
+    """Drive a hand we did not design: an existing URDF whose joints the motors map onto."""
+
+    path: str
+    base_link: str | None = None
+
+
+class HandProfile(_Strict):
+    """A complete hand. Load with :func:`load_profile`."""
+
+    name: str
+    description: str = ""
+    dimensions: Dimensions = Field(default_factory=Dimensions)
+    schedule: Schedule
+    control: Control = Field(default_factory=Control)
+    safety: Safety = Field(default_factory=Safety)
+    scene: Scene = Field(default_factory=Scene)
+    servos: dict[str, ServoModel] = Field(default_factory=lambda: {"MG996R": ServoModel()})
+    sensors: dict[str, CurrentSensorModel] = Field(default_factory=dict)
+    pads: PadModel = Field(default_factory=PadModel)
+    palm: Palm = Field(default_factory=Palm)
+    fingers: list[Finger] = Field(default_factory=list, alias="finger")
+    motors: list[Motor] = Field(min_length=1, alias="motor")
+    urdf: UrdfSource | None = None
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+    @model_validator(mode="after")
+    def _cross_checks(self) -> HandProfile:
+        names = [m.name for m in self.motors]
+        if len(set(names)) != len(names):
+            raise ValueError(f"motor names repeat: {names}")
+        joints = {link.joint for f in self.fingers for link in f.links}
+        fingers = {f.name for f in self.fingers}
+        if self.urdf is None and not self.fingers:
+            raise ValueError("a profile needs [[fingers]] geometry or a [urdf] source")
+        used: set[str] = set()
+        for m in self.motors:
+            if m.servo not in self.servos:
+                raise ValueError(f"motor {m.name}: servo {m.servo!r} not in [servos]")
+            if m.sensor is not None and m.sensor not in self.sensors:
+                raise ValueError(f"motor {m.name}: sensor {m.sensor!r} not in [sensors]")
+            if self.urdf is None:
+                if m.finger not in fingers:
+                    raise ValueError(f"motor {m.name}: finger {m.finger!r} not in {sorted(fingers)}")
+                missing = [j for j in m.joints if j not in joints]
+                if missing:
+                    raise ValueError(f"motor {m.name}: joints {missing} not in the fingers")
+            clash = used.intersection(m.joints)
+            if clash:
+                raise ValueError(f"motor {m.name}: joints {sorted(clash)} driven twice")
+            used.update(m.joints)
+        unknown = set(self.schedule.start_s) - set(names)
+        if unknown:
+            raise ValueError(f"schedule.start_s names unknown motors {sorted(unknown)}")
+        missing_start = [n for n in names if n not in self.schedule.start_s]
+        if missing_start:
+            raise ValueError(f"schedule.start_s misses motors {missing_start}")
+        return self
+
+    # -- convenience -------------------------------------------------------------------
+    @cached_property
+    def motor_map(self) -> dict[str, Motor]:
+        return {m.name: m for m in self.motors}
+
+    @property
+    def motor_names(self) -> list[str]:
+        return [m.name for m in self.motors]
+
+    def motor(self, name: str) -> Motor:
+        from handctl.errors import CommandError
+
+        try:
+            return self.motor_map[name]
+        except KeyError:
+            raise CommandError(
+                f"unknown motor {name!r} for hand {self.name}; motors: {', '.join(self.motor_names)}"
+            ) from None
+
+    @property
+    def D_h_m(self) -> float:  # noqa: N802 - the source's symbol
+        return in_to_m(self.dimensions.D_h_in)
+
+    @property
+    def L_h_m(self) -> float:  # noqa: N802
+        return in_to_m(self.dimensions.L_h_in)
+
+    @cached_property
+    def digest(self) -> str:
+        """SHA-256 of the canonical profile content (ties models and calibrations to it)."""
+        blob = json.dumps(self.model_dump(mode="json", by_alias=True), sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    source_path: Path | None = Field(default=None, exclude=True)
+    """The file this profile was loaded from (not part of the digest)."""
+
+
+# ---------------------------------------------------------------------------------------
+PROFILE_DIR = Path(__file__).resolve().parent / "data" / "profiles"
+
+
+def builtin_profiles() -> dict[str, Path]:
+    """Profiles shipped with handctl, by name."""
+    if not PROFILE_DIR.is_dir():
+        return {}
+    return {p.stem: p for p in sorted(PROFILE_DIR.glob("*.toml"))}
+
+
+def _format_validation(path: Path, err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = ".".join(str(p) for p in first["loc"]) or "(top level)"
+    msg = first["msg"]
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key"
+    more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
+    return f"{path}: {loc}: {msg}{more}"
+
+
+def load_profile_file(path: Path) -> HandProfile:
+    """Load and validate one profile file; errors name the file and the key."""
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ProfileError(f"profile file {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ProfileError(f"{path}: not valid TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ProfileError(f"{path}: cannot read: {exc}") from None
+    data.pop("source_path", None)
+    try:
+        profile = HandProfile.model_validate(data)
+    except ValidationError as exc:
+        raise ProfileError(_format_validation(path, exc)) from None
+    object.__setattr__(profile, "source_path", path.resolve())
+    return profile
+
+
+def load_profile(name_or_path: str | Path) -> HandProfile:
+    """Load a built-in profile by name (``H2``) or any profile file by path."""
+    text = str(name_or_path)
+    builtins = builtin_profiles()
+    if text in builtins:
+        return load_profile_file(builtins[text])
+    path = Path(text)
+    if path.suffix == ".toml" or path.exists() or "/" in text:
+        return load_profile_file(path)
+    raise ProfileError(
+        f"unknown hand {text!r}; built-in profiles: {', '.join(builtins) or 'none'} "
+        "(or give the path of a profile .toml)"
+    )
