@@ -1,0 +1,1 @@
+"""Trajectories, schedules and the grasp controllers (pure state machines over readings)."""

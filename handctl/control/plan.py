@@ -1,0 +1,228 @@
+"""What a grasp is asked to do, and what came of it.
+
+:class:`GraspPlan` is the controller's input: a target angle per motor, which motors are
+active, and when each starts its cubic. :class:`GraspResult` is what a grasp reports: the
+per-motor outcome, the timestamped events, the hold-test verdict and the traces. Its
+:meth:`GraspResult.to_json` keys are a stable interface for scripts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from handctl.errors import CommandError
+from handctl.profile import HandProfile
+
+StopReason = Literal["target", "torque", "limit"]
+EventKind = Literal[
+    "start",  # a motor begins its cubic
+    "threshold",  # filtered torque reached the motor's threshold
+    "target",  # a motor reached its stage-1 target
+    "stage",  # the controller changed stage (motor is "*")
+    "limit",  # a motor reached its joint limit in stage 2 (faulty activation)
+    "reopen",  # a faulty motor was opened again
+    "release",  # the string holding the object was released
+    "drop",  # the object left the hand during the hold test
+    "stall",  # the safety layer released a stalled motor
+    "done",  # the controller finished
+]
+
+ACTIVE_MARGIN_DEG = 2.0
+"""A motor whose target lies this far past its open angle counts as active (its finger is
+expected to touch). Half the servo's 4 degree resolution: a smaller move is not a grasp."""
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    t: float
+    motor: str
+    kind: EventKind
+    detail: str = ""
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"t": round(self.t, 4), "motor": self.motor, "kind": self.kind}
+        if self.detail:
+            out["detail"] = self.detail
+        return out
+
+
+@dataclass(frozen=True)
+class GraspPlan:
+    """Targets (servo degrees) for every motor of ``hand``, with the profile's schedule."""
+
+    hand: str
+    targets: Mapping[str, float]
+    start_s: Mapping[str, float]
+    t_f_s: float
+    active: frozenset[str]
+    source: str = "angles"
+    """Where the targets came from: angles, taught, model name, ..."""
+
+    @classmethod
+    def from_targets(
+        cls, profile: HandProfile, targets: Mapping[str, float], *, source: str = "angles"
+    ) -> GraspPlan:
+        """Build a plan; unlisted motors stay at their open angle; out-of-range is an error."""
+        full: dict[str, float] = {}
+        for name in targets:
+            profile.motor(name)  # unknown motor -> CommandError naming the allowed ones
+        for m in profile.motors:
+            value = float(targets.get(m.name, m.rest_deg))
+            if not m.min_deg <= value <= m.max_deg:
+                raise CommandError(
+                    f"angle {value:g} deg for motor {m.name} is outside its limits "
+                    f"{m.min_deg:g}..{m.max_deg:g} deg"
+                )
+            full[m.name] = value
+        active = frozenset(
+            m.name for m in profile.motors if full[m.name] - m.rest_deg >= ACTIVE_MARGIN_DEG
+        )
+        return cls(
+            hand=profile.name,
+            targets=full,
+            start_s=dict(profile.schedule.start_s),
+            t_f_s=profile.schedule.t_f_s,
+            active=active,
+            source=source,
+        )
+
+    @property
+    def stage1_end_s(self) -> float:
+        """Time at which every cubic has finished (s after the grasp starts)."""
+        return max(self.start_s.values()) + self.t_f_s
+
+
+@dataclass
+class MotorOutcome:
+    """One motor's result. Angles in servo degrees, torques in N*m."""
+
+    target_deg: float
+    final_deg: float
+    torque_nm: float | None
+    peak_torque_nm: float | None
+    contact: bool | None
+    active: bool
+    stopped_by: StopReason | None
+    faulty_activation: bool = False
+    load_torque_nm: float | None = None
+    """True load torque at the servo at the end (simulation only)."""
+
+    @property
+    def undergrasp(self) -> bool:
+        """An active motor whose finger touches nothing at the end."""
+        return bool(self.active and self.contact is False)
+
+    def to_json(self) -> dict[str, Any]:
+        def r(x: float | None, nd: int = 4) -> float | None:
+            return None if x is None else round(float(x), nd)
+
+        return {
+            "target_deg": r(self.target_deg, 2),
+            "final_deg": r(self.final_deg, 2),
+            "torque_nm": r(self.torque_nm),
+            "peak_torque_nm": r(self.peak_torque_nm),
+            "load_torque_nm": r(self.load_torque_nm),
+            "contact": self.contact,
+            "active": self.active,
+            "undergrasp": self.undergrasp,
+            "faulty_activation": self.faulty_activation,
+            "stopped_by": self.stopped_by,
+        }
+
+
+@dataclass
+class Trace:
+    """Per control tick: time (s), command (deg) and estimated torque (N*m) per motor."""
+
+    t: list[float] = field(default_factory=list)
+    command_deg: dict[str, list[float]] = field(default_factory=dict)
+    torque_nm: dict[str, list[float | None]] = field(default_factory=dict)
+    load_torque_nm: dict[str, list[float]] = field(default_factory=dict)
+
+    def append(
+        self,
+        t: float,
+        commands: Mapping[str, float],
+        torques: Mapping[str, float | None],
+        loads: Mapping[str, float] | None = None,
+    ) -> None:
+        self.t.append(t)
+        for name, value in commands.items():
+            self.command_deg.setdefault(name, []).append(value)
+        for name, value in torques.items():
+            self.torque_nm.setdefault(name, []).append(value)
+        if loads:
+            for name, value in loads.items():
+                self.load_torque_nm.setdefault(name, []).append(value)
+
+
+@dataclass
+class HoldResult:
+    """The hold test after the string is released."""
+
+    held: bool
+    hold_s: float
+    displacement_mm: float
+    """Largest displacement of the object relative to the hand during the hold (mm)."""
+    tolerance_mm: float
+    shake: list[dict[str, Any]] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "held": self.held,
+            "hold_s": self.hold_s,
+            "displacement_mm": round(self.displacement_mm, 2),
+            "tolerance_mm": self.tolerance_mm,
+            "shake": self.shake,
+        }
+
+
+@dataclass
+class GraspResult:
+    """Everything one grasp produced."""
+
+    controller: str
+    hand: str
+    object: str
+    height_in: float
+    plan: GraspPlan
+    motors: dict[str, MotorOutcome]
+    events: list[Event]
+    hold: HoldResult | None
+    trace: Trace
+    duration_s: float
+    backend: str = "sim"
+    error: str | None = None
+    """Set when the grasp was cut short (lost connection, ...)."""
+
+    @property
+    def success(self) -> bool:
+        return self.error is None and self.hold is not None and self.hold.held
+
+    @property
+    def undergrasps(self) -> list[str]:
+        return [n for n, m in self.motors.items() if m.undergrasp]
+
+    @property
+    def faulty_activations(self) -> list[str]:
+        return [n for n, m in self.motors.items() if m.faulty_activation]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "success": self.success,
+            "controller": self.controller,
+            "hand": self.hand,
+            "backend": self.backend,
+            "object": self.object,
+            "height_in": self.height_in,
+            "source": self.plan.source,
+            "duration_s": round(self.duration_s, 3),
+            "motors": {n: m.to_json() for n, m in self.motors.items()},
+            "undergrasps": self.undergrasps,
+            "faulty_activations": self.faulty_activations,
+            "hold": None if self.hold is None else self.hold.to_json(),
+            "events": [e.to_json() for e in self.events],
+            "error": self.error,
+        }

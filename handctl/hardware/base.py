@@ -1,0 +1,155 @@
+"""The backend contract every hand implements.
+
+A backend is a hand that takes motor commands and reports sensor readings, one control
+period at a time. Controllers never talk to a backend directly: the runner calls
+:meth:`HandBackend.step` to advance one period and read the sensors, hands the reading to the
+controller, and sends what the controller asks through :meth:`HandBackend.command`, which
+passes every command through the profile's :class:`~handctl.hardware.safety.SafetyGuard`
+before the backend sees it. That is the one place limits are enforced; a backend subclass
+implements only :meth:`_send`, so no command can reach a motor around it.
+
+Time comes from the backend (simulated or wall-clock), never from ``sleep`` in a controller.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import TracebackType
+
+from handctl.hardware.safety import SafetyGuard
+from handctl.profile import HandProfile
+
+
+@dataclass(frozen=True, slots=True)
+class MotorReading:
+    """What one motor reports in one control period.
+
+    Hobby servos give no position feedback, so ``command_deg`` is the command the servo was
+    last sent (servo degrees). ``current_a`` and ``torque_nm`` come from the motor's current
+    sensor through its calibration (None when the motor has no sensor); ``pads`` are the
+    binary QTC pad flags on the motor's finger (empty when it has none).
+    """
+
+    command_deg: float
+    current_a: float | None = None
+    torque_nm: float | None = None
+    pads: tuple[bool, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class HandReading:
+    """All motors' readings at backend time ``t_s`` (seconds since the backend's reset)."""
+
+    t_s: float
+    motors: Mapping[str, MotorReading]
+    released: frozenset[str] = field(default_factory=frozenset)
+    """Motors the safety layer has released (stall protection) and holds open."""
+
+
+class HandBackend(ABC):
+    """A hand: commands in, readings out, one control period at a time.
+
+    Subclasses implement :meth:`_open`, :meth:`_close`, :meth:`_send`, :meth:`_step` and
+    :meth:`_reset`. Nothing touches hardware in ``__init__``: use the backend as a context
+    manager, or call :meth:`open` first.
+    """
+
+    name: str = "abstract"
+
+    def __init__(self, profile: HandProfile) -> None:
+        self.profile = profile
+        self.safety = SafetyGuard(profile)
+        self._last: HandReading | None = None
+        self._opened = False
+
+    # -- lifecycle ---------------------------------------------------------------------
+    def open(self) -> None:
+        """Connect to the hand (start the simulator, open the port)."""
+        if not self._opened:
+            self._open()
+            self._opened = True
+            self.reset()
+
+    def close(self) -> None:
+        """Disconnect; safe to call twice."""
+        if self._opened:
+            self._opened = False
+            self._close()
+
+    def __enter__(self) -> HandBackend:
+        self.open()
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def reset(self) -> HandReading:
+        """Open the hand, zero the clock and the safety state; returns the first reading."""
+        self.safety.reset()
+        self._reset()
+        rest = {m.name: m.rest_deg for m in self.profile.motors}
+        self._send(rest)
+        self._last = self._step()
+        return self._last
+
+    # -- the control cycle ---------------------------------------------------------------
+    @property
+    def control_period_s(self) -> float:
+        """Length of one control period (s): the profile's control rate."""
+        return 1.0 / self.profile.control.rate_hz
+
+    @property
+    def last_reading(self) -> HandReading:
+        if self._last is None:
+            raise RuntimeError("backend not opened")
+        return self._last
+
+    def command(self, targets: Mapping[str, float]) -> dict[str, float]:
+        """Send motor targets (servo degrees); unlisted motors keep their last command.
+
+        Returns the commands actually applied, after the safety layer clamped them.
+        """
+        applied = self.safety.filter(targets, self.last_reading)
+        self._send(applied)
+        return applied
+
+    def step(self) -> HandReading:
+        """Advance one control period and read every sensor."""
+        reading = self._step()
+        released = self.safety.observe(reading)
+        if released:
+            self._send({name: self.profile.motor(name).rest_deg for name in released})
+        if self.safety.released:
+            reading = HandReading(reading.t_s, reading.motors, frozenset(self.safety.released))
+        self._last = reading
+        return reading
+
+    # -- optional capabilities (ground truth a simulator has and real hardware lacks) ------
+    def contacts(self) -> Mapping[str, bool] | None:
+        """Per motor: does its finger touch the object now? None if the backend cannot tell."""
+        return None
+
+    def load_torques_nm(self) -> Mapping[str, float] | None:
+        """Per motor: true load torque at the servo (N*m), if the backend knows it."""
+        return None
+
+    # -- for subclasses --------------------------------------------------------------------
+    @abstractmethod
+    def _open(self) -> None: ...
+
+    @abstractmethod
+    def _close(self) -> None: ...
+
+    @abstractmethod
+    def _reset(self) -> None: ...
+
+    @abstractmethod
+    def _send(self, commands: Mapping[str, float]) -> None:
+        """Deliver already-checked commands (servo degrees) to the motors."""
+
+    @abstractmethod
+    def _step(self) -> HandReading: ...

@@ -1,0 +1,97 @@
+"""The one place motor commands are limited.
+
+Every command any controller, teach session or plugin sends goes through
+:meth:`SafetyGuard.filter` inside :meth:`HandBackend.command`; there is no other path to a
+motor. It enforces, per motor:
+
+* the profile's angle range (``min_deg`` to ``max_deg``);
+* a largest change per control period (``safety.max_step_deg``);
+* a torque cut-off: once a sensed motor's estimated torque reaches
+  ``safety.torque_cutoff_lbin`` it may not be commanded further closed (higher angle);
+* stall protection: a sensed motor drawing stall-level current for longer than
+  ``safety.stall_release_s`` is released to its open angle and held there until reset.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+from handctl.errors import CommandError
+from handctl.units import lbin_to_nm
+
+if TYPE_CHECKING:
+    from handctl.hardware.base import HandReading
+    from handctl.profile import HandProfile
+
+
+class SafetyGuard:
+    """Clamps commands to a profile's limits and watches for stalls."""
+
+    STALL_FRACTION = 0.9
+    """Current above this fraction of the servo's stall current counts as stalling."""
+
+    def __init__(self, profile: HandProfile) -> None:
+        self.profile = profile
+        self.cutoff_nm = lbin_to_nm(profile.safety.torque_cutoff_lbin)
+        self.released: set[str] = set()
+        self.clamped: list[tuple[float, str, float, float]] = []
+        """(time, motor, asked, applied) for every command the guard changed."""
+        self._commands: dict[str, float] = {}
+        self._stall_since: dict[str, float] = {}
+
+    def reset(self) -> None:
+        self.released.clear()
+        self.clamped.clear()
+        self._stall_since.clear()
+        self._commands = {m.name: m.rest_deg for m in self.profile.motors}
+
+    @property
+    def commands(self) -> Mapping[str, float]:
+        """The last applied command of every motor (servo degrees)."""
+        return self._commands
+
+    def filter(self, targets: Mapping[str, float], reading: HandReading) -> dict[str, float]:
+        """Return the commands that may be applied for ``targets`` given the latest reading."""
+        applied: dict[str, float] = {}
+        max_step = self.profile.safety.max_step_deg
+        for name, asked in targets.items():
+            motor = self.profile.motor(name)  # unknown motor -> CommandError
+            asked_f = float(asked)
+            if asked_f != asked_f:  # NaN
+                raise CommandError(f"motor {name}: command is NaN; allowed {motor.min_deg}..{motor.max_deg} deg")
+            last = self._commands.get(name, motor.rest_deg)
+            value = min(max(asked_f, motor.min_deg), motor.max_deg)
+            value = min(max(value, last - max_step), last + max_step)
+            if name in self.released:
+                value = motor.rest_deg
+            mr = reading.motors.get(name)
+            if (
+                mr is not None
+                and mr.torque_nm is not None
+                and mr.torque_nm >= self.cutoff_nm
+                and value > last
+            ):
+                value = last
+            if value != asked_f:
+                self.clamped.append((reading.t_s, name, asked_f, value))
+            applied[name] = value
+            self._commands[name] = value
+        return applied
+
+    def observe(self, reading: HandReading) -> set[str]:
+        """Watch currents for stalls; returns motors newly released in this reading."""
+        newly: set[str] = set()
+        for name, mr in reading.motors.items():
+            if mr.current_a is None or name in self.released:
+                continue
+            servo = self.profile.servos[self.profile.motor(name).servo]
+            if mr.current_a >= self.STALL_FRACTION * servo.stall_current_a:
+                since = self._stall_since.setdefault(name, reading.t_s)
+                if reading.t_s - since >= self.profile.safety.stall_release_s:
+                    self.released.add(name)
+                    newly.add(name)
+                    self._commands[name] = self.profile.motor(name).rest_deg
+            else:
+                self._stall_since.pop(name, None)
+        return newly
