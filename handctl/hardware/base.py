@@ -137,6 +137,25 @@ class HandBackend(ABC):
         """Per motor: true load torque at the servo (N*m), if the backend knows it."""
         return None
 
+    # A backend that holds an object on a "string" (the simulated hand) can run the source's
+    # hold test: release the string, then watch the object relative to the hand.
+    @property
+    def has_object(self) -> bool:
+        """True when an object hangs in the hand and the hold test can be run."""
+        return False
+
+    def release_object(self) -> None:
+        """Cut the string: from now on only the hand holds the object."""
+        raise NotImplementedError(f"backend {self.name} cannot release an object")
+
+    def object_displacement_mm(self) -> float:
+        """Distance the object moved relative to the hand since it was released (mm)."""
+        raise NotImplementedError(f"backend {self.name} does not track an object")
+
+    def set_gravity(self, direction: tuple[float, float, float]) -> None:
+        """Point gravity (9.81 m/s^2) along ``direction`` in the hand frame (shake test)."""
+        raise NotImplementedError(f"backend {self.name} cannot change gravity")
+
     # -- for subclasses --------------------------------------------------------------------
     @abstractmethod
     def _open(self) -> None: ...
