@@ -251,7 +251,7 @@ class Control(_Strict):
     """Control-loop settings shared by every controller and backend."""
 
     rate_hz: Positive = 50.0
-    physics_hz: Positive = 400.0
+    physics_hz: Positive = 250.0
     stage2_step_deg: Positive = 0.5
     filter_samples: Annotated[int, Field(ge=1, le=50)] = 3
     confirm_samples: Annotated[int, Field(ge=1, le=50)] = 3

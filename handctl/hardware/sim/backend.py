@@ -1,0 +1,462 @@
+"""The PyBullet-simulated hand: handctl's embedded default backend.
+
+What is simulated, and why it is honest enough to measure on:
+
+* **Tendon fingers.** A finger's joints carry no motor. Its servo horn winds a tendon that is a
+  stiff spring over the joint pulleys: tension ``T = k * max(0, r_m*th_m - sum r_j*th_j)`` (a
+  slack tendon pulls nothing), joint torque ``r_j*T - (k_s*th_j + preload)`` against the return
+  springs, and the horn feels ``r_m*T``. Joint torques are applied every physics step, so a
+  phalanx blocked by the object leaves the tension to wrap the joints beyond it, and a finger
+  that meets nothing closes to its limit drawing only its spring load.
+* **Direct joints** (H2's thumb) follow their horn through a force-limited position motor whose
+  force cap is the servo's stall torque.
+* **Servos, current sensors, pads**: :mod:`handctl.hardware.sim.servo` (speed limit, stall,
+  deadband, 50 Hz frames, inrush; ACS712 noise, 10-bit ADC) and QTC pads that fire only on firm
+  near-normal contact on their patch.
+* **Objects** hang on a "string" (a point constraint at their top whose anchor follows them
+  sideways, so it supports weight but not lateral pushes) until :meth:`release_object`.
+
+Determinism: the sensor noise comes from one ``numpy`` generator seeded per backend, and
+Bullet is deterministic for the same calls; trials restore a saved state instead of reloading.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as pb
+
+from handctl.errors import HandctlError
+from handctl.hardware.base import HandBackend, HandReading, MotorReading
+from handctl.hardware.sim.servo import CurrentSensors, ServoBank
+from handctl.hardware.sim.urdf import build_urdf, link_name
+from handctl.objects import ObjectSpec
+from handctl.profile import HandProfile
+
+HAND_FRICTION = 1.0
+"""Lateral friction of the hand's links. Bullet multiplies the two bodies' coefficients, so
+an object's own friction is the effective coefficient against the hand."""
+
+
+@dataclass(frozen=True)
+class _Placed:
+    spec: ObjectSpec
+    height_m: float
+    mass_kg: float
+    friction: float
+    offset_m: tuple[float, float, float]
+
+
+class SimHand(HandBackend):
+    """A hand profile simulated in PyBullet (DIRECT by default; ``gui=True`` opens a window)."""
+
+    name = "sim"
+
+    def __init__(
+        self,
+        profile: HandProfile,
+        *,
+        seed: int = 0,
+        gui: bool = False,
+        zero_drift_v: float = 0.0,
+    ) -> None:
+        super().__init__(profile)
+        if profile.urdf is not None:
+            raise HandctlError(
+                f"hand {profile.name}: the simulated hand needs finger geometry; profiles with an "
+                "external [urdf] are driven kinematically only (handctl profile urdf)"
+            )
+        self.seed = seed
+        self.gui = gui
+        self.zero_drift_v = zero_drift_v
+        self.client = -1
+        self._t = 0.0
+        self._object: int | None = None
+        self._placed: _Placed | None = None
+        self._string: int | None = None
+        self._object_state: int | None = None
+        self._released_pos: np.ndarray | None = None
+        self._urdf_file: str | None = None
+
+    # ------------------------------------------------------------------ set-up
+    def _open(self) -> None:
+        p = self.profile
+        self.client = pb.connect(pb.GUI if self.gui else pb.DIRECT)
+        if self.client < 0:
+            raise HandctlError("cannot start the PyBullet simulator (is a display available for --gui?)")
+        c = self.client
+        self.dt = 1.0 / p.control.physics_hz
+        self.substeps = max(1, round(p.control.physics_hz / p.control.rate_hz))
+        pb.setTimeStep(self.dt, physicsClientId=c)
+        pb.setGravity(0, 0, -9.81, physicsClientId=c)
+        pb.setPhysicsEngineParameter(numSolverIterations=20, deterministicOverlappingPairs=1, physicsClientId=c)
+        fd, self._urdf_file = tempfile.mkstemp(prefix=f"handctl-{p.name}-", suffix=".urdf")
+        with os.fdopen(fd, "w") as fh:
+            fh.write(build_urdf(p, export=False))
+        self.hand = pb.loadURDF(
+            self._urdf_file,
+            useFixedBase=True,
+            flags=pb.URDF_USE_INERTIA_FROM_FILE,
+            physicsClientId=c,
+        )
+        self._index_joints()
+        self._build_drive_arrays()
+        self.servos = ServoBank(p)
+        self._rng = np.random.default_rng(self.seed)
+        self.sensors = CurrentSensors(p, self._rng, self.zero_drift_v)
+        self._rest_state = pb.saveState(physicsClientId=c)
+
+    def _index_joints(self) -> None:
+        c = self.client
+        self.joint_index: dict[str, int] = {}
+        self.link_joint: dict[int, str] = {}
+        for i in range(pb.getNumJoints(self.hand, physicsClientId=c)):
+            info = pb.getJointInfo(self.hand, i, physicsClientId=c)
+            jname = info[1].decode()
+            self.joint_index[jname] = i
+            self.link_joint[i] = jname
+        links = {lk.joint: lk for f in self.profile.fingers for lk in f.links}
+        for jname, i in self.joint_index.items():
+            lk = links[jname]
+            pb.changeDynamics(
+                self.hand, i, lateralFriction=HAND_FRICTION, linearDamping=0.0, angularDamping=0.0,
+                jointDamping=lk.damping_nms_per_rad, physicsClientId=c,
+            )
+            # Free the joint from Bullet's default velocity motor; we apply torques ourselves.
+            pb.setJointMotorControl2(self.hand, i, pb.VELOCITY_CONTROL, force=0.0, physicsClientId=c)
+            pb.resetJointState(self.hand, i, math.radians(max(lk.lower_deg, 0.0) if lk.lower_deg <= 0 <= lk.upper_deg else lk.lower_deg), physicsClientId=c)
+        pb.changeDynamics(self.hand, -1, lateralFriction=HAND_FRICTION, physicsClientId=c)
+        # Which motor each link belongs to (for contacts and pads).
+        self.link_motor: dict[int, int] = {}
+        finger_motors: dict[str, list[int]] = {}
+        for mi, m in enumerate(self.profile.motors):
+            finger_motors.setdefault(m.finger, []).append(mi)
+            for j in m.joints:
+                self.link_motor[self.joint_index[j]] = mi
+        # A link not driven by any motor (none in H1/H2) is credited to its finger's first motor.
+        for f in self.profile.fingers:
+            for lk in f.links:
+                li = self.joint_index[lk.joint]
+                if li not in self.link_motor and f.name in finger_motors:
+                    self.link_motor[li] = finger_motors[f.name][0]
+        self._links = links
+        self.pads: list[tuple[int, int, float, float]] = []
+        """(motor index, link index, pad centre x (m), half size x (m)) for every pad."""
+        for f in self.profile.fingers:
+            for lk in f.links:
+                li = self.joint_index[lk.joint]
+                for k in range(lk.pads):
+                    cx = lk.length_mm / 1000 * (k + 0.5) / max(lk.pads, 1)
+                    self.pads.append((self.link_motor[li], li, cx, self.profile.pads.size_mm[0] / 2000))
+
+    def _build_drive_arrays(self) -> None:
+        motors = self.profile.motors
+        self.n = len(motors)
+        self.tendon_motor = [i for i, m in enumerate(motors) if m.tendon is not None]
+        self.direct_motor = [i for i, m in enumerate(motors) if m.direct is not None]
+        tj, tm, r, ks, pre = [], [], [], [], []
+        rm, k, cdamp = np.zeros(self.n), np.zeros(self.n), np.zeros(self.n)
+        for i in self.tendon_motor:
+            td = motors[i].tendon
+            assert td is not None
+            rm[i], k[i], cdamp[i] = td.horn_mm / 1000, td.stiffness_n_per_m, td.damping_ns_per_m
+            for j, rj, ksj, prej in zip(td.joints, td.pulleys_mm, td.spring_nm_per_rad, td.preload_nm, strict=True):
+                tj.append(self.joint_index[j])
+                tm.append(i)
+                r.append(rj / 1000)
+                ks.append(ksj)
+                pre.append(prej)
+        self.t_joints = tj
+        self.t_motor = np.array(tm, dtype=int)
+        self.t_r = np.array(r)
+        self.t_ks = np.array(ks)
+        self.t_pre = np.array(pre)
+        self.r_m, self.k_t, self.c_t = rm, k, cdamp
+        dj, dm, ratio, zero, gain, force = [], [], [], [], [], []
+        for i in self.direct_motor:
+            dd = motors[i].direct
+            assert dd is not None
+            stall = self.profile.servos[motors[i].servo].stall_torque_nm * motors[i].servos
+            for j, ra in zip(dd.joints, dd.ratios, strict=True):
+                dj.append(self.joint_index[j])
+                dm.append(i)
+                ratio.append(ra)
+                zero.append(dd.zero_deg)
+                gain.append(dd.kp)
+                force.append(stall / max(abs(ra), 1e-6))
+        self.d_joints = dj
+        self.d_motor = np.array(dm, dtype=int)
+        self.d_ratio = np.array(ratio)
+        self.d_zero = np.array(zero)
+        self.d_gain = [min(g, 1.0) for g in gain]
+        self.d_force = force
+        self.all_joints = self.t_joints + self.d_joints
+        self._nt = len(self.t_joints)
+        self._load = np.zeros(self.n)
+
+    def _close(self) -> None:
+        if self.client >= 0:
+            pb.disconnect(physicsClientId=self.client)
+            self.client = -1
+        if self._urdf_file:
+            Path(self._urdf_file).unlink(missing_ok=True)
+            self._urdf_file = None
+
+    def _reset(self) -> None:
+        c = self.client
+        pb.setGravity(0, 0, -9.81, physicsClientId=c)
+        if self._string is not None:
+            pb.removeConstraint(self._string, physicsClientId=c)
+            self._string = None
+        if self._object is not None:
+            pb.removeBody(self._object, physicsClientId=c)
+            self._object = None
+            self._placed = None
+        pb.restoreState(self._rest_state, physicsClientId=c)
+        self.servos.reset()
+        self._rng = np.random.default_rng(self.seed)
+        self.sensors.rng = self._rng
+        self._load = np.zeros(self.n)
+        self._t = 0.0
+        self._released_pos = None
+
+    # ------------------------------------------------------------------ objects
+    def load_object(
+        self,
+        spec: ObjectSpec,
+        height_m: float,
+        *,
+        mass_kg: float | None = None,
+        friction: float | None = None,
+        offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> None:
+        """Hang ``spec`` in the hand with its lowest point ``height_m`` below the index.
+
+        The object's axis stands at the profile's ``scene.object_x_mm`` and just clears the
+        palm; ``offset_m`` shifts it (robustness trials). Call after :meth:`reset`.
+        """
+        c = self.client
+        sc = self.profile.scene
+        mass = mass_kg if mass_kg is not None else (spec.mass_kg or sc.default_mass_g / 1000)
+        mu = friction if friction is not None else (spec.friction or sc.default_friction)
+        placed = _Placed(spec, height_m, mass, mu, offset_m)
+        if self._object is not None:
+            pb.removeBody(self._object, physicsClientId=c)
+        r = spec.diameter_m / 2
+        half_l = spec.length_m / 2
+        if spec.shape == "cylinder":
+            col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=spec.length_m, physicsClientId=c)
+            vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=r, length=spec.length_m, rgbaColor=[0.25, 0.45, 0.8, 1], physicsClientId=c)
+        elif spec.shape == "sphere":
+            col = pb.createCollisionShape(pb.GEOM_SPHERE, radius=r, physicsClientId=c)
+            vis = pb.createVisualShape(pb.GEOM_SPHERE, radius=r, rgbaColor=[0.85, 0.35, 0.2, 1], physicsClientId=c)
+        elif spec.shape == "box":
+            he = [r, r, half_l]
+            col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=he, physicsClientId=c)
+            vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=he, rgbaColor=[0.4, 0.7, 0.35, 1], physicsClientId=c)
+        elif spec.shape == "mesh":
+            if spec.mesh_path is None:
+                raise HandctlError(f"object {spec.id}: shape mesh needs a mesh file")
+            col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(spec.mesh_path), physicsClientId=c)
+            vis = pb.createVisualShape(pb.GEOM_MESH, fileName=str(spec.mesh_path), rgbaColor=[0.8, 0.3, 0.25, 1], physicsClientId=c)
+        else:  # pragma: no cover - ObjectSpec validates shapes
+            raise HandctlError(f"object {spec.id}: unknown shape {spec.shape!r}")
+        if col < 0:
+            raise HandctlError(f"object {spec.id}: PyBullet could not build its collision shape")
+        x = sc.object_x_mm / 1000 + offset_m[0]
+        y = sc.palm_gap_mm / 1000 + r + offset_m[1]
+        z = -height_m + half_l + offset_m[2]
+        self._object = pb.createMultiBody(mass, col, vis, basePosition=[x, y, z], physicsClientId=c)
+        pb.changeDynamics(
+            self._object, -1, lateralFriction=mu, rollingFriction=1e-4, spinningFriction=1e-3,
+            linearDamping=0.5, angularDamping=0.5, physicsClientId=c,
+        )
+        # The string: a point constraint at the top of the object. Its anchor follows the
+        # object sideways every control period, so it bears the weight but no lateral push.
+        top = [x, y, z + half_l]
+        self._string = pb.createConstraint(
+            self._object, -1, -1, -1, pb.JOINT_POINT2POINT, [0, 0, 0], [0, 0, half_l], top,
+            physicsClientId=c,
+        )
+        self._string_z = top[2]
+        self._placed = placed
+        self._released_pos = None
+
+    @property
+    def has_object(self) -> bool:
+        return self._object is not None
+
+    def release_object(self) -> None:
+        if self._object is None:
+            raise HandctlError("no object to release")
+        if self._string is not None:
+            pb.removeConstraint(self._string, physicsClientId=self.client)
+            self._string = None
+        self._released_pos = self._object_pos()
+
+    def _object_pos(self) -> np.ndarray:
+        assert self._object is not None
+        pos, _ = pb.getBasePositionAndOrientation(self._object, physicsClientId=self.client)
+        return np.asarray(pos)
+
+    def object_displacement_mm(self) -> float:
+        if self._object is None:
+            raise HandctlError("no object in the hand")
+        if self._released_pos is None:
+            return 0.0
+        return float(np.linalg.norm(self._object_pos() - self._released_pos) * 1000)
+
+    def set_gravity(self, direction: tuple[float, float, float]) -> None:
+        d = np.asarray(direction, dtype=float)
+        d = d / (np.linalg.norm(d) or 1.0)
+        pb.setGravity(*(9.81 * d), physicsClientId=self.client)
+
+    # ------------------------------------------------------------------ control cycle
+    def _send(self, commands: Mapping[str, float]) -> None:
+        cmd = self.servos.command.copy()
+        names = self.servos.names
+        for name, value in commands.items():
+            cmd[names.index(name)] = value
+        self.servos.set_commands(cmd)
+
+    def _physics_step(self) -> None:
+        c = self.client
+        states = pb.getJointStates(self.hand, self.all_joints, physicsClientId=c)
+        nt = self._nt
+        q = np.fromiter((s[0] for s in states), float, len(states))
+        qd = np.fromiter((s[1] for s in states), float, len(states))
+        load = self._load
+        if nt:
+            tq, tqd = q[:nt], qd[:nt]
+            horn = np.radians(self.servos.horn)
+            path = np.bincount(self.t_motor, self.t_r * tq, minlength=self.n)
+            rate = np.bincount(self.t_motor, self.t_r * tqd, minlength=self.n)
+            stretch = self.r_m * horn - path
+            tension = np.where(stretch > 0, self.k_t * stretch - self.c_t * rate, 0.0)
+            tension = np.clip(tension, 0.0, None)
+            tau = self.t_r * tension[self.t_motor] - (self.t_ks * tq + self.t_pre)
+            pb.setJointMotorControlArray(self.hand, self.t_joints, pb.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=c)
+            load = self.r_m * tension
+        if self.d_joints:
+            horn_d = self.servos.horn[self.d_motor]
+            target = np.radians(self.d_ratio * (horn_d - self.d_zero))
+            pb.setJointMotorControlArray(
+                self.hand, self.d_joints, pb.POSITION_CONTROL, targetPositions=target.tolist(),
+                forces=self.d_force, positionGains=self.d_gain, physicsClientId=c,
+            )
+            applied = np.fromiter((s[3] for s in states[nt:]), float, len(self.d_joints))
+            dload = np.bincount(self.d_motor, applied * self.d_ratio, minlength=self.n)
+            mask = np.zeros(self.n, dtype=bool)
+            mask[self.d_motor] = True
+            load = np.where(mask, dload, load)
+        self._load = load
+        self.servos.advance(self.dt, load)
+        pb.stepSimulation(physicsClientId=c)
+
+    def _step(self) -> HandReading:
+        for _ in range(self.substeps):
+            self._physics_step()
+        self._t += self.substeps * self.dt
+        if self._string is not None and self._object is not None:
+            pos = self._object_pos()
+            pb.changeConstraint(self._string, [pos[0], pos[1], self._string_z], maxForce=1e4, physicsClientId=self.client)
+        return self._read()
+
+    def _read(self) -> HandReading:
+        current = self.servos.current_a(self._load)
+        counts = self.sensors.sample_counts(current)
+        amps = self.sensors.counts_to_current(counts)
+        torque = self.sensors.current_to_torque(amps)
+        sensed = dict(zip(self.sensors.index, zip(amps.tolist(), torque.tolist(), strict=True), strict=True))
+        pads = self._pad_flags()
+        motors: dict[str, MotorReading] = {}
+        for i, name in enumerate(self.servos.names):
+            a, tq = sensed.get(i, (None, None))
+            motors[name] = MotorReading(
+                command_deg=float(self.servos.command[i]), current_a=a, torque_nm=tq, pads=pads.get(i, ())
+            )
+        return HandReading(t_s=self._t, motors=motors)
+
+    # ------------------------------------------------------------------ sensing and truth
+    def _object_contacts(self) -> list[tuple]:
+        if self._object is None:
+            return []
+        return pb.getContactPoints(self.hand, self._object, physicsClientId=self.client)
+
+    def _pad_flags(self) -> dict[int, tuple[bool, ...]]:
+        if not self.pads:
+            return {}
+        contacts = self._object_contacts()
+        flags: dict[int, list[bool]] = {}
+        pm = self.profile.pads
+        cos_max = math.cos(math.radians(pm.max_angle_deg))
+        by_link: dict[int, list[tuple]] = {}
+        for cp in contacts:
+            by_link.setdefault(cp[3], []).append(cp)
+        for mi, li, cx, half in self.pads:
+            fired = False
+            for cp in by_link.get(li, ()):
+                if cp[9] < pm.force_threshold_n:
+                    continue
+                ls = pb.getLinkState(self.hand, li, computeForwardKinematics=True, physicsClientId=self.client)
+                pos, orn = ls[4], ls[5]
+                rot = np.asarray(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+                local = rot.T @ (np.asarray(cp[5]) - np.asarray(pos))
+                thick = self._links[self.link_joint[li]].thickness_mm / 1000
+                # Contact normal points from the object (B) to the hand (A); the pad faces +y.
+                normal_local = rot.T @ -np.asarray(cp[7])
+                on_face = local[1] > thick / 2 - 2e-3 and abs(local[0] - cx) <= half
+                if on_face and normal_local[1] >= cos_max:
+                    fired = True
+                    break
+            flags.setdefault(mi, []).append(fired)
+        return {mi: tuple(v) for mi, v in flags.items()}
+
+    def contacts(self) -> Mapping[str, bool] | None:
+        touched = {self.link_motor.get(cp[3]) for cp in self._object_contacts() if cp[9] > 0.02}
+        return {name: i in touched for i, name in enumerate(self.servos.names)}
+
+    def load_torques_nm(self) -> Mapping[str, float] | None:
+        return dict(zip(self.servos.names, self._load.tolist(), strict=True))
+
+    def joint_angles_deg(self) -> dict[str, float]:
+        """Every joint's angle (deg), for tests and traces."""
+        states = pb.getJointStates(self.hand, list(self.joint_index.values()), physicsClientId=self.client)
+        return {j: math.degrees(s[0]) for j, s in zip(self.joint_index, states, strict=True)}
+
+    def horn_deg(self) -> dict[str, float]:
+        """True servo horn angles (deg); hobby servos do not report these."""
+        return dict(zip(self.servos.names, self.servos.horn.tolist(), strict=True))
+
+    @property
+    def time_s(self) -> float:
+        return self._t
+
+    # ------------------------------------------------------------------ pictures
+    def snapshot(self, path: Path, *, width: int = 800, height: int = 600) -> None:
+        """Render the hand and object offscreen to a PNG (like the source's photographs)."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.image as mpimg
+
+        c = self.client
+        target = [self.profile.scene.object_x_mm / 1000, 0.03, -0.03]
+        view = pb.computeViewMatrixFromYawPitchRoll(target, 0.32, yaw=200, pitch=-25, roll=0, upAxisIndex=2, physicsClientId=c)
+        proj = pb.computeProjectionMatrixFOV(45, width / height, 0.01, 2.0, physicsClientId=c)
+        _, _, rgba, _, _ = pb.getCameraImage(
+            width, height, view, proj, renderer=pb.ER_TINY_RENDERER, lightDirection=[0.4, 1, 1], physicsClientId=c,
+        )
+        img = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+        tmp = Path(path).with_suffix(".tmp.png")
+        mpimg.imsave(tmp, img)
+        os.replace(tmp, path)
+
+
+__all__ = ["SimHand", "link_name"]

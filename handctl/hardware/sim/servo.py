@@ -1,0 +1,130 @@
+"""Hobby position servos and the current sensors on them, as numpy arrays over motors.
+
+Pure models with no simulator in them, so they can be tested and reused (the serial
+emulator drives the same models).
+
+Servo (MG996R class): a proportional position loop; the horn moves toward its command at
+``w = duty * w_max * (1 - load / stall)`` (a DC motor's linear torque-speed line, with the
+drive duty proportional to the error up to saturation), stalls when the load reaches the
+stall torque, and does not respond to an error inside half its deadband, so
+it settles up to ``deadband/2`` short of a command and steps in jumps when the command creeps.
+Commands are taken at the servo frame rate. The current it draws is the no-load current plus
+the load torque over its torque constant, plus a brief inrush when the motor starts from rest.
+
+Current sensor (ACS712 + 10-bit ADC): ``v = zero + sensitivity * i + noise``, quantised to ADC
+counts. The controller turns counts back into torque with the profile's calibration, which
+need not match the physical part exactly (that is what calibration is for).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from handctl.profile import HandProfile
+from handctl.units import lbin_to_nm
+
+
+@dataclass
+class ServoBank:
+    """State of every servo of a hand; angles in servo degrees, torques in N*m."""
+
+    profile: HandProfile
+
+    SAT_ERR_DEG = 10.0
+    """Position error (deg) at which the servo's amplifier saturates (full speed and torque)."""
+
+    def __post_init__(self) -> None:
+        motors = self.profile.motors
+        servos = [self.profile.servos[m.servo] for m in motors]
+        gang = np.array([m.servos for m in motors], dtype=float)
+        self.names = [m.name for m in motors]
+        self.min_deg = np.array([m.min_deg for m in motors])
+        self.max_deg = np.array([m.max_deg for m in motors])
+        self.rest_deg = np.array([m.rest_deg for m in motors])
+        self.stall_nm = np.array([s.stall_torque_nm for s in servos]) * gang
+        self.w_max = np.array([s.max_speed_deg_s for s in servos])
+        self.half_band = np.array([s.deadband_deg / 2 for s in servos])
+        self.no_load_a = np.array([s.no_load_current_a for s in servos]) * gang
+        self.kt_nm_per_a = np.array([lbin_to_nm(s.torque_lbin_per_a) for s in servos]) * gang
+        self.inrush_a = np.array([s.inrush_current_a for s in servos]) * gang
+        self.inrush_s = np.array([s.inrush_s for s in servos])
+        self.frame_s = np.array([1.0 / s.frame_hz for s in servos])
+        self.reset()
+
+    def reset(self) -> None:
+        n = len(self.names)
+        self.horn = self.rest_deg.copy()
+        self.command = self.rest_deg.copy()
+        self.latched = self.rest_deg.copy()
+        self.moving = np.zeros(n, dtype=bool)
+        self.inrush_left = np.zeros(n)
+        self.inrush_amp = np.zeros(n)
+        self.next_frame = np.zeros(n)
+        self.t = 0.0
+
+    def set_commands(self, commands: np.ndarray) -> None:
+        """New commands (deg); each servo takes its command at its next frame."""
+        self.command = np.clip(commands, self.min_deg, self.max_deg)
+
+    def advance(self, dt: float, load_nm: np.ndarray) -> None:
+        """Move every horn for ``dt`` seconds against ``load_nm`` (>0 resists closing)."""
+        self.t += dt
+        due = self.t >= self.next_frame
+        if due.any():
+            self.latched = np.where(due, self.command, self.latched)
+            self.next_frame = np.where(due, self.next_frame + self.frame_s, self.next_frame)
+        err = self.latched - self.horn
+        # The servo's amplifier drives in proportion to the error (saturating at SAT_ERR_DEG)
+        # and not at all inside the deadband; once moving it drives until the error is small.
+        duty = np.clip(np.abs(err) / self.SAT_ERR_DEG, 0.0, 1.0)
+        starting = (~self.moving) & (np.abs(err) > self.half_band)
+        # Inrush: a motor starting from rest draws a brief surge, larger for a harder start.
+        self.inrush_amp = np.where(starting, self.inrush_a * duty, self.inrush_amp)
+        self.inrush_left = np.where(starting, self.inrush_s, np.maximum(self.inrush_left - dt, 0.0))
+        self.moving = (self.moving | starting) & (np.abs(err) > 0.25 * self.half_band)
+        closing = err > 0
+        resisting = np.where(closing, np.clip(load_nm, 0.0, None), np.clip(-load_nm, 0.0, None))
+        speed = duty * self.w_max * np.clip(1.0 - resisting / self.stall_nm, 0.0, 1.0)
+        step = np.minimum(np.abs(err), speed * dt) * np.sign(err)
+        self.horn = np.where(self.moving, self.horn + step, self.horn)
+
+    def current_a(self, load_nm: np.ndarray) -> np.ndarray:
+        """True supply current (A): no-load + |load| / kt, capped at stall, plus inrush."""
+        load = np.minimum(np.abs(load_nm), self.stall_nm)
+        inrush = np.where(self.inrush_left > 0, self.inrush_amp, 0.0)
+        return self.no_load_a + load / self.kt_nm_per_a + inrush
+
+
+class CurrentSensors:
+    """ACS712-style sensors plus ADC on the motors that have one; NaN elsewhere."""
+
+    def __init__(self, profile: HandProfile, rng: np.random.Generator, zero_drift_v: float = 0.0):
+        self.rng = rng
+        self.index = [i for i, m in enumerate(profile.motors) if m.sensor is not None]
+        sensors = [profile.sensors[profile.motors[i].sensor] for i in self.index]  # type: ignore[index]
+        self.zero_v = np.array([s.zero_v for s in sensors]) + zero_drift_v
+        self.sens = np.array([s.sensitivity_v_per_a for s in sensors])
+        self.sigma_v = np.array([s.noise_vpp_v / 6.0 for s in sensors])  # p-p ~ 6 sigma
+        self.lsb_v = np.array([s.adc_vref_v / (2**s.adc_bits - 1) for s in sensors])
+        self.vref = np.array([s.adc_vref_v for s in sensors])
+        cal = [s.calibration for s in sensors]
+        self.cal_zero = np.array([c.zero_v for c in cal])
+        self.cal_sens = np.array([c.sensitivity_v_per_a for c in cal])
+        self.cal_no_load = np.array([c.no_load_current_a for c in cal])
+        self.cal_kt = np.array([lbin_to_nm(c.torque_lbin_per_a) for c in cal])
+
+    def sample_counts(self, current_a: np.ndarray) -> np.ndarray:
+        """ADC counts for the true currents of the sensed motors."""
+        v = self.zero_v + self.sens * current_a[self.index]
+        v = v + self.rng.normal(0.0, 1.0, size=v.shape) * self.sigma_v
+        return np.clip(np.rint(v / self.lsb_v), 0, np.rint(self.vref / self.lsb_v))
+
+    def counts_to_current(self, counts: np.ndarray) -> np.ndarray:
+        """Calibrated current (A) from ADC counts."""
+        return (counts * self.lsb_v - self.cal_zero) / self.cal_sens
+
+    def current_to_torque(self, current_a: np.ndarray) -> np.ndarray:
+        """Calibrated motor torque (N*m) from current, after removing the no-load bias."""
+        return (current_a - self.cal_no_load) * self.cal_kt
