@@ -1,0 +1,1 @@
+"""The PyBullet-simulated hand (the embedded default backend)."""

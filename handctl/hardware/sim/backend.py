@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pybullet as pb
+from handctl.hardware.sim._pybullet import pb
 
 from handctl.errors import HandctlError
 from handctl.hardware.base import HandBackend, HandReading, MotorReading
@@ -447,8 +447,9 @@ class SimHand(HandBackend):
         import matplotlib.image as mpimg
 
         c = self.client
-        target = [self.profile.scene.object_x_mm / 1000, 0.03, -0.03]
-        view = pb.computeViewMatrixFromYawPitchRoll(target, 0.32, yaw=200, pitch=-25, roll=0, upAxisIndex=2, physicsClientId=c)
+        # Look at the palm side of the hand, slightly from above and from the fingertips.
+        target = [self.profile.scene.object_x_mm / 1000, 0.02, -0.035]
+        view = pb.computeViewMatrixFromYawPitchRoll(target, 0.25, yaw=205, pitch=-22, roll=0, upAxisIndex=2, physicsClientId=c)
         proj = pb.computeProjectionMatrixFOV(45, width / height, 0.01, 2.0, physicsClientId=c)
         _, _, rgba, _, _ = pb.getCameraImage(
             width, height, view, proj, renderer=pb.ER_TINY_RENDERER, lightDirection=[0.4, 1, 1], physicsClientId=c,

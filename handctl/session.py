@@ -1,0 +1,171 @@
+"""One grasp, or one taught pattern, on the simulated hand: the library calls behind the CLI.
+
+The path of a grasp (see docs/architecture in DESIGN): object spec + height, checked against
+the hand; targets from ``--angles`` or from the simulated operator's taught pattern; a
+:class:`~handctl.control.plan.GraspPlan`; a controller stepping the backend; a
+:class:`~handctl.control.plan.GraspResult`. Nothing here prints: callers render.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from handctl.control.plan import GraspPlan, GraspResult
+from handctl.errors import HandctlError
+from handctl.objects import ObjectSpec, check_graspable
+from handctl.profile import HandProfile
+from handctl.units import in_to_m
+
+CONTROLLERS = ("open-loop", "event")
+
+
+def make_controller(name: str, profile: HandProfile, plan: GraspPlan):  # noqa: ANN201
+    """The controller called ``name`` for ``plan`` (``open-loop`` or ``event``)."""
+    from handctl.control.controllers import EventBasedController, OpenLoopController
+
+    if name == "open-loop":
+        return OpenLoopController(profile, plan)
+    if name == "event":
+        return EventBasedController(profile, plan)
+    raise HandctlError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
+
+
+@dataclass
+class TeachResult:
+    """A taught grasp pattern: the angle per motor (servo degrees) that holds the object."""
+
+    hand: str
+    object: str
+    height_in: float
+    pattern: dict[str, float]
+    active: list[str]
+    torques_nm: dict[str, float | None]
+    held: bool | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "hand": self.hand,
+            "object": self.object,
+            "height_in": self.height_in,
+            "pattern": {k: round(v, 2) for k, v in self.pattern.items()},
+            "active": self.active,
+            "torques_nm": {k: None if v is None else round(v, 4) for k, v in self.torques_nm.items()},
+            "held": self.held,
+        }
+
+
+def _open_sim(profile: HandProfile, seed: int, gui: bool):  # noqa: ANN202
+    from handctl.hardware.sim.backend import SimHand
+
+    hand = SimHand(profile, seed=seed, gui=gui)
+    hand.open()
+    return hand
+
+
+def _teach_on(hand, profile: HandProfile, obj: ObjectSpec, height_in: float, *, hold_s: float,
+              mass_kg: float | None, friction: float | None,
+              progress: Callable[[float], None] | None) -> TeachResult:  # noqa: ANN001
+    from handctl.control.controllers import AutoTeachController
+    from handctl.control.runner import run_grasp
+
+    hand.reset()
+    hand.load_object(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)
+    ctrl = AutoTeachController(profile)
+    plan = GraspPlan.from_targets(profile, {}, source="teach")
+    result = run_grasp(
+        hand, ctrl, plan, object_name=obj.id, height_in=height_in, hold_s=hold_s, on_tick=progress
+    )
+    pattern = ctrl.pattern()
+    return TeachResult(
+        hand=profile.name,
+        object=obj.id,
+        height_in=height_in,
+        pattern=pattern,
+        active=ctrl.active(),
+        torques_nm={n: m.load_torque_nm for n, m in result.motors.items()},
+        held=result.success,
+    )
+
+
+def auto_teach(
+    profile: HandProfile,
+    obj: ObjectSpec,
+    height_in: float,
+    *,
+    seed: int = 0,
+    gui: bool = False,
+    hold_s: float = 2.0,
+    mass_kg: float | None = None,
+    friction: float | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> TeachResult:
+    """Teach ``obj`` at ``height_in`` the way the source's operator did, on the simulated hand.
+
+    Motors close one at a time in schedule order, each until its torque reaches its threshold
+    (a finger that reaches its limit first touched nothing and is inactive); the hold test
+    then says whether the pattern holds.
+    """
+    check_graspable(profile, obj, height_in)
+    hand = _open_sim(profile, seed, gui)
+    try:
+        return _teach_on(hand, profile, obj, height_in, hold_s=hold_s, mass_kg=mass_kg,
+                         friction=friction, progress=progress)
+    finally:
+        hand.close()
+
+
+def grasp(
+    profile: HandProfile,
+    obj: ObjectSpec,
+    height_in: float,
+    *,
+    targets: Mapping[str, float] | None,
+    controller: str,
+    seed: int = 0,
+    hold_s: float = 2.0,
+    shake: bool = False,
+    gui: bool = False,
+    snapshot: Path | None = None,
+    friction: float | None = None,
+    mass_kg: float | None = None,
+    progress: Callable[[float], None] | None = None,
+) -> GraspResult:
+    """Grasp ``obj`` at ``height_in`` on the simulated hand and run the hold test.
+
+    ``targets`` are servo degrees per motor (unlisted motors stay open); ``None`` uses the
+    simulated operator's taught pattern for this object and height. Everything is validated
+    before the simulator starts.
+    """
+    from handctl.control.runner import run_grasp
+
+    check_graspable(profile, obj, height_in)
+    if controller not in CONTROLLERS:
+        raise HandctlError(f"unknown controller {controller!r}; allowed: {', '.join(CONTROLLERS)}")
+    plan = GraspPlan.from_targets(profile, targets, source="angles") if targets is not None else None
+    hand = _open_sim(profile, seed, gui)
+    try:
+        if plan is None:
+            # Teaching takes about as long as the grasp: give it the first half of the bar.
+            half = (lambda f: progress(0.5 * f)) if progress else None
+            taught = _teach_on(hand, profile, obj, height_in, hold_s=hold_s, mass_kg=mass_kg,
+                               friction=friction, progress=half)
+            plan = GraspPlan.from_targets(profile, taught.pattern, source="taught")
+            rest = (lambda f: progress(0.5 + 0.5 * f)) if progress else None
+        else:
+            rest = progress
+        hand.reset()
+        hand.load_object(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)
+        ctrl = make_controller(controller, profile, plan)
+        result = run_grasp(
+            hand, ctrl, plan, object_name=obj.id, height_in=height_in, hold_s=hold_s, shake=shake,
+            on_tick=rest,
+        )
+        if snapshot is not None:
+            hand.snapshot(Path(snapshot))
+        return result
+    finally:
+        hand.close()
