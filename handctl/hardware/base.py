@@ -119,6 +119,9 @@ class HandBackend(ABC):
 
     def step(self) -> HandReading:
         """Advance one control period and read every sensor."""
+        pending = self.safety.ramp(self.last_reading)
+        if pending:
+            self._send(pending)
         reading = self._step()
         released = self.safety.observe(reading)
         if released:

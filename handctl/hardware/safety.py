@@ -5,7 +5,8 @@ Every command any controller, teach session or plugin sends goes through
 motor. It enforces, per motor:
 
 * the profile's angle range (``min_deg`` to ``max_deg``);
-* a largest change per control period (``safety.max_step_deg``);
+* a largest change per control period (``safety.max_step_deg``): a larger jump is remembered
+  and ramped toward, one step per period, by :meth:`SafetyGuard.ramp`;
 * a torque cut-off: once a sensed motor's estimated torque reaches
   ``safety.torque_cutoff_lbin`` it may not be commanded further closed (higher angle);
 * stall protection: a sensed motor drawing stall-level current for longer than
@@ -38,12 +39,14 @@ class SafetyGuard:
         self.clamped: list[tuple[float, str, float, float]] = []
         """(time, motor, asked, applied) for every command the guard changed."""
         self._commands: dict[str, float] = {}
+        self._requested: dict[str, float] = {}
         self._stall_since: dict[str, float] = {}
 
     def reset(self) -> None:
         self.released.clear()
         self.clamped.clear()
         self._stall_since.clear()
+        self._requested.clear()
         self._commands = {m.name: m.rest_deg for m in self.profile.motors}
 
     @property
@@ -62,6 +65,7 @@ class SafetyGuard:
                 raise CommandError(f"motor {name}: command is NaN; allowed {motor.min_deg}..{motor.max_deg} deg")
             last = self._commands.get(name, motor.rest_deg)
             value = min(max(asked_f, motor.min_deg), motor.max_deg)
+            goal = value
             value = min(max(value, last - max_step), last + max_step)
             if name in self.released:
                 value = motor.rest_deg
@@ -73,11 +77,21 @@ class SafetyGuard:
                 and value > last
             ):
                 value = last
-            if value != asked_f:
-                self.clamped.append((reading.t_s, name, asked_f, value))
+            if goal != asked_f:
+                self.clamped.append((reading.t_s, name, asked_f, goal))
+            if value != goal:
+                self._requested[name] = goal
+            else:
+                self._requested.pop(name, None)
             applied[name] = value
             self._commands[name] = value
         return applied
+
+    def ramp(self, reading: HandReading) -> dict[str, float]:
+        """Next step toward commands the step limit held back; empty when none are pending."""
+        if not self._requested:
+            return {}
+        return self.filter(dict(self._requested), reading)
 
     def observe(self, reading: HandReading) -> set[str]:
         """Watch currents for stalls; returns motors newly released in this reading."""

@@ -239,7 +239,8 @@ class SimHand(HandBackend):
         """Hang ``spec`` in the hand with its lowest point ``height_m`` below the index.
 
         The object's axis stands at the profile's ``scene.object_x_mm`` and just clears the
-        palm; ``offset_m`` shifts it (robustness trials). Call after :meth:`reset`.
+        palm; ``offset_m`` shifts it (robustness trials). ``mass_kg=0`` makes a fixed
+        obstacle with no string (test fixtures). Call after :meth:`reset`.
         """
         c = self.client
         sc = self.profile.scene
@@ -280,10 +281,14 @@ class SimHand(HandBackend):
         # The string: a point constraint at the top of the object. Its anchor follows the
         # object sideways every control period, so it bears the weight but no lateral push.
         top = [x, y, z + half_l]
-        self._string = pb.createConstraint(
-            self._object, -1, -1, -1, pb.JOINT_POINT2POINT, [0, 0, 0], [0, 0, half_l], top,
-            physicsClientId=c,
-        )
+        if self._string is not None:
+            pb.removeConstraint(self._string, physicsClientId=c)
+            self._string = None
+        if mass > 0:
+            self._string = pb.createConstraint(
+                self._object, -1, -1, -1, pb.JOINT_POINT2POINT, [0, 0, 0], [0, 0, half_l], top,
+                physicsClientId=c,
+            )
         self._string_z = top[2]
         self._placed = placed
         self._released_pos = None

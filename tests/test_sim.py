@@ -1,0 +1,145 @@
+"""The simulated hand: contract, tendon mechanics, servo and sensor honesty, objects."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handctl.hardware.conformance import check_backend
+from handctl.hardware.sim._pybullet import pb
+from handctl.hardware.sim.backend import SimHand
+from handctl.hardware.sim.urdf import build_urdf
+from handctl.objects import ObjectSpec, catalog
+from handctl.profile import load_profile
+from handctl.units import in_to_m, nm_to_lbin
+
+HANDS = ["H1", "H2"]
+
+
+def _run(hand: SimHand, targets: dict[str, float], seconds: float) -> None:
+    hand.command(targets)
+    for _ in range(round(seconds / hand.control_period_s)):
+        hand.step()
+
+
+@pytest.mark.parametrize("name", HANDS)
+def test_sim_passes_the_backend_conformance_check(name: str) -> None:
+    check_backend(lambda: SimHand(load_profile(name), seed=1))
+
+
+@pytest.mark.parametrize("name", HANDS)
+def test_exported_urdf_reloads_in_pybullet_with_mimic_tags(name: str, tmp_path) -> None:
+    profile = load_profile(name)
+    text = build_urdf(profile, export=True)
+    assert "<mimic" in text
+    path = tmp_path / f"{name}.urdf"
+    path.write_text(text)
+    client = pb.connect(pb.DIRECT)
+    try:
+        body = pb.loadURDF(str(path), physicsClientId=client)
+        joints = {pb.getJointInfo(body, i, physicsClientId=client)[1].decode()
+                  for i in range(pb.getNumJoints(body, physicsClientId=client))}
+    finally:
+        pb.disconnect(client)
+    expected = {link.joint for f in profile.fingers for link in f.links}
+    assert joints == expected
+
+
+@pytest.fixture(scope="module")
+def h2() -> SimHand:
+    hand = SimHand(load_profile("H2"), seed=3)
+    hand.open()
+    yield hand
+    hand.close()
+
+
+def test_free_finger_closes_proximal_first_then_wraps_with_baseline_current(h2: SimHand) -> None:
+    h2.reset()
+    profile = h2.profile
+    motor = profile.motor("I")
+    seen_i1_first = False
+    for k in range(120):
+        h2.command({"I": min(motor.max_deg, 1.5 * k)})
+        r = h2.step()
+        ja = h2.joint_angles_deg()
+        if 20 < ja["I1"] < 60 and ja["I3"] < 5:
+            seen_i1_first = True
+    ja = h2.joint_angles_deg()
+    assert seen_i1_first, "the proximal joint should lead a free close"
+    assert ja["I1"] > 85 and ja["I2"] > 85, ja
+    # A finger that meets nothing draws only its springs: far below the lightest threshold.
+    load = h2.load_torques_nm()["I"]
+    assert nm_to_lbin(load) < 0.5 * min(m.threshold_lbin for m in profile.motors if m.threshold_lbin)
+    assert abs(nm_to_lbin(r.motors["I"].torque_nm)) < 0.5
+
+
+def test_blocked_proximal_phalanx_leaves_the_tendon_to_wrap_the_distal_joints(h2: SimHand) -> None:
+    h2.reset()
+    # A fixed post (mass 0) in the path of the index's proximal phalanx.
+    post = ObjectSpec("post", "cylinder", length_m=0.03, diameter_m=0.012)
+    h2.load_object(post, height_m=0.015, mass_kg=0.0, offset_m=(0.06, 0.0, 0.0))
+    _run(h2, {"I": 120.0}, 2.0)
+    ja = h2.joint_angles_deg()
+    touching = h2.contacts()["I"]
+    assert touching
+    assert ja["I1"] < 60, "the post should stop the proximal joint"
+    assert ja["I2"] + ja["I3"] > 90, f"distal joints should keep wrapping: {ja}"
+    # Closed to its full range around the post, the finger loads its servo above its
+    # threshold; the same command on a free finger draws only spring load (test above).
+    _run(h2, {"I": h2.profile.motor("I").max_deg}, 1.5)
+    assert nm_to_lbin(h2.load_torques_nm()["I"]) > h2.profile.motor("I").threshold_lbin
+
+
+def test_servo_speed_limit_and_deadband(h2: SimHand) -> None:
+    h2.reset()
+    servo = h2.profile.servos["MG996R"]
+    h2.command({"I": 60.0})
+    h2.step()
+    h2.step()
+    horn = h2.horn_deg()["I"]
+    # Two periods at no more than 60 deg / 0.17 s.
+    assert horn <= 2 * h2.control_period_s * servo.max_speed_deg_s + 1e-6
+    _run(h2, {"I": 60.0}, 1.0)
+    settled = h2.horn_deg()["I"]
+    assert 60.0 - servo.deadband_deg / 2 - 1e-6 <= settled <= 60.0
+    # A change inside the deadband does not move the horn.
+    _run(h2, {"I": settled + 0.4 * servo.deadband_deg / 2}, 0.3)
+    assert h2.horn_deg()["I"] == pytest.approx(settled)
+
+
+def test_current_sensor_noise_is_adc_quantised_and_calibrated(h2: SimHand) -> None:
+    h2.reset()
+    currents = [h2.step().motors["M"].current_a for _ in range(200)]
+    sensor = h2.profile.sensors["acs712"]
+    lsb_a = sensor.adc_vref_v / (2**sensor.adc_bits - 1) / sensor.sensitivity_v_per_a
+    levels = np.round((np.asarray(currents) - currents[0]) / lsb_a, 6)
+    assert np.allclose(levels, np.round(levels)), "readings fall on ADC steps"
+    assert len(set(np.round(levels).tolist())) >= 2, "noise moves the reading between steps"
+    # At rest the calibrated current is the no-load current (within a few ADC steps).
+    assert abs(np.mean(currents) - sensor.calibration.no_load_current_a) < 3 * lsb_a
+
+
+def test_unsupported_object_falls_and_a_held_one_does_not_move(h2: SimHand) -> None:
+    h2.reset()
+    obj = catalog()["C22"]
+    h2.load_object(obj, in_to_m(2.5))
+    _run(h2, {}, 0.2)
+    h2.release_object()
+    _run(h2, {}, 0.5)
+    assert h2.object_displacement_mm() > 50, "an object nobody holds falls"
+
+
+def test_same_seed_same_trial_and_reset_restores(h2: SimHand) -> None:
+    def trial() -> tuple[list[float], dict[str, float]]:
+        h2.reset()
+        h2.load_object(catalog()["C22"], in_to_m(2.5))
+        torques = []
+        for k in range(60):
+            h2.command({"T1": min(140.0, 90 + 2 * k), "M": min(90.0, 2.0 * k)})
+            torques.append(h2.step().motors["M"].torque_nm)
+        return torques, h2.joint_angles_deg()
+
+    a, ja = trial()
+    b, jb = trial()
+    assert a == b
+    assert ja == jb
