@@ -1,0 +1,68 @@
+"""Files handctl writes for people: checked before the work starts, written atomically.
+
+A command that will write a file checks the path first (:func:`check_output_path`), so a
+bad path fails in one line before a long simulation, and writes through
+:func:`atomic_write`, so an error half-way leaves no half-written file behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+
+from handctl.errors import HandctlError
+
+
+def check_output_path(path: str | Path, suffixes: Iterable[str], *, what: str) -> Path:
+    """Return ``path`` if a file with an allowed suffix can be created there.
+
+    ``suffixes`` are lower-case with the dot (``".png"``); ``what`` names the option in
+    messages (``"--trace"``). Raises HandctlError for a wrong suffix, a missing parent
+    directory or a path that is a directory.
+    """
+    path = Path(path)
+    allowed = tuple(suffixes)
+    if path.suffix.lower() not in allowed:
+        raise HandctlError(
+            f"{what} {str(path)!r} has suffix {path.suffix or '(none)'!r}; allowed: "
+            f"{', '.join(allowed)}"
+        )
+    if path.is_dir():
+        raise HandctlError(f"{what} {str(path)!r} is a directory; give a file name")
+    parent = path.parent
+    if not parent.is_dir():
+        raise HandctlError(f"{what} {str(path)!r}: directory {str(parent)!r} does not exist")
+    if not os.access(parent, os.W_OK):
+        raise HandctlError(f"{what} {str(path)!r}: directory {str(parent)!r} is not writable")
+    return path
+
+
+@contextlib.contextmanager
+def atomic_write(path: str | Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success it replaces ``path`` in one step.
+
+    On any error the temporary file is removed and ``path`` is left as it was.
+    """
+    path = Path(path)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        # mkstemp makes the file 0600; give it the permissions a plain open() would have.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically (see :func:`atomic_write`)."""
+    with atomic_write(path) as tmp:
+        tmp.write_text(text)

@@ -1,0 +1,224 @@
+"""Traces of a grasp for people (PNG) and for other tools (CSV).
+
+The PNG follows the source's Figures 5.5 to 5.7: for each motor with a current sensor, its
+commanded angle against time on top and its torque against time below, with the torque
+threshold as a dashed line and the controller's events marked; motors without a sensor
+(the thumb) get their commanded angles only, in one shared panel.
+
+matplotlib is imported inside the functions, so importing this module stays cheap; figures
+are drawn on an Agg canvas without pyplot, so no global backend state is touched.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from handctl.errors import HandctlError
+from handctl.outfiles import atomic_write, check_output_path
+from handctl.units import LBIN_NM
+
+if TYPE_CHECKING:
+    from handctl.control.plan import GraspResult
+    from handctl.profile import HandProfile
+
+TRACE_SUFFIXES = (".png", ".csv")
+
+TORQUE_UNITS: dict[str, tuple[str, float]] = {
+    "nm": ("N*m", 1.0),
+    "lbin": ("lb-in", 1.0 / LBIN_NM),
+}
+"""Torque unit key -> (label, factor from N*m)."""
+
+_TORQUE_ALIASES = {"nm": "nm", "n*m": "nm", "n.m": "nm", "n-m": "nm", "n·m": "nm"}
+_TORQUE_ALIASES |= {"lbin": "lbin", "lb-in": "lbin", "lb*in": "lbin", "lb.in": "lbin"}
+_TORQUE_ALIASES |= {"inlb": "lbin", "in-lb": "lbin"}
+
+
+def parse_torque_unit(text: str) -> str:
+    """Normalise a torque unit as typed (``nm``, ``N*m``, ``lbin``, ``lb-in``) to a key of
+    :data:`TORQUE_UNITS`; anything else raises HandctlError naming the allowed ones."""
+    key = _TORQUE_ALIASES.get(text.strip().lower().replace(" ", ""))
+    if key is None:
+        raise HandctlError(f"unknown torque unit {text!r}; allowed: nm (N*m), lbin (lb-in)")
+    return key
+
+
+def check_trace_path(path: str | Path) -> Path:
+    """Check a ``--trace`` path before a grasp runs: .png or .csv, in an existing directory."""
+    return check_output_path(path, TRACE_SUFFIXES, what="--trace")
+
+
+# Per-motor event kinds drawn on a motor's own panels: (marker, colour, label).
+_MOTOR_EVENTS = {
+    "start": ("^", "tab:green", "start"),
+    "target": ("o", "tab:blue", "target reached"),
+    "threshold": ("X", "tab:red", "threshold reached"),
+    "limit": ("s", "tab:purple", "joint limit (faulty)"),
+    "reopen": ("v", "tab:purple", "reopened"),
+    "stall": ("*", "black", "stall release"),
+}
+# Whole-grasp events drawn as vertical lines across every panel.
+_GLOBAL_EVENTS = {"stage": "0.5", "release": "tab:orange", "drop": "tab:red"}
+
+
+def _values(series: Sequence[float | None] | None, n: int, factor: float = 1.0) -> list[float]:
+    """A trace series as floats (NaN for missing readings), padded or cut to ``n`` samples."""
+    out = [math.nan if v is None else float(v) * factor for v in (series or [])][:n]
+    return out + [math.nan] * (n - len(out))
+
+
+def _at(t: Sequence[float], y: Sequence[float], when: float) -> float:
+    """The sample of ``y`` at the last trace time not after ``when`` (step-wise lookup)."""
+    import bisect
+
+    i = max(0, min(len(t) - 1, bisect.bisect_right(t, when) - 1))
+    return y[i] if y else math.nan
+
+
+def plot_trace(
+    result: GraspResult, profile: HandProfile, path: str | Path, torque_unit: str = "nm"
+) -> Path:
+    """Draw ``result``'s trace as a PNG at ``path`` (written atomically); returns the path.
+
+    Angles in servo degrees; torques in ``torque_unit`` ("nm" or "lbin"); time in seconds
+    since the grasp started.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    label, factor = TORQUE_UNITS[parse_torque_unit(torque_unit)]
+    trace = result.trace
+    t = list(trace.t)
+    n = len(t)
+    motors = [m for m in profile.motors if m.name in result.motors or m.name in trace.command_deg]
+    sensed = [m for m in motors if m.sensor is not None]
+    unsensed = [m for m in motors if m.sensor is None]
+
+    ncols = max(1, len(sensed))
+    nrows = 2 * bool(sensed) + bool(unsensed)
+    fig = Figure(figsize=(3.4 * ncols, 2.5 * max(nrows, 1) + 0.8), layout="constrained")
+    FigureCanvasAgg(fig)
+    grid = fig.add_gridspec(max(nrows, 1), ncols)
+    by_motor: dict[str, list] = {}
+    for e in result.events:
+        by_motor.setdefault(e.motor, []).append(e)
+    global_events = [e for e in result.events if e.kind in _GLOBAL_EVENTS]
+    legend_seen: set[str] = set()
+
+    def mark_global(ax) -> None:
+        for e in global_events:
+            ax.axvline(e.t, color=_GLOBAL_EVENTS[e.kind], linestyle=":", linewidth=1.0)
+
+    def mark(ax, name: str, y: list[float], kinds: set[str]) -> None:
+        for e in by_motor.get(name, []):
+            if e.kind not in kinds or e.kind not in _MOTOR_EVENTS:
+                continue
+            marker, colour, text = _MOTOR_EVENTS[e.kind]
+            lbl = None if text in legend_seen else text
+            legend_seen.add(text)
+            ax.plot([e.t], [_at(t, y, e.t)], marker=marker, color=colour, linestyle="none",
+                    markersize=7, markeredgecolor="black", label=lbl, zorder=5)  # fmt: skip
+
+    angle_kinds = {"start", "target", "limit", "reopen", "stall"}
+    for col, m in enumerate(sensed):
+        outcome = result.motors.get(m.name)
+        cmd = _values(trace.command_deg.get(m.name), n)
+        tq = _values(trace.torque_nm.get(m.name), n, factor)
+        ax_a = fig.add_subplot(grid[0, col])
+        ax_t = fig.add_subplot(grid[1, col], sharex=ax_a)
+        ax_a.plot(t, cmd, color="tab:blue", linewidth=1.5)
+        if outcome is not None:
+            ax_a.axhline(outcome.target_deg, color="tab:blue", linestyle="--", linewidth=0.8)
+        ax_a.set_title(f"{m.name}" + (f"  ({outcome.stopped_by})" if outcome else ""))
+        ax_a.set_ylabel("command (deg)")
+        mark(ax_a, m.name, cmd, angle_kinds)
+        ax_t.plot(t, tq, color="tab:red", linewidth=1.0, label="sensed torque")
+        loads = trace.load_torque_nm.get(m.name)
+        if loads:
+            ax_t.plot(t, _values(loads, n, factor), color="0.55", linewidth=0.8,
+                      label="true load (sim)")  # fmt: skip
+        if m.threshold_nm is not None:
+            ax_t.axhline(m.threshold_nm * factor, color="black", linestyle="--", linewidth=1.0,
+                         label="threshold")  # fmt: skip
+        mark(ax_t, m.name, tq, {"threshold"})
+        ax_t.set_ylabel(f"torque ({label})")
+        ax_t.set_xlabel("time (s)")
+        for ax in (ax_a, ax_t):
+            mark_global(ax)
+            ax.grid(True, alpha=0.3)
+        if col == 0:
+            ax_t.legend(fontsize="x-small", loc="upper left")
+
+    if unsensed:
+        ax_u = fig.add_subplot(grid[nrows - 1, :])
+        for m in unsensed:
+            cmd = _values(trace.command_deg.get(m.name), n)
+            (line,) = ax_u.plot(t, cmd, linewidth=1.3, label=m.name)
+            outcome = result.motors.get(m.name)
+            if outcome is not None:
+                ax_u.axhline(outcome.target_deg, color=line.get_color(), linestyle="--",
+                             linewidth=0.7)  # fmt: skip
+            mark(ax_u, m.name, cmd, angle_kinds)
+        mark_global(ax_u)
+        ax_u.set_title("motors without a current sensor (command only)")
+        ax_u.set_ylabel("command (deg)")
+        ax_u.set_xlabel("time (s)")
+        ax_u.grid(True, alpha=0.3)
+        ax_u.legend(fontsize="x-small", ncol=max(1, len(unsensed)), loc="lower right")
+
+    verdict = "HELD" if result.success else ("ERROR" if result.error else "DROPPED")
+    fig.suptitle(
+        f"{result.hand} {result.controller} grasp of {result.object} at H = "
+        f"{result.height_in:g} in: {verdict}   (dotted: stage / release / drop)"
+    )
+    out = Path(path)
+    with atomic_write(out) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    return out
+
+
+def write_trace_csv(result: GraspResult, path: str | Path) -> Path:
+    """Write ``result``'s trace as CSV at ``path`` (atomically); returns the path.
+
+    Columns: ``t_s``, then per motor ``<motor>_cmd_deg``, ``<motor>_torque_nm`` (sensed
+    estimate, empty without a sensor) and ``<motor>_load_nm`` (true load, empty when the
+    backend does not know it).
+    """
+    trace = result.trace
+    names = list(result.motors)
+    names += [k for k in trace.command_deg if k not in names]
+    n = len(trace.t)
+    columns: list[tuple[str, list[float]]] = []
+    for name in names:
+        columns.append((f"{name}_cmd_deg", _values(trace.command_deg.get(name), n)))
+        columns.append((f"{name}_torque_nm", _values(trace.torque_nm.get(name), n)))
+        columns.append((f"{name}_load_nm", _values(trace.load_torque_nm.get(name), n)))
+
+    def cell(v: float) -> str:
+        return "" if math.isnan(v) else f"{v:.6g}"
+
+    out = Path(path)
+    with atomic_write(out) as tmp, tmp.open("w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["t_s", *(c for c, _ in columns)])
+        for i, ti in enumerate(trace.t):
+            writer.writerow([f"{ti:.4f}", *(cell(values[i]) for _, values in columns)])
+    return out
+
+
+def write_trace(
+    result: GraspResult, profile: HandProfile, path: str | Path, *, torque_unit: str = "nm"
+) -> Path:
+    """Write the trace as PNG or CSV, chosen by the suffix of ``path``.
+
+    Any other suffix raises HandctlError. ``torque_unit`` applies to the PNG; the CSV is
+    always in N*m (its column names say so).
+    """
+    out = check_trace_path(path)
+    if out.suffix.lower() == ".png":
+        return plot_trace(result, profile, out, torque_unit)
+    return write_trace_csv(result, out)
