@@ -1,0 +1,181 @@
+"""Hand profiles: the built-ins load, and every way a profile file can be wrong is reported
+in one line naming the file and the key."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from handctl.errors import ProfileError
+from handctl.profile import builtin_profiles, load_profile, load_profile_file
+from handctl.units import lbin_to_nm
+
+H2_TEXT = builtin_profiles()["H2"].read_text()
+
+# Motor I's table in H2.toml, as written there; edits below start from it.
+MOTOR_I = 'name = "I"\nfinger = "I"\nmax_deg = 150.0\nsensor = "acs712"\nthreshold_lbin = 1.43\n'
+
+
+def write_variant(tmp_path: Path, old: str, new: str) -> Path:
+    """H2.toml with one edit (``old`` must occur exactly once), written to a temp file."""
+    assert H2_TEXT.count(old) == 1, f"fixture text not unique in H2.toml: {old!r}"
+    path = tmp_path / "variant.toml"
+    path.write_text(H2_TEXT.replace(old, new))
+    return path
+
+
+def load_error(path: Path) -> str:
+    with pytest.raises(ProfileError) as info:
+        load_profile(path)
+    message = str(info.value)
+    assert "\n" not in message, "errors are one line"
+    assert str(path) in message, "errors name the file"
+    return message
+
+
+def test_both_builtin_profiles_load_with_the_source_motors() -> None:
+    assert set(builtin_profiles()) >= {"H1", "H2"}
+    h1, h2 = load_profile("H1"), load_profile("H2")
+    assert h1.motor_names == ["T", "I", "M", "R", "P"]
+    assert h2.motor_names == ["I", "M", "R", "P", "T1", "T2", "T3", "T4"]
+    assert h2.motor("T1").servos == 2
+    for p in (h1, h2):
+        assert p.dimensions.D_h_in == 3.70 and p.dimensions.L_h_in == 3.75
+        thresholds = {m.name: m.threshold_lbin for m in p.motors if m.sensor}
+        assert thresholds == {"I": 1.43, "M": 1.23, "R": 0.98, "P": 0.54}
+    assert h2.schedule.start_s == {
+        "T1": 0.0, "T2": 2.0, "T3": 2.0, "T4": 2.0, "M": 5.0, "I": 6.0, "R": 6.0, "P": 7.0,
+    }  # fmt: skip
+    assert h2.motor("I").threshold_nm == pytest.approx(lbin_to_nm(1.43))
+
+
+def test_a_profile_loads_by_path_as_well_as_by_name(tmp_path: Path) -> None:
+    path = tmp_path / "copy.toml"
+    path.write_text(H2_TEXT)
+    assert load_profile(str(path)).digest == load_profile("H2").digest
+    assert load_profile(path).source_path == path.resolve()
+
+
+def test_digest_is_stable_and_changes_with_content(tmp_path: Path) -> None:
+    a, b = load_profile("H2"), load_profile("H2")
+    assert a.digest == b.digest and len(a.digest) == 64
+    copy = tmp_path / "moved" / "H2.toml"
+    copy.parent.mkdir()
+    copy.write_text(H2_TEXT + "\n# a comment changes nothing\n")
+    assert load_profile(copy).digest == a.digest, "digest is of the content, not path/comments"
+    changed = write_variant(tmp_path, "threshold_lbin = 1.43", "threshold_lbin = 1.50")
+    assert load_profile(changed).digest != a.digest
+
+
+def test_unknown_key_names_file_and_key(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, "[control]\n", "[control]\nbogus_rate = 1\n")
+    message = load_error(path)
+    assert "control.bogus_rate" in message and "unknown key" in message
+
+
+def test_unknown_key_in_a_motor_names_the_motor_entry(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, MOTOR_I, MOTOR_I + "colour = 'red'\n")
+    message = load_error(path)
+    assert "motor.0.colour" in message and "unknown key" in message
+
+
+def test_missing_schedule_entry(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, ", P = 7.0 }", " }")
+    message = load_error(path)
+    assert "schedule.start_s misses motors" in message and "'P'" in message
+
+
+def test_unknown_motor_in_schedule(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, "P = 7.0 }", "P = 7.0, X9 = 1.0 }")
+    message = load_error(path)
+    assert "unknown motors" in message and "X9" in message
+
+
+def test_bad_motor_limits(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, MOTOR_I, MOTOR_I.replace("max_deg = 150.0", "max_deg = -5.0"))
+    message = load_error(path)
+    assert "motor.0" in message and "max_deg -5.0 must exceed min_deg 0.0" in message
+
+
+def test_open_angle_outside_limits(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, "open_deg = 90.0", "open_deg = 200.0")
+    assert "open_deg 200.0 outside" in load_error(path)
+
+
+def test_bad_link_limits(tmp_path: Path) -> None:
+    old = '{ joint = "I1", upper_deg = 90.0,'
+    path = write_variant(tmp_path, old, old.replace("90.0", "-10.0"))
+    message = load_error(path)
+    assert "finger.0.links.0" in message and "upper_deg -10.0 must exceed lower_deg" in message
+
+
+def test_negative_size_is_rejected(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, "D_h_in = 3.70", "D_h_in = -3.70")
+    message = load_error(path)
+    assert "dimensions.D_h_in" in message and "greater than 0" in message
+
+
+def test_sensed_motor_without_threshold(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, MOTOR_I, MOTOR_I.replace("threshold_lbin = 1.43\n", ""))
+    message = load_error(path)
+    assert "motor.0" in message and "a sensed motor needs threshold_lbin" in message
+
+
+def test_motor_both_tendon_and_direct(tmp_path: Path) -> None:
+    both = MOTOR_I + 'direct = { joints = ["I1"], ratios = [1.0] }\n'
+    message = load_error(write_variant(tmp_path, MOTOR_I, both))
+    assert "motor.0" in message and "exactly one of [motor.tendon] or [motor.direct]" in message
+
+
+def test_motor_with_neither_tendon_nor_direct(tmp_path: Path) -> None:
+    old = 'direct = { joints = ["T4"], ratios = [1.0], zero_deg = 0.0, kp = 0.6 }\n'
+    message = load_error(write_variant(tmp_path, old, ""))
+    assert "motor.7" in message and "exactly one of" in message
+
+
+def test_unknown_servo(tmp_path: Path) -> None:
+    new = MOTOR_I.replace('finger = "I"\n', 'finger = "I"\nservo = "SG90"\n')
+    message = load_error(write_variant(tmp_path, MOTOR_I, new))
+    assert "motor I: servo 'SG90' not in [servos]" in message
+
+
+def test_unknown_sensor(tmp_path: Path) -> None:
+    new = MOTOR_I.replace('sensor = "acs712"', 'sensor = "hall9"')
+    message = load_error(write_variant(tmp_path, MOTOR_I, new))
+    assert "motor I: sensor 'hall9' not in [sensors]" in message
+
+
+def test_unknown_joint_and_joint_driven_twice(tmp_path: Path) -> None:
+    index, middle = 'joints = ["I1", "I2", "I3"]', 'joints = ["M1", "M2", "M3"]'
+    message = load_error(write_variant(tmp_path, index, index.replace("I3", "I9")))
+    assert "motor I: joints ['I9'] not in the fingers" in message
+    message = load_error(write_variant(tmp_path, middle, middle.replace("M1", "I1")))
+    assert "motor M: joints ['I1'] driven twice" in message
+
+
+def test_bad_toml(tmp_path: Path) -> None:
+    path = tmp_path / "broken.toml"
+    path.write_text('name = "X"\n[schedule\n')
+    message = load_error(path)
+    assert "not valid TOML" in message
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    path = tmp_path / "absent.toml"
+    message = load_error(path)
+    assert "does not exist" in message
+
+
+def test_unknown_name_lists_the_builtins() -> None:
+    with pytest.raises(ProfileError) as info:
+        load_profile("H9")
+    assert "unknown hand 'H9'" in str(info.value) and "H1, H2" in str(info.value)
+
+
+def test_load_profile_file_reports_unreadable_content(tmp_path: Path) -> None:
+    path = tmp_path / "binary.toml"
+    path.write_bytes(b"\xff\xfe\x00name")
+    with pytest.raises(ProfileError) as info:
+        load_profile_file(path)
+    assert str(path) in str(info.value)
