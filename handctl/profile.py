@@ -252,6 +252,9 @@ class Control(_Strict):
 
     rate_hz: Positive = 50.0
     physics_hz: Positive = 250.0
+    """Simulator step rate; a whole multiple of rate_hz."""
+    solver_iterations: Annotated[int, Field(ge=1, le=500)] = 20
+    """Simulator contact-solver iterations per step."""
     stage2_step_deg: Positive = 0.5
     filter_samples: Annotated[int, Field(ge=1, le=50)] = 3
     confirm_samples: Annotated[int, Field(ge=1, le=50)] = 3

@@ -77,6 +77,8 @@ class SimHand(HandBackend):
         self.zero_drift_v = zero_drift_v
         self.client = -1
         self._t = 0.0
+        self.physics_steps = 0
+        """Physics steps taken since the simulator started (for benchmarks)."""
         self._object: int | None = None
         self._placed: _Placed | None = None
         self._string: int | None = None
@@ -95,7 +97,7 @@ class SimHand(HandBackend):
         self.substeps = max(1, round(p.control.physics_hz / p.control.rate_hz))
         pb.setTimeStep(self.dt, physicsClientId=c)
         pb.setGravity(0, 0, -9.81, physicsClientId=c)
-        pb.setPhysicsEngineParameter(numSolverIterations=20, deterministicOverlappingPairs=1, physicsClientId=c)
+        pb.setPhysicsEngineParameter(numSolverIterations=p.control.solver_iterations, deterministicOverlappingPairs=1, physicsClientId=c)
         fd, self._urdf_file = tempfile.mkstemp(prefix=f"handctl-{p.name}-", suffix=".urdf")
         with os.fdopen(fd, "w") as fh:
             fh.write(build_urdf(p, export=False))
@@ -198,7 +200,16 @@ class SimHand(HandBackend):
         self.d_force = force
         self.all_joints = self.t_joints + self.d_joints
         self._nt = len(self.t_joints)
+        # Routing matrices: tendon path per motor = route @ joint angles (pulley radii, m);
+        # horn load of direct motors = gear @ joint motor torques (their ratios).
+        self._route = np.zeros((self.n, self._nt))
+        self._route[self.t_motor, np.arange(self._nt)] = self.t_r
+        self._route_t = self._route.T.copy()
+        self._gear = np.zeros((self.n, len(self.d_joints)))
+        self._gear[self.d_motor, np.arange(len(self.d_joints))] = self.d_ratio
+        self._zero_load = np.zeros(self.n)
         self._load = np.zeros(self.n)
+        self._d_sent = np.full(len(self.d_joints), np.nan)
 
     def _close(self) -> None:
         if self.client >= 0:
@@ -223,6 +234,8 @@ class SimHand(HandBackend):
         self._rng = np.random.default_rng(self.seed)
         self.sensors.rng = self._rng
         self._load = np.zeros(self.n)
+        self._d_sent = np.full(len(self.d_joints), np.nan)
+        self.last_tendon_torques: list[float] = [0.0] * self._nt
         self._t = 0.0
         self._released_pos = None
 
@@ -331,35 +344,35 @@ class SimHand(HandBackend):
         self.servos.set_commands(cmd)
 
     def _physics_step(self) -> None:
+        # The hot path (every physics step): a handful of small matrix products and two
+        # PyBullet calls besides stepSimulation; see benchmarks/bench_trial.py.
         c = self.client
         states = pb.getJointStates(self.hand, self.all_joints, physicsClientId=c)
         nt = self._nt
-        q = np.fromiter((s[0] for s in states), float, len(states))
-        qd = np.fromiter((s[1] for s in states), float, len(states))
-        load = self._load
+        horn = self.servos.horn
+        load = self._zero_load
         if nt:
-            tq, tqd = q[:nt], qd[:nt]
-            horn = np.radians(self.servos.horn)
-            path = np.bincount(self.t_motor, self.t_r * tq, minlength=self.n)
-            rate = np.bincount(self.t_motor, self.t_r * tqd, minlength=self.n)
-            stretch = self.r_m * horn - path
-            tension = np.where(stretch > 0, self.k_t * stretch - self.c_t * rate, 0.0)
-            tension = np.clip(tension, 0.0, None)
-            tau = self.t_r * tension[self.t_motor] - (self.t_ks * tq + self.t_pre)
-            pb.setJointMotorControlArray(self.hand, self.t_joints, pb.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=c)
+            tq = np.array([s[0] for s in states[:nt]])
+            tqd = np.array([s[1] for s in states[:nt]])
+            stretch = self.r_m * np.radians(horn) - self._route @ tq
+            tension = np.maximum(self.k_t * stretch - self.c_t * (self._route @ tqd), 0.0)
+            tension *= stretch > 0
+            tau = self._route_t @ tension - self.t_ks * tq - self.t_pre
+            self.last_tendon_torques = tau.tolist()
+            pb.setJointMotorControlArray(self.hand, self.t_joints, pb.TORQUE_CONTROL, forces=self.last_tendon_torques, physicsClientId=c)
             load = self.r_m * tension
         if self.d_joints:
-            horn_d = self.servos.horn[self.d_motor]
-            target = np.radians(self.d_ratio * (horn_d - self.d_zero))
-            pb.setJointMotorControlArray(
-                self.hand, self.d_joints, pb.POSITION_CONTROL, targetPositions=target.tolist(),
-                forces=self.d_force, positionGains=self.d_gain, physicsClientId=c,
-            )
-            applied = np.fromiter((s[3] for s in states[nt:]), float, len(self.d_joints))
-            dload = np.bincount(self.d_motor, applied * self.d_ratio, minlength=self.n)
-            mask = np.zeros(self.n, dtype=bool)
-            mask[self.d_motor] = True
-            load = np.where(mask, dload, load)
+            horn_d = horn[self.d_motor]
+            if not np.array_equal(horn_d, self._d_sent):
+                # Position motor targets persist in Bullet: resend only when a horn moved.
+                target = np.radians(self.d_ratio * (horn_d - self.d_zero))
+                pb.setJointMotorControlArray(
+                    self.hand, self.d_joints, pb.POSITION_CONTROL, targetPositions=target.tolist(),
+                    forces=self.d_force, positionGains=self.d_gain, physicsClientId=c,
+                )
+                self._d_sent = horn_d
+            applied = np.array([s[3] for s in states[nt:]])
+            load = load + self._gear @ applied
         self._load = load
         self.servos.advance(self.dt, load)
         pb.stepSimulation(physicsClientId=c)
@@ -368,6 +381,7 @@ class SimHand(HandBackend):
         for _ in range(self.substeps):
             self._physics_step()
         self._t += self.substeps * self.dt
+        self.physics_steps += self.substeps
         if self._string is not None and self._object is not None:
             pos = self._object_pos()
             pb.changeConstraint(self._string, [pos[0], pos[1], self._string_z], maxForce=1e4, physicsClientId=self.client)

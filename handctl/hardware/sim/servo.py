@@ -62,6 +62,9 @@ class ServoBank:
         self.inrush_left = np.zeros(n)
         self.inrush_amp = np.zeros(n)
         self.next_frame = np.zeros(n)
+        self._next_due = 0.0
+        self._idle = False
+        self._inrush_on = False
         self.t = 0.0
 
     def set_commands(self, commands: np.ndarray) -> None:
@@ -70,25 +73,43 @@ class ServoBank:
 
     def advance(self, dt: float, load_nm: np.ndarray) -> None:
         """Move every horn for ``dt`` seconds against ``load_nm`` (>0 resists closing)."""
+        # This runs every physics step: plain ufuncs on small arrays, no np.clip/np.where
+        # wrappers, which cost more than the arithmetic here.
         self.t += dt
-        due = self.t >= self.next_frame
-        if due.any():
-            self.latched = np.where(due, self.command, self.latched)
-            self.next_frame = np.where(due, self.next_frame + self.frame_s, self.next_frame)
+        if self.t >= self._next_due:
+            due = self.t >= self.next_frame
+            if (self.latched[due] != self.command[due]).any():
+                self._idle = False
+            self.latched[due] = self.command[due]
+            self.next_frame[due] += self.frame_s[due]
+            self._next_due = float(self.next_frame.min())
+        if self._idle:
+            # Nothing moves and no new command arrived: the state cannot change but for the
+            # inrush timers running down.
+            if self._inrush_on:
+                np.maximum(self.inrush_left - dt, 0.0, out=self.inrush_left)
+                self._inrush_on = bool(self.inrush_left.any())
+            return
         err = self.latched - self.horn
+        abs_err = np.abs(err)
         # The servo's amplifier drives in proportion to the error (saturating at SAT_ERR_DEG)
         # and not at all inside the deadband; once moving it drives until the error is small.
-        duty = np.clip(np.abs(err) / self.SAT_ERR_DEG, 0.0, 1.0)
-        starting = (~self.moving) & (np.abs(err) > self.half_band)
+        duty = np.minimum(abs_err * (1.0 / self.SAT_ERR_DEG), 1.0)
+        starting = abs_err > self.half_band
+        starting &= ~self.moving
         # Inrush: a motor starting from rest draws a brief surge, larger for a harder start.
-        self.inrush_amp = np.where(starting, self.inrush_a * duty, self.inrush_amp)
-        self.inrush_left = np.where(starting, self.inrush_s, np.maximum(self.inrush_left - dt, 0.0))
-        self.moving = (self.moving | starting) & (np.abs(err) > 0.25 * self.half_band)
-        closing = err > 0
-        resisting = np.where(closing, np.clip(load_nm, 0.0, None), np.clip(-load_nm, 0.0, None))
-        speed = duty * self.w_max * np.clip(1.0 - resisting / self.stall_nm, 0.0, 1.0)
-        step = np.minimum(np.abs(err), speed * dt) * np.sign(err)
-        self.horn = np.where(self.moving, self.horn + step, self.horn)
+        if starting.any():
+            self.inrush_amp[starting] = self.inrush_a[starting] * duty[starting]
+            self.inrush_left[starting] = self.inrush_s[starting] + dt
+        np.maximum(self.inrush_left - dt, 0.0, out=self.inrush_left)
+        self.moving = (self.moving | starting) & (abs_err > 0.25 * self.half_band)
+        self._inrush_on = bool(self.inrush_left.any())
+        self._idle = not self.moving.any()
+        # Load resisting the direction of motion slows the horn along the torque-speed line.
+        resisting = np.maximum(load_nm * np.sign(err), 0.0)
+        speed = duty * self.w_max * np.maximum(1.0 - resisting / self.stall_nm, 0.0)
+        step = np.copysign(np.minimum(abs_err, speed * dt), err)
+        self.horn += step * self.moving
 
     def current_a(self, load_nm: np.ndarray) -> np.ndarray:
         """True supply current (A): no-load + |load| / kt, capped at stall, plus inrush."""

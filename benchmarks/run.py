@@ -1,0 +1,57 @@
+"""Run every benchmark in this folder: ``make bench`` (or ``python benchmarks/run.py [NAME ...]``).
+
+Each ``bench_*.py`` has a ``main() -> dict`` that measures something against a baseline taken
+in the same run (the machine is shared and noisy, so only ratios within one run compare) and
+returns its figures; this runner prints them as a table and, with ``--json``, as JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
+    parser.add_argument("--json", action="store_true", help="print the figures as JSON")
+    args = parser.parse_args()
+    files = sorted(HERE.glob("bench_*.py"))
+    if args.names:
+        files = [f for f in files if f.stem.removeprefix("bench_") in args.names]
+    results = {}
+    for path in files:
+        spec = importlib.util.spec_from_file_location(path.stem, path)
+        assert spec and spec.loader
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        t0 = time.perf_counter()
+        figures = module.main()
+        figures["bench_wall_s"] = round(time.perf_counter() - t0, 2)
+        results[path.stem.removeprefix("bench_")] = figures
+        if not args.json:
+            print(f"== {path.stem.removeprefix('bench_')}: {module.__doc__.strip().splitlines()[0]}")
+            for key, value in figures.items():
+                print(f"   {key:<36} {value}")
+    if args.json:
+        meta = {"date": time.strftime("%Y-%m-%d"), "machine": platform.machine(),
+                "python": platform.python_version(), "cpus": _cpus()}
+        print(json.dumps({"meta": meta, "results": results}, indent=2))
+    return 0
+
+
+def _cpus() -> int:
+    import os
+
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
