@@ -1,0 +1,1 @@
+"""The handctl command line (typer); see :mod:`handctl.cli.app`."""

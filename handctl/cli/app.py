@@ -1,0 +1,71 @@
+"""The ``handctl`` command line: the typer app and its entry point.
+
+Commands are thin: they parse and check their inputs, call one library function and print
+through :class:`~handctl.cli.output.Output`. A :class:`~handctl.errors.HandctlError` becomes
+one line ``handctl: error: <message>`` on stderr and exit code 2 (a traceback only with
+``HANDCTL_DEBUG=1``); usage errors keep typer's own message and exit code 2. Heavy modules
+(pybullet, matplotlib, torch) are imported inside the commands that need them.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Sequence
+from typing import Annotated
+
+import typer
+
+from handctl import __version__
+from handctl.cli import grasp as grasp_cmd
+from handctl.cli import objects as objects_cmd
+from handctl.cli import profile as profile_cmd
+from handctl.cli import teach as teach_cmd
+from handctl.errors import HandctlError
+
+app = typer.Typer(
+    name="handctl",
+    help="Teach, predict and grasp with tendon-driven robotic hands (two-stage event-based "
+    "controller; simulated hand built in).",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    # markdown: docstring paragraphs reflow to the terminal instead of keeping source breaks
+    rich_markup_mode="markdown",
+)
+app.add_typer(profile_cmd.app, name="profile")
+app.add_typer(objects_cmd.app, name="objects")
+app.command("grasp")(grasp_cmd.grasp)
+app.command("teach")(teach_cmd.teach)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"handctl {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option("--version", callback=_version, is_eager=True, help="Show the version."),
+    ] = False,
+) -> None:
+    """Teach, predict and grasp with tendon-driven robotic hands."""
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Console entry point: run the app, mapping HandctlError to one line and exit 2."""
+    try:
+        app(args=None if argv is None else list(argv), prog_name="handctl")
+    except HandctlError as exc:
+        if os.environ.get("HANDCTL_DEBUG") == "1":
+            raise
+        message = " ".join(str(exc).split())  # one line, whatever the message held
+        sys.stderr.write(f"handctl: error: {message}\n")
+        sys.exit(exc.exit_code)
+
+
+if __name__ == "__main__":
+    main()

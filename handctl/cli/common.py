@@ -1,0 +1,171 @@
+"""Options and input parsing shared by the command groups.
+
+Options that need a clear one-line error are taken as strings and parsed here (not by
+typer's converters), so a bad value raises :class:`~handctl.errors.HandctlError` naming it.
+Library modules are imported inside the functions so that ``handctl --help`` stays light.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+
+from handctl.errors import CommandError, HandctlError
+
+if TYPE_CHECKING:
+    from handctl.objects import ObjectSpec
+    from handctl.profile import HandProfile
+
+HandOpt = Annotated[
+    str, typer.Option("--hand", help="Hand profile: a built-in name (H1, H2) or a .toml path.")
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")]
+SeedOpt = Annotated[
+    int, typer.Option("--seed", help="Random seed (the simulation is deterministic).")
+]
+GuiOpt = Annotated[
+    bool, typer.Option("--gui", help="Show the PyBullet window (default: headless).")
+]
+HeightOpt = Annotated[
+    str,
+    typer.Option(
+        "--height",
+        help="Object height H below the index metacarpal: inches, or with a unit (63.5mm).",
+    ),
+]
+ObjectOpt = Annotated[
+    str | None, typer.Option("--object", help="Catalog object id (see `handctl objects list`).")
+]
+ShapeOpt = Annotated[
+    str | None, typer.Option("--shape", help="cylinder, sphere or box (with --diameter/--length).")
+]
+DiameterOpt = Annotated[
+    str | None,
+    typer.Option("--diameter", help="Horizontal extent D_o: 2.9in, 74mm, 7.4cm (bare: inches)."),
+]
+LengthOpt = Annotated[
+    str | None,
+    typer.Option("--length", help="Vertical extent L_o (not for spheres); units as --diameter."),
+]
+MeshOpt = Annotated[
+    str | None,
+    typer.Option("--mesh", help="OBJ mesh (metres, z up); sizes default to its bounding box."),
+]
+MassOpt = Annotated[
+    str | None,
+    typer.Option("--mass", help="Object mass: 80g or 0.08kg (bare number: kg). Default: profile."),
+]
+FrictionOpt = Annotated[
+    str | None,
+    typer.Option("--friction", help="Object friction coefficient (default: the profile's)."),
+]
+
+BACKENDS = ("sim",)
+CONTROLLERS = ("event", "open-loop")
+
+
+def load_hand(name_or_path: str) -> HandProfile:
+    """A profile by built-in name or path; ProfileError (one line) if it cannot be loaded."""
+    from handctl.profile import load_profile
+
+    return load_profile(name_or_path)
+
+
+def check_backend(name: str) -> str:
+    """The backend name, or HandctlError naming the allowed ones."""
+    key = name.strip().lower()
+    if key not in BACKENDS:
+        raise HandctlError(f"unknown backend {name!r}; allowed: {', '.join(BACKENDS)}")
+    return key
+
+
+def check_controller(name: str) -> str:
+    """Canonical controller name ("event" or "open-loop"); open_loop/openloop accepted."""
+    key = name.strip().lower().replace("_", "-")
+    key = {"openloop": "open-loop", "two-stage": "event"}.get(key, key)
+    if key not in CONTROLLERS:
+        raise HandctlError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
+    return key
+
+
+@dataclass(frozen=True)
+class ObjectRequest:
+    """An object and height a command was asked for, already checked against the hand."""
+
+    spec: ObjectSpec
+    height_in: float
+
+
+def resolve_request(
+    profile: HandProfile,
+    *,
+    object_id: str | None,
+    shape: str | None,
+    diameter: str | None,
+    length: str | None,
+    mesh: str | None,
+    mass: str | None,
+    friction: str | None,
+    height: str,
+) -> ObjectRequest:
+    """Build the object and check the hand can take it at ``height`` (all before any sim)."""
+    from handctl.objects import check_graspable, parse_height, resolve_object, typed_unit
+
+    spec = resolve_object(
+        object_id,
+        shape=shape,
+        diameter=diameter,
+        length=length,
+        mesh=mesh,
+        mass=mass,
+        friction=friction,
+    )
+    height_in = parse_height(height)
+    check_graspable(
+        profile,
+        spec,
+        height_in,
+        unit=typed_unit(diameter if diameter is not None else length),
+        height_unit=typed_unit(height),
+    )
+    return ObjectRequest(spec, height_in)
+
+
+def parse_angles(text: str, profile: HandProfile) -> dict[str, float]:
+    """Parse ``'I=40,M=60,T1=120'`` into servo degrees per motor.
+
+    Motor names match the profile case-insensitively. A malformed token, a repeated motor or
+    a non-number raises CommandError naming the token; unknown motors and angles outside the
+    limits are reported by :meth:`GraspPlan.from_targets`, which the caller runs next.
+    """
+    by_lower = {name.lower(): name for name in profile.motor_names}
+    targets: dict[str, float] = {}
+    tokens = [t.strip() for t in text.split(",")]
+    if not any(tokens):
+        raise CommandError(
+            f"--angles {text!r} names no motor; use MOTOR=DEGREES pairs, e.g. I=40,M=60"
+        )
+    for token in tokens:
+        if not token:
+            continue
+        name, sep, value = token.partition("=")
+        name, value = name.strip(), value.strip()
+        if not sep or not name or not value:
+            raise CommandError(
+                f"--angles token {token!r} is not MOTOR=DEGREES (e.g. I=40); "
+                f"motors: {', '.join(profile.motor_names)}"
+            )
+        try:
+            degrees = float(value)
+        except ValueError:
+            degrees = math.nan
+        if not math.isfinite(degrees):
+            raise CommandError(f"--angles token {token!r}: {value!r} is not a number of degrees")
+        motor = by_lower.get(name.lower(), name)
+        if motor in targets:
+            raise CommandError(f"--angles names motor {motor} twice ({token!r})")
+        targets[motor] = degrees
+    return targets

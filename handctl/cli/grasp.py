@@ -1,0 +1,216 @@
+"""``handctl grasp``: one grasp of one object on a hand, with the hold test.
+
+Every input is checked before the simulator starts (hand, backend, controller, object and
+sizes, height, angles, output paths), so a bad value costs one line and no simulation.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
+import typer
+
+from handctl.cli.common import (
+    DiameterOpt,
+    FrictionOpt,
+    GuiOpt,
+    HandOpt,
+    HeightOpt,
+    JsonOpt,
+    LengthOpt,
+    MassOpt,
+    MeshOpt,
+    ObjectOpt,
+    SeedOpt,
+    ShapeOpt,
+    check_backend,
+    check_controller,
+    load_hand,
+    parse_angles,
+    resolve_request,
+)
+from handctl.cli.output import Output
+from handctl.errors import HandctlError
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from handctl.control.plan import GraspResult
+    from handctl.profile import HandProfile
+
+
+def grasp(
+    hand: HandOpt = "H2",
+    backend: Annotated[str, typer.Option(help="Hand backend (only sim for now).")] = "sim",
+    object_id: ObjectOpt = None,
+    shape: ShapeOpt = None,
+    diameter: DiameterOpt = None,
+    length: LengthOpt = None,
+    mesh: MeshOpt = None,
+    mass: MassOpt = None,
+    friction: FrictionOpt = None,
+    height: HeightOpt = "2.5",
+    angles: Annotated[
+        str | None,
+        typer.Option(
+            help="Targets as MOTOR=DEGREES pairs, e.g. 'I=40,M=60,T1=120'; unlisted motors "
+            "stay open. Default: the simulated operator's taught pattern for this object."
+        ),
+    ] = None,
+    controller: Annotated[
+        str, typer.Option(help="event (two-stage, torque-stopped) or open-loop.")
+    ] = "event",
+    seed: SeedOpt = 0,
+    hold: Annotated[float, typer.Option(help="Hold test after release (s).")] = 2.0,
+    shake: Annotated[
+        bool, typer.Option("--shake", help="Also shake: gravity from several directions.")
+    ] = False,
+    gui: GuiOpt = False,
+    json_out: JsonOpt = False,
+    snapshot: Annotated[
+        str | None, typer.Option(help="Write an offscreen render of the final grasp (.png).")
+    ] = None,
+    trace: Annotated[
+        str | None,
+        typer.Option(help="Write angle and torque against time: .png plot or .csv table."),
+    ] = None,
+    torque_unit: Annotated[
+        str, typer.Option("--torque-unit", help="Torque unit shown: nm (N*m) or lbin (lb-in).")
+    ] = "nm",
+) -> None:
+    """Grasp an object with the simulated hand and run the hold test.
+
+    The object is a catalog id (--object C22), a shape with sizes (--shape cylinder
+    --diameter 2.9in --length 4.91in) or an OBJ mesh (--mesh apple.obj). Sizes take in, mm,
+    cm or m (bare numbers are inches); --mass takes g or kg (bare numbers are kg).
+    """
+    from handctl.control.plan import GraspPlan
+    from handctl.outfiles import check_output_path
+    from handctl.plots import check_trace_path, parse_torque_unit
+
+    out = Output(json_out)
+    profile = load_hand(hand)
+    check_backend(backend)
+    controller = check_controller(controller)
+    unit = parse_torque_unit(torque_unit)
+    request = resolve_request(
+        profile,
+        object_id=object_id,
+        shape=shape,
+        diameter=diameter,
+        length=length,
+        mesh=mesh,
+        mass=mass,
+        friction=friction,
+        height=height,
+    )
+    targets = None
+    if angles is not None:
+        targets = parse_angles(angles, profile)
+        targets = dict(GraspPlan.from_targets(profile, targets).targets)
+    if not math.isfinite(hold) or hold < 0:
+        raise HandctlError(f"--hold {hold:g} must be a duration of 0 s or more")
+    snapshot_path = (
+        None if snapshot is None else check_output_path(snapshot, (".png",), what="--snapshot")
+    )
+    trace_path = None if trace is None else check_trace_path(trace)
+
+    from handctl import session  # imports the simulator: only once the inputs are good
+
+    with out.progress(f"grasping {request.spec.id}") as progress:
+        result = session.grasp(
+            profile,
+            request.spec,
+            request.height_in,
+            targets=targets,
+            controller=controller,
+            seed=seed,
+            hold_s=hold,
+            shake=shake,
+            gui=gui,
+            snapshot=snapshot_path,
+            friction=request.spec.friction,
+            mass_kg=request.spec.mass_kg,
+            progress=progress,
+        )
+    if trace_path is not None:
+        from handctl.plots import write_trace
+
+        write_trace(result, profile, trace_path, torque_unit=unit)
+    out.result(result.to_json(), lambda console: render_result(console, result, profile, unit))
+    if trace_path is not None:
+        out.note(f"trace written to {trace_path}")
+    if snapshot_path is not None and Path(snapshot_path).exists():
+        out.note(f"snapshot written to {snapshot_path}")
+
+
+def _num(value: float | None, fmt: str = ".3f") -> str:
+    return "-" if value is None else format(value, fmt)
+
+
+def render_result(console: Console, result: GraspResult, profile: HandProfile, unit: str) -> None:
+    """The per-motor table and the verdict line (torques in ``unit``, angles in degrees)."""
+    from rich.table import Table
+
+    from handctl.plots import TORQUE_UNITS
+
+    label, factor = TORQUE_UNITS[unit]
+
+    def tq(x: float | None) -> str:
+        return _num(None if x is None else x * factor)
+
+    table = Table(
+        title=(
+            f"{result.hand} {result.controller} grasp of {result.object} at H = "
+            f"{result.height_in:g} in (targets: {result.plan.source})"
+        ),
+        title_justify="left",
+    )
+    table.add_column("motor", style="bold")
+    table.add_column("target°", justify="right")
+    table.add_column("final°", justify="right")
+    table.add_column(f"torque / thr {label}", justify="right")
+    table.add_column("peak", justify="right")
+    table.add_column("contact")
+    table.add_column("under")
+    table.add_column("stopped by")
+    motors = profile.motor_map
+    for name, m in result.motors.items():
+        threshold = motors[name].threshold_nm if name in motors else None
+        torque = tq(m.torque_nm) if threshold is None else f"{tq(m.torque_nm)} / {tq(threshold)}"
+        contact = {True: "yes", False: "no", None: "-"}[m.contact]
+        stopped = m.stopped_by or "-"
+        if m.faulty_activation:
+            stopped = f"[magenta]{stopped} (faulty, reopened)[/]"
+        table.add_row(
+            name,
+            f"{m.target_deg:.1f}",
+            f"{m.final_deg:.1f}",
+            torque,
+            tq(m.peak_torque_nm),
+            contact,
+            "[red]YES[/]" if m.undergrasp else "" if m.active else "inactive",
+            stopped,
+        )
+    console.print(table)
+    hold = result.hold
+    if result.error:
+        console.print(f"[bold red]FAILED[/]: {result.error}")
+    elif hold is None:
+        console.print("[yellow]NOT TESTED[/]: no hold test was run")
+    else:
+        word = "[bold green]HELD[/]" if hold.held else "[bold red]DROPPED[/]"
+        extra = f", shake test {len(hold.shake)} directions" if hold.shake else ""
+        console.print(
+            f"{word}: displacement {hold.displacement_mm:.1f} mm (tolerance "
+            f"{hold.tolerance_mm:g} mm) over a {hold.hold_s:g} s hold{extra}"
+        )
+    if result.undergrasps:
+        console.print(f"undergrasp (active, no contact): {', '.join(result.undergrasps)}")
+    if result.faulty_activations:
+        console.print(
+            f"faulty activation (closed to its limit, touched nothing): "
+            f"{', '.join(result.faulty_activations)}"
+        )
