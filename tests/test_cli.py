@@ -1,0 +1,305 @@
+"""The command line, run as a user runs it (a subprocess of ``python -m handctl``).
+
+Bad input must give exactly one line on stderr naming the bad value, exit code 2, no
+traceback, and no output file; ``--help`` and ``profile list`` must stay light.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from handctl.profile import load_profile
+
+HEAVY = ("pybullet", "torch", "matplotlib")
+
+
+def run(*args: str, cwd: Path | None = None, env: dict[str, str] | None = None):
+    full_env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    full_env.update(env or {})
+    return subprocess.run(
+        [sys.executable, "-m", "handctl", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=full_env,
+        timeout=300,
+    )
+
+
+def heavy_modules_after(*argv: str) -> list[str]:
+    """Which heavy modules a CLI invocation imports (run in a fresh interpreter)."""
+    code = (
+        "import sys, io, contextlib\n"
+        f"sys.argv = ['handctl', *{list(argv)!r}]\n"
+        "from handctl.cli.app import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    try:\n"
+        "        main()\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        f"print(','.join(m for m in {HEAVY!r} if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return [m for m in out.stdout.strip().split(",") if m]
+
+
+# -- light and fast ----------------------------------------------------------------------------
+def test_help_is_fast_and_lists_the_command_groups() -> None:
+    start = time.perf_counter()
+    proc = run("--help")
+    elapsed = time.perf_counter() - start
+    assert proc.returncode == 0, proc.stderr
+    for word in ("grasp", "teach", "profile", "objects"):
+        assert word in proc.stdout
+    assert elapsed < 5.0
+
+
+@pytest.mark.parametrize("argv", [("--help",), ("profile", "list"), ("grasp", "--help")])
+def test_light_commands_do_not_import_the_simulator_or_plotting(argv: tuple[str, ...]) -> None:
+    assert heavy_modules_after(*argv) == []
+
+
+def test_an_input_error_in_grasp_does_not_start_the_simulator() -> None:
+    assert heavy_modules_after("grasp", "--object", "C99") == []
+
+
+def test_version() -> None:
+    proc = run("--version")
+    assert proc.returncode == 0 and proc.stdout.startswith("handctl ")
+
+
+# -- profile -----------------------------------------------------------------------------------
+def test_profile_list_json() -> None:
+    proc = run("profile", "list", "--json")
+    assert proc.returncode == 0, proc.stderr
+    rows = {r["name"]: r for r in json.loads(proc.stdout)["profiles"]}
+    assert {"H1", "H2"} <= set(rows)
+    assert rows["H2"]["motors"] == ["I", "M", "R", "P", "T1", "T2", "T3", "T4"]
+    assert rows["H1"]["description"] and Path(rows["H1"]["path"]).is_file()
+
+
+def test_profile_list_human() -> None:
+    proc = run("profile", "list")
+    assert proc.returncode == 0 and "H2" in proc.stdout and "T1 T2 T3 T4" in proc.stdout
+
+
+def test_profile_show_json_has_motors_thresholds_and_schedule() -> None:
+    proc = run("profile", "show", "H2", "--json")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert data["name"] == "H2" and data["digest"] == load_profile("H2").digest
+    motors = {m["name"]: m for m in data["motors"]}
+    assert motors["I"]["threshold_lbin"] == 1.43
+    assert motors["I"]["threshold_nm"] == pytest.approx(0.16157, abs=1e-4)
+    assert motors["T1"]["sensor"] is None and motors["T1"]["servos"] == 2
+    assert (motors["T2"]["min_deg"], motors["T2"]["max_deg"]) == (120.0, 160.0)
+    assert motors["I"]["drive"] == {"kind": "tendon", "joints": ["I1", "I2", "I3"]}
+    assert data["schedule"]["start_s"]["P"] == 7.0 and data["schedule"]["t_f_s"] == 5.0
+    assert "acs712" in data["sensors"]
+
+
+def test_profile_show_human_shows_both_torque_units() -> None:
+    proc = run("profile", "show", "H1")
+    assert proc.returncode == 0, proc.stderr
+    assert "lb-in" in proc.stdout and "N*m" in proc.stdout and "1.43" in proc.stdout
+
+
+def test_profile_validate_json_by_path(tmp_path: Path) -> None:
+    path = tmp_path / "mine.toml"
+    path.write_text(load_profile("H1").source_path.read_text())
+    proc = run("profile", "validate", str(path), "--json")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert data["ok"] is True and data["name"] == "H1"
+    assert data["digest"] == load_profile("H1").digest and data["path"] == str(path.resolve())
+
+
+def test_objects_list_json_normalises_against_the_hand() -> None:
+    proc = run("objects", "list", "--hand", "H2", "--json")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    objects = {o["id"]: o for o in data["objects"]}
+    assert data["hand"] == "H2" and len(objects) == 33
+    assert objects["C22"]["g_r"] == 0.576 and objects["C22"]["l_r"] == 1.067
+    assert objects["UO1"]["shape"] == "mesh"
+
+
+# -- bad input: one line, exit 2, no traceback, nothing written ----------------------------------
+BAD_PROFILE = "bogus = 1\n" + load_profile("H2").source_path.read_text()  # one unknown key
+OUTPUTS = ("--trace", "out.png", "--snapshot", "snap.png")
+
+
+@pytest.fixture
+def workdir(tmp_path: Path) -> Path:
+    (tmp_path / "bad.toml").write_text(BAD_PROFILE)
+    (tmp_path / "noface.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n")
+    (tmp_path / "badindex.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n")
+    return tmp_path
+
+
+BAD_INPUTS = [
+    # (argv, text the message must contain)
+    (["grasp", "--hand", "H9", "--object", "C22"], "'H9'"),
+    (["grasp", "--hand", "bad.toml", "--object", "C22"], "bogus"),
+    (["grasp", "--object", "C99"], "'C99'"),
+    (["grasp", "--shape", "cylinder", "--diameter", "-2in", "--length", "3in"], "'-2in'"),
+    (["grasp", "--shape", "cylinder", "--diameter", "2ft", "--length", "3in"], "'ft'"),
+    (["grasp", "--shape", "cone", "--diameter", "2in"], "'cone'"),
+    (["grasp", "--shape", "cylinder", "--diameter", "4.2in", "--length", "4in"],
+     "diameter 4.20 in exceeds H2's largest graspable 3.70 in"),
+    (["grasp", "--shape", "sphere", "--diameter", "20mm"], "20.0 mm"),
+    (["grasp", "--object", "C22", "--height", "7"], "height 7.00 in"),
+    (["grasp", "--object", "C22", "--height", "0"], "height 0.00 in"),
+    (["grasp", "--object", "C22", "--height", "-1"], "height -1.00 in"),
+    (["grasp", "--object", "C4", "--height", "5.5"], "below H2's fingers"),
+    (["grasp", "--object", "C22", "--angles", "I=200"], "angle 200 deg for motor I"),
+    (["grasp", "--object", "C22", "--angles", "I=40,X7=10"], "'X7'"),
+    (["grasp", "--object", "C22", "--angles", "I40"], "'I40'"),
+    (["grasp", "--object", "C22", "--angles", "I=forty"], "'forty'"),
+    (["grasp", "--object", "C22", "--controller", "pid"], "'pid'"),
+    (["grasp", "--object", "C22", "--backend", "serial"], "'serial'"),
+    (["grasp", "--object", "C22", "--torque-unit", "kgcm"], "'kgcm'"),
+    (["grasp", "--object", "C22", "--mass", "3lb"], "'3lb'"),
+    (["grasp", "--object", "C22", "--friction", "-0.5"], "'-0.5'"),
+    (["grasp", "--object", "C22", "--hold", "-1"], "--hold -1"),
+    (["grasp", "--mesh", "missing.obj"], "'missing.obj'"),
+    (["grasp", "--mesh", "noface.obj"], "has no faces"),
+    (["grasp", "--mesh", "badindex.obj"], "face index '9'"),
+    (["grasp", "--mesh", "bad.toml"], "not an .obj"),
+    (["teach", "--auto", "--object", "C99"], "'C99'"),
+    (["teach", "--object", "C22"], "--auto"),
+    (["profile", "show", "H9"], "'H9'"),
+    (["profile", "validate", "bad.toml"], "bad.toml: bogus: unknown key"),
+    (["profile", "validate", "absent.toml"], "absent.toml does not exist"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("argv", "needle"), BAD_INPUTS, ids=[" ".join(a) for a, _ in BAD_INPUTS])
+def test_bad_input_gives_one_line_and_exit_2(workdir: Path, argv: list[str], needle: str) -> None:
+    before = sorted(p.name for p in workdir.iterdir())
+    extra = list(OUTPUTS) if argv[0] == "grasp" else []
+    proc = run(*argv, *extra, cwd=workdir)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("handctl: error: ")
+    assert needle in lines[0]
+    assert "Traceback" not in proc.stderr
+    assert proc.stdout == ""
+    assert sorted(p.name for p in workdir.iterdir()) == before, "an output file was created"
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["grasp", "--object", "C22", "--trace", "out.svg"], "'.svg'; allowed: .png, .csv"),
+        (["grasp", "--object", "C22", "--trace", "nodir/out.png"], "'nodir' does not exist"),
+        (["grasp", "--object", "C22", "--snapshot", "snap.jpg"], "allowed: .png"),
+        (["profile", "urdf", "H2", "-o", "nodir/h2.urdf"], "'nodir' does not exist"),
+        (["profile", "urdf", "H2", "-o", "h2.png"], "allowed: .urdf, .xml"),
+    ],
+)
+def test_bad_output_paths_fail_before_any_work(
+    tmp_path: Path, argv: list[str], needle: str
+) -> None:
+    proc = run(*argv, cwd=tmp_path)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and needle in proc.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_json_mode_errors_keep_stdout_empty(tmp_path: Path) -> None:
+    proc = run("grasp", "--object", "C99", "--json", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stdout == ""
+
+
+def test_debug_env_shows_the_traceback(tmp_path: Path) -> None:
+    proc = run("grasp", "--object", "C99", cwd=tmp_path, env={"HANDCTL_DEBUG": "1"})
+    assert proc.returncode != 0
+    assert "Traceback" in proc.stderr and "ObjectSpecError" in proc.stderr
+
+
+def test_usage_errors_exit_2() -> None:
+    proc = run("grasp", "--no-such-option")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    proc = run("grasp", "--seed", "abc")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+def test_entry_point_module_is_runnable() -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "handctl.cli.app", "--version"], capture_output=True, text=True
+    )
+    assert proc.returncode == 0 and "handctl" in proc.stdout
+
+
+# -- end to end on the simulated hand ---------------------------------------------------------
+MOTOR_KEYS = {"target_deg", "final_deg", "torque_nm", "peak_torque_nm", "contact", "undergrasp",
+              "stopped_by"}  # fmt: skip
+
+
+def test_grasp_json_and_csv_trace(tmp_path: Path) -> None:
+    proc = run(
+        "grasp", "--hand", "H2", "--object", "c22", "--height", "2.5", "--json",
+        "--trace", "trace.csv", cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert {"success", "controller", "hand", "object", "height_in", "motors", "events"} <= set(data)
+    assert (data["controller"], data["hand"], data["object"], data["height_in"]) == (
+        "event", "H2", "C22", 2.5,
+    )  # fmt: skip
+    assert set(data["motors"]) == {"I", "M", "R", "P", "T1", "T2", "T3", "T4"}
+    for outcome in data["motors"].values():
+        assert set(outcome) >= MOTOR_KEYS
+        assert outcome["stopped_by"] in ("target", "torque", "limit", None)
+    assert all({"t", "motor", "kind"} <= set(e) for e in data["events"])
+    header, *rows = (tmp_path / "trace.csv").read_text().splitlines()
+    columns = header.split(",")
+    assert columns[:4] == ["t_s", "I_cmd_deg", "I_torque_nm", "I_load_nm"]
+    assert "T4_cmd_deg" in columns and len(rows) > 100
+    assert all(len(r.split(",")) == len(columns) for r in rows)
+
+
+def test_grasp_human_table_with_png_trace(tmp_path: Path) -> None:
+    proc = run(
+        "grasp", "--object", "S1", "--height", "1.5", "--controller", "open-loop",
+        "--angles", "I=100,M=100,T1=135,T3=10,T4=45", "--trace", "trace.png",
+        "--torque-unit", "lbin", cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "lb-in" in proc.stdout and ("HELD" in proc.stdout or "DROPPED" in proc.stdout)
+    png = (tmp_path / "trace.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 10_000
+    assert [p.name for p in tmp_path.iterdir()] == ["trace.png"], "no temp files left"
+
+
+def test_teach_auto_json(tmp_path: Path) -> None:
+    proc = run("teach", "--auto", "--hand", "H2", "--object", "C22", "--height", "2.5", "--json")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert {"hand", "object", "height_in", "pattern", "active"} <= set(data)
+    assert data["hand"] == "H2" and data["object"] == "C22" and data["height_in"] == 2.5
+    assert set(data["pattern"]) == {"I", "M", "R", "P", "T1", "T2", "T3", "T4"}
+    assert set(data["active"]) <= set(data["pattern"])
+
+
+def test_profile_urdf_to_stdout_and_file(tmp_path: Path) -> None:
+    import xml.etree.ElementTree as ET
+
+    proc = run("profile", "urdf", "H2")
+    assert proc.returncode == 0, proc.stderr
+    assert ET.fromstring(proc.stdout).get("name") == "H2"
+    proc = run("profile", "urdf", "H1", "-o", "h1.urdf", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    root = ET.parse(tmp_path / "h1.urdf").getroot()
+    assert root.tag == "robot" and root.get("name") == "H1"
+    assert root.find("joint/mimic") is not None
+    assert [p.name for p in tmp_path.iterdir()] == ["h1.urdf"]
