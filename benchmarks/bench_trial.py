@@ -1,11 +1,13 @@
 """One simulated grasp trial: real-time factor, and its wall time over bare stepSimulation.
 
 The trial is an event-based H2 grasp of C22 at 2.5 in from a fixed pattern, with the 2 s hold
-test. The baseline is the same number of bare ``stepSimulation`` calls on the same scene: a
-second, instrumented run saves the simulator state at every control period, and the baseline
-restores each state, re-applies that period's tendon torques and thumb targets (untimed), and
-times only the stepSimulation calls that follow it. The ratio is
-handctl's per-step overhead (controller, servo and tendon models, sensors); aim <= 1.3.
+test. The baseline is the same number of ``stepSimulation`` calls on the same scene: a second
+run times each stepSimulation call inside the trial itself (the physics exactly as the trial
+drives it), so the ratio is handctl's own per-step overhead: controller, servo and tendon
+models, sensors, traces. (Replaying saved states instead was tried and rejected: Bullet steps
+a restored state at a different cost from the live one, by +-30 % from run to run.)
+
+Aim: trial over bare steps <= 1.3; real-time factor >= 15 per core.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import math
 import time
 
+import handctl.hardware.sim.backend as sim_backend
 from handctl.control.controllers import EventBasedController
 from handctl.control.plan import GraspPlan
 from handctl.control.runner import run_grasp
@@ -22,7 +25,16 @@ from handctl.objects import catalog
 from handctl.profile import load_profile
 from handctl.units import in_to_m
 
-PATTERN = {"I": 120.0, "M": 120.0, "R": 112.0, "P": 95.0, "T1": 140.0, "T2": 140.0, "T3": 15.0, "T4": 45.0}
+PATTERN = {
+    "I": 120.0,
+    "M": 120.0,
+    "R": 112.0,
+    "P": 95.0,
+    "T1": 140.0,
+    "T2": 140.0,
+    "T3": 15.0,
+    "T4": 45.0,
+}
 REPEATS = 3
 
 
@@ -38,11 +50,15 @@ def _trial(
         # Instrumented run: remember the scene at every control period.
         original = hand._step
 
-        def saving_step():  # noqa: ANN202
+        def saving_step():
             sid = pb.saveState(physicsClientId=hand.client)
             out = original()
-            targets = [math.radians(r * (h - z)) for r, h, z in zip(
-                hand.d_ratio, hand.servos.horn[hand.d_motor], hand.d_zero, strict=True)]
+            targets = [
+                math.radians(r * (h - z))
+                for r, h, z in zip(
+                    hand.d_ratio, hand.servos.horn[hand.d_motor], hand.d_zero, strict=True
+                )
+            ]
             states.append((sid, list(hand.last_tendon_torques), targets))
             return out
 
@@ -64,22 +80,12 @@ def main() -> dict:
     try:
         runs = [_trial(hand, plan) for _ in range(REPEATS)]
         wall, sim_s, steps = min(runs)
-        states: list[tuple[int, list[float], list[float]]] = []
-        _trial(hand, plan, states)
-        c = hand.client
-        bare = 0.0
-        for sid, tau, targets in states:
-            pb.restoreState(sid, physicsClientId=c)
-            pb.setJointMotorControlArray(hand.hand, hand.t_joints, pb.TORQUE_CONTROL, forces=tau, physicsClientId=c)
-            pb.setJointMotorControlArray(
-                hand.hand, hand.d_joints, pb.POSITION_CONTROL, targetPositions=targets,
-                forces=hand.d_force, positionGains=hand.d_gain, physicsClientId=c,
-            )
-            t0 = time.perf_counter()
-            for _ in range(hand.substeps):
-                pb.stepSimulation(physicsClientId=c)
-            bare += time.perf_counter() - t0
-        bare *= steps / max(1, len(states) * hand.substeps)
+        timer = _TimedPyBullet()
+        sim_backend.pb = timer  # type: ignore[assignment]
+        try:
+            in_trial = min(_timed(hand, plan, timer) for _ in range(REPEATS))
+        finally:
+            sim_backend.pb = pb
     finally:
         hand.close()
     return {
@@ -87,6 +93,28 @@ def main() -> dict:
         "trial_sim_s": round(sim_s, 2),
         "physics_steps": steps,
         "real_time_factor_per_core": round(sim_s / wall, 1),
-        "bare_step_wall_s": round(bare, 3),
-        "trial_over_bare_steps": round(wall / bare, 2),
+        "bare_steps_in_trial_s": round(in_trial, 3),
+        "trial_over_bare_steps_in_trial": round(wall / in_trial, 2),
     }
+
+
+class _TimedPyBullet:
+    """PyBullet with stepSimulation timed (the rest passes straight through)."""
+
+    def __init__(self) -> None:
+        self.seconds = 0.0
+
+    def __getattr__(self, name: str):
+        return getattr(pb, name)
+
+    def stepSimulation(self, **kwargs):
+        t0 = time.perf_counter()
+        out = pb.stepSimulation(**kwargs)
+        self.seconds += time.perf_counter() - t0
+        return out
+
+
+def _timed(hand: SimHand, plan: GraspPlan, timer: _TimedPyBullet) -> float:
+    timer.seconds = 0.0
+    _trial(hand, plan)
+    return timer.seconds

@@ -37,12 +37,18 @@ def main() -> int:
         figures["bench_wall_s"] = round(time.perf_counter() - t0, 2)
         results[path.stem.removeprefix("bench_")] = figures
         if not args.json:
-            print(f"== {path.stem.removeprefix('bench_')}: {module.__doc__.strip().splitlines()[0]}")
+            print(
+                f"== {path.stem.removeprefix('bench_')}: {module.__doc__.strip().splitlines()[0]}"
+            )
             for key, value in figures.items():
                 print(f"   {key:<36} {value}")
     if args.json:
-        meta = {"date": time.strftime("%Y-%m-%d"), "machine": platform.machine(),
-                "python": platform.python_version(), "cpus": _cpus()}
+        meta = {
+            "date": time.strftime("%Y-%m-%d"),
+            "machine": platform.machine(),
+            "python": platform.python_version(),
+            "cpus": _cpus(),
+        }
         print(json.dumps({"meta": meta, "results": results}, indent=2))
     return 0
 

@@ -24,7 +24,7 @@ import json
 import tomllib
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -338,7 +338,9 @@ class HandProfile(_Strict):
                 raise ValueError(f"motor {m.name}: sensor {m.sensor!r} not in [sensors]")
             if self.urdf is None:
                 if m.finger not in fingers:
-                    raise ValueError(f"motor {m.name}: finger {m.finger!r} not in {sorted(fingers)}")
+                    raise ValueError(
+                        f"motor {m.name}: finger {m.finger!r} not in {sorted(fingers)}"
+                    )
                 missing = [j for j in m.joints if j not in joints]
                 if missing:
                     raise ValueError(f"motor {m.name}: joints {missing} not in the fingers")
@@ -369,16 +371,17 @@ class HandProfile(_Strict):
         try:
             return self.motor_map[name]
         except KeyError:
+            allowed = ", ".join(self.motor_names)
             raise CommandError(
-                f"unknown motor {name!r} for hand {self.name}; motors: {', '.join(self.motor_names)}"
+                f"unknown motor {name!r} for hand {self.name}; motors: {allowed}"
             ) from None
 
     @property
-    def D_h_m(self) -> float:  # noqa: N802 - the source's symbol
+    def D_h_m(self) -> float:
         return in_to_m(self.dimensions.D_h_in)
 
     @property
-    def L_h_m(self) -> float:  # noqa: N802
+    def L_h_m(self) -> float:
         return in_to_m(self.dimensions.L_h_in)
 
     @cached_property

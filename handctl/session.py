@@ -22,7 +22,7 @@ from handctl.units import in_to_m
 CONTROLLERS = ("open-loop", "event")
 
 
-def make_controller(name: str, profile: HandProfile, plan: GraspPlan):  # noqa: ANN201
+def make_controller(name: str, profile: HandProfile, plan: GraspPlan):
     """The controller called ``name`` for ``plan`` (``open-loop`` or ``event``)."""
     from handctl.control.controllers import EventBasedController, OpenLoopController
 
@@ -53,12 +53,14 @@ class TeachResult:
             "height_in": self.height_in,
             "pattern": {k: round(v, 2) for k, v in self.pattern.items()},
             "active": self.active,
-            "torques_nm": {k: None if v is None else round(v, 4) for k, v in self.torques_nm.items()},
+            "torques_nm": {
+                k: None if v is None else round(v, 4) for k, v in self.torques_nm.items()
+            },
             "held": self.held,
         }
 
 
-def _open_sim(profile: HandProfile, seed: int, gui: bool):  # noqa: ANN202
+def _open_sim(profile: HandProfile, seed: int, gui: bool):
     from handctl.hardware.sim.backend import SimHand
 
     hand = SimHand(profile, seed=seed, gui=gui)
@@ -66,9 +68,17 @@ def _open_sim(profile: HandProfile, seed: int, gui: bool):  # noqa: ANN202
     return hand
 
 
-def _teach_on(hand, profile: HandProfile, obj: ObjectSpec, height_in: float, *, hold_s: float,
-              mass_kg: float | None, friction: float | None,
-              progress: Callable[[float], None] | None) -> TeachResult:  # noqa: ANN001
+def _teach_on(
+    hand,
+    profile: HandProfile,
+    obj: ObjectSpec,
+    height_in: float,
+    *,
+    hold_s: float,
+    mass_kg: float | None,
+    friction: float | None,
+    progress: Callable[[float], None] | None,
+) -> TeachResult:
     from handctl.control.controllers import AutoTeachController
     from handctl.control.runner import run_grasp
 
@@ -112,8 +122,16 @@ def auto_teach(
     check_graspable(profile, obj, height_in)
     hand = _open_sim(profile, seed, gui)
     try:
-        return _teach_on(hand, profile, obj, height_in, hold_s=hold_s, mass_kg=mass_kg,
-                         friction=friction, progress=progress)
+        return _teach_on(
+            hand,
+            profile,
+            obj,
+            height_in,
+            hold_s=hold_s,
+            mass_kg=mass_kg,
+            friction=friction,
+            progress=progress,
+        )
     finally:
         hand.close()
 
@@ -145,14 +163,24 @@ def grasp(
     check_graspable(profile, obj, height_in)
     if controller not in CONTROLLERS:
         raise HandctlError(f"unknown controller {controller!r}; allowed: {', '.join(CONTROLLERS)}")
-    plan = GraspPlan.from_targets(profile, targets, source="angles") if targets is not None else None
+    plan = (
+        GraspPlan.from_targets(profile, targets, source="angles") if targets is not None else None
+    )
     hand = _open_sim(profile, seed, gui)
     try:
         if plan is None:
             # Teaching takes about as long as the grasp: give it the first half of the bar.
             half = (lambda f: progress(0.5 * f)) if progress else None
-            taught = _teach_on(hand, profile, obj, height_in, hold_s=hold_s, mass_kg=mass_kg,
-                               friction=friction, progress=half)
+            taught = _teach_on(
+                hand,
+                profile,
+                obj,
+                height_in,
+                hold_s=hold_s,
+                mass_kg=mass_kg,
+                friction=friction,
+                progress=half,
+            )
             plan = GraspPlan.from_targets(profile, taught.pattern, source="taught")
             rest = (lambda f: progress(0.5 + 0.5 * f)) if progress else None
         else:
@@ -161,7 +189,13 @@ def grasp(
         hand.load_object(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)
         ctrl = make_controller(controller, profile, plan)
         result = run_grasp(
-            hand, ctrl, plan, object_name=obj.id, height_in=height_in, hold_s=hold_s, shake=shake,
+            hand,
+            ctrl,
+            plan,
+            object_name=obj.id,
+            height_in=height_in,
+            hold_s=hold_s,
+            shake=shake,
             on_tick=rest,
         )
         if snapshot is not None:

@@ -37,8 +37,10 @@ def test_exported_urdf_reloads_in_pybullet_with_mimic_tags(name: str, tmp_path) 
     client = pb.connect(pb.DIRECT)
     try:
         body = pb.loadURDF(str(path), physicsClientId=client)
-        joints = {pb.getJointInfo(body, i, physicsClientId=client)[1].decode()
-                  for i in range(pb.getNumJoints(body, physicsClientId=client))}
+        joints = {
+            pb.getJointInfo(body, i, physicsClientId=client)[1].decode()
+            for i in range(pb.getNumJoints(body, physicsClientId=client))
+        }
     finally:
         pb.disconnect(client)
     expected = {link.joint for f in profile.fingers for link in f.links}
@@ -69,7 +71,8 @@ def test_free_finger_closes_proximal_first_then_wraps_with_baseline_current(h2: 
     assert ja["I1"] > 85 and ja["I2"] > 85, ja
     # A finger that meets nothing draws only its springs: far below the lightest threshold.
     load = h2.load_torques_nm()["I"]
-    assert nm_to_lbin(load) < 0.5 * min(m.threshold_lbin for m in profile.motors if m.threshold_lbin)
+    lightest = min(m.threshold_lbin for m in profile.motors if m.threshold_lbin)
+    assert nm_to_lbin(load) < 0.5 * lightest
     assert abs(nm_to_lbin(r.motors["I"].torque_nm)) < 0.5
 
 
@@ -143,3 +146,22 @@ def test_same_seed_same_trial_and_reset_restores(h2: SimHand) -> None:
     b, jb = trial()
     assert a == b
     assert ja == jb
+
+
+def test_mesh_object_is_scaled_to_the_requested_size(h2: SimHand) -> None:
+    apple = catalog()["UO1"]
+    big = ObjectSpec(
+        "big", "mesh", apple.length_m * 1.2, apple.diameter_m * 1.2, mesh_path=apple.mesh_path
+    )
+    extents = []
+    for spec in (apple, big):
+        h2.reset()
+        h2.load_object(spec, in_to_m(2.5))
+        lo, hi = pb.getAABB(h2._object, physicsClientId=h2.client)
+        extents.append(np.subtract(hi, lo))
+    # Bullet pads an AABB by a constant collision margin, which the difference cancels.
+    grown = extents[1] - extents[0]
+    assert grown[0] == pytest.approx(0.2 * apple.diameter_m, abs=1e-3)
+    assert grown[1] == pytest.approx(0.2 * apple.diameter_m, abs=1e-3)
+    assert grown[2] == pytest.approx(0.2 * apple.length_m, abs=1e-3)
+    assert extents[0][2] == pytest.approx(apple.length_m, abs=5e-3)

@@ -23,13 +23,17 @@ def _reading_problems(backend: HandBackend, reading: HandReading, where: str) ->
     problems: list[str] = []
     names = set(backend.profile.motor_names)
     if set(reading.motors) != names:
-        problems.append(f"{where}: reading names motors {sorted(reading.motors)}, profile has {sorted(names)}")
+        problems.append(
+            f"{where}: reading names motors {sorted(reading.motors)}, profile has {sorted(names)}"
+        )
     for m in backend.profile.motors:
         mr = reading.motors.get(m.name)
         if mr is None:
             continue
         if not (m.min_deg - 1e-6 <= mr.command_deg <= m.max_deg + 1e-6):
-            problems.append(f"{where}: motor {m.name} reports command {mr.command_deg} outside its limits")
+            problems.append(
+                f"{where}: motor {m.name} reports command {mr.command_deg} outside its limits"
+            )
         sensed = m.sensor is not None
         if sensed and (mr.current_a is None or mr.torque_nm is None):
             problems.append(f"{where}: sensed motor {m.name} has no current/torque reading")
@@ -63,7 +67,10 @@ def check_backend(make: Callable[[], HandBackend], *, steps: int = 10) -> None:
             problems += _reading_problems(backend, r, f"step {k}")
             dt = r.t_s - t_prev
             if not math.isclose(dt, backend.control_period_s, rel_tol=0.05, abs_tol=1e-4):
-                problems.append(f"step {k}: clock advanced {dt:.4f} s, control period is {backend.control_period_s:.4f} s")
+                period = backend.control_period_s
+                problems.append(
+                    f"step {k}: clock advanced {dt:.4f} s, control period is {period:.4f} s"
+                )
                 break
             t_prev = r.t_s
 
@@ -71,10 +78,13 @@ def check_backend(make: Callable[[], HandBackend], *, steps: int = 10) -> None:
         m0 = profile.motors[0]
         applied = backend.command({m0.name: m0.max_deg + 1000.0})
         if applied.get(m0.name, math.inf) > m0.max_deg:
-            problems.append(f"command(): motor {m0.name} accepted {applied.get(m0.name)} above max {m0.max_deg}")
+            problems.append(
+                f"command(): motor {m0.name} accepted {applied.get(m0.name)} above max {m0.max_deg}"
+            )
         r = backend.step()
         if r.motors[m0.name].command_deg > m0.max_deg + 1e-6:
-            problems.append(f"command(): motor {m0.name} reading shows {r.motors[m0.name].command_deg} above max")
+            shown = r.motors[m0.name].command_deg
+            problems.append(f"command(): motor {m0.name} reading shows {shown} above max")
         backend.command({m0.name: m0.rest_deg})
         backend.step()
 

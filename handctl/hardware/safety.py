@@ -62,7 +62,9 @@ class SafetyGuard:
             motor = self.profile.motor(name)  # unknown motor -> CommandError
             asked_f = float(asked)
             if asked_f != asked_f:  # NaN
-                raise CommandError(f"motor {name}: command is NaN; allowed {motor.min_deg}..{motor.max_deg} deg")
+                raise CommandError(
+                    f"motor {name}: command is NaN; allowed {motor.min_deg}..{motor.max_deg} deg"
+                )
             last = self._commands.get(name, motor.rest_deg)
             value = min(max(asked_f, motor.min_deg), motor.max_deg)
             goal = value

@@ -7,12 +7,13 @@ descriptor 2 pointed at /dev/null, and C's stdio buffers flushed before it is re
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import os
 import sys
 
 
-def _quiet_import():  # noqa: ANN202 - returns the pybullet module
+def _quiet_import():
     if "pybullet" in sys.modules:
         return sys.modules["pybullet"]
     sys.stderr.flush()
@@ -22,10 +23,8 @@ def _quiet_import():  # noqa: ANN202 - returns the pybullet module
         os.dup2(devnull, 2)
         import pybullet
 
-        try:
+        with contextlib.suppress(OSError, AttributeError):  # non-glibc platforms
             ctypes.CDLL(None).fflush(None)
-        except (OSError, AttributeError):  # pragma: no cover - non-glibc platforms
-            pass
     finally:
         os.dup2(saved, 2)
         os.close(saved)

@@ -30,13 +30,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from handctl.hardware.sim._pybullet import pb
 
 from handctl.errors import HandctlError
 from handctl.hardware.base import HandBackend, HandReading, MotorReading
+from handctl.hardware.sim._pybullet import pb
 from handctl.hardware.sim.servo import CurrentSensors, ServoBank
 from handctl.hardware.sim.urdf import build_urdf, link_name
-from handctl.objects import ObjectSpec
+from handctl.objects import ObjectSpec, read_obj
 from handctl.profile import HandProfile
 
 HAND_FRICTION = 1.0
@@ -91,13 +91,19 @@ class SimHand(HandBackend):
         p = self.profile
         self.client = pb.connect(pb.GUI if self.gui else pb.DIRECT)
         if self.client < 0:
-            raise HandctlError("cannot start the PyBullet simulator (is a display available for --gui?)")
+            raise HandctlError(
+                "cannot start the PyBullet simulator (is a display available for --gui?)"
+            )
         c = self.client
         self.dt = 1.0 / p.control.physics_hz
         self.substeps = max(1, round(p.control.physics_hz / p.control.rate_hz))
         pb.setTimeStep(self.dt, physicsClientId=c)
         pb.setGravity(0, 0, -9.81, physicsClientId=c)
-        pb.setPhysicsEngineParameter(numSolverIterations=p.control.solver_iterations, deterministicOverlappingPairs=1, physicsClientId=c)
+        pb.setPhysicsEngineParameter(
+            numSolverIterations=p.control.solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=c,
+        )
         fd, self._urdf_file = tempfile.mkstemp(prefix=f"handctl-{p.name}-", suffix=".urdf")
         with os.fdopen(fd, "w") as fh:
             fh.write(build_urdf(p, export=False))
@@ -127,12 +133,26 @@ class SimHand(HandBackend):
         for jname, i in self.joint_index.items():
             lk = links[jname]
             pb.changeDynamics(
-                self.hand, i, lateralFriction=HAND_FRICTION, linearDamping=0.0, angularDamping=0.0,
-                jointDamping=lk.damping_nms_per_rad, physicsClientId=c,
+                self.hand,
+                i,
+                lateralFriction=HAND_FRICTION,
+                linearDamping=0.0,
+                angularDamping=0.0,
+                jointDamping=lk.damping_nms_per_rad,
+                physicsClientId=c,
             )
             # Free the joint from Bullet's default velocity motor; we apply torques ourselves.
-            pb.setJointMotorControl2(self.hand, i, pb.VELOCITY_CONTROL, force=0.0, physicsClientId=c)
-            pb.resetJointState(self.hand, i, math.radians(max(lk.lower_deg, 0.0) if lk.lower_deg <= 0 <= lk.upper_deg else lk.lower_deg), physicsClientId=c)
+            pb.setJointMotorControl2(
+                self.hand, i, pb.VELOCITY_CONTROL, force=0.0, physicsClientId=c
+            )
+            pb.resetJointState(
+                self.hand,
+                i,
+                math.radians(
+                    max(lk.lower_deg, 0.0) if lk.lower_deg <= 0 <= lk.upper_deg else lk.lower_deg
+                ),
+                physicsClientId=c,
+            )
         pb.changeDynamics(self.hand, -1, lateralFriction=HAND_FRICTION, physicsClientId=c)
         # Which motor each link belongs to (for contacts and pads).
         self.link_motor: dict[int, int] = {}
@@ -147,6 +167,16 @@ class SimHand(HandBackend):
                 li = self.joint_index[lk.joint]
                 if li not in self.link_motor and f.name in finger_motors:
                     self.link_motor[li] = finger_motors[f.name][0]
+        # A motor touches the object when any link it moves does: the links from its first
+        # joint to the fingertip (H2's T1 moves the whole thumb, T4 only the tip).
+        self.link_owners: dict[int, frozenset[int]] = {}
+        for f in self.profile.fingers:
+            owners: set[int] = set()
+            for lk in f.links:
+                li = self.joint_index[lk.joint]
+                if li in self.link_motor:
+                    owners.add(self.link_motor[li])
+                self.link_owners[li] = frozenset(owners)
         self._links = links
         self.pads: list[tuple[int, int, float, float]] = []
         """(motor index, link index, pad centre x (m), half size x (m)) for every pad."""
@@ -155,7 +185,9 @@ class SimHand(HandBackend):
                 li = self.joint_index[lk.joint]
                 for k in range(lk.pads):
                     cx = lk.length_mm / 1000 * (k + 0.5) / max(lk.pads, 1)
-                    self.pads.append((self.link_motor[li], li, cx, self.profile.pads.size_mm[0] / 2000))
+                    self.pads.append(
+                        (self.link_motor[li], li, cx, self.profile.pads.size_mm[0] / 2000)
+                    )
 
     def _build_drive_arrays(self) -> None:
         motors = self.profile.motors
@@ -168,7 +200,9 @@ class SimHand(HandBackend):
             td = motors[i].tendon
             assert td is not None
             rm[i], k[i], cdamp[i] = td.horn_mm / 1000, td.stiffness_n_per_m, td.damping_ns_per_m
-            for j, rj, ksj, prej in zip(td.joints, td.pulleys_mm, td.spring_nm_per_rad, td.preload_nm, strict=True):
+            for j, rj, ksj, prej in zip(
+                td.joints, td.pulleys_mm, td.spring_nm_per_rad, td.preload_nm, strict=True
+            ):
                 tj.append(self.joint_index[j])
                 tm.append(i)
                 r.append(rj / 1000)
@@ -265,20 +299,48 @@ class SimHand(HandBackend):
         r = spec.diameter_m / 2
         half_l = spec.length_m / 2
         if spec.shape == "cylinder":
-            col = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=r, height=spec.length_m, physicsClientId=c)
-            vis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=r, length=spec.length_m, rgbaColor=[0.25, 0.45, 0.8, 1], physicsClientId=c)
+            col = pb.createCollisionShape(
+                pb.GEOM_CYLINDER, radius=r, height=spec.length_m, physicsClientId=c
+            )
+            vis = pb.createVisualShape(
+                pb.GEOM_CYLINDER,
+                radius=r,
+                length=spec.length_m,
+                rgbaColor=[0.25, 0.45, 0.8, 1],
+                physicsClientId=c,
+            )
         elif spec.shape == "sphere":
             col = pb.createCollisionShape(pb.GEOM_SPHERE, radius=r, physicsClientId=c)
-            vis = pb.createVisualShape(pb.GEOM_SPHERE, radius=r, rgbaColor=[0.85, 0.35, 0.2, 1], physicsClientId=c)
+            vis = pb.createVisualShape(
+                pb.GEOM_SPHERE, radius=r, rgbaColor=[0.85, 0.35, 0.2, 1], physicsClientId=c
+            )
         elif spec.shape == "box":
             he = [r, r, half_l]
             col = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=he, physicsClientId=c)
-            vis = pb.createVisualShape(pb.GEOM_BOX, halfExtents=he, rgbaColor=[0.4, 0.7, 0.35, 1], physicsClientId=c)
+            vis = pb.createVisualShape(
+                pb.GEOM_BOX, halfExtents=he, rgbaColor=[0.4, 0.7, 0.35, 1], physicsClientId=c
+            )
         elif spec.shape == "mesh":
             if spec.mesh_path is None:
                 raise HandctlError(f"object {spec.id}: shape mesh needs a mesh file")
-            col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(spec.mesh_path), physicsClientId=c)
-            vis = pb.createVisualShape(pb.GEOM_MESH, fileName=str(spec.mesh_path), rgbaColor=[0.8, 0.3, 0.25, 1], physicsClientId=c)
+            # Scale the mesh to the requested bounding box and centre it on the body origin, so
+            # --diameter/--length mean the same for a mesh as for a cylinder. A moving mesh
+            # collides by its convex hull in Bullet (V-HACD finds the catalog fruit convex).
+            lo, hi = (np.asarray(v) for v in read_obj(spec.mesh_path).bounds)
+            size = np.maximum(hi - lo, 1e-9)
+            scale = [spec.diameter_m / size[0], spec.diameter_m / size[1], spec.length_m / size[2]]
+            shift = (-(lo + hi) / 2 * scale).tolist()
+            mesh = {"fileName": str(spec.mesh_path), "meshScale": scale}
+            col = pb.createCollisionShape(
+                pb.GEOM_MESH, collisionFramePosition=shift, physicsClientId=c, **mesh
+            )
+            vis = pb.createVisualShape(
+                pb.GEOM_MESH,
+                visualFramePosition=shift,
+                rgbaColor=[0.8, 0.3, 0.25, 1],
+                physicsClientId=c,
+                **mesh,
+            )
         else:  # pragma: no cover - ObjectSpec validates shapes
             raise HandctlError(f"object {spec.id}: unknown shape {spec.shape!r}")
         if col < 0:
@@ -288,8 +350,14 @@ class SimHand(HandBackend):
         z = -height_m + half_l + offset_m[2]
         self._object = pb.createMultiBody(mass, col, vis, basePosition=[x, y, z], physicsClientId=c)
         pb.changeDynamics(
-            self._object, -1, lateralFriction=mu, rollingFriction=1e-4, spinningFriction=1e-3,
-            linearDamping=0.5, angularDamping=0.5, physicsClientId=c,
+            self._object,
+            -1,
+            lateralFriction=mu,
+            rollingFriction=1e-4,
+            spinningFriction=1e-3,
+            linearDamping=0.5,
+            angularDamping=0.5,
+            physicsClientId=c,
         )
         # The string: a point constraint at the top of the object. Its anchor follows the
         # object sideways every control period, so it bears the weight but no lateral push.
@@ -299,7 +367,14 @@ class SimHand(HandBackend):
             self._string = None
         if mass > 0:
             self._string = pb.createConstraint(
-                self._object, -1, -1, -1, pb.JOINT_POINT2POINT, [0, 0, 0], [0, 0, half_l], top,
+                self._object,
+                -1,
+                -1,
+                -1,
+                pb.JOINT_POINT2POINT,
+                [0, 0, 0],
+                [0, 0, half_l],
+                top,
                 physicsClientId=c,
             )
         self._string_z = top[2]
@@ -343,13 +418,12 @@ class SimHand(HandBackend):
             cmd[names.index(name)] = value
         self.servos.set_commands(cmd)
 
-    def _physics_step(self) -> None:
-        # The hot path (every physics step): a handful of small matrix products and two
-        # PyBullet calls besides stepSimulation; see benchmarks/bench_trial.py.
+    def _physics_step(self, horn: np.ndarray) -> None:
+        # The hot path (every physics step): a few small matrix products and two PyBullet
+        # calls besides stepSimulation; see benchmarks/bench_trial.py.
         c = self.client
         states = pb.getJointStates(self.hand, self.all_joints, physicsClientId=c)
         nt = self._nt
-        horn = self.servos.horn
         load = self._zero_load
         if nt:
             tq = np.array([s[0] for s in states[:nt]])
@@ -359,32 +433,48 @@ class SimHand(HandBackend):
             tension *= stretch > 0
             tau = self._route_t @ tension - self.t_ks * tq - self.t_pre
             self.last_tendon_torques = tau.tolist()
-            pb.setJointMotorControlArray(self.hand, self.t_joints, pb.TORQUE_CONTROL, forces=self.last_tendon_torques, physicsClientId=c)
+            pb.setJointMotorControlArray(
+                self.hand,
+                self.t_joints,
+                pb.TORQUE_CONTROL,
+                forces=self.last_tendon_torques,
+                physicsClientId=c,
+            )
             load = self.r_m * tension
         if self.d_joints:
             horn_d = horn[self.d_motor]
-            if not np.array_equal(horn_d, self._d_sent):
+            if (horn_d != self._d_sent).any():
                 # Position motor targets persist in Bullet: resend only when a horn moved.
                 target = np.radians(self.d_ratio * (horn_d - self.d_zero))
                 pb.setJointMotorControlArray(
-                    self.hand, self.d_joints, pb.POSITION_CONTROL, targetPositions=target.tolist(),
-                    forces=self.d_force, positionGains=self.d_gain, physicsClientId=c,
+                    self.hand,
+                    self.d_joints,
+                    pb.POSITION_CONTROL,
+                    targetPositions=target.tolist(),
+                    forces=self.d_force,
+                    positionGains=self.d_gain,
+                    physicsClientId=c,
                 )
                 self._d_sent = horn_d
             applied = np.array([s[3] for s in states[nt:]])
             load = load + self._gear @ applied
         self._load = load
-        self.servos.advance(self.dt, load)
         pb.stepSimulation(physicsClientId=c)
 
     def _step(self) -> HandReading:
-        for _ in range(self.substeps):
-            self._physics_step()
+        horns = self.servos.advance(self.substeps * self.dt, self._load, self.substeps)
+        for k in range(self.substeps):
+            self._physics_step(horns[k])
         self._t += self.substeps * self.dt
         self.physics_steps += self.substeps
         if self._string is not None and self._object is not None:
             pos = self._object_pos()
-            pb.changeConstraint(self._string, [pos[0], pos[1], self._string_z], maxForce=1e4, physicsClientId=self.client)
+            pb.changeConstraint(
+                self._string,
+                [pos[0], pos[1], self._string_z],
+                maxForce=1e4,
+                physicsClientId=self.client,
+            )
         return self._read()
 
     def _read(self) -> HandReading:
@@ -392,13 +482,18 @@ class SimHand(HandBackend):
         counts = self.sensors.sample_counts(current)
         amps = self.sensors.counts_to_current(counts)
         torque = self.sensors.current_to_torque(amps)
-        sensed = dict(zip(self.sensors.index, zip(amps.tolist(), torque.tolist(), strict=True), strict=True))
+        sensed = dict(
+            zip(self.sensors.index, zip(amps.tolist(), torque.tolist(), strict=True), strict=True)
+        )
         pads = self._pad_flags()
         motors: dict[str, MotorReading] = {}
         for i, name in enumerate(self.servos.names):
             a, tq = sensed.get(i, (None, None))
             motors[name] = MotorReading(
-                command_deg=float(self.servos.command[i]), current_a=a, torque_nm=tq, pads=pads.get(i, ())
+                command_deg=float(self.servos.command[i]),
+                current_a=a,
+                torque_nm=tq,
+                pads=pads.get(i, ()),
             )
         return HandReading(t_s=self._t, motors=motors)
 
@@ -423,7 +518,9 @@ class SimHand(HandBackend):
             for cp in by_link.get(li, ()):
                 if cp[9] < pm.force_threshold_n:
                     continue
-                ls = pb.getLinkState(self.hand, li, computeForwardKinematics=True, physicsClientId=self.client)
+                ls = pb.getLinkState(
+                    self.hand, li, computeForwardKinematics=True, physicsClientId=self.client
+                )
                 pos, orn = ls[4], ls[5]
                 rot = np.asarray(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
                 local = rot.T @ (np.asarray(cp[5]) - np.asarray(pos))
@@ -437,8 +534,14 @@ class SimHand(HandBackend):
             flags.setdefault(mi, []).append(fired)
         return {mi: tuple(v) for mi, v in flags.items()}
 
+    CONTACT_FORCE_N = 0.02
+    """Normal force above which a link counts as touching the object (N)."""
+
     def contacts(self) -> Mapping[str, bool] | None:
-        touched = {self.link_motor.get(cp[3]) for cp in self._object_contacts() if cp[9] > 0.02}
+        touched: set[int] = set()
+        for cp in self._object_contacts():
+            if cp[9] > self.CONTACT_FORCE_N:
+                touched |= self.link_owners.get(cp[3], frozenset())
         return {name: i in touched for i, name in enumerate(self.servos.names)}
 
     def load_torques_nm(self) -> Mapping[str, float] | None:
@@ -446,7 +549,9 @@ class SimHand(HandBackend):
 
     def joint_angles_deg(self) -> dict[str, float]:
         """Every joint's angle (deg), for tests and traces."""
-        states = pb.getJointStates(self.hand, list(self.joint_index.values()), physicsClientId=self.client)
+        states = pb.getJointStates(
+            self.hand, list(self.joint_index.values()), physicsClientId=self.client
+        )
         return {j: math.degrees(s[0]) for j, s in zip(self.joint_index, states, strict=True)}
 
     def horn_deg(self) -> dict[str, float]:
@@ -468,10 +573,18 @@ class SimHand(HandBackend):
         c = self.client
         # Look at the palm side of the hand, slightly from above and from the fingertips.
         target = [self.profile.scene.object_x_mm / 1000, 0.02, -0.035]
-        view = pb.computeViewMatrixFromYawPitchRoll(target, 0.25, yaw=205, pitch=-22, roll=0, upAxisIndex=2, physicsClientId=c)
+        view = pb.computeViewMatrixFromYawPitchRoll(
+            target, 0.25, yaw=205, pitch=-22, roll=0, upAxisIndex=2, physicsClientId=c
+        )
         proj = pb.computeProjectionMatrixFOV(45, width / height, 0.01, 2.0, physicsClientId=c)
         _, _, rgba, _, _ = pb.getCameraImage(
-            width, height, view, proj, renderer=pb.ER_TINY_RENDERER, lightDirection=[0.4, 1, 1], physicsClientId=c,
+            width,
+            height,
+            view,
+            proj,
+            renderer=pb.ER_TINY_RENDERER,
+            lightDirection=[0.4, 1, 1],
+            physicsClientId=c,
         )
         img = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
         tmp = Path(path).with_suffix(".tmp.png")

@@ -71,25 +71,29 @@ class ServoBank:
         """New commands (deg); each servo takes its command at its next frame."""
         self.command = np.clip(commands, self.min_deg, self.max_deg)
 
-    def advance(self, dt: float, load_nm: np.ndarray) -> None:
-        """Move every horn for ``dt`` seconds against ``load_nm`` (>0 resists closing)."""
-        # This runs every physics step: plain ufuncs on small arrays, no np.clip/np.where
-        # wrappers, which cost more than the arithmetic here.
+    def advance(self, dt: float, load_nm: np.ndarray, substeps: int = 1) -> np.ndarray:
+        """Move every horn for ``dt`` seconds against ``load_nm`` (>0 resists closing).
+
+        Returns the horn angles (deg) at the end of each of ``substeps`` equal parts of
+        ``dt`` (shape ``substeps x motors``), for a physics engine that steps finer than the
+        servo frame. Speed and stall are decided from the load at the start of the period,
+        as a hobby servo's amplifier acts once per 20 ms command pulse.
+        """
+        start = self.horn.copy()
         self.t += dt
-        if self.t >= self._next_due:
-            due = self.t >= self.next_frame
+        if self.t >= self._next_due - 1e-12:
+            due = self.t >= self.next_frame - 1e-12
             if (self.latched[due] != self.command[due]).any():
                 self._idle = False
             self.latched[due] = self.command[due]
             self.next_frame[due] += self.frame_s[due]
             self._next_due = float(self.next_frame.min())
+        if self._inrush_on:
+            np.maximum(self.inrush_left - dt, 0.0, out=self.inrush_left)
+            self._inrush_on = bool(self.inrush_left.any())
         if self._idle:
-            # Nothing moves and no new command arrived: the state cannot change but for the
-            # inrush timers running down.
-            if self._inrush_on:
-                np.maximum(self.inrush_left - dt, 0.0, out=self.inrush_left)
-                self._inrush_on = bool(self.inrush_left.any())
-            return
+            # Nothing moves and no new command arrived: the horns cannot change.
+            return np.broadcast_to(start, (substeps, start.size))
         err = self.latched - self.horn
         abs_err = np.abs(err)
         # The servo's amplifier drives in proportion to the error (saturating at SAT_ERR_DEG)
@@ -97,19 +101,26 @@ class ServoBank:
         duty = np.minimum(abs_err * (1.0 / self.SAT_ERR_DEG), 1.0)
         starting = abs_err > self.half_band
         starting &= ~self.moving
-        # Inrush: a motor starting from rest draws a brief surge, larger for a harder start.
         if starting.any():
+            # Inrush: a motor starting from rest draws a brief surge, larger for a harder start.
             self.inrush_amp[starting] = self.inrush_a[starting] * duty[starting]
-            self.inrush_left[starting] = self.inrush_s[starting] + dt
-        np.maximum(self.inrush_left - dt, 0.0, out=self.inrush_left)
+            self.inrush_left[starting] = self.inrush_s[starting]
+            self._inrush_on = True
         self.moving = (self.moving | starting) & (abs_err > 0.25 * self.half_band)
-        self._inrush_on = bool(self.inrush_left.any())
-        self._idle = not self.moving.any()
         # Load resisting the direction of motion slows the horn along the torque-speed line.
         resisting = np.maximum(load_nm * np.sign(err), 0.0)
         speed = duty * self.w_max * np.maximum(1.0 - resisting / self.stall_nm, 0.0)
-        step = np.copysign(np.minimum(abs_err, speed * dt), err)
-        self.horn += step * self.moving
+        step = np.copysign(np.minimum(abs_err, speed * dt), err) * self.moving
+        self.horn = start + step
+        if not self.moving.any():
+            self._idle = True
+        fractions = np.arange(1, substeps + 1, dtype=float)[:, None] / substeps
+        return start + fractions * step
+
+    @property
+    def idle(self) -> bool:
+        """No horn is moving and no new command is waiting."""
+        return self._idle
 
     def current_a(self, load_nm: np.ndarray) -> np.ndarray:
         """True supply current (A): no-load + |load| / kt, capped at stall, plus inrush."""

@@ -35,7 +35,14 @@ _COLOURS = {
 
 def _rpy_to_matrix(rpy: tuple[float, float, float]) -> np.ndarray:
     r, p, y = rpy
-    cr, sr, cp, sp, cy, sy = math.cos(r), math.sin(r), math.cos(p), math.sin(p), math.cos(y), math.sin(y)
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+    )
     rx = np.array([[1, 0, 0], [0, cr, -sr], [0, sr, cr]])
     ry = np.array([[cp, 0, sp], [0, 1, 0], [-sp, 0, cp]])
     rz = np.array([[cy, -sy, 0], [sy, cy, 0], [0, 0, 1]])
@@ -130,7 +137,8 @@ def _finger_xml(finger: Finger, mimics: dict[str, tuple[str, float]], export: bo
     <parent link={quoteattr(parent)}/><child link={quoteattr(child)}/>
     <origin xyz="{_fmt(*xyz)}" rpy="{_fmt(*rpy)}"/>
     <axis xyz="{_fmt(*link.axis)}"/>
-    <limit lower="{math.radians(link.lower_deg):.6g}" upper="{math.radians(link.upper_deg):.6g}" effort="5" velocity="20"/>
+    <limit lower="{math.radians(link.lower_deg):.6g}" upper="{math.radians(link.upper_deg):.6g}"
+           effort="5" velocity="20"/>
     <dynamics damping="{link.damping_nms_per_rad:.6g}" friction="{link.friction_nm:.6g}"/>{mimic}
   </joint>
 """
@@ -161,6 +169,8 @@ def build_urdf(profile: HandProfile, *, export: bool = True) -> str:
         f'  <material name="{name}"><color rgba="{rgba}"/></material>\n'
         for name, rgba in _COLOURS.items()
     )
+    origin = f'<origin xyz="{_fmt(cx, cy, cz)}" rpy="0 0 0"/>'
+    box = f'<box size="{_fmt(sx, sy, sz)}"/>'
     mimics = _mimics(profile)
     fingers = "".join(_finger_xml(f, mimics, export) for f in profile.fingers)
     return f"""<?xml version="1.0"?>
@@ -170,8 +180,8 @@ def build_urdf(profile: HandProfile, *, export: bool = True) -> str:
 {materials}  <link name="palm">
     <inertial><origin xyz="{_fmt(cx, cy, cz)}" rpy="0 0 0"/><mass value="{pm:.6g}"/>
       <inertia ixx="{ixx:.6g}" iyy="{iyy:.6g}" izz="{izz:.6g}" ixy="0" ixz="0" iyz="0"/></inertial>
-    <visual><origin xyz="{_fmt(cx, cy, cz)}" rpy="0 0 0"/><geometry><box size="{_fmt(sx, sy, sz)}"/></geometry><material name="palm"/></visual>
-    <collision><origin xyz="{_fmt(cx, cy, cz)}" rpy="0 0 0"/><geometry><box size="{_fmt(sx, sy, sz)}"/></geometry></collision>
+    <visual>{origin}<geometry>{box}</geometry><material name="palm"/></visual>
+    <collision>{origin}<geometry>{box}</geometry></collision>
   </link>
 {fingers}</robot>
 """
