@@ -171,6 +171,12 @@ def _detector_for(profile: HandProfile, motor: Motor, threshold_nm: float) -> To
     )
 
 
+REGRIP_FRACTION = 0.5
+"""A finger stopped by torque whose filtered torque later falls below this fraction of its
+threshold has lost its grip (see :class:`EventBasedController`). Far below the threshold so
+that sensor noise (~0.1 lb-in against thresholds of 0.54 lb-in and up) never triggers it."""
+
+
 # ---------------------------------------------------------------------------------------
 class Controller(ABC):
     """A grasp controller: a pure state machine from readings to motor commands.
@@ -251,6 +257,7 @@ class _MotorState:
         "open_deg",
         "phase",
         "phase_t",
+        "regripped",
         "reopen_until",
         "speed_deg_s",
         "stopped_by",
@@ -279,6 +286,7 @@ class _MotorState:
         self.faulty = False
         self.active = False
         self.limit_ticks = 0
+        self.regripped = False
         self.dirty = False
         self.target_torque_nm: float | None = None
         self.truth_hits = 0
@@ -443,12 +451,15 @@ class _ScheduledController(Controller):
                 continue
             confirmed = self._sense(st, mr, t)
             self._advance(st, mr, t, confirmed)
-        if self._stage == 1 and all(
-            st.phase is not _Phase.WAIT and st.phase is not _Phase.CUBIC for st in self._states
-        ):
-            self._stage = 2
-            self._last_change_t = t
-            self._begin_stage2(t)
+        if self._stage == 1:
+            if all(
+                st.phase is not _Phase.WAIT and st.phase is not _Phase.CUBIC for st in self._states
+            ):
+                self._stage = 2
+                self._last_change_t = t
+                self._begin_stage2(t)
+        elif not self._done:
+            self._stage2_watch(t)
         if (
             not self._done
             and self._stage == 2
@@ -538,6 +549,9 @@ class _ScheduledController(Controller):
     def _stage2_tick(self, st: _MotorState, mr: MotorReading, t: float, confirmed: bool) -> None:
         """Hook: one tick of a motor in stage 2."""
 
+    def _stage2_watch(self, t: float) -> None:
+        """Hook: once per tick in stage 2, until done."""
+
 
 # ---------------------------------------------------------------------------------------
 class OpenLoopController(_ScheduledController):
@@ -571,23 +585,68 @@ class EventBasedController(_ScheduledController):
     Unsensed motors (the source's thumbs) follow stage 1 only; inactive motors stay at their
     target. Done ``control.settle_s`` after the last motor stopped.
 
+    Beyond the source, with ``regrip`` (the default): during stage 2, a finger stopped by
+    torque whose filtered torque has since fallen below :data:`REGRIP_FRACTION` of its
+    threshold (the object moved as other fingers closed on it) has lost its grip and closes
+    again as in stage 2 (event ``regrip``), once per grasp. The source's control law,
+    applied to every sensed finger below threshold at every step, implies as much; allowing
+    it once keeps noise from making a finger creep.
+
     ``thresholds_nm`` overrides the profile's per-motor thresholds (N*m).
     """
 
     name = "event"
     two_stage = True
 
+    def __init__(
+        self,
+        profile: HandProfile,
+        plan: GraspPlan,
+        *,
+        thresholds_nm: Mapping[str, float] | None = None,
+        regrip: bool = True,
+    ) -> None:
+        super().__init__(profile, plan, thresholds_nm=thresholds_nm)
+        self.regrip = regrip
+
+    def _lost_grip(self, st: _MotorState) -> bool:
+        det = st.detector
+        return (
+            self.regrip
+            and not st.regripped
+            and st.phase is _Phase.STOPPED
+            and st.stopped_by == "torque"
+            and self._goes_to_stage2(st)
+            and det is not None
+            and det.filtered_nm is not None
+            and det.filtered_nm < REGRIP_FRACTION * det.threshold_nm
+        )
+
     def _begin_stage2(self, t: float) -> None:
         closing = [
             st for st in self._states if st.phase is _Phase.AT_TARGET and self._goes_to_stage2(st)
         ]
         for st in closing:
-            st.phase = _Phase.STAGE2
-            st.phase_t = t
-            st.limit_ticks = 0
-            self._start_moving(st, t)
+            self._close_in_stage2(st, t)
         names = ", ".join(st.name for st in closing) or "none"
         self._event(t, "*", "stage", f"torque stage: {names}")
+        self._stage2_watch(t)
+
+    def _close_in_stage2(self, st: _MotorState, t: float) -> None:
+        st.phase = _Phase.STAGE2
+        st.phase_t = t
+        st.limit_ticks = 0
+        self._last_change_t = t
+        self._start_moving(st, t)
+
+    def _stage2_watch(self, t: float) -> None:
+        for st in self._states:
+            if self._lost_grip(st):
+                det = st.detector
+                assert det is not None and det.filtered_nm is not None
+                st.regripped = True
+                self._event(t, st.name, "regrip", f"torque fell to {det.filtered_nm:.4f} N*m")
+                self._close_in_stage2(st, t)
 
     def _stage2_tick(self, st: _MotorState, mr: MotorReading, t: float, confirmed: bool) -> None:
         if confirmed:

@@ -23,6 +23,7 @@ EventKind = Literal[
     "stage",  # the controller changed stage (motor is "*")
     "limit",  # a motor reached its joint limit in stage 2 (faulty activation)
     "reopen",  # a faulty motor was opened again
+    "regrip",  # a motor stopped by torque lost its grip and closes again (stage 2)
     "release",  # the string holding the object was released
     "drop",  # the object left the hand during the hold test
     "stall",  # the safety layer released a stalled motor
