@@ -1,0 +1,171 @@
+"""The safety guard: the one place commands are limited, whatever sends them."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import pytest
+
+from handctl.control.controllers import Controller
+from handctl.control.plan import GraspPlan
+from handctl.control.runner import run_grasp
+from handctl.errors import CommandError
+from handctl.hardware.base import HandReading, MotorReading
+from handctl.hardware.safety import SafetyGuard
+from handctl.profile import HandProfile, load_profile
+from handctl.units import lbin_to_nm
+from tests.fakes import FakeHand
+
+
+@pytest.fixture(scope="module", params=["H1", "H2"])
+def profile(request: pytest.FixtureRequest) -> HandProfile:
+    return load_profile(request.param)
+
+
+def reading(
+    profile: HandProfile, t: float = 0.0, *, torque_lbin: float = 0.0, current_a: float = 0.7
+) -> HandReading:
+    """Every motor at rest; the sensed ones report ``torque_lbin`` and ``current_a``."""
+    motors = {}
+    for m in profile.motors:
+        if m.sensor is None:
+            motors[m.name] = MotorReading(m.rest_deg)
+        else:
+            motors[m.name] = MotorReading(m.rest_deg, current_a, lbin_to_nm(torque_lbin))
+    return HandReading(t, motors)
+
+
+def guard(profile: HandProfile) -> SafetyGuard:
+    g = SafetyGuard(profile)
+    g.reset()
+    return g
+
+
+def test_commands_are_clamped_to_the_motor_limits(profile: HandProfile) -> None:
+    g = guard(profile)
+    r = reading(profile)
+    for m in profile.motors:
+        for _ in range(20):  # enough periods for the step limit to let it get there
+            applied = g.filter({m.name: m.max_deg + 500.0}, r)[m.name]
+            assert applied <= m.max_deg
+        assert g.commands[m.name] == m.max_deg
+        for _ in range(20):
+            applied = g.filter({m.name: m.min_deg - 500.0}, r)[m.name]
+            assert applied >= m.min_deg
+        assert g.commands[m.name] == m.min_deg
+    assert g.clamped  # every changed command is recorded
+
+
+def test_a_command_moves_at_most_one_step_per_period(profile: HandProfile) -> None:
+    g = guard(profile)
+    step = profile.safety.max_step_deg
+    name = "M"
+    rest = profile.motor(name).rest_deg
+    assert g.filter({name: rest + 3 * step}, reading(profile))[name] == rest + step
+    # The rest of the jump is ramped towards, one step per period, without being asked again.
+    assert g.ramp(reading(profile)) == {name: rest + 2 * step}
+    assert g.ramp(reading(profile)) == {name: rest + 3 * step}
+    assert g.ramp(reading(profile)) == {}
+    assert not g.clamped  # within the limits: nothing was refused
+
+
+def test_torque_cutoff_prevents_closing_but_not_opening(profile: HandProfile) -> None:
+    g = guard(profile)
+    g.filter({"I": 20.0}, reading(profile))
+    hot = reading(profile, torque_lbin=profile.safety.torque_cutoff_lbin + 0.1)
+    assert g.filter({"I": 25.0}, hot)["I"] == 20.0  # no further closing
+    assert g.filter({"I": 10.0}, hot)["I"] == 10.0  # opening is always allowed
+    cool = reading(profile, torque_lbin=profile.safety.torque_cutoff_lbin - 0.5)
+    assert g.filter({"I": 15.0}, cool)["I"] == 15.0
+
+
+def test_stall_release_after_the_stall_time(profile: HandProfile) -> None:
+    g = guard(profile)
+    g.filter({"I": 40.0}, reading(profile))
+    stall_a = profile.servos["MG996R"].stall_current_a
+    wait = profile.safety.stall_release_s
+    period = 1.0 / profile.control.rate_hz
+    t = 0.0
+    # A stall that lets go before the stall time is forgiven: the timer restarts.
+    while t < wait - 2 * period:
+        assert g.observe(reading(profile, t, current_a=stall_a)) == set()
+        t += period
+    assert g.observe(reading(profile, t, current_a=0.8)) == set()
+    start = t = t + period
+    released: set[str] = set()
+    while not released:
+        released = g.observe(reading(profile, t, current_a=stall_a))
+        if not released:
+            t += period
+    assert t - start == pytest.approx(wait, abs=period)
+    assert {"I", "M", "R", "P"} <= released  # every sensed motor was stalling
+    assert g.commands["I"] == profile.motor("I").rest_deg
+    # Held open until reset, whatever is asked.
+    assert g.filter({"I": 60.0}, reading(profile, t))["I"] == profile.motor("I").rest_deg
+    g.reset()
+    assert g.filter({"I": 20.0}, reading(profile))["I"] == 20.0
+
+
+def test_bad_commands_are_refused(profile: HandProfile) -> None:
+    g = guard(profile)
+    with pytest.raises(CommandError, match="unknown motor"):
+        g.filter({"X9": 10.0}, reading(profile))
+    with pytest.raises(CommandError, match="NaN"):
+        g.filter({"I": float("nan")}, reading(profile))
+
+
+class _Jog(Controller):
+    """Asks for fixed angles every tick for ``duration_s`` (a careless operator)."""
+
+    name = "jog"
+
+    def __init__(self, targets: Mapping[str, float], duration_s: float) -> None:
+        super().__init__()
+        self.targets = dict(targets)
+        self.duration_s = duration_s
+        self._t0 = 0.0
+        self._t = 0.0
+
+    def reset(self, reading: HandReading) -> None:
+        self._t0 = self._t = reading.t_s
+
+    def update(
+        self, reading: HandReading, truth: Mapping[str, float] | None = None
+    ) -> dict[str, float]:
+        self._t = reading.t_s
+        return dict(self.targets)
+
+    @property
+    def done(self) -> bool:
+        return self._t - self._t0 >= self.duration_s
+
+    def outcomes(self) -> dict[str, dict[str, object]]:
+        return {}
+
+
+def test_the_backend_never_sees_a_command_outside_the_limits(profile: HandProfile) -> None:
+    hand = FakeHand(profile, with_object=False)
+    hand.open()
+    asks = {m.name: m.max_deg + 100.0 for m in profile.motors}
+    result = run_grasp(hand, _Jog(asks, 1.0), GraspPlan.from_targets(profile, {}),
+                       object_name="x", height_in=1.0)  # fmt: skip
+    for m in profile.motors:
+        assert max(result.trace.command_deg[m.name]) == m.max_deg
+        assert hand.command_deg[m.name] == m.max_deg
+
+
+def test_a_stalled_finger_is_released_during_a_grasp(profile: HandProfile) -> None:
+    # A stiff object at 40 deg and a command far past it: the servo stalls against it.
+    hand = FakeHand(profile, contact_deg={"I": 40.0}, stiffness_lbin_per_deg=2.0)
+    hand.open()
+    result = run_grasp(hand, _Jog({"I": 90.0}, 1.5), GraspPlan.from_targets(profile, {}),
+                       object_name="x", height_in=1.0)  # fmt: skip
+    (stall,) = [e for e in result.events if e.kind == "stall"]
+    assert stall.motor == "I"
+    # Stalled from the moment the finger pressed the object at stall torque.
+    currents = result.trace.torque_nm["I"]
+    first_hot = next(i for i, x in enumerate(currents) if x is not None and x > lbin_to_nm(8.5))
+    wait = profile.safety.stall_release_s
+    assert stall.t - result.trace.t[first_hot] == pytest.approx(wait, abs=0.05)
+    assert result.motors["I"].final_deg == profile.motor("I").rest_deg
+    assert hand.position["I"] < 40.0  # back off the object
