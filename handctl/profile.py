@@ -160,7 +160,7 @@ class TendonDrive(_Strict):
     joints: list[str] = Field(min_length=1)
     horn_mm: Positive
     pulleys_mm: list[Positive]
-    stiffness_n_per_m: Positive = 7000.0
+    stiffness_n_per_m: Positive = 6000.0
     damping_ns_per_m: NonNegative = 4.0
     spring_nm_per_rad: list[NonNegative]
     preload_nm: list[NonNegative]

@@ -167,16 +167,13 @@ class SimHand(HandBackend):
                 li = self.joint_index[lk.joint]
                 if li not in self.link_motor and f.name in finger_motors:
                     self.link_motor[li] = finger_motors[f.name][0]
-        # A motor touches the object when any link it moves does: the links from its first
-        # joint to the fingertip (H2's T1 moves the whole thumb, T4 only the tip).
+        # A motor's contact is its finger's: the source's undergrasp is an active finger that
+        # touches nothing, so every motor of a finger (H2's four thumb motors) shares it.
         self.link_owners: dict[int, frozenset[int]] = {}
         for f in self.profile.fingers:
-            owners: set[int] = set()
+            owners = frozenset(finger_motors.get(f.name, ()))
             for lk in f.links:
-                li = self.joint_index[lk.joint]
-                if li in self.link_motor:
-                    owners.add(self.link_motor[li])
-                self.link_owners[li] = frozenset(owners)
+                self.link_owners[self.joint_index[lk.joint]] = owners
         self._links = links
         self.pads: list[tuple[int, int, float, float]] = []
         """(motor index, link index, pad centre x (m), half size x (m)) for every pad."""
@@ -534,15 +531,18 @@ class SimHand(HandBackend):
             flags.setdefault(mi, []).append(fired)
         return {mi: tuple(v) for mi, v in flags.items()}
 
-    CONTACT_FORCE_N = 0.02
-    """Normal force above which a link counts as touching the object (N)."""
+    CONTACT_FORCE_N = 0.3
+    """Total normal force (N) with which the object must press on a finger for the finger to
+    count as touching it. A grasping finger at its threshold presses with 1.5-3 N; an object
+    pushed by the thumb against the knuckles grazes the proximal phalanges with ~0.1 N, which
+    a person judging an undergrasp (as the source did, by eye) would not call contact."""
 
     def contacts(self) -> Mapping[str, bool] | None:
-        touched: set[int] = set()
+        force = np.zeros(self.n)
         for cp in self._object_contacts():
-            if cp[9] > self.CONTACT_FORCE_N:
-                touched |= self.link_owners.get(cp[3], frozenset())
-        return {name: i in touched for i, name in enumerate(self.servos.names)}
+            for i in self.link_owners.get(cp[3], ()):
+                force[i] += cp[9]
+        return {name: bool(force[i] >= self.CONTACT_FORCE_N) for i, name in enumerate(self.servos.names)}
 
     def load_torques_nm(self) -> Mapping[str, float] | None:
         return dict(zip(self.servos.names, self._load.tolist(), strict=True))
