@@ -69,6 +69,27 @@ def test_a_command_moves_at_most_one_step_per_period(profile: HandProfile) -> No
     assert not g.clamped  # within the limits: nothing was refused
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="HandBackend.step() ramps pending commands even in a period where command() "
+    "already moved the motor one step, so a far command moves 2 * max_step_deg per period",
+)
+def test_a_far_command_moves_one_step_per_period_through_the_backend(
+    profile: HandProfile,
+) -> None:
+    hand = FakeHand(profile, with_object=False)
+    hand.open()
+    step = profile.safety.max_step_deg
+    sent: list[float] = []
+    hand.command({"M": profile.motor("M").max_deg})
+    for _ in range(6):
+        hand.step()
+        sent.append(hand.command_deg["M"])
+    rest = profile.motor("M").rest_deg
+    moves = [b - a for a, b in zip([rest, *sent[:-1]], sent, strict=True)]
+    assert max(moves) <= step + 1e-9, moves
+
+
 def test_torque_cutoff_prevents_closing_but_not_opening(profile: HandProfile) -> None:
     g = guard(profile)
     g.filter({"I": 20.0}, reading(profile))

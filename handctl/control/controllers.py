@@ -259,6 +259,7 @@ class _MotorState:
         "phase_t",
         "regripped",
         "reopen_until",
+        "sent",
         "speed_deg_s",
         "stopped_by",
         "target_deg",
@@ -276,6 +277,8 @@ class _MotorState:
         self.target_deg = target_deg
         self.max_deg = max_deg
         self.cmd = open_deg
+        self.sent = open_deg
+        """The last command handed to the runner (deg)."""
         self.cubic: Cubic | None = None
         self.moves = abs(target_deg - open_deg) > _EPS_DEG
         self.detector: TorqueDetector | None = None
@@ -321,17 +324,17 @@ def _reopened(st: _MotorState, mr: MotorReading, t: float) -> bool:
     return abs(mr.command_deg - st.open_deg) <= _EPS_DEG and t + _EPS_T >= st.reopen_until
 
 
-def _commands(
-    states: Iterable[_MotorState], motors: Mapping[str, MotorReading]
-) -> dict[str, float]:
-    """This tick's commands: motors whose wanted angle differs from the one they were last
-    sent, and motors that just stopped or turned. The latter are sent even when unchanged so
-    the safety guard drops anything it was still ramping towards on the motor's behalf."""
+def _commands(states: Iterable[_MotorState]) -> dict[str, float]:
+    """This tick's commands: motors whose wanted angle changed since it was last sent, and
+    motors that just stopped or turned, sent even when unchanged so the safety guard drops
+    whatever it was still ramping towards for them. A wanted angle the guard could not apply
+    at once (step limit, torque cut-off) is not sent again: the guard ramps towards it
+    itself, and sending it every tick as well would move the motor twice per period."""
     out: dict[str, float] = {}
     for st in states:
-        mr = motors.get(st.name)
-        if st.dirty or mr is None or abs(st.cmd - mr.command_deg) > _EPS_DEG:
+        if st.dirty or abs(st.cmd - st.sent) > _EPS_DEG:
             out[st.name] = st.cmd
+            st.sent = st.cmd
             st.dirty = False
     return out
 
@@ -471,7 +474,7 @@ class _ScheduledController(Controller):
         ):
             self._done = True
             self._event(t, "*", "done")
-        return _commands(self._states, motors)
+        return _commands(self._states)
 
     def outcomes(self) -> dict[str, dict[str, Any]]:
         return {st.name: st.outcome() for st in self._states}
@@ -876,7 +879,7 @@ class AutoTeachController(Controller):
         ):
             self._done = True
             self._event(t, "*", "done")
-        return _commands(self._queue, motors)
+        return _commands(self._queue)
 
     def outcomes(self) -> dict[str, dict[str, Any]]:
         return {name: st.outcome() for name, st in self._states.items()}

@@ -112,13 +112,11 @@ def run_grasp(
     seen_released: frozenset[str] = reading.released
 
     # Progress: the controller's share of the bar is its expected duration, the rest the hold.
-    ctrl_s = controller.expected_duration_s or max_time_s
-    test_s = (
-        (hold_s + (len(SHAKE_DIRECTIONS) * SHAKE_STEP_S if shake else 0.0))
-        if (backend.has_object)
-        else 0.0
-    )
-    ctrl_share = ctrl_s / (ctrl_s + test_s) if ctrl_s + test_s > 0 else 1.0
+    ctrl_s = max(controller.expected_duration_s or max_time_s, 1e-6)
+    test_s = 0.0
+    if backend.has_object:
+        test_s = hold_s + (len(SHAKE_DIRECTIONS) * SHAKE_STEP_S if shake else 0.0)
+    ctrl_share = ctrl_s / (ctrl_s + test_s)
     hold_t0: float | None = None
 
     def record(reading: HandReading, loads: Mapping[str, float] | None) -> float:
@@ -131,7 +129,7 @@ def run_grasp(
         torques = {name: mr.torque_nm for name, mr in reading.motors.items()}
         trace.append(t, backend.safety.commands, torques, loads)
         if on_tick is not None:
-            if hold_t0 is None:
+            if hold_t0 is None or test_s <= 0:
                 fraction = ctrl_share * min(t / ctrl_s, 0.99)
             else:
                 fraction = ctrl_share + (1 - ctrl_share) * min((t - hold_t0) / test_s, 0.99)
