@@ -43,6 +43,12 @@ HAND_FRICTION = 1.0
 """Lateral friction of the hand's links. Bullet multiplies the two bodies' coefficients, so
 an object's own friction is the effective coefficient against the hand."""
 
+HAND_SPINNING_FRICTION = 0.003
+"""Torsional friction of the hand's contacts (m: torque per newton of normal force). Box
+phalanges touch in points, which resist no twist; a printed phalanx with its skin or pad
+touches over a patch of a few millimetres, and mu * 2/3 * radius (0.8 * 2/3 * 5 mm) is the
+twist such a patch resists. Without it a tall object tips out of any three-finger grasp."""
+
 
 @dataclass(frozen=True)
 class _Placed:
@@ -136,6 +142,7 @@ class SimHand(HandBackend):
                 self.hand,
                 i,
                 lateralFriction=HAND_FRICTION,
+                spinningFriction=HAND_SPINNING_FRICTION,
                 linearDamping=0.0,
                 angularDamping=0.0,
                 jointDamping=lk.damping_nms_per_rad,
@@ -153,7 +160,13 @@ class SimHand(HandBackend):
                 ),
                 physicsClientId=c,
             )
-        pb.changeDynamics(self.hand, -1, lateralFriction=HAND_FRICTION, physicsClientId=c)
+        pb.changeDynamics(
+            self.hand,
+            -1,
+            lateralFriction=HAND_FRICTION,
+            spinningFriction=HAND_SPINNING_FRICTION,
+            physicsClientId=c,
+        )
         # Which motor each link belongs to (for contacts and pads).
         self.link_motor: dict[int, int] = {}
         finger_motors: dict[str, list[int]] = {}
@@ -542,7 +555,9 @@ class SimHand(HandBackend):
         for cp in self._object_contacts():
             for i in self.link_owners.get(cp[3], ()):
                 force[i] += cp[9]
-        return {name: bool(force[i] >= self.CONTACT_FORCE_N) for i, name in enumerate(self.servos.names)}
+        return {
+            name: bool(force[i] >= self.CONTACT_FORCE_N) for i, name in enumerate(self.servos.names)
+        }
 
     def load_torques_nm(self) -> Mapping[str, float] | None:
         return dict(zip(self.servos.names, self._load.tolist(), strict=True))
