@@ -14,7 +14,11 @@ from handctl.hardware.base import HandReading, MotorReading
 from handctl.hardware.safety import SafetyGuard
 from handctl.profile import HandProfile, load_profile
 from handctl.units import lbin_to_nm
-from tests.fakes import FakeHand
+
+try:
+    from tests.fakes import FakeHand
+except ModuleNotFoundError:  # plain `pytest` puts tests/ itself, not the repo, on sys.path
+    from fakes import FakeHand  # type: ignore[no-redef]
 
 
 @pytest.fixture(scope="module", params=["H1", "H2"])
