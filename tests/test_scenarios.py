@@ -19,8 +19,8 @@ from handctl import session
 from handctl.control.controllers import EventBasedController
 from handctl.control.plan import GraspPlan, GraspResult
 from handctl.control.runner import run_grasp
-from handctl.hardware.sim.backend import SimHand
 from handctl.errors import HandctlError
+from handctl.hardware.sim.backend import SimHand
 from handctl.objects import ObjectSpec, catalog
 from handctl.profile import HandProfile, load_profile
 
@@ -40,14 +40,14 @@ def taught(request: pytest.FixtureRequest) -> tuple[HandProfile, ObjectSpec, dic
     return profile, obj, result.pattern
 
 
-def _grasp(taught, controller: str, delta_deg: float = 0.0) -> GraspResult:  # noqa: ANN001
+def _grasp(taught, controller: str, delta_deg: float = 0.0) -> GraspResult:
     profile, obj, pattern = taught
     targets = dict(pattern)
     targets[FINGER] = pattern[FINGER] + delta_deg
     return session.grasp(profile, obj, HEIGHT_IN, targets=targets, controller=controller)
 
 
-def test_a_ideal_event_based_grasp_holds_with_no_undergrasp(taught) -> None:  # noqa: ANN001
+def test_a_ideal_event_based_grasp_holds_with_no_undergrasp(taught) -> None:
     result = _grasp(taught, "event")
     assert result.success, result.hold
     assert result.undergrasps == []
@@ -56,7 +56,7 @@ def test_a_ideal_event_based_grasp_holds_with_no_undergrasp(taught) -> None:  # 
             assert m.stopped_by == "torque", name
 
 
-def test_b_finger_short_open_loop_misses_event_based_closes_to_contact(taught) -> None:  # noqa: ANN001
+def test_b_finger_short_open_loop_misses_event_based_closes_to_contact(taught) -> None:
     profile = taught[0]
     open_loop = _grasp(taught, "open-loop", -15.0)
     assert open_loop.motors[FINGER].contact is False
@@ -71,7 +71,7 @@ def test_b_finger_short_open_loop_misses_event_based_closes_to_contact(taught) -
     assert FINGER not in event.undergrasps
 
 
-def test_c_finger_long_event_based_stops_by_torque_open_loop_presses_harder(taught) -> None:  # noqa: ANN001
+def test_c_finger_long_event_based_stops_by_torque_open_loop_presses_harder(taught) -> None:
     threshold = taught[0].motor(FINGER).threshold_nm
     event = _grasp(taught, "event", 20.0)
     m = event.motors[FINGER]
