@@ -19,19 +19,6 @@ from handctl.objects import ObjectSpec, check_graspable
 from handctl.profile import HandProfile
 from handctl.units import in_to_m
 
-CONTROLLERS = ("open-loop", "event")
-
-
-def make_controller(name: str, profile: HandProfile, plan: GraspPlan):
-    """The controller called ``name`` for ``plan`` (``open-loop`` or ``event``)."""
-    from handctl.control.controllers import EventBasedController, OpenLoopController
-
-    if name == "open-loop":
-        return OpenLoopController(profile, plan)
-    if name == "event":
-        return EventBasedController(profile, plan)
-    raise HandctlError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
-
 
 @dataclass
 class TeachResult:
@@ -158,6 +145,7 @@ def grasp(
     simulated operator's taught pattern for this object and height. Everything is validated
     before the simulator starts.
     """
+    from handctl.control.controllers import CONTROLLERS, make_controller
     from handctl.control.runner import run_grasp
 
     check_graspable(profile, obj, height_in)

@@ -22,10 +22,7 @@ from handctl.hardware.base import HandReading, MotorReading
 from handctl.profile import HandProfile, load_profile
 from handctl.units import lbin_to_nm, nm_to_lbin
 
-try:
-    from tests.fakes import FakeHand
-except ModuleNotFoundError:  # plain `pytest` puts tests/ itself, not the repo, on sys.path
-    from fakes import FakeHand  # type: ignore[no-redef]
+from tests.fakes import FakeHand
 
 HANDS = ["H1", "H2"]
 STIFFNESS = 0.15  # lb-in per servo degree past contact (the FakeHand default)

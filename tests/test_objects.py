@@ -210,13 +210,16 @@ def test_the_largest_graspable_diameter_itself_is_accepted_in_any_unit() -> None
 
 
 def test_diameter_below_the_smallest_graspable_is_refused() -> None:
+    smallest = H2.dimensions.min_diameter_mm
     assert refusal(H2, cylinder("0.8in"), 2.5) == (
-        "diameter 0.80 in (20.3 mm) is smaller than H2's smallest graspable 28.5 mm"
+        f"diameter 0.80 in (20.3 mm) is smaller than H2's smallest graspable {smallest:.1f} mm"
     )
     assert refusal(H2, cylinder("20mm"), 2.5, unit="mm").endswith(
-        "smaller than H2's smallest graspable 28.5 mm"
+        f"smaller than H2's smallest graspable {smallest:.1f} mm"
     )
-    check_graspable(H2, cylinder("28.5mm"), 2.5)
+    check_graspable(H2, cylinder(f"{smallest}mm"), 2.5)
+    # The source grasped C10 (1.10 in = 27.9 mm), just under its "about 28.5 mm".
+    check_graspable(H2, catalog()["C10"], 2.5)
 
 
 @pytest.mark.parametrize("height", [0.0, -1.0, 6.01, math.nan, math.inf])

@@ -14,7 +14,7 @@ from handctl.units import lbin_to_nm
 H2_TEXT = builtin_profiles()["H2"].read_text()
 
 # Motor I's table in H2.toml, as written there; edits below start from it.
-MOTOR_I = 'name = "I"\nfinger = "I"\nmax_deg = 150.0\nsensor = "acs712"\nthreshold_lbin = 1.43\n'
+MOTOR_I = 'name = "I"\nfinger = "I"\nmax_deg = 105.0\nsensor = "acs712"\nthreshold_lbin = 1.43\n'
 
 
 def write_variant(tmp_path: Path, old: str, new: str) -> Path:
@@ -93,7 +93,7 @@ def test_unknown_motor_in_schedule(tmp_path: Path) -> None:
 
 
 def test_bad_motor_limits(tmp_path: Path) -> None:
-    path = write_variant(tmp_path, MOTOR_I, MOTOR_I.replace("max_deg = 150.0", "max_deg = -5.0"))
+    path = write_variant(tmp_path, MOTOR_I, MOTOR_I.replace("max_deg = 105.0", "max_deg = -5.0"))
     message = load_error(path)
     assert "motor.0" in message and "max_deg -5.0 must exceed min_deg 0.0" in message
 

@@ -15,10 +15,7 @@ from handctl.hardware.safety import SafetyGuard
 from handctl.profile import HandProfile, load_profile
 from handctl.units import lbin_to_nm
 
-try:
-    from tests.fakes import FakeHand
-except ModuleNotFoundError:  # plain `pytest` puts tests/ itself, not the repo, on sys.path
-    from fakes import FakeHand  # type: ignore[no-redef]
+from tests.fakes import FakeHand
 
 
 @pytest.fixture(scope="module", params=["H1", "H2"])
@@ -66,18 +63,15 @@ def test_a_command_moves_at_most_one_step_per_period(profile: HandProfile) -> No
     name = "M"
     rest = profile.motor(name).rest_deg
     assert g.filter({name: rest + 3 * step}, reading(profile))[name] == rest + step
-    # The rest of the jump is ramped towards, one step per period, without being asked again.
+    # The backend ramps once per period; in the period it was commanded the motor has had
+    # its step. The rest of the jump follows one step per period, without being asked again.
+    assert g.ramp(reading(profile)) == {}
     assert g.ramp(reading(profile)) == {name: rest + 2 * step}
     assert g.ramp(reading(profile)) == {name: rest + 3 * step}
     assert g.ramp(reading(profile)) == {}
     assert not g.clamped  # within the limits: nothing was refused
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="HandBackend.step() ramps pending commands even in a period where command() "
-    "already moved the motor one step, so a far command moves 2 * max_step_deg per period",
-)
 def test_a_far_command_moves_one_step_per_period_through_the_backend(
     profile: HandProfile,
 ) -> None:
@@ -194,3 +188,17 @@ def test_a_stalled_finger_is_released_during_a_grasp(profile: HandProfile) -> No
     assert stall.t - result.trace.t[first_hot] == pytest.approx(wait, abs=0.05)
     assert result.motors["I"].final_deg == profile.motor("I").rest_deg
     assert hand.position["I"] < 40.0  # back off the object
+
+
+def test_a_single_inrush_spike_does_not_trip_the_torque_cutoff(profile: HandProfile) -> None:
+    g = guard(profile)
+    calm = reading(profile, torque_lbin=0.5)
+    g.observe(calm)
+    g.observe(calm)
+    spike = reading(profile, torque_lbin=profile.safety.torque_cutoff_lbin + 2.0)
+    g.observe(spike)
+    # Median of (0.5, 0.5, spike) is calm: closing is still allowed.
+    assert g.filter({"I": 10.0}, spike)["I"] == 10.0
+    g.observe(spike)
+    # Two hot readings out of three: the torque is real, closing stops.
+    assert g.filter({"I": 15.0}, spike)["I"] == 10.0

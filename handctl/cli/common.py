@@ -64,7 +64,6 @@ FrictionOpt = Annotated[
 ]
 
 BACKENDS = ("sim",)
-CONTROLLERS = ("event", "open-loop")
 
 
 def load_hand(name_or_path: str) -> HandProfile:
@@ -84,6 +83,8 @@ def check_backend(name: str) -> str:
 
 def check_controller(name: str) -> str:
     """Canonical controller name ("event" or "open-loop"); open_loop/openloop accepted."""
+    from handctl.control.controllers import CONTROLLERS
+
     key = name.strip().lower().replace("_", "-")
     key = {"openloop": "open-loop", "two-stage": "event"}.get(key, key)
     if key not in CONTROLLERS:

@@ -721,6 +721,11 @@ class AutoTeachController(Controller):
 
     name = "teach"
 
+    APPROACH_FRACTION = 0.3
+    """Once the load passes this fraction of its target, the operator jogs finely..."""
+    FINE_FRACTION = 0.25
+    """...by this fraction of ``step_deg`` per tick."""
+
     def __init__(
         self,
         profile: HandProfile,
@@ -857,7 +862,15 @@ class AutoTeachController(Controller):
                 self._next += 1
                 continue
             if st.cmd < st.max_deg - _EPS_DEG:
-                st.cmd = min(st.cmd + self.step_deg, st.max_deg)
+                # Like an operator: jog briskly through free travel, finely once it bites.
+                load = truth.get(st.name) if uses_truth and truth is not None else None
+                biting = (
+                    load is not None
+                    and st.target_torque_nm is not None
+                    and load >= self.APPROACH_FRACTION * st.target_torque_nm
+                )
+                step = self.step_deg * (self.FINE_FRACTION if biting else 1.0)
+                st.cmd = min(st.cmd + step, st.max_deg)
                 break
             st.limit_ticks += 1
             control = self.profile.control

@@ -7,14 +7,17 @@ motor. It enforces, per motor:
 * the profile's angle range (``min_deg`` to ``max_deg``);
 * a largest change per control period (``safety.max_step_deg``): a larger jump is remembered
   and ramped toward, one step per period, by :meth:`SafetyGuard.ramp`;
-* a torque cut-off: once a sensed motor's estimated torque reaches
-  ``safety.torque_cutoff_lbin`` it may not be commanded further closed (higher angle);
+* a torque cut-off: once a sensed motor's estimated torque (the median of its last three
+  readings, so a start-up inrush spike does not trip it) reaches ``safety.torque_cutoff_lbin``
+  it may not be commanded further closed (higher angle);
 * stall protection: a sensed motor drawing stall-level current for longer than
   ``safety.stall_release_s`` is released to its open angle and held there until reset.
 """
 
 from __future__ import annotations
 
+import statistics
+from collections import deque
 from collections.abc import Mapping
 from typing import TYPE_CHECKING
 
@@ -41,12 +44,18 @@ class SafetyGuard:
         self._commands: dict[str, float] = {}
         self._requested: dict[str, float] = {}
         self._stall_since: dict[str, float] = {}
+        self._torques: dict[str, deque[float]] = {}
+        self._observed_t: float | None = None
+        self._fresh: set[str] = set()
 
     def reset(self) -> None:
         self.released.clear()
         self.clamped.clear()
         self._stall_since.clear()
         self._requested.clear()
+        self._torques.clear()
+        self._observed_t = None
+        self._fresh.clear()
         self._commands = {m.name: m.rest_deg for m in self.profile.motors}
 
     @property
@@ -56,6 +65,19 @@ class SafetyGuard:
 
     def filter(self, targets: Mapping[str, float], reading: HandReading) -> dict[str, float]:
         """Return the commands that may be applied for ``targets`` given the latest reading."""
+        self._fresh.update(targets)
+        return self._apply(targets, reading)
+
+    def _torque(self, name: str, reading: HandReading) -> float | None:
+        mr = reading.motors.get(name)
+        if mr is None or mr.torque_nm is None:
+            return None
+        history = list(self._torques.get(name, ()))
+        if reading.t_s != self._observed_t:
+            history = [*history[-2:], mr.torque_nm]
+        return statistics.median(history) if history else mr.torque_nm
+
+    def _apply(self, targets: Mapping[str, float], reading: HandReading) -> dict[str, float]:
         applied: dict[str, float] = {}
         max_step = self.profile.safety.max_step_deg
         for name, asked in targets.items():
@@ -71,14 +93,10 @@ class SafetyGuard:
             value = min(max(value, last - max_step), last + max_step)
             if name in self.released:
                 value = motor.rest_deg
-            mr = reading.motors.get(name)
-            if (
-                mr is not None
-                and mr.torque_nm is not None
-                and mr.torque_nm >= self.cutoff_nm
-                and value > last
-            ):
-                value = last
+            if value > last:
+                torque = self._torque(name, reading)
+                if torque is not None and torque >= self.cutoff_nm:
+                    value = last
             if goal != asked_f:
                 self.clamped.append((reading.t_s, name, asked_f, goal))
             if value != goal:
@@ -90,15 +108,21 @@ class SafetyGuard:
         return applied
 
     def ramp(self, reading: HandReading) -> dict[str, float]:
-        """Next step toward commands the step limit held back; empty when none are pending."""
-        if not self._requested:
-            return {}
-        return self.filter(dict(self._requested), reading)
+        """Next step toward commands the step limit held back; empty when none are pending.
+
+        Called once per control period; a motor commanded in this period has had its step.
+        """
+        pending = {n: v for n, v in self._requested.items() if n not in self._fresh}
+        self._fresh.clear()
+        return self._apply(pending, reading) if pending else {}
 
     def observe(self, reading: HandReading) -> set[str]:
         """Watch currents for stalls; returns motors newly released in this reading."""
         newly: set[str] = set()
+        self._observed_t = reading.t_s
         for name, mr in reading.motors.items():
+            if mr.torque_nm is not None:
+                self._torques.setdefault(name, deque(maxlen=3)).append(mr.torque_nm)
             if mr.current_a is None or name in self.released:
                 continue
             servo = self.profile.servos[self.profile.motor(name).servo]
