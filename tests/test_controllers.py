@@ -21,7 +21,6 @@ from handctl.errors import CommandError
 from handctl.hardware.base import HandReading, MotorReading
 from handctl.profile import HandProfile, load_profile
 from handctl.units import lbin_to_nm, nm_to_lbin
-
 from tests.fakes import FakeHand
 
 HANDS = ["H1", "H2"]

@@ -14,7 +14,6 @@ from handctl.hardware.base import HandReading, MotorReading
 from handctl.hardware.safety import SafetyGuard
 from handctl.profile import HandProfile, load_profile
 from handctl.units import lbin_to_nm
-
 from tests.fakes import FakeHand
 
 
