@@ -210,6 +210,9 @@ class Motor(_Strict):
     threshold_lbin: Positive | None = None
     teach_torque_lbin: Positive | None = None
     """Torque the simulated operator closes an unsensed motor to while teaching."""
+    teach_aim: bool = False
+    """The simulated operator first points this motor's finger at the object's height (an
+    abduction joint, such as H2's T2), then leaves it there while the others close."""
     tendon: TendonDrive | None = None
     direct: DirectDrive | None = None
 

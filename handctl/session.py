@@ -71,6 +71,7 @@ def _teach_on(
 
     hand.reset()
     hand.load_object(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)
+    _aim(hand, profile, obj, height_in)
     ctrl = AutoTeachController(profile)
     plan = GraspPlan.from_targets(profile, {}, source="teach")
     result = run_grasp(
@@ -86,6 +87,34 @@ def _teach_on(
         torques_nm={n: m.load_torque_nm for n, m in result.motors.items()},
         held=result.success,
     )
+
+
+def _aim(hand, profile: HandProfile, obj: ObjectSpec, height_in: float) -> None:  # noqa: ANN001
+    """Point the profile's aimed motors (abduction) to oppose the fingers that reach the object.
+
+    The operator aims the thumb at the mean height of the other fingers whose span overlaps
+    the object's (at 1 in the index and middle, at 3.5 in a short object's ring and pinky),
+    so it presses against them rather than past them; then lets the motors settle.
+    """
+    aimed = [m for m in profile.motors if m.teach_aim]
+    if not aimed:
+        return
+    bottom = -in_to_m(height_in)
+    top = bottom + obj.length_m
+    commands = {}
+    for motor in aimed:
+        heights = []
+        for f in profile.fingers:
+            if f.name == motor.finger:
+                continue
+            z, half = f.base_mm[2] / 1000, f.links[0].width_mm / 2000
+            if z + half >= bottom and z - half <= top:
+                heights.append(z)
+        target = sum(heights) / len(heights) if heights else (bottom + top) / 2
+        commands[motor.name] = hand.aim_angle(motor.name, target)
+    hand.command(commands)
+    for _ in range(round(1.0 / hand.control_period_s)):
+        hand.step()
 
 
 def auto_teach(

@@ -49,6 +49,12 @@ phalanges touch in points, which resist no twist; a printed phalanx with its ski
 touches over a patch of a few millimetres, and mu * 2/3 * radius (0.8 * 2/3 * 5 mm) is the
 twist such a patch resists. Without it a tall object tips out of any three-finger grasp."""
 
+HAND_ROLLING_FRICTION = 0.0005
+"""Rolling resistance of the hand's contacts (m: moment per newton about the contact's
+tangent axes), for the millimetre-wide patch a pressed phalanx edge makes; point contacts
+resist none. Kept small: 2 mm made grasps worse, not better (it let the thumb lever objects
+out), so this is a nudge toward soft contact, not a tuned grip."""
+
 
 @dataclass(frozen=True)
 class _Placed:
@@ -90,6 +96,7 @@ class SimHand(HandBackend):
         self._string: int | None = None
         self._object_state: int | None = None
         self._released_pos: np.ndarray | None = None
+        self._grip_local = np.zeros(3)
         self._urdf_file: str | None = None
 
     # ------------------------------------------------------------------ set-up
@@ -143,6 +150,7 @@ class SimHand(HandBackend):
                 i,
                 lateralFriction=HAND_FRICTION,
                 spinningFriction=HAND_SPINNING_FRICTION,
+                rollingFriction=HAND_ROLLING_FRICTION,
                 linearDamping=0.0,
                 angularDamping=0.0,
                 jointDamping=lk.damping_nms_per_rad,
@@ -165,6 +173,7 @@ class SimHand(HandBackend):
             -1,
             lateralFriction=HAND_FRICTION,
             spinningFriction=HAND_SPINNING_FRICTION,
+            rollingFriction=HAND_ROLLING_FRICTION,
             physicsClientId=c,
         )
         # Which motor each link belongs to (for contacts and pads).
@@ -401,19 +410,45 @@ class SimHand(HandBackend):
         if self._string is not None:
             pb.removeConstraint(self._string, physicsClientId=self.client)
             self._string = None
-        self._released_pos = self._object_pos()
+        # Watch the object where the hand holds it: the point of its axis at the height of its
+        # contacts with the hand (a sphere's centre). A tall object that tilts about the grip
+        # has not slipped, though its centre moves, and a ball that turns in place has not
+        # either; one that slides or falls moves this point.
+        contacts = self._object_contacts()
+        pos, orn = self._object_pose()
+        if contacts:
+            weights = np.array([max(cp[9], 1e-6) for cp in contacts])
+            points = np.array([cp[6] for cp in contacts])  # on the object (body B)
+            grip = (weights[:, None] * points).sum(axis=0) / weights.sum()
+        else:
+            grip = pos
+        rot = np.asarray(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        along = (
+            0.0
+            if self._placed is None or self._placed.spec.shape == "sphere"
+            else (rot.T @ (grip - pos))[2]
+        )
+        self._grip_local = np.array([0.0, 0.0, along])
+        self._released_pos = pos + rot @ self._grip_local
 
     def _object_pos(self) -> np.ndarray:
+        return self._object_pose()[0]
+
+    def _object_pose(self) -> tuple[np.ndarray, tuple[float, ...]]:
         assert self._object is not None
-        pos, _ = pb.getBasePositionAndOrientation(self._object, physicsClientId=self.client)
-        return np.asarray(pos)
+        pos, orn = pb.getBasePositionAndOrientation(self._object, physicsClientId=self.client)
+        return np.asarray(pos), orn
 
     def object_displacement_mm(self) -> float:
+        """How far the object slid in the hand since release (mm), at the grip point."""
         if self._object is None:
             raise HandctlError("no object in the hand")
         if self._released_pos is None:
             return 0.0
-        return float(np.linalg.norm(self._object_pos() - self._released_pos) * 1000)
+        pos, orn = self._object_pose()
+        rot = np.asarray(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        grip = pos + rot @ self._grip_local
+        return float(np.linalg.norm(grip - self._released_pos) * 1000)
 
     def set_gravity(self, direction: tuple[float, float, float]) -> None:
         d = np.asarray(direction, dtype=float)
@@ -572,6 +607,46 @@ class SimHand(HandBackend):
     def horn_deg(self) -> dict[str, float]:
         """True servo horn angles (deg); hobby servos do not report these."""
         return dict(zip(self.servos.names, self.servos.horn.tolist(), strict=True))
+
+    def aim_angle(self, motor: str, z_m: float) -> float:
+        """The angle (servo deg) of ``motor`` that puts its finger's tip nearest height ``z_m``.
+
+        Searched in 1 degree steps on the kinematics alone (joints set, nothing stepped), with
+        the finger's other directly driven joints half closed, as they are around an object;
+        the simulator state is restored afterwards.
+        """
+        m = self.profile.motor(motor)
+        if m.direct is None:
+            raise HandctlError(f"motor {motor}: only a directly driven joint can be aimed")
+        c = self.client
+        finger = next(f for f in self.profile.fingers if f.name == m.finger)
+        tip_link = self.joint_index[finger.links[-1].joint]
+        tip_len = finger.links[-1].length_mm / 1000
+        saved = pb.saveState(physicsClientId=c)
+        best, best_err = m.rest_deg, math.inf
+        try:
+            for other in self.profile.motors:
+                if other.finger == m.finger and other.name != motor and other.direct is not None:
+                    half = (other.rest_deg + other.max_deg) / 2
+                    for j, ratio in zip(other.direct.joints, other.direct.ratios, strict=True):
+                        q = math.radians(ratio * (half - other.direct.zero_deg))
+                        pb.resetJointState(self.hand, self.joint_index[j], q, physicsClientId=c)
+            for angle in np.arange(m.min_deg, m.max_deg + 1e-9, 1.0):
+                for j, ratio in zip(m.direct.joints, m.direct.ratios, strict=True):
+                    q = math.radians(ratio * (angle - m.direct.zero_deg))
+                    pb.resetJointState(self.hand, self.joint_index[j], q, physicsClientId=c)
+                ls = pb.getLinkState(
+                    self.hand, tip_link, computeForwardKinematics=True, physicsClientId=c
+                )
+                rot = np.asarray(pb.getMatrixFromQuaternion(ls[5])).reshape(3, 3)
+                tip = np.asarray(ls[4]) + rot[:, 0] * tip_len
+                err = abs(tip[2] - z_m)
+                if err < best_err - 1e-9:
+                    best, best_err = float(angle), err
+        finally:
+            pb.restoreState(saved, physicsClientId=c)
+            pb.removeState(saved, physicsClientId=c)
+        return best
 
     @property
     def time_s(self) -> float:
