@@ -11,13 +11,16 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from handctl.control.plan import GraspPlan, GraspResult
 from handctl.errors import HandctlError
 from handctl.objects import ObjectSpec, check_graspable
 from handctl.profile import HandProfile
 from handctl.units import in_to_m
+
+if TYPE_CHECKING:  # pybullet stays out of the import path until a grasp runs
+    from handctl.hardware.sim.backend import SimHand
 
 
 @dataclass
@@ -47,7 +50,7 @@ class TeachResult:
         }
 
 
-def _open_sim(profile: HandProfile, seed: int, gui: bool):
+def _open_sim(profile: HandProfile, seed: int, gui: bool) -> SimHand:
     from handctl.hardware.sim.backend import SimHand
 
     hand = SimHand(profile, seed=seed, gui=gui)
@@ -56,7 +59,7 @@ def _open_sim(profile: HandProfile, seed: int, gui: bool):
 
 
 def _teach_on(
-    hand,
+    hand: SimHand,
     profile: HandProfile,
     obj: ObjectSpec,
     height_in: float,
@@ -89,7 +92,7 @@ def _teach_on(
     )
 
 
-def _aim(hand, profile: HandProfile, obj: ObjectSpec, height_in: float) -> None:  # noqa: ANN001
+def _aim(hand: SimHand, profile: HandProfile, obj: ObjectSpec, height_in: float) -> None:
     """Point the profile's aimed motors (abduction) to oppose the fingers that reach the object.
 
     The operator aims the thumb at the mean height of the other fingers whose span overlaps
