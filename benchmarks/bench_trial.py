@@ -25,15 +25,16 @@ from handctl.objects import catalog
 from handctl.profile import load_profile
 from handctl.units import in_to_m
 
+# The simulated operator's taught pattern for C22 at 2.5 in (handctl teach --auto).
 PATTERN = {
-    "I": 120.0,
-    "M": 120.0,
-    "R": 112.0,
-    "P": 95.0,
-    "T1": 140.0,
+    "I": 76.0,
+    "M": 78.0,
+    "R": 72.0,
+    "P": 59.0,
+    "T1": 138.0,
     "T2": 140.0,
-    "T3": 15.0,
-    "T4": 45.0,
+    "T3": 13.0,
+    "T4": 48.0,
 }
 REPEATS = 3
 

@@ -217,7 +217,7 @@ class GraspResult:
             "hand": self.hand,
             "backend": self.backend,
             "object": self.object,
-            "height_in": self.height_in,
+            "height_in": round(self.height_in, 4),
             "source": self.plan.source,
             "duration_s": round(self.duration_s, 3),
             "motors": {n: m.to_json() for n, m in self.motors.items()},

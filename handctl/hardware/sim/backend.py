@@ -463,9 +463,11 @@ class SimHand(HandBackend):
             cmd[names.index(name)] = value
         self.servos.set_commands(cmd)
 
-    def _physics_step(self, horn: np.ndarray) -> None:
-        # The hot path (every physics step): a few small matrix products and two PyBullet
-        # calls besides stepSimulation; see benchmarks/bench_trial.py.
+    def _physics_step(self, wound: np.ndarray, targets: list[float] | None) -> None:
+        """One physics step: tendon torques from the wound tendon lengths ``r_m * theta_m``
+        (m), new direct-joint targets (rad) when their horns moved, then stepSimulation."""
+        # The hot path: a few small matrix products and at most two PyBullet calls besides
+        # stepSimulation; see benchmarks/bench_trial.py.
         c = self.client
         states = pb.getJointStates(self.hand, self.all_joints, physicsClientId=c)
         nt = self._nt
@@ -473,7 +475,7 @@ class SimHand(HandBackend):
         if nt:
             tq = np.array([s[0] for s in states[:nt]])
             tqd = np.array([s[1] for s in states[:nt]])
-            stretch = self.r_m * np.radians(horn) - self._route @ tq
+            stretch = wound - self._route @ tq
             tension = np.maximum(self.k_t * stretch - self.c_t * (self._route @ tqd), 0.0)
             tension *= stretch > 0
             tau = self._route_t @ tension - self.t_ks * tq - self.t_pre
@@ -487,20 +489,17 @@ class SimHand(HandBackend):
             )
             load = self.r_m * tension
         if self.d_joints:
-            horn_d = horn[self.d_motor]
-            if (horn_d != self._d_sent).any():
+            if targets is not None:
                 # Position motor targets persist in Bullet: resend only when a horn moved.
-                target = np.radians(self.d_ratio * (horn_d - self.d_zero))
                 pb.setJointMotorControlArray(
                     self.hand,
                     self.d_joints,
                     pb.POSITION_CONTROL,
-                    targetPositions=target.tolist(),
+                    targetPositions=targets,
                     forces=self.d_force,
                     positionGains=self.d_gain,
                     physicsClientId=c,
                 )
-                self._d_sent = horn_d
             applied = np.array([s[3] for s in states[nt:]])
             load = load + self._gear @ applied
         self._load = load
@@ -508,8 +507,17 @@ class SimHand(HandBackend):
 
     def _step(self) -> HandReading:
         horns = self.servos.advance(self.substeps * self.dt, self._load, self.substeps)
+        wound = self.r_m * np.radians(horns)
+        if self.d_joints:
+            horns_d = horns[:, self.d_motor]
+            moved = (horns_d != np.vstack([self._d_sent, horns_d[:-1]])).any(axis=1)
+            targets = np.radians(self.d_ratio * (horns_d - self.d_zero)).tolist()
+            self._d_sent = horns_d[-1].copy()
+        else:
+            moved = np.zeros(self.substeps, dtype=bool)
+            targets = [None] * self.substeps
         for k in range(self.substeps):
-            self._physics_step(horns[k])
+            self._physics_step(wound[k], targets[k] if moved[k] else None)
         self._t += self.substeps * self.dt
         self.physics_steps += self.substeps
         if self._string is not None and self._object is not None:
