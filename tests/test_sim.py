@@ -165,3 +165,47 @@ def test_mesh_object_is_scaled_to_the_requested_size(h2: SimHand) -> None:
     assert grown[1] == pytest.approx(0.2 * apple.diameter_m, abs=1e-3)
     assert grown[2] == pytest.approx(0.2 * apple.length_m, abs=1e-3)
     assert extents[0][2] == pytest.approx(apple.length_m, abs=5e-3)
+
+
+def _external_h1(tmp_path):  # noqa: ANN001, ANN202
+    """H1 described the way a hand we did not design is: a URDF plus a motor map."""
+    import re
+
+    (tmp_path / "H1.urdf").write_text(build_urdf(load_profile("H1"), export=True))
+    text = (load_profile("H1").source_path).read_text()
+    text = re.sub(r"\n\[\[finger\]\].*?(?=\n# --- motors)", "\n", text, flags=re.S)
+    text = re.sub(r"\n\[palm\]\n(?:[^\[\n].*\n)*", "\n", text)
+    text = text.replace('name = "H1"', 'name = "H1-urdf"', 1)
+    text += '\n[urdf]\npath = "H1.urdf"\n'
+    path = tmp_path / "H1-urdf.toml"
+    path.write_text(text)
+    profile = load_profile(path)
+    assert not profile.fingers and profile.urdf is not None
+    return profile
+
+
+def test_a_hand_given_as_urdf_plus_motor_map_is_driven_like_its_own(tmp_path) -> None:  # noqa: ANN001
+    profile = _external_h1(tmp_path)
+    check_backend(lambda: SimHand(profile, seed=2))
+    from handctl import session
+
+    taught = session.auto_teach(load_profile("H1"), catalog()["C22"], 2.5)
+    result = session.grasp(
+        profile, catalog()["C22"], 2.5, targets=taught.pattern, controller="event"
+    )
+    index = result.motors["I"]
+    assert index.contact and index.stopped_by == "torque"
+    assert result.success
+
+
+def test_a_motor_map_naming_a_joint_the_urdf_lacks_is_refused(tmp_path) -> None:  # noqa: ANN001
+    from handctl.errors import ProfileError
+
+    profile = _external_h1(tmp_path)
+    bad = tmp_path / "H1-urdf.toml"
+    bad.write_text(
+        bad.read_text().replace('joints = ["I1", "I2", "I3"]', 'joints = ["I1", "I2", "X9"]')
+    )
+    with pytest.raises(ProfileError, match="X9"):
+        SimHand(load_profile(bad)).open()
+    assert profile.name == "H1-urdf"

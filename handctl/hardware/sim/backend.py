@@ -31,11 +31,11 @@ from pathlib import Path
 
 import numpy as np
 
-from handctl.errors import HandctlError
+from handctl.errors import HandctlError, ProfileError
 from handctl.hardware.base import HandBackend, HandReading, MotorReading
 from handctl.hardware.sim._pybullet import pb
 from handctl.hardware.sim.servo import CurrentSensors, ServoBank
-from handctl.hardware.sim.urdf import build_urdf, link_name
+from handctl.hardware.sim.urdf import build_urdf, link_name, urdf_path
 from handctl.objects import ObjectSpec, read_obj
 from handctl.profile import HandProfile
 
@@ -79,11 +79,6 @@ class SimHand(HandBackend):
         zero_drift_v: float = 0.0,
     ) -> None:
         super().__init__(profile)
-        if profile.urdf is not None:
-            raise HandctlError(
-                f"hand {profile.name}: the simulated hand needs finger geometry; profiles with an "
-                "external [urdf] are driven kinematically only (handctl profile urdf)"
-            )
         self.seed = seed
         self.gui = gui
         self.zero_drift_v = zero_drift_v
@@ -117,15 +112,22 @@ class SimHand(HandBackend):
             deterministicOverlappingPairs=1,
             physicsClientId=c,
         )
+        # The URDF goes through a file of ours even for an external hand, so a relative mesh
+        # path in it is resolved against the original's folder (PyBullet's search path).
         fd, self._urdf_file = tempfile.mkstemp(prefix=f"handctl-{p.name}-", suffix=".urdf")
         with os.fdopen(fd, "w") as fh:
             fh.write(build_urdf(p, export=False))
-        self.hand = pb.loadURDF(
+        if p.urdf is not None:
+            pb.setAdditionalSearchPath(str(urdf_path(p).parent), physicsClientId=c)
+        hand = pb.loadURDF(
             self._urdf_file,
             useFixedBase=True,
             flags=pb.URDF_USE_INERTIA_FROM_FILE,
             physicsClientId=c,
         )
+        if hand < 0:
+            raise HandctlError(f"hand {p.name}: PyBullet could not load its URDF")
+        self.hand = hand
         self._index_joints()
         self._build_drive_arrays()
         self.servos = ServoBank(p)
@@ -142,9 +144,18 @@ class SimHand(HandBackend):
             jname = info[1].decode()
             self.joint_index[jname] = i
             self.link_joint[i] = jname
+        driven = {j for m in self.profile.motors for j in m.joints}
+        missing = sorted(driven - set(self.joint_index))
+        if missing:
+            where = self.profile.urdf.path if self.profile.urdf else "the generated URDF"
+            raise ProfileError(
+                f"hand {self.profile.name}: motors drive joints {missing} that {where} does not "
+                f"have; its joints: {', '.join(self.joint_index)}"
+            )
         links = {lk.joint: lk for f in self.profile.fingers for lk in f.links}
         for jname, i in self.joint_index.items():
-            lk = links[jname]
+            lk = links.get(jname)
+            extra = {} if lk is None else {"jointDamping": lk.damping_nms_per_rad}
             pb.changeDynamics(
                 self.hand,
                 i,
@@ -153,21 +164,17 @@ class SimHand(HandBackend):
                 rollingFriction=HAND_ROLLING_FRICTION,
                 linearDamping=0.0,
                 angularDamping=0.0,
-                jointDamping=lk.damping_nms_per_rad,
                 physicsClientId=c,
+                **extra,
             )
-            # Free the joint from Bullet's default velocity motor; we apply torques ourselves.
-            pb.setJointMotorControl2(
-                self.hand, i, pb.VELOCITY_CONTROL, force=0.0, physicsClientId=c
-            )
-            pb.resetJointState(
-                self.hand,
-                i,
-                math.radians(
-                    max(lk.lower_deg, 0.0) if lk.lower_deg <= 0 <= lk.upper_deg else lk.lower_deg
-                ),
-                physicsClientId=c,
-            )
+            if jname in driven:
+                # Free the joint from Bullet's default velocity motor; we drive it ourselves.
+                pb.setJointMotorControl2(
+                    self.hand, i, pb.VELOCITY_CONTROL, force=0.0, physicsClientId=c
+                )
+            lower, upper = pb.getJointInfo(self.hand, i, physicsClientId=c)[8:10]
+            rest = 0.0 if lower <= 0.0 <= upper or upper < lower else lower
+            pb.resetJointState(self.hand, i, rest, physicsClientId=c)
         pb.changeDynamics(
             self.hand,
             -1,
@@ -183,25 +190,32 @@ class SimHand(HandBackend):
             finger_motors.setdefault(m.finger, []).append(mi)
             for j in m.joints:
                 self.link_motor[self.joint_index[j]] = mi
-        # A link not driven by any motor (none in H1/H2) is credited to its finger's first motor.
-        for f in self.profile.fingers:
-            for lk in f.links:
-                li = self.joint_index[lk.joint]
-                if li not in self.link_motor and f.name in finger_motors:
-                    self.link_motor[li] = finger_motors[f.name][0]
+        # A link no motor drives belongs to the nearest driven joint above it in the tree
+        # (a fixed fingertip pad of an external URDF; none in H1/H2).
+        parents = {
+            i: pb.getJointInfo(self.hand, i, physicsClientId=c)[16]
+            for i in self.joint_index.values()
+        }
+        for li in parents:
+            up = li
+            while up >= 0 and up not in self.link_motor:
+                up = parents[up]
+            if up >= 0 and li not in self.link_motor:
+                self.link_motor[li] = self.link_motor[up]
         # A motor's contact is its finger's: the source's undergrasp is an active finger that
         # touches nothing, so every motor of a finger (H2's four thumb motors) shares it.
-        self.link_owners: dict[int, frozenset[int]] = {}
-        for f in self.profile.fingers:
-            owners = frozenset(finger_motors.get(f.name, ()))
-            for lk in f.links:
-                self.link_owners[self.joint_index[lk.joint]] = owners
+        motors = self.profile.motors
+        self.link_owners: dict[int, frozenset[int]] = {
+            li: frozenset(finger_motors[motors[mi].finger]) for li, mi in self.link_motor.items()
+        }
         self._links = links
         self.pads: list[tuple[int, int, float, float]] = []
         """(motor index, link index, pad centre x (m), half size x (m)) for every pad."""
         for f in self.profile.fingers:
             for lk in f.links:
                 li = self.joint_index[lk.joint]
+                if li not in self.link_motor:
+                    continue
                 for k in range(lk.pads):
                     cx = lk.length_mm / 1000 * (k + 0.5) / max(lk.pads, 1)
                     self.pads.append(
@@ -627,7 +641,9 @@ class SimHand(HandBackend):
         if m.direct is None:
             raise HandctlError(f"motor {motor}: only a directly driven joint can be aimed")
         c = self.client
-        finger = next(f for f in self.profile.fingers if f.name == m.finger)
+        finger = next((f for f in self.profile.fingers if f.name == m.finger), None)
+        if finger is None:
+            raise HandctlError(f"motor {motor}: its finger {m.finger!r} has no geometry to aim")
         tip_link = self.joint_index[finger.links[-1].joint]
         tip_len = finger.links[-1].length_mm / 1000
         saved = pb.saveState(physicsClientId=c)

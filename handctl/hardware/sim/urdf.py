@@ -147,15 +147,22 @@ def _finger_xml(finger: Finger, mimics: dict[str, tuple[str, float]], export: bo
     return "".join(parts)
 
 
+def urdf_path(profile: HandProfile) -> Path:
+    """The external URDF a profile names, resolved against the profile file's folder."""
+    assert profile.urdf is not None
+    path = Path(profile.urdf.path)
+    if not path.is_absolute() and profile.source_path is not None:
+        path = profile.source_path.parent / path
+    return path
+
+
 def build_urdf(profile: HandProfile, *, export: bool = True) -> str:
     """URDF text for ``profile`` (lengths in metres, angles in radians, as URDF wants).
 
     For a profile that names an external URDF, that file's text is returned unchanged.
     """
     if profile.urdf is not None:
-        path = Path(profile.urdf.path)
-        if not path.is_absolute() and profile.source_path is not None:
-            path = profile.source_path.parent / path
+        path = urdf_path(profile)
         try:
             return path.read_text()
         except OSError as exc:
