@@ -167,7 +167,7 @@ def test_mesh_object_is_scaled_to_the_requested_size(h2: SimHand) -> None:
     assert extents[0][2] == pytest.approx(apple.length_m, abs=5e-3)
 
 
-def _external_h1(tmp_path):  # noqa: ANN001, ANN202
+def _external_h1(tmp_path):
     """H1 described the way a hand we did not design is: a URDF plus a motor map."""
     import re
 
@@ -184,7 +184,7 @@ def _external_h1(tmp_path):  # noqa: ANN001, ANN202
     return profile
 
 
-def test_a_hand_given_as_urdf_plus_motor_map_is_driven_like_its_own(tmp_path) -> None:  # noqa: ANN001
+def test_a_hand_given_as_urdf_plus_motor_map_is_driven_like_its_own(tmp_path) -> None:
     profile = _external_h1(tmp_path)
     check_backend(lambda: SimHand(profile, seed=2))
     from handctl import session
@@ -198,7 +198,7 @@ def test_a_hand_given_as_urdf_plus_motor_map_is_driven_like_its_own(tmp_path) ->
     assert result.success
 
 
-def test_a_motor_map_naming_a_joint_the_urdf_lacks_is_refused(tmp_path) -> None:  # noqa: ANN001
+def test_a_motor_map_naming_a_joint_the_urdf_lacks_is_refused(tmp_path) -> None:
     from handctl.errors import ProfileError
 
     profile = _external_h1(tmp_path)
