@@ -209,3 +209,23 @@ def test_a_motor_map_naming_a_joint_the_urdf_lacks_is_refused(tmp_path) -> None:
     with pytest.raises(ProfileError, match="X9"):
         SimHand(load_profile(bad)).open()
     assert profile.name == "H1-urdf"
+
+
+@pytest.mark.parametrize("name", HANDS)
+def test_exported_urdf_moves_in_another_urdf_tool_from_one_value_per_motor(
+    name: str, tmp_path
+) -> None:  # noqa: ANN001
+    import yourdfpy
+
+    profile = load_profile(name)
+    path = tmp_path / f"{name}.urdf"
+    path.write_text(build_urdf(profile, export=True))
+    robot = yourdfpy.URDF.load(str(path), load_meshes=False)
+    # One actuated joint per motor (the rest follow through <mimic>).
+    assert sorted(robot.actuated_joint_names) == sorted(m.joints[0] for m in profile.motors)
+    tip = f"{profile.motor('I').joints[-1]}_link"
+    before = robot.get_transform(tip, "palm")[:3, 3].copy()
+    robot.update_cfg({profile.motor("I").joints[0]: 1.0})
+    after = robot.get_transform(tip, "palm")[:3, 3]
+    # Closing the index's leading joint curls its whole tendon chain toward the palm side.
+    assert after[1] > before[1] + 0.03
