@@ -1,0 +1,58 @@
+"""One taught grasp as data: what the store keeps and what the network learns from."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+TaughtBy = Literal["auto", "keyboard", "imported"]
+Role = Literal["train", "test", "unknown", "irregular", "custom"]
+
+
+@dataclass(frozen=True)
+class GraspRecord:
+    """A grasp pattern that held an object: inputs (object, height) and outputs (angles).
+
+    Lengths in metres, height in inches below the index metacarpal (as the source measures
+    it), angles in servo degrees per motor of ``hand``, torques in N*m (None for an unsensed
+    motor). ``role`` is the object's role in the source's split (C22, S1, S6 are ``test``).
+    """
+
+    hand: str
+    profile_digest: str
+    object_id: str
+    shape: str
+    length_m: float
+    diameter_m: float
+    height_in: float
+    angles: dict[str, float]
+    active: tuple[str, ...]
+    taught_by: TaughtBy = "auto"
+    role: Role = "custom"
+    mass_kg: float | None = None
+    torques_nm: dict[str, float | None] = field(default_factory=dict)
+    note: str = ""
+    created_at: str = ""
+    """ISO 8601 UTC time the grasp was stored (set by the store)."""
+    id: int | None = None
+    """Row id in the store (None until stored)."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "id": self.id,
+            "hand": self.hand,
+            "profile_digest": self.profile_digest,
+            "object": self.object_id,
+            "shape": self.shape,
+            "length_m": self.length_m,
+            "diameter_m": self.diameter_m,
+            "mass_kg": self.mass_kg,
+            "height_in": self.height_in,
+            "angles": dict(self.angles),
+            "active": list(self.active),
+            "taught_by": self.taught_by,
+            "role": self.role,
+            "torques_nm": dict(self.torques_nm),
+            "note": self.note,
+            "created_at": self.created_at,
+        }
