@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -97,6 +98,13 @@ class SimHand(HandBackend):
     # ------------------------------------------------------------------ set-up
     def _open(self) -> None:
         p = self.profile
+        if self.gui and sys.platform.startswith("linux"):
+            if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+                # PyBullet's GUI would print its thread start-up and exit the whole process.
+                raise HandctlError(
+                    "--gui needs a display, and DISPLAY is not set; run without --gui "
+                    "(the simulator runs offscreen) or under xvfb-run"
+                )
         self.client = pb.connect(pb.GUI if self.gui else pb.DIRECT)
         if self.client < 0:
             raise HandctlError(
