@@ -303,3 +303,21 @@ def test_profile_urdf_to_stdout_and_file(tmp_path: Path) -> None:
     assert root.tag == "robot" and root.get("name") == "H1"
     assert root.find("joint/mimic") is not None
     assert [p.name for p in tmp_path.iterdir()] == ["h1.urdf"]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="DISPLAY is an X11/Wayland notion")
+def test_gui_without_a_display_is_one_line_not_a_process_exit(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    proc = subprocess.run(
+        [sys.executable, "-m", "handctl", "grasp", "--object", "C22", "--angles", "I=60", "--gui"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=env,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "handctl: error: --gui needs a display, and DISPLAY is not set; run without --gui "
+        "(the simulator runs offscreen) or under xvfb-run"
+    ]
