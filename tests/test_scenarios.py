@@ -124,3 +124,17 @@ def test_inrush_alone_never_stops_a_free_moving_finger(seed: int) -> None:
 def test_height_outside_the_hand_is_refused_before_simulating() -> None:
     with pytest.raises(HandctlError, match="height"):
         session.grasp(load_profile("H2"), catalog()[OBJECT], 0.0, targets={}, controller="event")
+
+
+@pytest.mark.parametrize("hand", HANDS)
+def test_the_largest_graspable_cylinder_is_about_d_h(hand: str) -> None:
+    profile = load_profile(hand)
+    d_h = profile.D_h_m
+    largest = ObjectSpec("d_h", "cylinder", length_m=0.12, diameter_m=d_h)
+    taught = session.auto_teach(profile, largest, HEIGHT_IN)
+    assert taught.held
+    result = session.grasp(profile, largest, HEIGHT_IN, targets=taught.pattern, controller="event")
+    assert result.success
+    # 10 % larger no longer fits between the open thumb and the palm, whatever the check says.
+    with SimHand(profile) as sim, pytest.raises(HandctlError, match="inside the open hand"):
+        sim.load_object(ObjectSpec("big", "cylinder", length_m=0.12, diameter_m=1.1 * d_h), 0.0635)

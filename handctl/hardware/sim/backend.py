@@ -44,6 +44,10 @@ HAND_FRICTION = 1.0
 """Lateral friction of the hand's links. Bullet multiplies the two bodies' coefficients, so
 an object's own friction is the effective coefficient against the hand."""
 
+OVERLAP_TOLERANCE_M = 0.001
+"""How far an object may start inside the open hand (m) before placing it is refused:
+Bullet would push the two apart violently and the grasp would mean nothing."""
+
 HAND_SPINNING_FRICTION = 0.003
 """Torsional friction of the hand's contacts (m: torque per newton of normal force). Box
 phalanges touch in points, which resist no twist; a printed phalanx with its skin or pad
@@ -390,6 +394,15 @@ class SimHand(HandBackend):
         y = sc.palm_gap_mm / 1000 + r + offset_m[1]
         z = -height_m + half_l + offset_m[2]
         self._object = pb.createMultiBody(mass, col, vis, basePosition=[x, y, z], physicsClientId=c)
+        overlap = pb.getClosestPoints(self.hand, self._object, 0.0, physicsClientId=c)
+        deepest = min((cp[8] for cp in overlap), default=0.0)
+        if deepest < -OVERLAP_TOLERANCE_M:
+            pb.removeBody(self._object, physicsClientId=c)
+            self._object = None
+            raise HandctlError(
+                f"object {spec.id} would start {-deepest * 1000:.0f} mm inside the open hand "
+                f"{self.profile.name}; it is too large for this hand to be placed in it"
+            )
         pb.changeDynamics(
             self._object,
             -1,
