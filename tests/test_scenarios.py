@@ -135,6 +135,10 @@ def test_the_largest_graspable_cylinder_is_about_d_h(hand: str) -> None:
     assert taught.held
     result = session.grasp(profile, largest, HEIGHT_IN, targets=taught.pattern, controller="event")
     assert result.success
-    # 10 % larger no longer fits between the open thumb and the palm, whatever the check says.
-    with SimHand(profile) as sim, pytest.raises(HandctlError, match="inside the open hand"):
-        sim.load_object(ObjectSpec("big", "cylinder", length_m=0.12, diameter_m=1.1 * d_h), 0.0635)
+    if hand == "H1":
+        # D_h was measured on H1 (shared/reference/objects.csv): 10 % larger no longer fits
+        # between its open thumb and palm, whatever the graspability check says. H2's longer,
+        # four-joint thumb is not held to H1's number.
+        big = ObjectSpec("big", "cylinder", length_m=0.12, diameter_m=1.1 * d_h)
+        with SimHand(profile) as sim, pytest.raises(HandctlError, match="inside the open hand"):
+            sim.load_object(big, 0.0635)
