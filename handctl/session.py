@@ -170,12 +170,14 @@ def grasp(
     friction: float | None = None,
     mass_kg: float | None = None,
     progress: Callable[[float], None] | None = None,
+    source: str = "angles",
 ) -> GraspResult:
     """Grasp ``obj`` at ``height_in`` on the simulated hand and run the hold test.
 
     ``targets`` are servo degrees per motor (unlisted motors stay open); ``None`` uses the
-    simulated operator's taught pattern for this object and height. Everything is validated
-    before the simulator starts.
+    simulated operator's taught pattern for this object and height. ``source`` names where
+    the targets came from (a model's name, ``taught``). Everything is validated before the
+    simulator starts.
     """
     from handctl.control.controllers import CONTROLLERS, make_controller
     from handctl.control.runner import run_grasp
@@ -184,7 +186,7 @@ def grasp(
     if controller not in CONTROLLERS:
         raise HandctlError(f"unknown controller {controller!r}; allowed: {', '.join(CONTROLLERS)}")
     plan = (
-        GraspPlan.from_targets(profile, targets, source="angles") if targets is not None else None
+        GraspPlan.from_targets(profile, targets, source=source) if targets is not None else None
     )
     hand = _open_sim(profile, seed, gui)
     try:
@@ -201,7 +203,7 @@ def grasp(
                 friction=friction,
                 progress=half,
             )
-            plan = GraspPlan.from_targets(profile, taught.pattern, source="taught")
+            plan = GraspPlan.from_targets(profile, taught.pattern, source="operator")
             rest = (lambda f: progress(0.5 + 0.5 * f)) if progress else None
         else:
             rest = progress
