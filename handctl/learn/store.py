@@ -1,0 +1,961 @@
+"""The store of taught grasps: one SQLite file (stdlib ``sqlite3``, WAL journal).
+
+A grasp that was committed is never lost: each :meth:`GraspStore.add` is one transaction, and
+SQLite's WAL journal with ``synchronous=FULL`` makes a commit durable before ``add`` returns,
+so a teaching process killed with SIGKILL (or a power cut) mid-write leaves every earlier
+grasp intact and the file passing ``PRAGMA integrity_check``.
+
+Schema (version :data:`SCHEMA_VERSION`, kept in the ``meta`` table; the file is also marked
+with SQLite's ``application_id`` so a foreign database is told apart from an empty one):
+
+- ``objects``: id, shape, length_m, diameter_m, mass_kg, role (one row per object id; a grasp
+  may not store the same id with other sizes, since its old grasps would silently change);
+- ``grasps``: id, hand, profile_digest, object_id (foreign key), height_in, angles (JSON,
+  servo degrees per motor), active (JSON list of motors), taught_by, torques (JSON, N*m per
+  motor, null when unsensed), created_at (ISO 8601 UTC), note.
+
+Lengths are stored in metres rounded to the nanometre, so that the CSV's inches give back
+exactly the stored value. The CSV (:meth:`GraspStore.export_csv`, :meth:`GraspStore.import_csv`)
+carries units in its column names: ``length_in``, ``angle_I_deg``, ``torque_I_nm``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import math
+import os
+import re
+import sqlite3
+import sys
+import tempfile
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, replace
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import IO, Any, get_args
+
+from handctl.errors import HandctlError
+from handctl.learn.records import GraspRecord, Role, TaughtBy
+from handctl.units import in_to_m, m_to_in
+
+SCHEMA_VERSION = 1
+APPLICATION_ID = 0x48414E44
+"""``PRAGMA application_id`` of a handctl grasp store ("HAND" in ASCII)."""
+DB_FILENAME = "grasps.sqlite"
+
+SHAPES: tuple[str, ...] = ("cylinder", "sphere", "box", "mesh")
+ROLES: tuple[str, ...] = get_args(Role)
+TAUGHT_BY: tuple[str, ...] = get_args(TaughtBy)
+LENGTH_DIGITS = 9
+"""Stored lengths are rounded to 1e-9 m: far below any measurement, and it makes the inches
+written to a CSV read back as exactly the stored metres."""
+
+_DIGEST_RE = re.compile(r"^[0-9a-f]{64}$")
+_ANGLE_RE = re.compile(r"^angle_(.+)_deg$")
+_TORQUE_RE = re.compile(r"^torque_(.+)_nm$")
+
+CSV_FIXED = (
+    "id",
+    "hand",
+    "profile_digest",
+    "object",
+    "shape",
+    "length_in",
+    "diameter_in",
+    "mass_kg",
+    "height_in",
+    "role",
+    "taught_by",
+    "note",
+    "created_at",
+)
+"""The CSV's leading columns; then ``angle_<MOTOR>_deg`` per motor, ``torque_<MOTOR>_nm`` per
+motor, and ``active`` (the active motors, space-separated)."""
+CSV_REQUIRED = (
+    "hand",
+    "profile_digest",
+    "object",
+    "shape",
+    "length_in",
+    "diameter_in",
+    "height_in",
+    "active",
+)
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (
+    key   TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS objects (
+    id         TEXT PRIMARY KEY,
+    shape      TEXT NOT NULL,
+    length_m   REAL NOT NULL,
+    diameter_m REAL NOT NULL,
+    mass_kg    REAL,
+    role       TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS grasps (
+    id             INTEGER PRIMARY KEY AUTOINCREMENT,
+    hand           TEXT NOT NULL,
+    profile_digest TEXT NOT NULL,
+    object_id      TEXT NOT NULL REFERENCES objects(id),
+    height_in      REAL NOT NULL,
+    angles         TEXT NOT NULL,
+    active         TEXT NOT NULL,
+    taught_by      TEXT NOT NULL,
+    torques        TEXT NOT NULL,
+    created_at     TEXT NOT NULL,
+    note           TEXT NOT NULL DEFAULT ''
+);
+CREATE INDEX IF NOT EXISTS grasps_hand ON grasps(hand, profile_digest);
+CREATE INDEX IF NOT EXISTS grasps_object ON grasps(object_id);
+"""
+
+
+def default_data_dir() -> Path:
+    """handctl's data directory: $HANDCTL_DATA_DIR, else $XDG_DATA_HOME/handctl, else
+    ~/.local/share/handctl."""
+    explicit = os.environ.get("HANDCTL_DATA_DIR")
+    if explicit:
+        return Path(explicit).expanduser()
+    xdg = os.environ.get("XDG_DATA_HOME")
+    if xdg:
+        return Path(xdg).expanduser() / "handctl"
+    return Path.home() / ".local" / "share" / "handctl"
+
+
+def default_db_path() -> Path:
+    """The grasp store used when no ``--db`` is given: ``<data dir>/grasps.sqlite``."""
+    return default_data_dir() / DB_FILENAME
+
+
+class _FieldError(ValueError):
+    """A bad value in one field of a record or CSV row (the caller adds where it was)."""
+
+    def __init__(self, field: str, message: str) -> None:
+        super().__init__(f"{field}: {message}")
+        self.field = field
+        self.message = message
+
+
+@dataclass(frozen=True)
+class _ObjectRow:
+    id: str
+    shape: str
+    length_m: float
+    diameter_m: float
+    mass_kg: float | None
+    role: str
+
+    def differs_from(self, other: _ObjectRow) -> str | None:
+        """The first field on which two descriptions of one object id disagree, as a phrase."""
+        if self.shape != other.shape:
+            return f"shape {other.shape!r} (stored: {self.shape!r})"
+        for key in ("length_m", "diameter_m"):
+            a, b = getattr(self, key), getattr(other, key)
+            if abs(a - b) > 1.5 * 10**-LENGTH_DIGITS:
+                name = key.removesuffix("_m")
+                return f"{name} {m_to_in(b):.4g} in (stored: {m_to_in(a):.4g} in)"
+        a_kg, b_kg = self.mass_kg, other.mass_kg
+        if (a_kg is None) != (b_kg is None) or (
+            a_kg is not None and b_kg is not None and not math.isclose(a_kg, b_kg, rel_tol=1e-9)
+        ):
+            return f"mass {_show(b_kg)} kg (stored: {_show(a_kg)} kg)"
+        if self.role != other.role:
+            return f"role {other.role!r} (stored: {self.role!r})"
+        return None
+
+
+def _show(value: float | None) -> str:
+    return "none" if value is None else f"{value:g}"
+
+
+def _round_length(metres: float) -> float:
+    return round(metres, LENGTH_DIGITS)
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+# -- record validation ---------------------------------------------------------------------------
+def _finite(value: Any, field: str, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise _FieldError(field, f"{value!r} is not a number of {what}")
+    if not math.isfinite(value):
+        raise _FieldError(field, f"{value!r} is not a finite number of {what}")
+    return float(value)
+
+
+def _normalised(record: GraspRecord) -> GraspRecord:
+    """``record`` checked and in stored form (lengths rounded, one torque entry per motor).
+
+    Raises _FieldError naming the first bad field.
+    """
+    for key in ("hand", "object_id"):
+        value = getattr(record, key)
+        if not isinstance(value, str) or not value.strip():
+            raise _FieldError(key, "must be a non-empty name")
+    if not isinstance(record.profile_digest, str) or not _DIGEST_RE.match(record.profile_digest):
+        raise _FieldError(
+            "profile_digest",
+            f"{record.profile_digest!r} is not a profile digest (64 hex digits, as "
+            "`handctl profile show --json` prints)",
+        )
+    if record.shape not in SHAPES:
+        raise _FieldError("shape", f"{record.shape!r} is not a shape; shapes: {', '.join(SHAPES)}")
+    for key in ("length_m", "diameter_m"):
+        if _finite(getattr(record, key), key, "metres") <= 0:
+            raise _FieldError(key, f"{getattr(record, key)!r} must be a positive length")
+    if record.mass_kg is not None and _finite(record.mass_kg, "mass_kg", "kg") <= 0:
+        raise _FieldError("mass_kg", f"{record.mass_kg!r} must be a positive mass")
+    if _finite(record.height_in, "height_in", "inches") <= 0:
+        raise _FieldError("height_in", f"{record.height_in!r} must be a positive height")
+    if not record.angles:
+        raise _FieldError("angles", "no motor angle given")
+    angles = {}
+    for motor, deg in record.angles.items():
+        if not isinstance(motor, str) or not motor or " " in motor:
+            raise _FieldError("angles", f"motor name {motor!r} must be a word")
+        angles[motor] = _finite(deg, f"angle {motor}", "degrees")
+    active = tuple(record.active)
+    for motor in active:
+        if motor not in angles:
+            raise _FieldError(
+                "active", f"motor {motor!r} has no angle (motors: {', '.join(angles)})"
+            )
+    if len(set(active)) != len(active):
+        raise _FieldError("active", f"names a motor twice: {' '.join(active)}")
+    torques: dict[str, float | None] = {}
+    for motor, nm in record.torques_nm.items():
+        if motor not in angles:
+            raise _FieldError(
+                "torques_nm", f"motor {motor!r} has no angle (motors: {', '.join(angles)})"
+            )
+        torques[motor] = None if nm is None else _finite(nm, f"torque {motor}", "N*m")
+    if record.taught_by not in TAUGHT_BY:
+        raise _FieldError("taught_by", f"{record.taught_by!r} is not one of {', '.join(TAUGHT_BY)}")
+    if record.role not in ROLES:
+        raise _FieldError("role", f"{record.role!r} is not one of {', '.join(ROLES)}")
+    if not isinstance(record.note, str):
+        raise _FieldError("note", "must be text")
+    created = record.created_at or _now()
+    try:
+        datetime.fromisoformat(created)
+    except (TypeError, ValueError):
+        raise _FieldError(
+            "created_at", f"{created!r} is not an ISO 8601 time (e.g. 2026-12-14T10:00:00+00:00)"
+        ) from None
+    return replace(
+        record,
+        length_m=_round_length(record.length_m),
+        diameter_m=_round_length(record.diameter_m),
+        height_in=float(record.height_in),
+        angles=angles,
+        active=active,
+        torques_nm={m: torques.get(m) for m in angles},
+        created_at=created,
+        id=None,
+    )
+
+
+def _object_row(record: GraspRecord) -> _ObjectRow:
+    return _ObjectRow(
+        record.object_id,
+        record.shape,
+        record.length_m,
+        record.diameter_m,
+        record.mass_kg,
+        record.role,
+    )
+
+
+# -- the store -----------------------------------------------------------------------------------
+class GraspStore:
+    """Taught grasps in one SQLite file. Use as a context manager, or call :meth:`close`.
+
+    ``path`` defaults to :func:`default_db_path` (its directory is created). With
+    ``create=False`` a missing file is an error instead of a new, empty store. Every problem
+    with the file (missing, not SQLite, corrupt, foreign, newer schema, locked) raises
+    :class:`~handctl.errors.HandctlError` with one line naming the file.
+    """
+
+    def __init__(self, path: str | Path | None = None, *, create: bool = True) -> None:
+        if path is None:
+            path = default_db_path()
+            if create:
+                with contextlib.suppress(OSError):  # an unwritable dir is reported by connect
+                    path.parent.mkdir(parents=True, exist_ok=True)
+        self.path = Path(path)
+        self._conn: sqlite3.Connection | None = None
+        if self.path.is_dir():
+            raise HandctlError(f"grasp store {self.path} is a directory, not a file")
+        if not self.path.exists():
+            if not create:
+                raise HandctlError(
+                    f"no grasp store at {self.path}; `handctl dataset generate` or "
+                    "`handctl dataset import` creates one"
+                )
+            if not self.path.parent.is_dir():
+                raise HandctlError(
+                    f"cannot create grasp store {self.path}: directory {self.path.parent} "
+                    "does not exist"
+                )
+        try:
+            # isolation_level=None: transactions are explicit (BEGIN IMMEDIATE ... COMMIT), so
+            # each grasp is exactly one transaction and nothing commits behind our back.
+            self._conn = sqlite3.connect(self.path, timeout=10.0, isolation_level=None)
+            self._open()
+        except sqlite3.DatabaseError as exc:
+            self.close()
+            raise HandctlError(f"grasp store {self.path}: {_reason(exc)}") from None
+        except HandctlError:
+            self.close()
+            raise
+
+    # -- opening ---------------------------------------------------------------------------
+    def _open(self) -> None:
+        conn = self._db
+        # Look before writing anything: a foreign database must not be switched to WAL.
+        app_id = conn.execute("PRAGMA application_id").fetchone()[0]
+        tables = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+        tables.discard("sqlite_sequence")
+        if app_id not in (0, APPLICATION_ID) or (tables and "meta" not in tables):
+            shown = ", ".join(sorted(tables)[:5]) or "none"
+            raise HandctlError(
+                f"{self.path} is an SQLite database but not a handctl grasp store "
+                f"(application id {app_id:#x}, tables: {shown}); give another --db"
+            )
+        if tables:
+            self._check_version()
+        # WAL with synchronous=FULL: each COMMIT appends the transaction's frames to the WAL
+        # and fsyncs it before returning. An application crash (SIGKILL) cannot lose a commit
+        # even with NORMAL (the frames are already in the OS), but NORMAL may lose the last
+        # commits on power loss; FULL costs one fsync per grasp (milliseconds against about a
+        # second of simulation per grasp), so a committed grasp survives both.
+        mode = conn.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+        if str(mode).lower() != "wal":
+            raise HandctlError(
+                f"grasp store {self.path}: the file system does not support SQLite's WAL "
+                f"journal (got {mode!r}); put the store on a local disk"
+            )
+        conn.execute("PRAGMA synchronous=FULL")
+        conn.execute("PRAGMA foreign_keys=ON")
+        if not tables:
+            with self._write():
+                for statement in _SCHEMA.split(";"):
+                    if statement.strip():
+                        conn.execute(statement)
+                conn.execute(
+                    "INSERT OR IGNORE INTO meta(key, value) VALUES ('schema_version', ?), "
+                    "('application', 'handctl')",
+                    (str(SCHEMA_VERSION),),
+                )
+                conn.execute(f"PRAGMA application_id={APPLICATION_ID}")
+            self._check_version()
+
+    def _check_version(self) -> None:
+        try:
+            meta = dict(self._db.execute("SELECT key, value FROM meta").fetchall())
+        except sqlite3.OperationalError:
+            meta = {}
+        if meta.get("application") != "handctl" or "schema_version" not in meta:
+            raise HandctlError(
+                f"{self.path} is not a handctl grasp store (its meta table does not "
+                "say handctl and a schema version); give another --db"
+            )
+        try:
+            version = int(meta["schema_version"])
+        except (TypeError, ValueError):
+            version = -1
+        if version > SCHEMA_VERSION:
+            raise HandctlError(
+                f"grasp store {self.path} has schema version {version}, newer than this "
+                f"handctl reads ({SCHEMA_VERSION}); upgrade handctl"
+            )
+        if version < 1:
+            raise HandctlError(
+                f"grasp store {self.path} has an unknown schema version "
+                f"{meta['schema_version']!r}; "
+                "give another --db"
+            )
+
+    @property
+    def _db(self) -> sqlite3.Connection:
+        if self._conn is None:
+            raise HandctlError(f"grasp store {self.path} is closed")
+        return self._conn
+
+    @contextlib.contextmanager
+    def _write(self) -> Iterator[sqlite3.Connection]:
+        """One write transaction; IMMEDIATE takes the write lock first, so the checks made
+        inside it still hold when it commits. Rolled back on any error."""
+        conn = self._db
+        try:
+            conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.OperationalError as exc:
+            raise HandctlError(f"grasp store {self.path}: {_reason(exc)}") from None
+        try:
+            yield conn
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+        try:
+            conn.execute("COMMIT")
+        except sqlite3.DatabaseError as exc:
+            with contextlib.suppress(sqlite3.Error):
+                conn.execute("ROLLBACK")
+            raise HandctlError(f"grasp store {self.path}: {_reason(exc)}") from None
+
+    def close(self) -> None:
+        """Close the file (idempotent)."""
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+    def __enter__(self) -> GraspStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"GraspStore({str(self.path)!r})"
+
+    # -- objects ---------------------------------------------------------------------------
+    def _stored_object(self, object_id: str) -> _ObjectRow | None:
+        row = self._db.execute(
+            "SELECT id, shape, length_m, diameter_m, mass_kg, role FROM objects WHERE id = ?",
+            (object_id,),
+        ).fetchone()
+        return None if row is None else _ObjectRow(*row)
+
+    def object_conflict(
+        self,
+        object_id: str,
+        *,
+        shape: str,
+        length_m: float,
+        diameter_m: float,
+        mass_kg: float | None,
+        role: str,
+    ) -> str | None:
+        """Why an object could not be stored under ``object_id`` (None if it can).
+
+        An id keeps its shape, sizes (m), mass (kg) and role once a grasp of it is stored:
+        a grasp refers to its object by id, so changing the object would change old grasps.
+        """
+        new = _ObjectRow(
+            object_id, shape, _round_length(length_m), _round_length(diameter_m), mass_kg, role
+        )
+        stored = self._stored_object(object_id)
+        if stored is None:
+            return None
+        differs = stored.differs_from(new)
+        if differs is None:
+            return None
+        return (
+            f"object {object_id} is already stored with other data: {differs}; give the object "
+            "another id, or delete its grasps first"
+        )
+
+    def _put_object(self, conn: sqlite3.Connection, obj: _ObjectRow) -> None:
+        stored = self._stored_object(obj.id)
+        if stored is None:
+            conn.execute(
+                "INSERT INTO objects(id, shape, length_m, diameter_m, mass_kg, role) "
+                "VALUES (?, ?, ?, ?, ?, ?)",
+                (obj.id, obj.shape, obj.length_m, obj.diameter_m, obj.mass_kg, obj.role),
+            )
+            return
+        differs = stored.differs_from(obj)
+        if differs is not None:
+            raise HandctlError(
+                f"object {obj.id} is already stored in {self.path} with other data: {differs}; "
+                "give the object another id, or delete its grasps first"
+            )
+
+    # -- writing ---------------------------------------------------------------------------
+    def add(self, record: GraspRecord) -> int:
+        """Store one grasp in its own transaction (durable when this returns); its row id.
+
+        ``created_at`` defaults to now (UTC); ``id`` is ignored. A bad field, or an object id
+        stored earlier with other sizes, raises HandctlError and stores nothing.
+        """
+        return self.add_many([record])[0]
+
+    def add_many(self, records: Iterable[GraspRecord]) -> list[int]:
+        """Store several grasps in one transaction: all of them, or (on any error) none."""
+        checked = []
+        for index, record in enumerate(records):
+            try:
+                checked.append(_normalised(record))
+            except _FieldError as exc:
+                where = f"grasp {index + 1} ({getattr(record, 'object_id', '?')})"
+                raise HandctlError(f"{where}: {exc}") from None
+        ids = []
+        with self._write() as conn:
+            for record in checked:
+                self._put_object(conn, _object_row(record))
+                ids.append(self._insert(conn, record))
+        return ids
+
+    @staticmethod
+    def _insert(conn: sqlite3.Connection, r: GraspRecord) -> int:
+        cur = conn.execute(
+            "INSERT INTO grasps(hand, profile_digest, object_id, height_in, angles, active, "
+            "taught_by, torques, created_at, note) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                r.hand,
+                r.profile_digest,
+                r.object_id,
+                r.height_in,
+                json.dumps(r.angles),
+                json.dumps(list(r.active)),
+                r.taught_by,
+                json.dumps(r.torques_nm),
+                r.created_at,
+                r.note,
+            ),
+        )
+        assert cur.lastrowid is not None
+        return int(cur.lastrowid)
+
+    def delete(
+        self,
+        ids: Iterable[int] | None = None,
+        *,
+        hand: str | None = None,
+        digest: str | None = None,
+        object_id: str | None = None,
+        role: str | None = None,
+    ) -> int:
+        """Delete grasps by id, or by filters (not both); the number deleted.
+
+        Refuses (HandctlError) to delete with neither ids nor a filter, and, given ids, to
+        delete any of them unless all exist. Objects left without grasps are removed too.
+        """
+        id_list = None if ids is None else [int(i) for i in ids]
+        if not id_list:
+            id_list = None
+        filters = {"hand": hand, "digest": digest, "object_id": object_id, "role": role}
+        has_filter = any(v is not None for v in filters.values())
+        if id_list is not None and has_filter:
+            raise HandctlError("delete grasps by id or by filters (hand, object), not both")
+        if id_list is None and not has_filter:
+            raise HandctlError(
+                "refusing to delete every grasp: give grasp ids, or a filter such as a hand "
+                "or an object"
+            )
+        with self._write() as conn:
+            if id_list is not None:
+                placeholders = ",".join("?" * len(id_list))
+                found = {
+                    r[0]
+                    for r in conn.execute(
+                        f"SELECT id FROM grasps WHERE id IN ({placeholders})", id_list
+                    )
+                }
+                missing = [i for i in id_list if i not in found]
+                if missing:
+                    raise HandctlError(
+                        f"no grasp {', '.join(map(str, missing))} in {self.path}; nothing deleted"
+                    )
+                cur = conn.execute(f"DELETE FROM grasps WHERE id IN ({placeholders})", id_list)
+            else:
+                where, params = _where(**filters)
+                cur = conn.execute(
+                    f"DELETE FROM grasps WHERE id IN (SELECT g.id FROM grasps g "
+                    f"JOIN objects o ON o.id = g.object_id {where})",
+                    params,
+                )
+            conn.execute("DELETE FROM objects WHERE id NOT IN (SELECT object_id FROM grasps)")
+            return cur.rowcount
+
+    # -- reading ---------------------------------------------------------------------------
+    def grasps(
+        self,
+        *,
+        hand: str | None = None,
+        digest: str | None = None,
+        object_id: str | None = None,
+        role: str | None = None,
+    ) -> list[GraspRecord]:
+        """Stored grasps matching every filter given, by id. Hand and object match
+        case-insensitively; ``digest`` is a profile digest (or a prefix of one)."""
+        where, params = _where(hand=hand, digest=digest, object_id=object_id, role=role)
+        return [_record(row) for row in self._select(where, params)]
+
+    def get(self, grasp_id: int) -> GraspRecord:
+        """The grasp with row id ``grasp_id``; HandctlError if there is none."""
+        rows = self._select("WHERE g.id = ?", [int(grasp_id)])
+        if not rows:
+            raise HandctlError(f"no grasp {grasp_id} in {self.path}")
+        return _record(rows[0])
+
+    def count(
+        self,
+        *,
+        hand: str | None = None,
+        digest: str | None = None,
+        object_id: str | None = None,
+        role: str | None = None,
+    ) -> int:
+        """How many stored grasps match every filter given."""
+        where, params = _where(hand=hand, digest=digest, object_id=object_id, role=role)
+        return int(
+            self._query(
+                f"SELECT COUNT(*) FROM grasps g JOIN objects o ON o.id = g.object_id {where}",
+                params,
+            )[0][0]
+        )
+
+    def _select(self, where: str, params: Sequence[Any]) -> list[tuple]:
+        return self._query(
+            "SELECT g.id, g.hand, g.profile_digest, g.object_id, o.shape, o.length_m, "
+            "o.diameter_m, o.mass_kg, o.role, g.height_in, g.angles, g.active, g.taught_by, "
+            "g.torques, g.created_at, g.note FROM grasps g JOIN objects o ON o.id = g.object_id "
+            f"{where} ORDER BY g.id",
+            params,
+        )
+
+    def _query(self, sql: str, params: Sequence[Any]) -> list[tuple]:
+        try:
+            return self._db.execute(sql, params).fetchall()
+        except sqlite3.DatabaseError as exc:
+            raise HandctlError(f"grasp store {self.path}: {_reason(exc)}") from None
+
+    # -- CSV -------------------------------------------------------------------------------
+    def export_csv(
+        self,
+        path_or_file: str | Path | IO[str],
+        *,
+        hand: str | None = None,
+        digest: str | None = None,
+        object_id: str | None = None,
+        role: str | None = None,
+    ) -> int:
+        """Write the matching grasps as CSV (columns: :data:`CSV_FIXED`, then
+        ``angle_<M>_deg``, ``torque_<M>_nm`` per motor, then ``active``); the row count.
+
+        A path is written atomically (a temporary file renamed into place), so a failed
+        export leaves no half-written file; ``"-"`` writes to stdout.
+        """
+        records = self.grasps(hand=hand, digest=digest, object_id=object_id, role=role)
+        if isinstance(path_or_file, str | Path) and str(path_or_file) == "-":
+            _write_csv(sys.stdout, records)
+            return len(records)
+        if not isinstance(path_or_file, str | Path):
+            _write_csv(path_or_file, records)
+            return len(records)
+        target = Path(path_or_file)
+        if target.is_dir():
+            raise HandctlError(f"CSV path {target} is a directory; give a file name")
+        if not target.parent.is_dir():
+            raise HandctlError(f"cannot write {target}: directory {target.parent} does not exist")
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
+        try:
+            with os.fdopen(fd, "w", newline="", encoding="utf-8") as fh:
+                _write_csv(fh, records)
+            os.replace(tmp, target)
+        except BaseException:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+            raise
+        return len(records)
+
+    def import_csv(self, path: str | Path) -> int:
+        """Add every row of a CSV written by :meth:`export_csv` (or by hand); the count.
+
+        Every row is checked first, including its object against the store and the other
+        rows; one bad row raises HandctlError naming the file, the row (the header is row 1)
+        and the column, and nothing is written. Otherwise all rows go in one transaction.
+        The ``id`` column is ignored (rows get new ids); blank ``taught_by`` is
+        ``imported``, blank ``created_at`` is now.
+        """
+        path = Path(path)
+        records = read_csv(path)
+        objects: dict[str, tuple[int, _ObjectRow]] = {}
+        for row_no, record in records:
+            obj = _object_row(record)
+            seen = objects.get(obj.id)
+            if seen is not None:
+                differs = seen[1].differs_from(obj)
+                if differs is not None:
+                    raise HandctlError(
+                        f"{path} row {row_no}: object {obj.id} differs from row {seen[0]}: "
+                        f"{differs.replace('stored', f'row {seen[0]}')}; nothing imported"
+                    )
+                continue
+            objects[obj.id] = (row_no, obj)
+        with self._write() as conn:
+            for row_no, obj in objects.values():
+                stored = self._stored_object(obj.id)
+                differs = None if stored is None else stored.differs_from(obj)
+                if differs is not None:
+                    raise HandctlError(
+                        f"{path} row {row_no}: object {obj.id} is already stored with other "
+                        f"data: {differs}; nothing imported"
+                    )
+            for _, record in records:
+                self._put_object(conn, _object_row(record))
+                self._insert(conn, record)
+        return len(records)
+
+
+def _reason(exc: sqlite3.Error) -> str:
+    text = str(exc)
+    if "not a database" in text or "malformed" in text:
+        return f"not a readable SQLite database ({text})"
+    return text
+
+
+def _where(
+    *,
+    hand: str | None,
+    digest: str | None,
+    object_id: str | None,
+    role: str | None,
+) -> tuple[str, list[Any]]:
+    clauses, params = [], []
+    if hand is not None:
+        clauses.append("g.hand = ? COLLATE NOCASE")
+        params.append(hand)
+    if digest is not None:
+        clauses.append("substr(g.profile_digest, 1, ?) = ?")
+        params.extend([len(digest), digest.lower()])
+    if object_id is not None:
+        clauses.append("g.object_id = ? COLLATE NOCASE")
+        params.append(object_id)
+    if role is not None:
+        clauses.append("o.role = ?")
+        params.append(role)
+    return ("WHERE " + " AND ".join(clauses)) if clauses else "", params
+
+
+def _record(row: tuple) -> GraspRecord:
+    (
+        gid,
+        hand,
+        digest,
+        object_id,
+        shape,
+        length_m,
+        diameter_m,
+        mass_kg,
+        role,
+        height_in,
+        angles,
+        active,
+        taught_by,
+        torques,
+        created_at,
+        note,
+    ) = row
+    return GraspRecord(
+        hand=hand,
+        profile_digest=digest,
+        object_id=object_id,
+        shape=shape,
+        length_m=length_m,
+        diameter_m=diameter_m,
+        height_in=height_in,
+        angles=json.loads(angles),
+        active=tuple(json.loads(active)),
+        taught_by=taught_by,
+        role=role,
+        mass_kg=mass_kg,
+        torques_nm=json.loads(torques),
+        note=note,
+        created_at=created_at,
+        id=gid,
+    )
+
+
+# -- CSV text ------------------------------------------------------------------------------------
+def _num(value: float | None) -> str:
+    return "" if value is None else repr(float(value))
+
+
+def _write_csv(fh: IO[str], records: Sequence[GraspRecord]) -> None:
+    motors: list[str] = []
+    for r in records:
+        motors.extend(m for m in r.angles if m not in motors)
+    writer = csv.writer(fh, lineterminator="\n")
+    angle_cols = [f"angle_{m}_deg" for m in motors]
+    torque_cols = [f"torque_{m}_nm" for m in motors]
+    writer.writerow([*CSV_FIXED, *angle_cols, *torque_cols, "active"])
+    for r in records:
+        writer.writerow(
+            [
+                r.id,
+                r.hand,
+                r.profile_digest,
+                r.object_id,
+                r.shape,
+                # inches to 1e-9 in: reads back as exactly the stored (rounded) metres
+                repr(round(m_to_in(r.length_m), 9)),
+                repr(round(m_to_in(r.diameter_m), 9)),
+                _num(r.mass_kg),
+                _num(r.height_in),
+                r.role,
+                r.taught_by,
+                r.note,
+                r.created_at,
+                *(_num(r.angles.get(m)) for m in motors),
+                *(_num(r.torques_nm.get(m)) for m in motors),
+                " ".join(r.active),
+            ]
+        )
+
+
+def _cell_number(text: str, column: str, what: str, *, positive: bool = False) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise _FieldError(column, f"{text!r} is not a number of {what}") from None
+    if not math.isfinite(value):
+        raise _FieldError(column, f"{text!r} is not a finite number of {what}")
+    if positive and value <= 0:
+        raise _FieldError(column, f"{text!r} must be positive")
+    return value
+
+
+def read_csv(path: str | Path) -> list[tuple[int, GraspRecord]]:
+    """Parse and check a grasp CSV; ``(row number, record)`` per data row (header: row 1).
+
+    Raises HandctlError naming the file, row and column of the first bad cell.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise HandctlError(f"CSV file {path} does not exist") from None
+    except IsADirectoryError:
+        raise HandctlError(f"CSV path {path} is a directory, not a file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else "not UTF-8 text"
+        raise HandctlError(f"CSV file {path} cannot be read: {reason}") from None
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        header = next(reader)
+    except StopIteration:
+        raise HandctlError(f"CSV file {path} is empty; it needs a header row") from None
+    except csv.Error as exc:
+        raise HandctlError(f"{path} row 1: not CSV: {exc}") from None
+    header = [h.strip() for h in header]
+    angle_cols: dict[int, str] = {}
+    torque_cols: dict[int, str] = {}
+    for i, name in enumerate(header):
+        if (m := _ANGLE_RE.match(name)) is not None:
+            angle_cols[i] = m.group(1)
+        elif (m := _TORQUE_RE.match(name)) is not None:
+            torque_cols[i] = m.group(1)
+        elif name not in CSV_FIXED and name != "active":
+            raise HandctlError(
+                f"{path} row 1: unknown column {name!r}; columns: {', '.join(CSV_FIXED)}, "
+                "angle_<MOTOR>_deg, torque_<MOTOR>_nm, active"
+            )
+    repeated = sorted({h for h in header if header.count(h) > 1})
+    if repeated:
+        raise HandctlError(f"{path} row 1: column {repeated[0]!r} appears twice")
+    missing = [c for c in CSV_REQUIRED if c not in header]
+    if missing:
+        raise HandctlError(f"{path} row 1: missing column {missing[0]!r}")
+    if not angle_cols:
+        raise HandctlError(f"{path} row 1: no angle_<MOTOR>_deg column")
+    orphan = sorted(set(torque_cols.values()) - set(angle_cols.values()))
+    if orphan:
+        raise HandctlError(f"{path} row 1: column torque_{orphan[0]}_nm has no angle column")
+    col = {name: i for i, name in enumerate(header)}
+    out: list[tuple[int, GraspRecord]] = []
+    row_no = 1
+    try:
+        for cells in reader:
+            row_no += 1
+            if not any(c.strip() for c in cells):
+                continue  # a blank line, as editors leave at the end
+            if len(cells) != len(header):
+                raise HandctlError(
+                    f"{path} row {row_no}: {len(cells)} cells, the header has {len(header)}"
+                )
+            try:
+                out.append((row_no, _row_record(cells, col, angle_cols, torque_cols)))
+            except _FieldError as exc:
+                raise HandctlError(
+                    f"{path} row {row_no}, column {exc.field}: {exc.message}; nothing imported"
+                ) from None
+    except csv.Error as exc:
+        raise HandctlError(f"{path} row {row_no}: not CSV: {exc}") from None
+    if not out:
+        raise HandctlError(f"CSV file {path} has a header but no grasp rows")
+    return out
+
+
+def _row_record(
+    cells: list[str],
+    col: dict[str, int],
+    angle_cols: dict[int, str],
+    torque_cols: dict[int, str],
+) -> GraspRecord:
+    def cell(name: str) -> str:
+        i = col.get(name)
+        return "" if i is None else cells[i].strip()
+
+    for name in ("hand", "profile_digest", "object", "shape"):
+        if not cell(name):
+            raise _FieldError(name, "is empty")
+    angles: dict[str, float] = {}
+    for i, motor in angle_cols.items():
+        if cells[i].strip():
+            angles[motor] = _cell_number(cells[i].strip(), f"angle_{motor}_deg", "degrees")
+    if not angles:
+        raise _FieldError("angle_<MOTOR>_deg", "no motor angle in this row")
+    torques: dict[str, float | None] = dict.fromkeys(angles)
+    for i, motor in torque_cols.items():
+        text = cells[i].strip()
+        if not text:
+            continue
+        if motor not in angles:
+            raise _FieldError(f"torque_{motor}_nm", f"motor {motor} has a torque but no angle")
+        torques[motor] = _cell_number(text, f"torque_{motor}_nm", "N*m")
+    active = tuple(cell("active").split())
+    for motor in active:
+        if motor not in angles:
+            raise _FieldError(
+                "active", f"motor {motor!r} has no angle in this row (motors: {', '.join(angles)})"
+            )
+    mass = cell("mass_kg")
+    record = GraspRecord(
+        hand=cell("hand"),
+        profile_digest=cell("profile_digest").lower(),
+        object_id=cell("object"),
+        shape=cell("shape").lower(),
+        length_m=in_to_m(_cell_number(cell("length_in"), "length_in", "inches", positive=True)),
+        diameter_m=in_to_m(
+            _cell_number(cell("diameter_in"), "diameter_in", "inches", positive=True)
+        ),
+        height_in=_cell_number(cell("height_in"), "height_in", "inches", positive=True),
+        angles=angles,
+        active=active,
+        taught_by=cell("taught_by") or "imported",  # type: ignore[arg-type]
+        role=cell("role") or "custom",  # type: ignore[arg-type]
+        mass_kg=None if not mass else _cell_number(mass, "mass_kg", "kg", positive=True),
+        torques_nm=torques,
+        note=cells[col["note"]] if "note" in col else "",
+        created_at=cell("created_at"),
+    )
+    try:
+        return _normalised(record)
+    except _FieldError as exc:
+        column = {
+            "object_id": "object",
+            "length_m": "length_in",
+            "diameter_m": "diameter_in",
+            "torques_nm": "torque",
+        }.get(exc.field, exc.field)
+        raise _FieldError(column, exc.message) from None

@@ -1,0 +1,389 @@
+"""The grasp store: durability under SIGKILL, CSV round trip, refusal of bad files and rows."""
+
+from __future__ import annotations
+
+import io
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from handctl.errors import HandctlError
+from handctl.learn.records import GraspRecord
+from handctl.learn.store import (
+    SCHEMA_VERSION,
+    GraspStore,
+    default_db_path,
+    read_csv,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+DIGEST_H2 = "ab" * 32
+DIGEST_H1 = "cd" * 32
+H2_MOTORS = ("I", "M", "R", "P", "T1", "T2", "T3", "T4")
+H1_MOTORS = ("T", "I", "M", "R", "P")
+
+
+def record(i: int, *, note_kb: int = 0) -> GraspRecord:
+    """A made-up grasp that is a function of ``i`` only (the child and the test agree)."""
+    h1 = i % 5 == 4
+    motors = H1_MOTORS if h1 else H2_MOTORS
+    obj = i % 7
+    return GraspRecord(
+        hand="H1" if h1 else "H2",
+        profile_digest=DIGEST_H1 if h1 else DIGEST_H2,
+        object_id=f"X{obj}",
+        shape="sphere" if obj == 3 else "cylinder",
+        length_m=0.0508 if obj == 3 else round(0.05 + 0.011 * obj, 9),
+        diameter_m=0.0508 if obj == 3 else round(0.03 + 0.0037 * obj, 9),
+        height_in=(1.0, 1.5, 2.5, 3.5)[i % 4],
+        angles={m: round(10.0 + 3.7 * k + 0.013 * i, 6) for k, m in enumerate(motors)},
+        active=motors[: 2 + i % 3],
+        taught_by=("auto", "keyboard", "imported")[i % 3],
+        role=("train", "test", "custom")[obj % 3],
+        mass_kg=None if obj % 2 else 0.05 + 0.01 * obj,
+        torques_nm={
+            m: (None if k % 3 == 2 else 0.01 * (k + 1) + 1e-4 * i) for k, m in enumerate(motors)
+        },
+        note=(f'grasp {i}, "quoted"\nsecond line é' if i % 2 else "") + "x" * (1024 * note_kb),
+        created_at=f"2026-12-14T10:{i // 60 % 60:02d}:{i % 60:02d}+00:00",
+    )
+
+
+# -- durability --------------------------------------------------------------------------------
+CHILD = """
+import sys
+from handctl.learn.store import GraspStore
+from tests.test_store import record
+with GraspStore(sys.argv[1]) as store:
+    i = 0
+    while True:
+        gid = store.add(record(i, note_kb=16))
+        print(gid, i, flush=True)
+        i += 1
+"""
+
+
+@pytest.mark.parametrize("kill_after", [3, 250])
+def test_sigkill_mid_stream_loses_no_committed_grasp(tmp_path: Path, kill_after: int) -> None:
+    db = tmp_path / "grasps.sqlite"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    child = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(db)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=ROOT,
+    )
+    committed: list[tuple[int, int]] = []
+    try:
+        assert child.stdout is not None
+        deadline = time.monotonic() + 120
+        while len(committed) < kill_after and time.monotonic() < deadline:
+            line = child.stdout.readline()
+            if not line:
+                break
+            gid, i = map(int, line.split())
+            committed.append((gid, i))
+        # Killed while the child keeps writing: most likely in the middle of a transaction
+        # (16 KB notes make each grasp several pages; 250 grasps cross a WAL checkpoint).
+        child.send_signal(signal.SIGKILL)
+    finally:
+        child.wait(timeout=30)
+    assert child.returncode == -signal.SIGKILL, child.stderr.read() if child.stderr else ""
+    assert len(committed) == kill_after
+
+    conn = sqlite3.connect(db)
+    try:
+        assert conn.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+    finally:
+        conn.close()
+    with GraspStore(db) as store:
+        assert store.count() >= len(committed)  # the last one may have committed unreported
+        for gid, i in committed:
+            got = store.get(gid)
+            assert replace(got, id=None) == _stored_form(record(i, note_kb=16))
+
+
+def _stored_form(r: GraspRecord) -> GraspRecord:
+    """What the store gives back for ``r`` (one torque entry per motor, no id)."""
+    return replace(r, torques_nm={m: r.torques_nm.get(m) for m in r.angles}, id=None)
+
+
+def test_each_add_is_one_committed_transaction(tmp_path: Path) -> None:
+    db = tmp_path / "g.sqlite"
+    with GraspStore(db) as store:
+        gid = store.add(record(0))
+        # A second connection sees it at once: nothing is left in an open transaction.
+        other = sqlite3.connect(db)
+        assert other.execute("SELECT COUNT(*) FROM grasps").fetchone() == (1,)
+        assert other.execute("PRAGMA journal_mode").fetchone() == ("wal",)
+        other.close()
+        assert store.get(gid).object_id == "X0"
+
+
+def test_add_many_is_all_or_nothing(tmp_path: Path) -> None:
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        good = [record(i) for i in range(4)]
+        bad = replace(record(5), angles={"I": float("nan")})
+        with pytest.raises(HandctlError, match=r"grasp 5 .*angle I"):
+            store.add_many([*good, bad])
+        assert store.count() == 0
+        assert store.add_many(good) == [1, 2, 3, 4]
+
+
+# -- reading, filters, deleting ----------------------------------------------------------------
+def test_filters_get_count_and_delete(tmp_path: Path) -> None:
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        ids = store.add_many([record(i) for i in range(20)])
+        assert ids == list(range(1, 21))
+        h1 = store.grasps(hand="h1")
+        assert {r.hand for r in h1} == {"H1"} and len(h1) == 4
+        assert store.count(hand="H2") == 16
+        assert store.count(object_id="x3") == len(store.grasps(object_id="X3")) == 3
+        assert store.count(role="test") == sum(1 for i in range(20) if i % 7 % 3 == 1)
+        assert store.count(digest=DIGEST_H1[:12]) == 4
+        with pytest.raises(HandctlError, match="no grasp 99"):
+            store.get(99)
+        with pytest.raises(HandctlError, match="refusing to delete every grasp"):
+            store.delete()
+        with pytest.raises(HandctlError, match="refusing to delete every grasp"):
+            store.delete([])
+        with pytest.raises(HandctlError, match=r"no grasp 98, 99 .* nothing deleted"):
+            store.delete([1, 98, 99])
+        assert store.count() == 20
+        assert store.delete([1, 2]) == 2
+        assert store.delete(hand="H1") == 4
+        assert store.count() == 14 and store.count(hand="H1") == 0
+        # Ids are never reused, so an id printed once always means the same grasp.
+        assert store.add(record(0)) == 21
+
+
+def test_an_object_id_keeps_its_sizes(tmp_path: Path) -> None:
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        store.add(record(0))
+        wider = replace(record(0), diameter_m=0.04)
+        assert "already stored" in (
+            store.object_conflict(
+                "X0", shape="cylinder", length_m=0.05, diameter_m=0.04, mass_kg=0.05, role="train"
+            )
+            or ""
+        )
+        with pytest.raises(HandctlError, match=r"object X0 is already stored .*diameter"):
+            store.add(wider)
+        # Once its grasps are gone, the id is free again.
+        assert store.delete(object_id="X0") == 1
+        store.add(wider)
+
+
+def test_default_path_follows_the_data_dir_variables(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setenv("HANDCTL_DATA_DIR", str(tmp_path / "a"))
+    monkeypatch.setenv("XDG_DATA_HOME", str(tmp_path / "b"))
+    assert default_db_path() == tmp_path / "a" / "grasps.sqlite"
+    monkeypatch.delenv("HANDCTL_DATA_DIR")
+    assert default_db_path() == tmp_path / "b" / "handctl" / "grasps.sqlite"
+    monkeypatch.delenv("XDG_DATA_HOME")
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    assert default_db_path() == tmp_path / "home" / ".local/share/handctl/grasps.sqlite"
+    with GraspStore() as store:  # creates the directory
+        assert store.path == default_db_path() and store.path.is_file()
+
+
+# -- CSV ---------------------------------------------------------------------------------------
+def test_csv_round_trip_gives_identical_records(tmp_path: Path) -> None:
+    src, dst = tmp_path / "a.sqlite", tmp_path / "b.sqlite"
+    csv_path = tmp_path / "grasps.csv"
+    with GraspStore(src) as store:
+        store.add_many([record(i) for i in range(30)])
+        store.delete([3, 4])  # ids with gaps: the import numbers afresh
+        assert store.export_csv(csv_path) == 28
+        original = store.grasps()
+    header = csv_path.read_text().splitlines()[0].split(",")
+    assert header[:13] == [
+        "id", "hand", "profile_digest", "object", "shape", "length_in", "diameter_in",
+        "mass_kg", "height_in", "role", "taught_by", "note", "created_at",
+    ]  # fmt: skip
+    assert "angle_T1_deg" in header and "torque_T_nm" in header and header[-1] == "active"
+    with GraspStore(dst) as store:
+        assert store.import_csv(csv_path) == 28
+        imported = store.grasps()
+    assert [r.id for r in imported] == list(range(1, 29))
+    assert [replace(r, id=None) for r in imported] == [replace(r, id=None) for r in original]
+
+
+def test_export_filters_and_file_objects(tmp_path: Path) -> None:
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        store.add_many([record(i) for i in range(10)])
+        buf = io.StringIO()
+        assert store.export_csv(buf, hand="H1") == 2
+        lines = buf.getvalue().splitlines()
+        assert "angle_T1_deg" not in lines[0] and "angle_T_deg" in lines[0]
+        assert store.export_csv(tmp_path / "none.csv", hand="H9") == 0
+        assert (tmp_path / "none.csv").read_text().startswith("id,hand,")
+        with pytest.raises(HandctlError, match="does not exist"):
+            store.export_csv(tmp_path / "no" / "dir.csv")
+    assert sorted(p.name for p in tmp_path.iterdir() if p.suffix == ".csv") == ["none.csv"]
+
+
+def _good_csv(tmp_path: Path) -> Path:
+    path = tmp_path / "good.csv"
+    with GraspStore(tmp_path / "src.sqlite") as store:
+        store.add_many([record(i) for i in range(6)])
+        store.export_csv(path)
+    return path
+
+
+def _edit(path: Path, row: int, column: str, value: str) -> Path:
+    import csv
+
+    rows = list(csv.reader(path.open(newline="")))
+    rows[row - 1][rows[0].index(column)] = value
+    out = path.with_name(f"bad-{column}.csv")
+    with out.open("w", newline="") as fh:
+        csv.writer(fh, lineterminator="\n").writerows(rows)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("row", "column", "value", "message"),
+    [
+        (3, "angle_I_deg", "abc", r"row 3, column angle_I_deg: 'abc' is not a number"),
+        (4, "height_in", "-1", r"row 4, column height_in: '-1' must be positive"),
+        (2, "active", "I Q", r"row 2, column active: motor 'Q' has no angle"),
+        (5, "profile_digest", "beef", r"row 5, column profile_digest: 'beef' is not a profile"),
+        (6, "shape", "cube", r"row 6, column shape: 'cube' is not a shape"),
+        (7, "created_at", "yesterday", r"row 7, column created_at: 'yesterday' is not an ISO"),
+        (3, "torque_M_nm", "inf", r"row 3, column torque_M_nm: 'inf' is not a finite"),
+        (4, "role", "spare", r"row 4, column role: 'spare' is not one of"),
+        (7, "hand", "", r"row 7, column hand: is empty"),
+    ],
+)
+def test_import_of_a_bad_row_writes_nothing(
+    tmp_path: Path, row: int, column: str, value: str, message: str
+) -> None:
+    bad = _edit(_good_csv(tmp_path), row, column, value)
+    with GraspStore(tmp_path / "dst.sqlite") as store:
+        store.add(record(0))
+        with pytest.raises(HandctlError, match=message) as err:
+            store.import_csv(bad)
+        assert "\n" not in str(err.value) and str(bad) in str(err.value)
+        assert store.count() == 1
+
+
+def test_import_refuses_objects_that_disagree(tmp_path: Path) -> None:
+    good = _good_csv(tmp_path)
+    # Row 2 and row 9 (record 7) are both object X0: give row 9 another diameter.
+    with GraspStore(tmp_path / "more.sqlite") as store:
+        store.add_many([record(i) for i in (0, 7)])
+        store.export_csv(tmp_path / "two.csv")
+    bad = _edit(tmp_path / "two.csv", 3, "diameter_in", "9")
+    with GraspStore(tmp_path / "dst.sqlite") as store:
+        with pytest.raises(HandctlError, match=r"row 3: object X0 differs from row 2"):
+            store.import_csv(bad)
+        assert store.count() == 0
+        store.add(replace(record(0), diameter_m=0.07))
+        with pytest.raises(HandctlError, match=r"row 2: object X0 is already stored"):
+            store.import_csv(good)
+        assert store.count() == 1
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("", "is empty"),
+        ("hand,profile_digest\n", "missing column 'object'"),
+        ("hand,colour\n", "unknown column 'colour'"),
+        (
+            "hand,profile_digest,object,shape,length_in,diameter_in,height_in,active\n",
+            "no angle_<MOTOR>_deg column",
+        ),
+    ],
+)
+def test_import_refuses_bad_headers(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "h.csv"
+    path.write_text(text)
+    with pytest.raises(HandctlError, match=message):
+        read_csv(path)
+
+
+def test_import_accepts_a_minimal_hand_written_csv(tmp_path: Path) -> None:
+    path = tmp_path / "mine.csv"
+    path.write_text(
+        "hand,profile_digest,object,shape,length_in,diameter_in,height_in,angle_I_deg,"
+        f"angle_M_deg,active\nH2,{DIGEST_H2},MUG,cylinder,4,3,2.5,40,55.5,I M\n\n"
+    )
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        assert store.import_csv(path) == 1
+        r = store.get(1)
+    assert r.taught_by == "imported" and r.role == "custom" and r.created_at
+    assert r.angles == {"I": 40.0, "M": 55.5} and r.torques_nm == {"I": None, "M": None}
+    assert r.length_m == pytest.approx(0.1016)
+
+
+# -- files that are not ours -------------------------------------------------------------------
+def test_a_newer_schema_is_refused(tmp_path: Path) -> None:
+    db = tmp_path / "g.sqlite"
+    with GraspStore(db) as store:
+        store.add(record(0))
+    conn = sqlite3.connect(db)
+    conn.execute("UPDATE meta SET value = ? WHERE key = 'schema_version'", (SCHEMA_VERSION + 1,))
+    conn.commit()
+    conn.close()
+    with pytest.raises(HandctlError, match=rf"schema version {SCHEMA_VERSION + 1}, newer") as err:
+        GraspStore(db)
+    assert "\n" not in str(err.value)
+
+
+def test_a_foreign_sqlite_file_is_refused_and_left_alone(tmp_path: Path) -> None:
+    db = tmp_path / "other.sqlite"
+    conn = sqlite3.connect(db)
+    conn.execute("CREATE TABLE customers (name TEXT)")
+    conn.commit()
+    conn.close()
+    before = db.read_bytes()
+    with pytest.raises(HandctlError, match=r"not a handctl grasp store .*customers"):
+        GraspStore(db)
+    assert db.read_bytes() == before  # not even switched to WAL
+
+
+def test_a_foreign_meta_table_is_refused(tmp_path: Path) -> None:
+    db = tmp_path / "other.sqlite"
+    conn = sqlite3.connect(db)
+    conn.execute("CREATE TABLE meta (key TEXT, value TEXT)")
+    conn.execute("INSERT INTO meta VALUES ('schema_version', '1')")
+    conn.commit()
+    conn.close()
+    with pytest.raises(HandctlError, match="not a handctl grasp store"):
+        GraspStore(db)
+
+
+@pytest.mark.parametrize(
+    "content",
+    [b"this is not a database at all\n" * 40, b"SQLite format 3\x00" + b"\xff" * 4000],
+)
+def test_a_corrupt_file_is_one_line(tmp_path: Path, content: bytes) -> None:
+    db = tmp_path / "broken.sqlite"
+    db.write_bytes(content)
+    with pytest.raises(HandctlError, match=r"broken\.sqlite") as err:
+        GraspStore(db)
+    assert "\n" not in str(err.value)
+    assert db.read_bytes() == content
+
+
+def test_missing_store_is_an_error_only_when_asked(tmp_path: Path) -> None:
+    with pytest.raises(HandctlError, match="no grasp store at"):
+        GraspStore(tmp_path / "nope.sqlite", create=False)
+    assert not (tmp_path / "nope.sqlite").exists()
+    with pytest.raises(HandctlError, match="is a directory"):
+        GraspStore(tmp_path)
+    with pytest.raises(HandctlError, match="does not exist"):
+        GraspStore(tmp_path / "no" / "g.sqlite")
