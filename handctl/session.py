@@ -40,7 +40,7 @@ class TeachResult:
         return {
             "hand": self.hand,
             "object": self.object,
-            "height_in": self.height_in,
+            "height_in": round(self.height_in, 4),
             "pattern": {k: round(v, 2) for k, v in self.pattern.items()},
             "active": self.active,
             "torques_nm": {
