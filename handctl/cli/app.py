@@ -17,6 +17,7 @@ from typing import Annotated
 import typer
 
 from handctl import __version__
+from handctl.cli import dataset as dataset_cmd
 from handctl.cli import grasp as grasp_cmd
 from handctl.cli import objects as objects_cmd
 from handctl.cli import profile as profile_cmd
@@ -35,6 +36,7 @@ app = typer.Typer(
 )
 app.add_typer(profile_cmd.app, name="profile")
 app.add_typer(objects_cmd.app, name="objects")
+app.add_typer(dataset_cmd.app, name="dataset")
 app.command("grasp")(grasp_cmd.grasp)
 app.command("teach")(teach_cmd.teach)
 

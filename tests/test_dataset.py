@@ -1,0 +1,409 @@
+"""Teaching a data set in simulation (``generate``) and the ``handctl dataset`` commands."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import random
+import subprocess
+import sys
+from concurrent.futures import Future
+from pathlib import Path
+
+import pytest
+
+from handctl.errors import HandctlError
+from handctl.learn import dataset
+from handctl.learn.records import GraspRecord
+from handctl.learn.store import GraspStore
+from handctl.objects import catalog
+from handctl.profile import load_profile
+from handctl.session import TeachResult
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL_OBJECTS = """# two objects: one the hand takes, one 4.2 in wide that H2 must refuse
+id,shape,length_in,diameter_in,mass_kg
+C22,cylinder,4.00,2.13,
+WIDE,cylinder,5.0,4.2,0.1
+"""
+
+
+@pytest.fixture(scope="module")
+def h2():
+    return load_profile("H2")
+
+
+def _objects_csv(tmp_path: Path, text: str = SMALL_OBJECTS) -> Path:
+    path = tmp_path / "objects.csv"
+    path.write_text(text)
+    return path
+
+
+# -- generate, with the real simulation ------------------------------------------------------
+def test_generate_stores_held_grasps_and_reports_the_rest(tmp_path: Path, h2) -> None:
+    from handctl import session
+
+    objects = [*dataset.read_objects_csv(_objects_csv(tmp_path)), catalog()["C9"]]
+    heights = [1.0, 2.5]
+    seen: list[tuple[int, int]] = []
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        result = dataset.generate(
+            h2,
+            objects,
+            heights,
+            store=store,
+            jitter_deg=3.0,
+            seed=5,
+            workers=2,
+            progress=lambda done, total: seen.append((done, total)),
+        )
+        stored = store.grasps()
+
+    data = result.to_json()
+    assert {"count", "skipped", "db", "seconds"} <= set(data)
+    assert data["count"] == len(stored) == len(result.ids) and data["db"] == str(store.path)
+    assert result.jobs == 6 and seen[-1] == (6, 6)
+    assert [s for s, _ in seen] == sorted(s for s, _ in seen)
+    # Every object x height is either stored or skipped with a reason, never dropped.
+    outcomes = [(r.object_id, r.height_in) for r in stored]
+    outcomes += [(s.object, s.height_in) for s in result.skipped]
+    assert sorted(outcomes) == sorted((o.id, h) for o in objects for h in heights)
+    wide = [s for s in result.skipped if s.object == "WIDE"]
+    assert [s.height_in for s in wide] == heights
+    assert all(s.reason.startswith("refused: diameter 4.20 in exceeds H2") for s in wide)
+    assert all(s.reason in ("did not hold",) for s in result.skipped if s.object != "WIDE")
+    by_key = {(r.object_id, r.height_in): r for r in stored}
+    assert ("C22", 2.5) in by_key  # the benchmark grasp: this one holds
+    c22 = by_key[("C22", 2.5)]
+    assert c22.role == "test" and c22.taught_by == "auto" and c22.hand == "H2"
+    assert c22.profile_digest == h2.digest and c22.mass_kg == pytest.approx(0.08)
+    assert set(c22.angles) == set(h2.motor_names) and c22.note == "jitter 3 deg, seed 5"
+    if ("C9", 1.0) in by_key:
+        assert by_key[("C9", 1.0)].role == "train"
+
+    # The stored angles are the taught pattern jittered by the documented generator.
+    taught = session.auto_teach(h2, catalog()["C22"], 2.5, seed=5)
+    assert c22.active == tuple(m for m in h2.motor_names if m in taught.active)
+    expected = dataset.jitter_pattern(
+        h2, taught.pattern, c22.active, 3.0, dataset.job_rng(5, "H2", "C22", 2.5)
+    )
+    assert c22.angles == pytest.approx(expected, abs=1e-9)
+    assert any(abs(c22.angles[m] - taught.pattern[m]) > 1e-6 for m in c22.active)
+    for m in h2.motor_names:
+        if m not in c22.active:
+            assert c22.angles[m] == taught.pattern[m]
+
+
+def test_a_pattern_that_did_not_hold_is_reported_not_stored(tmp_path: Path, h2) -> None:
+    future: Future[TeachResult] = Future()
+    future.set_result(TeachResult("H2", "C9", 1.0, dict.fromkeys(h2.motor_names, 0.0), [], {}))
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        got = dataset._store_one(future, h2, catalog()["C9"], 1.0, store, 0.0, 0)
+        assert got == "did not hold" and store.count() == 0
+        future = Future()
+        future.set_exception(HandctlError("the sim refused"))
+        got = dataset._store_one(future, h2, catalog()["C9"], 1.0, store, 0.0, 0)
+        assert got == "failed: the sim refused"
+
+
+def test_generate_checks_everything_before_it_simulates(tmp_path: Path, h2) -> None:
+    c22 = catalog()["C22"]
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        with pytest.raises(HandctlError, match="jitter"):
+            dataset.generate(h2, [c22], [2.5], store=store, jitter_deg=-1)
+        with pytest.raises(HandctlError, match="workers"):
+            dataset.generate(h2, [c22], [2.5], store=store, workers=0)
+        with pytest.raises(HandctlError, match="height 9 in is outside"):
+            dataset.generate(h2, [c22], [9.0], store=store)
+        with pytest.raises(HandctlError, match="given twice"):
+            dataset.generate(h2, [c22, c22], [2.5], store=store)
+        # An id already stored with other sizes would change its old grasps: refused first.
+        store.add(
+            GraspRecord(
+                hand="H2",
+                profile_digest=h2.digest,
+                object_id="C22",
+                shape="cylinder",
+                length_m=0.2,
+                diameter_m=0.05,
+                height_in=2.5,
+                angles={"I": 10.0},
+                active=("I",),
+            )
+        )
+        with pytest.raises(HandctlError, match="object C22 is already stored"):
+            dataset.generate(h2, [c22], [2.5], store=store)
+        assert store.count() == 1
+
+
+def test_only_refused_objects_need_no_simulation(tmp_path: Path, h2) -> None:
+    wide = dataset.read_objects_csv(_objects_csv(tmp_path))[1]
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        result = dataset.generate(h2, [wide], [1.0, 1.5], store=store)
+    assert result.count == 0 and len(result.skipped) == 2 and result.seconds < 5
+
+
+# -- jitter ------------------------------------------------------------------------------------
+def test_jitter_is_reproducible_and_within_the_motor_limits(h2) -> None:
+    pattern = {m.name: (m.min_deg + m.max_deg) / 2 for m in h2.motors}
+    active = ["I", "M", "T1", "T4"]
+    a = dataset.jitter_pattern(h2, pattern, active, 2.0, dataset.job_rng(1, "H2", "C22", 2.5))
+    b = dataset.jitter_pattern(h2, pattern, active, 2.0, dataset.job_rng(1, "H2", "C22", 2.5))
+    c = dataset.jitter_pattern(h2, pattern, active, 2.0, dataset.job_rng(2, "H2", "C22", 2.5))
+    d = dataset.jitter_pattern(h2, pattern, active, 2.0, dataset.job_rng(1, "H2", "C22", 1.5))
+    assert a == b and a != c and a != d
+    assert all(a[m] == pattern[m] for m in pattern if m not in active)
+    assert all(a[m] != pattern[m] for m in active)
+    assert dataset.jitter_pattern(h2, pattern, active, 0.0, random.Random(0)) == pattern
+    # Huge jitter: clamped to each motor's limits, and some values land on them.
+    wild = [
+        dataset.jitter_pattern(h2, pattern, h2.motor_names, 500.0, random.Random(k))
+        for k in range(20)
+    ]
+    for out in wild:
+        for m in h2.motors:
+            assert m.min_deg <= out[m.name] <= m.max_deg
+    assert any(out["T2"] in (120.0, 160.0) for out in wild)
+    # The spread is about the requested standard deviation.
+    draws = [
+        dataset.jitter_pattern(h2, pattern, ["I"], 2.0, random.Random(k))["I"] - pattern["I"]
+        for k in range(2000)
+    ]
+    sd = (sum(x * x for x in draws) / len(draws)) ** 0.5
+    assert 1.85 < sd < 2.15
+
+
+# -- inputs ------------------------------------------------------------------------------------
+def test_default_objects_are_the_sources_28(h2) -> None:
+    objects = dataset.dataset_objects()
+    assert len(objects) == 28
+    assert {o.id for o in objects if o.role == "test"} == {"C22", "S1", "S6"}
+    assert not {"UC1", "UC2", "US1", "UO1", "UO2"} & {o.id for o in objects}
+    assert dataset.resolve_objects("catalog") == objects
+    assert [o.id for o in dataset.resolve_objects("c22, S1")] == ["C22", "S1"]
+
+
+def test_heights_parse_and_refuse(h2) -> None:
+    assert dataset.parse_heights("1,1.5,2.5,3.5", h2) == [1.0, 1.5, 2.5, 3.5]
+    assert dataset.parse_heights("63.5mm", h2) == [pytest.approx(2.5)]
+    for text, message in [
+        ("", "lists no height"),
+        ("1,,2", "empty entry"),
+        ("1,two", "'two' is not a height"),
+        ("0", "must be a positive"),
+        ("-1", "must be a positive"),
+        ("1,1.0", "twice"),
+        ("99", "beyond H2's largest height"),
+    ]:
+        with pytest.raises(HandctlError, match=message):
+            dataset.parse_heights(text, h2)
+
+
+def test_objects_csv_reads_sizes_roles_and_masses(tmp_path: Path) -> None:
+    path = _objects_csv(
+        tmp_path,
+        "id,shape,length_in,diameter_in,mass_kg,role\n"
+        "C22,cylinder,4.00,2.13,,\n"
+        "C22B,cylinder,4.00,2.13,0.2,test\n"
+        "BALL,sphere,,2.5,,\n"
+        "BOX,box,3,2,,\n",
+    )
+    c22, c22b, ball, box = dataset.read_objects_csv(path)
+    assert c22.role == "test" and c22.mass_kg is None  # the catalog's C22, sizes and all
+    assert c22b.role == "test" and c22b.mass_kg == 0.2
+    assert ball.shape == "sphere" and ball.length_m == ball.diameter_m == pytest.approx(0.0635)
+    assert box.role == "custom" and box.length_m == pytest.approx(0.0762)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("id,shape,length_in\n", r"row 1: missing column 'diameter_in'"),
+        ("id,shape,length_in,diameter_in,colour\n", r"row 1: unknown column 'colour'"),
+        ("id,shape,length_in,diameter_in\nA,cone,1,1\n", r"row 2, column shape: 'cone'"),
+        ("id,shape,length_in,diameter_in\nA,cylinder,x,1\n", r"row 2, column length_in: 'x'"),
+        (
+            "# comment\nid,shape,length_in,diameter_in\nA,cylinder,1,1\nB,cylinder,2,-1\n",
+            r"row 4, column diameter_in: '-1' must be a positive",
+        ),
+        ("id,shape,length_in,diameter_in\nA,sphere,3,2\n", r"row 2, column length_in: a sphere"),
+        (
+            "id,shape,length_in,diameter_in,mass_kg\nA,cylinder,3,2,heavy\n",
+            r"row 2, column mass_kg: 'heavy'",
+        ),
+        ("id,shape,length_in,diameter_in\nA,box,1,1\na,box,1,1\n", r"row 3, column id: .*again"),
+        ("id,shape,length_in,diameter_in\nA,box,1\n", r"row 2: 3 cells, the header has 4"),
+        ("id,shape,length_in,diameter_in\n", "no objects"),
+    ],
+)
+def test_objects_csv_bad_rows_are_one_line(tmp_path: Path, text: str, message: str) -> None:
+    with pytest.raises(HandctlError, match=message) as err:
+        dataset.read_objects_csv(_objects_csv(tmp_path, text))
+    assert "\n" not in str(err.value)
+
+
+# -- the command line --------------------------------------------------------------------------
+def run(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    env["HANDCTL_DATA_DIR"] = str(cwd / "data")  # never the user's own store
+    return subprocess.run(
+        [sys.executable, "-m", "handctl", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+        timeout=300,
+    )
+
+
+def test_cli_generate_list_show_export_import_delete(tmp_path: Path, h2) -> None:
+    objects = _objects_csv(tmp_path)
+    db = str(tmp_path / "g.sqlite")
+    proc = run(
+        "dataset", "generate", "--hand", "H2", "--objects", str(objects), "--heights", "2.5",
+        "--jitter-deg", "1", "--workers", "1", "--db", db, "--json", cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    gen = json.loads(proc.stdout)
+    assert gen["count"] == 1 and gen["db"] == db and gen["seconds"] > 0
+    assert gen["skipped"] == [
+        {
+            "object": "WIDE",
+            "height_in": 2.5,
+            "reason": "refused: diameter 4.20 in exceeds H2's largest graspable 3.70 in",
+        }
+    ]
+    assert "\x1b" not in proc.stderr  # no progress bar in --json mode
+
+    proc = run("dataset", "list", "--db", db, "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    listed = json.loads(proc.stdout)
+    assert listed["count"] == 1
+    (grasp,) = listed["grasps"]
+    assert grasp["id"] == gen["ids"][0] and grasp["object"] == "C22" and grasp["role"] == "test"
+    assert grasp["profile_digest"] == h2.digest and set(grasp["angles"]) == set(h2.motor_names)
+
+    proc = run("dataset", "show", str(grasp["id"]), "--db", db, "--json", cwd=tmp_path)
+    assert proc.returncode == 0 and json.loads(proc.stdout) == grasp
+    proc = run("dataset", "show", str(grasp["id"]), "--db", db, cwd=tmp_path)
+    assert proc.returncode == 0 and "C22" in proc.stdout and "T1" in proc.stdout
+
+    out_csv = tmp_path / "out.csv"
+    proc = run("dataset", "export", "--csv", str(out_csv), "--db", db, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    rows = list(csv.DictReader(out_csv.open()))
+    assert len(rows) == 1 and rows[0]["object"] == "C22" and rows[0]["length_in"] == "4.0"
+    assert float(rows[0]["angle_I_deg"]) == pytest.approx(grasp["angles"]["I"])
+    proc = run("dataset", "export", "--csv", "-", "--hand", "H2", "--db", db, cwd=tmp_path)
+    assert proc.returncode == 0 and proc.stdout == out_csv.read_text()
+
+    db2 = str(tmp_path / "copy.sqlite")
+    proc = run("dataset", "import", "--csv", str(out_csv), "--db", db2, "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout) == {"imported": 1, "count": 1, "db": db2}
+
+    proc = run("dataset", "delete", "--db", db2, cwd=tmp_path)
+    assert proc.returncode == 2 and "refusing to delete every grasp" in proc.stderr
+    proc = run("dataset", "delete", "--hand", "H2", "--db", db2, cwd=tmp_path)
+    assert proc.returncode == 2 and "--yes" in proc.stderr  # stdin is not a terminal
+    proc = run("dataset", "delete", "--hand", "H2", "--db", db2, "--yes", "--json", cwd=tmp_path)
+    assert proc.returncode == 0 and json.loads(proc.stdout)["deleted"] == 1
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (("--heights", "1,x"), "--heights entry 'x' is not a height"),
+        (("--jitter-deg", "-0.5"), "--jitter-deg -0.5 must be"),
+        (("--workers", "0"), "--workers 0 must be 1 or more"),
+        (("--hand", "H7"), "unknown hand 'H7'"),
+        (("--objects", "missing.csv"), "objects file missing.csv does not exist"),
+    ],
+)
+def test_cli_generate_bad_input_is_one_line_and_writes_nothing(
+    tmp_path: Path, args: tuple[str, ...], message: str
+) -> None:
+    argv = ["dataset", "generate", "--hand", "H2", "--db", "g.sqlite", *args]
+    proc = run(*argv, cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and message in proc.stderr, proc.stderr
+    assert not (tmp_path / "g.sqlite").exists() and not (tmp_path / "data").exists()
+
+
+def test_cli_refuses_an_unreadable_store(tmp_path: Path) -> None:
+    (tmp_path / "junk.sqlite").write_bytes(b"not sqlite\n" * 100)
+    for argv in (
+        ("dataset", "list", "--db", "junk.sqlite"),
+        ("dataset", "generate", "--hand", "H2", "--objects", "C22", "--db", "junk.sqlite"),
+    ):
+        proc = run(*argv, cwd=tmp_path)
+        assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+        assert "junk.sqlite: not a readable SQLite database" in proc.stderr
+
+
+def test_cli_import_of_a_bad_csv_names_row_and_column(tmp_path: Path) -> None:
+    path = tmp_path / "bad.csv"
+    path.write_text(
+        "hand,profile_digest,object,shape,length_in,diameter_in,height_in,angle_I_deg,active\n"
+        f"H2,{'a' * 64},MUG,cylinder,4,3,2.5,40,I\n"
+        f"H2,{'a' * 64},MUG,cylinder,4,3,1.5,forty,I\n"
+    )
+    proc = run("dataset", "import", "--csv", "bad.csv", "--db", "g.sqlite", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert "row 3, column angle_I_deg: 'forty'" in proc.stderr
+    assert not (tmp_path / "g.sqlite").exists()
+
+
+def test_cli_list_without_a_store_is_empty_and_creates_nothing(tmp_path: Path) -> None:
+    proc = run("dataset", "list", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["count"] == 0
+    assert not (tmp_path / "data").exists()
+
+
+HEAVY = ("pybullet", "torch", "matplotlib")
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("dataset", "list"),
+        ("dataset", "show", "1"),
+        ("dataset", "export", "--csv", "-"),
+        ("dataset", "import", "--csv", "x.csv"),
+        ("dataset", "delete", "1", "--yes"),
+        ("dataset", "generate", "--hand", "H2", "--heights", "bad"),
+    ],
+)
+def test_store_commands_stay_light(tmp_path: Path, argv: tuple[str, ...]) -> None:
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        store.add(
+            GraspRecord(
+                hand="H2",
+                profile_digest="a" * 64,
+                object_id="MUG",
+                shape="cylinder",
+                length_m=0.1,
+                diameter_m=0.07,
+                height_in=2.5,
+                angles={"I": 40.0},
+                active=("I",),
+            )
+        )
+        store.export_csv(tmp_path / "x.csv")
+    code = (
+        "import sys, io, contextlib\n"
+        f"sys.argv = ['handctl', *{[*argv, '--db', 'g.sqlite']!r}]\n"
+        "from handctl.cli.app import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    try:\n"
+        "        main()\n"
+        "    except SystemExit:\n"
+        "        pass\n"
+        f"print(','.join(m for m in {HEAVY!r} if m in sys.modules))\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, check=True
+    )
+    assert proc.stdout.strip() == "", proc.stdout
