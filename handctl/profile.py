@@ -123,6 +123,9 @@ class Link(_Strict):
     friction_nm: NonNegative = 0.0
     pads: Annotated[int, Field(ge=0, le=2)] = 0
     """QTC pads on the palmar face of this phalanx."""
+    pad_at: Annotated[float, Field(gt=0, lt=1)] = 0.5
+    """Where along the phalanx its pads are centred, as a fraction of its length (several
+    pads share the span evenly around it)."""
 
     @model_validator(mode="after")
     def _limits(self) -> Link:

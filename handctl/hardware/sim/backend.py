@@ -229,7 +229,8 @@ class SimHand(HandBackend):
                 if li not in self.link_motor:
                     continue
                 for k in range(lk.pads):
-                    cx = lk.length_mm / 1000 * (k + 0.5) / max(lk.pads, 1)
+                    spread = (k + 0.5) / lk.pads - 0.5  # -0.5..0.5 across the pads
+                    cx = lk.length_mm / 1000 * (lk.pad_at + spread * min(lk.pad_at, 1 - lk.pad_at))
                     self.pads.append(
                         (self.link_motor[li], li, cx, self.profile.pads.size_mm[0] / 2000)
                     )
