@@ -214,7 +214,7 @@ def test_a_motor_map_naming_a_joint_the_urdf_lacks_is_refused(tmp_path) -> None:
 @pytest.mark.parametrize("name", HANDS)
 def test_exported_urdf_moves_in_another_urdf_tool_from_one_value_per_motor(
     name: str, tmp_path
-) -> None:  # noqa: ANN001
+) -> None:
     import yourdfpy
 
     profile = load_profile(name)
