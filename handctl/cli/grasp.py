@@ -59,6 +59,21 @@ def grasp(
             "stay open. Default: the simulated operator's taught pattern for this object."
         ),
     ] = None,
+    model: Annotated[
+        str | None,
+        typer.Option(help="Stage-1 targets from a trained grasp network (handctl train --out)."),
+    ] = None,
+    pattern: Annotated[
+        str | None,
+        typer.Option(
+            help="Stage-1 targets from a taught pattern: 'taught' (the nearest stored grasp, "
+            "see --db) or 'operator' (the simulated operator teaches this object now; the "
+            "default when no --angles or --model is given)."
+        ),
+    ] = None,
+    db: Annotated[
+        str | None, typer.Option("--db", help="Grasp store for --pattern taught.")
+    ] = None,
     controller: Annotated[
         str, typer.Option(help="event (two-stage, torque-stopped) or open-loop.")
     ] = "event",
@@ -106,10 +121,29 @@ def grasp(
         friction=friction,
         height=height,
     )
+    chosen = [
+        name for name, v in (("--angles", angles), ("--model", model), ("--pattern", pattern)) if v
+    ]
+    if len(chosen) > 1:
+        raise HandctlError(f"give one source of targets, not {' and '.join(chosen)}")
+    if pattern is not None and pattern not in ("taught", "operator"):
+        raise HandctlError(f"--pattern {pattern!r}: allowed taught or operator")
     targets = None
+    source = "angles"
     if angles is not None:
         targets = parse_angles(angles, profile)
         targets = dict(GraspPlan.from_targets(profile, targets).targets)
+    elif model is not None:
+        from handctl.learn.predictor import Predictor  # torch, only to read the file
+
+        prediction = Predictor.load(model, profile).predict(request.spec, request.height_in)
+        targets, source = dict(prediction.angles), prediction.source
+    elif pattern == "taught":
+        from handctl.learn.taught import nearest_taught
+
+        record = nearest_taught(profile, request.spec, request.height_in, db=db)
+        targets = dict(GraspPlan.from_targets(profile, record.angles).targets)
+        source = f"taught #{record.id} ({record.object_id} at {record.height_in:g} in)"
     if not math.isfinite(hold) or hold < 0:
         raise HandctlError(f"--hold {hold:g} must be a duration of 0 s or more")
     snapshot_path = (
@@ -134,6 +168,7 @@ def grasp(
             friction=request.spec.friction,
             mass_kg=request.spec.mass_kg,
             progress=progress,
+            source=source,
         )
     if trace_path is not None:
         from handctl.plots import write_trace

@@ -1,0 +1,108 @@
+"""Where a grasp's stage-1 targets come from: --angles, --pattern taught|operator, --model."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from handctl import session
+from handctl.learn.records import GraspRecord
+from handctl.learn.store import GraspStore
+from handctl.learn.taught import nearest_taught
+from handctl.objects import catalog
+from handctl.profile import load_profile
+
+
+def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    return subprocess.run(
+        [sys.executable, "-m", "handctl", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+        timeout=300,
+    )
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A store with two real taught grasps of H2: C22 at 2.5 in and S4 at 1.0 in."""
+    path = tmp_path_factory.mktemp("store") / "grasps.sqlite"
+    profile = load_profile("H2")
+    with GraspStore(path) as db:
+        for oid, height in (("C22", 2.5), ("S4", 1.0)):
+            obj = catalog()[oid]
+            taught = session.auto_teach(profile, obj, height)
+            db.add(
+                GraspRecord(
+                    hand=profile.name,
+                    profile_digest=profile.digest,
+                    object_id=oid,
+                    shape=obj.shape,
+                    length_m=obj.length_m,
+                    diameter_m=obj.diameter_m,
+                    height_in=height,
+                    angles=taught.pattern,
+                    active=tuple(taught.active),
+                    role=obj.role,  # type: ignore[arg-type]
+                )
+            )
+    return path
+
+
+def test_nearest_taught_grasp_is_chosen_by_size_shape_and_height(store: Path) -> None:
+    profile = load_profile("H2")
+    uc1 = catalog()["UC1"]  # an unknown cylinder, 2.90 in x 4.91 in
+    assert nearest_taught(profile, uc1, 2.5, db=store).object_id == "C22"
+    us1 = catalog()["US1"]  # an unknown sphere
+    assert nearest_taught(profile, us1, 1.0, db=store).object_id == "S4"
+
+
+def test_grasp_pattern_taught_uses_the_nearest_stored_pattern(store: Path, tmp_path: Path) -> None:
+    proc = _cli(
+        "grasp",
+        "--object",
+        "UC1",
+        "--height",
+        "2.5",
+        "--pattern",
+        "taught",
+        "--db",
+        str(store),
+        "--json",
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["source"].startswith("taught #") and "C22 at 2.5 in" in result["source"]
+    with GraspStore(store) as db:
+        c22 = db.grasps(object_id="C22")[0]
+    assert {m: v["target_deg"] for m, v in result["motors"].items()} == pytest.approx(
+        c22.angles, abs=0.01
+    )
+
+
+def test_one_source_of_targets_only_and_known_patterns(tmp_path: Path) -> None:
+    both = _cli("grasp", "--object", "C22", "--angles", "I=40", "--pattern", "taught", cwd=tmp_path)
+    assert both.returncode == 2
+    assert (
+        both.stderr.strip()
+        == "handctl: error: give one source of targets, not --angles and --pattern"
+    )
+    bad = _cli("grasp", "--object", "C22", "--pattern", "guess", cwd=tmp_path)
+    assert bad.returncode == 2 and "allowed taught or operator" in bad.stderr
+
+
+def test_pattern_taught_with_an_empty_store_says_how_to_fill_it(tmp_path: Path) -> None:
+    empty = tmp_path / "empty.sqlite"
+    GraspStore(empty).close()
+    proc = _cli("grasp", "--object", "C22", "--pattern", "taught", "--db", str(empty), cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "handctl dataset generate --hand H2" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
