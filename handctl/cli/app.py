@@ -19,6 +19,7 @@ import typer
 from handctl import __version__
 from handctl.cli import dataset as dataset_cmd
 from handctl.cli import grasp as grasp_cmd
+from handctl.cli import learn as learn_cmd
 from handctl.cli import objects as objects_cmd
 from handctl.cli import profile as profile_cmd
 from handctl.cli import teach as teach_cmd
@@ -39,6 +40,9 @@ app.add_typer(objects_cmd.app, name="objects")
 app.add_typer(dataset_cmd.app, name="dataset")
 app.command("grasp")(grasp_cmd.grasp)
 app.command("teach")(teach_cmd.teach)
+app.command("train")(learn_cmd.train)
+app.command("sweep")(learn_cmd.sweep)
+app.command("predict")(learn_cmd.predict)
 
 
 def _version(value: bool) -> None:

@@ -1,0 +1,123 @@
+"""Sweep figures as PNG, after the source's Figures 3.16, 4.19 and 3.18.
+
+- :func:`plot_sweep_metrics`: APD (left) and MSE (right) against iterations, one line per
+  hidden size (Figures 3.16 and 4.19), plus AD in degrees (the appendix figures), for the
+  source's test split; with cross-validation a second row for the leave-one-object-out scores.
+- :func:`plot_motor_errors`: per-motor angular error of one architecture on the test grasps,
+  overgrasp (predicted past the taught angle) and undergrasp in two colours (Figure 3.18).
+
+matplotlib is imported inside the functions and drawn on an Agg canvas without pyplot.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from handctl.outfiles import atomic_write
+
+if TYPE_CHECKING:
+    from handctl.learn.network import SweepResult
+
+
+def _save(fig, path: Path) -> Path:  # type: ignore[no-untyped-def]
+    with atomic_write(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    return path
+
+
+def plot_sweep_metrics(result: SweepResult, path: str | Path, *, hand: str) -> Path:
+    """Metric-vs-iterations panels, one line per hidden size; written atomically."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    rows = [
+        (
+            "test",
+            [
+                ("APD %", result.test_apd),
+                ("MSE deg²", result.test_mse),
+                ("AD deg", result.test_ad),
+            ],
+        )
+    ]
+    if result.cv_ad is not None and result.cv_mse is not None and result.cv_rpd is not None:
+        rows.append(
+            (
+                "leave-one-object-out",
+                [("RPD %", result.cv_rpd), ("MSE deg²", result.cv_mse), ("AD deg", result.cv_ad)],
+            )
+        )
+    fig = Figure(figsize=(13.5, 4.2 * len(rows) + 0.4), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(len(rows), 3, squeeze=False)
+    iters = np.asarray(result.checkpoints)
+    cmap = _colours(len(result.hidden))
+    for r, (label, panels) in enumerate(rows):
+        for c, (name, values) in enumerate(panels):
+            ax = axes[r][c]
+            for a, h in enumerate(result.hidden):
+                y = np.where(np.isfinite(values[a]), values[a], np.nan)
+                ax.plot(iters, y, color=cmap[a], lw=1.2, label=f"{h}")
+            ax.set_xlabel("iterations")
+            ax.set_ylabel(name)
+            ax.set_title(f"{label}: {name}", fontsize=10)
+            ax.grid(alpha=0.3)
+            if name.startswith("APD"):
+                _clip_outliers(ax, values)
+    axes[0][2].legend(title="hidden", fontsize=7, ncols=2, loc="upper right")
+    fig.suptitle(
+        f"{hand} {result.kind} sweep ({result.optimizer}, seed {result.seed}): "
+        f"{result.n_train} training grasps, test {', '.join(sorted(set(result.test.objects)))}"
+    )
+    return _save(fig, Path(path))
+
+
+def plot_motor_errors(
+    result: SweepResult, hidden: int, iterations: int, path: str | Path, *, hand: str
+) -> Path:
+    """Per-motor over/undergrasp bars of one architecture on the test grasps."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    a = result.hidden.index(hidden)
+    c = result.checkpoints.index(iterations)
+    err = result.test_pred[c, a] - result.test.y  # [n_test, m], + = past the taught angle
+    over = np.clip(err, 0, None).mean(axis=0)
+    under = np.clip(-err, 0, None).mean(axis=0)
+    motors = list(result.motors)
+    fig = Figure(figsize=(8.0, 4.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    xs = np.arange(len(motors))
+    ax.bar(xs - 0.2, over, width=0.4, color="tab:red", label="overgrasp (past taught angle)")
+    ax.bar(xs + 0.2, under, width=0.4, color="tab:blue", label="undergrasp (short of it)")
+    ax.set_xticks(xs, motors)
+    ax.set_ylabel("mean angular error, deg")
+    ax.set_title(
+        f"{hand}-{result.kind}-{hidden}-{iterations}: per-motor error on "
+        f"{len(result.test)} test grasps ({', '.join(sorted(set(result.test.objects)))})",
+        fontsize=10,
+    )
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    return _save(fig, Path(path))
+
+
+def _colours(n: int) -> list:  # type: ignore[type-arg]
+    from matplotlib import colormaps
+
+    cmap = colormaps["viridis"]
+    return [cmap(i / max(n - 1, 1)) for i in range(n)]
+
+
+def _clip_outliers(ax, values: np.ndarray) -> None:  # type: ignore[no-untyped-def]
+    """APD blows up for predictions near 0; keep the axis on the bulk of the lines."""
+    finite = values[np.isfinite(values)]
+    if finite.size:
+        hi = float(np.percentile(finite, 95))
+        lo = float(finite.min())
+        if hi > lo:
+            ax.set_ylim(lo * 0.95, hi * 1.05)
