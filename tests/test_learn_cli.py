@@ -1,0 +1,227 @@
+"""``handctl train | sweep | predict`` run as a user runs them (subprocesses).
+
+Bad input gives one line on stderr, exit code 2 and no output file; torch stays out of
+``--help`` and of the commands that do not predict.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from handctl.learn.records import GraspRecord
+from handctl.learn.store import GraspStore
+from handctl.objects import catalog_object
+from handctl.profile import load_profile
+from tests.learn_data import h2_source_store
+
+
+def run(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    env["HANDCTL_DATA_DIR"] = str(cwd / "data")  # never the user's own store
+    return subprocess.run(
+        [sys.executable, "-m", "handctl", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env=env,
+        timeout=300,
+    )
+
+
+def one_line_error(proc: subprocess.CompletedProcess[str], *words: str) -> None:
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("handctl: error: ")
+    for word in words:
+        assert word in lines[0], lines[0]
+
+
+@pytest.fixture(scope="module")
+def db(tmp_path_factory: pytest.TempPathFactory) -> str:
+    return str(h2_source_store(tmp_path_factory))
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory: pytest.TempPathFactory, db: str) -> Path:
+    out = tmp_path_factory.mktemp("model") / "h2.pt"
+    proc = run(
+        "train", "--hand", "H2", "--kind", "CySp", "--hidden", "13", "--iterations", "5000",
+        "--db", db, "--out", str(out), "--json", cwd=out.parent,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["model"] == "H2-CySp-13-5000"
+    assert result["optimizer"] == "adam" and result["n_train"] > 0 and result["n_test"] > 0
+    assert len(result["training_sha256"]) == 64
+    test = result["metrics"]["test"]
+    assert {"mse", "apd", "rpd", "ad_deg", "activation_head", "activation_margin"} <= set(test)
+    return out
+
+
+def test_train_then_predict_round_trip(tmp_path: Path, model: Path) -> None:
+    proc = run("predict", "--model", str(model), "--object", "C22", "--height", "2.5", "--json",
+               cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    h2 = load_profile("H2")
+    assert list(got["motors"]) == h2.motor_names
+    assert got["model"] == "H2-CySp-13-5000" and got["height_in"] == 2.5
+    assert set(got["active"]) <= set(h2.motor_names) and "T1" in got["active"]
+    for m in h2.motors:
+        assert m.min_deg <= got["motors"][m.name] <= m.max_deg
+
+    # the same object given by its sizes predicts the same angles
+    c22 = catalog_object("C22")
+    proc = run("predict", "--model", str(model), "--shape", "cylinder", "--diameter",
+               f"{c22.diameter_in}in", "--length", f"{c22.length_in}", "--height", "63.5mm",
+               "--json", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    by_size = json.loads(proc.stdout)
+    assert by_size["motors"] == pytest.approx(got["motors"], abs=0.01)
+
+    rows = tmp_path / "rows.csv"
+    rows.write_text("object,shape,diameter,length,height\nC22,,,,2.5\n,sphere,2.25in,,1.5\n")
+    proc = run("predict", "--model", str(model), "--csv", str(rows), "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    many = json.loads(proc.stdout)["predictions"]
+    assert len(many) == 2 and many[0]["motors"] == got["motors"]
+    proc = run("predict", "--model", str(model), "--object", "C22", "--height", "2.5",
+               cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0 and "H2-CySp-13-5000" in proc.stdout
+
+
+def test_sweep_json_cv_and_plots(tmp_path: Path, db: str) -> None:
+    plots = tmp_path / "plots"
+    proc = run("sweep", "--hand", "H2", "--kind", "CySp", "--hidden", "1-4",
+               "--iterations", "100-400:100", "--db", db, "--cv", "--plots", str(plots),
+               "--json", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    archs = got["architectures"]
+    assert len(archs) == 16
+    for key in ("kind", "hidden", "iterations", "test_mse", "test_apd", "test_ad_deg",
+                "cv_ad_deg"):  # fmt: skip
+        assert key in archs[0]
+    assert got["ranked_by"] == "cv_ad_deg"
+    assert [a["cv_ad_deg"] for a in archs] == sorted(a["cv_ad_deg"] for a in archs)
+    assert got["cv_folds"] == len(set(r.object_id for r in GraspStore(db).grasps(hand="H2")))
+    assert sorted(p.name for p in plots.iterdir()) == sorted(
+        ["H2-CySp-sweep.png", f"{got['best']['name']}-motor-errors.png"]
+    )
+    for p in plots.iterdir():
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # Without --cv: ranked on the source's test split, table for people.
+    proc = run("sweep", "--hand", "H2", "--hidden", "2-3", "--iterations", "200",
+               "--db", db, "--top", "1", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert "H2-CySp-" in proc.stdout and "cv" not in proc.stdout.lower().split("sweep")[0]
+
+
+@pytest.mark.parametrize(
+    "option, value, words",
+    [
+        ("--hidden", "15-1", ["--hidden '15-1'", "backwards"]),
+        ("--hidden", "0-5", ["--hidden '0-5'", "within 1..256"]),
+        ("--hidden", "a-b", ["--hidden 'a-b'", "START-STOP"]),
+        ("--iterations", "200-5000:0", ["step must be 1 or more"]),
+        ("--iterations", "300-5000:200", ["multiples of STEP 200"]),
+        ("--hidden", "1-15:4", ["STOP - START is not a multiple of STEP 4"]),
+        ("--iterations", "200-5000", ["needs a step"]),
+        ("--by", "speed", ["--by 'speed'"]),
+    ],
+)
+def test_sweep_ranges_that_make_no_sense(tmp_path: Path, db: str, option, value, words) -> None:
+    proc = run("sweep", "--hand", "H2", "--db", db, option, value, cwd=tmp_path)
+    one_line_error(proc, *words)
+
+
+def _small_store(path: Path, n: int, *, role: str = "train") -> str:
+    h2 = load_profile("H2")
+    with GraspStore(path) as store:
+        for i in range(n):
+            obj = catalog_object(["C1", "C2", "C3", "C4", "C6", "C7", "C8"][i % 7])
+            store.add(
+                GraspRecord(
+                    hand="H2",
+                    profile_digest=h2.digest,
+                    object_id=obj.id,
+                    shape=obj.shape,
+                    length_m=obj.length_m,
+                    diameter_m=obj.diameter_m,
+                    height_in=(1.0, 1.5, 2.5, 3.5)[i % 4],
+                    angles={m.name: m.rest_deg + 5.0 for m in h2.motors},
+                    active=tuple(h2.motor_names),
+                    role=role,  # type: ignore[arg-type]
+                )
+            )
+    return str(path)
+
+
+def test_empty_small_or_untested_data_sets_are_one_line(tmp_path: Path) -> None:
+    out = tmp_path / "m.pt"
+    proc = run("train", "--hand", "H2", "--db", str(tmp_path / "none.sqlite"), "--out", str(out),
+               cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "no grasp store")
+    small = _small_store(tmp_path / "small.sqlite", 4)
+    proc = run("train", "--hand", "H2", "--db", small, "--out", str(out), cwd=tmp_path)
+    one_line_error(proc, "has 4 grasp(s); at least 6")
+    proc = run("train", "--hand", "H1", "--db", small, "--out", str(out), cwd=tmp_path)
+    one_line_error(proc, "has 0 grasp(s)")
+    only_train = _small_store(tmp_path / "train.sqlite", 12)
+    proc = run("sweep", "--hand", "H2", "--db", only_train, "--hidden", "2", "--iterations",
+               "100", cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "needs test grasps")
+    proc = run("train", "--hand", "H2", "--db", only_train, "--out", str(tmp_path / "m.txt"),
+               cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "--out", ".pt")
+    for bad in (("--hidden", "0"), ("--iterations", "-5"), ("--kind", "Cyl"),
+                ("--optimizer", "sgd")):  # fmt: skip
+        proc = run("train", "--hand", "H2", "--db", only_train, "--out", str(out), *bad,
+                   cwd=tmp_path)  # fmt: skip
+        one_line_error(proc, bad[1])
+    assert not out.exists()
+
+
+def test_predict_refuses_bad_models_and_objects(tmp_path: Path, model: Path) -> None:
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"\x00garbage")
+    proc = run("predict", "--model", str(bad), "--object", "C22", "--height", "2.5",
+               cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "not a readable handctl model")
+    proc = run("predict", "--model", str(model), "--hand", "H1", "--object", "C22",
+               "--height", "2.5", cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "trained for hand H2, not H1")
+    proc = run("predict", "--model", str(model), "--shape", "cylinder", "--diameter", "4.2in",
+               "--length", "5in", "--height", "2.5", cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "exceeds H2's largest graspable")
+    proc = run("predict", "--model", str(model), "--object", "C22", cwd=tmp_path)
+    one_line_error(proc, "--height")
+    rows = tmp_path / "rows.csv"
+    rows.write_text("object,height\nC22,2.5\nNOPE,2.5\n")
+    proc = run("predict", "--model", str(model), "--csv", str(rows), cwd=tmp_path)
+    one_line_error(proc, "row 3", "unknown object 'NOPE'")
+
+
+def test_torch_stays_out_of_help_and_light_commands(tmp_path: Path) -> None:
+    code = (
+        "import sys, io, contextlib\n"
+        "from handctl.cli.app import main\n"
+        "for argv in (['--help'], ['train', '--help'], ['sweep', '--help'],"
+        " ['predict', '--help'], ['objects', 'list']):\n"
+        "    sys.argv = ['handctl', *argv]\n"
+        "    with contextlib.redirect_stdout(io.StringIO()):\n"
+        "        try:\n"
+        "            main()\n"
+        "        except SystemExit:\n"
+        "            pass\n"
+        "print('torch' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
