@@ -29,7 +29,7 @@ from tests.learn_data import h2_source_store
 
 C22_AD_BOUND_DEG = 6.0
 """Average absolute error allowed on the held-out C22 at every taught height (CySp-13-5000,
-default optimizer). Measured 2.9 deg (2026-12-14, Adam); the source's combined networks
+default optimizer). Measured 2.6 deg (2026-12-14, Adam); the source's combined networks
 were 4 to 11 deg."""
 
 

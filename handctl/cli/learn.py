@@ -52,7 +52,9 @@ KindOpt = Annotated[
 OptimizerOpt = Annotated[
     str | None,
     typer.Option(
-        "--optimizer", help="gd (gradient descent, as the source) or adam.", show_default="adam"
+        "--optimizer",
+        help="gd (gradient descent, as the source) or adam.",
+        show_default="adam for Cy and CySp, gd for Sp",
     ),
 ]
 SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the initial weights.")]
@@ -197,7 +199,7 @@ def train(
 
     from handctl.learn import network
 
-    opt = network.check_optimizer(optimizer or network.DEFAULT_OPTIMIZER)
+    opt = network.check_optimizer(optimizer or network.default_optimizer(kind))
     network.check_training_set(data.train, what=f"{data.db}: the training set (role train)")
     model = network.train_model(
         data.train,
@@ -323,18 +325,20 @@ def sweep(
 
     from handctl.learn import network
 
-    opt = network.check_optimizer(optimizer or network.DEFAULT_OPTIMIZER)
+    opt = network.check_optimizer(optimizer or network.default_optimizer(kind))
     network.check_sweep_data(data.train, data.test)
-    result = network.sweep(
-        data.train,
-        data.test,
-        profile,
-        hidden=sizes,
-        checkpoints=checkpoints,
-        seed=seed,
-        optimizer=opt,
-        cv=cv,
-    )
+    with out.progress(f"sweeping {len(sizes) * len(checkpoints)} architectures") as progress:
+        result = network.sweep(
+            data.train,
+            data.test,
+            profile,
+            hidden=sizes,
+            checkpoints=checkpoints,
+            seed=seed,
+            optimizer=opt,
+            cv=cv,
+            progress=progress,
+        )
     rows = _architectures(result, cv)
     key = ("cv_" if cv else "test_") + RANK_KEYS[rank]
     rows.sort(key=lambda r: (r[key] is None, r[key] if r[key] is not None else 0.0))

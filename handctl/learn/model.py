@@ -141,6 +141,7 @@ class GraspModel:
     activation_motors: tuple[str, ...]
     activation_hidden: int
     activation_iterations: int
+    activation_optimizer: str
     training_sha256: str
     n_train: int
     train_objects: tuple[str, ...]
@@ -203,6 +204,7 @@ class GraspModel:
             "activation_motors": list(self.activation_motors),
             "activation_hidden": self.activation_hidden,
             "activation_iterations": self.activation_iterations,
+            "activation_optimizer": self.activation_optimizer,
             "training_sha256": self.training_sha256,
             "n_train": self.n_train,
             "train_objects": list(self.train_objects),
@@ -249,6 +251,7 @@ class GraspModel:
                 activation_motors=tuple(str(v) for v in meta["activation_motors"]),
                 activation_hidden=int(meta["activation_hidden"]),
                 activation_iterations=int(meta["activation_iterations"]),
+                activation_optimizer=str(meta["activation_optimizer"]),
                 training_sha256=str(meta["training_sha256"]),
                 n_train=int(meta["n_train"]),
                 train_objects=tuple(str(v) for v in meta["train_objects"]),

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -54,7 +54,16 @@ if TYPE_CHECKING:
 Optimizer = Literal["gd", "adam"]
 OPTIMIZERS: tuple[str, ...] = ("gd", "adam")
 DEFAULT_OPTIMIZER: Optimizer = "adam"
-"""See docs/network.md for the sweep that chose it."""
+"""The trainer's default (:func:`fit_batched`); a network kind's is :func:`default_optimizer`."""
+
+DEFAULT_OPTIMIZERS: dict[str, Optimizer] = {"Cy": "adam", "CySp": "adam", "Sp": "gd"}
+"""Per kind, what the sweeps of docs/network.md showed better: Adam on the cylinder and the
+combined data sets (about 0.4 deg lower cross-validated AD than gradient descent), gradient
+descent on the 19 sphere grasps, where Adam overfits within a few hundred iterations."""
+
+ACTIVATION_OPTIMIZER: Optimizer = "gd"
+"""The activation head trains by gradient descent whatever the regression uses: fewer false
+and missed activations than Adam, left out one object at a time (docs/network.md)."""
 
 LEARNING_RATES: dict[str, float] = {"gd": 0.5, "adam": 0.01}
 """Step size per optimizer, on the scaled problem (inputs and angles in [-1, 1])."""
@@ -73,6 +82,11 @@ _ON = 40.0
 
 _THREADED_ELEMENTS = 400_000
 """Below this many hidden activations per iteration, train on one thread."""
+
+
+def default_optimizer(kind: str) -> Optimizer:
+    """The optimizer a network of ``kind`` trains with unless told otherwise."""
+    return DEFAULT_OPTIMIZERS.get(kind, DEFAULT_OPTIMIZER)
 
 
 def check_optimizer(name: str) -> Optimizer:
@@ -138,13 +152,15 @@ def fit_batched(
     optimizer: str = DEFAULT_OPTIMIZER,
     learning_rate: float | None = None,
     loss: Literal["mse", "bce"] = "mse",
+    progress: Callable[[float], None] | None = None,
 ) -> BatchedRun:
     """Train ``len(hidden)`` architectures on each of F folds as one batched computation.
 
     ``x`` [F, N, n_in] scaled inputs, ``y`` [F, N, n_out] scaled targets (``"mse"``) or 0/1
     labels (``"bce"``), ``train_mask`` [F, N] rows each fold trains on (the others are only
     predicted). Full-batch: every update uses all of a fold's training rows. ``checkpoints``
-    (update counts, default ``[iterations]``) say when outputs are recorded.
+    (update counts, default ``[iterations]``) say when outputs are recorded; ``progress`` is
+    called with the fraction done at each of them.
     """
     import time
 
@@ -262,6 +278,8 @@ def fit_batched(
                 torch.bmm(act, w2a, out=out)
                 if it in check_at:
                     record(check_at[it])
+                    if progress is not None:
+                        progress(it / max(iterations, 1))
                 if it == iterations:
                     break
                 if loss == "mse":
@@ -330,22 +348,22 @@ def train_model(
     hidden: int,
     iterations: int,
     seed: int = 0,
-    optimizer: str = DEFAULT_OPTIMIZER,
+    optimizer: str | None = None,
     learning_rate: float | None = None,
     test: GraspArrays | None = None,
     activation_hidden: int = ACTIVATION_HIDDEN,
 ) -> GraspModel:
     """Train the regression and the activation head on ``train``; score on ``test``.
 
-    ``hidden`` tanh units, ``iterations`` full-batch updates, deterministic for ``seed``.
-    The activation head (``activation_hidden`` units, logistic outputs, cross-entropy) is
-    trained for the same number of updates on the taught ``active`` labels of the closing
-    motors.
+    ``hidden`` tanh units, ``iterations`` full-batch updates, deterministic for ``seed``;
+    ``optimizer`` None is the kind's default. The activation head (``activation_hidden``
+    units, logistic outputs, cross-entropy, gradient descent) is trained for the same number
+    of updates on the taught ``active`` labels of the closing motors.
     """
     from handctl import __version__
 
     check_training_set(train)
-    opt = check_optimizer(optimizer)
+    opt = check_optimizer(optimizer or default_optimizer(train.kind))
     lr = LEARNING_RATES[opt] if learning_rate is None else float(learning_rate)
     scaling = Scaling.fit(train.x, train.y)
     xs = scaling.scale_x(train.x)[None]
@@ -366,8 +384,7 @@ def train_model(
         [activation_hidden],
         iterations,
         seed=seed + 1,
-        optimizer=opt,
-        learning_rate=lr,
+        optimizer=ACTIVATION_OPTIMIZER,
         loss="bce",
     )
     for key, src in zip(ACTIVATION_KEYS, REGRESSION_KEYS, strict=True):
@@ -389,6 +406,7 @@ def train_model(
         activation_motors=tuple(closing),
         activation_hidden=int(activation_hidden),
         activation_iterations=int(iterations),
+        activation_optimizer=ACTIVATION_OPTIMIZER,
         training_sha256=dataset_sha256(train),
         n_train=len(train),
         train_objects=tuple(sorted(set(train.objects))),
@@ -510,9 +528,10 @@ def sweep(
     hidden: Sequence[int],
     checkpoints: Sequence[int],
     seed: int = 0,
-    optimizer: str = DEFAULT_OPTIMIZER,
+    optimizer: str | None = None,
     learning_rate: float | None = None,
     cv: bool = False,
+    progress: Callable[[float], None] | None = None,
 ) -> SweepResult:
     """Score every hidden size x checkpoint in one batched run (see the module docstring).
 
@@ -526,6 +545,7 @@ def sweep(
 
     t0 = time.perf_counter()
     check_sweep_data(train, test)
+    opt = check_optimizer(optimizer or default_optimizer(train.kind))
     iterations = max(checkpoints)
     spans = mt.motor_spans(profile)
     n_train = len(train)
@@ -554,8 +574,9 @@ def sweep(
         iterations,
         checkpoints=checkpoints,
         seed=seed,
-        optimizer=optimizer,
+        optimizer=opt,
         learning_rate=learning_rate,
+        progress=progress,
     )
     # Back to degrees, fold by fold: [C, F, A, N, m].
     pred = np.empty_like(run.outputs)
@@ -570,7 +591,7 @@ def sweep(
         hidden=list(run.hidden),
         checkpoints=list(run.checkpoints),
         motors=train.motors,
-        optimizer=check_optimizer(optimizer),
+        optimizer=opt,
         seed=seed,
         test=test,
         test_pred=test_pred,
@@ -599,7 +620,7 @@ def leave_one_object_out(
     hidden: int,
     iterations: int,
     seed: int = 0,
-    optimizer: str = DEFAULT_OPTIMIZER,
+    optimizer: str | None = None,
     learning_rate: float | None = None,
     activation_hidden: int = ACTIVATION_HIDDEN,
 ) -> dict[str, np.ndarray]:
@@ -621,10 +642,15 @@ def leave_one_object_out(
     labels = np.broadcast_to(
         data.active[:, cols].astype(np.float64), (len(folds), *data.active[:, cols].shape)
     )
-    kw = {"seed": seed, "optimizer": optimizer, "learning_rate": learning_rate}
-    reg = fit_batched(xs, ys, train_mask, [hidden], iterations, **kw)
-    kw["seed"] = seed + 1
-    head = fit_batched(xs, labels, train_mask, [activation_hidden], iterations, loss="bce", **kw)
+    opt = check_optimizer(optimizer or default_optimizer(data.kind))
+    reg = fit_batched(
+        xs, ys, train_mask, [hidden], iterations, seed=seed, optimizer=opt,
+        learning_rate=learning_rate,
+    )  # fmt: skip
+    head = fit_batched(
+        xs, labels, train_mask, [activation_hidden], iterations, seed=seed + 1,
+        optimizer=ACTIVATION_OPTIMIZER, loss="bce",
+    )  # fmt: skip
     raw = np.zeros(data.y.shape)
     logits = np.zeros((len(data), len(cols)))
     for f, sc in enumerate(scalings):
@@ -684,7 +710,9 @@ def load_model(path: str | Path, profile: HandProfile | None = None) -> GraspMod
 
 
 __all__ = [
+    "ACTIVATION_OPTIMIZER",
     "DEFAULT_OPTIMIZER",
+    "DEFAULT_OPTIMIZERS",
     "LEARNING_RATES",
     "OPTIMIZERS",
     "BatchedRun",

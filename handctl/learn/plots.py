@@ -109,8 +109,8 @@ def plot_motor_errors(
 def _colours(n: int) -> list:  # type: ignore[type-arg]
     from matplotlib import colormaps
 
-    cmap = colormaps["viridis"]
-    return [cmap(i / max(n - 1, 1)) for i in range(n)]
+    cmap = colormaps["tab20"]  # qualitative: 15 lines stay apart
+    return [cmap(i % 20) for i in range(n)]
 
 
 def _clip_outliers(ax, values: np.ndarray) -> None:  # type: ignore[no-untyped-def]
