@@ -106,3 +106,64 @@ def test_pattern_taught_with_an_empty_store_says_how_to_fill_it(tmp_path: Path) 
     assert proc.returncode == 2
     assert "handctl dataset generate --hand H2" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_grasp_model_drives_stage_1_from_the_network(
+    tmp_path_factory: pytest.TempPathFactory, tmp_path: Path
+) -> None:
+    from tests.learn_data import h2_source_store
+
+    db = h2_source_store(tmp_path_factory)
+    model = tmp_path / "H2-CySp-13-5000.pt"
+    trained = _cli(
+        "train",
+        "--hand",
+        "H2",
+        "--kind",
+        "CySp",
+        "--hidden",
+        "13",
+        "--iterations",
+        "5000",
+        "--db",
+        str(db),
+        "--out",
+        str(model),
+        cwd=tmp_path,
+    )
+    assert trained.returncode == 0, trained.stderr
+    proc = _cli(
+        "grasp",
+        "--model",
+        str(model),
+        "--object",
+        "UC1",
+        "--height",
+        "2.5",
+        "--controller",
+        "event",
+        "--json",
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout)
+    assert result["source"] == "H2-CySp-13-5000"
+    predicted = _cli(
+        "predict",
+        "--model",
+        str(model),
+        "--object",
+        "UC1",
+        "--height",
+        "2.5",
+        "--json",
+        cwd=tmp_path,
+    )
+    angles = json.loads(predicted.stdout)["motors"]
+    assert {m: v["target_deg"] for m, v in result["motors"].items()} == pytest.approx(
+        angles, abs=0.01
+    )
+    # The two-stage controller leaves no sensed finger it moved without contact.
+    sensed = {m.name for m in load_profile("H2").motors if m.sensor}
+    assert not sensed & set(result["undergrasps"]) - set(result["faulty_activations"])
+    assert result["success"]
