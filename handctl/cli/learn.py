@@ -530,27 +530,16 @@ def predict(
         )
     if csv_path is None and height is None:
         raise HandctlError("--height is needed (inches below the index metacarpal, e.g. 2.5)")
+    from handctl.objects import ObjectSpec, parse_height, resolve_object
+
+    # Every object is resolved before torch is imported to read the model.
+    requests: list[tuple[ObjectSpec, float]] = []
     rows = _read_rows(csv_path) if csv_path is not None else None
-
-    from handctl.learn.network import load_model
-    from handctl.learn.predictor import Predictor
-
-    model = load_model(model_path)
-    profile = load_hand(hand or model.hand)
-    model.check_profile(profile, source=f"model {model.name} ({model_path!r})")
-    predictor = Predictor(model, profile, activation=mode)
-
-    from handctl.objects import parse_height, resolve_object
-
     if rows is None:
-        spec = resolve_object(object_id, shape=shape, diameter=diameter, length=length)
         assert height is not None
-        h_in = parse_height(height)
-        (pred,) = predictor.predict_many([(spec, h_in)])
-        requests = [(spec, h_in)]
-        preds = [pred]
+        spec = resolve_object(object_id, shape=shape, diameter=diameter, length=length)
+        requests.append((spec, parse_height(height)))
     else:
-        requests = []
         for row_no, row in rows:
             try:
                 spec = resolve_object(
@@ -562,13 +551,22 @@ def predict(
                 requests.append((spec, parse_height(row["height"])))
             except HandctlError as exc:
                 raise HandctlError(f"{csv_path} row {row_no}: {exc}") from None
-        preds = []
-        for (spec, h_in), (row_no, _) in zip(requests, rows, strict=True):
-            try:
-                predictor.inputs(spec, h_in)
-            except HandctlError as exc:
-                raise HandctlError(f"{csv_path} row {row_no}: {exc}") from None
-        preds = predictor.predict_many(requests)
+
+    from handctl.learn.network import load_model
+    from handctl.learn.predictor import Predictor
+
+    model = load_model(model_path)
+    profile = load_hand(hand or model.hand)
+    model.check_profile(profile, source=f"model {model.name} ({model_path!r})")
+    predictor = Predictor(model, profile, activation=mode)
+    for i, (spec, h_in) in enumerate(requests):
+        try:
+            predictor.inputs(spec, h_in)  # the hand can take it, the kind is for its shape
+        except HandctlError as exc:
+            if rows is None:
+                raise
+            raise HandctlError(f"{csv_path} row {rows[i][0]}: {exc}") from None
+    preds = predictor.predict_many(requests)
 
     items = [
         {
