@@ -8,7 +8,7 @@ the hand; targets from ``--angles`` or from the simulated operator's taught patt
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -171,12 +171,14 @@ def grasp(
     mass_kg: float | None = None,
     progress: Callable[[float], None] | None = None,
     source: str = "angles",
+    active: Iterable[str] | None = None,
 ) -> GraspResult:
     """Grasp ``obj`` at ``height_in`` on the simulated hand and run the hold test.
 
     ``targets`` are servo degrees per motor (unlisted motors stay open); ``None`` uses the
     simulated operator's taught pattern for this object and height. ``source`` names where
-    the targets came from (a model's name, ``taught``). Everything is validated before the
+    the targets came from (a model's name, ``taught``); ``active`` overrides which motors are
+    expected to touch (a network's activation head). Everything is validated before the
     simulator starts.
     """
     from handctl.control.controllers import CONTROLLERS, make_controller
@@ -186,7 +188,9 @@ def grasp(
     if controller not in CONTROLLERS:
         raise HandctlError(f"unknown controller {controller!r}; allowed: {', '.join(CONTROLLERS)}")
     plan = (
-        GraspPlan.from_targets(profile, targets, source=source) if targets is not None else None
+        GraspPlan.from_targets(profile, targets, source=source, active=active)
+        if targets is not None
+        else None
     )
     hand = _open_sim(profile, seed, gui)
     try:

@@ -130,6 +130,7 @@ def grasp(
         raise HandctlError(f"--pattern {pattern!r}: allowed taught or operator")
     targets = None
     source = "angles"
+    active = None
     if angles is not None:
         targets = parse_angles(angles, profile)
         targets = dict(GraspPlan.from_targets(profile, targets).targets)
@@ -137,7 +138,7 @@ def grasp(
         from handctl.learn.predictor import Predictor  # torch, only to read the file
 
         prediction = Predictor.load(model, profile).predict(request.spec, request.height_in)
-        targets, source = dict(prediction.angles), prediction.source
+        targets, source, active = dict(prediction.angles), prediction.source, prediction.active
     elif pattern == "taught":
         from handctl.learn.taught import nearest_taught
 
@@ -169,6 +170,7 @@ def grasp(
             mass_kg=request.spec.mass_kg,
             progress=progress,
             source=source,
+            active=active,
         )
     if trace_path is not None:
         from handctl.plots import write_trace

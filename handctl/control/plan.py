@@ -8,7 +8,7 @@ per-motor outcome, the timestamped events, the hold-test verdict and the traces.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -63,9 +63,18 @@ class GraspPlan:
 
     @classmethod
     def from_targets(
-        cls, profile: HandProfile, targets: Mapping[str, float], *, source: str = "angles"
+        cls,
+        profile: HandProfile,
+        targets: Mapping[str, float],
+        *,
+        source: str = "angles",
+        active: Iterable[str] | None = None,
     ) -> GraspPlan:
-        """Build a plan; unlisted motors stay at their open angle; out-of-range is an error."""
+        """Build a plan; unlisted motors stay at their open angle; out-of-range is an error.
+
+        ``active`` names the motors expected to touch (a network's activation head); by
+        default a motor is active when its target lies ``ACTIVE_MARGIN_DEG`` past open.
+        """
         full: dict[str, float] = {}
         for name in targets:
             profile.motor(name)  # unknown motor -> CommandError naming the allowed ones
@@ -77,15 +86,20 @@ class GraspPlan:
                     f"{m.min_deg:g}..{m.max_deg:g} deg"
                 )
             full[m.name] = value
-        active = frozenset(
-            m.name for m in profile.motors if full[m.name] - m.rest_deg >= ACTIVE_MARGIN_DEG
-        )
+        if active is None:
+            chosen = frozenset(
+                m.name for m in profile.motors if full[m.name] - m.rest_deg >= ACTIVE_MARGIN_DEG
+            )
+        else:
+            chosen = frozenset(active)
+            for name in chosen:
+                profile.motor(name)
         return cls(
             hand=profile.name,
             targets=full,
             start_s=dict(profile.schedule.start_s),
             t_f_s=profile.schedule.t_f_s,
-            active=active,
+            active=chosen,
             source=source,
         )
 
