@@ -173,15 +173,17 @@ def read_obj(path: str | Path) -> ObjMesh:
     path = Path(path)
     if path.suffix.lower() != ".obj":
         raise ObjectSpecError(f"mesh {str(path)!r} is not an .obj file; give a Wavefront .obj")
-    try:
-        text = path.read_text(errors="strict")
-    except FileNotFoundError:
-        raise ObjectSpecError(f"mesh file {str(path)!r} does not exist") from None
-    except IsADirectoryError:
-        raise ObjectSpecError(f"mesh {str(path)!r} is a directory, not an .obj file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else "not text"
-        raise ObjectSpecError(f"mesh file {str(path)!r} cannot be read: {reason}") from None
+    from handctl.outfiles import read_user_text
+
+    text = read_user_text(
+        path,
+        file_label=f"mesh file {str(path)!r}",
+        dir_label=f"mesh {str(path)!r}",
+        expected="an .obj file",
+        error=ObjectSpecError,
+        encoding=None,  # the locale's, as any text editor that wrote it
+        undecodable="not text",
+    )
     vertices: list[Vec3] = []
     faces: list[tuple[int, ...]] = []
     for lineno, raw in enumerate(text.splitlines(), start=1):

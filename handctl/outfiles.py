@@ -1,8 +1,10 @@
-"""Files handctl writes for people: checked before the work starts, written atomically.
+"""Files people hand to handctl or get from it: read with one-line errors, written atomically.
 
 A command that will write a file checks the path first (:func:`check_output_path`), so a
 bad path fails in one line before a long simulation, and writes through
-:func:`atomic_write`, so an error half-way leaves no half-written file behind.
+:func:`atomic_write`, so an error half-way leaves no half-written file behind. A file a user
+names as input (a CSV, a mesh) is read through :func:`read_user_text`, so every reader says
+what is wrong with it the same way.
 """
 
 from __future__ import annotations
@@ -14,6 +16,32 @@ from collections.abc import Iterable, Iterator
 from pathlib import Path
 
 from handctl.errors import HandctlError
+
+
+def read_user_text(
+    path: Path,
+    *,
+    file_label: str,
+    dir_label: str,
+    expected: str,
+    error: type[HandctlError] = HandctlError,
+    encoding: str | None = "utf-8-sig",
+    undecodable: str = "not UTF-8 text",
+) -> str:
+    """The text of a file the user named, or one line saying why it cannot be read.
+
+    ``file_label`` and ``dir_label`` start the messages (``"CSV file x.csv"``), ``expected``
+    ends the directory one (``"a file"``); ``error`` is the HandctlError subclass raised.
+    """
+    try:
+        return path.read_text(encoding=encoding)
+    except FileNotFoundError:
+        raise error(f"{file_label} does not exist") from None
+    except IsADirectoryError:
+        raise error(f"{dir_label} is a directory, not {expected}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else undecodable
+        raise error(f"{file_label} cannot be read: {reason}") from None
 
 
 def check_output_path(path: str | Path, suffixes: Iterable[str], *, what: str) -> Path:

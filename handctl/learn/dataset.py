@@ -141,17 +141,15 @@ def read_objects_csv(path: str | Path) -> list[ObjectSpec]:
     and the column of the first bad cell.
     """
     from handctl.learn.store import ROLES
+    from handctl.outfiles import read_user_text
 
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise HandctlError(f"objects file {path} does not exist") from None
-    except IsADirectoryError:
-        raise HandctlError(f"objects path {path} is a directory, not a CSV file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else "not UTF-8 text"
-        raise HandctlError(f"objects file {path} cannot be read: {reason}") from None
+    text = read_user_text(
+        path,
+        file_label=f"objects file {path}",
+        dir_label=f"objects path {path}",
+        expected="a CSV file",
+    )
     reader = csv.reader(io.StringIO(text, newline=""))
     numbered: list[tuple[int, list[str]]] = []
     try:

@@ -830,16 +830,12 @@ def read_csv(path: str | Path) -> list[tuple[int, GraspRecord]]:
 
     Raises HandctlError naming the file, row and column of the first bad cell.
     """
+    from handctl.outfiles import read_user_text
+
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise HandctlError(f"CSV file {path} does not exist") from None
-    except IsADirectoryError:
-        raise HandctlError(f"CSV path {path} is a directory, not a file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else "not UTF-8 text"
-        raise HandctlError(f"CSV file {path} cannot be read: {reason}") from None
+    text = read_user_text(
+        path, file_label=f"CSV file {path}", dir_label=f"CSV path {path}", expected="a file"
+    )
     reader = csv.reader(io.StringIO(text, newline=""))
     try:
         header = next(reader)
