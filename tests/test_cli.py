@@ -16,21 +16,9 @@ from pathlib import Path
 import pytest
 
 from handctl.profile import load_profile
+from tests.cli import run
 
 HEAVY = ("pybullet", "torch", "matplotlib")
-
-
-def run(*args: str, cwd: Path | None = None, env: dict[str, str] | None = None):
-    full_env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
-    full_env.update(env or {})
-    return subprocess.run(
-        [sys.executable, "-m", "handctl", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=full_env,
-        timeout=300,
-    )
 
 
 def heavy_modules_after(*argv: str) -> list[str]:

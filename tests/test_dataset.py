@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import random
 import subprocess
 import sys
@@ -20,6 +19,7 @@ from handctl.learn.store import GraspStore
 from handctl.objects import catalog
 from handctl.profile import load_profile
 from handctl.session import TeachResult
+from tests.cli import run
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL_OBJECTS = """# two objects: one the hand takes, one 4.2 in wide that H2 must refuse
@@ -244,17 +244,6 @@ def test_objects_csv_bad_rows_are_one_line(tmp_path: Path, text: str, message: s
 
 
 # -- the command line --------------------------------------------------------------------------
-def run(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
-    env["HANDCTL_DATA_DIR"] = str(cwd / "data")  # never the user's own store
-    return subprocess.run(
-        [sys.executable, "-m", "handctl", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=env,
-        timeout=300,
-    )
 
 
 def test_cli_generate_list_show_export_import_delete(tmp_path: Path, h2) -> None:

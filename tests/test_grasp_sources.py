@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -16,18 +13,7 @@ from handctl.learn.store import GraspStore
 from handctl.learn.taught import nearest_taught
 from handctl.objects import catalog
 from handctl.profile import load_profile
-
-
-def _cli(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
-    return subprocess.run(
-        [sys.executable, "-m", "handctl", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=env,
-        timeout=300,
-    )
+from tests.cli import run as _cli
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,6 @@ Bad input gives one line on stderr, exit code 2 and no output file; torch stays 
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -18,20 +17,8 @@ from handctl.learn.records import GraspRecord
 from handctl.learn.store import GraspStore
 from handctl.objects import catalog_object
 from handctl.profile import load_profile
+from tests.cli import run
 from tests.learn_data import h2_source_store
-
-
-def run(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
-    env["HANDCTL_DATA_DIR"] = str(cwd / "data")  # never the user's own store
-    return subprocess.run(
-        [sys.executable, "-m", "handctl", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=env,
-        timeout=300,
-    )
 
 
 def one_line_error(proc: subprocess.CompletedProcess[str], *words: str) -> None:
