@@ -26,16 +26,12 @@ def store(tmp_path_factory: pytest.TempPathFactory) -> Path:
             obj = catalog()[oid]
             taught = session.auto_teach(profile, obj, height)
             db.add(
-                GraspRecord(
-                    hand=profile.name,
-                    profile_digest=profile.digest,
-                    object_id=oid,
-                    shape=obj.shape,
-                    length_m=obj.length_m,
-                    diameter_m=obj.diameter_m,
-                    height_in=height,
-                    angles=taught.pattern,
-                    active=tuple(taught.active),
+                GraspRecord.of(
+                    profile,
+                    obj,
+                    height,
+                    taught.pattern,
+                    taught.active,
                     role=obj.role,  # type: ignore[arg-type]
                 )
             )

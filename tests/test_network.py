@@ -203,18 +203,8 @@ def test_scaling_round_trip_and_constant_columns() -> None:
 
 def _record(obj_id: str, height: float, profile, role="train") -> GraspRecord:
     obj = catalog_object(obj_id)
-    return GraspRecord(
-        hand=profile.name,
-        profile_digest=profile.digest,
-        object_id=obj.id,
-        shape=obj.shape,
-        length_m=obj.length_m,
-        diameter_m=obj.diameter_m,
-        height_in=height,
-        angles={m.name: m.rest_deg + 10.0 for m in profile.motors},
-        active=tuple(profile.motor_names),
-        role=role,
-    )
+    angles = {m.name: m.rest_deg + 10.0 for m in profile.motors}
+    return GraspRecord.of(profile, obj, height, angles, profile.motor_names, role=role)
 
 
 def test_kinds_take_their_shapes_and_inputs(h2) -> None:

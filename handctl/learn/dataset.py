@@ -334,16 +334,12 @@ def _record(
         profile, taught.pattern, active, jitter_deg, job_rng(seed, profile.name, obj.id, height_in)
     )
     note = f"jitter {jitter_deg:g} deg, seed {seed}" if jitter_deg > 0 else ""
-    return GraspRecord(
-        hand=profile.name,
-        profile_digest=profile.digest,
-        object_id=obj.id,
-        shape=obj.shape,
-        length_m=obj.length_m,
-        diameter_m=obj.diameter_m,
-        height_in=height_in,
-        angles=angles,
-        active=active,
+    return GraspRecord.of(
+        profile,
+        obj,
+        height_in,
+        angles,
+        active,
         taught_by="auto",
         role=_role(obj),
         mass_kg=_mass_kg(profile, obj),

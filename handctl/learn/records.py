@@ -2,8 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
+
+if TYPE_CHECKING:
+    from handctl.objects import ObjectSpec
+    from handctl.profile import HandProfile
 
 TaughtBy = Literal["auto", "keyboard", "imported"]
 Role = Literal["train", "test", "unknown", "irregular", "custom"]
@@ -36,6 +41,32 @@ class GraspRecord:
     """ISO 8601 UTC time the grasp was stored (set by the store)."""
     id: int | None = None
     """Row id in the store (None until stored)."""
+
+    @classmethod
+    def of(
+        cls,
+        profile: HandProfile,
+        obj: ObjectSpec,
+        height_in: float,
+        angles: Mapping[str, float],
+        active: Iterable[str],
+        **fields: Any,
+    ) -> GraspRecord:
+        """A record of ``obj`` held by ``profile``'s hand at ``height_in`` with ``angles``;
+        ``active`` in the profile's motor order; other fields (role, note, ...) by name."""
+        chosen = set(active)
+        return cls(
+            hand=profile.name,
+            profile_digest=profile.digest,
+            object_id=obj.id,
+            shape=obj.shape,
+            length_m=obj.length_m,
+            diameter_m=obj.diameter_m,
+            height_in=height_in,
+            angles=dict(angles),
+            active=tuple(m for m in profile.motor_names if m in chosen),
+            **fields,
+        )
 
     def to_json(self) -> dict[str, Any]:
         return {
