@@ -695,7 +695,10 @@ def load_model(path: str | Path, profile: HandProfile | None = None) -> GraspMod
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a damaged or foreign file
-        reason = " ".join(str(exc).split())[:120] or type(exc).__name__
+        # Torch's own messages run to paragraphs of advice about weights_only; the first
+        # sentence is the reason, and HANDCTL_DEBUG=1 shows the rest.
+        first = " ".join(str(exc).split()).split(". ")[0][:120] or type(exc).__name__
+        reason = "not a torch file" if first.startswith("Weights only load failed") else first
         raise ModelError(f"{source} is not a readable handctl model ({reason})") from None
     if isinstance(state, dict) and isinstance(state.get("weights"), dict):
         state = dict(state)
