@@ -72,16 +72,12 @@ def synthetic_records(profile: HandProfile) -> list[GraspRecord]:
                     if m.name in closing:
                         active.append(m.name)
             records.append(
-                GraspRecord(
-                    hand=profile.name,
-                    profile_digest=profile.digest,
-                    object_id=obj.id,
-                    shape=obj.shape,
-                    length_m=obj.length_m,
-                    diameter_m=obj.diameter_m,
-                    height_in=h,
-                    angles=angles,
-                    active=tuple(active),
+                GraspRecord.of(
+                    profile,
+                    obj,
+                    h,
+                    angles,
+                    active,
                     role=obj.role,  # type: ignore[arg-type]
                 )
             )
