@@ -20,7 +20,9 @@ from handctl.profile import HandProfile
 from handctl.units import in_to_m
 
 if TYPE_CHECKING:  # pybullet stays out of the import path until a grasp runs
+    from handctl.hardware.base import HandBackend
     from handctl.hardware.sim.backend import SimHand
+    from handctl.plugins import BackendOptions
 
 
 @dataclass
@@ -172,60 +174,121 @@ def grasp(
     progress: Callable[[float], None] | None = None,
     source: str = "angles",
     active: Iterable[str] | None = None,
+    backend: str = "sim",
+    backend_options: BackendOptions | None = None,
 ) -> GraspResult:
-    """Grasp ``obj`` at ``height_in`` on the simulated hand and run the hold test.
+    """Grasp ``obj`` at ``height_in`` on a backend (default: the simulated hand), hold-test it.
 
     ``targets`` are servo degrees per motor (unlisted motors stay open); ``None`` uses the
     simulated operator's taught pattern for this object and height. ``source`` names where
     the targets came from (a model's name, ``taught``); ``active`` overrides which motors are
-    expected to touch (a network's activation head). Everything is validated before the
-    simulator starts.
+    expected to touch (a network's activation head). ``backend`` is a name registered in the
+    ``handctl.backends`` entry-point group. Everything is validated before the hand opens.
     """
-    from handctl.control.controllers import CONTROLLERS, make_controller
-    from handctl.control.runner import run_grasp
+    from handctl.control.controllers import CONTROLLERS
+    from handctl.plugins import BackendOptions, backend_factory
 
     check_graspable(profile, obj, height_in)
     if controller not in CONTROLLERS:
         raise HandctlError(f"unknown controller {controller!r}; allowed: {', '.join(CONTROLLERS)}")
+    factory = backend_factory(backend)
+    options = backend_options or BackendOptions(seed=seed, gui=gui)
+    if targets is not None:
+        GraspPlan.from_targets(profile, targets, source=source, active=active)  # validate early
+    hand = factory(profile, options)
+    hand.open()
+    try:
+        return grasp_on(
+            hand,
+            profile,
+            obj,
+            height_in,
+            targets=targets,
+            controller=controller,
+            hold_s=hold_s,
+            shake=shake,
+            snapshot=snapshot,
+            friction=friction,
+            mass_kg=mass_kg,
+            progress=progress,
+            source=source,
+            active=active,
+        )
+    finally:
+        hand.close()
+
+
+def grasp_on(
+    hand: HandBackend,
+    profile: HandProfile,
+    obj: ObjectSpec,
+    height_in: float,
+    *,
+    targets: Mapping[str, float] | None,
+    controller: str,
+    hold_s: float = 2.0,
+    shake: bool = False,
+    snapshot: Path | None = None,
+    friction: float | None = None,
+    mass_kg: float | None = None,
+    progress: Callable[[float], None] | None = None,
+    source: str = "angles",
+    active: Iterable[str] | None = None,
+) -> GraspResult:
+    """:func:`grasp` on a backend that is already open (a modality's session, a batch worker).
+
+    A backend that can place objects (the simulated hand's ``load_object``) gets ``obj`` hung
+    at ``height_in``; on real hardware the operator has placed it, and the hold test runs only
+    if the backend can release the object.
+    """
+    from handctl.control.controllers import make_controller
+    from handctl.control.runner import run_grasp
+
+    check_graspable(profile, obj, height_in)
     plan = (
         GraspPlan.from_targets(profile, targets, source=source, active=active)
         if targets is not None
         else None
     )
-    hand = _open_sim(profile, seed, gui)
-    try:
-        if plan is None:
-            # Teaching takes about as long as the grasp: give it the first half of the bar.
-            half = (lambda f: progress(0.5 * f)) if progress else None
-            taught = _teach_on(
-                hand,
-                profile,
-                obj,
-                height_in,
-                hold_s=hold_s,
-                mass_kg=mass_kg,
-                friction=friction,
-                progress=half,
+    rest = progress
+    if plan is None:
+        if not hasattr(hand, "load_object"):
+            raise HandctlError(
+                f"backend {hand.name} cannot teach by itself; give --angles, --model or "
+                "--pattern taught"
             )
-            plan = GraspPlan.from_targets(profile, taught.pattern, source="operator")
-            rest = (lambda f: progress(0.5 + 0.5 * f)) if progress else None
-        else:
-            rest = progress
-        hand.reset()
-        hand.load_object(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)
-        ctrl = make_controller(controller, profile, plan)
-        result = run_grasp(
-            hand,
-            ctrl,
-            plan,
-            object_name=obj.id,
-            height_in=height_in,
+        # Teaching takes about as long as the grasp: give it the first half of the bar.
+        half = (lambda f: progress(0.5 * f)) if progress else None
+        taught = _teach_on(
+            hand,  # type: ignore[arg-type]  # has load_object: a simulated hand
+            profile,
+            obj,
+            height_in,
             hold_s=hold_s,
-            shake=shake,
-            on_tick=rest,
+            mass_kg=mass_kg,
+            friction=friction,
+            progress=half,
         )
-        if snapshot is not None:
-            hand.snapshot(Path(snapshot))
-        return result
-    finally:
-        hand.close()
+        plan = GraspPlan.from_targets(profile, taught.pattern, source="operator")
+        rest = (lambda f: progress(0.5 + 0.5 * f)) if progress else None
+    hand.reset()
+    loader = getattr(hand, "load_object", None)
+    if loader is not None:
+        loader(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)
+    ctrl = make_controller(controller, profile, plan)
+    result = run_grasp(
+        hand,
+        ctrl,
+        plan,
+        object_name=obj.id,
+        height_in=height_in,
+        hold_s=hold_s,
+        shake=shake,
+        on_tick=rest,
+    )
+    if snapshot is not None:
+        shoot = getattr(hand, "snapshot", None)
+        if shoot is None:
+            raise HandctlError(f"backend {hand.name} cannot take snapshots (only sim)")
+        shoot(Path(snapshot))
+    return result

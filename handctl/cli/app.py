@@ -21,6 +21,7 @@ from handctl.cli import dataset as dataset_cmd
 from handctl.cli import grasp as grasp_cmd
 from handctl.cli import learn as learn_cmd
 from handctl.cli import objects as objects_cmd
+from handctl.cli import plugins as plugins_cmd
 from handctl.cli import profile as profile_cmd
 from handctl.cli import teach as teach_cmd
 from handctl.errors import HandctlError
@@ -38,11 +39,33 @@ app = typer.Typer(
 app.add_typer(profile_cmd.app, name="profile")
 app.add_typer(objects_cmd.app, name="objects")
 app.add_typer(dataset_cmd.app, name="dataset")
+app.add_typer(plugins_cmd.app, name="plugins")
 app.command("grasp")(grasp_cmd.grasp)
 app.command("teach")(teach_cmd.teach)
 app.command("train")(learn_cmd.train)
 app.command("sweep")(learn_cmd.sweep)
 app.command("predict")(learn_cmd.predict)
+
+
+def _mount_modalities() -> None:
+    """Mount each modality plugin's own commands as ``handctl <name> ...``.
+
+    Discovery imports only the plugins' entry modules (they keep heavy imports lazy); a
+    broken plugin is skipped here and shown by ``handctl plugins list``.
+    """
+    from handctl.plugins import available
+
+    taken = {c.name for c in app.registered_commands} | {g.name for g in app.registered_groups}
+    for name, cls in available("modality").items():
+        try:
+            sub = cls.commands()
+        except Exception:  # a plugin's bug must not stop the CLI; plugins list reports it
+            continue
+        if sub is not None and name not in taken:
+            app.add_typer(sub, name=name, help=cls.summary or None)
+
+
+_mount_modalities()
 
 
 def _version(value: bool) -> None:

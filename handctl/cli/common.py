@@ -63,9 +63,6 @@ FrictionOpt = Annotated[
     typer.Option("--friction", help="Object friction coefficient (default: the profile's)."),
 ]
 
-BACKENDS = ("sim",)
-
-
 def load_hand(name_or_path: str) -> HandProfile:
     """A profile by built-in name or path; ProfileError (one line) if it cannot be loaded."""
     from handctl.profile import load_profile
@@ -74,10 +71,11 @@ def load_hand(name_or_path: str) -> HandProfile:
 
 
 def check_backend(name: str) -> str:
-    """The backend name, or HandctlError naming the allowed ones."""
+    """The backend name, or HandctlError naming the installed ones (``handctl.backends``)."""
+    from handctl.plugins import backend_factory
+
     key = name.strip().lower()
-    if key not in BACKENDS:
-        raise HandctlError(f"unknown backend {name!r}; allowed: {', '.join(BACKENDS)}")
+    backend_factory(key)
     return key
 
 

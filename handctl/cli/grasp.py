@@ -43,7 +43,9 @@ if TYPE_CHECKING:
 
 def grasp(
     hand: HandOpt = "H2",
-    backend: Annotated[str, typer.Option(help="Hand backend (only sim for now).")] = "sim",
+    backend: Annotated[
+        str, typer.Option(help="Hand backend: sim, or any installed (handctl plugins list).")
+    ] = "sim",
     object_id: ObjectOpt = None,
     shape: ShapeOpt = None,
     diameter: DiameterOpt = None,
@@ -171,6 +173,7 @@ def grasp(
             progress=progress,
             source=source,
             active=active,
+            backend=backend,
         )
     if trace_path is not None:
         from handctl.plots import write_trace

@@ -49,7 +49,7 @@ class Output:
             self.console.width = 120
         self.err = Console(stderr=True, highlight=False)
 
-    def result(self, data: dict[str, Any], render: Render) -> None:
+    def result(self, data: dict[str, Any] | list[Any], render: Render) -> None:
         """Print the command's result: ``data`` as JSON, or ``render(console)`` for people."""
         if self.json_mode:
             sys.stdout.write(dumps(data) + "\n")

@@ -1,0 +1,346 @@
+"""The input-modality plugin interface, and the host loop that runs one.
+
+A modality is a way for a person to command the hand: keys, voice, a data glove. It is a
+:class:`Modality` subclass registered in the ``handctl.modalities`` entry-point group
+(see docs/plugins.md). The host owns the hand; the modality never touches it:
+
+* it **receives** a :class:`ModalityContext` once (the hand profile, the open backend to read
+  from, the grasp store, an event sink and its options) and then every control period the
+  latest :class:`~handctl.hardware.base.HandReading`;
+* it **yields** actions: :class:`MotorCommand`, :class:`OpenHand`, :class:`Stop`,
+  :class:`GraspRequest`, :class:`SaveGrasp`, :class:`UndoSave`, :class:`Say`, :class:`Quit`.
+
+The host carries every action out through the backend's ``command``, which passes the
+profile's safety guard (limits, step ramp, torque cut-off), so a plugin cannot move a motor
+past what the profile allows however it is written. Time comes from the backend's readings;
+the host paces the loop to wall-clock time when a person is in it (``realtime``).
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, ClassVar
+
+from handctl.errors import HandctlError
+
+if TYPE_CHECKING:
+    import typer
+
+    from handctl.control.plan import GraspResult
+    from handctl.hardware.base import HandBackend, HandReading
+    from handctl.learn.store import GraspStore
+    from handctl.objects import ObjectSpec
+    from handctl.profile import HandProfile
+
+
+# -- actions a modality yields ---------------------------------------------------------------
+@dataclass(frozen=True)
+class MotorCommand:
+    """Move motors to ``targets`` (servo degrees); unlisted motors keep their command."""
+
+    targets: Mapping[str, float]
+
+
+@dataclass(frozen=True)
+class OpenHand:
+    """Every motor back to its rest angle."""
+
+
+@dataclass(frozen=True)
+class Stop:
+    """Hold every motor where it is now (cancels motion still ramping)."""
+
+
+@dataclass(frozen=True)
+class GraspRequest:
+    """Run a whole grasp: ``object`` (catalog id or an ObjectSpec) at ``height_in`` inches.
+
+    ``angles`` None asks the context's predictor (see :attr:`ModalityContext.predict`);
+    ``controller`` is "event" (two-stage) or "open-loop".
+    """
+
+    object: str | ObjectSpec
+    height_in: float
+    angles: Mapping[str, float] | None = None
+    controller: str = "event"
+    active: tuple[str, ...] | None = None
+    source: str = "modality"
+
+
+@dataclass(frozen=True)
+class SaveGrasp:
+    """Store the current pose as a taught grasp of ``object`` at ``height_in`` inches.
+
+    ``angles`` None takes the motors' current commands; ``active`` None takes the motors
+    whose torque is at least half their threshold.
+    """
+
+    object: str | ObjectSpec
+    height_in: float
+    angles: Mapping[str, float] | None = None
+    active: tuple[str, ...] | None = None
+    note: str = ""
+
+
+@dataclass(frozen=True)
+class UndoSave:
+    """Delete the grasp this session saved last."""
+
+
+@dataclass(frozen=True)
+class Say:
+    """Tell the person something (shown on stderr, or one JSON line with ``--json``)."""
+
+    text: str
+    data: Mapping[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Quit:
+    """End the session."""
+
+
+Action = MotorCommand | OpenHand | Stop | GraspRequest | SaveGrasp | UndoSave | Say | Quit
+EventSink = Callable[[str, Mapping[str, Any]], None]
+
+
+@dataclass
+class ModalityContext:
+    """What the host gives a modality when it starts.
+
+    ``backend`` is open; read it (``last_reading``, ``profile``), never command it: yield
+    actions. ``store`` is opened on first use. ``emit(kind, data)`` reports an event
+    (the host prints it). ``predict(obj, height_in)`` returns target angles for a grasp
+    request without angles (a trained network, or None when no predictor was configured).
+    """
+
+    profile: HandProfile
+    backend: HandBackend
+    emit: EventSink
+    store_path: str | None = None
+    object: ObjectSpec | None = None
+    height_in: float | None = None
+    options: dict[str, Any] = field(default_factory=dict)
+    predict: Callable[[ObjectSpec, float], tuple[dict[str, float], list[str] | None]] | None = None
+    _store: GraspStore | None = field(default=None, repr=False)
+
+    @property
+    def store(self) -> GraspStore:
+        if self._store is None:
+            from handctl.learn.store import GraspStore
+
+            self._store = GraspStore(self.store_path)
+        return self._store
+
+    def close(self) -> None:
+        if self._store is not None:
+            self._store.close()
+            self._store = None
+
+
+class Modality(ABC):
+    """Base class of an input-modality plugin.
+
+    Subclasses set :attr:`name` and :attr:`summary`, implement :meth:`poll`, and may override
+    :meth:`start`, :meth:`stop` and :meth:`commands`. :meth:`poll` must not block: it is
+    called once per control period (20 ms at 50 Hz) with the newest reading.
+    """
+
+    name: ClassVar[str] = "modality"
+    summary: ClassVar[str] = ""
+    realtime: ClassVar[bool] = True
+    """Pace the host loop to wall-clock time (a person is in the loop)."""
+
+    def __init__(self) -> None:
+        self.ctx: ModalityContext | None = None
+
+    @classmethod
+    def commands(cls) -> typer.Typer | None:
+        """Extra CLI commands, mounted as ``handctl <name> ...``; None for none."""
+        return None
+
+    def start(self, ctx: ModalityContext) -> None:
+        """Called once, with the hand open and at rest."""
+        self.ctx = ctx
+
+    @abstractmethod
+    def poll(self, reading: HandReading) -> Iterable[Action]:
+        """Actions for this control period (may be empty); never blocks."""
+
+    def stop(self) -> None:  # noqa: B027  # optional hook: most modalities hold nothing
+        """Called once when the session ends, however it ends."""
+
+
+@dataclass
+class SessionReport:
+    """What a modality session did: counts, saved grasp ids, grasp results."""
+
+    periods: int = 0
+    commands: int = 0
+    saved: list[int] = field(default_factory=list)
+    grasps: list[GraspResult] = field(default_factory=list)
+    said: list[str] = field(default_factory=list)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "periods": self.periods,
+            "commands": self.commands,
+            "saved": list(self.saved),
+            "grasps": [g.to_json() for g in self.grasps],
+        }
+
+
+def run_modality(
+    modality: Modality,
+    ctx: ModalityContext,
+    *,
+    max_periods: int | None = None,
+    realtime: bool | None = None,
+) -> SessionReport:
+    """Run ``modality`` on ``ctx.backend`` until it yields :class:`Quit` (or ``max_periods``).
+
+    Every motor command goes through ``backend.command`` and so the safety guard. The
+    backend is left open; the caller closes it.
+    """
+    report = SessionReport()
+    pace = modality.realtime if realtime is None else realtime
+    period = ctx.backend.control_period_s
+    modality.start(ctx)
+    try:
+        reading = ctx.backend.last_reading
+        next_t = time.monotonic()
+        while max_periods is None or report.periods < max_periods:
+            quit_now = False
+            for action in modality.poll(reading):
+                if isinstance(action, Quit):
+                    quit_now = True
+                    break
+                _carry_out(action, ctx, report)
+            if quit_now:
+                break
+            reading = ctx.backend.step()
+            report.periods += 1
+            if pace:
+                next_t += period
+                delay = next_t - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                else:
+                    next_t = time.monotonic()  # fell behind (a grasp ran): do not race
+    finally:
+        modality.stop()
+    return report
+
+
+def _carry_out(action: Action, ctx: ModalityContext, report: SessionReport) -> None:
+    backend, profile = ctx.backend, ctx.profile
+    if isinstance(action, MotorCommand):
+        unknown = [m for m in action.targets if m not in profile.motor_names]
+        if unknown:
+            raise HandctlError(
+                f"unknown motor {unknown[0]!r}; allowed: {', '.join(profile.motor_names)}"
+            )
+        backend.command(dict(action.targets))
+        report.commands += 1
+    elif isinstance(action, OpenHand):
+        backend.command({m.name: m.rest_deg for m in profile.motors})
+        report.commands += 1
+    elif isinstance(action, Stop):
+        now = backend.last_reading.motors
+        # Asking each motor for the angle it has reached clears what was still ramping.
+        backend.command({n: r.command_deg for n, r in now.items()})
+        report.commands += 1
+    elif isinstance(action, GraspRequest):
+        report.grasps.append(_grasp(action, ctx))
+    elif isinstance(action, SaveGrasp):
+        report.saved.append(_save(action, ctx))
+    elif isinstance(action, UndoSave):
+        if not report.saved:
+            ctx.emit("undo", {"deleted": None, "message": "nothing saved in this session"})
+        else:
+            gid = report.saved.pop()
+            ctx.store.delete(ids=[gid])
+            ctx.emit("undo", {"deleted": gid})
+    elif isinstance(action, Say):
+        report.said.append(action.text)
+        ctx.emit("say", {"text": action.text, **dict(action.data)})
+
+
+def _object(spec: str | ObjectSpec) -> ObjectSpec:
+    from handctl.objects import ObjectSpec, resolve_object
+
+    return spec if isinstance(spec, ObjectSpec) else resolve_object(spec)
+
+
+def _grasp(action: GraspRequest, ctx: ModalityContext) -> GraspResult:
+    from handctl.session import grasp_on
+
+    obj = _object(action.object)
+    angles, active = (
+        (dict(action.angles), list(action.active) if action.active else None)
+        if action.angles is not None
+        else (None, None)
+    )
+    if angles is None and ctx.predict is not None:
+        angles, active = ctx.predict(obj, action.height_in)
+    ctx.emit("grasp-start", {"object": obj.id, "height_in": action.height_in})
+    result = grasp_on(
+        ctx.backend,
+        ctx.profile,
+        obj,
+        action.height_in,
+        targets=angles,
+        controller=action.controller,
+        source=action.source,
+        active=active,
+    )
+    ctx.emit(
+        "grasp",
+        {
+            "object": obj.id,
+            "height_in": action.height_in,
+            "success": result.success,
+            "undergrasps": result.undergrasps,
+        },
+    )
+    return result
+
+
+def _save(action: SaveGrasp, ctx: ModalityContext) -> int:
+    from handctl.learn.records import GraspRecord
+
+    profile = ctx.profile
+    reading = ctx.backend.last_reading
+    obj = _object(action.object)
+    angles = (
+        dict(action.angles)
+        if action.angles is not None
+        else {n: r.command_deg for n, r in reading.motors.items()}
+    )
+    torques = {n: r.torque_nm for n, r in reading.motors.items() if r.torque_nm is not None}
+    if action.active is not None:
+        active: Iterable[str] = action.active
+    else:
+        active = [
+            m.name
+            for m in profile.motors
+            if (t := torques.get(m.name)) is not None
+            and m.threshold_nm is not None
+            and t >= 0.5 * m.threshold_nm
+        ]
+    record = GraspRecord.of(
+        profile,
+        obj,
+        action.height_in,
+        angles,
+        active,
+        torques_nm=torques,
+        taught_by=ctx.options.get("taught_by", "operator"),
+        note=action.note,
+    )
+    gid = ctx.store.add(record)
+    ctx.emit("saved", {"id": gid, "object": obj.id, "height_in": action.height_in})
+    return gid

@@ -1,0 +1,191 @@
+"""Plugin discovery: hand backends and input modalities found through entry points.
+
+Two entry-point groups, read with :mod:`importlib.metadata` (the standard library does what
+pluggy's loader does for us here, and handctl needs no hook calling):
+
+``handctl.backends``
+    ``name = "package.module:factory"``, where ``factory(profile, options)`` returns an
+    unopened :class:`~handctl.hardware.base.HandBackend` (see :class:`BackendOptions`).
+``handctl.modalities``
+    ``name = "package.module:ModalityClass"``, a subclass of
+    :class:`handctl.modality.Modality`.
+
+handctl's own backends are registered in its own ``pyproject.toml`` in the same groups, and
+the first-party modalities in ``plugins/`` are separate distributions: nothing is special-
+cased. ``HANDCTL_DISABLE_PLUGIN_AUTOLOAD=1`` keeps only the entry points of the ``handctl``
+distribution itself (as pytest's ``PYTEST_DISABLE_PLUGIN_AUTOLOAD`` keeps its built-ins).
+
+A plugin that fails to import, or whose object is not of the kind its group promises, is
+reported (``handctl plugins list`` shows the error as its status) and skipped: a broken
+third-party package never stops the CLI.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib import metadata
+from typing import TYPE_CHECKING, Any
+
+from handctl.errors import HandctlError
+
+if TYPE_CHECKING:
+    from handctl.hardware.base import HandBackend
+    from handctl.profile import HandProfile
+
+BACKEND_GROUP = "handctl.backends"
+MODALITY_GROUP = "handctl.modalities"
+GROUPS = {"backend": BACKEND_GROUP, "modality": MODALITY_GROUP}
+AUTOLOAD_ENV = "HANDCTL_DISABLE_PLUGIN_AUTOLOAD"
+HOST_DISTRIBUTION = "handctl"
+
+
+@dataclass(frozen=True)
+class BackendOptions:
+    """What a user may say about the hand to connect to; each backend takes what it needs.
+
+    ``port`` is a device path or a pyserial URL (``socket://host:port``, ``loop://``);
+    ``protocol`` names the wire protocol of a serial hand; ``baudrate`` in bit/s; ``extra``
+    carries backend-specific settings from plan files or plugin options.
+    """
+
+    seed: int = 0
+    gui: bool = False
+    port: str | None = None
+    protocol: str | None = None
+    baudrate: int = 115200
+    calibration: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+BackendFactory = Callable[["HandProfile", BackendOptions], "HandBackend"]
+
+
+@dataclass
+class PluginInfo:
+    """One entry point as found: where it comes from and whether it loaded.
+
+    ``status`` is ``"ok"`` or the one-line reason it was skipped.
+    """
+
+    name: str
+    kind: str
+    distribution: str
+    version: str
+    value: str
+    status: str = "ok"
+    obj: Any = field(default=None, repr=False)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "kind": self.kind,
+            "distribution": self.distribution,
+            "version": self.version,
+            "status": self.status,
+        }
+
+
+_cache: dict[str, list[PluginInfo]] = {}
+
+
+def autoload_enabled() -> bool:
+    """False when ``HANDCTL_DISABLE_PLUGIN_AUTOLOAD`` is set to anything but empty/0."""
+    return os.environ.get(AUTOLOAD_ENV, "").strip() in ("", "0")
+
+
+def clear_cache() -> None:
+    """Forget what was discovered (tests that install or break a plugin call this)."""
+    _cache.clear()
+
+
+def discover(kind: str) -> list[PluginInfo]:
+    """Every entry point of ``kind`` ("backend" or "modality"), loaded, in name order.
+
+    Loading is done once per process and cached; a failing entry point is kept with its
+    error as ``status`` and ``obj`` None.
+    """
+    if kind not in GROUPS:
+        raise ValueError(f"unknown plugin kind {kind!r}")
+    if kind in _cache:
+        return _cache[kind]
+    found: dict[str, PluginInfo] = {}
+    for ep in metadata.entry_points(group=GROUPS[kind]):
+        dist = ep.dist.name if ep.dist is not None else "?"
+        version = ep.dist.version if ep.dist is not None else "?"
+        if not autoload_enabled() and _canonical(dist) != HOST_DISTRIBUTION:
+            continue
+        info = PluginInfo(ep.name, kind, dist, version, ep.value)
+        if ep.name in found:
+            # Two distributions claim one name: keep the first, report the second.
+            info.status = f"name {ep.name!r} already taken by {found[ep.name].distribution}"
+            found[f"{ep.name} ({dist})"] = info
+            continue
+        try:
+            obj = ep.load()
+            _check_kind(kind, obj)
+        except Exception as exc:  # a third-party import may raise anything: report it
+            info.status = _one_line(exc)
+        else:
+            info.obj = obj
+        found[ep.name] = info
+    _cache[kind] = sorted(found.values(), key=lambda p: (p.name, p.distribution))
+    return _cache[kind]
+
+
+def available(kind: str) -> dict[str, Any]:
+    """Name -> loaded object for the entry points of ``kind`` that loaded."""
+    return {p.name: p.obj for p in discover(kind) if p.status == "ok"}
+
+
+def backend_factory(name: str) -> BackendFactory:
+    """The factory of backend ``name``; HandctlError naming the allowed ones otherwise."""
+    return _lookup("backend", name)
+
+
+def modality_class(name: str) -> Any:
+    """The :class:`~handctl.modality.Modality` subclass registered as ``name``."""
+    return _lookup("modality", name)
+
+
+def open_backend(
+    name: str, profile: HandProfile, options: BackendOptions | None = None
+) -> HandBackend:
+    """Make backend ``name`` for ``profile`` and open it (the caller closes it)."""
+    backend = backend_factory(name)(profile, options or BackendOptions())
+    backend.open()
+    return backend
+
+
+def _lookup(kind: str, name: str) -> Any:
+    key = name.strip().lower()
+    infos = {p.name: p for p in discover(kind)}
+    info = infos.get(key)
+    if info is not None and info.status == "ok":
+        return info.obj
+    allowed = ", ".join(sorted(n for n, p in infos.items() if p.status == "ok")) or "none"
+    if info is not None:
+        raise HandctlError(
+            f"{kind} {name!r} is installed but broken ({info.status}); working: {allowed}"
+        )
+    raise HandctlError(f"unknown {kind} {name!r}; allowed: {allowed}")
+
+
+def _check_kind(kind: str, obj: Any) -> None:
+    if kind == "modality":
+        from handctl.modality import Modality
+
+        if not (isinstance(obj, type) and issubclass(obj, Modality)):
+            raise TypeError(f"{obj!r} is not a handctl.modality.Modality subclass")
+    elif not callable(obj):
+        raise TypeError(f"{obj!r} is not callable (a backend factory)")
+
+
+def _canonical(dist: str) -> str:
+    return dist.lower().replace("_", "-").replace(".", "-")
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
