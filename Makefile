@@ -3,29 +3,44 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+# First-party plugins are separate distributions (plugins/*/pyproject.toml), installed the way
+# a user installs a third-party one.
+PLUGINS := $(dir $(wildcard plugins/*/pyproject.toml))
+# Debian packages: speech synthesis and audio mixing for the voice corpus, the AVR toolchain
+# and Arduino core for the firmware, simavr to run it.
+DEB_PACKAGES := espeak-ng sox gcc-avr avr-libc binutils-avr arduino-mk arduino-core-avr simavr
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
-.PHONY: demo test bench lint clean venv
+.PHONY: demo test bench lint clean venv sysdeps
 
 venv: $(STAMP)
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(wildcard plugins/*/pyproject.toml)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	$(BIN)/python -m pip install -q -e '.[dev]' $(foreach p,$(PLUGINS),-e $(p))
 	touch $(STAMP)
+
+# Installs the Debian packages only when one is missing (apt-get needs root or sudo).
+sysdeps:
+	@ok=1; for b in espeak-ng sox avr-gcc simavr; do command -v $$b >/dev/null || ok=0; done; \
+	test -f /usr/share/arduino/Arduino.mk || ok=0; \
+	if [ $$ok = 0 ]; then \
+	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
+	  $(SUDO) apt-get install -y -qq --no-install-recommends $(DEB_PACKAGES); fi
 
 demo: $(STAMP)
 	$(BIN)/handctl grasp --hand H2 --object C22 --height 2.5 --controller event
 
-test: $(STAMP)
-	$(BIN)/ruff check handctl tests benchmarks
+test: sysdeps $(STAMP)
+	$(BIN)/ruff check handctl tests benchmarks plugins
 	$(BIN)/python -m pytest
 
-bench: $(STAMP)
+bench: sysdeps $(STAMP)
 	$(BIN)/python benchmarks/run.py
 
 lint: $(STAMP)
-	$(BIN)/ruff check handctl tests benchmarks
+	$(BIN)/ruff check handctl tests benchmarks plugins
 
 clean:
 	rm -rf $(VENV) build *.egg-info
