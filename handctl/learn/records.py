@@ -10,7 +10,9 @@ if TYPE_CHECKING:
     from handctl.objects import ObjectSpec
     from handctl.profile import HandProfile
 
-TaughtBy = Literal["auto", "keyboard", "imported"]
+# Who taught a grasp: the simulated operator (auto), a first-party modality, any other modality
+# plugin (operator), or a CSV import.
+TaughtBy = Literal["auto", "keyboard", "voice", "glove", "operator", "imported"]
 Role = Literal["train", "test", "unknown", "irregular", "custom"]
 
 

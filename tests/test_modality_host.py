@@ -1,0 +1,112 @@
+"""The modality host loop (handctl.modality.run_modality): every action a plugin can yield is
+carried out through the backend's safety guard, on a test double of a hand (pure logic)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import pytest
+
+from handctl.errors import HandctlError
+from handctl.hardware.base import HandReading
+from handctl.learn.store import GraspStore
+from handctl.modality import (
+    Action,
+    Modality,
+    ModalityContext,
+    MotorCommand,
+    OpenHand,
+    Quit,
+    SaveGrasp,
+    Say,
+    Stop,
+    UndoSave,
+    run_modality,
+)
+from handctl.profile import load_profile
+from tests.fakes import FakeHand
+
+
+class Script(Modality):
+    """Yields a fixed list of actions, one batch per control period."""
+
+    name = "script"
+    realtime = False
+
+    def __init__(self, batches: list[list[Action]]) -> None:
+        super().__init__()
+        self.batches = list(batches)
+        self.seen: list[HandReading] = []
+        self.stopped = False
+
+    def poll(self, reading: HandReading) -> Iterable[Action]:
+        self.seen.append(reading)
+        return self.batches.pop(0) if self.batches else [Quit()]
+
+    def stop(self) -> None:
+        self.stopped = True
+
+
+def _ctx(tmp_path, profile, hand, events):
+    return ModalityContext(
+        profile=profile,
+        backend=hand,
+        emit=lambda kind, data: events.append((kind, dict(data))),
+        store_path=None if tmp_path is None else str(tmp_path / "grasps.sqlite"),
+    )
+
+
+def test_commands_are_clamped_by_the_profile_limits():
+    profile = load_profile("H1")
+    index = profile.motor("I")
+    with FakeHand(profile) as hand:
+        events: list = []
+        mod = Script([[MotorCommand({"I": 500.0})]] + [[]] * 200)
+        report = run_modality(mod, _ctx(None, profile, hand, events), max_periods=150)
+        assert report.commands == 1
+        assert mod.stopped
+        # The step ramp spreads the move over periods; it ends at the limit, never past it.
+        assert hand.last_reading.motors["I"].command_deg == pytest.approx(index.max_deg)
+        assert all(r.motors["I"].command_deg <= index.max_deg for r in mod.seen)
+
+
+def test_stop_holds_motors_where_they_are_and_open_hand_rests_them():
+    profile = load_profile("H1")
+    with FakeHand(profile) as hand:
+        mod = Script([[MotorCommand({"M": 100.0})], [], [], [Stop()]] + [[]] * 20)
+        run_modality(mod, _ctx(None, profile, hand, []), max_periods=24)
+        held = hand.last_reading.motors["M"].command_deg
+        assert 0.0 < held < 100.0  # stopped part-way through the ramp
+        mod = Script([[OpenHand()]] + [[]] * 100)
+        run_modality(mod, _ctx(None, profile, hand, []), max_periods=100)
+        rest = profile.motor("M").rest_deg
+        assert hand.last_reading.motors["M"].command_deg == pytest.approx(rest)
+
+
+def test_save_and_undo_write_the_grasp_store(tmp_path):
+    profile = load_profile("H1")
+    with FakeHand(profile, contact_deg={"I": 40.0, "T": 30.0}) as hand:
+        events: list = []
+        ctx = _ctx(tmp_path, profile, hand, events)
+        close = MotorCommand({"T": 60.0, "I": 70.0})
+        save = SaveGrasp("C22", 2.5)
+        batches = [[close]] + [[]] * 120 + [[save], [save], [UndoSave()], [Say("done")]]
+        report = run_modality(Script(batches), ctx)
+        ctx.close()
+    assert [k for k, _ in events] == ["saved", "saved", "undo", "say"]
+    with GraspStore(tmp_path / "grasps.sqlite") as store:
+        records = store.grasps()
+    assert len(records) == 1 and report.saved == [records[0].id]
+    rec = records[0]
+    assert rec.object_id == "C22" and rec.height_in == 2.5
+    assert rec.angles["I"] == pytest.approx(70.0, abs=0.5)
+    assert "I" in rec.active  # pressed past half its threshold
+
+
+def test_unknown_motor_is_one_line_error():
+    profile = load_profile("H1")
+    with FakeHand(profile) as hand:
+        mod = Script([[MotorCommand({"wrist": 10.0})]])
+        with pytest.raises(HandctlError, match="unknown motor 'wrist'"):
+            run_modality(mod, _ctx(None, profile, hand, []))
+        assert mod.stopped  # stop() runs however the session ends
