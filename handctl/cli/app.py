@@ -17,6 +17,7 @@ from typing import Annotated
 import typer
 
 from handctl import __version__
+from handctl.cli import batch as batch_cmd
 from handctl.cli import dataset as dataset_cmd
 from handctl.cli import grasp as grasp_cmd
 from handctl.cli import learn as learn_cmd
@@ -40,6 +41,7 @@ app.add_typer(profile_cmd.app, name="profile")
 app.add_typer(objects_cmd.app, name="objects")
 app.add_typer(dataset_cmd.app, name="dataset")
 app.add_typer(plugins_cmd.app, name="plugins")
+app.add_typer(batch_cmd.app, name="batch")
 app.command("grasp")(grasp_cmd.grasp)
 app.command("teach")(teach_cmd.teach)
 app.command("train")(learn_cmd.train)

@@ -1,0 +1,180 @@
+"""``handctl batch run | report | export``: scripted batch grasps from a plan file.
+
+Thin commands over :mod:`handctl.experiments`; the simulator, torch and matplotlib are
+imported inside them, so ``handctl --help`` stays light.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+from handctl.cli.common import JsonOpt
+from handctl.cli.output import Output
+from handctl.errors import HandctlError
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+app = typer.Typer(
+    help="Scripted batch grasps: run a plan's trials in parallel (resumable), report, export.",
+    no_args_is_help=True,
+)
+
+
+class _Phases:
+    """One progress bar per phase of a batch run (teaching, training, trials)."""
+
+    def __init__(self, out: Output) -> None:
+        self.out = out
+        self.stack = contextlib.ExitStack()
+        self.phase: str | None = None
+        self.bar: Any = None
+
+    def __call__(self, phase: str, done: int, total: int) -> None:
+        if phase != self.phase:
+            self.stack.close()
+            self.stack = contextlib.ExitStack()
+            self.bar = self.stack.enter_context(self.out.progress(phase))
+            self.phase = phase
+        if self.bar is not None and total:
+            self.bar(done / total)
+
+    def close(self) -> None:
+        self.stack.close()
+
+
+@app.command("run")
+def run(
+    plan_path: Annotated[str, typer.Argument(metavar="PLAN", help="Plan file (.toml).")],
+    workers: Annotated[
+        int | None,
+        typer.Option("--workers", help="Worker processes (default: every CPU this may use)."),
+    ] = None,
+    out_path: Annotated[
+        str | None,
+        typer.Option("--out", help="Results file (.sqlite); default: PLAN's name in the cwd."),
+    ] = None,
+    executor: Annotated[
+        str, typer.Option("--executor", help="process (this machine) or ray (a Ray cluster).")
+    ] = "process",
+    address: Annotated[
+        str | None,
+        typer.Option("--address", help="Ray cluster address (default: start Ray locally)."),
+    ] = None,
+    limit: Annotated[
+        int | None,
+        typer.Option("--limit", help="Run at most N new trials now; the next run resumes."),
+    ] = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Run every trial of PLAN not yet in the results file; finished trials are kept, so an
+    interrupted run resumes where it stopped."""
+    from handctl.experiments.plan import load_plan
+    from handctl.experiments.results import ResultStore
+    from handctl.experiments.runner import batch_json, run_batch
+
+    out = Output(json_out)
+    plan = load_plan(plan_path)
+    results = Path(out_path) if out_path is not None else Path(f"{plan.name}.sqlite")
+    phases = _Phases(out)
+    try:
+        batch = run_batch(
+            plan,
+            results,
+            workers=workers,
+            executor=executor,
+            address=address,
+            limit=limit,
+            progress=phases,
+        )
+    finally:
+        phases.close()
+    with ResultStore(results, create=False) as store:
+        data = batch_json(batch, store.rows())
+
+    def render(console: Console) -> None:
+        _render_summary(console, data)
+
+    out.result(data, render)
+
+
+def _pct(rate: float | None) -> str:
+    return "-" if rate is None else f"{100 * rate:.1f} %"
+
+
+def _render_summary(console: Console, data: dict[str, Any]) -> None:
+    from rich.table import Table
+
+    r = data["run"]
+    console.print(
+        f"[bold]{data['plan']}[/] on {data['hand']}: {r['stored']} of {r['trials']} trials "
+        f"stored ({r['new_trials']} new, {r['resumed']} resumed) in {r['seconds']:g} s, "
+        f"{r['workers']} {r['executor']} worker(s) -> {data['results']}"
+    )
+    for cond, summary in data["by_condition"].items():
+        table = Table(title=f"condition {cond}", title_justify="left")
+        for col in ("controller", "trials", "success", "undergrasps (sensed)", "faulty", "drops"):
+            table.add_column(col, justify="left" if col == "controller" else "right")
+        for ctrl, s in summary.items():
+            table.add_row(
+                ctrl,
+                str(s["trials"]),
+                _pct(s["success_rate"]),
+                f"{s['undergrasps']} ({s['undergrasps_sensed']})",
+                str(s["faulty_activations"]),
+                str(s["drops"]),
+            )
+        console.print(table)
+    if data["skipped"]:
+        console.print(f"{len(data['skipped'])} combination(s) skipped (see --json 'skipped')")
+    if not r["complete"]:
+        console.print("[yellow]not complete[/]: run the same command again to resume")
+
+
+@app.command("report")
+def report(
+    results_path: Annotated[str, typer.Argument(metavar="RESULTS", help="Results file.")],
+    out_dir: Annotated[
+        str, typer.Option("--out", help="Directory for report.md and its PNGs (created).")
+    ],
+    json_out: JsonOpt = False,
+) -> None:
+    """Write a markdown report with PNG plots (success, undergrasps, angle errors against the
+    taught pattern, traces, final-grasp snapshots) from a results file."""
+    from handctl.experiments.report import build_report
+
+    out = Output(json_out)
+    with out.progress("report") as bar:
+        written = build_report(Path(results_path), Path(out_dir), progress=bar)
+
+    def render(console: Console) -> None:
+        console.print(f"wrote {written['report']} with {len(written['figures'])} figure(s)")
+
+    out.result(written, render)
+
+
+@app.command("export")
+def export(
+    results_path: Annotated[str, typer.Argument(metavar="RESULTS", help="Results file.")],
+    csv_out: Annotated[bool, typer.Option("--csv", help="Export as CSV (the only format).")] = False,
+    out_path: Annotated[
+        str | None, typer.Option("--out", help="CSV file to write (default: stdout).")
+    ] = None,
+) -> None:
+    """Export every stored trial, one row each, for analysis elsewhere."""
+    from handctl.experiments.results import ResultStore
+    from handctl.outfiles import check_output_path, write_text_atomic
+
+    if not csv_out:
+        raise HandctlError("batch export needs a format: --csv")
+    target = None if out_path is None else check_output_path(out_path, (".csv",), what="--out")
+    with ResultStore(Path(results_path), create=False) as store:
+        text = store.export_csv()
+    if target is None:
+        typer.echo(text, nl=False)
+    else:
+        write_text_atomic(target, text)
