@@ -145,14 +145,17 @@ class Modality(ABC):
     """Base class of an input-modality plugin.
 
     Subclasses set :attr:`name` and :attr:`summary`, implement :meth:`poll`, and may override
-    :meth:`start`, :meth:`stop` and :meth:`commands`. :meth:`poll` must not block: it is
-    called once per control period (20 ms at 50 Hz) with the newest reading.
+    :meth:`start`, :meth:`notify`, :meth:`stop` and :meth:`commands`. :meth:`poll` must not
+    block: it is called once per control period (20 ms at 50 Hz) with the newest reading.
     """
 
     name: ClassVar[str] = "modality"
     summary: ClassVar[str] = ""
     realtime: ClassVar[bool] = True
     """Pace the host loop to wall-clock time (a person is in the loop)."""
+    owns_terminal: ClassVar[bool] = False
+    """The modality draws the whole terminal (a full-screen UI): the host holds its own
+    messages until the session ends instead of printing over the screen."""
 
     def __init__(self) -> None:
         self.ctx: ModalityContext | None = None
@@ -169,6 +172,10 @@ class Modality(ABC):
     @abstractmethod
     def poll(self, reading: HandReading) -> Iterable[Action]:
         """Actions for this control period (may be empty); never blocks."""
+
+    def notify(self, kind: str, data: Mapping[str, Any]) -> None:  # noqa: B027  # optional
+        """Called for every event the host reports while this modality runs (``saved`` with
+        the new grasp's id, ``undo``, ``grasp`` results, ...), so a UI can show them."""
 
     def stop(self) -> None:  # noqa: B027  # optional hook: most modalities hold nothing
         """Called once when the session ends, however it ends."""
@@ -208,6 +215,14 @@ def run_modality(
     report = SessionReport()
     pace = modality.realtime if realtime is None else realtime
     period = ctx.backend.control_period_s
+    host_emit = ctx.emit
+
+    def emit(kind: str, data: Mapping[str, Any]) -> None:
+        host_emit(kind, data)
+        modality.notify(kind, data)
+
+    # Events the host reports (a save's new id, an undo) reach the modality too.
+    ctx.emit = emit
     modality.start(ctx)
     try:
         reading = ctx.backend.last_reading
@@ -231,6 +246,7 @@ def run_modality(
                 else:
                     next_t = time.monotonic()  # fell behind (a grasp ran): do not race
     finally:
+        ctx.emit = host_emit
         modality.stop()
     return report
 

@@ -1,13 +1,16 @@
 """``handctl teach``: record a secure-grip pattern for an object at a height.
 
 ``--auto`` runs the simulated operator (the source's teaching procedure: close the fingers in
-the schedule's order, each until its torque threshold). Interactive modalities (keyboard,
-glove, voice) come as plugins.
+the schedule's order, each until its torque threshold). ``--modality NAME`` runs an input
+modality plugin (``handctl.modalities`` entry points: keyboard, voice, glove, or a third
+party's) on any backend, through :func:`handctl.modality.run_modality`.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Annotated
+import json
+import sys
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -24,6 +27,7 @@ from handctl.cli.common import (
     ObjectOpt,
     SeedOpt,
     ShapeOpt,
+    check_backend,
     load_hand,
     resolve_request,
 )
@@ -33,12 +37,54 @@ from handctl.errors import HandctlError
 if TYPE_CHECKING:
     from rich.console import Console
 
+    from handctl.cli.common import ObjectRequest
+    from handctl.modality import SessionReport
+    from handctl.profile import HandProfile
+
 
 def teach(
     auto: Annotated[
         bool, typer.Option("--auto", help="Let the simulated operator find the pattern.")
     ] = False,
+    modality: Annotated[
+        str | None,
+        typer.Option(
+            "--modality",
+            help="Teach interactively with an input-modality plugin: keyboard, voice, glove, "
+            "or any installed (handctl plugins list).",
+        ),
+    ] = None,
     hand: HandOpt = "H2",
+    backend: Annotated[
+        str,
+        typer.Option(help="Hand backend for --modality: sim, or any installed (plugins list)."),
+    ] = "sim",
+    port: Annotated[
+        str | None,
+        typer.Option(help="Serial device or pyserial URL of a hardware backend (--modality)."),
+    ] = None,
+    protocol: Annotated[
+        str | None, typer.Option(help="Wire protocol of a serial backend (--modality).")
+    ] = None,
+    baudrate: Annotated[int, typer.Option(help="Serial speed, bit/s (--modality).")] = 115200,
+    db: Annotated[
+        str | None,
+        typer.Option("--db", help="Grasp store the session saves to (default: the user's)."),
+    ] = None,
+    model: Annotated[
+        str | None,
+        typer.Option(help="Grasp network (handctl train --out) for the modality's grasp requests."),
+    ] = None,
+    option: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--option", help="KEY=VALUE setting for the modality (repeatable; see its docs)."
+        ),
+    ] = None,
+    periods: Annotated[
+        int | None,
+        typer.Option(help="End the --modality session after this many control periods."),
+    ] = None,
     object_id: ObjectOpt = None,
     shape: ShapeOpt = None,
     diameter: DiameterOpt = None,
@@ -51,11 +97,47 @@ def teach(
     gui: GuiOpt = False,
     json_out: JsonOpt = False,
 ) -> None:
-    """Find the secure-grip pattern (motor angles) for an object at a height."""
+    """Find the secure-grip pattern (motor angles) for an object at a height.
+
+    --auto: the simulated operator closes each finger until its torque threshold.
+    --modality NAME: a person teaches through an input-modality plugin (e.g. keyboard), on
+    the simulated hand or a real one (--backend serial --port ...); grasps saved go to --db.
+    """
+    if auto and modality is not None:
+        raise HandctlError("give --auto or --modality, not both")
+    if modality is not None:
+        _teach_with_modality(
+            modality,
+            hand=hand,
+            backend=backend,
+            port=port,
+            protocol=protocol,
+            baudrate=baudrate,
+            db=db,
+            model=model,
+            options=option or [],
+            periods=periods,
+            object_args={
+                "object_id": object_id,
+                "shape": shape,
+                "diameter": diameter,
+                "length": length,
+                "mesh": mesh,
+                "mass": mass,
+                "friction": friction,
+            },
+            height=height,
+            seed=seed,
+            gui=gui,
+            json_out=json_out,
+        )
+        return
     if not auto:
+        from handctl.plugins import available
+
+        names = ", ".join(sorted(available("modality"))) or "none installed"
         raise HandctlError(
-            "interactive teaching (keyboard, glove, voice) comes as modality plugins in a later "
-            "release; use --auto for the simulated operator"
+            f"choose --auto (the simulated operator) or --modality NAME (installed: {names})"
         )
     out = Output(json_out)
     profile = load_hand(hand)
@@ -111,3 +193,186 @@ def teach(
         console.print(f"as --angles: '{pairs}'")
 
     out.result(data, render)
+
+
+def _parse_options(items: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` strings -> dict; values stay strings (the modality parses its own)."""
+    options: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise HandctlError(f"--option {item!r} is not KEY=VALUE (e.g. close_deg_per_s=20)")
+        options[key.strip()] = value.strip()
+    return options
+
+
+def _teach_with_modality(
+    name: str,
+    *,
+    hand: str,
+    backend: str,
+    port: str | None,
+    protocol: str | None,
+    baudrate: int,
+    db: str | None,
+    model: str | None,
+    options: list[str],
+    periods: int | None,
+    object_args: dict[str, str | None],
+    height: str,
+    seed: int,
+    gui: bool,
+    json_out: bool,
+) -> None:
+    """Run modality plugin ``name`` on an open backend until it quits (or ``periods``)."""
+    from handctl.modality import ModalityContext, run_modality
+    from handctl.plugins import BackendOptions, modality_class, open_backend
+
+    out = Output(json_out)
+    profile = load_hand(hand)
+    cls = modality_class(name)
+    backend = check_backend(backend)
+    settings = _parse_options(options)
+    if periods is not None and periods < 1:
+        raise HandctlError(f"--periods {periods}: allowed a whole number of at least 1")
+    if baudrate <= 0:
+        raise HandctlError(f"--baudrate {baudrate}: allowed a positive number of bit/s")
+    request = None
+    if any(v is not None for k, v in object_args.items() if k in ("object_id", "shape", "mesh")):
+        request = resolve_request(profile, **object_args, height=height)
+    predict = _predictor(model, profile) if model is not None else None
+    if db is not None:
+        _check_store(db)
+
+    events: list[dict[str, Any]] = []
+    held = cls.owns_terminal  # a full-screen modality: print its events after the session
+
+    def emit(kind: str, data: Any) -> None:
+        event = {"event": kind, **dict(data)}
+        events.append(event)
+        if not held:
+            _print_event(out, event)
+
+    hand_backend = open_backend(
+        backend,
+        profile,
+        BackendOptions(seed=seed, gui=gui, port=port, protocol=protocol, baudrate=baudrate),
+    )
+    ctx = ModalityContext(
+        profile=profile,
+        backend=hand_backend,
+        emit=emit,
+        store_path=db,
+        object=request.spec if request else None,
+        height_in=request.height_in if request else None,
+        options=settings,
+        predict=predict,
+    )
+    try:
+        _place_object(hand_backend, request)
+        report = run_modality(cls(), ctx, max_periods=periods)
+    except KeyboardInterrupt:
+        report = None  # Ctrl-C ends the session; what it saved is saved
+    finally:
+        ctx.close()
+        hand_backend.close()
+    if held:
+        for event in events:
+            _print_event(out, event)
+    data = _session_json(profile, name, backend, request, report, events)
+
+    def render(console: Console) -> None:
+        saved = data["saved"]
+        console.print(
+            f"{profile.name} {name} session on {backend}: {data['periods']} periods, "
+            f"{data['commands']} commands, saved {len(saved)} grasp(s)"
+            + (f": {', '.join(f'#{g}' for g in saved)}" if saved else "")
+        )
+
+    out.result(data, render)
+
+
+def _place_object(hand_backend: Any, request: ObjectRequest | None) -> None:
+    """Hang the object at its height in a hand that can place one (the simulated hand), so
+    the person grasps something real; on hardware the person has placed it."""
+    if request is None:
+        return
+    loader = getattr(hand_backend, "load_object", None)
+    if loader is not None:
+        from handctl.units import in_to_m
+
+        loader(
+            request.spec,
+            in_to_m(request.height_in),
+            mass_kg=request.spec.mass_kg,
+            friction=request.spec.friction,
+        )
+
+
+def _predictor(model: str, profile: HandProfile) -> Any:
+    from handctl.learn.predictor import Predictor  # torch, only when a model is given
+
+    predictor = Predictor.load(model, profile)
+
+    def predict(obj: Any, height_in: float) -> tuple[dict[str, float], list[str] | None]:
+        p = predictor.predict(obj, height_in)
+        return dict(p.angles), list(p.active) if p.active is not None else None
+
+    return predict
+
+
+def _check_store(db: str) -> None:
+    """Open (creating) the grasp store now, so a bad --db fails before the hand opens."""
+    from handctl.learn.store import GraspStore
+
+    GraspStore(db).close()
+
+
+def _print_event(out: Output, event: dict[str, Any]) -> None:
+    """One line per event on stderr: JSON with ``--json`` (stdout keeps the one result)."""
+    if out.json_mode:
+        sys.stderr.write(json.dumps(event, default=str) + "\n")
+    else:
+        detail = ", ".join(f"{k}={v}" for k, v in event.items() if k != "event")
+        out.note(f"[bold]{event['event']}[/] {detail}")
+
+
+def _session_json(
+    profile: HandProfile,
+    name: str,
+    backend: str,
+    request: ObjectRequest | None,
+    report: SessionReport | None,
+    events: list[dict[str, Any]],
+) -> dict[str, Any]:
+    body = (
+        report.to_json()
+        if report is not None
+        else {
+            "periods": None,
+            "commands": None,
+            "saved": _saved_ids(events),
+            "grasps": [],
+        }
+    )
+    return {
+        "hand": profile.name,
+        "modality": name,
+        "backend": backend,
+        "object": request.spec.id if request else None,
+        "height_in": request.height_in if request else None,
+        "interrupted": report is None,
+        **body,
+        "events": events,
+    }
+
+
+def _saved_ids(events: list[dict[str, Any]]) -> list[int]:
+    """Grasps saved and not undone, from the events (an interrupted session has no report)."""
+    saved: list[int] = []
+    for e in events:
+        if e["event"] == "saved":
+            saved.append(e["id"])
+        elif e["event"] == "undo" and e.get("deleted") in saved:
+            saved.remove(e["deleted"])
+    return saved

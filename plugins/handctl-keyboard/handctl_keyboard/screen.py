@@ -1,0 +1,144 @@
+"""The full-screen view of a keyboard teach session, drawn with blessed.
+
+:func:`frame` builds the lines as plain text (testable without a terminal); :class:`Screen`
+owns the terminal: full screen, keys without Enter (cbreak), hidden cursor, and puts it back
+however the session ends.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, TextIO
+
+from handctl.errors import HandctlError
+from handctl_keyboard.keys import command_for, help_items
+
+if TYPE_CHECKING:
+    from blessed import Terminal
+
+    from handctl_keyboard.state import MotorView
+
+BAR_CELLS = 10
+"""Width of the torque bar; full at the motor's threshold."""
+
+
+def torque_cell(torque_nm: float | None, threshold_nm: float | None) -> str:
+    """``0.123/0.162 ██████····`` (N*m, bar full at the threshold), or ``-`` unsensed."""
+    if torque_nm is None:
+        return "-"
+    if threshold_nm is None:
+        return f"{torque_nm:6.3f}"
+    filled = round(BAR_CELLS * min(1.0, max(0.0, torque_nm / threshold_nm)))
+    return f"{torque_nm:6.3f}/{threshold_nm:.3f} " + "█" * filled + "·" * (BAR_CELLS - filled)
+
+
+def contact_cell(row: MotorView) -> str:
+    """``touch`` when the finger presses (torque at threshold or a pad), pads as ●/○."""
+    pads = "".join("●" if p else "○" for p in row.pads)
+    word = "RELEASED" if row.released else ("touch" if row.contact else "")
+    return " ".join(x for x in (word, pads) if x)
+
+
+def frame(
+    title: str,
+    rows: Sequence[MotorView],
+    selected: int,
+    moving: Sequence[str],
+    saved: Sequence[int],
+    message: str,
+    width: int = 100,
+) -> list[str]:
+    """The screen's lines, plain text, each cut to ``width`` columns."""
+    lines = [title, ""]
+    lines.append(
+        f"   {'#':>2} {'motor':<6}{'finger':<7}{'angle°':>8}  {'range°':<10} "
+        f"{'torque/threshold N*m':<27} contact"
+    )
+    for i, r in enumerate(rows):
+        mark = ">" if i == selected else " "
+        moving_mark = "»" if r.closing else " "
+        lines.append(
+            f" {mark} {i + 1:>2} {r.name:<6}{r.finger:<7}{r.angle_deg:>7.1f}{moving_mark}  "
+            f"{f'{r.min_deg:g}..{r.max_deg:g}':<10} "
+            f"{torque_cell(r.torque_nm, r.threshold_nm):<27} {contact_cell(r)}"
+        )
+    lines.append("")
+    lines.append(f"moving: {', '.join(moving) if moving else '-'}")
+    lines.append(f"saved this session: {', '.join(f'#{g}' for g in saved) if saved else '-'}")
+    lines.append(f"> {message}")
+    lines.append("")
+    # Key help, wrapped to the width.
+    line = "keys:"
+    for item in help_items():
+        if len(line) + 3 + len(item) > width:
+            lines.append(line)
+            line = "     "
+        line += ("  " if line.strip() else " ") + item
+    lines.append(line)
+    return [ln[:width] for ln in lines]
+
+
+class Screen:
+    """The terminal the session draws on and reads keys from (stdin).
+
+    Draws on stderr when it is a terminal (stdout stays free for ``--json``), else on stdout.
+    """
+
+    def __init__(self) -> None:
+        stream = _tty_stream()
+        from blessed import Terminal  # only once a session starts: discovery stays light
+
+        self.term: Terminal = Terminal(stream=stream)
+        self._stream = stream
+        self._stack = contextlib.ExitStack()
+
+    def __enter__(self) -> Screen:
+        self._stack.enter_context(self.term.fullscreen())
+        self._stack.enter_context(self.term.cbreak())
+        self._stack.enter_context(self.term.hidden_cursor())
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        self._stack.close()
+        self._stream.flush()
+
+    def commands(self) -> list[str]:
+        """Key commands typed since the last call (never waits)."""
+        out = []
+        while True:
+            key = self.term.inkey(timeout=0)
+            if not key:
+                return out
+            cmd = command_for(key.name if key.is_sequence else None, str(key))
+            if cmd is not None:
+                out.append(cmd)
+
+    def draw(self, lines: Sequence[str], selected_row: int) -> None:
+        """Redraw in place (no clear, so no flicker); the selected motor's row in reverse."""
+        t = self.term
+        parts = [t.home]
+        for y, text in enumerate(lines[: max(1, t.height - 1)]):
+            styled = t.reverse(text) if y == selected_row else text
+            parts.append(t.move_xy(0, y) + styled + t.clear_eol)
+        parts.append(t.clear_eos)
+        self._stream.write("".join(parts))
+        self._stream.flush()
+
+
+def _tty_stream() -> TextIO:
+    stdin = sys.__stdin__
+    if stdin is None or not stdin.isatty():
+        raise HandctlError(
+            "the keyboard session needs an interactive terminal: standard input is not one"
+        )
+    for stream in (sys.__stderr__, sys.__stdout__):
+        if stream is not None and stream.isatty():
+            return stream
+    raise HandctlError(
+        "the keyboard session needs an interactive terminal: neither stdout nor stderr is one"
+    )

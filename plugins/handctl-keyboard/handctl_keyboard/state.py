@@ -1,0 +1,334 @@
+"""What the person at the keyboard is doing, as pure logic: commands and readings in, actions out.
+
+Nothing here draws or reads keys (see :mod:`handctl_keyboard.screen`), and nothing moves a
+motor: every move is a :class:`~handctl.modality.MotorCommand` the host sends through the
+backend's safety guard, so the profile's limits, step limit and torque cut-off hold whatever
+the person types. Angles are servo degrees (higher closes), torques N*m, times seconds of
+backend time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from handctl.control.controllers import TorqueDetector
+from handctl.modality import (
+    Action,
+    MotorCommand,
+    OpenHand,
+    Quit,
+    SaveGrasp,
+    Stop,
+    UndoSave,
+)
+from handctl.units import lbin_to_nm
+
+if TYPE_CHECKING:
+    from handctl.hardware.base import HandReading, MotorReading
+    from handctl.objects import ObjectSpec
+    from handctl.profile import HandProfile, Motor
+
+ACTIVE_MARGIN_DEG = 2.0
+"""An unsensed motor closed more than this past its rest angle counts as active when saved
+(nothing else tells whether it presses on the object)."""
+
+CLAMP_TOLERANCE_DEG = 0.01
+"""A command applied this much away from what was asked was changed by the safety guard."""
+
+
+@dataclass
+class _Closing:
+    """A motor creeping closed until contact: its detector and when it started (s)."""
+
+    detector: TorqueDetector | None
+    started_s: float
+
+
+@dataclass
+class MotorView:
+    """One motor's row on the screen."""
+
+    name: str
+    finger: str
+    angle_deg: float
+    min_deg: float
+    max_deg: float
+    torque_nm: float | None
+    threshold_nm: float | None
+    pads: tuple[bool, ...]
+    contact: bool
+    closing: bool
+    released: bool
+
+
+@dataclass
+class TeachState:
+    """The keyboard session's state machine.
+
+    ``close_deg_per_s`` is how fast "close finger" creeps (servo deg/s); it stops each motor
+    at contact: a sensed motor when its torque is confirmed at its threshold (the same
+    inrush-proof :class:`~handctl.control.controllers.TorqueDetector` the event-based
+    controller uses), any motor when a pad on its finger fires, or at its limit.
+    """
+
+    profile: HandProfile
+    object: ObjectSpec | str | None = None
+    height_in: float | None = None
+    close_deg_per_s: float = 25.0
+    selected: int = 0
+    message: str = ""
+    saved: list[int] = field(default_factory=list)
+    _closing: dict[str, _Closing] = field(default_factory=dict)
+    _sent: dict[str, float] = field(default_factory=dict)
+    """Targets asked in this control period (several keys may arrive in one)."""
+    _to_check: dict[str, float] = field(default_factory=dict)
+    """Targets asked in the previous period, checked against what the guard applied."""
+    _torques: dict[str, deque[float]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.close_deg_per_s) and self.close_deg_per_s > 0):
+            raise ValueError(
+                f"close speed {self.close_deg_per_s!r} deg/s: allowed a positive number"
+            )
+
+    # -- what the screen shows ---------------------------------------------------------
+    @property
+    def motor(self) -> Motor:
+        """The selected motor."""
+        return self.profile.motors[self.selected]
+
+    @property
+    def moving(self) -> list[str]:
+        """Motors creeping closed now."""
+        return list(self._closing)
+
+    def view(self, reading: HandReading) -> list[MotorView]:
+        """One row per motor, in profile order."""
+        rows = []
+        for m in self.profile.motors:
+            mr = reading.motors[m.name]
+            rows.append(
+                MotorView(
+                    name=m.name,
+                    finger=m.finger,
+                    angle_deg=mr.command_deg,
+                    min_deg=m.min_deg,
+                    max_deg=m.max_deg,
+                    torque_nm=self._smoothed(m.name),
+                    threshold_nm=m.threshold_nm,
+                    pads=tuple(mr.pads),
+                    contact=self._in_contact(m, mr),
+                    closing=m.name in self._closing,
+                    released=m.name in reading.released,
+                )
+            )
+        return rows
+
+    # -- input ---------------------------------------------------------------------------
+    def handle(self, command: str, reading: HandReading) -> list[Action]:
+        """Actions for one key command (see :mod:`handctl_keyboard.keys`)."""
+        motors = self.profile.motors
+        if command == "next":
+            self.selected = (self.selected + 1) % len(motors)
+        elif command == "prev":
+            self.selected = (self.selected - 1) % len(motors)
+        elif command.startswith("select:"):
+            index = int(command.split(":", 1)[1]) - 1
+            if 0 <= index < len(motors):
+                self.selected = index
+            else:
+                self.message = f"no motor {index + 1}: this hand has {len(motors)}"
+        elif command.startswith("jog"):
+            return self._jog(float(command[3:]), reading)
+        elif command == "close":
+            self._start_closing(reading)
+        elif command == "open":
+            finger = self.motor.finger
+            names = [m for m in motors if m.finger == finger]
+            for m in names:
+                self._closing.pop(m.name, None)
+                self._sent.pop(m.name, None)
+            self.message = f"opening finger {finger}"
+            return [MotorCommand({m.name: m.rest_deg for m in names})]
+        elif command == "open-hand":
+            self._closing.clear()
+            self._sent.clear()
+            self.message = "opening the hand"
+            return [OpenHand()]
+        elif command == "stop":
+            self._closing.clear()
+            self._sent.clear()
+            self.message = "stopped"
+            return [Stop()]
+        elif command == "save":
+            return self._save(reading)
+        elif command == "undo":
+            return [UndoSave()]
+        elif command == "quit":
+            return [Quit()]
+        return []
+
+    def tick(self, reading: HandReading) -> list[Action]:
+        """Actions for one control period: the next step of every closing motor."""
+        for name, mr in reading.motors.items():
+            if mr.torque_nm is not None:
+                self._torques.setdefault(name, deque(maxlen=3)).append(mr.torque_nm)
+        # This reading shows what the guard made of the previous period's commands.
+        checked, self._to_check = self._to_check, {}
+        self._report_clamps(reading, checked)
+        actions = self._creep(reading, checked)
+        self._to_check, self._sent = self._sent, {}
+        return actions
+
+    def _creep(self, reading: HandReading, checked: Mapping[str, float]) -> list[Action]:
+        """The next step of every motor closing to contact."""
+        if not self._closing:
+            return []
+        step = self.close_deg_per_s / self.profile.control.rate_hz  # deg per control period
+        targets: dict[str, float] = {}
+        for name in list(self._closing):
+            motor, mr = self.profile.motor(name), reading.motors[name]
+            why = self._closing_done(motor, mr, self._closing[name], reading.t_s, checked.get(name))
+            if why is not None:
+                del self._closing[name]
+                self.message = f"{name}: {why} at {mr.command_deg:.1f}°"
+                continue
+            targets[name] = min(motor.max_deg, mr.command_deg + step)
+        if not targets:
+            return []
+        self._sent.update(targets)
+        return [MotorCommand(targets)]
+
+    def notify(self, kind: str, data: Mapping[str, Any]) -> None:
+        """Show what the host did with a save or undo."""
+        if kind == "saved":
+            self.saved.append(int(data["id"]))
+            self.message = (
+                f"saved grasp #{data['id']} ({data.get('object')} at {data.get('height_in'):g} in)"
+            )
+        elif kind == "undo":
+            gid = data.get("deleted")
+            if gid is None:
+                self.message = "nothing to undo: no grasp saved in this session"
+            else:
+                if gid in self.saved:
+                    self.saved.remove(gid)
+                self.message = f"deleted grasp #{gid}"
+        elif kind == "say":
+            self.message = str(data.get("text", ""))
+
+    # -- internals -----------------------------------------------------------------------
+    def _jog(self, delta: float, reading: HandReading) -> list[Action]:
+        motor = self.motor
+        self._closing.pop(motor.name, None)  # a jog takes the motor over from "close"
+        base = self._sent.get(motor.name, reading.motors[motor.name].command_deg)
+        target = base + delta
+        self._sent[motor.name] = target
+        return [MotorCommand({motor.name: target})]
+
+    def _start_closing(self, reading: HandReading) -> None:
+        motor = self.motor
+        # An aimed motor (thumb abduction) is positioned, not closed onto the object: "close"
+        # on a finger leaves it where the person aimed it, unless it is the one selected.
+        names = (
+            [motor]
+            if motor.teach_aim
+            else [m for m in self.profile.motors if m.finger == motor.finger and not m.teach_aim]
+        )
+        for m in names:
+            detector = None
+            if m.sensor is not None and m.threshold_nm is not None:
+                servo = self.profile.servos[m.servo]
+                # The spike gate spans the servo's start-up inrush, as in the event controller.
+                spans = math.floor(servo.inrush_s * self.profile.control.rate_hz + 1e-9) + 1
+                detector = TorqueDetector(
+                    m.threshold_nm,
+                    filter_samples=self.profile.control.filter_samples,
+                    confirm_samples=self.profile.control.confirm_samples,
+                    max_spike_samples=spans,
+                )
+            self._closing[m.name] = _Closing(detector, reading.t_s)
+        self.message = f"closing {', '.join(m.name for m in names)} to contact"
+
+    def _closing_done(
+        self, motor: Motor, mr: MotorReading, state: _Closing, t_s: float, asked: float | None
+    ) -> str | None:
+        """Why a closing motor stops now, or None to keep closing."""
+        ignore_s = self.profile.control.inrush_ignore_s
+        # Readings right after the servo starts carry its inrush: not contact.
+        if (
+            state.detector is not None
+            and mr.torque_nm is not None
+            and t_s - state.started_s >= ignore_s
+            and state.detector.push(mr.torque_nm)
+        ):
+            return "contact (torque at threshold)"
+        if any(mr.pads):
+            return "contact (pad)"
+        if mr.command_deg >= motor.max_deg - CLAMP_TOLERANCE_DEG:
+            return "limit reached"
+        if asked is not None and mr.command_deg < asked - CLAMP_TOLERANCE_DEG:
+            return "held by the torque cut-off"
+        return None
+
+    def _report_clamps(self, reading: HandReading, checked: Mapping[str, float]) -> None:
+        """Tell the person when the safety guard changed a jog (limit or torque cut-off)."""
+        for name, asked in checked.items():
+            if name in self._closing:
+                continue
+            mr = reading.motors[name]
+            applied = mr.command_deg
+            if abs(applied - asked) <= CLAMP_TOLERANCE_DEG:
+                continue
+            motor = self.profile.motor(name)
+            if name in reading.released:
+                why = "released by stall protection"
+            elif asked > motor.max_deg or asked < motor.min_deg:
+                why = f"limit {motor.min_deg:g}..{motor.max_deg:g}°"
+            elif asked > applied and self._at_cutoff(name):
+                why = f"torque cut-off {self.profile.safety.torque_cutoff_lbin:g} lb-in"
+            else:
+                why = f"step limit {self.profile.safety.max_step_deg:g}°/period, ramping"
+            self.message = f"{name}: asked {asked:.1f}°, held at {applied:.1f}° ({why})"
+
+    def _at_cutoff(self, name: str) -> bool:
+        torque = self._smoothed(name)
+        return torque is not None and torque >= lbin_to_nm(self.profile.safety.torque_cutoff_lbin)
+
+    def _smoothed(self, name: str) -> float | None:
+        history = self._torques.get(name)
+        return sum(history) / len(history) if history else None
+
+    def _in_contact(self, motor: Motor, mr: MotorReading) -> bool:
+        torque = self._smoothed(motor.name)
+        pressed = (
+            torque is not None and motor.threshold_nm is not None and torque >= motor.threshold_nm
+        )
+        return pressed or any(mr.pads)
+
+    def active(self, reading: HandReading) -> tuple[str, ...]:
+        """Motors that hold the object now: sensed ones at half their threshold or more (the
+        host's rule), any with a pad firing, and unsensed ones closed past their rest."""
+        out = []
+        for m in self.profile.motors:
+            mr = reading.motors[m.name]
+            torque = self._smoothed(m.name)
+            if any(mr.pads):
+                out.append(m.name)
+            elif m.threshold_nm is not None and torque is not None and m.sensor is not None:
+                if torque >= 0.5 * m.threshold_nm:
+                    out.append(m.name)
+            elif not m.teach_aim and mr.command_deg > m.rest_deg + ACTIVE_MARGIN_DEG:
+                out.append(m.name)
+        return tuple(out)
+
+    def _save(self, reading: HandReading) -> list[Action]:
+        if self.object is None or self.height_in is None:
+            self.message = "nothing to save against: start the session with --object and --height"
+            return []
+        self.message = "saving..."
+        return [SaveGrasp(self.object, self.height_in, active=self.active(reading))]
