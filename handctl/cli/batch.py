@@ -160,7 +160,9 @@ def report(
 @app.command("export")
 def export(
     results_path: Annotated[str, typer.Argument(metavar="RESULTS", help="Results file.")],
-    csv_out: Annotated[bool, typer.Option("--csv", help="Export as CSV (the only format).")] = False,
+    csv_out: Annotated[
+        bool, typer.Option("--csv", help="Export as CSV (the only format).")
+    ] = False,
     out_path: Annotated[
         str | None, typer.Option("--out", help="CSV file to write (default: stdout).")
     ] = None,

@@ -675,9 +675,61 @@ class EventBasedController(_ScheduledController):
             st.phase = _Phase.STOPPED
 
 
+MASS_THRESHOLD_CAP = 0.8
+"""The mass-aware controller never asks for more than this fraction of the safety layer's
+torque cut-off: at the cut-off the guard stops the motor before the threshold confirms."""
+
+
+def mass_scale(profile: HandProfile, mass_kg: float | None) -> float:
+    """How much a load of ``mass_kg`` (kg) raises the grip torque the thresholds were set for.
+
+    The source's thresholds are the mean torques of secure grasps of its light objects; the
+    friction a grip needs grows with the weight it carries, and the normal force with the
+    finger torque, so the factor is the load over the profile's default object mass, never
+    below 1 (a lighter object keeps the source's thresholds). None: 1.
+    """
+    if mass_kg is None:
+        return 1.0
+    reference = profile.scene.default_mass_g / 1e3
+    return max(1.0, float(mass_kg) / reference)
+
+
+class MassAwareController(EventBasedController):
+    """The two-stage controller with thresholds scaled to the object's weight (beyond the
+    source, which named object weight as a limit).
+
+    Each sensed motor's threshold is multiplied by :func:`mass_scale` for ``mass_kg``, capped
+    at :data:`MASS_THRESHOLD_CAP` of the safety cut-off (and never below the profile's own
+    threshold). Without a mass it is exactly :class:`EventBasedController`.
+    """
+
+    name = "event-mass"
+
+    def __init__(
+        self,
+        profile: HandProfile,
+        plan: GraspPlan,
+        *,
+        thresholds_nm: Mapping[str, float] | None = None,
+        regrip: bool = True,
+        mass_kg: float | None = None,
+    ) -> None:
+        factor = mass_scale(profile, mass_kg)
+        cap = MASS_THRESHOLD_CAP * lbin_to_nm(profile.safety.torque_cutoff_lbin)
+        scaled: dict[str, float] = {}
+        for m in profile.motors:
+            base = (thresholds_nm or {}).get(m.name, m.threshold_nm)
+            if base is not None:
+                scaled[m.name] = max(base, min(base * factor, cap))
+        super().__init__(profile, plan, thresholds_nm=scaled, regrip=regrip)
+        self.mass_kg = mass_kg
+        self.mass_factor = factor
+
+
 CONTROLLERS: dict[str, type[_ScheduledController]] = {
     OpenLoopController.name: OpenLoopController,
     EventBasedController.name: EventBasedController,
+    MassAwareController.name: MassAwareController,
 }
 """Controllers that execute a :class:`GraspPlan`, by name."""
 
@@ -688,14 +740,20 @@ def make_controller(
     plan: GraspPlan,
     *,
     thresholds_nm: Mapping[str, float] | None = None,
+    mass_kg: float | None = None,
 ) -> Controller:
-    """The plan-executing controller named ``kind`` ("open-loop" or "event")."""
+    """The plan-executing controller named ``kind`` ("open-loop", "event" or "event-mass").
+
+    ``mass_kg`` (the object's mass, kg) is used by "event-mass" only; the others ignore it.
+    """
     try:
         cls = CONTROLLERS[kind]
     except KeyError:
         raise CommandError(
             f"unknown controller {kind!r}; allowed: {', '.join(CONTROLLERS)}"
         ) from None
+    if cls is MassAwareController:
+        return MassAwareController(profile, plan, thresholds_nm=thresholds_nm, mass_kg=mass_kg)
     return cls(profile, plan, thresholds_nm=thresholds_nm)
 
 

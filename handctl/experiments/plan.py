@@ -1,0 +1,422 @@
+"""Batch plan files: TOML, validated on load, one line naming the key when something is wrong.
+
+A plan says which hand, which objects at which heights, which predictors give the stage-1
+targets and which controllers close the hand; optional conditions perturb the trials (object
+placed off centre, friction scaled, heavier object, current-sensor zero drift and noise).
+Paths inside a plan (model files, grasp stores, meshes, a profile file) are relative to the
+plan file, so a plan and its files travel together.
+
+Lengths in plan files follow the CLI: a bare number is inches, a string may carry a unit
+(``"74mm"``); masses are kg (``mass_kg``) or a string with a unit (``mass = "120g"``); hold
+time is seconds; offsets are millimetres; zero drift is millivolts.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from handctl.errors import HandctlError, ObjectSpecError
+from handctl.objects import ObjectSpec, catalog_object, parse_height, resolve_object
+from handctl.profile import HandProfile
+
+PLAN_SECTIONS = ("plan", "predictor", "object", "condition")
+SPECIAL_SOURCES = ("taught", "oracle")
+"""Predictor sources that are not model files: the nearest stored grasp, and the simulated
+operator's own taught pattern for that very object and height."""
+
+
+class PlanError(HandctlError):
+    """A plan file is missing, malformed or inconsistent (one line naming file and key)."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+Number = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class PlanSection(_Strict):
+    """The ``[plan]`` table."""
+
+    name: Annotated[str, Field(min_length=1)]
+    hand: Annotated[str, Field(min_length=1)]
+    backend: str = "sim"
+    heights_in: Annotated[list[float | str], Field(min_length=1)]
+    controllers: Annotated[list[str], Field(min_length=1)]
+    repeats: Annotated[int, Field(ge=1, le=1000)] = 1
+    seed: int = 0
+    hold_s: Annotated[Number, Field(gt=0, le=60)] = 2.0
+    """Hold test length after the string is released (s)."""
+    shake: bool = False
+    snapshots: bool = True
+    """Render a small PNG of every final grasp (for the report's grid)."""
+    jitter_deg: Annotated[Number, Field(ge=0, le=30)] = 0.0
+    """Operator jitter of the data set generated to train networks (servo degrees, sd)."""
+
+
+class PredictorSection(_Strict):
+    """One ``[[predictor]]``: a model file, a network to train first, ``taught`` or ``oracle``."""
+
+    name: Annotated[str, Field(min_length=1)]
+    model: str | None = None
+    kind: str | None = None
+    hidden: Annotated[int, Field(ge=1, le=256)] | None = None
+    iterations: Annotated[int, Field(ge=1, le=100_000)] | None = None
+    optimizer: str | None = None
+    seed: int = 0
+    db: str | None = None
+    """A grasp store: what ``taught`` searches, or what a network trains on (default: a data
+    set generated on the simulated hand)."""
+    activation: Literal["head", "margin"] = "head"
+
+
+class ObjectSection(_Strict):
+    """One ``[[object]]``: a catalog id, or a shape with sizes (or a mesh)."""
+
+    id: Annotated[str, Field(min_length=1)]
+    shape: str | None = None
+    mesh: str | None = None
+    diameter: float | str | None = None
+    length: float | str | None = None
+    mass_kg: Annotated[Number, Field(gt=0, le=20)] | None = None
+    mass: str | None = None
+    friction: Annotated[Number, Field(gt=0, le=5)] | None = None
+
+
+class ConditionSection(_Strict):
+    """One ``[[condition]]``: a perturbation applied to every trial (robustness plans)."""
+
+    name: Annotated[str, Field(min_length=1)]
+    offset_mm: Number | Annotated[list[Number], Field(min_length=3, max_length=3)] = 0.0
+    """Object placement offset (mm): a number shifts it along the palm's x axis (across the
+    fingers), a list is (x, y, z) in the hand frame."""
+    friction_scale: Annotated[Number, Field(gt=0, le=10)] = 1.0
+    mass_kg: Annotated[Number, Field(gt=0, le=20)] | None = None
+    zero_drift_mv: Annotated[Number, Field(ge=-2500, le=2500)] = 0.0
+    """ACS712 zero offset (mV) on every current sensor: an uncalibrated drift."""
+    noise_scale: Annotated[Number, Field(ge=0, le=100)] = 1.0
+    """Current-sensor noise as a multiple of the profile's datasheet noise."""
+
+    @field_validator("offset_mm")
+    @classmethod
+    def _offset(cls, value: Any) -> Any:
+        if isinstance(value, list) and not all(math.isfinite(v) for v in value):
+            raise ValueError("offsets must be finite millimetres")
+        return value
+
+    @property
+    def offset_m(self) -> tuple[float, float, float]:
+        if isinstance(self.offset_mm, list):
+            x, y, z = self.offset_mm
+            return (x / 1e3, y / 1e3, z / 1e3)
+        return (float(self.offset_mm) / 1e3, 0.0, 0.0)
+
+
+class PlanFile(_Strict):
+    plan: PlanSection
+    predictor: Annotated[list[PredictorSection], Field(min_length=1)]
+    object: Annotated[list[ObjectSection], Field(min_length=1)]
+    condition: list[ConditionSection] = Field(default_factory=list)
+
+
+NOMINAL = ConditionSection(name="nominal")
+
+
+@dataclass(frozen=True)
+class PredictorSpec:
+    """A predictor as the runner needs it: ``source`` is model, train, taught or oracle."""
+
+    name: str
+    source: Literal["model", "train", "taught", "oracle"]
+    model_path: Path | None = None
+    kind: str | None = None
+    hidden: int | None = None
+    iterations: int | None = None
+    optimizer: str | None = None
+    seed: int = 0
+    db: Path | None = None
+    activation: str = "head"
+
+
+@dataclass(frozen=True)
+class BatchPlan:
+    """A validated plan: resolved profile, objects, predictors, controllers and conditions."""
+
+    path: Path
+    name: str
+    profile: HandProfile
+    backend: str
+    heights_in: tuple[float, ...]
+    controllers: tuple[str, ...]
+    repeats: int
+    seed: int
+    hold_s: float
+    shake: bool
+    snapshots: bool
+    jitter_deg: float
+    predictors: tuple[PredictorSpec, ...]
+    objects: tuple[ObjectSpec, ...]
+    conditions: tuple[ConditionSection, ...]
+    digest: str = field(default="")
+    """SHA-256 of the plan's content (what a results file was made from)."""
+
+
+def _loc(loc: tuple[Any, ...]) -> str:
+    """('predictor', 1, 'hidden') -> 'predictor[2].hidden' (tables counted from 1)."""
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part + 1}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "(top level)"
+
+
+def _validation_line(path: Path, err: ValidationError) -> str:
+    first = err.errors()[0]
+    loc = tuple(p for p in first["loc"] if not (isinstance(p, str) and p.startswith("function")))
+    # pydantic names union branches (int, str, ...) in the location; they are not keys.
+    loc = tuple(p for p in loc if p not in ("float", "str", "int", "list[float]"))
+    msg = first["msg"]
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key"
+    elif first["type"] == "missing":
+        msg = "missing (required)"
+    value = first.get("input")
+    shown = (
+        ""
+        if first["type"] in ("missing", "extra_forbidden") or isinstance(value, dict)
+        else (f" (got {value!r})")
+    )
+    return f"plan {path}: key {_loc(loc)}: {msg}{shown}"
+
+
+def load_plan(path: str | Path) -> BatchPlan:
+    """Read and check a plan file; any problem raises :class:`PlanError` naming the key.
+
+    Everything is resolved here, before any simulation: the hand profile, catalog ids and
+    custom objects (meshes read), heights against the hand, controller and backend names,
+    predictor sources and the files they name.
+    """
+    from handctl.cli.common import check_controller
+    from handctl.outfiles import read_user_text
+    from handctl.plugins import backend_factory
+
+    path = Path(path)
+    text = read_user_text(
+        path,
+        file_label=f"plan file {path}",
+        dir_label=f"plan {path}",
+        expected="a .toml plan file",
+        error=PlanError,
+    )
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise PlanError(f"plan {path}: not valid TOML: {exc}") from None
+    try:
+        raw = PlanFile.model_validate(data)
+    except ValidationError as exc:
+        raise PlanError(_validation_line(path, exc)) from None
+    base = path.resolve().parent
+
+    def bad(key: str, message: str) -> PlanError:
+        return PlanError(f"plan {path}: key {key}: {message}")
+
+    def rel(p: str) -> Path:
+        q = Path(p).expanduser()
+        return q if q.is_absolute() else base / q
+
+    p = raw.plan
+    from handctl.profile import builtin_profiles, load_profile
+
+    hand_ref: str | Path = p.hand if p.hand in builtin_profiles() else rel(p.hand)
+    try:
+        profile = load_profile(hand_ref)
+    except HandctlError as exc:
+        raise bad("plan.hand", str(exc)) from None
+    try:
+        backend_factory(p.backend.strip().lower())
+    except HandctlError as exc:
+        raise bad("plan.backend", str(exc)) from None
+
+    heights: list[float] = []
+    for i, h in enumerate(p.heights_in):
+        key = f"plan.heights_in[{i + 1}]"
+        try:
+            value = parse_height(h)
+        except HandctlError:
+            raise bad(key, f"{h!r} is not a height; give inches (2.5) or e.g. '63.5mm'") from None
+        if not (math.isfinite(value) and 0 < value <= profile.dimensions.max_height_in):
+            raise bad(
+                key,
+                f"{h!r} is outside {profile.name}'s range 0 < H <= "
+                f"{profile.dimensions.max_height_in:g} in",
+            )
+        if any(math.isclose(value, s, abs_tol=1e-9) for s in heights):
+            raise bad(key, f"height {h!r} is listed twice")
+        heights.append(value)
+
+    controllers: list[str] = []
+    for i, c in enumerate(p.controllers):
+        try:
+            name = check_controller(c)
+        except HandctlError as exc:
+            raise bad(f"plan.controllers[{i + 1}]", str(exc)) from None
+        if name in controllers:
+            raise bad(f"plan.controllers[{i + 1}]", f"controller {c!r} is listed twice")
+        controllers.append(name)
+
+    predictors = tuple(_predictor(i, s, rel, bad) for i, s in enumerate(raw.predictor))
+    names = [s.name for s in predictors]
+    for i, n in enumerate(names):
+        if n in names[:i]:
+            raise bad(f"predictor[{i + 1}].name", f"predictor name {n!r} is used twice")
+
+    objects: list[ObjectSpec] = []
+    for i, o in enumerate(raw.object):
+        spec = _object(i, o, rel, bad)
+        if spec.id.upper() in {s.id.upper() for s in objects}:
+            raise bad(f"object[{i + 1}].id", f"object {spec.id!r} is listed twice")
+        objects.append(spec)
+
+    conditions = tuple(raw.condition) or (NOMINAL,)
+    cnames = [c.name for c in conditions]
+    for i, n in enumerate(cnames):
+        if n in cnames[:i]:
+            raise bad(f"condition[{i + 1}].name", f"condition name {n!r} is used twice")
+
+    digest = hashlib.sha256(
+        json.dumps({"plan": data, "profile": profile.digest}, sort_keys=True, default=str).encode()
+    ).hexdigest()
+    return BatchPlan(
+        path=path,
+        name=p.name,
+        profile=profile,
+        backend=p.backend.strip().lower(),
+        heights_in=tuple(heights),
+        controllers=tuple(controllers),
+        repeats=p.repeats,
+        seed=p.seed,
+        hold_s=p.hold_s,
+        shake=p.shake,
+        snapshots=p.snapshots,
+        jitter_deg=p.jitter_deg,
+        predictors=predictors,
+        objects=tuple(objects),
+        conditions=conditions,
+        digest=digest,
+    )
+
+
+def _predictor(i: int, s: PredictorSection, rel: Any, bad: Any) -> PredictorSpec:
+    key = f"predictor[{i + 1}]"
+    network_keys = [k for k in ("kind", "hidden", "iterations") if getattr(s, k) is not None]
+    if s.model is not None and s.model.strip().lower() in SPECIAL_SOURCES:
+        source = s.model.strip().lower()
+        extra = [*network_keys, *(["optimizer"] if s.optimizer else [])]
+        if extra:
+            raise bad(f"{key}.{extra[0]}", f"model = {source!r} takes no network settings")
+        if source == "oracle" and s.db is not None:
+            raise bad(f"{key}.db", "the oracle teaches on the simulated hand; it reads no store")
+        db = rel(s.db) if s.db is not None else None
+        if db is not None and not db.is_file():
+            raise bad(f"{key}.db", f"grasp store {str(db)!r} does not exist")
+        return PredictorSpec(s.name, source, db=db)  # type: ignore[arg-type]
+    if s.model is not None:
+        if network_keys:
+            raise bad(
+                f"{key}.{network_keys[0]}",
+                "give either model = FILE or kind/hidden/iterations to train, not both",
+            )
+        model = rel(s.model)
+        if not model.is_file():
+            raise bad(f"{key}.model", f"model file {str(model)!r} does not exist")
+        return PredictorSpec(s.name, "model", model_path=model, activation=s.activation)
+    if len(network_keys) != 3:
+        missing = [k for k in ("kind", "hidden", "iterations") if getattr(s, k) is None]
+        raise bad(
+            f"{key}.{missing[0]}",
+            "missing; a predictor needs model = FILE, model = 'taught' or 'oracle', or "
+            "kind, hidden and iterations to train a network",
+        )
+    from handctl.learn.features import check_kind
+
+    try:
+        kind = check_kind(s.kind or "")
+    except HandctlError as exc:
+        raise bad(f"{key}.kind", str(exc)) from None
+    if s.optimizer is not None:
+        from handctl.learn.network import check_optimizer  # torch: only when asked
+
+        try:
+            check_optimizer(s.optimizer)
+        except HandctlError as exc:
+            raise bad(f"{key}.optimizer", str(exc)) from None
+    db = rel(s.db) if s.db is not None else None
+    if db is not None and not db.is_file():
+        raise bad(f"{key}.db", f"grasp store {str(db)!r} does not exist")
+    return PredictorSpec(
+        s.name,
+        "train",
+        kind=kind,
+        hidden=s.hidden,
+        iterations=s.iterations,
+        optimizer=s.optimizer,
+        seed=s.seed,
+        db=db,
+        activation=s.activation,
+    )
+
+
+def _object(i: int, o: ObjectSection, rel: Any, bad: Any) -> ObjectSpec:
+    from dataclasses import replace
+
+    key = f"object[{i + 1}]"
+    if o.mass is not None and o.mass_kg is not None:
+        raise bad(f"{key}.mass", "give mass or mass_kg, not both")
+    custom = o.shape is not None or o.mesh is not None
+    try:
+        if not custom:
+            if o.diameter is not None or o.length is not None:
+                raise bad(
+                    f"{key}.diameter" if o.diameter is not None else f"{key}.length",
+                    "a catalog object has its own sizes; add shape = ... for a custom object",
+                )
+            spec = catalog_object(o.id)
+            spec = replace(spec, mass_kg=o.mass_kg, friction=o.friction)
+            if o.mass is not None:
+                spec = resolve_object(spec.id, mass=o.mass, friction=o.friction)
+        else:
+            spec = resolve_object(
+                shape=o.shape,
+                diameter=o.diameter,
+                length=o.length,
+                mesh=None if o.mesh is None else rel(o.mesh),
+                mass=o.mass if o.mass is not None else o.mass_kg,
+                friction=o.friction,
+            )
+            spec = replace(spec, id=o.id)
+    except PlanError:
+        raise
+    except ObjectSpecError as exc:
+        field_name = "id"
+        text = str(exc)
+        for name in ("mesh", "diameter", "length", "shape", "mass", "friction"):
+            if name in text:
+                field_name = name
+                break
+        raise bad(f"{key}.{field_name}", text) from None
+    return spec
+
+
+__all__ = ["NOMINAL", "BatchPlan", "ConditionSection", "PlanError", "PredictorSpec", "load_plan"]

@@ -1,0 +1,203 @@
+"""Stage-1 targets for batch trials: model files, networks trained first, taught grasps, oracle.
+
+Everything here runs in the parent process before the trials, and is cheap there: a network
+prediction costs microseconds. Networks a plan asks to train are trained on a data set that
+the simulated operator teaches (:func:`handctl.learn.dataset.generate`, the source's 28
+objects at its four heights); the data set and every trained model are cached beside the
+results file, keyed by the hand's profile digest and the settings, so a second run of the
+plan (or another plan for the same hand) trains nothing.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from handctl.errors import HandctlError
+from handctl.experiments.plan import BatchPlan, PredictorSpec
+from handctl.objects import ObjectSpec
+
+if TYPE_CHECKING:
+    from handctl.learn.predictor import Predictor
+
+Targets = tuple[dict[str, float], tuple[str, ...]]
+"""Angles per motor (servo degrees) and the motors expected to touch."""
+Progress = Callable[[str, int, int], None]
+
+
+@dataclass
+class Prepared:
+    """What the trials need from the predictors."""
+
+    kinds: dict[str, str | None] = field(default_factory=dict)
+    networks: dict[str, Predictor] = field(default_factory=dict)
+    taught_db: dict[str, Path] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    info: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+
+def dataset_cache(plan: BatchPlan, cache_dir: Path) -> Path:
+    p = plan.profile
+    return cache_dir / f"dataset-{p.name}-{p.digest[:12]}-j{plan.jitter_deg:g}-s{plan.seed}.sqlite"
+
+
+def ensure_dataset(
+    plan: BatchPlan, cache_dir: Path, workers: int, progress: Progress | None
+) -> Path:
+    """The simulated operator's data set for ``plan``'s hand, generated once and cached."""
+    path = dataset_cache(plan, cache_dir)
+    if path.is_file():
+        return path
+    from handctl.learn.dataset import DEFAULT_HEIGHTS_IN, dataset_objects, generate
+    from handctl.learn.store import GraspStore
+
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    for leftover in (tmp, Path(f"{tmp}-wal"), Path(f"{tmp}-shm")):
+        leftover.unlink(missing_ok=True)
+    try:
+        with GraspStore(tmp) as store:
+            generate(
+                plan.profile,
+                dataset_objects(),
+                DEFAULT_HEIGHTS_IN,
+                store=store,
+                jitter_deg=plan.jitter_deg,
+                seed=plan.seed,
+                workers=workers,
+                progress=None
+                if progress is None
+                else (lambda d, t: progress("teaching data set", d, t)),
+            )
+        # Only a complete data set gets the cache's name: an interrupted one is taught again.
+        os.replace(tmp, path)
+    finally:
+        for leftover in (tmp, Path(f"{tmp}-wal"), Path(f"{tmp}-shm")):
+            leftover.unlink(missing_ok=True)
+    return path
+
+
+def _train(
+    plan: BatchPlan, spec: PredictorSpec, db: Path, cache_dir: Path
+) -> tuple[Predictor, dict[str, Any]]:
+    from handctl.learn import network
+    from handctl.learn.features import dataset_sha256, grasp_arrays
+    from handctl.learn.predictor import Predictor
+    from handctl.learn.store import GraspStore
+
+    profile = plan.profile
+    assert spec.kind and spec.hidden and spec.iterations
+    with GraspStore(db, create=False) as store:
+        records = store.grasps(hand=profile.name, digest=profile.digest)
+    data = grasp_arrays(spec.kind, records, profile)
+    train, test = data.with_role("train"), data.with_role("test")
+    network.check_training_set(train, what=f"{db}: the training set for {spec.name}")
+    opt = network.check_optimizer(spec.optimizer or network.default_optimizer(spec.kind))
+    sha = dataset_sha256(train)
+    model_path = cache_dir / (
+        f"model-{profile.name}-{profile.digest[:12]}-{spec.kind}-{spec.hidden}-"
+        f"{spec.iterations}-{opt}-s{spec.seed}-{sha[:12]}.pt"
+    )
+    cached = model_path.is_file()
+    if cached:
+        model = network.load_model(model_path, profile)
+    else:
+        model = network.train_model(
+            train,
+            profile,
+            hidden=spec.hidden,
+            iterations=spec.iterations,
+            seed=spec.seed,
+            optimizer=opt,
+            test=test if len(test) else None,
+        )
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        network.save_model(model, model_path)
+    test_ad = model.metrics.get("test", {}).get("final_ad_deg") if model.metrics else None
+    info = {
+        "model": model.name,
+        "n_train": model.n_train,
+        "cached": cached,
+        "test_ad_deg": test_ad,
+    }
+    return Predictor(model, profile, activation=spec.activation), info  # type: ignore[arg-type]
+
+
+def prepare(
+    plan: BatchPlan, cache_dir: Path, *, workers: int, progress: Progress | None = None
+) -> Prepared:
+    """Load, or train, every predictor of ``plan``; teach the data set first if needed."""
+    from handctl.learn.predictor import Predictor
+
+    out = Prepared()
+    dataset: Path | None = None
+
+    def data() -> Path:
+        nonlocal dataset
+        if dataset is None:
+            dataset = ensure_dataset(plan, cache_dir, workers, progress)
+        return dataset
+
+    trained = [s for s in plan.predictors if s.source == "train"]
+    for i, spec in enumerate(plan.predictors):
+        if spec.source == "model":
+            assert spec.model_path is not None
+            predictor = Predictor.load(spec.model_path, plan.profile, activation=spec.activation)  # type: ignore[arg-type]
+            out.networks[spec.name] = predictor
+            out.kinds[spec.name] = predictor.kind
+            out.info[spec.name] = {"model": predictor.name, "file": str(spec.model_path)}
+        elif spec.source == "train":
+            db = spec.db or data()
+            if progress is not None:
+                progress("training networks", trained.index(spec), len(trained))
+            predictor, info = _train(plan, spec, db, cache_dir)
+            out.networks[spec.name] = predictor
+            out.kinds[spec.name] = predictor.kind
+            out.info[spec.name] = info
+        elif spec.source == "taught":
+            out.taught_db[spec.name] = spec.db or data()
+            out.kinds[spec.name] = None
+            out.info[spec.name] = {"db": str(out.taught_db[spec.name])}
+        else:
+            out.kinds[spec.name] = None
+            out.info[spec.name] = {"source": "simulated operator"}
+        del i
+    if trained and progress is not None:
+        progress("training networks", len(trained), len(trained))
+    return out
+
+
+def targets_for(
+    prepared: Prepared,
+    plan: BatchPlan,
+    spec: PredictorSpec,
+    obj: ObjectSpec,
+    height_in: float,
+    taught: dict[tuple[str, float], dict[str, Any]],
+) -> Targets:
+    """Stage-1 targets of ``spec`` for ``obj`` at ``height_in`` (inches)."""
+    profile = plan.profile
+    if spec.source in ("model", "train"):
+        from handctl.learn.features import input_row
+
+        predictor = prepared.networks[spec.name]
+        # By sizes, not by the kind's shape check: the source typed an apple's bounding sizes
+        # into its cylinder and sphere networks alike (see trials.applies).
+        x = input_row(predictor.kind, obj.length_m, obj.diameter_m, height_in, profile)
+        p = predictor.predict_inputs(x)
+        return dict(p.angles), tuple(p.active)
+    if spec.source == "taught":
+        from handctl.learn.taught import nearest_taught
+
+        rec = nearest_taught(profile, obj, height_in, db=prepared.taught_db[spec.name])
+        angles = {
+            m: float(rec.angles.get(m, profile.motor(m).rest_deg)) for m in profile.motor_names
+        }
+        return angles, tuple(rec.active)
+    got = taught.get((obj.id, float(height_in)))
+    if got is None:
+        raise HandctlError(f"no taught pattern for {obj.id} at {height_in:g} in (oracle)")
+    return dict(got["pattern"]), tuple(got["active"])

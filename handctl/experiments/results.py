@@ -1,0 +1,301 @@
+"""The results of a batch run: SQLite, one row per trial, committed as each trial finishes.
+
+A trial is stored in its own transaction (WAL journal, ``synchronous=FULL``), so Ctrl-C, a
+killed worker or a crash loses no finished trial; its key is the primary key, so a resumed
+run skips it and nothing is stored twice. The simulated operator's taught patterns (the
+``oracle`` predictor's targets and the reference of the report's error bars) are kept in
+the same file.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import sqlite3
+import time
+import zlib
+from collections.abc import Iterable, Iterator, Mapping
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from handctl.errors import HandctlError
+
+SCHEMA_VERSION = 1
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS trials (
+    key TEXT PRIMARY KEY,
+    object TEXT NOT NULL,
+    object_class TEXT NOT NULL,
+    shape TEXT NOT NULL,
+    height_in REAL NOT NULL,
+    predictor TEXT NOT NULL,
+    controller TEXT NOT NULL,
+    condition TEXT NOT NULL,
+    repeat INTEGER NOT NULL,
+    seed INTEGER NOT NULL,
+    mass_kg REAL,
+    success INTEGER NOT NULL,
+    dropped INTEGER NOT NULL,
+    undergrasps INTEGER NOT NULL,
+    undergrasp_motors TEXT NOT NULL,
+    undergrasps_sensed INTEGER NOT NULL,
+    faulty_activations INTEGER NOT NULL,
+    faulty_motors TEXT NOT NULL,
+    displacement_mm REAL,
+    error TEXT,
+    targets TEXT NOT NULL,
+    final TEXT NOT NULL,
+    active TEXT NOT NULL,
+    result TEXT NOT NULL,
+    trace BLOB,
+    snapshot BLOB,
+    sim_s REAL NOT NULL,
+    wall_s REAL NOT NULL,
+    created_at TEXT NOT NULL
+);
+CREATE TABLE IF NOT EXISTS taught (
+    object TEXT NOT NULL,
+    height_in REAL NOT NULL,
+    pattern TEXT NOT NULL,
+    active TEXT NOT NULL,
+    held INTEGER NOT NULL,
+    PRIMARY KEY (object, height_in)
+);
+"""
+
+CSV_COLUMNS = (
+    "key",
+    "object",
+    "object_class",
+    "shape",
+    "height_in",
+    "predictor",
+    "controller",
+    "condition",
+    "repeat",
+    "seed",
+    "mass_kg",
+    "success",
+    "dropped",
+    "undergrasps",
+    "undergrasp_motors",
+    "undergrasps_sensed",
+    "faulty_activations",
+    "faulty_motors",
+    "displacement_mm",
+    "error",
+    "targets",
+    "final",
+    "active",
+    "sim_s",
+    "wall_s",
+    "created_at",
+)
+"""Columns of ``batch export --csv``; motor lists are ``;``-separated, angle maps JSON."""
+
+
+class ResultStore:
+    """A results file. ``create=False`` refuses a path that is not an existing results file."""
+
+    def __init__(self, path: str | Path, *, create: bool = True) -> None:
+        self.path = Path(path)
+        if not create and not self.path.is_file():
+            raise HandctlError(f"results file {str(self.path)!r} does not exist")
+        if self.path.is_dir():
+            raise HandctlError(f"results path {str(self.path)!r} is a directory; give a file")
+        try:
+            self._conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+            self._conn.execute("PRAGMA journal_mode=WAL")
+            self._conn.execute("PRAGMA synchronous=FULL")
+            if not create:
+                tables = {
+                    r[0]
+                    for r in self._conn.execute("SELECT name FROM sqlite_master WHERE type='table'")
+                }
+                if "trials" not in tables:
+                    raise HandctlError(f"{str(self.path)!r} is not a handctl results file")
+            self._conn.executescript(_SCHEMA)
+        except sqlite3.DatabaseError as exc:
+            raise HandctlError(f"results file {str(self.path)!r} cannot be used: {exc}") from None
+        version = self.meta().get("schema_version")
+        if version is None:
+            self.set_meta({"schema_version": str(SCHEMA_VERSION)})
+        elif version != str(SCHEMA_VERSION):
+            raise HandctlError(
+                f"results file {str(self.path)!r} has schema version {version}; this handctl "
+                f"reads version {SCHEMA_VERSION}"
+            )
+
+    def close(self) -> None:
+        self._conn.close()
+
+    def __enter__(self) -> ResultStore:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @contextmanager
+    def _tx(self) -> Iterator[sqlite3.Connection]:
+        conn = self._conn
+        conn.execute("BEGIN IMMEDIATE")
+        try:
+            yield conn
+        except BaseException:
+            conn.execute("ROLLBACK")
+            raise
+        conn.execute("COMMIT")
+
+    # -- meta ------------------------------------------------------------------------------
+    def meta(self) -> dict[str, str]:
+        return dict(self._conn.execute("SELECT key, value FROM meta").fetchall())
+
+    def set_meta(self, values: Mapping[str, str]) -> None:
+        with self._tx() as conn:
+            conn.executemany(
+                "INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", list(values.items())
+            )
+
+    def claim(self, plan_name: str, hand: str, profile_digest: str) -> None:
+        """Mark the file as results of this plan and hand, or refuse one made by another."""
+        meta = self.meta()
+        wanted = {"plan": plan_name, "hand": hand, "profile_digest": profile_digest}
+        if "plan" in meta:
+            for k, v in wanted.items():
+                if meta.get(k) != v:
+                    raise HandctlError(
+                        f"results file {str(self.path)!r} holds {k} {meta.get(k)!r}, not "
+                        f"{v!r}; give another --out to start a new run"
+                    )
+            return
+        self.set_meta(wanted)
+
+    # -- trials ----------------------------------------------------------------------------
+    def done_keys(self) -> set[str]:
+        return {r[0] for r in self._conn.execute("SELECT key FROM trials")}
+
+    def add(self, row: Mapping[str, Any]) -> bool:
+        """Store one trial (the dict :func:`handctl.experiments.runner.run_trial` returns);
+        False if its key was already stored (nothing is stored twice)."""
+        cols = [
+            "key",
+            "object",
+            "object_class",
+            "shape",
+            "height_in",
+            "predictor",
+            "controller",
+            "condition",
+            "repeat",
+            "seed",
+            "mass_kg",
+            "success",
+            "dropped",
+            "undergrasps",
+            "undergrasp_motors",
+            "undergrasps_sensed",
+            "faulty_activations",
+            "faulty_motors",
+            "displacement_mm",
+            "error",
+            "targets",
+            "final",
+            "active",
+            "result",
+            "trace",
+            "snapshot",
+            "sim_s",
+            "wall_s",
+            "created_at",
+        ]
+        values = dict(row)
+        for name in ("undergrasp_motors", "faulty_motors", "active"):
+            values[name] = ";".join(values[name])
+        for name in ("targets", "final", "result"):
+            values[name] = json.dumps(values[name], sort_keys=True)
+        trace = values.get("trace")
+        values["trace"] = None if trace is None else zlib.compress(json.dumps(trace).encode(), 6)
+        values["success"] = int(bool(values["success"]))
+        values["dropped"] = int(bool(values["dropped"]))
+        values["created_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        with self._tx() as conn:
+            cur = conn.execute(
+                f"INSERT OR IGNORE INTO trials ({', '.join(cols)}) "
+                f"VALUES ({', '.join('?' for _ in cols)})",
+                [values.get(c) for c in cols],
+            )
+            return cur.rowcount == 1
+
+    def rows(self, *, with_blobs: bool = False) -> list[dict[str, Any]]:
+        """Every stored trial as a dict, in key order; lists and maps decoded."""
+        cols = [c for c in CSV_COLUMNS] + ["result"] + (["trace", "snapshot"] if with_blobs else [])
+        cur = self._conn.execute(f"SELECT {', '.join(cols)} FROM trials ORDER BY rowid")
+        out = []
+        for raw in cur.fetchall():
+            row = dict(zip(cols, raw, strict=True))
+            for name in ("undergrasp_motors", "faulty_motors", "active"):
+                row[name] = [m for m in row[name].split(";") if m]
+            for name in ("targets", "final", "result"):
+                row[name] = json.loads(row[name])
+            row["success"] = bool(row["success"])
+            row["dropped"] = bool(row["dropped"])
+            if with_blobs and row["trace"] is not None:
+                row["trace"] = json.loads(zlib.decompress(row["trace"]))
+            out.append(row)
+        return out
+
+    def count(self) -> int:
+        return int(self._conn.execute("SELECT COUNT(*) FROM trials").fetchone()[0])
+
+    # -- taught patterns -------------------------------------------------------------------
+    def taught(self) -> dict[tuple[str, float], dict[str, Any]]:
+        out = {}
+        for obj, h, pattern, active, held in self._conn.execute(
+            "SELECT object, height_in, pattern, active, held FROM taught"
+        ):
+            out[(obj, float(h))] = {
+                "pattern": json.loads(pattern),
+                "active": [m for m in active.split(";") if m],
+                "held": bool(held),
+            }
+        return out
+
+    def add_taught(
+        self,
+        obj: str,
+        height_in: float,
+        pattern: Mapping[str, float],
+        active: Iterable[str],
+        held: bool,
+    ) -> None:
+        with self._tx() as conn:
+            conn.execute(
+                "INSERT OR IGNORE INTO taught (object, height_in, pattern, active, held) "
+                "VALUES (?, ?, ?, ?, ?)",
+                (obj, float(height_in), json.dumps(dict(pattern)), ";".join(active), int(held)),
+            )
+
+    # -- export ----------------------------------------------------------------------------
+    def export_csv(self) -> str:
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(CSV_COLUMNS)
+        for row in self.rows():
+            cells = []
+            for c in CSV_COLUMNS:
+                v = row[c]
+                if isinstance(v, list):
+                    v = ";".join(v)
+                elif isinstance(v, dict):
+                    v = json.dumps(v, sort_keys=True)
+                elif isinstance(v, bool):
+                    v = int(v)
+                elif v is None:
+                    v = ""
+                cells.append(v)
+            writer.writerow(cells)
+        return buf.getvalue()

@@ -1,0 +1,588 @@
+"""Run a batch plan: trials in parallel worker processes (or on Ray), stored as they finish.
+
+The work per trial is :func:`run_trial`, a plain function of a picklable :class:`TrialJob`,
+so a process pool and a Ray cluster run exactly the same code and, with every trial on a
+freshly opened simulated hand seeded from its key, give the same results. The parent keeps
+at most one trial in flight per worker: an interrupted run (Ctrl-C) then stops after the
+trials already running instead of after a long queue, and every finished trial has been
+committed to the results file by then.
+
+Phases of :func:`run_batch`: the predictors (teach the training data set and train networks,
+cached), the simulated operator's taught pattern for every object x height of the plan (the
+``oracle``'s targets and the report's reference), then the trials still missing from the
+results file.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import tempfile
+import time
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from handctl.errors import HandctlError
+from handctl.experiments.plan import BatchPlan
+from handctl.experiments.results import ResultStore
+from handctl.experiments.trials import Skip, Trial, expand, object_class
+from handctl.objects import ObjectSpec
+from handctl.profile import HandProfile
+
+EXECUTORS = ("process", "ray")
+TRACE_EVERY = 5
+"""Keep every 5th control tick of a trial's trace (10 Hz at the 50 Hz servo frame): enough
+for the report's torque and angle plots, a fifth of the size."""
+SNAPSHOT_SIZE = (320, 240)
+
+Progress = Callable[[str, int, int], None]
+"""Called with (phase, done, total)."""
+
+
+# -- work done in a worker -------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrialJob:
+    """Everything a worker needs for one trial (picklable)."""
+
+    profile: HandProfile
+    backend: str
+    trial: Trial
+    hold_s: float
+    shake: bool
+    snapshot: bool
+
+
+@dataclass(frozen=True)
+class TeachJob:
+    profile: HandProfile
+    object: ObjectSpec
+    height_in: float
+    seed: int
+
+
+def run_teach(job: TeachJob) -> dict[str, Any]:
+    """The simulated operator's pattern for one object x height (in a worker)."""
+    from handctl import session
+
+    try:
+        taught = session.auto_teach(
+            job.profile,
+            job.object,
+            job.height_in,
+            seed=job.seed,
+            mass_kg=job.object.mass_kg,
+            friction=job.object.friction,
+        )
+    except HandctlError as exc:
+        return {"error": str(exc)}
+    return {"pattern": taught.pattern, "active": list(taught.active), "held": bool(taught.held)}
+
+
+def _trace(result: Any) -> dict[str, Any]:
+    tr = result.trace
+    idx = range(0, len(tr.t), TRACE_EVERY)
+
+    def pick(series: dict[str, list[Any]]) -> dict[str, list[Any]]:
+        return {
+            n: [None if v[i] is None else round(float(v[i]), 4) for i in idx]
+            for n, v in series.items()
+        }
+
+    return {
+        "t": [round(tr.t[i], 3) for i in idx],
+        "command_deg": pick(tr.command_deg),
+        "torque_nm": pick(tr.torque_nm),
+    }
+
+
+def run_trial(job: TrialJob) -> dict[str, Any]:
+    """One trial on a freshly opened backend: place the object (with the trial's condition),
+    run the controller on the predictor's targets, hold-test, and report the row to store.
+
+    A problem with this one trial (the object cannot be placed, the backend fails) is the
+    trial's ``error`` and a failure, not an exception: one bad trial does not stop a batch.
+    """
+    from handctl.control.controllers import make_controller
+    from handctl.control.plan import GraspPlan
+    from handctl.control.runner import run_grasp
+    from handctl.plugins import BackendOptions, backend_factory
+    from handctl.units import in_to_m
+
+    t0 = time.perf_counter()
+    trial, profile = job.trial, job.profile
+    cond, obj = trial.condition, trial.object
+    assert trial.targets is not None
+    mass = trial.mass_kg
+    base_mu = obj.friction if obj.friction is not None else profile.scene.default_friction
+    friction = base_mu * cond.friction_scale
+    row: dict[str, Any] = {
+        "key": trial.key,
+        "object": obj.id,
+        "object_class": object_class(obj),
+        "shape": obj.shape,
+        "height_in": trial.height_in,
+        "predictor": trial.predictor,
+        "controller": trial.controller,
+        "condition": cond.name,
+        "repeat": trial.repeat,
+        "seed": trial.seed,
+        "mass_kg": mass if mass is not None else profile.scene.default_mass_g / 1e3,
+        "targets": {k: round(v, 3) for k, v in trial.targets.items()},
+        "active": list(trial.active or ()),
+        "trace": None,
+        "snapshot": None,
+    }
+    options = BackendOptions(seed=trial.seed, extra={"zero_drift_v": cond.zero_drift_mv / 1e3})
+    hand = backend_factory(job.backend)(profile, options)
+    try:
+        hand.open()
+        sensors = getattr(hand, "sensors", None)
+        if cond.noise_scale != 1.0 and sensors is not None and hasattr(sensors, "sigma_v"):
+            sensors.sigma_v = sensors.sigma_v * cond.noise_scale
+        hand.reset()
+        loader = getattr(hand, "load_object", None)
+        if loader is None:
+            raise HandctlError(f"backend {job.backend} cannot place objects; batch runs need one")
+        loader(
+            obj, in_to_m(trial.height_in), mass_kg=mass, friction=friction, offset_m=cond.offset_m
+        )
+        plan = GraspPlan.from_targets(
+            profile, trial.targets, source=trial.predictor, active=trial.active
+        )
+        ctrl = make_controller(trial.controller, profile, plan, mass_kg=mass)
+        result = run_grasp(
+            hand,
+            ctrl,
+            plan,
+            object_name=obj.id,
+            height_in=trial.height_in,
+            hold_s=job.hold_s,
+            shake=job.shake,
+        )
+        if job.snapshot and hasattr(hand, "snapshot"):
+            with tempfile.TemporaryDirectory() as tmp:
+                png = Path(tmp) / "final.png"
+                hand.snapshot(png, width=SNAPSHOT_SIZE[0], height=SNAPSHOT_SIZE[1])
+                row["snapshot"] = png.read_bytes()
+    except HandctlError as exc:
+        row.update(
+            success=False,
+            dropped=False,
+            undergrasps=0,
+            undergrasp_motors=[],
+            undergrasps_sensed=0,
+            faulty_activations=0,
+            faulty_motors=[],
+            displacement_mm=None,
+            error=str(exc),
+            final={},
+            result={},
+            sim_s=0.0,
+            wall_s=time.perf_counter() - t0,
+        )
+        return row
+    finally:
+        hand.close()
+    data = result.to_json()
+    hold = result.hold
+    row.update(
+        success=result.success,
+        dropped=bool(hold is not None and not hold.held),
+        undergrasps=len(result.undergrasps),
+        undergrasp_motors=list(result.undergrasps),
+        # The fingers with current sensors: the ones the two-stage controller can correct
+        # (the source's thumbs have none; their undergrasps are the plan's, not the control's).
+        undergrasps_sensed=sum(
+            1 for n in result.undergrasps if profile.motor(n).sensor is not None
+        ),
+        faulty_activations=len(result.faulty_activations),
+        faulty_motors=list(result.faulty_activations),
+        displacement_mm=None if hold is None else round(hold.displacement_mm, 3),
+        error=result.error,
+        final={n: round(m.final_deg, 3) for n, m in result.motors.items()},
+        result=data,
+        trace=_trace(result),
+        sim_s=round(result.duration_s, 4),
+        wall_s=round(time.perf_counter() - t0, 4),
+    )
+    return row
+
+
+# -- executors -------------------------------------------------------------------------------
+class _Executor:
+    """Runs ``fn(item)`` for many items with at most ``workers`` in flight; yields (item,
+    result or exception) as each finishes."""
+
+    workers: int
+
+    def __enter__(self) -> _Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:  # pragma: no cover - overridden
+        pass
+
+    def run(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
+        raise NotImplementedError
+
+
+class ProcessExecutor(_Executor):
+    """A pool of spawned processes (not forked: the parent holds an SQLite connection and,
+    under the CLI, a rich refresh thread, neither of which may be carried into a child)."""
+
+    def __init__(self, workers: int) -> None:
+        self.workers = workers
+        self._pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=multiprocessing.get_context("spawn")
+        )
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def run(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
+        queue = iter(items)
+        pending: dict[Future[Any], Any] = {}
+
+        def submit_next() -> None:
+            item = next(queue, None)
+            if item is not None:
+                pending[self._pool.submit(fn, item)] = item
+
+        for _ in range(self.workers):
+            submit_next()
+        try:
+            while pending:
+                finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    item = pending.pop(future)
+                    submit_next()
+                    try:
+                        yield item, future.result()
+                    except HandctlError as exc:
+                        yield item, exc
+        except BaseException:
+            # Keep what was stored; do not wait for trials nobody will see.
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+class RayExecutor(_Executor):
+    """Tasks on a Ray cluster (``address``), or on a local Ray instance started here with
+    ``workers`` CPUs. One trial per task; each task asks for one CPU."""
+
+    def __init__(self, workers: int, address: str | None) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise HandctlError(
+                "--executor ray needs Ray; install it with: pip install 'handctl[ray]'"
+            ) from None
+        self._ray = ray
+        self._started = False
+        if not ray.is_initialized():
+            try:
+                if address:
+                    ray.init(address=address, log_to_driver=False)
+                else:
+                    ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+            except (ConnectionError, ValueError, RuntimeError) as exc:
+                where = address or "a local instance"
+                raise HandctlError(f"cannot start Ray on {where}: {exc}") from None
+            self._started = True
+        cpus = int(ray.cluster_resources().get("CPU", workers))
+        self.workers = max(1, min(workers, cpus)) if not address else max(1, cpus)
+        self._remote: dict[Any, Any] = {}
+
+    def close(self) -> None:
+        if self._started:
+            self._ray.shutdown()
+
+    def run(self, fn: Callable[[Any], Any], items: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
+        ray = self._ray
+        remote = self._remote.get(fn)
+        if remote is None:
+            remote = self._remote[fn] = ray.remote(num_cpus=1, max_retries=0)(fn)
+        queue = iter(items)
+        pending: dict[Any, Any] = {}
+
+        def submit_next() -> None:
+            item = next(queue, None)
+            if item is not None:
+                pending[remote.remote(item)] = item
+
+        for _ in range(self.workers):
+            submit_next()
+        try:
+            while pending:
+                ready, _ = ray.wait(list(pending), num_returns=1)
+                for ref in ready:
+                    item = pending.pop(ref)
+                    submit_next()
+                    try:
+                        yield item, ray.get(ref)
+                    except ray.exceptions.RayTaskError as exc:
+                        cause = exc.as_instanceof_cause()
+                        if isinstance(cause, HandctlError):
+                            yield item, cause
+                        else:
+                            raise
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
+
+
+def make_executor(name: str, workers: int, address: str | None = None) -> _Executor:
+    key = name.strip().lower()
+    if key == "process":
+        if address:
+            raise HandctlError("--address is for --executor ray; the process pool is local")
+        return ProcessExecutor(workers)
+    if key == "ray":
+        return RayExecutor(workers, address)
+    raise HandctlError(f"unknown executor {name!r}; allowed: {', '.join(EXECUTORS)}")
+
+
+# -- the batch -------------------------------------------------------------------------------
+@dataclass
+class BatchRun:
+    """What one :func:`run_batch` call did. Times in seconds (wall clock)."""
+
+    plan: BatchPlan
+    results: Path
+    trials: list[Trial]
+    skips: list[Skip]
+    new_trials: int = 0
+    resumed: int = 0
+    workers: int = 1
+    executor: str = "process"
+    seconds: float = 0.0
+    phases: dict[str, float] = field(default_factory=dict)
+    predictors: dict[str, dict[str, Any]] = field(default_factory=dict)
+    stopped_early: bool = False
+
+
+def default_cache_dir(results: Path) -> Path:
+    return results.resolve().parent / ".handctl-cache"
+
+
+def check_workers(workers: int | None) -> int:
+    if workers is None:
+        return (
+            len(os.sched_getaffinity(0))
+            if hasattr(os, "sched_getaffinity")
+            else (os.cpu_count() or 1)
+        )
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise HandctlError(f"--workers {workers!r} must be a whole number of processes, 1 or more")
+    return workers
+
+
+def run_batch(
+    plan: BatchPlan,
+    results: str | Path,
+    *,
+    workers: int | None = None,
+    executor: str = "process",
+    address: str | None = None,
+    cache_dir: str | Path | None = None,
+    limit: int | None = None,
+    progress: Progress | None = None,
+) -> BatchRun:
+    """Run every trial of ``plan`` not yet in ``results`` (a results file, created if new).
+
+    ``limit`` stops after that many new trials (a partial run, resumed by the next call);
+    ``workers`` defaults to the CPUs this process may use. Raises HandctlError for bad
+    arguments or a results file made by another plan, before any simulation.
+    """
+    from handctl.experiments.predictors import prepare, targets_for
+
+    t_start = time.perf_counter()
+    n_workers = check_workers(workers)
+    if limit is not None and (isinstance(limit, bool) or limit < 0):
+        raise HandctlError(f"--limit {limit!r} must be 0 or more trials")
+    if executor.strip().lower() not in EXECUTORS:
+        raise HandctlError(f"unknown executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
+    path = Path(results)
+    if path.suffix.lower() not in (".sqlite", ".db", ".sqlite3"):
+        raise HandctlError(f"--out {str(path)!r}: a results file ends in .sqlite (or .db)")
+    if not path.resolve().parent.is_dir():
+        raise HandctlError(f"--out {str(path)!r}: directory {str(path.parent)!r} does not exist")
+    cache = Path(cache_dir) if cache_dir is not None else default_cache_dir(path)
+    profile = plan.profile
+    store = ResultStore(path)
+    try:
+        store.claim(plan.name, profile.name, profile.digest)
+        t = time.perf_counter()
+        prepared = prepare(plan, cache, workers=n_workers, progress=progress)
+        phases = {"predictors_s": time.perf_counter() - t}
+        trials, skips = expand(plan, prepared.kinds)
+        run = BatchRun(
+            plan=plan,
+            results=path,
+            trials=trials,
+            skips=skips,
+            executor=executor.strip().lower(),
+            predictors=prepared.info,
+        )
+        with make_executor(executor, n_workers, address) as pool:
+            run.workers = pool.workers
+            # The simulated operator teaches every object x height once (nominal condition).
+            t = time.perf_counter()
+            taught = store.taught()
+            pairs = sorted({(tr.object.id, tr.height_in): tr.object for tr in trials}.items())
+            todo = [
+                TeachJob(profile, obj, h, plan.seed)
+                for (oid, h), obj in pairs
+                if (oid, h) not in taught
+            ]
+            done = len(pairs) - len(todo)
+            for job, got in pool.run(run_teach, todo):
+                if isinstance(got, Exception) or "error" in got:
+                    reason = got if isinstance(got, Exception) else got["error"]
+                    raise HandctlError(
+                        f"teaching {job.object.id} at {job.height_in:g} in: {reason}"
+                    )
+                store.add_taught(
+                    job.object.id, job.height_in, got["pattern"], got["active"], got["held"]
+                )
+                done += 1
+                if progress is not None:
+                    progress("teaching the objects", done, len(pairs))
+            taught = store.taught()
+            phases["teach_s"] = time.perf_counter() - t
+
+            specs = {s.name: s for s in plan.predictors}
+            cache_targets: dict[
+                tuple[str, str, float], tuple[dict[str, float], tuple[str, ...]]
+            ] = {}
+            filled = []
+            for tr in trials:
+                k = (tr.predictor, tr.object.id, tr.height_in)
+                if k not in cache_targets:
+                    cache_targets[k] = targets_for(
+                        prepared, plan, specs[tr.predictor], tr.object, tr.height_in, taught
+                    )
+                angles, active = cache_targets[k]
+                filled.append(replace(tr, targets=angles, active=active))
+            run.trials = trials = filled
+
+            stored = store.done_keys()
+            missing = [tr for tr in trials if tr.key not in stored]
+            run.resumed = len(trials) - len(missing)
+            if limit is not None and limit < len(missing):
+                missing = missing[:limit]
+                run.stopped_early = True
+            jobs = (
+                TrialJob(profile, plan.backend, tr, plan.hold_s, plan.shake, plan.snapshots)
+                for tr in missing
+            )
+            t = time.perf_counter()
+            finished = run.resumed
+            if progress is not None:
+                progress("trials", finished, len(trials))
+            for _job, row in pool.run(run_trial, jobs):
+                if isinstance(row, Exception):
+                    raise row
+                if store.add(row):
+                    run.new_trials += 1
+                finished += 1
+                if progress is not None:
+                    progress("trials", finished, len(trials))
+            phases["trials_s"] = time.perf_counter() - t
+        run.phases = {k: round(v, 2) for k, v in phases.items()}
+        run.seconds = time.perf_counter() - t_start
+        return run
+    finally:
+        store.close()
+
+
+# -- summaries -------------------------------------------------------------------------------
+def _rate(n_ok: int, n: int) -> float | None:
+    return None if n == 0 else round(n_ok / n, 4)
+
+
+def summarize(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per controller: trials, success_rate, undergrasps (motors over all trials that were
+    active and touched nothing), faulty_activations, drops, errors."""
+    out: dict[str, dict[str, Any]] = {}
+    for r in rows:
+        s = out.setdefault(
+            r["controller"],
+            {
+                "trials": 0,
+                "successes": 0,
+                "success_rate": None,
+                "undergrasps": 0,
+                "undergrasps_sensed": 0,
+                "faulty_activations": 0,
+                "drops": 0,
+                "errors": 0,
+            },
+        )
+        s["trials"] += 1
+        s["successes"] += int(r["success"])
+        s["undergrasps"] += int(r["undergrasps"])
+        s["undergrasps_sensed"] += int(r["undergrasps_sensed"])
+        s["faulty_activations"] += int(r["faulty_activations"])
+        s["drops"] += int(r["dropped"])
+        s["errors"] += int(bool(r["error"]))
+    for s in out.values():
+        s["success_rate"] = _rate(s["successes"], s["trials"])
+    return out
+
+
+def batch_json(run: BatchRun, rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The ``batch run --json`` document (stable keys)."""
+    keys = {tr.key for tr in run.trials}
+    mine = [r for r in rows if r["key"] in keys]
+    conditions = sorted({r["condition"] for r in mine})
+    return {
+        "plan": run.plan.name,
+        "hand": run.plan.profile.name,
+        "summary": summarize(mine),
+        "by_condition": {
+            c: summarize([r for r in mine if r["condition"] == c]) for c in conditions
+        },
+        "breakdown": [
+            {
+                "controller": r["controller"],
+                "predictor": r["predictor"],
+                "height_in": r["height_in"],
+                "object": r["object"],
+                "object_class": r["object_class"],
+                "condition": r["condition"],
+                "repeat": r["repeat"],
+                "success": r["success"],
+                "undergrasps": r["undergrasps"],
+                "undergrasp_motors": r["undergrasp_motors"],
+                "undergrasps_sensed": r["undergrasps_sensed"],
+                "faulty_activations": r["faulty_activations"],
+                "dropped": r["dropped"],
+                "error": r["error"],
+            }
+            for r in mine
+        ],
+        "skipped": [s.to_json() for s in run.skips],
+        "results": str(run.results),
+        "run": {
+            "trials": len(run.trials),
+            "stored": len(mine),
+            "new_trials": run.new_trials,
+            "resumed": run.resumed,
+            "complete": len(mine) == len(run.trials),
+            "workers": run.workers,
+            "executor": run.executor,
+            "seconds": round(run.seconds, 2),
+            "phases": run.phases,
+            "trials_per_s": None
+            if not run.phases.get("trials_s") or not run.new_trials
+            else round(run.new_trials / run.phases["trials_s"], 3),
+        },
+        "predictors": run.predictors,
+    }
