@@ -134,6 +134,15 @@ def discover(kind: str) -> list[PluginInfo]:
     return _cache[kind]
 
 
+def mark_broken(kind: str, name: str, exc: BaseException, where: str = "") -> None:
+    """Record that plugin ``name`` failed after loading (``where``: e.g. ``commands()``): it is
+    listed with the error and no longer offered, like one that failed to import."""
+    for info in discover(kind):
+        if info.name == name and info.status == "ok":
+            info.status = f"{where}: {_one_line(exc)}" if where else _one_line(exc)
+            info.obj = None
+
+
 def available(kind: str) -> dict[str, Any]:
     """Name -> loaded object for the entry points of ``kind`` that loaded."""
     return {p.name: p.obj for p in discover(kind) if p.status == "ok"}

@@ -55,13 +55,14 @@ def _mount_modalities() -> None:
     Discovery imports only the plugins' entry modules (they keep heavy imports lazy); a
     broken plugin is skipped here and shown by ``handctl plugins list``.
     """
-    from handctl.plugins import available
+    from handctl.plugins import available, mark_broken
 
     taken = {c.name for c in app.registered_commands} | {g.name for g in app.registered_groups}
     for name, cls in available("modality").items():
         try:
             sub = cls.commands()
-        except Exception:  # a plugin's bug must not stop the CLI; plugins list reports it
+        except Exception as exc:  # a plugin's bug must not stop the CLI; plugins list shows it
+            mark_broken("modality", name, exc, "commands()")
             continue
         if sub is not None and name not in taken:
             app.add_typer(sub, name=name, help=cls.summary or None)
