@@ -1,0 +1,392 @@
+"""A markdown report with PNGs from a results file (``handctl batch report``).
+
+What it shows follows the source's evaluation: success rate and undergrasp counts per
+controller x predictor x height x object class (its tables); per-motor angular error of each
+predictor's targets against the simulated operator's taught pattern, overgrasp and
+undergrasp in two colours (its Figures 3.18 to 3.21); torque and angle traces of chosen
+trials, open-loop beside event-based (Figures 5.5 to 5.7); and a grid of final-grasp
+snapshots, open-loop beside event-based (Figure 5.9).
+
+Angles in servo degrees, torques in N*m (lb-in in the trace plots' second axis label).
+"""
+
+from __future__ import annotations
+
+import io
+from collections import defaultdict
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+from handctl.errors import HandctlError
+from handctl.experiments.results import ResultStore
+
+MAX_TRACE_PAIRS = 2
+MAX_SNAPSHOT_ROWS = 6
+OVER_COLOUR = "#c0392b"
+UNDER_COLOUR = "#2471a3"
+
+
+def _group(
+    rows: Iterable[dict[str, Any]], *keys: str
+) -> dict[tuple[Any, ...], list[dict[str, Any]]]:
+    out: dict[tuple[Any, ...], list[dict[str, Any]]] = defaultdict(list)
+    for r in rows:
+        out[tuple(r[k] for k in keys)].append(r)
+    return out
+
+
+def _stats(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    n = len(rows)
+    ok = sum(r["success"] for r in rows)
+    return {
+        "trials": n,
+        "success_rate": None if n == 0 else ok / n,
+        "successes": ok,
+        "drops": sum(r["dropped"] for r in rows),
+        "undergrasps": sum(r["undergrasps"] for r in rows),
+        "undergrasps_sensed": sum(r["undergrasps_sensed"] for r in rows),
+        "faulty_activations": sum(r["faulty_activations"] for r in rows),
+    }
+
+
+def _table(
+    title: str, groups: dict[tuple[Any, ...], list[dict[str, Any]]], names: list[str]
+) -> str:
+    head = [*names, "trials", "held", "success", "drops", "undergrasps (sensed fingers)", "faulty"]
+    lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
+    for key in sorted(groups, key=lambda k: tuple(str(x) for x in k)):
+        s = _stats(groups[key])
+        rate = "-" if s["success_rate"] is None else f"{100 * s['success_rate']:.1f} %"
+        cells = [
+            *(f"{k:g}" if isinstance(k, float) else str(k) for k in key),
+            str(s["trials"]),
+            str(s["successes"]),
+            rate,
+            str(s["drops"]),
+            f"{s['undergrasps']} ({s['undergrasps_sensed']})",
+            str(s["faulty_activations"]),
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: Path) -> None:
+    from handctl.outfiles import atomic_write
+
+    with atomic_write(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+    _plt().close(fig)
+
+
+def plot_success(rows: list[dict[str, Any]], path: Path) -> None:
+    """Success rate per predictor, one bar per controller; undergrasps per height below."""
+    plt = _plt()
+    controllers = sorted({r["controller"] for r in rows})
+    predictors = sorted({r["predictor"] for r in rows})
+    heights = sorted({r["height_in"] for r in rows})
+    fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(max(6, 1.1 * len(predictors) + 2), 7))
+    width = 0.8 / max(1, len(controllers))
+    for j, ctrl in enumerate(controllers):
+        rates = []
+        for p in predictors:
+            sel = [r for r in rows if r["controller"] == ctrl and r["predictor"] == p]
+            rates.append(100 * sum(r["success"] for r in sel) / len(sel) if sel else 0.0)
+        ax1.bar([i + j * width for i in range(len(predictors))], rates, width, label=ctrl)
+        unders = [
+            sum(r["undergrasps"] for r in rows if r["controller"] == ctrl and r["height_in"] == h)
+            for h in heights
+        ]
+        ax2.bar([i + j * width for i in range(len(heights))], unders, width, label=ctrl)
+    ax1.set_xticks([i + 0.4 - width / 2 for i in range(len(predictors))], predictors, rotation=20)
+    ax1.set_ylabel("success (%)")
+    ax1.set_ylim(0, 105)
+    ax1.set_title("Hold-test success per predictor")
+    ax1.legend(loc="lower right")
+    ax2.set_xticks(
+        [i + 0.4 - width / 2 for i in range(len(heights))], [f"{h:g} in" for h in heights]
+    )
+    ax2.set_ylabel("undergrasped motors (all trials)")
+    ax2.set_title("Undergrasps per height (active motor touching nothing)")
+    ax2.legend()
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def angle_errors(
+    rows: list[dict[str, Any]], taught: dict[tuple[str, float], dict[str, Any]], motors: list[str]
+) -> dict[str, dict[str, Any]]:
+    """Per predictor and motor: mean overgrasp (target above the taught angle) and mean
+    undergrasp (below), in servo degrees, over each object x height once (the targets do not
+    depend on the controller)."""
+    out: dict[str, dict[str, Any]] = {}
+    seen: set[tuple[str, str, float]] = set()
+    acc: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    for r in rows:
+        k = (r["predictor"], r["object"], r["height_in"])
+        ref = taught.get((r["object"], r["height_in"]))
+        if k in seen or ref is None or r["condition"] != rows[0]["condition"]:
+            continue
+        seen.add(k)
+        for m in motors:
+            if m in r["targets"] and m in ref["pattern"]:
+                acc[r["predictor"]][m].append(float(r["targets"][m]) - float(ref["pattern"][m]))
+    for pred, per in acc.items():
+        out[pred] = {}
+        for m in motors:
+            errs = per.get(m, [])
+            over = [e for e in errs if e > 0]
+            under = [-e for e in errs if e < 0]
+            n = max(1, len(errs))
+            out[pred][m] = {
+                "n": len(errs),
+                "over_mean_deg": sum(over) / n,
+                "under_mean_deg": sum(under) / n,
+                "ad_deg": sum(abs(e) for e in errs) / n,
+            }
+    return out
+
+
+def plot_angle_errors(errors: dict[str, dict[str, Any]], motors: list[str], path: Path) -> None:
+    plt = _plt()
+    preds = sorted(errors)
+    cols = min(3, len(preds))
+    rows_n = (len(preds) + cols - 1) // cols
+    fig, axes = plt.subplots(rows_n, cols, figsize=(4.2 * cols, 3.2 * rows_n), squeeze=False)
+    for ax, pred in zip(axes.flat, preds, strict=False):
+        over = [errors[pred][m]["over_mean_deg"] for m in motors]
+        under = [-errors[pred][m]["under_mean_deg"] for m in motors]
+        ax.bar(motors, over, color=OVER_COLOUR, label="overgrasp")
+        ax.bar(motors, under, color=UNDER_COLOUR, label="undergrasp")
+        ax.axhline(0, color="black", lw=0.6)
+        ax.set_title(pred, fontsize=10)
+        ax.set_ylabel("mean error vs taught (deg)")
+    for ax in list(axes.flat)[len(preds) :]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=8)
+    fig.suptitle("Per-motor angle error of the targets against the taught pattern")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def _pairs(rows: list[dict[str, Any]]) -> list[tuple[dict[str, Any], dict[str, Any]]]:
+    """(open-loop, event-based) trials of the same object, height, predictor and condition,
+    those where the outcomes differ first."""
+    by = _group(rows, "object", "height_in", "predictor", "condition", "repeat")
+    out = []
+    for group in by.values():
+        ol = [r for r in group if r["controller"] == "open-loop"]
+        ev = [r for r in group if r["controller"] != "open-loop"]
+        if ol and ev:
+            out.append((ol[0], ev[0]))
+
+    def interest(pair: tuple[dict[str, Any], dict[str, Any]]) -> tuple[int, int, str]:
+        a, b = pair
+        differs = a["success"] != b["success"] or a["undergrasps_sensed"] != b["undergrasps_sensed"]
+        return (0 if differs else 1, -a["undergrasps_sensed"], a["key"])
+
+    return sorted(out, key=interest)
+
+
+def plot_traces(pair: tuple[dict[str, Any], dict[str, Any]], path: Path, sensed: list[str]) -> None:
+    plt = _plt()
+    fig, axes = plt.subplots(2, 2, figsize=(11, 6), sharex=True)
+    for col, r in enumerate(pair):
+        tr = r["trace"]
+        if not tr:
+            continue
+        t = tr["t"]
+        for m, series in tr["command_deg"].items():
+            axes[0][col].plot(t, series, label=m, lw=1)
+        for m in sensed:
+            series = tr["torque_nm"].get(m)
+            if series:
+                axes[1][col].plot(
+                    t, [float("nan") if v is None else v for v in series], label=m, lw=1
+                )
+        verdict = "held" if r["success"] else ("dropped" if r["dropped"] else "failed")
+        under = ", ".join(r["undergrasp_motors"]) or "none"
+        axes[0][col].set_title(f"{r['controller']}: {verdict}; undergrasp: {under}", fontsize=10)
+        axes[1][col].set_xlabel("time (s)")
+    axes[0][0].set_ylabel("command (deg)")
+    axes[1][0].set_ylabel("sensed torque (N·m)")
+    axes[0][1].legend(fontsize=7, ncol=2)
+    axes[1][1].legend(fontsize=7)
+    a = pair[0]
+    fig.suptitle(f"{a['object']} at {a['height_in']:g} in, {a['predictor']}, {a['condition']}")
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def plot_snapshots(pairs: list[tuple[dict[str, Any], dict[str, Any]]], path: Path) -> bool:
+    plt = _plt()
+    import matplotlib.image as mpimg
+
+    pairs = [p for p in pairs if p[0]["snapshot"] and p[1]["snapshot"]][:MAX_SNAPSHOT_ROWS]
+    if not pairs:
+        return False
+    fig, axes = plt.subplots(len(pairs), 2, figsize=(7, 2.7 * len(pairs)), squeeze=False)
+    for row, pair in zip(axes, pairs, strict=True):
+        for ax, r in zip(row, pair, strict=True):
+            ax.imshow(mpimg.imread(io.BytesIO(r["snapshot"]), format="png"))
+            ax.axis("off")
+            verdict = "held" if r["success"] else "dropped"
+            ax.set_title(
+                f"{r['controller']}: {r['object']} {r['height_in']:g} in, {r['predictor']} "
+                f"({verdict})",
+                fontsize=8,
+            )
+    fig.suptitle("Final grasps: open-loop (left) and event-based (right)")
+    fig.tight_layout()
+    _save(fig, path)
+    return True
+
+
+def build_report(
+    results: Path, out_dir: Path, *, progress: Callable[[float], None] | None = None
+) -> dict[str, Any]:
+    """Write ``out_dir/report.md`` and its PNGs; returns what was written (stable keys)."""
+    from handctl.profile import load_profile
+
+    if out_dir.exists() and not out_dir.is_dir():
+        raise HandctlError(f"--out {str(out_dir)!r} is a file; give a directory for the report")
+    if not out_dir.parent.resolve().is_dir():
+        raise HandctlError(
+            f"--out {str(out_dir)!r}: directory {str(out_dir.parent)!r} does not exist"
+        )
+    with ResultStore(results, create=False) as store:
+        meta = store.meta()
+        rows = store.rows(with_blobs=True)
+        taught = store.taught()
+    if not rows:
+        raise HandctlError(f"results file {str(results)!r} holds no trials yet; run a plan first")
+    hand = meta.get("hand", "?")
+    try:
+        profile = load_profile(hand)
+        motors = list(profile.motor_names)
+        sensed = [m.name for m in profile.motors if m.sensor is not None]
+    except HandctlError:
+        motors = sorted({m for r in rows for m in r["targets"]})
+        sensed = motors
+    out_dir.mkdir(exist_ok=True)
+    figures: list[str] = []
+
+    def tick(f: float) -> None:
+        if progress is not None:
+            progress(f)
+
+    md = [f"# Batch report: {meta.get('plan', '?')} on {hand}", ""]
+    md.append(f"{len(rows)} trials from `{results.name}`. Success = the object stays within 10 mm")
+    md.append(
+        "for the hold after the string is released. Undergrasp = a motor planned active whose"
+    )
+    md.append(
+        "finger touches nothing at the end of the grasp; in brackets those of the sensed fingers"
+    )
+    md.append("(I, M, R, P on the source's hands), which the event-based controller can correct.")
+    md.append("")
+    conditions = sorted({r["condition"] for r in rows})
+    if len(conditions) > 1:
+        md.append(
+            _table(
+                "Per condition",
+                _group(rows, "condition", "controller"),
+                ["condition", "controller"],
+            )
+        )
+    md.append(
+        _table(
+            "Per controller and object class",
+            _group(rows, "controller", "object_class"),
+            ["controller", "object class"],
+        )
+    )
+    md.append(
+        _table(
+            "Per controller and predictor",
+            _group(rows, "controller", "predictor"),
+            ["controller", "predictor"],
+        )
+    )
+    md.append(
+        _table(
+            "Per controller and height",
+            _group(rows, "controller", "height_in"),
+            ["controller", "height (in)"],
+        )
+    )
+    md.append(
+        _table(
+            "Per controller, predictor, height and object class",
+            _group(rows, "controller", "predictor", "height_in", "object_class"),
+            ["controller", "predictor", "height (in)", "object class"],
+        )
+    )
+    tick(0.2)
+    plot_success(rows, out_dir / "success.png")
+    figures.append("success.png")
+    md += ["## Success and undergrasps", "", "![success](success.png)", ""]
+    tick(0.4)
+
+    errors = angle_errors(rows, taught, motors)
+    errors.pop("oracle", None)  # the oracle's targets are the taught pattern itself
+    if errors:
+        plot_angle_errors(errors, motors, out_dir / "angle_errors.png")
+        figures.append("angle_errors.png")
+        md += [
+            "## Angle errors against the taught pattern",
+            "",
+            "Mean per motor over every object x height, overgrasp (target past the taught angle)",
+            "in red, undergrasp in blue (servo degrees).",
+            "",
+            "![angle errors](angle_errors.png)",
+            "",
+            "| predictor | " + " | ".join(motors) + " | mean AD |",
+            "|" + " --- |" * (len(motors) + 2),
+        ]
+        for pred in sorted(errors):
+            ads = [errors[pred][m]["ad_deg"] for m in motors]
+            md.append(
+                f"| {pred} | "
+                + " | ".join(f"{a:.1f}" for a in ads)
+                + f" | {sum(ads) / len(ads):.1f} |"
+            )
+        md.append("")
+    tick(0.6)
+
+    pairs = _pairs(rows)
+    if pairs:
+        md += ["## Traces: open-loop beside event-based", ""]
+        for i, pair in enumerate(pairs[:MAX_TRACE_PAIRS]):
+            name = f"trace_{i + 1}.png"
+            plot_traces(pair, out_dir / name, sensed)
+            figures.append(name)
+            md += [f"![trace {i + 1}]({name})", ""]
+    tick(0.8)
+    if pairs and plot_snapshots(pairs, out_dir / "snapshots.png"):
+        figures.append("snapshots.png")
+        md += ["## Final grasps", "", "![snapshots](snapshots.png)", ""]
+    report = out_dir / "report.md"
+    from handctl.outfiles import write_text_atomic
+
+    write_text_atomic(report, "\n".join(md))
+    tick(1.0)
+    return {
+        "report": str(report),
+        "figures": [str(out_dir / f) for f in figures],
+        "trials": len(rows),
+        "summary": {
+            c: _stats([r for r in rows if r["controller"] == c])
+            for c in sorted({r["controller"] for r in rows})
+        },
+        "angle_errors": errors,
+    }
