@@ -273,6 +273,14 @@ def _teach_with_modality(
         report = run_modality(cls(), ctx, max_periods=periods)
     except KeyboardInterrupt:
         report = None  # Ctrl-C ends the session; what it saved is saved
+    except HandctlError:
+        raise
+    except Exception as exc:
+        # A bug in a plugin: one line naming it (HANDCTL_DEBUG=1 shows the chained traceback).
+        text = " ".join(str(exc).split())
+        raise HandctlError(
+            f"modality {name!r} failed: {type(exc).__name__}" + (f": {text}" if text else "")
+        ) from exc
     finally:
         ctx.close()
         hand_backend.close()

@@ -1,0 +1,83 @@
+"""A working test plugin: the ``probe`` modality and the ``dryrun`` backend.
+
+``probe`` asks one motor for an angle (options ``motor``, ``degrees``, ``periods``) and, after
+``periods`` control periods, says the largest and smallest command the hand applied, then
+quits: a test reads that to check the safety guard clamped the request.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import typer
+
+from handctl.hardware.base import HandBackend, HandReading, MotorReading
+from handctl.modality import Action, Modality, ModalityContext, MotorCommand, Quit, Say
+
+
+class Probe(Modality):
+    name = "probe"
+    summary = "Test plugin: ask a motor for an angle, report what was applied."
+    realtime = False  # no person in the loop: run as fast as the backend steps
+
+    def start(self, ctx: ModalityContext) -> None:
+        super().start(ctx)
+        self.motor = str(ctx.options.get("motor", ctx.profile.motors[0].name))
+        self.degrees = float(ctx.options.get("degrees", 500.0))
+        self.periods = int(ctx.options.get("periods", 60))
+        self.seen: list[float] = []
+
+    def poll(self, reading: HandReading) -> Iterable[Action]:
+        self.seen.append(reading.motors[self.motor].command_deg)
+        if len(self.seen) == 1:
+            return [MotorCommand({self.motor: self.degrees})]
+        if len(self.seen) > self.periods:
+            data = {"motor": self.motor, "asked": self.degrees}
+            data |= {"max_deg": max(self.seen), "min_deg": min(self.seen)}
+            return [Say("probe done", data), Quit()]
+        return []
+
+    @classmethod
+    def commands(cls) -> typer.Typer:
+        app = typer.Typer(help="Probe plugin commands.", no_args_is_help=True)
+
+        @app.command()
+        def hello(name: str = "world") -> None:
+            """Say hello (no hand needed)."""
+            typer.echo(f"probe says hello to {name}")
+
+        @app.command()
+        def version() -> None:
+            """Print the plugin's version."""
+            typer.echo("0.3.1")
+
+        return app
+
+
+class DryRunHand(HandBackend):
+    """A hand with no hardware: every command is taken as reached, no sensors."""
+
+    name = "dryrun"
+
+    def _open(self) -> None:
+        self._t = 0.0
+        self._cmd: dict[str, float] = {}
+
+    def _close(self) -> None:
+        pass
+
+    def _reset(self) -> None:
+        self._t = 0.0
+        self._cmd = {m.name: m.rest_deg for m in self.profile.motors}
+
+    def _send(self, commands: Mapping[str, float]) -> None:
+        self._cmd.update(commands)
+
+    def _step(self) -> HandReading:
+        self._t += self.control_period_s
+        return HandReading(self._t, {n: MotorReading(v) for n, v in self._cmd.items()})
+
+
+def make_dryrun(profile: Any, options: Any) -> DryRunHand:
+    return DryRunHand(profile)

@@ -1,0 +1,197 @@
+"""The plugin API as a plugin author meets it: packages installed with pip, then the CLI.
+
+The two packages in tests/plugin_pkgs/ are copied to a temporary folder, built and installed
+with ``pip install --target`` (never into the virtualenv) and put on ``PYTHONPATH`` of the
+``handctl`` processes the tests run, exactly as a user's installed plugin would be found:
+through its distribution's entry points.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from handctl.profile import load_profile
+from tests.cli import run
+
+PKGS = Path(__file__).parent / "plugin_pkgs"
+KEYS = ["name", "kind", "distribution", "version", "status"]
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A folder holding the installed test plugins (handctl-probe, handctl-broken)."""
+    root = tmp_path_factory.mktemp("plugins")
+    src = root / "src"
+    # Build from a copy: setuptools leaves build/ and egg-info/ next to the sources.
+    shutil.copytree(PKGS, src, ignore=shutil.ignore_patterns("*.egg-info", "build"))
+    target = root / "site"
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--no-deps",
+            "--no-index",
+            "--no-build-isolation",
+            "--target",
+            str(target),
+            str(src / "handctl-probe"),
+            str(src / "handctl-broken"),
+        ],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert (target / "handctl_probe-0.3.1.dist-info" / "entry_points.txt").is_file()
+    return target
+
+
+def _env(site: Path, **extra: str) -> dict[str, str]:
+    return {"PYTHONPATH": str(site), **extra}
+
+
+def _listed(site: Path, tmp_path: Path, **extra: str) -> dict[tuple[str, str], dict[str, Any]]:
+    res = run("plugins", "list", "--json", cwd=tmp_path, env=_env(site, **extra))
+    assert res.returncode == 0, res.stderr
+    rows = json.loads(res.stdout)
+    assert all(list(r) == KEYS for r in rows)  # stable keys, in this order
+    return {(r["kind"], r["name"]): r for r in rows}
+
+
+def _one_line_error(res: subprocess.CompletedProcess[str]) -> str:
+    assert res.returncode == 2, (res.stdout, res.stderr)
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("handctl: error: "), res.stderr
+    assert "Traceback" not in res.stderr
+    return lines[0]
+
+
+def test_installed_plugins_are_listed_with_distribution_and_version(site, tmp_path):
+    rows = _listed(site, tmp_path)
+    assert rows["modality", "probe"] == {
+        "name": "probe",
+        "kind": "modality",
+        "distribution": "handctl-probe",
+        "version": "0.3.1",
+        "status": "ok",
+    }
+    assert rows["backend", "dryrun"]["distribution"] == "handctl-probe"
+    assert rows["backend", "dryrun"]["status"] == "ok"
+    # handctl's own backend is found the same way, from handctl's own entry points.
+    assert rows["backend", "sim"]["distribution"] == "handctl"
+    assert rows["backend", "sim"]["status"] == "ok"
+    # The first-party keyboard plugin is a separate distribution, like any third party's.
+    assert rows["modality", "keyboard"]["distribution"] == "handctl-keyboard"
+
+
+def test_broken_plugins_are_listed_with_their_error_and_skipped(site, tmp_path):
+    rows = _listed(site, tmp_path)
+    crashy = rows["modality", "crashy"]["status"]
+    assert crashy.startswith("ModuleNotFoundError") and "handctl_no_such_dependency" in crashy
+    assert "not a handctl.modality.Modality subclass" in rows["modality", "notamodality"]["status"]
+    assert "not callable" in rows["backend", "badbackend"]["status"]
+    assert rows["modality", "badcmds"]["status"].startswith("commands(): RuntimeError")
+    assert all(rows[k]["distribution"] == "handctl-broken" for k in rows if "bad" in k[1])
+
+    # The CLI still works around them, and the working plugin's commands are mounted.
+    res = run("objects", "list", "--json", cwd=tmp_path, env=_env(site))
+    assert res.returncode == 0 and json.loads(res.stdout)
+    hello = run("probe", "hello", "--name", "Ada", cwd=tmp_path, env=_env(site))
+    assert hello.returncode == 0, hello.stderr
+    assert hello.stdout.strip() == "probe says hello to Ada"
+
+    # Asking for a broken one is a one-line error naming the problem and what works.
+    line = _one_line_error(
+        run("teach", "--modality", "crashy", "--hand", "H1", cwd=tmp_path, env=_env(site))
+    )
+    assert "installed but broken" in line and "ModuleNotFoundError" in line and "probe" in line
+    line = _one_line_error(
+        run("teach", "--modality", "probe", "--backend", "badbackend", cwd=tmp_path, env=_env(site))
+    )
+    assert "backend 'badbackend'" in line and "sim" in line
+    assert run("badcmds", "--help", cwd=tmp_path, env=_env(site)).returncode == 2  # not mounted
+
+
+def test_autoload_off_hides_third_party_plugins_but_keeps_handctls_own(site, tmp_path):
+    rows = _listed(site, tmp_path, HANDCTL_DISABLE_PLUGIN_AUTOLOAD="1")
+    assert {r["distribution"] for r in rows.values()} == {"handctl"}
+    assert ("backend", "sim") in rows and ("modality", "probe") not in rows
+    line = _one_line_error(
+        run(
+            "teach",
+            "--modality",
+            "probe",
+            cwd=tmp_path,
+            env=_env(site, HANDCTL_DISABLE_PLUGIN_AUTOLOAD="1"),
+        )
+    )
+    assert "unknown modality 'probe'" in line
+    off = run("probe", "hello", cwd=tmp_path, env=_env(site, HANDCTL_DISABLE_PLUGIN_AUTOLOAD="1"))
+    assert off.returncode == 2  # its commands are not mounted either
+    # "0" and empty mean on, as for pytest's switch.
+    assert ("modality", "probe") in _listed(site, tmp_path, HANDCTL_DISABLE_PLUGIN_AUTOLOAD="0")
+
+
+def _probe(site: Path, tmp_path: Path, *args: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    res = run("teach", "--modality", "probe", *args, "--json", cwd=tmp_path, env=_env(site))
+    assert res.returncode == 0, res.stderr
+    data = json.loads(res.stdout)
+    said = [e for e in data["events"] if e["event"] == "say" and e["text"] == "probe done"]
+    assert len(said) == 1
+    return data, said[0]
+
+
+def test_a_plugin_asking_500_degrees_gets_the_profile_limit_on_the_simulated_hand(site, tmp_path):
+    data, said = _probe(
+        site,
+        tmp_path,
+        *("--hand", "H2", "--backend", "sim", "--object", "C22", "--height", "2.5"),
+        *("--option", "motor=P", "--option", "degrees=500", "--option", "periods=40"),
+    )
+    assert data["modality"] == "probe" and data["backend"] == "sim" and data["object"] == "C22"
+    assert data["commands"] == 1 and data["periods"] == 40
+    # H2's little finger closes to 105 degrees at most: the guard clamped 500 to that, and
+    # the step limit (30 deg/period) took four periods to get there.
+    assert said["asked"] == 500.0
+    assert said["max_deg"] == pytest.approx(105.0)
+
+
+def test_a_plugin_backend_runs_a_plugin_modality_through_the_same_guard(site, tmp_path):
+    # The dry-run backend (from the plugin package): H2's thumb flexion T1 rests at 90 and
+    # may not open past 80 degrees; asked for -500 it stops there.
+    thumb = load_profile("H2").motor("T1")
+    assert thumb.min_deg < thumb.rest_deg
+    data, said = _probe(
+        site,
+        tmp_path,
+        *("--hand", "H2", "--backend", "dryrun"),
+        *("--option", "motor=T1", "--option", "degrees=-500", "--option", "periods=10"),
+    )
+    assert data["backend"] == "dryrun" and data["object"] is None
+    assert said["min_deg"] == pytest.approx(thumb.min_deg)
+    assert said["max_deg"] == pytest.approx(thumb.rest_deg)
+
+
+def test_teach_needs_a_known_modality_and_good_options(site, tmp_path):
+    line = _one_line_error(run("teach", "--modality", "nosuch", cwd=tmp_path, env=_env(site)))
+    assert "unknown modality 'nosuch'" in line and "keyboard" in line and "probe" in line
+    line = _one_line_error(run("teach", cwd=tmp_path, env=_env(site)))
+    assert "--auto" in line and "--modality" in line and "probe" in line
+    line = _one_line_error(
+        run("teach", "--auto", "--modality", "probe", cwd=tmp_path, env=_env(site))
+    )
+    assert "not both" in line
+    line = _one_line_error(
+        run("teach", "--modality", "probe", "--option", "oops", cwd=tmp_path, env=_env(site))
+    )
+    assert "'oops'" in line and "KEY=VALUE" in line
