@@ -83,6 +83,9 @@ class SaveGrasp:
     angles: Mapping[str, float] | None = None
     active: tuple[str, ...] | None = None
     note: str = ""
+    taught_by: str | None = None
+    """How it was taught (keyboard, voice, glove; the store's ``taught_by``); None takes the
+    context's ``options["taught_by"]``, else "operator"."""
 
 
 @dataclass(frozen=True)
@@ -354,7 +357,7 @@ def _save(action: SaveGrasp, ctx: ModalityContext) -> int:
         angles,
         active,
         torques_nm=torques,
-        taught_by=ctx.options.get("taught_by", "operator"),
+        taught_by=action.taught_by or ctx.options.get("taught_by", "operator"),
         note=action.note,
     )
     gid = ctx.store.add(record)

@@ -331,4 +331,8 @@ class TeachState:
             self.message = "nothing to save against: start the session with --object and --height"
             return []
         self.message = "saving..."
-        return [SaveGrasp(self.object, self.height_in, active=self.active(reading))]
+        return [
+            SaveGrasp(
+                self.object, self.height_in, active=self.active(reading), taught_by="keyboard"
+            )
+        ]
