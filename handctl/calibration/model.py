@@ -1,0 +1,243 @@
+"""The calibration file: what it holds, how it is read, written and checked.
+
+JSON (the standard library reads and writes it; TOML would need a writer package), one file
+per physical hand::
+
+    {"schema": 1, "hand_id": "lab-h2", "profile": "H2", "profile_digest": "<sha256>",
+     "created_at": "...", "servo": {"I": {"deg_lo": 0, "us_lo": 500, "deg_hi": 180,
+     "us_hi": 2500}, ...}, "current": {"I": {"zero_v": 2.5, "sensitivity_v_per_a": 0.185,
+     "no_load_current_a": 0.7, "torque_lbin_per_a": 5.3}, ...},
+     "thresholds": {"I": {"mean_lbin": 1.43, "sd_lbin": 0.35, "n": 112}, ...}}
+
+Every section is optional per motor: a motor missing from ``servo`` or ``current`` uses the
+default (the profile's sensor calibration; the standard hobby-servo map 0..180 deg =
+500..2500 us). Units are in the key names.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from handctl.errors import HandctlError
+from handctl.profile import HandProfile
+
+SCHEMA_VERSION = 1
+DIR_ENV = "HANDCTL_CALIBRATION_DIR"
+HAND_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+DEFAULT_SERVO_DEG = (0.0, 180.0)
+DEFAULT_SERVO_US = (500.0, 2500.0)
+"""A standard 180-degree hobby servo (MG996R class): 500 us at 0 deg, 2500 us at 180 deg."""
+
+
+class CalibrationError(HandctlError):
+    """A calibration file is missing, malformed, stale or for another hand."""
+
+
+@dataclass(frozen=True)
+class ServoRange:
+    """A servo's pulse map: a straight line through (deg_lo, us_lo) and (deg_hi, us_hi)."""
+
+    deg_lo: float = DEFAULT_SERVO_DEG[0]
+    us_lo: float = DEFAULT_SERVO_US[0]
+    deg_hi: float = DEFAULT_SERVO_DEG[1]
+    us_hi: float = DEFAULT_SERVO_US[1]
+
+    def __post_init__(self) -> None:
+        values = (self.deg_lo, self.us_lo, self.deg_hi, self.us_hi)
+        if not all(isinstance(v, int | float) and math.isfinite(v) for v in values):
+            raise ValueError(f"servo range values must be finite numbers: {values}")
+        if self.deg_hi == self.deg_lo or self.us_hi == self.us_lo:
+            raise ValueError(f"servo range needs two distinct points: {values}")
+
+    def angle_to_us(self, deg: float) -> float:
+        """Pulse width (us) for servo angle ``deg``."""
+        k = (self.us_hi - self.us_lo) / (self.deg_hi - self.deg_lo)
+        return self.us_lo + k * (deg - self.deg_lo)
+
+    def us_to_angle(self, us: float) -> float:
+        """Servo angle (deg) a pulse width (us) asks for."""
+        k = (self.deg_hi - self.deg_lo) / (self.us_hi - self.us_lo)
+        return self.deg_lo + k * (us - self.us_lo)
+
+
+@dataclass(frozen=True)
+class CurrentCal:
+    """ADC volts to torque: tau = k_tau * ((v - zero_v) / sensitivity - no_load_current_a)."""
+
+    zero_v: float
+    sensitivity_v_per_a: float
+    no_load_current_a: float
+    torque_lbin_per_a: float
+
+    def __post_init__(self) -> None:
+        values = asdict(self).values()
+        if not all(isinstance(v, int | float) and math.isfinite(v) for v in values):
+            raise ValueError(f"current calibration values must be finite numbers: {self}")
+        if self.sensitivity_v_per_a <= 0 or self.torque_lbin_per_a <= 0:
+            raise ValueError("sensitivity_v_per_a and torque_lbin_per_a must be positive")
+
+
+@dataclass(frozen=True)
+class ThresholdStat:
+    """Final torque of one finger over taught grasps (lb-in): mean, spread, how many."""
+
+    mean_lbin: float
+    sd_lbin: float
+    n: int
+
+
+@dataclass
+class Calibration:
+    """Everything measured on one physical hand built to one profile."""
+
+    hand_id: str
+    profile: str
+    profile_digest: str
+    servo: dict[str, ServoRange] = field(default_factory=dict)
+    current: dict[str, CurrentCal] = field(default_factory=dict)
+    thresholds: dict[str, ThresholdStat] = field(default_factory=dict)
+    created_at: str = ""
+    schema: int = SCHEMA_VERSION
+
+    @classmethod
+    def blank(cls, profile: HandProfile, hand_id: str) -> Calibration:
+        check_hand_id(hand_id)
+        return cls(hand_id=hand_id, profile=profile.name, profile_digest=profile.digest)
+
+    # -- what the serial backend uses ------------------------------------------------------
+    def servo_range(self, motor: str) -> ServoRange:
+        return self.servo.get(motor, ServoRange())
+
+    def current_cal(self, profile: HandProfile, motor: str) -> CurrentCal | None:
+        """The motor's current calibration: measured, else the profile's; None if unsensed."""
+        m = profile.motor(motor)
+        if m.sensor is None:
+            return None
+        if motor in self.current:
+            return self.current[motor]
+        c = profile.sensors[m.sensor].calibration
+        return CurrentCal(c.zero_v, c.sensitivity_v_per_a, c.no_load_current_a, c.torque_lbin_per_a)
+
+    # -- file --------------------------------------------------------------------------------
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "schema": self.schema,
+            "hand_id": self.hand_id,
+            "profile": self.profile,
+            "profile_digest": self.profile_digest,
+            "created_at": self.created_at,
+            "servo": {k: asdict(v) for k, v in self.servo.items()},
+            "current": {k: asdict(v) for k, v in self.current.items()},
+            "thresholds": {k: asdict(v) for k, v in self.thresholds.items()},
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write atomically (nothing half-written); returns the path."""
+        from handctl.outfiles import check_output_path, write_text_atomic
+
+        target = check_output_path(path, (".json",), what="calibration file")
+        self.created_at = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
+        write_text_atomic(target, json.dumps(self.to_json(), indent=2) + "\n")
+        return target
+
+    def check_for(self, profile: HandProfile, where: str) -> None:
+        """CalibrationError if this calibration was not made for ``profile`` as it is now."""
+        if self.profile != profile.name:
+            raise CalibrationError(
+                f"{where}: calibration of hand {self.hand_id!r} is for profile "
+                f"{self.profile!r}, not {profile.name!r}"
+            )
+        if self.profile_digest != profile.digest:
+            raise CalibrationError(
+                f"{where}: stale calibration: profile {profile.name} changed since it was "
+                f"made (digest {self.profile_digest[:12]} vs now {profile.digest[:12]}); "
+                "calibrate again (handctl calibrate ...)"
+            )
+
+
+def check_hand_id(hand_id: str) -> str:
+    if not HAND_ID.match(hand_id):
+        raise CalibrationError(
+            f"hand id {hand_id!r}: allowed 1-64 letters, digits, '.', '_' or '-' "
+            "(starting with a letter or digit)"
+        )
+    return hand_id
+
+
+def calibration_dir() -> Path:
+    """Where calibrations named by hand id live: $HANDCTL_CALIBRATION_DIR or ./calibration."""
+    return Path(os.environ.get(DIR_ENV) or "calibration")
+
+
+def resolve_calibration(name_or_path: str) -> Path:
+    """A calibration file from a path, or a hand id looked up in :func:`calibration_dir`."""
+    path = Path(name_or_path)
+    if path.suffix == ".json" or "/" in name_or_path:
+        return path
+    return calibration_dir() / f"{check_hand_id(name_or_path)}.json"
+
+
+def _section(data: dict[str, Any], key: str, kind: type, where: str) -> dict[str, Any]:
+    raw = data.get(key, {})
+    if not isinstance(raw, dict):
+        raise CalibrationError(f"{where}: '{key}' must be a table of motors")
+    out = {}
+    for motor, values in raw.items():
+        if not isinstance(values, dict):
+            raise CalibrationError(f"{where}: {key}.{motor} must be a table")
+        try:
+            out[motor] = kind(**values)
+        except (TypeError, ValueError) as exc:
+            raise CalibrationError(f"{where}: {key}.{motor}: {exc}") from None
+    return out
+
+
+def load_calibration(name_or_path: str | Path, profile: HandProfile) -> Calibration:
+    """Read a calibration and check it belongs to ``profile``; one-line errors otherwise."""
+    from handctl.outfiles import read_user_text
+
+    path = resolve_calibration(str(name_or_path))
+    where = str(path)
+    text = read_user_text(
+        path,
+        file_label=f"calibration file {where}",
+        dir_label=f"calibration file {where}",
+        expected="a calibration .json file",
+        error=CalibrationError,
+    )
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise CalibrationError(f"{where}: not a calibration file (bad JSON: {exc.msg})") from None
+    if not isinstance(data, dict) or "schema" not in data:
+        raise CalibrationError(f"{where}: not a calibration file (no 'schema' key)")
+    if data["schema"] != SCHEMA_VERSION:
+        raise CalibrationError(
+            f"{where}: calibration schema {data['schema']!r}; this handctl reads schema "
+            f"{SCHEMA_VERSION}"
+        )
+    for key in ("hand_id", "profile", "profile_digest"):
+        if not isinstance(data.get(key), str):
+            raise CalibrationError(f"{where}: '{key}' missing or not a string")
+    cal = Calibration(
+        hand_id=data["hand_id"],
+        profile=data["profile"],
+        profile_digest=data["profile_digest"],
+        servo=_section(data, "servo", ServoRange, where),
+        current=_section(data, "current", CurrentCal, where),
+        thresholds=_section(data, "thresholds", ThresholdStat, where),
+        created_at=str(data.get("created_at", "")),
+    )
+    cal.check_for(profile, where)
+    for section in (cal.servo, cal.current, cal.thresholds):
+        for motor in section:
+            profile.motor(motor)  # unknown motor -> one-line CommandError
+    return cal

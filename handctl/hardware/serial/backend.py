@@ -1,0 +1,261 @@
+"""The serial hand: a :class:`~handctl.hardware.base.HandBackend` over a serial port.
+
+One control cycle is one write and one read: :meth:`SerialHand._step` converts the safety
+guard's commands (servo degrees) to pulse widths through the calibration, sends them all in
+one frame, and turns the reply's ADC counts into volts, current and torque with the
+calibration's current model (the same model the simulated hand's sensors use). Commands
+reach :meth:`_send` only through :meth:`HandBackend.command`, so the guard clamps every
+pulse that goes on the wire; the firmware is configured to refuse pulses outside the
+profile's limits as a second line of defence.
+
+Time: the backend clock is the control tick (``t_s = k / rate_hz``). With ``pace`` (the
+default) each cycle waits for its wall-clock slot, as a real hand needs; without it cycles
+run as fast as the line allows, which only a lock-step device (the emulator) may be driven
+with.
+
+Losing the hand: a cycle with no valid reply is resent once; a second silence, a port error
+or a device reset raises :class:`~handctl.hardware.serial.transport.HandLinkError` (an
+``OSError``, which the grasp runner records in the result). The next :meth:`reset` or
+:meth:`open` reconnects.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Mapping
+from typing import TYPE_CHECKING
+
+from handctl.calibration.model import Calibration
+from handctl.errors import HandctlError
+from handctl.hardware.base import HandBackend, HandReading, MotorReading
+from handctl.hardware.serial import drivers
+from handctl.hardware.serial.layout import pads_from_bits, wire_layout
+from handctl.hardware.serial.transport import HandLinkError, Transport
+from handctl.profile import HandProfile
+from handctl.units import lbin_to_nm
+
+if TYPE_CHECKING:
+    from handctl.plugins import BackendOptions
+
+PROTOCOLS = ("firmware", "maestro")
+DEFAULT_REPLY_TIMEOUT_S = 0.04
+"""Per attempt; two attempts keep lost-link detection under 100 ms."""
+
+
+class SerialHand(HandBackend):
+    """A hand on a serial port, speaking ``protocol`` ("firmware" or "maestro")."""
+
+    name = "serial"
+
+    def __init__(
+        self,
+        profile: HandProfile,
+        port: str,
+        *,
+        protocol: str = "firmware",
+        baudrate: int = 115200,
+        calibration: Calibration | None = None,
+        pace: bool = True,
+        reply_timeout_s: float = DEFAULT_REPLY_TIMEOUT_S,
+        maestro_crc: bool = False,
+    ) -> None:
+        super().__init__(profile)
+        if protocol not in PROTOCOLS:
+            raise HandctlError(f"unknown serial protocol {protocol!r}; allowed: firmware, maestro")
+        if baudrate <= 0:
+            raise HandctlError(f"--baud {baudrate}: must be a positive bit rate")
+        self.layout = wire_layout(profile)
+        self.port = port
+        self.protocol = protocol
+        self.baudrate = baudrate
+        self.calibration = calibration or Calibration.blank(profile, "default")
+        self.pace = pace
+        self.reply_timeout_s = reply_timeout_s
+        self.maestro_crc = maestro_crc
+        self.transport = Transport(port, baudrate)
+        self.driver: drivers.Driver | None = None
+        self._commands = {m.name: m.rest_deg for m in profile.motors}
+        self._servo = [self.calibration.servo_range(n) for n in self.layout.servos]
+        self._sensor_model = []
+        for name in self.layout.sensors:
+            m = profile.motor(name)
+            assert m.sensor is not None
+            model = profile.sensors[m.sensor]
+            cal = self.calibration.current_cal(profile, name)
+            assert cal is not None
+            self._sensor_model.append(
+                (
+                    model.adc_vref_v / (2**model.adc_bits - 1),
+                    cal.zero_v,
+                    cal.sensitivity_v_per_a,
+                    cal.no_load_current_a,
+                    lbin_to_nm(cal.torque_lbin_per_a),
+                )
+            )
+        self._tick = 0
+        self._t0 = 0.0
+        self._lost = False
+        self._sim: drivers.SimInfo | None = None
+        self.cycles = 0
+        self.last_sample: drivers.DeviceSample | None = None
+        self.wire_log: list[tuple[int, ...]] | None = None
+        """When a list, every pulse vector written (for tests and benchmarks)."""
+
+    @classmethod
+    def from_options(cls, profile: HandProfile, options: BackendOptions) -> SerialHand:
+        from handctl.calibration.model import load_calibration
+
+        if not options.port:
+            raise HandctlError(
+                "the serial backend needs --port: a device path (/dev/ttyACM0), the link "
+                "`handctl emulate` made, or a URL such as socket://host:port"
+            )
+        extra = dict(options.extra)
+        calibration = (
+            load_calibration(options.calibration, profile) if options.calibration else None
+        )
+        timeout_ms = float(extra.get("reply_timeout_ms", DEFAULT_REPLY_TIMEOUT_S * 1000))
+        return cls(
+            profile,
+            options.port,
+            protocol=(options.protocol or "firmware").strip().lower(),
+            baudrate=int(options.baudrate),
+            calibration=calibration,
+            pace=bool(extra.get("pace", True)),
+            reply_timeout_s=timeout_ms / 1000,
+            maestro_crc=bool(extra.get("crc", False)),
+        )
+
+    # -- lifecycle ---------------------------------------------------------------------
+    def pulse_range_us(self) -> tuple[int, int]:
+        """Smallest and largest pulse any motor may be sent inside its limits (us)."""
+        pulses = []
+        for name, servo in zip(self.layout.servos, self._servo, strict=True):
+            m = self.profile.motor(name)
+            pulses += [servo.angle_to_us(m.min_deg), servo.angle_to_us(m.max_deg)]
+        return int(min(pulses)), math.ceil(max(pulses))
+
+    def _connect(self) -> None:
+        self.transport.open()
+        try:
+            if self.protocol == "firmware":
+                self.driver = drivers.FirmwareDriver(
+                    self.transport, self.layout, self.reply_timeout_s
+                )
+            else:
+                self.driver = drivers.MaestroDriver(
+                    self.transport, self.layout, self.reply_timeout_s, crc=self.maestro_crc
+                )
+            self.driver.connect(self.pulse_range_us())
+            self._sim = drivers.sim_info(self.driver)
+        except HandLinkError as exc:
+            self.transport.close()
+            raise HandctlError(f"cannot talk to the hand on {self.port}: {exc}") from None
+        except BaseException:
+            self.transport.close()
+            raise
+        self._lost = False
+
+    def _open(self) -> None:
+        self._connect()
+
+    def _close(self) -> None:
+        self.transport.close()
+        self.driver = None
+
+    def _reset(self) -> None:
+        if self._lost or not self.transport.is_open:
+            self.transport.close()
+            self._connect()
+        self._commands = {m.name: m.rest_deg for m in self.profile.motors}
+        if self._sim is not None:
+            assert self.driver is not None
+            self._sim = drivers.sim_info(self.driver, drivers.SIM_RESET)
+        self._tick = 0
+        self._t0 = time.monotonic()
+
+    # -- the control cycle ---------------------------------------------------------------
+    def _send(self, commands: Mapping[str, float]) -> None:
+        # Buffered: the one write of the cycle happens in _step.
+        self._commands.update(commands)
+
+    def pulses_us(self) -> tuple[int, ...]:
+        """The pulse widths (us) the current commands go out as."""
+        return tuple(
+            round(servo.angle_to_us(self._commands[name]))
+            for name, servo in zip(self.layout.servos, self._servo, strict=True)
+        )
+
+    def _step(self) -> HandReading:
+        if self.driver is None:
+            raise HandLinkError(f"port {self.port} is not open")
+        period = self.control_period_s
+        if self.pace:
+            wait = self._t0 + self._tick * period - time.monotonic()
+            if wait > 0:
+                time.sleep(wait)
+        pulses = self.pulses_us()
+        if self.wire_log is not None:
+            self.wire_log.append(pulses)
+        try:
+            sample = self.driver.exchange(pulses)
+        except OSError:
+            self._lost = True
+            raise
+        self.last_sample = sample
+        self.cycles += 1
+        t = self._tick * period
+        self._tick += 1
+        return self._reading(t, sample)
+
+    def _reading(self, t: float, sample: drivers.DeviceSample) -> HandReading:
+        sensed: dict[str, tuple[float, float]] = {}
+        for name, counts, (lsb, zero, sens, no_load, kt) in zip(
+            self.layout.sensors, sample.counts, self._sensor_model, strict=True
+        ):
+            amps = (counts * lsb - zero) / sens
+            sensed[name] = (amps, (amps - no_load) * kt)
+        pads = pads_from_bits(self.layout, sample.pad_bits)
+        motors = {}
+        for name in self.layout.servos:
+            amps_torque = sensed.get(name)
+            motors[name] = MotorReading(
+                command_deg=float(self._commands[name]),
+                current_a=None if amps_torque is None else amps_torque[0],
+                torque_nm=None if amps_torque is None else amps_torque[1],
+                pads=pads.get(name, ()),
+            )
+        return HandReading(t_s=t, motors=motors)
+
+    # -- the emulator's ground truth (none on a real device) ----------------------------
+    @property
+    def emulated(self) -> bool:
+        """True when the device answered the emulator extension."""
+        return self._sim is not None
+
+    @property
+    def has_object(self) -> bool:
+        return self._sim is not None and self._sim.has_object
+
+    def release_object(self) -> None:
+        if not self.has_object:
+            raise HandctlError(f"the hand on {self.port} cannot release an object")
+        assert self.driver is not None
+        if drivers.sim_info(self.driver, drivers.SIM_RELEASE) is None:
+            raise HandLinkError("the emulator did not answer the release request")
+
+    def object_displacement_mm(self) -> float:
+        if not self.has_object:
+            raise HandctlError(f"the hand on {self.port} does not track an object")
+        assert self.driver is not None
+        return drivers.sim_object(self.driver).displacement_mm
+
+    def contacts(self) -> Mapping[str, bool] | None:
+        if not self.has_object or self.driver is None:
+            return None
+        try:
+            bits = drivers.sim_object(self.driver).contact_bits
+        except OSError:
+            return None
+        return {name: bool(bits >> i & 1) for i, name in enumerate(self.layout.servos)}

@@ -1,0 +1,336 @@
+"""One control cycle per protocol: write the pulses, read the sensors, in one write and one read.
+
+A driver knows its protocol's bytes and timing and nothing of angles or torques: it takes
+pulse widths (us) and returns raw :class:`DeviceSample` values. :class:`FirmwareDriver`
+speaks handctl's own framed protocol; :class:`MaestroDriver` the Pololu Maestro's compact
+protocol. Both also speak the emulator extension (see docs/serial.md) when the device on
+the other end answers it, and fall back cleanly when it does not.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from handctl.errors import HandctlError
+from handctl.hardware.serial import maestro as mp
+from handctl.hardware.serial.layout import WireLayout, maestro_channels
+from handctl.hardware.serial.protocol import (
+    PROTOCOL_VERSION,
+    Configure,
+    FaultCode,
+    Flag,
+    Frame,
+    FrameDecoder,
+    MsgType,
+    PayloadError,
+    Pong,
+    Sensors,
+    encode_frame,
+    encode_set_targets,
+)
+from handctl.hardware.serial.transport import HandLinkError, Transport
+
+SIM_INFO = 0
+SIM_RESET = 1
+SIM_RELEASE = 2
+SIM_OBJECT = 3
+"""Emulator extension sub-commands (the byte after SIM_QUERY)."""
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceSample:
+    """One cycle's raw readings: ADC counts per analog input, pad bits, device clock."""
+
+    counts: tuple[int, ...]
+    pad_bits: int
+    device_ms: int | None = None
+    flags: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class SimInfo:
+    """What the emulator extension reports: whether an object hangs in the hand."""
+
+    has_object: bool
+
+    @classmethod
+    def decode(cls, payload: bytes) -> SimInfo:
+        if len(payload) < 2 or payload[0] != 1:
+            raise PayloadError(f"emulator reply {payload.hex()} is not version 1 info")
+        return cls(bool(payload[1]))
+
+
+@dataclass(frozen=True, slots=True)
+class SimObject:
+    displacement_mm: float
+    contact_bits: int
+
+    @classmethod
+    def decode(cls, payload: bytes) -> SimObject:
+        if len(payload) != 6:
+            raise PayloadError(f"emulator object reply of {len(payload)} bytes")
+        mm, bits = struct.unpack("<fH", payload)
+        return cls(mm, bits)
+
+
+class Driver(ABC):
+    """A protocol's control cycle over an open :class:`Transport`."""
+
+    def __init__(self, transport: Transport, layout: WireLayout, reply_timeout_s: float) -> None:
+        self.tx = transport
+        self.layout = layout
+        self.reply_timeout_s = reply_timeout_s
+        self.retries = 1
+        """A cycle with no reply is sent once more before the link counts as lost: one
+        dropped byte must not end a grasp, and two timeouts still fit in 100 ms."""
+        self.rejected = 0
+        """Replies dropped (bad CRC, short, stale) over the session."""
+        self.lost_cycles = 0
+        self.faults: list[tuple[int, int]] = []
+
+    @abstractmethod
+    def connect(self, pulse_range_us: tuple[int, int]) -> None:
+        """Check who answers, configure it; HandctlError (one line) if it is not our device."""
+
+    @abstractmethod
+    def exchange(self, pulses_us: Sequence[int]) -> DeviceSample:
+        """One control cycle; HandLinkError once the device stops answering."""
+
+    @abstractmethod
+    def sim(self, sub: int) -> bytes | None:
+        """An emulator extension request; None from a real device (it does not answer)."""
+
+    def _lost(self, what: str) -> HandLinkError:
+        ms = round(1000 * self.reply_timeout_s * (self.retries + 1))
+        return HandLinkError(f"no reply from the hand on {self.tx.port} to {what} within {ms} ms")
+
+
+class _NoReply(Exception):
+    pass
+
+
+class FirmwareDriver(Driver):
+    """handctl's framed protocol (docs/serial-protocol.md)."""
+
+    def __init__(self, transport: Transport, layout: WireLayout, reply_timeout_s: float) -> None:
+        super().__init__(transport, layout, reply_timeout_s)
+        self.decoder = FrameDecoder()
+        self._seq = 0
+        self._connected = False
+
+    def _request(self, msg_type: int, payload: bytes, expect: int, timeout_s: float) -> Frame:
+        self._seq = (self._seq + 1) & 0xFF
+        seq = self._seq
+        self.tx.write(encode_frame(msg_type, seq, payload))
+        deadline = time.monotonic() + timeout_s
+        while True:
+            data = self.tx.read_some(deadline)
+            now = time.monotonic()
+            if not data and now >= deadline:
+                raise _NoReply
+            before = self.decoder.rejected
+            frames = self.decoder.feed(data, now)
+            self.rejected += self.decoder.rejected - before
+            for frame in frames:
+                if frame.type == MsgType.FAULT:
+                    self._fault(frame)
+                elif frame.seq != seq:
+                    self.rejected += 1  # a late reply to an earlier request
+                elif frame.type in (expect, MsgType.NAK):
+                    return frame
+
+    def _fault(self, frame: Frame) -> None:
+        code, detail = (frame.payload + b"\0\0")[:2]
+        self.faults.append((code, detail))
+        if code == FaultCode.RESET and self._connected:
+            raise HandLinkError(
+                f"the hand on {self.tx.port} reset (FAULT 2, reset flags 0x{detail:02x}); "
+                "its servos went limp"
+            )
+
+    def connect(self, pulse_range_us: tuple[int, int]) -> None:
+        self._connected = False
+        pong = None
+        for _ in range(3):  # a board that just reset may miss the first ping
+            try:
+                frame = self._request(MsgType.PING, b"", MsgType.PONG, 0.3)
+            except _NoReply:
+                continue
+            if frame.type == MsgType.PONG:
+                try:
+                    pong = Pong.decode(frame.payload)
+                except PayloadError:
+                    continue
+                break
+        if pong is None:
+            raise HandctlError(
+                f"no handctl firmware answers on {self.tx.port} (check the port, --baud "
+                f"{self.tx.baudrate}, and that the board runs firmware/; a Pololu Maestro "
+                "needs --protocol maestro)"
+            )
+        if pong.protocol_version != PROTOCOL_VERSION:
+            raise HandctlError(
+                f"the firmware on {self.tx.port} speaks protocol {pong.protocol_version}; "
+                f"this handctl speaks {PROTOCOL_VERSION}"
+            )
+        n, a = len(self.layout.servos), len(self.layout.sensors)
+        if n > pong.max_servos or a > pong.max_analog:
+            raise HandctlError(
+                f"the board on {self.tx.port} drives {pong.max_servos} servos and "
+                f"{pong.max_analog} analog inputs; the hand needs {n} and {a}"
+            )
+        cfg = Configure(
+            n_servos=n,
+            n_analog=a,
+            pulse_min_us=pulse_range_us[0],
+            pulse_max_us=pulse_range_us[1],
+        )
+        try:
+            frame = self._request(MsgType.CONFIGURE, cfg.encode(), MsgType.ACK, 0.3)
+        except _NoReply:
+            raise HandctlError(
+                f"the board on {self.tx.port} did not acknowledge CONFIGURE"
+            ) from None
+        if frame.type != MsgType.ACK:
+            raise HandctlError(
+                f"the board on {self.tx.port} refused CONFIGURE {cfg} (NAK {frame.payload.hex()})"
+            )
+        self._connected = True
+
+    def exchange(self, pulses_us: Sequence[int]) -> DeviceSample:
+        payload = encode_set_targets(pulses_us)
+        for _ in range(self.retries + 1):
+            try:
+                frame = self._request(
+                    MsgType.SET_TARGETS, payload, MsgType.SENSORS, self.reply_timeout_s
+                )
+            except _NoReply:
+                self.lost_cycles += 1
+                continue
+            if frame.type == MsgType.NAK:
+                raise HandLinkError(f"the hand refused SET_TARGETS (NAK {frame.payload.hex()})")
+            try:
+                s = Sensors.decode(frame.payload)
+            except PayloadError:
+                self.rejected += 1
+                continue
+            if len(s.counts) != len(self.layout.sensors):
+                self.rejected += 1
+                continue
+            if not s.flags & Flag.CONFIGURED:
+                raise HandLinkError(
+                    f"the hand on {self.tx.port} lost its configuration (it reset); its "
+                    "servos went limp"
+                )
+            return DeviceSample(s.counts, s.pad_bits, s.device_ms, s.flags)
+        raise self._lost("SET_TARGETS")
+
+    def sim(self, sub: int) -> bytes | None:
+        try:
+            frame = self._request(MsgType.SIM_QUERY, bytes((sub,)), MsgType.SIM_REPLY, 0.3)
+        except _NoReply:
+            return None
+        return frame.payload if frame.type == MsgType.SIM_REPLY else None
+
+
+class MaestroDriver(Driver):
+    """A Pololu Mini Maestro in its compact protocol (CRC-7 optional)."""
+
+    def __init__(
+        self, transport: Transport, layout: WireLayout, reply_timeout_s: float, *, crc: bool
+    ) -> None:
+        super().__init__(transport, layout, reply_timeout_s)
+        self.crc = crc
+        self.sensor_ch, self.pad_ch = maestro_channels(layout)
+        self.error_bits_seen = 0
+        reads = b"".join(mp.get_position(c, crc=crc) for c in self.sensor_ch + self.pad_ch)
+        self._reads = reads + mp.get_errors(crc=crc)
+        self._reply_len = 2 * (len(self.sensor_ch) + len(self.pad_ch) + 1)
+
+    def _read_exactly(self, n: int, timeout_s: float) -> bytes:
+        deadline = time.monotonic() + timeout_s
+        buf = b""
+        while len(buf) < n:
+            data = self.tx.read_some(deadline)
+            if not data and time.monotonic() >= deadline:
+                break
+            buf += data
+        return buf
+
+    def connect(self, pulse_range_us: tuple[int, int]) -> None:
+        self.tx.discard_input()
+        self.tx.write(mp.get_errors(crc=self.crc))
+        reply = self._read_exactly(2, 0.3)
+        if len(reply) != 2:
+            raise HandctlError(
+                f"no Pololu Maestro answers on {self.tx.port} (check the port, --baud "
+                f"{self.tx.baudrate}, the Maestro's serial mode and its CRC setting)"
+            )
+
+    def exchange(self, pulses_us: Sequence[int]) -> DeviceSample:
+        targets = [mp.us_to_qus(p) for p in pulses_us]
+        packet = mp.set_multiple_targets(0, targets, crc=self.crc) + self._reads
+        for _ in range(self.retries + 1):
+            self.tx.write(packet)
+            reply = self._read_exactly(self._reply_len, self.reply_timeout_s)
+            if len(reply) != self._reply_len:
+                # A byte was lost one way or the other: the replies no longer line up.
+                self.lost_cycles += 1
+                self.tx.discard_input()
+                continue
+            values = [mp.decode_u16(reply[i : i + 2]) for i in range(0, len(reply), 2)]
+            errors = values.pop()
+            self.error_bits_seen |= errors
+            if errors & mp.MaestroError.SERIAL_TIMEOUT:
+                raise HandLinkError(
+                    f"the Maestro on {self.tx.port} timed out on serial input and turned its "
+                    "servos off"
+                )
+            if errors & (mp.MaestroError.SERIAL_CRC | mp.MaestroError.SERIAL_PROTOCOL):
+                self.rejected += 1  # it dropped a corrupted command of ours
+            if any(v > mp.INPUT_MAX for v in values):
+                self.rejected += 1
+                self.tx.discard_input()
+                continue
+            counts = tuple(values[: len(self.sensor_ch)])
+            pads = values[len(self.sensor_ch) :]
+            bits = sum(1 << k for k, v in enumerate(pads) if v >= mp.INPUT_MAX // 2)
+            return DeviceSample(counts, bits)
+        raise self._lost("Set Multiple Targets")
+
+    def sim(self, sub: int) -> bytes | None:
+        self.tx.discard_input()
+        self.tx.write(mp.with_crc(bytes((mp.SIM_QUERY, sub)), self.crc))
+        head = self._read_exactly(1, 0.2)
+        if not head:
+            # A real Maestro flagged a protocol error and said nothing; clear the flag.
+            self.tx.write(mp.get_errors(crc=self.crc))
+            self._read_exactly(2, 0.3)
+            return None
+        body = self._read_exactly(head[0], 0.2)
+        return body if len(body) == head[0] else None
+
+
+def sim_info(driver: Driver, sub: int = SIM_INFO) -> SimInfo | None:
+    payload = driver.sim(sub)
+    if payload is None:
+        return None
+    try:
+        return SimInfo.decode(payload)
+    except PayloadError:
+        return None
+
+
+def sim_object(driver: Driver) -> SimObject:
+    payload = driver.sim(SIM_OBJECT)
+    if payload is None:
+        raise HandLinkError("the emulator did not answer an object query")
+    obj = SimObject.decode(payload)
+    if math.isnan(obj.displacement_mm):
+        return SimObject(0.0, obj.contact_bits)
+    return obj

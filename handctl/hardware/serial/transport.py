@@ -1,0 +1,98 @@
+"""Opening a port: pyserial's ``serial_for_url``, so a port is a device path or a URL.
+
+``/dev/ttyACM0``, ``COM3``, the link ``handctl emulate`` makes, ``socket://host:port`` (a
+device behind a TCP bridge) or ``loop://`` all open the same way. pyserial's exceptions are
+``OSError`` subclasses; everything here turns a failure to *open* into one user line, while
+a failure during the session stays an :class:`HandLinkError` (also an ``OSError``), which the
+grasp runner records in the result instead of crashing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+
+import serial
+
+from handctl.errors import HandctlError
+
+
+class HandLinkError(OSError):
+    """The link to the hand broke during a session (no reply, port gone, device reset)."""
+
+
+class Transport:
+    """One open serial port: write bytes, read what arrives before a deadline."""
+
+    def __init__(self, port: str, baudrate: int = 115200, *, read_timeout_s: float = 0.02):
+        self.port = port
+        self.baudrate = baudrate
+        self.read_timeout_s = read_timeout_s
+        self._ser: serial.SerialBase | None = None
+        self.bytes_out = 0
+        self.bytes_in = 0
+
+    def open(self) -> None:
+        try:
+            ser = serial.serial_for_url(
+                self.port,
+                baudrate=self.baudrate,
+                timeout=self.read_timeout_s,
+                write_timeout=0.5,
+                exclusive=True,
+                do_not_open=True,
+            )
+            ser.open()
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise HandctlError(f"cannot open port {self.port!r}: {_reason(exc)}") from None
+        self._ser = ser
+        ser.reset_input_buffer()
+
+    @property
+    def is_open(self) -> bool:
+        return self._ser is not None
+
+    def close(self) -> None:
+        ser, self._ser = self._ser, None
+        if ser is not None:
+            # The device may be gone already; closing is all we wanted.
+            with contextlib.suppress(serial.SerialException, OSError):
+                ser.close()
+
+    def _port(self) -> serial.SerialBase:
+        if self._ser is None:
+            raise HandLinkError(f"port {self.port} is not open")
+        return self._ser
+
+    def write(self, data: bytes) -> None:
+        try:
+            self._port().write(data)
+        except (serial.SerialException, OSError) as exc:
+            raise HandLinkError(f"port {self.port}: write failed: {_reason(exc)}") from None
+        self.bytes_out += len(data)
+
+    def read_some(self, deadline: float) -> bytes:
+        """Whatever arrives before ``deadline`` (time.monotonic s); b"" once it has passed.
+
+        Returns as soon as at least one byte is there, with everything already waiting.
+        """
+        ser = self._port()
+        if time.monotonic() >= deadline:
+            return b""
+        try:
+            data = ser.read(max(1, ser.in_waiting))
+        except (serial.SerialException, OSError) as exc:
+            raise HandLinkError(f"port {self.port}: read failed: {_reason(exc)}") from None
+        self.bytes_in += len(data)
+        return data
+
+    def discard_input(self) -> None:
+        try:
+            self._port().reset_input_buffer()
+        except (serial.SerialException, OSError) as exc:
+            raise HandLinkError(f"port {self.port}: {_reason(exc)}") from None
+
+
+def _reason(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
