@@ -17,6 +17,7 @@ from handctl.errors import CommandError, HandctlError
 
 if TYPE_CHECKING:
     from handctl.objects import ObjectSpec
+    from handctl.plugins import BackendOptions
     from handctl.profile import HandProfile
 
 HandOpt = Annotated[
@@ -62,6 +63,70 @@ FrictionOpt = Annotated[
     str | None,
     typer.Option("--friction", help="Object friction coefficient (default: the profile's)."),
 ]
+
+PortOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--port",
+        help="Serial hand: a device path (/dev/ttyACM0), the link `handctl emulate` made, or "
+        "a URL such as socket://host:port (with --backend serial).",
+    ),
+]
+ProtocolOpt = Annotated[
+    str, typer.Option("--protocol", help="Serial protocol: firmware (handctl's) or maestro.")
+]
+BaudOpt = Annotated[int, typer.Option("--baud", help="Serial bit rate (bit/s).")]
+CalibrationOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--calibration",
+        help="Calibration of the physical hand: a .json file or a hand id in ./calibration/.",
+    ),
+]
+PaceOpt = Annotated[
+    str,
+    typer.Option(
+        "--pace",
+        help="Serial control loop: realtime (one cycle per control period, as a real hand "
+        "needs) or free (as fast as the line allows; only for the lock-step emulator).",
+    ),
+]
+
+
+def backend_options(
+    backend: str,
+    *,
+    seed: int,
+    gui: bool,
+    port: str | None,
+    protocol: str,
+    baud: int,
+    calibration: str | None,
+    pace: str,
+) -> BackendOptions:
+    """The :class:`~handctl.plugins.BackendOptions` for the hand options a user gave."""
+    from handctl.plugins import BackendOptions
+
+    key = pace.strip().lower()
+    if key not in ("realtime", "free"):
+        raise HandctlError(f"--pace {pace!r}: allowed realtime or free")
+    proto = protocol.strip().lower()
+    if proto not in ("firmware", "maestro"):
+        raise HandctlError(f"--protocol {protocol!r}: allowed firmware or maestro")
+    if baud <= 0:
+        raise HandctlError(f"--baud {baud}: must be a positive bit rate, e.g. 115200")
+    if backend == "sim" and (port is not None or calibration is not None):
+        raise HandctlError("--port and --calibration are for a real hand (--backend serial)")
+    return BackendOptions(
+        seed=seed,
+        gui=gui,
+        port=port,
+        protocol=proto,
+        baudrate=baud,
+        calibration=calibration,
+        extra={"pace": key == "realtime"},
+    )
+
 
 def load_hand(name_or_path: str) -> HandProfile:
     """A profile by built-in name or path; ProfileError (one line) if it cannot be loaded."""
