@@ -13,6 +13,8 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from handctl.cli.common import (
+    BaudOpt,
+    CalibrationOpt,
     DiameterOpt,
     FrictionOpt,
     GuiOpt,
@@ -23,8 +25,12 @@ from handctl.cli.common import (
     MassOpt,
     MeshOpt,
     ObjectOpt,
+    PaceOpt,
+    PortOpt,
+    ProtocolOpt,
     SeedOpt,
     ShapeOpt,
+    backend_options,
     check_backend,
     check_controller,
     load_hand,
@@ -46,6 +52,11 @@ def grasp(
     backend: Annotated[
         str, typer.Option(help="Hand backend: sim, or any installed (handctl plugins list).")
     ] = "sim",
+    port: PortOpt = None,
+    protocol: ProtocolOpt = "firmware",
+    baud: BaudOpt = 115200,
+    calibration: CalibrationOpt = None,
+    pace: PaceOpt = "realtime",
     object_id: ObjectOpt = None,
     shape: ShapeOpt = None,
     diameter: DiameterOpt = None,
@@ -109,7 +120,17 @@ def grasp(
 
     out = Output(json_out)
     profile = load_hand(hand)
-    check_backend(backend)
+    backend = check_backend(backend)
+    options = backend_options(
+        backend,
+        seed=seed,
+        gui=gui,
+        port=port,
+        protocol=protocol,
+        baud=baud,
+        calibration=calibration,
+        pace=pace,
+    )
     controller = check_controller(controller)
     unit = parse_torque_unit(torque_unit)
     request = resolve_request(
@@ -149,6 +170,8 @@ def grasp(
         source = f"taught #{record.id} ({record.object_id} at {record.height_in:g} in)"
     if not math.isfinite(hold) or hold < 0:
         raise HandctlError(f"--hold {hold:g} must be a duration of 0 s or more")
+    if snapshot is not None and backend != "sim":
+        raise HandctlError(f"--snapshot renders the simulated hand; not with --backend {backend}")
     snapshot_path = (
         None if snapshot is None else check_output_path(snapshot, (".png",), what="--snapshot")
     )
@@ -174,6 +197,7 @@ def grasp(
             source=source,
             active=active,
             backend=backend,
+            backend_options=options,
         )
     if trace_path is not None:
         from handctl.plots import write_trace
@@ -184,6 +208,9 @@ def grasp(
         out.note(f"trace written to {trace_path}")
     if snapshot_path is not None and Path(snapshot_path).exists():
         out.note(f"snapshot written to {snapshot_path}")
+    if result.error is not None and result.error.startswith("lost the hand"):
+        # The result (with its error) is printed above; the lost link is still a failure.
+        raise HandctlError(result.error)
 
 
 def _num(value: float | None, fmt: str = ".3f") -> str:
