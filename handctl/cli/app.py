@@ -19,6 +19,7 @@ import typer
 from handctl import __version__
 from handctl.cli import batch as batch_cmd
 from handctl.cli import dataset as dataset_cmd
+from handctl.cli import emulate as emulate_cmd
 from handctl.cli import grasp as grasp_cmd
 from handctl.cli import learn as learn_cmd
 from handctl.cli import objects as objects_cmd
@@ -47,6 +48,7 @@ app.command("teach")(teach_cmd.teach)
 app.command("train")(learn_cmd.train)
 app.command("sweep")(learn_cmd.sweep)
 app.command("predict")(learn_cmd.predict)
+app.command("emulate")(emulate_cmd.emulate)
 
 
 def _mount_modalities() -> None:

@@ -116,7 +116,7 @@ FAULT_HELP = (
 _UNITS_S = {"ms": 1e-3, "s": 1.0, "": 1.0}
 
 
-def _duration(text: str, what: str) -> float:
+def parse_duration(text: str, what: str) -> float:
     """``2s``, ``250ms`` or a bare number of seconds; HandctlError naming ``what``."""
     t = text.strip().lower()
     unit = "ms" if t.endswith("ms") else "s" if t.endswith("s") else ""
@@ -148,15 +148,15 @@ def parse_faults(specs: list[str], profile: HandProfile) -> Faults:
         if not sep or not value:
             raise HandctlError(f"--fault {spec!r} is not NAME=VALUE; allowed: {FAULT_HELP}")
         if key == "disconnect-after":
-            faults.disconnect_after_s = _duration(value, f"--fault {key}")
+            faults.disconnect_after_s = parse_duration(value, f"--fault {key}")
         elif key == "reset-after":
-            faults.reset_after_s = _duration(value, f"--fault {key}")
+            faults.reset_after_s = parse_duration(value, f"--fault {key}")
         elif key == "drop":
             faults.drop = _probability(value, key)
         elif key == "corrupt":
             faults.corrupt = _probability(value, key)
         elif key == "delay":
-            faults.delay_s = _duration(value, f"--fault {key}")
+            faults.delay_s = parse_duration(value, f"--fault {key}")
         elif key in ("stall", "stuck-sensor"):
             motor = profile.motor(value).name  # unknown motor -> one line naming the allowed
             if key == "stuck-sensor":
@@ -222,7 +222,12 @@ class EmulatedHand:
         elapsed = self.sim.time_s
         self.sim.reset()
         if self.obj is not None and self.height_in is not None:
-            self.sim.load_object(self.obj, in_to_m(self.height_in))
+            self.sim.load_object(
+                self.obj,
+                in_to_m(self.height_in),
+                mass_kg=self.obj.mass_kg,
+                friction=self.obj.friction,
+            )
         self._t_offset = getattr(self, "_t_offset", 0.0) + elapsed
         self.counts = self._sample()
 

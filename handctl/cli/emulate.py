@@ -1,0 +1,185 @@
+"""``handctl emulate``: a serial hand on a pseudo-terminal, with the simulated hand as physics.
+
+Run it in one terminal, then point any serial command at its link in another::
+
+    handctl emulate --hand H2 --protocol firmware --link /tmp/hand --object C22 --height 2.5
+    handctl grasp --backend serial --port /tmp/hand --hand H2 --object C22 --height 2.5 ...
+"""
+
+from __future__ import annotations
+
+import time
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+from handctl.cli.common import (
+    BaudOpt,
+    DiameterOpt,
+    FrictionOpt,
+    HandOpt,
+    JsonOpt,
+    LengthOpt,
+    MassOpt,
+    MeshOpt,
+    ObjectOpt,
+    ProtocolOpt,
+    SeedOpt,
+    ShapeOpt,
+    load_hand,
+    resolve_request,
+)
+from handctl.cli.output import Output
+from handctl.errors import HandctlError
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from handctl.hardware.serial.emulator import Emulator
+    from handctl.objects import ObjectSpec
+
+
+def emulate(
+    link: Annotated[
+        str, typer.Option("--link", help="Path to make a link to the pseudo-terminal (the port).")
+    ],
+    hand: HandOpt = "H2",
+    protocol: ProtocolOpt = "firmware",
+    object_id: ObjectOpt = None,
+    shape: ShapeOpt = None,
+    diameter: DiameterOpt = None,
+    length: LengthOpt = None,
+    mesh: MeshOpt = None,
+    mass: MassOpt = None,
+    friction: FrictionOpt = None,
+    height: Annotated[
+        str | None,
+        typer.Option("--height", help="Height of the hung object (inches, or with a unit)."),
+    ] = None,
+    fault: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--fault",
+            help="Inject a fault (repeatable): disconnect-after=2s, reset-after=3s, drop=0.01, "
+            "corrupt=0.01, delay=20ms, stall=MOTOR, stuck-sensor=MOTOR.",
+        ),
+    ] = None,
+    baud: BaudOpt = 115200,
+    crc: Annotated[
+        bool, typer.Option("--crc", help="Maestro: expect a CRC-7 byte after every command.")
+    ] = False,
+    serial_timeout: Annotated[
+        str,
+        typer.Option("--serial-timeout", help="Maestro: its serial timeout setting (0 = off)."),
+    ] = "0",
+    zero_drift: Annotated[
+        float, typer.Option("--zero-drift", help="Offset of every current sensor's zero (V).")
+    ] = 0.0,
+    duration: Annotated[
+        str | None, typer.Option("--duration", help="Stop after this long (default: Ctrl-C).")
+    ] = None,
+    seed: SeedOpt = 0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Emulate a serial hand (handctl firmware or a Pololu Maestro) on a pseudo-terminal.
+
+    Servo pulses from the host move the simulated hand; its currents go back as ADC counts.
+    The physics advances one control period per command frame (lock-step), so the host may
+    pace itself in real time or run free. An object given with --object/--shape/--mesh and
+    --height hangs in the hand, and is hung again whenever the host resets the hand.
+    """
+    from handctl.hardware.serial.emulator import Emulator, parse_duration, parse_faults
+
+    out = Output(json_out)
+    profile = load_hand(hand)
+    proto = protocol.strip().lower()
+    faults = parse_faults(fault or [], profile)
+    stop_after = None if duration is None else parse_duration(duration, "--duration")
+    timeout_s = parse_duration(serial_timeout, "--serial-timeout")
+    if baud <= 0:
+        raise HandctlError(f"--baud {baud}: must be a positive bit rate, e.g. 115200")
+    spec = height_in = None
+    if object_id or shape or mesh:
+        request = resolve_request(
+            profile,
+            object_id=object_id,
+            shape=shape,
+            diameter=diameter,
+            length=length,
+            mesh=mesh,
+            mass=mass,
+            friction=friction,
+            height=height or "2.5",
+        )
+        spec, height_in = request.spec, request.height_in
+    elif height is not None:
+        raise HandctlError("--height places an object: give --object, --shape or --mesh too")
+
+    emu = Emulator(
+        profile,
+        link,
+        protocol=proto,
+        obj=spec,
+        height_in=height_in,
+        faults=faults,
+        seed=seed,
+        baudrate=baud,
+        crc=crc,
+        serial_timeout_s=timeout_s,
+        zero_drift_v=zero_drift,
+    )
+    emu.start()
+    t0 = time.monotonic()
+    what = "no object" if spec is None else f"{spec.id} at H = {height_in:g} in"
+    out.note(
+        f"emulating {profile.name} ({proto}) on {link} ({what}); "
+        + ("; ".join(faults.describe()) + "; " if faults.describe() else "")
+        + ("Ctrl-C to stop" if stop_after is None else f"stopping after {stop_after:g} s")
+    )
+    try:
+        while stop_after is None or time.monotonic() - t0 < stop_after:
+            if emu.error is not None:
+                break
+            time.sleep(0.05)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        error = emu.error
+        stats = _stats(emu, profile.name, proto, spec, height_in, faults.describe(), t0)
+        emu.stop()
+    if error is not None:
+        raise error
+    out.result(stats, lambda console: _render(console, stats))
+
+
+def _stats(
+    emu: Emulator,
+    hand: str,
+    proto: str,
+    spec: ObjectSpec | None,
+    height_in: float | None,
+    faults: list[str],
+    t0: float,
+) -> dict[str, Any]:
+    received = len(emu.hand.received) if emu.hand is not None else 0
+    return {
+        "hand": hand,
+        "protocol": proto,
+        "link": str(emu.link),
+        "object": None if spec is None else spec.id,
+        "height_in": height_in,
+        "faults": faults,
+        "wall_s": round(time.monotonic() - t0, 3),
+        "device_s": None if emu.hand is None else round(emu.hand.device_s, 3),
+        "commands_received": received,
+        "bytes_in": emu.bytes_in,
+        "bytes_out": emu.bytes_out,
+    }
+
+
+def _render(console: Console, stats: dict[str, Any]) -> None:
+    console.print(
+        f"emulator stopped: {stats['commands_received']} target frames in "
+        f"{stats['device_s']} s of device time, {stats['bytes_in']} bytes in, "
+        f"{stats['bytes_out']} bytes out"
+    )
