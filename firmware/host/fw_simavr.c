@@ -42,6 +42,7 @@ typedef struct {
 
 static avr_t *avr;
 static int uart_xoff;
+static uint8_t ext_mask[26], ext_value[26]; /* externally driven input pins, per port */
 
 /* Servo pins 2..9 of the Uno: PD2..PD7, PB0, PB1. */
 static const struct {
@@ -136,8 +137,10 @@ static size_t read_script(event_t **out)
             e->kind = EV_ADC;
         } else if (!strcmp(cmd, "pin")) {
             char port;
-            if (sscanf(line, "%*u %*s %c %d %d", &port, &e->b, &e->c) != 3) {
-                continue;
+            if (sscanf(line, "%*u %*s %c %d %d", &port, &e->b, &e->c) != 3 || port < 'A' ||
+                port > 'Z' || e->b < 0 || e->b > 7) {
+                fprintf(stderr, "fw_simavr: bad pin line: %s", line);
+                exit(2);
             }
             e->kind = EV_PIN;
             e->a = port;
@@ -219,6 +222,15 @@ int main(int argc, char **argv)
                 avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + e->a),
                               (uint32_t)e->b);
             } else if (e->kind == EV_PIN) {
+                /* An external driver, not a one-off level: simavr re-applies the internal
+                 * pull-up on every PORT write unless the pin is marked externally driven. */
+                int port = e->a - 'A';
+                ext_mask[port] |= (uint8_t)(1u << e->b);
+                ext_value[port] = (uint8_t)((ext_value[port] & ~(1u << e->b)) |
+                                            ((e->c ? 1u : 0u) << e->b));
+                avr_ioport_external_t ext = {.name = (unsigned)e->a, .mask = ext_mask[port],
+                                             .value = ext_value[port]};
+                avr_ioctl(avr, AVR_IOCTL_IOPORT_SET_EXTERNAL(e->a), &ext);
                 avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(e->a), e->b),
                               (uint32_t)e->c);
             } else {
