@@ -7,8 +7,10 @@ STAMP  := $(VENV)/.installed
 # a user installs a third-party one.
 PLUGINS := $(dir $(wildcard plugins/*/pyproject.toml))
 # Debian packages: speech synthesis and audio mixing for the voice corpus, the AVR toolchain
-# and Arduino core for the firmware, simavr to run it.
-DEB_PACKAGES := espeak-ng sox gcc-avr avr-libc binutils-avr arduino-mk arduino-core-avr simavr
+# and Arduino core for the firmware, simavr to run it (libsimavr-dev: the test harness that
+# feeds the simulated UART is built against libsimavr).
+DEB_PACKAGES := espeak-ng sox gcc-avr avr-libc binutils-avr arduino-mk arduino-core-avr simavr \
+	libsimavr-dev
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: demo test bench lint clean venv sysdeps
@@ -25,6 +27,7 @@ $(STAMP): pyproject.toml $(wildcard plugins/*/pyproject.toml)
 sysdeps:
 	@ok=1; for b in espeak-ng sox avr-gcc simavr; do command -v $$b >/dev/null || ok=0; done; \
 	test -f /usr/share/arduino/Arduino.mk || ok=0; \
+	test -f /usr/include/simavr/sim_avr.h || ok=0; \
 	if [ $$ok = 0 ]; then \
 	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive \
 	  $(SUDO) apt-get install -y -qq --no-install-recommends $(DEB_PACKAGES); fi
@@ -34,6 +37,7 @@ demo: $(STAMP)
 
 test: sysdeps $(STAMP)
 	$(BIN)/ruff check handctl tests benchmarks plugins
+	$(MAKE) -C firmware firmware host simavr
 	$(BIN)/python -m pytest
 
 bench: sysdeps $(STAMP)
@@ -43,4 +47,4 @@ lint: $(STAMP)
 	$(BIN)/ruff check handctl tests benchmarks plugins
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info firmware/build
