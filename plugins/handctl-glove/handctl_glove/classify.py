@@ -1,0 +1,238 @@
+"""Sphere or cylinder, and how big: the source's classifiers and diameter regressor on
+scikit-learn.
+
+As the source (its section 2.4 and Tables 2.2, 2.3): a support vector machine with a linear
+kernel ("linear models to separate classes"), k-nearest neighbours by Euclidean distance
+(the closest neighbour, and majority votes of 3, 5 and 7), and a neural network classifier;
+then, for the class recognised, a network with one sigmoid hidden unit regressing the
+diameter (the source's 1 hidden node, 6000 iterations). Every model sees standardised
+features (bend fractions of a calibrated glove, or raw volts), so no strip dominates by its
+voltage range. Diameters in millimetres; accuracies in percent.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from handctl.errors import HandctlError
+from handctl_glove.data import SHAPES, GloveSamples
+
+KNN_VOTES: dict[str, int] = {"closest": 1, "mv3": 3, "mv5": 5, "mv7": 7}
+
+
+def _pipeline(model: Any) -> Any:
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    return make_pipeline(StandardScaler(), model)
+
+
+def make_classifiers(seed: int = 0) -> dict[str, Any]:
+    """Unfitted classifiers by name: svm, knn-closest, knn-mv3/5/7, mlp."""
+    from sklearn.neighbors import KNeighborsClassifier
+    from sklearn.neural_network import MLPClassifier
+    from sklearn.svm import SVC
+
+    out: dict[str, Any] = {"svm": _pipeline(SVC(kernel="linear", C=1.0))}
+    for name, k in KNN_VOTES.items():
+        out[f"knn-{name}"] = _pipeline(KNeighborsClassifier(n_neighbors=k))
+    out["mlp"] = _pipeline(
+        MLPClassifier(
+            hidden_layer_sizes=(5,),
+            activation="logistic",
+            solver="lbfgs",
+            max_iter=6000,
+            random_state=seed,
+        )
+    )
+    return out
+
+
+def make_regressor(seed: int = 0) -> Any:
+    """The source's diameter network: 1 sigmoid hidden unit, 6000 iterations, scaled target."""
+    from sklearn.compose import TransformedTargetRegressor
+    from sklearn.neural_network import MLPRegressor
+    from sklearn.preprocessing import StandardScaler
+
+    net = _pipeline(
+        MLPRegressor(
+            hidden_layer_sizes=(1,),
+            activation="logistic",
+            solver="lbfgs",
+            max_iter=6000,
+            random_state=seed,
+        )
+    )
+    return TransformedTargetRegressor(regressor=net, transformer=StandardScaler())
+
+
+@dataclass
+class Recognition:
+    """What the glove says the wearer holds: ``shape``, ``diameter_mm``, and the SVM's
+    signed distance from its boundary (``margin``; sign: positive sphere)."""
+
+    shape: str
+    diameter_mm: float
+    margin: float
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "shape": self.shape,
+            "diameter_mm": round(self.diameter_mm, 1),
+            "svm_margin": round(self.margin, 3),
+        }
+
+
+@dataclass
+class GloveRecognizer:
+    """Trained classifiers and per-shape diameter regressors over glove features."""
+
+    calibrated: bool
+    classifiers: dict[str, Any]
+    regressors: dict[str, Any]
+    trained_on: int = 0
+    fit_s: dict[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def fit(cls, train: GloveSamples, seed: int = 0) -> GloveRecognizer:
+        """Fit every model on the labelled grasp rows of ``train``."""
+        rows = train.select(
+            [p == "grasp" and s in SHAPES for p, s in zip(train.pose, train.shape, strict=True)]
+        )
+        counts = {s: rows.shape.count(s) for s in SHAPES}
+        if min(counts.values()) < 2:
+            raise HandctlError(
+                f"training needs labelled grasps of both shapes (at least 2 each); got "
+                f"{counts['cylinder']} cylinder and {counts['sphere']} sphere rows"
+            )
+        if len(rows) < max(KNN_VOTES.values()):
+            raise HandctlError(
+                f"training needs at least {max(KNN_VOTES.values())} grasps for a 7-vote KNN; "
+                f"got {len(rows)}"
+            )
+        x, y = rows.features(), rows.labels()
+        fit_s: dict[str, float] = {}
+        classifiers = make_classifiers(seed)
+        for name, model in classifiers.items():
+            t0 = time.perf_counter()
+            model.fit(x, y)
+            fit_s[name] = time.perf_counter() - t0
+        regressors = {}
+        for k, shape in enumerate(SHAPES):
+            sel = (y == k) & np.isfinite(rows.diameter_mm)
+            if sel.sum() >= 3:
+                regressors[shape] = make_regressor(seed).fit(x[sel], rows.diameter_mm[sel])
+        return cls(rows.calibrated, classifiers, regressors, len(rows), fit_s)
+
+    def features(self, samples: GloveSamples) -> np.ndarray:
+        if self.calibrated and not samples.calibrated:
+            raise HandctlError(
+                "the classifiers were trained on calibrated readings; calibrate this glove "
+                "first (handctl glove calibrate) and pass --calibration"
+            )
+        return samples.features(self.calibrated)
+
+    def predict(self, name: str, samples: GloveSamples) -> np.ndarray:
+        return self.classifiers[name].predict(self.features(samples))
+
+    def diameters(self, samples: GloveSamples, shapes: np.ndarray) -> np.ndarray:
+        """Diameter (mm) per row by the regressor of the shape given for it (0/1)."""
+        x = self.features(samples)
+        out = np.full(len(samples), np.nan)
+        for k, shape in enumerate(SHAPES):
+            sel = shapes == k
+            if sel.any() and shape in self.regressors:
+                out[sel] = self.regressors[shape].predict(x[sel])
+        return out
+
+    def recognise(self, features_row: np.ndarray) -> Recognition:
+        """Shape (SVM, the source's choice) then diameter for one row of features."""
+        x = np.asarray(features_row, dtype=float).reshape(1, -1)
+        svm = self.classifiers["svm"]
+        k = int(svm.predict(x)[0])
+        margin = float(svm.decision_function(x)[0])
+        shape = SHAPES[k]
+        if shape not in self.regressors:
+            raise HandctlError(f"no diameter regressor for {shape}s: the training data lacks sizes")
+        diameter = float(self.regressors[shape].predict(x)[0])
+        return Recognition(shape, diameter, margin)
+
+
+def accuracy_pct(predicted: np.ndarray, truth: np.ndarray) -> float:
+    return float(100.0 * np.mean(predicted == truth)) if len(truth) else float("nan")
+
+
+def evaluate(
+    samples: GloveSamples,
+    *,
+    seed: int = 0,
+    progress: Callable[[float], None] | None = None,
+) -> dict[str, Any]:
+    """Train on the ``train`` rows, score every other set: the ``evaluate --json`` document.
+
+    Accuracies are percent per test set in set order; ``diameter_error_pct`` is the mean
+    absolute diameter error relative to the true diameter, per test set, with the shape the
+    SVM recognised (as the system runs).
+    """
+    sets = samples.split()
+    if "train" not in sets:
+        raise HandctlError(
+            f"the data has no rows with set 'train' (sets: {', '.join(sets)}); mark the "
+            "training rows set=train"
+        )
+    tests = {n: s for n, s in sets.items() if n != "train"}
+    tests = {
+        n: s.select([p == "grasp" and sh in SHAPES for p, sh in zip(s.pose, s.shape, strict=True)])
+        for n, s in tests.items()
+    }
+    tests = {n: s for n, s in tests.items() if len(s)}
+    if not tests:
+        raise HandctlError(
+            "the data has no labelled test rows: give rows a set other than 'train' "
+            "(e.g. test1) with shape and diameter_mm"
+        )
+    recognizer = GloveRecognizer.fit(sets["train"], seed=seed)
+    if progress:
+        progress(0.5)
+    names = list(tests)
+    acc: dict[str, list[float]] = {name: [] for name in recognizer.classifiers}
+    diam_err: list[float] = []
+    predict_s: dict[str, float] = dict.fromkeys(recognizer.classifiers, 0.0)
+    for i, name in enumerate(names):
+        part = tests[name]
+        y = part.labels()
+        for cname in recognizer.classifiers:
+            t0 = time.perf_counter()
+            pred = recognizer.predict(cname, part)
+            predict_s[cname] += time.perf_counter() - t0
+            acc[cname].append(round(accuracy_pct(pred, y), 1))
+        by_svm = recognizer.predict("svm", part)
+        d = recognizer.diameters(part, by_svm)
+        ok = np.isfinite(d) & np.isfinite(part.diameter_mm)
+        err = np.abs(d[ok] - part.diameter_mm[ok]) / part.diameter_mm[ok]
+        diam_err.append(round(float(100.0 * err.mean()), 1) if ok.any() else float("nan"))
+        if progress:
+            progress(0.5 + 0.5 * (i + 1) / len(names))
+    return {
+        "features": "bend" if recognizer.calibrated else "volts",
+        "accuracy_unit": "percent",
+        "train": {"n": recognizer.trained_on},
+        "sets": [
+            {
+                "name": n,
+                "n": len(tests[n]),
+                "spheres": tests[n].shape.count("sphere"),
+                "cylinders": tests[n].shape.count("cylinder"),
+            }
+            for n in names
+        ],
+        "svm": {"accuracy": acc["svm"]},
+        "knn": {name: acc[f"knn-{name}"] for name in KNN_VOTES},
+        "mlp": {"accuracy": acc["mlp"]},
+        "diameter_error_pct": diam_err,
+    }

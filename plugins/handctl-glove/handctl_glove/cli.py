@@ -1,0 +1,663 @@
+"""``handctl glove ...``: the glove's commands, mounted by handctl from this plugin.
+
+Thin commands over the library (:mod:`handctl_glove.data`, ``classify``, ``sources``,
+``emulator``): inputs are checked first and give one-line errors; results print through
+handctl's :class:`~handctl.cli.output.Output` (rich tables, or ``--json``); files are
+written atomically. numpy, scikit-learn and pyserial are imported inside the commands.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+from handctl.cli.common import HandOpt, JsonOpt, SeedOpt
+from handctl.cli.output import Output
+from handctl.errors import HandctlError
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from handctl_glove.data import GloveCalibration, GloveSamples
+    from handctl_glove.sources import GloveSource
+
+app = typer.Typer(
+    help="Flex-sensor data glove: emulate, calibrate, record, evaluate the classifiers, and "
+    "grasp by demonstration.",
+    no_args_is_help=True,
+    add_completion=False,
+    rich_markup_mode="markdown",
+)
+
+# The source's figures (its Tables 2.2 and 2.3, percent; ANN diameter error about 5 %).
+SOURCE_TABLES: dict[str, Any] = {
+    "svm": [100.0, 100.0, 91.0],
+    "ann": [100.0, 100.0, 91.0],
+    "knn": {
+        "closest": [100.0, 92.3, 90.6],
+        "mv3": [96.2, 92.3, 84.4],
+        "mv5": [96.2, 100.0, 87.5],
+        "mv7": [96.2, 100.0, 84.4],
+    },
+    "diameter_error_pct": 5.0,
+}
+
+PortOpt = Annotated[
+    str | None,
+    typer.Option("--port", help="Glove serial port: a device, a pty link, or a pyserial URL."),
+]
+CsvOpt = Annotated[
+    str | None, typer.Option("--csv", help="Read glove readings from a glove CSV instead.")
+]
+BaudOpt = Annotated[int, typer.Option("--baudrate", help="Serial speed (bit/s).")]
+DataOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--data",
+        help="Glove CSV to learn from (rows with set=train train; other sets test). "
+        "Default: the simulated data set.",
+    ),
+]
+CalOpt = Annotated[
+    str | None,
+    typer.Option("--calibration", help="Glove calibration file (handctl glove calibrate)."),
+]
+
+
+# -- helpers ---------------------------------------------------------------------------------
+def _one_source(port: str | None, csv: str | None, simulate: str | None) -> str:
+    given = [n for n, v in (("--port", port), ("--csv", csv), ("--simulate", simulate)) if v]
+    if len(given) != 1:
+        what = "none" if not given else " and ".join(given)
+        raise HandctlError(
+            f"give exactly one glove source: --port, --csv or --simulate (got {what})"
+        )
+    return given[0]
+
+
+def _open_source(
+    port: str | None,
+    csv: str | None,
+    simulate: str | None,
+    *,
+    baudrate: int = 115200,
+    seed: int = 0,
+    pose: str | None = None,
+) -> GloveSource:
+    kind = _one_source(port, csv, simulate)
+    if kind == "--csv":
+        from handctl_glove.sources import CsvGloveSource
+
+        return CsvGloveSource(str(csv), pose=pose)
+    if kind == "--simulate":
+        from handctl_glove.sources import SimulatedGlove
+
+        return SimulatedGlove(str(simulate), seed=seed)
+    from handctl_glove.sources import SerialGloveSource
+
+    return SerialGloveSource(str(port), baudrate=baudrate)
+
+
+def _load_data(data: str | None, seed: int, scale: float = 1.0) -> GloveSamples:
+    if data is not None:
+        from handctl_glove.data import GloveSamples
+
+        return GloveSamples.read_csv(data)
+    if not (math.isfinite(scale) and 0.1 <= scale <= 100):
+        raise HandctlError(f"--scale {scale:g} must be in 0.1..100")
+    from handctl_glove.data import generate
+
+    return generate(seed, scale=scale)
+
+
+def _check_positive(value: float, what: str, unit: str) -> float:
+    if not (math.isfinite(value) and value > 0):
+        raise HandctlError(f"{what} {value:g} must be a positive number of {unit}")
+    return value
+
+
+# -- generate and evaluate -------------------------------------------------------------------
+@app.command("generate")
+def generate_cmd(
+    out: Annotated[str, typer.Option("--out", help="Glove CSV to write.")],
+    seed: SeedOpt = 0,
+    scale: Annotated[
+        float, typer.Option(help="Multiply the source's set sizes (26, 13, 32 test grasps).")
+    ] = 1.0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Write the **simulated** glove data set (simulated wearers grasping catalog objects)."""
+    from handctl.outfiles import check_output_path, write_text_atomic
+
+    path = check_output_path(out, (".csv",), what="--out")
+    output = Output(json_out)
+    samples = _load_data(None, seed, scale)
+    write_text_atomic(path, samples.to_csv())
+    sets = {n: len(s) for n, s in samples.split().items()}
+    output.result(
+        {"out": str(path), "rows": len(samples), "sets": sets, "simulated": True},
+        lambda c: c.print(
+            f"wrote {len(samples)} simulated glove grasps to {path} ("
+            + ", ".join(f"{n}: {k}" for n, k in sets.items())
+            + ")"
+        ),
+    )
+
+
+@app.command("evaluate")
+def evaluate_cmd(
+    data: DataOpt = None,
+    seed: SeedOpt = 0,
+    scale: Annotated[
+        float, typer.Option(help="With the simulated set: multiply the source's set sizes.")
+    ] = 1.0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Train SVM, KNN (closest, majority of 3, 5, 7) and MLP on the training rows; score each
+    test set; regress the diameter. Tables in the source's format (its Tables 2.2 and 2.3)."""
+    from handctl_glove.classify import evaluate
+
+    output = Output(json_out)
+    samples = _load_data(data, seed, scale)
+    with output.progress("training and testing glove classifiers") as progress:
+        result = evaluate(samples, seed=seed, progress=progress)
+    result["data"] = str(data) if data else f"simulated (seed {seed}, scale {scale:g})"
+    result["source"] = SOURCE_TABLES
+    output.result(result, lambda c: render_evaluation(c, result))
+
+
+def render_evaluation(console: Console, result: dict[str, Any]) -> None:
+    """The source's Table 2.2 (KNN) and Table 2.3 (ANN, SVM), with its figures beside ours."""
+    from rich.table import Table
+
+    src = result["source"]
+    sets = result["sets"]
+
+    def cell(ours: float, theirs: list[float] | None, i: int) -> str:
+        ref = f" [dim]({theirs[i]:g})[/]" if theirs is not None and i < len(theirs) else ""
+        return f"{ours:.1f}{ref}"
+
+    knn = Table(
+        title="K-nearest neighbour: percent accuracy, closest or majority vote (MV) "
+        "[dim](source's Table 2.2)[/]",
+        title_justify="left",
+    )
+    for col in ("Test set", "n", "Closest", "MV 3", "MV 5", "MV 7"):
+        knn.add_column(col, justify="right")
+    for i, s in enumerate(sets):
+        knn.add_row(
+            s["name"],
+            str(s["n"]),
+            *(
+                cell(result["knn"][k][i], src["knn"][k], i)
+                for k in ("closest", "mv3", "mv5", "mv7")
+            ),
+        )
+    console.print(knn)
+    other = Table(
+        title="ANN (MLP) and SVM: percent accuracy [dim](source's Table 2.3)[/]",
+        title_justify="left",
+    )
+    for col in ("Test set", "n", "ANN", "SVM", "diameter error %"):
+        other.add_column(col, justify="right")
+    for i, s in enumerate(sets):
+        other.add_row(
+            s["name"],
+            str(s["n"]),
+            cell(result["mlp"]["accuracy"][i], src["ann"], i),
+            cell(result["svm"]["accuracy"][i], src["svm"], i),
+            f"{result['diameter_error_pct'][i]:.1f}",
+        )
+    console.print(other)
+    console.print(
+        f"data: {result['data']}; features: {result['features']}; trained on "
+        f"{result['train']['n']} grasps; (source's figures in brackets; its diameter error "
+        f"about {src['diameter_error_pct']:g} %)"
+    )
+
+
+# -- emulator --------------------------------------------------------------------------------
+@app.command("emulate")
+def emulate_cmd(
+    link: Annotated[str, typer.Option("--link", help="Path to link to the emulated port.")],
+    simulate: Annotated[
+        str,
+        typer.Option(
+            "--simulate",
+            help="Script of poses and grasps: open=1,closed=1,S2=3,sphere/70mm=3 (seconds).",
+        ),
+    ] = "open=2,closed=2,S2=4,C20=4",
+    csv: CsvOpt = None,
+    seed: SeedOpt = 0,
+    rate: Annotated[float, typer.Option(help="Readings per second.")] = 50.0,
+    bad_frames: Annotated[
+        float, typer.Option("--bad-frames", help="Fraction of frames corrupted on purpose.")
+    ] = 0.0,
+    duration: Annotated[
+        float | None, typer.Option(help="Stop after this many seconds (default: Ctrl-C).")
+    ] = None,
+    loop: Annotated[bool, typer.Option("--loop/--once", help="Repeat the script.")] = True,
+) -> None:
+    """Emulate a glove on a pseudo-terminal: frames at --rate on the port linked at --link."""
+    from handctl_glove.emulator import GloveEmulator
+    from handctl_glove.sources import CsvGloveSource, SimulatedGlove
+
+    if duration is not None:
+        _check_positive(duration, "--duration", "seconds")
+    source: GloveSource = (
+        CsvGloveSource(csv) if csv else SimulatedGlove(simulate, seed=seed, loop=loop)
+    )
+    emu = GloveEmulator(link, source, rate_hz=rate, bad_fraction=bad_frames, seed=seed)
+    out = Output(False)
+    emu.open()
+    out.note(f"glove emulator on {link} ({rate:g} readings/s); Ctrl-C stops")
+    try:
+        emu.run(duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emu.close()
+    out.note(f"sent {emu.sent} frames ({emu.corrupted} corrupted, {emu.dropped} dropped)")
+
+
+# -- calibrate and record --------------------------------------------------------------------
+@app.command("calibrate")
+def calibrate_cmd(
+    out: Annotated[str, typer.Option("--out", help="Calibration file to write (.json).")],
+    port: PortOpt = None,
+    csv: Annotated[
+        str | None,
+        typer.Option("--csv", help="Glove CSV with rows of pose open and pose closed."),
+    ] = None,
+    simulate: Annotated[
+        bool, typer.Option("--simulate", help="Calibrate a simulated wearer (see --seed).")
+    ] = False,
+    seconds: Annotated[float, typer.Option(help="Seconds of readings per pose (port).")] = 2.0,
+    yes: Annotated[
+        bool, typer.Option("--yes", help="Do not wait for Enter before each pose (port).")
+    ] = False,
+    baudrate: BaudOpt = 115200,
+    seed: SeedOpt = 0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Measure each strip's voltage with the hand open and flat, then as a fist."""
+    import numpy as np
+
+    from handctl.outfiles import check_output_path, write_text_atomic
+    from handctl_glove.data import GloveCalibration
+
+    path = check_output_path(out, (".json",), what="--out")
+    _check_positive(seconds, "--seconds", "seconds")
+    output = Output(json_out)
+    kind = _one_source(port, csv, "sim" if simulate else None)
+    poses: dict[str, np.ndarray] = {}
+    wearer = ""
+    if kind == "--csv":
+        from handctl_glove.data import GloveSamples
+
+        samples = GloveSamples.read_csv(str(csv))
+        for pose in ("open", "closed"):
+            poses[pose] = samples.volts[[p == pose for p in samples.pose]]
+        wearer = next((w for w in samples.wearer if w), "")
+    elif kind == "--simulate":
+        from handctl_glove.sources import SimulatedGlove
+
+        for pose in ("open", "closed"):
+            sim = SimulatedGlove(f"{pose}={seconds}", seed=seed)
+            rows = []
+            while not sim.finished:
+                rows.extend(sim.read())
+            poses[pose] = np.array(rows)
+            wearer = sim.wearer.id
+    else:
+        from handctl_glove.sources import SerialGloveSource
+
+        with SerialGloveSource(str(port), baudrate=baudrate) as src:
+            for pose, ask in (("open", "open your hand flat"), ("closed", "make a fist")):
+                if yes:
+                    output.note(f"{ask} and hold it ({seconds:g} s)")
+                else:
+                    typer.prompt(
+                        f"{ask} and hold it, then press Enter",
+                        default="",
+                        show_default=False,
+                        err=True,
+                    )
+                src.read()  # drop what came before the pose
+                poses[pose] = np.array(src.read_for(seconds))
+            stats = src.stats()
+            if stats.get("bad_frames"):
+                output.warn(f"{stats['bad_frames']} bad frames skipped")
+    cal = GloveCalibration.from_poses(poses["open"], poses["closed"], wearer)
+    write_text_atomic(path, __import__("json").dumps(cal.to_json(), indent=2) + "\n")
+    data = {"out": str(path), **cal.to_json()}
+
+    def render(c: Console) -> None:
+        from rich.table import Table
+
+        t = Table(title=f"glove calibration written to {path}", title_justify="left")
+        for col in ("sensor", "open V", "closed V", "span V"):
+            t.add_column(col, justify="right")
+        for f, lo, hi in zip(data["sensors"], data["open_v"], data["closed_v"], strict=True):
+            t.add_row(f, f"{lo:.3f}", f"{hi:.3f}", f"{hi - lo:+.3f}")
+        c.print(t)
+
+    output.result(data, render)
+
+
+@app.command("record")
+def record_cmd(
+    out: Annotated[str, typer.Option("--out", help="Glove CSV to write (or --append to).")],
+    port: PortOpt = None,
+    csv: CsvOpt = None,
+    simulate: Annotated[
+        str | None,
+        typer.Option("--simulate", help="A simulated wearer: open, closed, or an object (S2)."),
+    ] = None,
+    pose: Annotated[str, typer.Option(help="grasp (holding an object), open or closed.")] = "grasp",
+    shape: Annotated[
+        str | None, typer.Option(help="Label: cylinder or sphere (for pose grasp).")
+    ] = None,
+    diameter: Annotated[
+        str | None, typer.Option(help="Label: the object's diameter (2.6in, 66mm).")
+    ] = None,
+    length: Annotated[str | None, typer.Option(help="Label: a cylinder's length.")] = None,
+    object_id: Annotated[
+        str | None, typer.Option("--object", help="Label: a catalog id (sets shape and sizes).")
+    ] = None,
+    set_name: Annotated[str, typer.Option("--set", help="Split: train, test1, ...")] = "train",
+    wearer: Annotated[str, typer.Option(help="Who wears the glove (a name or id).")] = "",
+    samples: Annotated[int, typer.Option(help="Readings to record.")] = 50,
+    timeout: Annotated[float, typer.Option(help="Give up on a port after (s).")] = 30.0,
+    calibration: CalOpt = None,
+    append: Annotated[
+        bool, typer.Option("--append", help="Add to --out instead of replacing.")
+    ] = False,
+    baudrate: BaudOpt = 115200,
+    seed: SeedOpt = 0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Record labelled glove readings to a CSV, to calibrate from or to train and test on."""
+    import time
+
+    import numpy as np
+
+    from handctl.outfiles import check_output_path, write_text_atomic
+    from handctl_glove.data import POSES, SHAPES, GloveCalibration, GloveSamples
+
+    path = check_output_path(out, (".csv",), what="--out")
+    output = Output(json_out)
+    if pose not in POSES:
+        raise HandctlError(f"--pose {pose!r}; allowed: {', '.join(POSES)}")
+    if samples < 1 or samples > 100_000:
+        raise HandctlError(f"--samples {samples} must be 1..100000")
+    _check_positive(timeout, "--timeout", "seconds")
+    d_mm = l_mm = math.nan
+    label_shape, label_obj = "", ""
+    if object_id is not None:
+        from handctl.objects import catalog_object
+
+        spec = catalog_object(object_id)
+        if spec.shape not in SHAPES:
+            raise HandctlError(
+                f"--object {spec.id} is a {spec.shape}; the glove tells {' and '.join(SHAPES)}s"
+            )
+        label_shape, label_obj = spec.shape, spec.id
+        d_mm, l_mm = spec.diameter_m * 1e3, spec.length_m * 1e3
+    if shape is not None:
+        if shape.lower() not in SHAPES:
+            raise HandctlError(f"--shape {shape!r}; allowed: {', '.join(SHAPES)}")
+        label_shape = shape.lower()
+    if diameter is not None:
+        from handctl.units import parse_length
+
+        d_mm = parse_length(diameter, what="--diameter") * 1e3
+    if length is not None:
+        from handctl.units import parse_length
+
+        l_mm = parse_length(length, what="--length") * 1e3
+    if pose == "grasp" and not label_shape:
+        output.warn("recording grasps without --shape/--object: the rows cannot train a classifier")
+    cal = GloveCalibration.load(calibration) if calibration else None
+    existing = GloveSamples.read_csv(path) if append and path.exists() else None
+    source = _open_source(port, csv, simulate, baudrate=baudrate, seed=seed)
+    rows: list[tuple[float, ...]] = []
+    times: list[float] = []
+    t0 = time.monotonic()
+    try:
+        with output.progress(f"recording {samples} glove readings") as progress:
+            while len(rows) < samples:
+                got = source.read()
+                now = time.monotonic() - t0
+                for r in got[: samples - len(rows)]:
+                    rows.append(r)
+                    times.append(now if source.realtime else len(times) / 50.0)
+                if progress:
+                    progress(len(rows) / samples)
+                if not got:
+                    if source.finished:
+                        break
+                    if now > timeout:
+                        raise HandctlError(
+                            f"only {len(rows)} of {samples} glove readings in {timeout:g} s; "
+                            "is the glove sending? (check --port and --baudrate)"
+                        )
+                    time.sleep(0.005)
+        stats = source.stats()
+    finally:
+        source.close()
+    if not rows:
+        raise HandctlError("the glove source gave no readings")
+    n = len(rows)
+    nan5 = np.full((n, 5), np.nan)
+    new = GloveSamples(
+        np.array(rows),
+        np.tile(cal.open_v, (n, 1)) if cal else nan5,
+        np.tile(cal.closed_v, (n, 1)) if cal else nan5.copy(),
+        [label_shape if pose == "grasp" else ""] * n,
+        np.full(n, d_mm if pose == "grasp" else math.nan),
+        np.full(n, l_mm if pose == "grasp" else math.nan),
+        [pose] * n,
+        [label_obj] * n,
+        [wearer] * n,
+        [set_name] * n,
+        np.array(times),
+    )
+    table = GloveSamples.concat([existing, new]) if existing is not None else new
+    write_text_atomic(path, table.to_csv())
+    data = {"out": str(path), "recorded": n, "rows": len(table), "pose": pose, "glove": stats}
+    output.result(
+        data, lambda c: c.print(f"recorded {n} readings ({pose}) to {path}; {len(table)} rows")
+    )
+
+
+# -- grasp by demonstration ------------------------------------------------------------------
+@app.command("grasp")
+def grasp_cmd(
+    hand: HandOpt = "H2",
+    backend: Annotated[str, typer.Option(help="Hand backend: sim, or any installed.")] = "sim",
+    port: PortOpt = None,
+    csv: CsvOpt = None,
+    simulate: Annotated[
+        str | None,
+        typer.Option(
+            "--simulate",
+            help="A simulated wearer holds this object: a catalog id (S2) or sphere/70mm.",
+        ),
+    ] = None,
+    data: DataOpt = None,
+    calibration: CalOpt = None,
+    model: Annotated[
+        str | None, typer.Option(help="Grasp network for the targets (handctl train --out).")
+    ] = None,
+    db: Annotated[str | None, typer.Option("--db", help="Grasp store for taught patterns.")] = None,
+    height: Annotated[str, typer.Option(help="Object height below the index knuckle.")] = "2.5",
+    length: Annotated[
+        str | None, typer.Option(help="A recognised cylinder's length (default: the palm span).")
+    ] = None,
+    controller: Annotated[str, typer.Option(help="event or open-loop.")] = "event",
+    timeout: Annotated[float, typer.Option(help="Wait this long for a steady grasp (s).")] = 20.0,
+    baudrate: BaudOpt = 115200,
+    seed: SeedOpt = 0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Grasp by demonstration: hold an object with the glove; the hand grasps what it saw.
+
+    The glove's steady reading is classified (SVM) and sized (diameter network); the object
+    goes to the grasp network (--model), else the nearest taught grasp in the store, else
+    the simulated operator, and the hand grasps it with the two-stage controller.
+    """
+    from handctl.cli.common import check_backend, check_controller, load_hand
+    from handctl.objects import parse_height
+    from handctl.units import parse_length
+
+    output = Output(json_out)
+    profile = load_hand(hand)
+    backend = check_backend(backend)
+    controller = check_controller(controller)
+    height_in = parse_height(height)
+    length_m = parse_length(length, what="--length") if length is not None else None
+    _check_positive(timeout, "--timeout", "seconds")
+    kind = _one_source(port, csv, simulate)
+    predictor = None
+    if model is not None:
+        from handctl.learn.predictor import Predictor
+
+        predictor = Predictor.load(model, profile)
+
+    from handctl_glove import GloveModality
+    from handctl_glove.classify import GloveRecognizer
+
+    training = _load_data(data, seed)
+    recognizer = GloveRecognizer.fit(training.select([s != "" for s in training.shape]), seed=seed)
+    script = f"open=1,{simulate}=4" if simulate else None
+    source = _open_source(port, csv, script, baudrate=baudrate, seed=seed)
+    try:
+        cal = _calibration(calibration, source, kind)
+        mod = GloveModality(
+            source,
+            recognizer,
+            cal,
+            height_in=height_in,
+            cylinder_length_m=length_m,
+            controller=controller,
+        )
+        result, grasp = _run_session(
+            mod, profile, backend, seed, predictor, model, db, timeout, output
+        )
+    finally:
+        source.close()
+    result["glove"] = {"readings": mod.readings, "source": kind.lstrip("-"), **source.stats()}
+    output.result(result, lambda c: _render_grasp(c, result, grasp, profile))
+
+
+def _calibration(path: str | None, source: GloveSource, kind: str) -> GloveCalibration | None:
+    if path is not None:
+        from handctl_glove.data import GloveCalibration
+
+        return GloveCalibration.load(path)
+    own = getattr(source, "calibration", None)
+    return own() if own is not None else None
+
+
+def _targets_source(
+    predictor: Any, model: str | None, db: str | None, profile: Any
+) -> tuple[Any, str]:
+    """The ModalityContext.predict function and its name: network, taught, or operator."""
+    if predictor is not None:
+
+        def by_model(obj: Any, height_in: float) -> tuple[dict[str, float], list[str] | None]:
+            p = predictor.predict(obj, height_in)
+            return dict(p.angles), list(p.active) if p.active is not None else None
+
+        return by_model, f"model {Path(str(model)).name}"
+    from handctl.learn.store import GraspStore
+
+    try:
+        with GraspStore(db, create=False) as store:
+            have = bool(store.grasps(hand=profile.name, digest=profile.digest))
+    except HandctlError:
+        have = False
+    if not have:
+        return None, "simulated operator (no --model, no taught grasps of this hand)"
+    from handctl.learn.taught import nearest_taught
+
+    chosen: dict[str, str] = {}
+
+    def by_taught(obj: Any, height_in: float) -> tuple[dict[str, float], list[str] | None]:
+        rec = nearest_taught(profile, obj, height_in, db=db)
+        chosen["record"] = f"taught #{rec.id} ({rec.object_id} at {rec.height_in:g} in)"
+        return dict(rec.angles), list(rec.active)
+
+    by_taught.chosen = chosen  # type: ignore[attr-defined]
+    return by_taught, "nearest taught grasp"
+
+
+def _run_session(
+    mod: Any,
+    profile: Any,
+    backend: str,
+    seed: int,
+    predictor: Any,
+    model: str | None,
+    db: str | None,
+    timeout: float,
+    output: Output,
+) -> tuple[dict[str, Any], Any]:
+    """Run the glove modality on an open backend: (the --json result, the GraspResult)."""
+    from handctl.modality import ModalityContext, run_modality
+    from handctl.plugins import BackendOptions, open_backend
+
+    predict, targets = _targets_source(predictor, model, db, profile)
+    events: list[dict[str, Any]] = []
+
+    def emit(kind: str, data: Any) -> None:
+        events.append({"event": kind, **dict(data)})
+        if kind == "say":
+            output.note(f"glove: {data.get('text', '')}")
+
+    hand = open_backend(backend, profile, BackendOptions(seed=seed))
+    try:
+        ctx = ModalityContext(
+            profile, hand, emit, store_path=db, options={"taught_by": "glove"}, predict=predict
+        )
+        periods = max(1, round(timeout / hand.control_period_s))
+        report = run_modality(mod, ctx, max_periods=periods)
+        ctx.close()
+    finally:
+        hand.close()
+    if mod.recognition is None:
+        raise HandctlError(
+            f"no steady grasp in the glove readings within {timeout:g} s ({mod.readings} "
+            "readings): hold the object still for half a second"
+        )
+    if not report.grasps:
+        said = "; ".join(report.said) or "nothing graspable"
+        raise HandctlError(f"the hand did not grasp: {said}")
+    if predict is not None and getattr(predict, "chosen", None):
+        targets = predict.chosen["record"]
+    grasp = report.grasps[-1]
+    return {
+        "recognised": mod.recognition.to_json(),
+        "object": mod.object.to_json(profile),
+        "height_in": mod.height_in,
+        "targets": targets,
+        "success": grasp.success,
+        "grasp": grasp.to_json(),
+        "events": events,
+    }, grasp
+
+
+def _render_grasp(c: Console, result: dict[str, Any], grasp: Any, profile: Any) -> None:
+    from handctl.cli.grasp import render_result
+
+    rec = result["recognised"]
+    c.print(
+        f"glove: [bold]{rec['shape']}[/], diameter {rec['diameter_mm']:.1f} mm "
+        f"(SVM margin {rec['svm_margin']:+.2f}; {result['glove']['readings']} readings); "
+        f"targets from {result['targets']}"
+    )
+    render_result(c, grasp, profile, "nm")

@@ -1,0 +1,418 @@
+"""Glove samples as data: the CSV format, per-wearer calibration, and the simulated data set.
+
+One CSV format for everything the glove produces or learns from (``handctl glove record``
+writes it, ``generate`` writes it, ``evaluate --data`` and ``grasp --data`` read it)::
+
+    t_s,wearer,pose,shape,diameter_mm,length_mm,object,set,
+    v_thumb,v_index,v_middle,v_ring,v_pinky,
+    open_thumb,...,open_pinky,closed_thumb,...,closed_pinky
+
+``v_*`` are the strip voltages (V). ``pose`` is ``grasp`` (holding an object), ``open`` or
+``closed`` (the calibration poses). ``shape`` (cylinder or sphere) and ``diameter_mm`` label a
+grasp; ``set`` says which split a row belongs to (``train``, or any test-set name). The
+``open_*``/``closed_*`` columns carry the wearer's calibration (V) at recording time, so a row
+can always be turned into bend fractions; they may be left empty, and then the classifiers
+work on raw voltages, as the source did. Only the ``v_*`` columns are required.
+
+The simulated data set (see :mod:`handctl_glove.hand_model`) follows the source's three test
+sets, changing one thing at a time: **test 1** trained objects, trained wearers, new grasps;
+**test 2** trained objects, new wearers; **test 3** objects never trained on (the catalog's
+test and unknown objects), trained wearers.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from handctl.errors import HandctlError
+from handctl_glove.hand_model import FINGERS, GraspGeometry, Wearer, sample_grasp, sample_pose
+
+SHAPES: tuple[str, ...] = ("cylinder", "sphere")
+"""Class 0 and class 1, as the source numbered them."""
+VOLT_COLUMNS = tuple(f"v_{f}" for f in FINGERS)
+OPEN_COLUMNS = tuple(f"open_{f}" for f in FINGERS)
+CLOSED_COLUMNS = tuple(f"closed_{f}" for f in FINGERS)
+LABEL_COLUMNS = ("t_s", "wearer", "pose", "shape", "diameter_mm", "length_mm", "object", "set")
+COLUMNS = LABEL_COLUMNS + VOLT_COLUMNS + OPEN_COLUMNS + CLOSED_COLUMNS
+POSES = ("grasp", "open", "closed")
+MIN_SPAN_V = 0.05
+"""Least open-to-closed swing (V) a working strip shows; less means a loose or dead strip."""
+CALIBRATION_FORMAT = "handctl-glove-calibration"
+
+
+# -- calibration -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GloveCalibration:
+    """Per-strip voltage range of one wearer: ``open_v`` flat hand, ``closed_v`` fist (V)."""
+
+    open_v: tuple[float, ...]
+    closed_v: tuple[float, ...]
+    samples: dict[str, int] = field(default_factory=dict)
+    wearer: str = ""
+
+    def __post_init__(self) -> None:
+        for finger, lo, hi in zip(FINGERS, self.open_v, self.closed_v, strict=True):
+            if not (math.isfinite(lo) and math.isfinite(hi)):
+                raise HandctlError(f"calibration of sensor {finger}: voltages must be numbers")
+            if abs(hi - lo) < MIN_SPAN_V:
+                raise HandctlError(
+                    f"calibration of sensor {finger}: open {lo:.3f} V and closed {hi:.3f} V "
+                    f"differ by less than {MIN_SPAN_V} V; is the strip connected and over "
+                    "the finger?"
+                )
+
+    @classmethod
+    def from_poses(
+        cls, open_rows: np.ndarray, closed_rows: np.ndarray, wearer: str = ""
+    ) -> GloveCalibration:
+        """Mean voltage per strip of the open-hand and fist samples (rows of 5 volts)."""
+        if len(open_rows) == 0 or len(closed_rows) == 0:
+            missing = "open" if len(open_rows) == 0 else "closed"
+            raise HandctlError(f"calibration needs samples of the {missing} hand; none given")
+        return cls(
+            tuple(float(v) for v in np.mean(open_rows, axis=0)),
+            tuple(float(v) for v in np.mean(closed_rows, axis=0)),
+            {"open": len(open_rows), "closed": len(closed_rows)},
+            wearer,
+        )
+
+    def bend(self, volts: np.ndarray) -> np.ndarray:
+        """Bend fraction per strip: 0 open, 1 fist (may stray a little outside 0..1)."""
+        lo, hi = np.asarray(self.open_v), np.asarray(self.closed_v)
+        return (np.asarray(volts, dtype=float) - lo) / (hi - lo)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": CALIBRATION_FORMAT,
+            "version": 1,
+            "sensors": list(FINGERS),
+            "open_v": [round(v, 4) for v in self.open_v],
+            "closed_v": [round(v, 4) for v in self.closed_v],
+            "samples": dict(self.samples),
+            "wearer": self.wearer,
+        }
+
+    @classmethod
+    def load(cls, path: str | Path) -> GloveCalibration:
+        """Read a calibration file written by ``handctl glove calibrate``."""
+        from handctl.outfiles import read_user_text
+
+        label = f"calibration file {str(path)!r}"
+        text = read_user_text(
+            Path(path), file_label=label, dir_label=label, expected="a calibration file"
+        )
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise HandctlError(f"{label} is not JSON ({exc.msg}, line {exc.lineno})") from None
+        if not isinstance(data, dict) or data.get("format") != CALIBRATION_FORMAT:
+            raise HandctlError(f"{label} is not a glove calibration (format {CALIBRATION_FORMAT})")
+        if data.get("sensors") != list(FINGERS):
+            raise HandctlError(f"{label}: sensors must be {', '.join(FINGERS)}")
+        try:
+            open_v = tuple(float(v) for v in data["open_v"])
+            closed_v = tuple(float(v) for v in data["closed_v"])
+        except (KeyError, TypeError, ValueError):
+            raise HandctlError(f"{label}: open_v and closed_v must be lists of volts") from None
+        if len(open_v) != len(FINGERS) or len(closed_v) != len(FINGERS):
+            raise HandctlError(f"{label}: open_v and closed_v need {len(FINGERS)} values each")
+        return cls(open_v, closed_v, dict(data.get("samples") or {}), str(data.get("wearer", "")))
+
+
+def calibrate_wearer(
+    wearer: Wearer, rng: np.random.Generator, samples: int = 20
+) -> GloveCalibration:
+    """What ``handctl glove calibrate`` measures on a simulated wearer."""
+    open_rows = np.array([sample_pose(wearer, "open", rng) for _ in range(samples)])
+    closed_rows = np.array([sample_pose(wearer, "closed", rng) for _ in range(samples)])
+    return GloveCalibration.from_poses(open_rows, closed_rows, wearer.id)
+
+
+# -- samples ---------------------------------------------------------------------------------
+@dataclass
+class GloveSamples:
+    """Rows of glove readings with their labels, as arrays (one row per reading).
+
+    ``volts`` (n, 5) V; ``open_v``/``closed_v`` (n, 5) V or NaN where unknown; ``shape`` and
+    ``pose``, ``object``, ``wearer``, ``set`` strings; ``diameter_mm``/``length_mm`` NaN
+    where unknown; ``t_s`` seconds since the recording began (NaN for generated rows).
+    """
+
+    volts: np.ndarray
+    open_v: np.ndarray
+    closed_v: np.ndarray
+    shape: list[str]
+    diameter_mm: np.ndarray
+    length_mm: np.ndarray
+    pose: list[str]
+    object: list[str]
+    wearer: list[str]
+    set: list[str]
+    t_s: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.volts)
+
+    @property
+    def calibrated(self) -> bool:
+        """Every row carries its wearer's calibration."""
+        return bool(len(self)) and bool(
+            np.isfinite(self.open_v).all() and np.isfinite(self.closed_v).all()
+        )
+
+    def features(self, calibrated: bool | None = None) -> np.ndarray:
+        """What the classifiers see: bend fractions when calibrated, else raw volts."""
+        use = self.calibrated if calibrated is None else calibrated
+        if not use:
+            return self.volts.copy()
+        return (self.volts - self.open_v) / (self.closed_v - self.open_v)
+
+    def labels(self) -> np.ndarray:
+        """Class per row: 0 cylinder, 1 sphere."""
+        return np.array([SHAPES.index(s) for s in self.shape])
+
+    def select(self, mask: np.ndarray | Sequence[bool]) -> GloveSamples:
+        m = np.asarray(mask, dtype=bool)
+        idx = np.nonzero(m)[0]
+        pick = lambda xs: [xs[i] for i in idx]  # noqa: E731
+        return GloveSamples(
+            self.volts[m],
+            self.open_v[m],
+            self.closed_v[m],
+            pick(self.shape),
+            self.diameter_mm[m],
+            self.length_mm[m],
+            pick(self.pose),
+            pick(self.object),
+            pick(self.wearer),
+            pick(self.set),
+            self.t_s[m],
+        )
+
+    def split(self) -> dict[str, GloveSamples]:
+        """Rows by their ``set`` column, in order of first appearance."""
+        names = list(dict.fromkeys(self.set))
+        return {n: self.select([s == n for s in self.set]) for n in names}
+
+    @classmethod
+    def concat(cls, parts: Iterable[GloveSamples]) -> GloveSamples:
+        parts = list(parts)
+        return cls(
+            np.concatenate([p.volts for p in parts]),
+            np.concatenate([p.open_v for p in parts]),
+            np.concatenate([p.closed_v for p in parts]),
+            [s for p in parts for s in p.shape],
+            np.concatenate([p.diameter_mm for p in parts]),
+            np.concatenate([p.length_mm for p in parts]),
+            [s for p in parts for s in p.pose],
+            [s for p in parts for s in p.object],
+            [s for p in parts for s in p.wearer],
+            [s for p in parts for s in p.set],
+            np.concatenate([p.t_s for p in parts]),
+        )
+
+    # -- CSV -----------------------------------------------------------------------------
+    def to_csv(self) -> str:
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(COLUMNS)
+        for i in range(len(self)):
+            writer.writerow(
+                [
+                    _fmt(self.t_s[i], 3),
+                    self.wearer[i],
+                    self.pose[i],
+                    self.shape[i],
+                    _fmt(self.diameter_mm[i], 2),
+                    _fmt(self.length_mm[i], 2),
+                    self.object[i],
+                    self.set[i],
+                    *(_fmt(v, 4) for v in self.volts[i]),
+                    *(_fmt(v, 4) for v in self.open_v[i]),
+                    *(_fmt(v, 4) for v in self.closed_v[i]),
+                ]
+            )
+        return buf.getvalue()
+
+    @classmethod
+    def read_csv(cls, path: str | Path) -> GloveSamples:
+        """Read a glove CSV; one-line HandctlError naming the file, line and column."""
+        from handctl.outfiles import read_user_text
+
+        label = f"glove CSV {str(path)!r}"
+        text = read_user_text(Path(path), file_label=label, dir_label=label, expected="a CSV")
+        reader = csv.DictReader(io.StringIO(text))
+        header = reader.fieldnames or []
+        missing = [c for c in VOLT_COLUMNS if c not in header]
+        if missing:
+            raise HandctlError(
+                f"{label} lacks column(s) {', '.join(missing)}; a glove CSV needs "
+                f"{', '.join(VOLT_COLUMNS)} (see handctl glove record)"
+            )
+        rows = list(reader)
+        if not rows:
+            raise HandctlError(f"{label} has no rows")
+        n = len(rows)
+        volts = np.empty((n, 5))
+        open_v = np.full((n, 5), np.nan)
+        closed_v = np.full((n, 5), np.nan)
+        diam = np.full(n, np.nan)
+        length = np.full(n, np.nan)
+        t_s = np.full(n, np.nan)
+        shape, pose, obj, wearer, sets = [], [], [], [], []
+        for i, row in enumerate(rows):
+            where = f"{label} line {i + 2}"
+            volts[i] = [_num(row.get(c), where, c, required=True) for c in VOLT_COLUMNS]
+            open_v[i] = [_num(row.get(c), where, c) for c in OPEN_COLUMNS]
+            closed_v[i] = [_num(row.get(c), where, c) for c in CLOSED_COLUMNS]
+            diam[i] = _num(row.get("diameter_mm"), where, "diameter_mm")
+            length[i] = _num(row.get("length_mm"), where, "length_mm")
+            t_s[i] = _num(row.get("t_s"), where, "t_s")
+            s = (row.get("shape") or "").strip().lower()
+            if s and s not in SHAPES:
+                raise HandctlError(f"{where}: shape {s!r}; allowed: {', '.join(SHAPES)}")
+            p = (row.get("pose") or "grasp").strip().lower()
+            if p not in POSES:
+                raise HandctlError(f"{where}: pose {p!r}; allowed: {', '.join(POSES)}")
+            shape.append(s)
+            pose.append(p)
+            obj.append((row.get("object") or "").strip())
+            wearer.append((row.get("wearer") or "").strip())
+            sets.append((row.get("set") or "").strip() or "train")
+        return cls(volts, open_v, closed_v, shape, diam, length, pose, obj, wearer, sets, t_s)
+
+
+def _fmt(value: float, digits: int) -> str:
+    return "" if not math.isfinite(float(value)) else f"{float(value):.{digits}f}"
+
+
+def _num(text: str | None, where: str, column: str, *, required: bool = False) -> float:
+    text = (text or "").strip()
+    if not text:
+        if required:
+            raise HandctlError(f"{where}: column {column} is empty; it needs volts")
+        return math.nan
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise HandctlError(f"{where}: column {column} value {text!r} is not a finite number")
+    return value
+
+
+def empty_samples() -> GloveSamples:
+    z = np.empty((0, 5))
+    return GloveSamples(z, z, z, [], np.empty(0), np.empty(0), [], [], [], [], np.empty(0))
+
+
+# -- the simulated data set ------------------------------------------------------------------
+@dataclass(frozen=True)
+class SetPlan:
+    """How many grasps of each class a split holds, and whose and of which objects."""
+
+    name: str
+    spheres: int
+    cylinders: int
+    wearers: str  # "trained" or "new"
+    objects: str  # "trained" or "unknown"
+
+
+# The source's test-set sizes (its footnote 18); the training set is balanced.
+SOURCE_PLAN: tuple[SetPlan, ...] = (
+    SetPlan("train", 40, 40, "trained", "trained"),
+    SetPlan("test1", 14, 12, "trained", "trained"),
+    SetPlan("test2", 7, 6, "new", "trained"),
+    SetPlan("test3", 17, 15, "trained", "unknown"),
+)
+
+
+def grasp_objects() -> dict[str, list[Any]]:
+    """The catalog's cylinders and spheres: ``trained`` (role train) and ``unknown`` (its
+    held-out test objects and unknown objects). Irregular objects are neither class."""
+    from handctl.objects import catalog
+
+    out: dict[str, list[Any]] = {"trained": [], "unknown": []}
+    for spec in catalog().values():
+        if spec.shape not in SHAPES:
+            continue
+        out["trained" if spec.role == "train" else "unknown"].append(spec)
+    return out
+
+
+def generate(
+    seed: int = 0,
+    *,
+    plan: Sequence[SetPlan] = SOURCE_PLAN,
+    scale: float = 1.0,
+    trained_wearers: int = 3,
+    new_wearers: int = 3,
+    objects: dict[str, list[Any]] | None = None,
+) -> GloveSamples:
+    """The simulated glove data set: every split of ``plan`` (sizes times ``scale``).
+
+    Wearers are drawn from ``seed``; each is calibrated as a user would be (20 open-hand and
+    20 fist samples). Objects of a class are taken in turn, so every object is grasped about
+    equally often. ``objects`` maps "trained"/"unknown" to ObjectSpec lists (default: the
+    catalog's, see :func:`grasp_objects`).
+    """
+    rng = np.random.default_rng(seed)
+    pools = objects or grasp_objects()
+    people = {
+        "trained": [Wearer.random(rng, f"w{i + 1}") for i in range(trained_wearers)],
+        "new": [Wearer.random(rng, f"n{i + 1}") for i in range(new_wearers)],
+    }
+    calibrations = {w.id: calibrate_wearer(w, rng) for ws in people.values() for w in ws}
+    parts = []
+    for split in plan:
+        wearers = people[split.wearers]
+        rows: list[tuple[Wearer, Any]] = []
+        for shape, count in (("sphere", split.spheres), ("cylinder", split.cylinders)):
+            pool = [o for o in pools[split.objects] if o.shape == shape]
+            if not pool:
+                raise HandctlError(f"no {split.objects} {shape}s to grasp for set {split.name}")
+            n = max(1, round(count * scale)) if count else 0
+            start = int(rng.integers(len(pool)))
+            for k in range(n):
+                rows.append((wearers[k % len(wearers)], pool[(start + k) % len(pool)]))
+        parts.append(_grasp_rows(rows, split.name, calibrations, rng))
+    return GloveSamples.concat(parts)
+
+
+def _grasp_rows(
+    rows: list[tuple[Wearer, Any]],
+    set_name: str,
+    calibrations: dict[str, GloveCalibration],
+    rng: np.random.Generator,
+) -> GloveSamples:
+    n = len(rows)
+    volts = np.empty((n, 5))
+    open_v = np.empty((n, 5))
+    closed_v = np.empty((n, 5))
+    for i, (wearer, spec) in enumerate(rows):
+        geom = GraspGeometry(spec.shape, spec.diameter_m * 1e3, spec.length_m * 1e3)
+        volts[i] = sample_grasp(wearer, geom, rng)
+        cal = calibrations[wearer.id]
+        open_v[i], closed_v[i] = cal.open_v, cal.closed_v
+    return GloveSamples(
+        volts,
+        open_v,
+        closed_v,
+        [s.shape for _, s in rows],
+        np.array([s.diameter_m * 1e3 for _, s in rows]),
+        np.array([s.length_m * 1e3 for _, s in rows]),
+        ["grasp"] * n,
+        [s.id for _, s in rows],
+        [w.id for w, _ in rows],
+        [set_name] * n,
+        np.full(n, np.nan),
+    )

@@ -1,0 +1,280 @@
+"""Where glove readings come from: a serial port, a CSV file, or a simulated wearer.
+
+Every source has one non-blocking call, :meth:`GloveSource.read`, returning the readings
+that arrived since the last call (each five voltages, V), so a modality can poll it once per
+control period. A serial port is opened with pyserial's ``serial_for_url``: a device path
+(``/dev/ttyACM0``, an emulator's pty link) or any pyserial URL (``socket://host:port``,
+``loop://``).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from handctl.errors import HandctlError
+from handctl_glove.hand_model import (
+    FINGERS,
+    GraspGeometry,
+    Wearer,
+    grasp_joints,
+    pose_joints,
+)
+from handctl_glove.protocol import FrameParser, ParserStats
+
+RATE_HZ = 50.0
+"""Readings per second of the simulated glove, the emulator and CSV replay."""
+
+
+class GloveSource(ABC):
+    """A stream of glove readings (rows of 5 volts, thumb to pinky)."""
+
+    realtime: bool = False
+    """Readings arrive in wall-clock time (a port): the session must keep pace."""
+
+    @abstractmethod
+    def read(self) -> list[tuple[float, ...]]:
+        """The readings that arrived since the last call (maybe none); never blocks long."""
+
+    @property
+    def finished(self) -> bool:
+        """No reading will ever come again (a file or script that has ended)."""
+        return False
+
+    def stats(self) -> dict[str, Any]:
+        return {}
+
+    def close(self) -> None:  # noqa: B027  # most sources hold nothing
+        """Release the port or file."""
+
+    def __enter__(self) -> GloveSource:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class SerialGloveSource(GloveSource):
+    """Frames of :mod:`handctl_glove.protocol` from a serial port; bad frames are counted."""
+
+    realtime = True
+
+    def __init__(self, port: str, baudrate: int = 115200) -> None:
+        import serial
+
+        try:
+            self._ser = serial.serial_for_url(port, baudrate=baudrate, timeout=0)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            reason = " ".join(str(exc).split()) or type(exc).__name__
+            raise HandctlError(f"cannot open glove port {port!r}: {reason}") from None
+        self.port = port
+        self.parser = FrameParser()
+
+    def read(self) -> list[tuple[float, ...]]:
+        import serial
+
+        try:
+            data = self._ser.read(4096)
+        except (serial.SerialException, OSError) as exc:
+            raise HandctlError(f"glove port {self.port!r} failed: {exc}") from None
+        return [f.volts for f in self.parser.feed(data)] if data else []
+
+    def read_for(self, seconds: float) -> list[tuple[float, ...]]:
+        """Every reading that arrives in the next ``seconds`` (s) of wall time."""
+        import time
+
+        end = time.monotonic() + seconds
+        rows: list[tuple[float, ...]] = []
+        while time.monotonic() < end:
+            got = self.read()
+            rows.extend(got)
+            if not got:
+                time.sleep(0.005)
+        return rows
+
+    @property
+    def parser_stats(self) -> ParserStats:
+        return self.parser.stats
+
+    def stats(self) -> dict[str, Any]:
+        return self.parser.stats.to_json()
+
+    def close(self) -> None:
+        self._ser.close()
+
+
+class CsvGloveSource(GloveSource):
+    """Rows of a glove CSV (``v_*`` columns), one per :meth:`read` call, in file order."""
+
+    def __init__(self, path: str | Path, *, pose: str | None = None) -> None:
+        from handctl_glove.data import GloveSamples
+
+        samples = GloveSamples.read_csv(path)
+        if pose is not None:
+            samples = samples.select([p == pose for p in samples.pose])
+        self.samples = samples
+        self._i = 0
+
+    def read(self) -> list[tuple[float, ...]]:
+        if self._i >= len(self.samples):
+            return []
+        row = tuple(float(v) for v in self.samples.volts[self._i])
+        self._i += 1
+        return [row]
+
+    @property
+    def finished(self) -> bool:
+        return self._i >= len(self.samples)
+
+    def calibration(self) -> Any:
+        """The calibration the file's rows carry (the last row's), or None."""
+        from handctl_glove.data import GloveCalibration
+
+        s = self.samples
+        if not len(s) or not s.calibrated:
+            return None
+        return GloveCalibration(tuple(s.open_v[-1]), tuple(s.closed_v[-1]))
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One stretch of a simulated session: a pose ("open"/"closed") or an object held, for
+    ``seconds`` (s)."""
+
+    what: str
+    seconds: float
+    geometry: GraspGeometry | None = None
+
+
+def parse_script(text: str) -> list[Segment]:
+    """``open=1,closed=1,S2=3,sphere/70mm=2,cylinder/66mm/120mm=2`` -> segments.
+
+    A name is ``open``, ``closed``, a catalog cylinder or sphere id, or ``SHAPE/DIAMETER``
+    (``/LENGTH`` for a cylinder; sizes with units, bare inches); ``=SECONDS`` defaults to 3 s.
+    """
+    segments = []
+    for token in (t.strip() for t in text.split(",")):
+        if not token:
+            continue
+        name, sep, secs = token.partition("=")
+        try:
+            seconds = float(secs) if sep else 3.0
+        except ValueError:
+            seconds = float("nan")
+        if not (seconds > 0 and seconds < 3600):
+            raise HandctlError(
+                f"simulated glove segment {token!r}: duration {secs!r} must be seconds in (0, 3600)"
+            )
+        segments.append(Segment(name.strip().lower(), seconds, _geometry(name.strip())))
+    if not segments:
+        raise HandctlError(f"simulated glove script {text!r} names nothing to do")
+    return segments
+
+
+def _geometry(name: str) -> GraspGeometry | None:
+    from handctl.objects import catalog_object
+    from handctl.units import parse_length
+
+    if name.lower() in ("open", "closed"):
+        return None
+    if "/" in name:
+        parts = name.split("/")
+        shape = parts[0].strip().lower()
+        if shape not in ("cylinder", "sphere") or len(parts) not in (2, 3):
+            raise HandctlError(
+                f"simulated object {name!r}: use sphere/DIAMETER or cylinder/DIAMETER[/LENGTH], "
+                "e.g. sphere/70mm"
+            )
+        d = parse_length(parts[1], what="diameter")
+        length = parse_length(parts[2], what="length") if len(parts) == 3 else 4 * d
+        return GraspGeometry(shape, d * 1e3, (d if shape == "sphere" else length) * 1e3)
+    spec = catalog_object(name)
+    if spec.shape not in ("cylinder", "sphere"):
+        raise HandctlError(
+            f"simulated object {spec.id} is a {spec.shape}; the glove model grasps cylinders "
+            "and spheres"
+        )
+    return GraspGeometry(spec.shape, spec.diameter_m * 1e3, spec.length_m * 1e3)
+
+
+class SimulatedGlove(GloveSource):
+    """A simulated wearer going through a script of poses and grasps at :data:`RATE_HZ`.
+
+    Between segments the joints move to the new posture over ``transition_s``; while a
+    posture is held, the joints tremble (0.5 deg) and the strips have their noise. Each
+    :meth:`read` returns one reading (the source is driven by its caller's clock), or, with
+    ``loop``, starts the script again at its end.
+    """
+
+    def __init__(
+        self,
+        script: list[Segment] | str,
+        *,
+        wearer: Wearer | None = None,
+        seed: int = 0,
+        rate_hz: float = RATE_HZ,
+        transition_s: float = 0.4,
+        loop: bool = False,
+    ) -> None:
+        self.segments = parse_script(script) if isinstance(script, str) else list(script)
+        self._rng = np.random.default_rng(seed)
+        # Its own stream of wearers: never one of a generated data set's (seeded by seed alone).
+        self.wearer = wearer or Wearer.random(np.random.default_rng([seed, 97]), f"sim{seed}")
+        self.rate_hz = rate_hz
+        self.transition_s = transition_s
+        self.loop = loop
+        self._frames = self._generate()
+        self._done = False
+
+    def _posture(self, seg: Segment) -> dict[str, np.ndarray]:
+        if seg.geometry is None:
+            return pose_joints(self.wearer, seg.what, self._rng)
+        return grasp_joints(self.wearer, seg.geometry, self._rng)
+
+    def _generate(self) -> Iterator[tuple[float, ...]]:
+        while True:
+            previous: dict[str, np.ndarray] | None = None
+            for seg in self.segments:
+                target = self._posture(seg)
+                n = max(1, round(seg.seconds * self.rate_hz))
+                ramp = max(1, round(self.transition_s * self.rate_hz))
+                for k in range(n):
+                    a = 1.0 if previous is None else min(1.0, (k + 1) / ramp)
+                    joints = {
+                        f: (
+                            target[f]
+                            if previous is None
+                            else previous[f] + a * (target[f] - previous[f])
+                        )
+                        + self._rng.normal(0.0, 0.5, target[f].shape)
+                        for f in FINGERS
+                    }
+                    bends = np.array([self.wearer.sensed_bend_deg(f, joints[f]) for f in FINGERS])
+                    yield tuple(float(v) for v in self.wearer.volts(bends, self._rng))
+                previous = target
+            if not self.loop:
+                return
+
+    def read(self) -> list[tuple[float, ...]]:
+        if self._done:
+            return []
+        try:
+            return [next(self._frames)]
+        except StopIteration:
+            self._done = True
+            return []
+
+    @property
+    def finished(self) -> bool:
+        return self._done
+
+    def calibration(self) -> Any:
+        """This wearer's calibration, measured as ``handctl glove calibrate`` would."""
+        from handctl_glove.data import calibrate_wearer
+
+        return calibrate_wearer(self.wearer, np.random.default_rng(self._rng.integers(2**32)))
