@@ -136,7 +136,7 @@ static uint8_t in_range(const fw_config *cfg, uint16_t pulse)
     return pulse == 0 || (pulse >= cfg->pulse_min_us && pulse <= cfg->pulse_max_us);
 }
 
-/* An accepted frame: counted, feeds the watchdog and clears a trip. */
+/* A frame with a good CRC, whatever its type: counted, feeds the watchdog, clears a trip. */
 static void accept(fw_state *st, uint32_t now_ms)
 {
     st->rx_frames++;
@@ -152,8 +152,6 @@ static void handle_set_targets(fw_state *st, uint8_t seq, const uint8_t *p, uint
         send_nak(st, seq, FW_SET_TARGETS, FW_NAK_BAD_LENGTH);
         return;
     }
-    accept(st, now_ms);
-    int16_t refused = -1;
     for (uint8_t i = 0; i < st->cfg.n_servos; i++) {
         uint16_t pulse = get_u16(p + 2 * i);
         if (in_range(&st->cfg, pulse)) {
@@ -161,20 +159,16 @@ static void handle_set_targets(fw_state *st, uint8_t seq, const uint8_t *p, uint
                 st->pulse_us[i] = pulse;
                 st->pulses_dirty = 1;
             }
-        } else if (refused < 0) {
-            refused = (int16_t)i; /* that servo keeps its last pulse */
+        } else {
+            /* That servo keeps its last pulse; one FAULT per refused servo, and the cycle's
+             * SENSORS reply still follows, so the host's read of the cycle is not lost. */
+            send_fault(st, seq, FW_FAULT_PULSE_RANGE, i);
         }
     }
-    if (refused >= 0) {
-        /* In place of the SENSORS reply, so every request still gets exactly one frame. */
-        send_fault(st, seq, FW_FAULT_PULSE_RANGE, (uint8_t)refused);
-    } else {
-        send_sensors(st, seq, now_ms);
-    }
+    send_sensors(st, seq, now_ms);
 }
 
-static void handle_configure(fw_state *st, uint8_t seq, const uint8_t *p, uint8_t len,
-                             uint32_t now_ms)
+static void handle_configure(fw_state *st, uint8_t seq, const uint8_t *p, uint8_t len)
 {
     if (len != 11) {
         send_nak(st, seq, FW_CONFIGURE, FW_NAK_BAD_LENGTH);
@@ -195,7 +189,6 @@ static void handle_configure(fw_state *st, uint8_t seq, const uint8_t *p, uint8_
         send_nak(st, seq, FW_CONFIGURE, FW_NAK_OUT_OF_RANGE); /* nothing changed */
         return;
     }
-    accept(st, now_ms);
     st->cfg = c;
     /* Servos dropped from the count, or whose pulse the new range refuses, stop pulsing. */
     for (uint8_t i = 0; i < FW_MAX_SERVOS; i++) {
@@ -217,6 +210,7 @@ static void handle_frame(fw_state *st, uint32_t now_ms)
     uint8_t len = st->rx_buf[4];
     const uint8_t *p = st->rx_buf + FW_HEADER_BYTES;
 
+    accept(st, now_ms);
     switch (type) {
     case FW_PING:
         if (len) {
@@ -224,7 +218,6 @@ static void handle_frame(fw_state *st, uint32_t now_ms)
         } else {
             uint8_t pong[5] = {FW_PROTOCOL_VERSION, FW_VERSION_MAJOR, FW_VERSION_MINOR,
                                FW_MAX_SERVOS, FW_MAX_ANALOG};
-            accept(st, now_ms);
             send_frame(st, FW_PONG, seq, pong, 5);
         }
         break;
@@ -235,18 +228,16 @@ static void handle_frame(fw_state *st, uint32_t now_ms)
         if (len) {
             send_nak(st, seq, type, FW_NAK_BAD_LENGTH);
         } else {
-            accept(st, now_ms);
             send_sensors(st, seq, now_ms);
         }
         break;
     case FW_CONFIGURE:
-        handle_configure(st, seq, p, len, now_ms);
+        handle_configure(st, seq, p, len);
         break;
     case FW_GET_STATUS:
         if (len) {
             send_nak(st, seq, type, FW_NAK_BAD_LENGTH);
         } else {
-            accept(st, now_ms);
             uint8_t s[8];
             put_u16(s, st->rx_frames);
             put_u16(s + 2, st->rx_errors);
@@ -334,13 +325,17 @@ static void parse(fw_state *st, uint8_t *q, size_t n, uint32_t now_ms)
     }
 }
 
+/* A candidate not completed within FW_FRAME_TIMEOUT_MS of its first byte is dropped and
+ * counted like any rejected frame, and the bytes after its first are parsed again. */
 static void check_frame_timeout(fw_state *st, uint32_t now_ms)
 {
     if (st->rx_len && (uint32_t)(now_ms - st->rx_start_ms) > FW_FRAME_TIMEOUT_MS) {
-        if (st->rx_len >= 2) {
-            st->rx_errors++; /* a lone sync byte is line noise, not a frame */
-        }
+        uint8_t q[FW_FRAME_MAX];
+        size_t keep = st->rx_len - 1u;
+        st->rx_errors++;
+        memcpy(q, st->rx_buf + 1, keep);
         st->rx_len = 0;
+        parse(st, q, keep, now_ms);
     }
 }
 

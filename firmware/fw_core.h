@@ -28,7 +28,7 @@ extern "C" {
 #define FW_FRAME_MAX (FW_HEADER_BYTES + FW_MAX_PAYLOAD + 2)
 /* A frame not completed within this many ms of its first byte is dropped. */
 #define FW_FRAME_TIMEOUT_MS 50
-/* Room for a reply plus the unsolicited FAULTs that may precede it. */
+/* Room for a SENSORS reply behind eight FAULT 3 (8 x 7 + 29 = 85 bytes). */
 #define FW_TX_CAPACITY 96
 
 #define FW_SYNC0 0xA5

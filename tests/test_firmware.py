@@ -310,8 +310,9 @@ def test_configure_changes_counts_and_is_acknowledged(core: Core) -> None:
     assert s.flags & FLAG_CONFIGURED
     assert core.pulses()[:5] == [1100] * 5
     # the new range is enforced: 2100 was fine before, not now
-    fault = core.one(targets(5, [1100, 2100, 1100, 1100, 1100]))
+    fault, reply = core.send(targets(5, [1100, 2100, 1100, 1100, 1100]))
     assert (fault.kind, fault.payload) == (FAULT, bytes([3, 1]))
+    assert reply.kind == SENSORS and core.pulses()[1] == 1100
 
 
 @pytest.mark.parametrize(
@@ -346,9 +347,13 @@ def test_configure_with_a_wrong_length_is_refused(core: Core) -> None:
 
 def test_out_of_range_pulse_is_refused_and_that_servo_keeps_its_pulse(core: Core) -> None:
     core.one(targets(1, [1500] * 8))
-    reply = core.one(targets(2, [1000, 1000, 2501, 1000, 499, 1000, 1000, 1000]))
-    # one reply in place of SENSORS, naming the first refused servo
-    assert (reply.kind, reply.seq, reply.payload) == (FAULT, 2, bytes([3, 2]))
+    replies = core.send(targets(2, [1000, 1000, 2501, 1000, 499, 1000, 1000, 1000]))
+    # one FAULT 3 per refused servo, then the cycle's SENSORS reply, all with the request's seq
+    assert [(f.kind, f.seq, f.payload) for f in replies[:2]] == [
+        (FAULT, 2, bytes([3, 2])),
+        (FAULT, 2, bytes([3, 4])),
+    ]
+    assert sensors(replies[2]).flags & FLAG_RELAXED == 0 and len(replies) == 3
     assert core.pulses() == [1000, 1000, 1500, 1000, 1500, 1000, 1000, 1000]
     st_ = status(core.one(frame(GET_STATUS, 3)))
     assert st_["last_fault"] == 3 and st_["rx_errors"] == 0
@@ -360,7 +365,8 @@ def test_unknown_type_and_bad_lengths_get_a_nak_and_are_counted(core: Core) -> N
     assert core.one(frame(PING, 6, b"\x00")).payload == bytes([PING, 1])
     assert core.one(targets(7, [1500] * 7)).payload == bytes([SET_TARGETS, 1])
     st_ = status(core.one(frame(GET_STATUS, 8)))
-    assert st_["rx_errors"] == 4 and st_["rx_frames"] == 1  # GET_STATUS itself
+    # refused frames are errors, and frames with a good CRC all the same
+    assert st_["rx_errors"] == 4 and st_["rx_frames"] == 5
 
 
 def test_bad_crc_bad_length_and_truncation_are_dropped_counted_and_resynchronised(
@@ -391,11 +397,19 @@ def test_bad_crc_bad_length_and_truncation_are_dropped_counted_and_resynchronise
     assert core.rx_errors == 5
     replies = core.send(targets(6, [1600] * 8), at_ms=1052)
     assert [(f.kind, f.seq) for f in replies] == [(SENSORS, 6)]
-    # noise with sync bytes but no frame, and lone sync bytes, never answer
+    # noise with sync bytes but no frame never answers and is no frame to count
     assert core.send(b"\x00\xa5\x00\x5a\xa5\xa5\xff") == []
     st_ = status(core.one(frame(GET_STATUS, 7)))
     assert st_["rx_errors"] == 5
     assert st_["rx_frames"] == core.rx_frames == 4  # PING 1, SENSORS 4, 6, this STATUS
+    # a header claiming 16 bytes swallows a PING; at the timeout the PING is found in it
+    assert core.send(targets(8, [1600] * 8)[:5] + frame(PING, 9), at_ms=2000) == []
+    replies = core.poll(2051)
+    assert [(f.kind, f.seq) for f in replies] == [(PONG, 9)] and core.rx_errors == 6
+    # a sync byte left alone is a frame that never came: counted at its timeout
+    core.send(b"\xa5", at_ms=3000)
+    core.poll(3051)
+    assert core.rx_errors == 7
 
 
 def test_frame_split_across_calls_and_slow_bytes_within_50_ms(core: Core) -> None:
@@ -580,9 +594,14 @@ def test_simavr_servo_pulses_adc_pads_and_watchdog(build: str) -> None:
     ]
     run = simulate(script, 900_000)
     replies = run.frames_after(50_000)
-    assert [(f.kind, f.seq) for f in replies[:3]] == [(SENSORS, 1), (FAULT, 2), (SENSORS, 3)]
+    assert [(f.kind, f.seq) for f in replies[:4]] == [
+        (SENSORS, 1),
+        (FAULT, 2),
+        (SENSORS, 2),
+        (SENSORS, 3),
+    ]
     assert replies[1].payload == bytes([3, 6])
-    s = sensors(replies[2])
+    s = sensors(replies[3])
     # ADC counts of each voltage (5 V reference, 10 bits), averaged over the samples
     for ch, v in enumerate(mv):
         assert abs(s.counts[ch] - v * 1023 / 5000) <= 1.0, (ch, s.counts)
