@@ -232,11 +232,21 @@ def run_modality(
         next_t = time.monotonic()
         while max_periods is None or report.periods < max_periods:
             quit_now = False
+            # The motor actions of one period go to the hand as one command, so the safety
+            # guard's per-period step limit holds however many a plugin yields (a jog key held
+            # down, 30 small MotorCommands, is one step of at most max_step_deg).
+            pending: dict[str, float] = {}
             for action in modality.poll(reading):
                 if isinstance(action, Quit):
                     quit_now = True
                     break
+                targets = _targets(action, ctx)
+                if targets is not None:
+                    pending.update(targets)
+                    continue
+                _flush(pending, ctx, report)  # keep order: moves before a save or a grasp
                 _carry_out(action, ctx, report)
+            _flush(pending, ctx, report)
             if quit_now:
                 break
             reading = ctx.backend.step()
@@ -254,24 +264,35 @@ def run_modality(
     return report
 
 
-def _carry_out(action: Action, ctx: ModalityContext, report: SessionReport) -> None:
-    backend, profile = ctx.backend, ctx.profile
+def _targets(action: Action, ctx: ModalityContext) -> dict[str, float] | None:
+    """The motor targets (servo deg) a motor action asks for; None for other actions."""
+    profile = ctx.profile
     if isinstance(action, MotorCommand):
         unknown = [m for m in action.targets if m not in profile.motor_names]
         if unknown:
             raise HandctlError(
                 f"unknown motor {unknown[0]!r}; allowed: {', '.join(profile.motor_names)}"
             )
-        backend.command(dict(action.targets))
-        report.commands += 1
-    elif isinstance(action, OpenHand):
-        backend.command({m.name: m.rest_deg for m in profile.motors})
-        report.commands += 1
-    elif isinstance(action, Stop):
-        now = backend.last_reading.motors
+        return {n: float(v) for n, v in action.targets.items()}
+    if isinstance(action, OpenHand):
+        return {m.name: m.rest_deg for m in profile.motors}
+    if isinstance(action, Stop):
         # Asking each motor for the angle it has reached clears what was still ramping.
-        backend.command({n: r.command_deg for n, r in now.items()})
+        return {n: r.command_deg for n, r in ctx.backend.last_reading.motors.items()}
+    return None
+
+
+def _flush(pending: dict[str, float], ctx: ModalityContext, report: SessionReport) -> None:
+    if pending:
+        ctx.backend.command(dict(pending))
         report.commands += 1
+        pending.clear()
+
+
+def _carry_out(action: Action, ctx: ModalityContext, report: SessionReport) -> None:
+    targets = _targets(action, ctx)
+    if targets is not None:
+        _flush(targets, ctx, report)
     elif isinstance(action, GraspRequest):
         report.grasps.append(_grasp(action, ctx))
     elif isinstance(action, SaveGrasp):

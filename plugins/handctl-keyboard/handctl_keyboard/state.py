@@ -42,10 +42,11 @@ CLAMP_TOLERANCE_DEG = 0.01
 
 @dataclass
 class _Closing:
-    """A motor creeping closed until contact: its detector and when it started (s)."""
+    """A motor creeping closed until contact, since ``started_s`` (s); ``held`` counts the
+    periods in a row the safety guard kept it from closing further."""
 
-    detector: TorqueDetector | None
     started_s: float
+    held: int = 0
 
 
 @dataclass
@@ -88,11 +89,28 @@ class TeachState:
     _to_check: dict[str, float] = field(default_factory=dict)
     """Targets asked in the previous period, checked against what the guard applied."""
     _torques: dict[str, deque[float]] = field(default_factory=dict)
+    _detectors: dict[str, TorqueDetector] = field(default_factory=dict)
+    _confirmed: dict[str, bool] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.close_deg_per_s) and self.close_deg_per_s > 0):
             raise ValueError(
                 f"close speed {self.close_deg_per_s!r} deg/s: allowed a positive number"
+            )
+        control = self.profile.control
+        for m in self.profile.motors:
+            if m.sensor is None or m.threshold_nm is None:
+                continue
+            servo = self.profile.servos[m.servo]
+            # The spike gate spans the servo's start-up inrush, as in the event controller. The
+            # detector is fed all session, so its window is the gate's baseline whenever the
+            # servo restarts (a creeping command restarts it at every deadband step).
+            spans = math.floor(servo.inrush_s * control.rate_hz + 1e-9) + 1
+            self._detectors[m.name] = TorqueDetector(
+                m.threshold_nm,
+                filter_samples=control.filter_samples,
+                confirm_samples=control.confirm_samples,
+                max_spike_samples=spans,
             )
 
     # -- what the screen shows ---------------------------------------------------------
@@ -174,15 +192,29 @@ class TeachState:
 
     def tick(self, reading: HandReading) -> list[Action]:
         """Actions for one control period: the next step of every closing motor."""
-        for name, mr in reading.motors.items():
-            if mr.torque_nm is not None:
-                self._torques.setdefault(name, deque(maxlen=3)).append(mr.torque_nm)
+        self._sense(reading)
         # This reading shows what the guard made of the previous period's commands.
         checked, self._to_check = self._to_check, {}
         self._report_clamps(reading, checked)
         actions = self._creep(reading, checked)
         self._to_check, self._sent = self._sent, {}
         return actions
+
+    def _sense(self, reading: HandReading) -> None:
+        ignore_s = self.profile.control.inrush_ignore_s
+        for name, mr in reading.motors.items():
+            if mr.torque_nm is None:
+                continue
+            self._torques.setdefault(name, deque(maxlen=3)).append(mr.torque_nm)
+            detector = self._detectors.get(name)
+            if detector is None:
+                continue
+            closing = self._closing.get(name)
+            # Readings right after a close starts carry the servo's inrush: not fed, as in
+            # the event controller (the older samples stay as the gate's baseline).
+            if closing is not None and reading.t_s - closing.started_s < ignore_s:
+                continue
+            self._confirmed[name] = detector.push(mr.torque_nm)
 
     def _creep(self, reading: HandReading, checked: Mapping[str, float]) -> list[Action]:
         """The next step of every motor closing to contact."""
@@ -192,7 +224,7 @@ class TeachState:
         targets: dict[str, float] = {}
         for name in list(self._closing):
             motor, mr = self.profile.motor(name), reading.motors[name]
-            why = self._closing_done(motor, mr, self._closing[name], reading.t_s, checked.get(name))
+            why = self._closing_done(motor, mr, self._closing[name], checked.get(name))
             if why is not None:
                 del self._closing[name]
                 self.message = f"{name}: {why} at {mr.command_deg:.1f}°"
@@ -240,39 +272,31 @@ class TeachState:
             else [m for m in self.profile.motors if m.finger == motor.finger and not m.teach_aim]
         )
         for m in names:
-            detector = None
-            if m.sensor is not None and m.threshold_nm is not None:
-                servo = self.profile.servos[m.servo]
-                # The spike gate spans the servo's start-up inrush, as in the event controller.
-                spans = math.floor(servo.inrush_s * self.profile.control.rate_hz + 1e-9) + 1
-                detector = TorqueDetector(
-                    m.threshold_nm,
-                    filter_samples=self.profile.control.filter_samples,
-                    confirm_samples=self.profile.control.confirm_samples,
-                    max_spike_samples=spans,
-                )
-            self._closing[m.name] = _Closing(detector, reading.t_s)
+            detector = self._detectors.get(m.name)
+            if detector is not None:
+                detector.rearm()  # confirm contact afresh, keep the baseline
+            self._confirmed[m.name] = False
+            self._closing[m.name] = _Closing(reading.t_s)
         self.message = f"closing {', '.join(m.name for m in names)} to contact"
 
     def _closing_done(
-        self, motor: Motor, mr: MotorReading, state: _Closing, t_s: float, asked: float | None
+        self, motor: Motor, mr: MotorReading, state: _Closing, asked: float | None
     ) -> str | None:
         """Why a closing motor stops now, or None to keep closing."""
-        ignore_s = self.profile.control.inrush_ignore_s
-        # Readings right after the servo starts carry its inrush: not contact.
-        if (
-            state.detector is not None
-            and mr.torque_nm is not None
-            and t_s - state.started_s >= ignore_s
-            and state.detector.push(mr.torque_nm)
-        ):
+        if self._confirmed.get(motor.name):
             return "contact (torque at threshold)"
         if any(mr.pads):
             return "contact (pad)"
         if mr.command_deg >= motor.max_deg - CLAMP_TOLERANCE_DEG:
             return "limit reached"
         if asked is not None and mr.command_deg < asked - CLAMP_TOLERANCE_DEG:
-            return "held by the torque cut-off"
+            # One held period is the guard riding out an inrush spike; several in a row are
+            # the torque cut-off for good.
+            state.held += 1
+            if state.held >= self.profile.control.confirm_samples:
+                return "held by the torque cut-off"
+        else:
+            state.held = 0
         return None
 
     def _report_clamps(self, reading: HandReading, checked: Mapping[str, float]) -> None:
@@ -300,6 +324,10 @@ class TeachState:
         return torque is not None and torque >= lbin_to_nm(self.profile.safety.torque_cutoff_lbin)
 
     def _smoothed(self, name: str) -> float | None:
+        """The torque shown (N*m): the detector's inrush-gated average, else the last three."""
+        detector = self._detectors.get(name)
+        if detector is not None and detector.filtered_nm is not None:
+            return detector.filtered_nm
         history = self._torques.get(name)
         return sum(history) / len(history) if history else None
 

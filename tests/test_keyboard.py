@@ -1,0 +1,264 @@
+"""The keyboard teach session (plugins/handctl-keyboard).
+
+The main test is a person at a terminal: ``handctl teach --modality keyboard`` runs in a real
+pseudo-terminal (pexpect) on the simulated hand with C22 hanging at 2.5 in; keystrokes aim the
+thumb, close the four fingers to contact, save, save again and undo, try to jog past a limit
+and quit; then the SQLite grasp store must hold the one grasp with sensible angles.
+
+The state machine behind the keys is also tested on its own, on the test double of a hand
+(tests/fakes.py: pure logic, no physics), for what the screen cannot show quickly.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import pexpect
+import pytest
+from handctl_keyboard.keys import BINDINGS, command_for, help_items
+from handctl_keyboard.screen import frame, torque_cell
+from handctl_keyboard.state import TeachState
+
+from handctl.hardware.base import HandReading
+from handctl.learn.store import GraspStore
+from handctl.modality import (
+    Action,
+    Modality,
+    ModalityContext,
+    MotorCommand,
+    Quit,
+    SaveGrasp,
+    run_modality,
+)
+from handctl.profile import load_profile
+from tests.fakes import FakeHand
+
+
+def _spawn(tmp_path: Path, *args: str) -> pexpect.spawn:
+    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    env.update(TERM="xterm-256color", HANDCTL_DATA_DIR=str(tmp_path / "data"))
+    return pexpect.spawn(
+        sys.executable,
+        ["-m", "handctl", "teach", "--modality", "keyboard", *args],
+        env=env,
+        cwd=str(tmp_path),
+        encoding="utf-8",
+        dimensions=(30, 130),
+        timeout=30,
+    )
+
+
+def test_a_person_teaches_c22_by_keystrokes_and_the_store_holds_the_grasp(tmp_path):
+    db = tmp_path / "taught.sqlite"
+    args = ("--hand", "H2", "--backend", "sim", "--object", "C22", "--height", "2.5")
+    child = _spawn(tmp_path, *args, "--db", str(db))
+    try:
+        child.expect("q quit")  # the first screen: table, status, then the key help
+        text = child.before + child.after
+        for label in ("T1", "T4", "moving: -", "↑/k close 1°", "c close finger", "u undo"):
+            assert label in text
+        # Aim the thumb: select T1 (motor 5), 9 x 5 degrees and 3 x 1 degree closed, 90 -> 138.
+        child.send("5" + "K" * 9 + "kkk")
+        child.expect(r"T1\s+T\s+138\.0")
+        # Close index, middle, ring and little finger until each touches the cylinder.
+        child.send("1c2c3c4c")
+        child.expect(r"moving: [IMRP]")
+        child.expect("moving: -", timeout=40)
+        child.send("s")
+        child.expect(r"saved grasp #1 \(C22 at 2\.5 in\)")
+        child.send("s")
+        child.expect(r"saved grasp #2")
+        child.send("u")
+        child.expect(r"deleted grasp #2")
+        # Past the limit: the guard holds the middle finger at 105 and the screen says so.
+        child.send("2" + "K" * 12)
+        child.expect(r"M: asked \d+\.\d°, held at 105\.0° \(limit 0\.\.105°\)")
+        child.send("q")
+        child.expect(pexpect.EOF)
+    finally:
+        child.close(force=True)
+    assert child.exitstatus == 0, child.before
+
+    with GraspStore(db) as store:
+        records = store.grasps()
+    assert len(records) == 1  # two saved, one undone
+    rec = records[0]
+    assert (rec.hand, rec.object_id, rec.height_in, rec.taught_by) == ("H2", "C22", 2.5, "keyboard")
+    assert rec.angles["T1"] == pytest.approx(138.0)
+    profile = load_profile("H2")
+    for finger in ("I", "M", "R", "P"):
+        # Stopped at contact: well closed, short of the limit (a finger that met nothing
+        # would close to 105).
+        assert 40.0 < rec.angles[finger] < profile.motor(finger).max_deg - 5, rec.angles
+        assert rec.torques_nm[finger] is not None
+    assert {"I", "M", "T1"} <= set(rec.active)
+    assert "T2" not in rec.active  # aimed, never closed
+
+
+def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path):
+    db = tmp_path / "none.sqlite"
+    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    cmd = [sys.executable, "-m", "handctl", "teach", "--modality", "keyboard", "--hand", "H1"]
+    res = subprocess.run(
+        [*cmd, "--object", "C22", "--db", str(db)],
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [
+        "handctl: error: the keyboard session needs an interactive terminal: standard input "
+        "is not one"
+    ]
+    with GraspStore(db) as store:
+        assert store.count() == 0
+
+
+# -- the state machine on the test double ----------------------------------------------------
+class Keys(Modality):
+    """Feeds key commands to a TeachState, one list per control period, then quits."""
+
+    name = "keys"
+    realtime = False
+
+    def __init__(self, script: Mapping[int, list[str]], quit_after: int) -> None:
+        super().__init__()
+        self.script, self.quit_after = script, quit_after
+        self.state: TeachState | None = None
+        self.period = 0
+
+    def start(self, ctx: ModalityContext) -> None:
+        super().start(ctx)
+        self.state = TeachState(ctx.profile, ctx.object, ctx.height_in)
+
+    def poll(self, reading: HandReading) -> Iterable[Action]:
+        assert self.state is not None
+        if self.period >= self.quit_after:
+            return [Quit()]
+        actions: list[Action] = []
+        for command in self.script.get(self.period, []):
+            actions.extend(self.state.handle(command, reading))
+        actions.extend(self.state.tick(reading))
+        self.period += 1
+        return actions
+
+    def notify(self, kind: str, data: Mapping[str, Any]) -> None:
+        assert self.state is not None
+        self.state.notify(kind, data)
+
+
+def _session(hand: FakeHand, script: Mapping[int, list[str]], periods: int, **ctx: Any) -> Keys:
+    keys = Keys(script, periods)
+    context = ModalityContext(profile=hand.profile, backend=hand, emit=lambda k, d: None, **ctx)
+    run_modality(keys, context)
+    context.close()
+    return keys
+
+
+def test_keys_in_one_period_add_up_and_the_guard_limit_is_reported():
+    profile = load_profile("H1")  # motors T, I, M, R, P; I closes to 105
+    with FakeHand(profile) as hand:
+        keys = _session(hand, {0: ["select:2"] + ["jog+5"] * 4 + ["jog+1"]}, 5)
+        assert hand.last_reading.motors["I"].command_deg == pytest.approx(21.0)
+        keys = _session(hand, {0: ["select:2"] + ["jog+5"] * 30}, 10)
+        assert hand.last_reading.motors["I"].command_deg == pytest.approx(105.0)
+        assert keys.state is not None
+        # 30 x 5 degrees asked at once from 21: the guard clamps the goal to the limit.
+        step = profile.safety.max_step_deg
+        held = min(105.0, 21.0 + step)
+        assert keys.state.message == f"I: asked 171.0°, held at {held:.1f}° (limit 0..105°)"
+
+
+def test_close_stops_each_finger_at_contact_or_at_its_limit():
+    profile = load_profile("H1")
+    # The index meets the object at 50 degrees; the middle finger meets nothing.
+    with FakeHand(profile, contact_deg={"I": 50.0}, deadband_deg=4.0) as hand:
+        keys = _session(hand, {0: ["select:2", "close", "select:3", "close"]}, 400)
+        reading = hand.last_reading
+        assert keys.state is not None and keys.state.moving == []
+        index = reading.motors["I"].command_deg
+        assert 50.0 <= index < 65.0  # stopped by its confirmed torque, not run to 105
+        assert reading.motors["M"].command_deg == pytest.approx(105.0)
+        assert keys.state.message.startswith("M: limit reached")
+
+
+def test_save_needs_an_object_and_saves_the_pose_with_active_motors(tmp_path):
+    profile = load_profile("H1")
+    with FakeHand(profile, contact_deg={"I": 40.0, "T": 30.0}) as hand:
+        keys = _session(hand, {0: ["save"]}, 3)
+        assert keys.state is not None and "--object" in keys.state.message
+        state = TeachState(profile)
+        assert state.handle("save", hand.last_reading) == []
+
+        db = tmp_path / "g.sqlite"
+        script = {0: ["select:1", "jog+5", "jog+5", "select:2", "close"], 300: ["save"]}
+        keys = _session(hand, script, 305, store_path=str(db), object=_c22(), height_in=1.5)
+    assert keys.state is not None and keys.state.saved == [1]
+    with GraspStore(db) as store:
+        (rec,) = store.grasps()
+    assert rec.height_in == 1.5 and rec.taught_by == "keyboard"
+    assert rec.angles["T"] == pytest.approx(10.0)  # unsensed: jogged, closed past rest
+    assert set(rec.active) == {"T", "I"}
+
+
+def _c22() -> Any:
+    from handctl.objects import resolve_object
+
+    return resolve_object("C22")
+
+
+def test_every_key_maps_to_its_command_and_is_listed_on_screen():
+    for binding in BINDINGS:
+        for key in binding.keys:
+            name = key if key.startswith("KEY_") else None
+            char = "" if name else key
+            assert command_for(name, char) == binding.command
+    assert command_for(None, "7") == "select:7"
+    assert command_for(None, "z") is None and command_for(None, "0") is None
+    shown = " ".join(help_items())
+    assert all(b.label in shown and b.help in shown for b in BINDINGS)
+
+
+def test_the_screen_shows_every_motor_torque_against_threshold_and_wraps_help():
+    profile = load_profile("H2")
+    with FakeHand(profile, contact_deg={"I": 10.0}) as hand:
+        hand.command({"I": 40.0})
+        for _ in range(40):
+            hand.step()
+        state = TeachState(profile)
+        for _ in range(3):
+            state.tick(hand.last_reading)
+        rows = state.view(hand.last_reading)
+    lines = frame("title", rows, 0, [], [], "hello", width=80)
+    assert all(len(line) <= 80 for line in lines)
+    assert [r.name for r in rows] == profile.motor_names
+    table = "\n".join(lines)
+    for name in profile.motor_names:
+        assert re.search(rf"\b{name}\b", table)
+    assert rows[0].contact and "touch" in lines[3]  # pressed past its threshold
+    assert torque_cell(0.2, 0.1).endswith("█" * 10)
+    assert torque_cell(0.05, 0.1).endswith("█" * 5 + "·" * 5)
+    assert torque_cell(None, None) == "-"
+    assert any(line.startswith("keys:") for line in lines)
+
+
+def test_a_jog_is_a_motor_command_for_the_selected_motor_only():
+    profile = load_profile("H2")
+    with FakeHand(profile) as hand:
+        state = TeachState(profile)
+        state.handle("select:5", hand.last_reading)
+        (action,) = state.handle("jog-5", hand.last_reading)
+        assert isinstance(action, MotorCommand)
+        assert dict(action.targets) == {"T1": pytest.approx(profile.motor("T1").rest_deg - 5)}
+        assert not isinstance(action, SaveGrasp)
+        with pytest.raises(ValueError, match="close speed"):
+            TeachState(profile, close_deg_per_s=0.0)
