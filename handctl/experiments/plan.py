@@ -77,6 +77,9 @@ class PredictorSection(_Strict):
     """A grasp store: what ``taught`` searches, or what a network trains on (default: a data
     set generated on the simulated hand)."""
     activation: Literal["head", "margin"] = "head"
+    angles: dict[str, Number] | None = None
+    """Scripted targets (servo degrees per motor; unlisted motors stay open): the same
+    angles for every object and height."""
 
 
 class ObjectSection(_Strict):
@@ -136,7 +139,7 @@ class PredictorSpec:
     """A predictor as the runner needs it: ``source`` is model, train, taught or oracle."""
 
     name: str
-    source: Literal["model", "train", "taught", "oracle"]
+    source: Literal["model", "train", "taught", "oracle", "angles"]
     model_path: Path | None = None
     kind: str | None = None
     hidden: int | None = None
@@ -145,6 +148,7 @@ class PredictorSpec:
     seed: int = 0
     db: Path | None = None
     activation: str = "head"
+    angles: dict[str, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -239,7 +243,10 @@ def load_plan(path: str | Path) -> BatchPlan:
     p = raw.plan
     from handctl.profile import builtin_profiles, load_profile
 
-    hand_ref: str | Path = p.hand if p.hand in builtin_profiles() else rel(p.hand)
+    looks_like_file = p.hand.endswith(".toml") or "/" in p.hand
+    hand_ref: str | Path = (
+        rel(p.hand) if looks_like_file and p.hand not in builtin_profiles() else p.hand
+    )
     try:
         profile = load_profile(hand_ref)
     except HandctlError as exc:
@@ -276,7 +283,7 @@ def load_plan(path: str | Path) -> BatchPlan:
             raise bad(f"plan.controllers[{i + 1}]", f"controller {c!r} is listed twice")
         controllers.append(name)
 
-    predictors = tuple(_predictor(i, s, rel, bad) for i, s in enumerate(raw.predictor))
+    predictors = tuple(_predictor(i, s, rel, bad, profile) for i, s in enumerate(raw.predictor))
     names = [s.name for s in predictors]
     for i, n in enumerate(names):
         if n in names[:i]:
@@ -318,9 +325,31 @@ def load_plan(path: str | Path) -> BatchPlan:
     )
 
 
-def _predictor(i: int, s: PredictorSection, rel: Any, bad: Any) -> PredictorSpec:
+def _predictor(
+    i: int, s: PredictorSection, rel: Any, bad: Any, profile: HandProfile
+) -> PredictorSpec:
     key = f"predictor[{i + 1}]"
     network_keys = [k for k in ("kind", "hidden", "iterations") if getattr(s, k) is not None]
+    if s.angles is not None:
+        others = [k for k in ("model", "db", *network_keys) if getattr(s, k) is not None]
+        if others:
+            raise bad(f"{key}.{others[0]}", "scripted angles take no model, store or network")
+        from handctl.control.plan import GraspPlan
+
+        angles = {}
+        for name, value in s.angles.items():
+            motor = {m.lower(): m for m in profile.motor_names}.get(name.lower())
+            if motor is None:
+                raise bad(
+                    f"{key}.angles.{name}",
+                    f"unknown motor; {profile.name} has {', '.join(profile.motor_names)}",
+                )
+            angles[motor] = float(value)
+        try:
+            GraspPlan.from_targets(profile, angles)
+        except HandctlError as exc:
+            raise bad(f"{key}.angles", str(exc)) from None
+        return PredictorSpec(s.name, "angles", angles=angles)
     if s.model is not None and s.model.strip().lower() in SPECIAL_SOURCES:
         source = s.model.strip().lower()
         extra = [*network_keys, *(["optimizer"] if s.optimizer else [])]
@@ -409,12 +438,23 @@ def _object(i: int, o: ObjectSection, rel: Any, bad: Any) -> ObjectSpec:
     except PlanError:
         raise
     except ObjectSpecError as exc:
-        field_name = "id"
         text = str(exc)
-        for name in ("mesh", "diameter", "length", "shape", "mass", "friction"):
-            if name in text:
-                field_name = name
-                break
+        field_name = "id"
+        if text.startswith(("mass", "friction")):
+            field_name = text.split()[0]
+        elif custom:
+            for prefix, name in (
+                ("mesh", "mesh"),
+                ("unknown shape", "shape"),
+                ("shape", "shape"),
+                ("no object", "shape"),
+                ("diameter", "diameter"),
+                ("length", "length"),
+                ("a sphere", "length"),
+            ):
+                if text.startswith(prefix):
+                    field_name = name
+                    break
         raise bad(f"{key}.{field_name}", text) from None
     return spec
 

@@ -142,7 +142,7 @@ def prepare(
         return dataset
 
     trained = [s for s in plan.predictors if s.source == "train"]
-    for i, spec in enumerate(plan.predictors):
+    for spec in plan.predictors:
         if spec.source == "model":
             assert spec.model_path is not None
             predictor = Predictor.load(spec.model_path, plan.profile, activation=spec.activation)  # type: ignore[arg-type]
@@ -161,10 +161,12 @@ def prepare(
             out.taught_db[spec.name] = spec.db or data()
             out.kinds[spec.name] = None
             out.info[spec.name] = {"db": str(out.taught_db[spec.name])}
+        elif spec.source == "angles":
+            out.kinds[spec.name] = None
+            out.info[spec.name] = {"source": "scripted angles", "angles": spec.angles}
         else:
             out.kinds[spec.name] = None
             out.info[spec.name] = {"source": "simulated operator"}
-        del i
     if trained and progress is not None:
         progress("training networks", len(trained), len(trained))
     return out
@@ -197,6 +199,12 @@ def targets_for(
             m: float(rec.angles.get(m, profile.motor(m).rest_deg)) for m in profile.motor_names
         }
         return angles, tuple(rec.active)
+    if spec.source == "angles":
+        from handctl.control.plan import GraspPlan
+
+        assert spec.angles is not None
+        plan_ = GraspPlan.from_targets(profile, spec.angles, source=spec.name)
+        return dict(plan_.targets), tuple(sorted(plan_.active, key=profile.motor_names.index))
     got = taught.get((obj.id, float(height_in)))
     if got is None:
         raise HandctlError(f"no taught pattern for {obj.id} at {height_in:g} in (oracle)")

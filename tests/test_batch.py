@@ -1,0 +1,220 @@
+"""Batch plans and runs: validation, resume, the two controllers from stored results, report.
+
+One small plan runs once per module (C22 at 2.5 in; scripted targets that leave the index and
+middle short of the object, and the simulated operator's pattern; open-loop and event-based;
+half-second hold), first cut short after two trials, then resumed; the other tests read its
+results file.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from handctl.errors import HandctlError
+from handctl.experiments.plan import PlanError, load_plan
+from handctl.experiments.results import ResultStore
+from handctl.experiments.runner import run_batch
+from tests.cli import run as cli
+
+SMALL_PLAN = """
+[plan]
+name = "small"
+hand = "H2"
+heights_in = [2.5]
+controllers = ["open-loop", "event"]
+hold_s = 0.5
+seed = 3
+
+[[predictor]]
+name = "short"
+# The thumb closes as taught; I and M stop well before the can (a short prediction, the
+# source's undergrasp: index predictions under about 37 degrees never touched).
+angles = { T1 = 138, T3 = 8, T4 = 40, I = 20, M = 25 }
+
+[[predictor]]
+name = "oracle"
+model = "oracle"
+
+[[object]]
+id = "C22"
+"""
+
+
+def _write(tmp: Path, text: str, name: str = "plan.toml") -> Path:
+    path = tmp / name
+    path.write_text(text)
+    return path
+
+
+# -- plan validation -------------------------------------------------------------------------
+BAD_PLANS = [
+    ('[plan]\nname = "x"\n', "key plan.hand: missing"),
+    (SMALL_PLAN.replace("seed = 3", "seed = 3\nspeed = 2"), "key plan.speed: unknown key"),
+    (SMALL_PLAN.replace("[2.5]", "[2.5, 9.0]"), "key plan.heights_in[2]"),
+    (SMALL_PLAN.replace("[2.5]", "[2.5, 2.5]"), "listed twice"),
+    (SMALL_PLAN.replace('"event"]', '"fuzzy"]'), "key plan.controllers[2]: unknown controller"),
+    (SMALL_PLAN.replace('id = "C22"', 'id = "C999"'), "key object[1].id: unknown object"),
+    (SMALL_PLAN.replace('hand = "H2"', 'hand = "H7"'), "key plan.hand: unknown hand"),
+    (SMALL_PLAN.replace("I = 20", "Q = 20"), "key predictor[1].angles.Q: unknown motor"),
+    (SMALL_PLAN.replace("I = 20", "I = 400"), "key predictor[1].angles: angle 400"),
+    (SMALL_PLAN.replace('model = "oracle"', 'model = "nets/missing.pt"'), "predictor[2].model"),
+    (
+        SMALL_PLAN.replace('model = "oracle"', 'kind = "CySp"\nhidden = 5'),
+        "key predictor[2].iterations: missing",
+    ),
+    (SMALL_PLAN.replace('model = "oracle"', 'kind = "Cz"\nhidden = 5\niterations = 9'), "kind"),
+    (SMALL_PLAN.replace("hold_s = 0.5", "hold_s = -1"), "key plan.hold_s"),
+    (SMALL_PLAN.replace('name = "oracle"', 'name = "short"'), "predictor[2].name"),
+    (
+        SMALL_PLAN + '\n[[object]]\nid = "cup"\nshape = "mesh"\nmesh = "meshes/none.obj"\n',
+        "key object[2].mesh",
+    ),
+    ("[plan\n", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize(("text", "expected"), BAD_PLANS)
+def test_bad_plans_name_the_key(tmp_path: Path, text: str, expected: str) -> None:
+    with pytest.raises(PlanError) as err:
+        load_plan(_write(tmp_path, text))
+    message = str(err.value)
+    assert expected in message
+    assert "\n" not in message
+
+
+def test_plan_paths_are_relative_to_the_plan_file(tmp_path: Path) -> None:
+    from handctl.objects import MESH_DIR
+
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "meshes" / "fruit.obj").write_text((MESH_DIR / "UO1.obj").read_text())
+    text = SMALL_PLAN + (
+        '\n[[object]]\nid = "fruit"\nshape = "mesh"\nmesh = "meshes/fruit.obj"\n'
+        'diameter = "3.1in"\nlength = "76mm"\nmass_kg = 0.12\n'
+    )
+    plan = load_plan(_write(tmp_path / "meshes", text, "../plan.toml"))
+    fruit = plan.objects[1]
+    assert fruit.mesh_path == (tmp_path / "meshes" / "fruit.obj").resolve()
+    assert fruit.diameter_in == pytest.approx(3.1)
+    assert fruit.length_m == pytest.approx(0.076)
+    assert fruit.mass_kg == 0.12
+
+
+def test_cli_bad_plan_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    plan = _write(tmp_path, SMALL_PLAN.replace("[2.5]", "[0]"))
+    proc = cli("batch", "run", str(plan), "--out", str(tmp_path / "r.sqlite"), cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("handctl: error: plan ")
+    assert "plan.heights_in[1]" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "r.sqlite").exists()
+
+
+def test_results_of_another_plan_are_refused(tmp_path: Path) -> None:
+    with ResultStore(tmp_path / "r.sqlite") as store:
+        store.claim("other", "H2", "0" * 64)
+    plan = load_plan(_write(tmp_path, SMALL_PLAN))
+    with pytest.raises(HandctlError, match="holds plan 'other'"):
+        run_batch(plan, tmp_path / "r.sqlite", workers=1)
+
+
+# -- one small run, cut short and resumed ----------------------------------------------------
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    tmp = tmp_path_factory.mktemp("batch")
+    plan_path = _write(tmp, SMALL_PLAN)
+    out = tmp / "small.sqlite"
+    first = cli(
+        "batch", "run", str(plan_path), "--out", str(out), "--limit", "2", "--json", cwd=tmp
+    )
+    assert first.returncode == 0, first.stderr
+    with ResultStore(out, create=False) as store:
+        keys_after_first = store.done_keys()
+    second = cli("batch", "run", str(plan_path), "--out", str(out), "--json", cwd=tmp)
+    assert second.returncode == 0, second.stderr
+    return {
+        "tmp": tmp,
+        "plan": plan_path,
+        "out": out,
+        "first": json.loads(first.stdout),
+        "second": json.loads(second.stdout),
+        "keys_after_first": keys_after_first,
+    }
+
+
+def test_interrupted_run_resumes_without_duplicates_or_losses(small_run: dict) -> None:
+    first, second = small_run["first"], small_run["second"]
+    assert first["run"]["trials"] == 4
+    assert first["run"]["new_trials"] == 2 and not first["run"]["complete"]
+    assert len(small_run["keys_after_first"]) == 2
+    assert second["run"]["resumed"] == 2 and second["run"]["new_trials"] == 2
+    assert second["run"]["complete"]
+    conn = sqlite3.connect(small_run["out"])
+    keys = [k for (k,) in conn.execute("SELECT key FROM trials")]
+    conn.close()
+    assert len(keys) == len(set(keys)) == 4
+    assert small_run["keys_after_first"] <= set(keys)
+    expected = {
+        f"C22|2.5|{p}|{c}|nominal|0" for p in ("short", "oracle") for c in ("open-loop", "event")
+    }
+    assert set(keys) == expected
+
+
+def test_json_has_the_stable_keys(small_run: dict) -> None:
+    data = small_run["second"]
+    assert set(data) >= {"summary", "breakdown", "results"}
+    for ctrl in ("open-loop", "event"):
+        assert set(data["summary"][ctrl]) >= {
+            "trials",
+            "success_rate",
+            "undergrasps",
+            "faulty_activations",
+        }
+        assert data["summary"][ctrl]["trials"] == 2
+    row = data["breakdown"][0]
+    assert set(row) >= {"controller", "predictor", "height_in", "object", "success", "undergrasps"}
+    assert Path(data["results"]) == small_run["out"]
+
+
+def test_open_loop_undergrasps_and_event_based_does_not(small_run: dict) -> None:
+    with ResultStore(small_run["out"], create=False) as store:
+        rows = {(r["predictor"], r["controller"]): r for r in store.rows()}
+    ol, ev = rows[("short", "open-loop")], rows[("short", "event")]
+    # Open-loop stops I and M where the targets are, short of the can: active, touching nothing.
+    assert {"I", "M"} <= set(ol["undergrasp_motors"])
+    assert ol["undergrasps_sensed"] >= 2
+    # The torque stage closes every active sensed finger until it presses the can.
+    assert ev["undergrasps_sensed"] == 0
+    assert ev["result"]["motors"]["I"]["stopped_by"] == "torque"
+    assert ev["final"]["I"] > ol["final"]["I"] + 10
+    assert ev["success"]
+
+
+def test_export_csv(small_run: dict) -> None:
+    proc = cli("batch", "export", str(small_run["out"]), "--csv", cwd=small_run["tmp"])
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert lines[0].startswith("key,object,object_class")
+    assert len(lines) == 5
+    bad = cli("batch", "export", str(small_run["tmp"] / "none.sqlite"), "--csv")
+    assert bad.returncode == 2 and "does not exist" in bad.stderr
+
+
+def test_report_builds_its_pngs(small_run: dict) -> None:
+    from handctl.experiments.report import build_report
+
+    out_dir = small_run["tmp"] / "report"
+    written = build_report(small_run["out"], out_dir)
+    names = {Path(f).name for f in written["figures"]}
+    assert {"success.png", "angle_errors.png", "trace_1.png", "snapshots.png"} <= names
+    for f in written["figures"]:
+        assert Path(f).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        assert Path(f).stat().st_size > 5000
+    text = (out_dir / "report.md").read_text()
+    assert "Per controller and predictor" in text
+    assert "| open-loop | short |" in text
+    # The short targets miss the taught pattern below it: undergrasp error for I.
+    assert written["angle_errors"]["short"]["I"]["under_mean_deg"] > 30
