@@ -5,6 +5,7 @@
 #
 #   make                      Uno (ATmega328P, 16 MHz): build/uno/firmware.hex
 #   make BOARD=nano           Nano (ATmega328P, A6/A7 for sensors 7 and 8)
+#   make BOARD=nano-old       Nano with the old bootloader (uploads at 57600 baud)
 #   make BOARD=mega           Mega 2560
 #   make upload PORT=/dev/ttyACM0        flash it (avrdude through arduino-mk)
 #   make host                 the protocol core as a host shared library (for the tests)
@@ -19,17 +20,21 @@ ifeq ($(BOARD),uno)
 else ifeq ($(BOARD),nano)
   BOARD_TAG := nano
   BOARD_SUB := atmega328
+else ifeq ($(BOARD),nano-old)
+  BOARD_TAG := nano
+  BOARD_SUB := atmega328old
 else ifeq ($(BOARD),mega)
   BOARD_TAG := mega
   BOARD_SUB := atmega2560
 else
-  $(error BOARD=$(BOARD) is not supported; use uno, nano or mega)
+  $(error BOARD=$(BOARD) is not supported; use uno, nano, nano-old or mega)
 endif
 
 # Debian's layout; nothing from ~/.arduino15 or a sketchbook.
 ARDUINO_DIR   := /usr/share/arduino
 ARDMK_DIR     := /usr/share/arduino
 AVR_TOOLS_DIR := /usr
+AVRDUDE_CONF  := /etc/avrdude.conf
 ARDUINO_SKETCHBOOK := $(CURDIR)/build/sketchbook
 ARDUINO_PREFERENCES_PATH := /dev/null
 USER_LIB_PATH := $(CURDIR)/build/sketchbook/libraries

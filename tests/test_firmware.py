@@ -159,7 +159,7 @@ def test_unknown_board_is_refused_by_name() -> None:
         ["make", "-C", str(FIRMWARE), "BOARD=due"], capture_output=True, text=True, timeout=60
     )
     assert result.returncode != 0
-    assert "BOARD=due is not supported; use uno, nano or mega" in result.stderr
+    assert "BOARD=due is not supported; use uno, nano, nano-old or mega" in result.stderr
 
 
 # --- the protocol core on the host --------------------------------------------------------
