@@ -13,7 +13,7 @@ default) each cycle waits for its wall-clock slot, as a real hand needs; without
 run as fast as the line allows, which only a lock-step device (the emulator) may be driven
 with.
 
-Losing the hand: a cycle with no valid reply is resent once; a second silence, a port error
+Losing the hand: a cycle with no valid reply is resent twice; a third silence, a port error
 or a device reset raises :class:`~handctl.hardware.serial.transport.HandLinkError` (an
 ``OSError``, which the grasp runner records in the result). The next :meth:`reset` or
 :meth:`open` reconnects.
@@ -39,8 +39,8 @@ if TYPE_CHECKING:
     from handctl.plugins import BackendOptions
 
 PROTOCOLS = ("firmware", "maestro")
-DEFAULT_REPLY_TIMEOUT_S = 0.04
-"""Per attempt; two attempts keep lost-link detection under 100 ms."""
+BASE_REPLY_TIMEOUT_S = 0.02
+"""Time a device may take to answer, on top of the bytes' time on the line (s)."""
 
 
 class SerialHand(HandBackend):
@@ -57,7 +57,7 @@ class SerialHand(HandBackend):
         baudrate: int = 115200,
         calibration: Calibration | None = None,
         pace: bool = True,
-        reply_timeout_s: float = DEFAULT_REPLY_TIMEOUT_S,
+        reply_timeout_s: float | None = None,
         maestro_crc: bool = False,
     ) -> None:
         super().__init__(profile)
@@ -71,7 +71,10 @@ class SerialHand(HandBackend):
         self.baudrate = baudrate
         self.calibration = calibration or Calibration.blank(profile, "default")
         self.pace = pace
-        self.reply_timeout_s = reply_timeout_s
+        self.maestro_crc = maestro_crc
+        self.reply_timeout_s = (
+            reply_timeout_s if reply_timeout_s is not None else self.default_reply_timeout_s()
+        )
         self.maestro_crc = maestro_crc
         self.transport = Transport(port, baudrate)
         self.driver: drivers.Driver | None = None
@@ -115,7 +118,7 @@ class SerialHand(HandBackend):
         calibration = (
             load_calibration(options.calibration, profile) if options.calibration else None
         )
-        timeout_ms = float(extra.get("reply_timeout_ms", DEFAULT_REPLY_TIMEOUT_S * 1000))
+        timeout_ms = extra.get("reply_timeout_ms")
         return cls(
             profile,
             options.port,
@@ -123,9 +126,28 @@ class SerialHand(HandBackend):
             baudrate=int(options.baudrate),
             calibration=calibration,
             pace=bool(extra.get("pace", True)),
-            reply_timeout_s=timeout_ms / 1000,
+            reply_timeout_s=None if timeout_ms is None else float(timeout_ms) / 1000,
             maestro_crc=bool(extra.get("crc", False)),
         )
+
+    def cycle_bytes(self) -> tuple[int, int]:
+        """Bytes written and read per control cycle with this hand's layout."""
+        from handctl.hardware.serial.layout import maestro_channels
+        from handctl.hardware.serial.protocol import frame_size, sensors_payload_len
+
+        n, a = len(self.layout.servos), len(self.layout.sensors)
+        if self.protocol == "firmware":
+            return frame_size(2 * n), frame_size(sensors_payload_len(a))
+        sensors, pads = maestro_channels(self.layout)
+        crc = 1 if self.maestro_crc else 0
+        reads = len(sensors) + len(pads) + 1  # every input, then Get Errors
+        return 3 + 2 * n + crc + 2 * (len(sensors) + len(pads)) + reads * crc + 1, 2 * reads
+
+    def default_reply_timeout_s(self) -> float:
+        """Per attempt: the cycle's bytes on the line (10 bits each) plus 20 ms. Three
+        attempts at 115200 baud take 81 ms, inside the 100 ms a lost link must be found in."""
+        tx, rx = self.cycle_bytes()
+        return BASE_REPLY_TIMEOUT_S + 1.5 * 10 * (tx + rx) / self.baudrate
 
     # -- lifecycle ---------------------------------------------------------------------
     def pulse_range_us(self) -> tuple[int, int]:
@@ -171,7 +193,10 @@ class SerialHand(HandBackend):
         self._commands = {m.name: m.rest_deg for m in self.profile.motors}
         if self._sim is not None:
             assert self.driver is not None
-            self._sim = drivers.sim_info(self.driver, drivers.SIM_RESET)
+            info = drivers.sim_info(self.driver, drivers.SIM_RESET)
+            if info is None:
+                raise HandLinkError(f"the emulator on {self.port} did not reset its scene")
+            self._sim = info
         self._tick = 0
         self._t0 = time.monotonic()
 

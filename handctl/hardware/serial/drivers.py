@@ -40,6 +40,9 @@ SIM_RESET = 1
 SIM_RELEASE = 2
 SIM_OBJECT = 3
 """Emulator extension sub-commands (the byte after SIM_QUERY)."""
+SIM_TIMEOUT_S = {SIM_INFO: 0.5, SIM_RESET: 3.0, SIM_RELEASE: 1.0, SIM_OBJECT: 1.0}
+"""The emulator's physics may take a while to reset a scene; a real device refuses at once
+(firmware NAK) or stays silent (Maestro), so only the first probe waits."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,9 +88,9 @@ class Driver(ABC):
         self.tx = transport
         self.layout = layout
         self.reply_timeout_s = reply_timeout_s
-        self.retries = 1
-        """A cycle with no reply is sent once more before the link counts as lost: one
-        dropped byte must not end a grasp, and two timeouts still fit in 100 ms."""
+        self.retries = 2
+        """A cycle with no reply is sent twice more before the link counts as lost: a
+        dropped byte must not end a grasp, and three timeouts still fit in 100 ms."""
         self.rejected = 0
         """Replies dropped (bad CRC, short, stale) over the session."""
         self.lost_cycles = 0
@@ -232,7 +235,9 @@ class FirmwareDriver(Driver):
 
     def sim(self, sub: int) -> bytes | None:
         try:
-            frame = self._request(MsgType.SIM_QUERY, bytes((sub,)), MsgType.SIM_REPLY, 0.3)
+            frame = self._request(
+                MsgType.SIM_QUERY, bytes((sub,)), MsgType.SIM_REPLY, SIM_TIMEOUT_S[sub]
+            )
         except _NoReply:
             return None
         return frame.payload if frame.type == MsgType.SIM_REPLY else None
@@ -251,19 +256,28 @@ class MaestroDriver(Driver):
         reads = b"".join(mp.get_position(c, crc=crc) for c in self.sensor_ch + self.pad_ch)
         self._reads = reads + mp.get_errors(crc=crc)
         self._reply_len = 2 * (len(self.sensor_ch) + len(self.pad_ch) + 1)
+        self._rx = bytearray()
 
     def _read_exactly(self, n: int, timeout_s: float) -> bytes:
+        """``n`` bytes, or fewer if the deadline passes; bytes beyond ``n`` wait in
+        ``_rx`` for the next read (a read may return more than was asked for)."""
         deadline = time.monotonic() + timeout_s
-        buf = b""
+        buf = self._rx
         while len(buf) < n:
             data = self.tx.read_some(deadline)
             if not data and time.monotonic() >= deadline:
                 break
             buf += data
-        return buf
+        out = bytes(buf[:n])
+        del buf[:n]
+        return out
+
+    def _discard(self) -> None:
+        self._rx.clear()
+        self.tx.discard_input()
 
     def connect(self, pulse_range_us: tuple[int, int]) -> None:
-        self.tx.discard_input()
+        self._discard()
         self.tx.write(mp.get_errors(crc=self.crc))
         reply = self._read_exactly(2, 0.3)
         if len(reply) != 2:
@@ -278,10 +292,15 @@ class MaestroDriver(Driver):
         for _ in range(self.retries + 1):
             self.tx.write(packet)
             reply = self._read_exactly(self._reply_len, self.reply_timeout_s)
+            if self._rx:
+                # More than was asked for: a late reply is mixed in, nothing lines up.
+                self.rejected += 1
+                self._discard()
+                continue
             if len(reply) != self._reply_len:
                 # A byte was lost one way or the other: the replies no longer line up.
                 self.lost_cycles += 1
-                self.tx.discard_input()
+                self._discard()
                 continue
             values = [mp.decode_u16(reply[i : i + 2]) for i in range(0, len(reply), 2)]
             errors = values.pop()
@@ -295,7 +314,7 @@ class MaestroDriver(Driver):
                 self.rejected += 1  # it dropped a corrupted command of ours
             if any(v > mp.INPUT_MAX for v in values):
                 self.rejected += 1
-                self.tx.discard_input()
+                self._discard()
                 continue
             counts = tuple(values[: len(self.sensor_ch)])
             pads = values[len(self.sensor_ch) :]
@@ -304,15 +323,15 @@ class MaestroDriver(Driver):
         raise self._lost("Set Multiple Targets")
 
     def sim(self, sub: int) -> bytes | None:
-        self.tx.discard_input()
+        self._discard()
         self.tx.write(mp.with_crc(bytes((mp.SIM_QUERY, sub)), self.crc))
-        head = self._read_exactly(1, 0.2)
+        head = self._read_exactly(1, SIM_TIMEOUT_S[sub])
         if not head:
             # A real Maestro flagged a protocol error and said nothing; clear the flag.
             self.tx.write(mp.get_errors(crc=self.crc))
             self._read_exactly(2, 0.3)
             return None
-        body = self._read_exactly(head[0], 0.2)
+        body = self._read_exactly(head[0], 0.5)
         return body if len(body) == head[0] else None
 
 

@@ -1,0 +1,136 @@
+"""The serial backend over the emulator on a real pseudo-terminal: the backend contract, the
+wire conversions, and the source's undergrasp scenario over the serial line."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from handctl import session
+from handctl.calibration.model import Calibration, ServoRange
+from handctl.errors import HandctlError
+from handctl.hardware.conformance import check_backend
+from handctl.hardware.serial.backend import SerialHand
+from handctl.hardware.serial.emulator import Emulator
+from handctl.objects import catalog
+from handctl.plugins import BackendOptions, backend_factory
+from handctl.profile import load_profile
+from handctl.units import lbin_to_nm
+
+H2 = load_profile("H2")
+C22 = catalog()["C22"]
+
+
+@pytest.fixture(params=["firmware", "maestro"])
+def emulator(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Emulator]:
+    with Emulator(
+        H2, tmp_path / "hand", protocol=request.param, obj=C22, height_in=2.5, line_timing=False
+    ) as emu:
+        yield emu
+
+
+def _hand(emu: Emulator, **kw) -> SerialHand:
+    return SerialHand(H2, str(emu.link), protocol=emu.protocol, pace=False, **kw)
+
+
+def test_conformance_over_the_emulator(emulator: Emulator) -> None:
+    check_backend(lambda: _hand(emulator))
+
+
+def test_the_entry_point_builds_an_unopened_serial_hand(emulator: Emulator) -> None:
+    factory = backend_factory("serial")
+    options = BackendOptions(port=str(emulator.link), protocol=emulator.protocol)
+    hand = factory(H2, options)
+    assert isinstance(hand, SerialHand) and hand.transport.is_open is False
+    with pytest.raises(HandctlError, match="--port"):
+        factory(H2, BackendOptions())
+    with pytest.raises(HandctlError, match="allowed: firmware, maestro"):
+        factory(H2, BackendOptions(port="loop://", protocol="dynamixel"))
+
+
+def test_pulses_on_the_wire_follow_the_calibration(emulator: Emulator) -> None:
+    cal = Calibration.blank(H2, "test")
+    cal.servo["I"] = ServoRange(0.0, 600.0, 180.0, 2400.0)
+    with _hand(emulator, calibration=cal) as hand:
+        for _ in range(10):  # let the start-up inrush pass (the guard's torque cut-off)
+            hand.step()
+        hand.command({"I": 30.0, "M": 30.0})
+        hand.step()
+    last = emulator.received[-1]
+    names = H2.motor_names
+    assert last[names.index("I")] == round(600 + 30 * 1800 / 180)
+    assert last[names.index("M")] == round(500 + 30 * 2000 / 180)  # the default servo map
+    # T1 rests at 90 deg: 1500 us on a standard servo.
+    assert last[names.index("T1")] == 1500
+
+
+def test_readings_come_from_counts_through_the_current_model(emulator: Emulator) -> None:
+    with _hand(emulator) as hand:
+        assert hand.emulated and hand.has_object
+        for _ in range(5):
+            reading = hand.step()
+        sample = hand.last_sample
+        assert sample is not None
+        model = H2.sensors["acs712"]
+        cal = model.calibration
+        for name, counts in zip(hand.layout.sensors, sample.counts, strict=True):
+            mr = reading.motors[name]
+            volts = counts * model.adc_vref_v / 1023
+            amps = (volts - cal.zero_v) / cal.sensitivity_v_per_a
+            assert mr.current_a == pytest.approx(amps)
+            torque = lbin_to_nm((amps - cal.no_load_current_a) * cal.torque_lbin_per_a)
+            assert mr.torque_nm == pytest.approx(torque)
+            # An idle powered servo draws about its no-load current (0.7 A).
+            assert 0.5 < mr.current_a < 0.9
+        assert reading.motors["T1"].current_a is None
+        assert len(reading.motors["I"].pads) == 2 and reading.motors["P"].pads == ()
+
+
+def test_a_port_nobody_answers_is_one_line(tmp_path: Path) -> None:
+    with pytest.raises(HandctlError, match="cannot open port"):
+        SerialHand(H2, str(tmp_path / "nothing-here")).open()
+    # loop:// echoes our own frames back: not a device that answers PING with PONG.
+    with pytest.raises(HandctlError, match="no handctl firmware answers"):
+        SerialHand(H2, "loop://").open()
+
+
+# ---------------------------------------------------------------- the source's scenario
+@pytest.fixture(scope="module")
+def taught() -> dict[str, float]:
+    result = session.auto_teach(H2, C22, 2.5)
+    assert result.held and "I" in result.active
+    return result.pattern
+
+
+def test_undergrasp_scenario_over_the_serial_line(taught, tmp_path: Path) -> None:
+    """The index 15 degrees short: open loop leaves it touching nothing (an undergrasp);
+    the two-stage controller closes it on to the object, over the firmware protocol."""
+    targets = dict(taught)
+    targets["I"] = taught["I"] - 15.0
+    with Emulator(H2, tmp_path / "hand", obj=C22, height_in=2.5, line_timing=False) as emu:
+        options = BackendOptions(port=str(emu.link), protocol="firmware", extra={"pace": False})
+
+        def run(controller: str):
+            return session.grasp(
+                H2,
+                C22,
+                2.5,
+                targets=targets,
+                controller=controller,
+                backend="serial",
+                backend_options=options,
+            )
+
+        open_loop = run("open-loop")
+        event = run("event")
+    assert open_loop.backend == "serial" and open_loop.error is None
+    assert open_loop.motors["I"].contact is False
+    assert "I" in open_loop.undergrasps
+    m = event.motors["I"]
+    assert m.contact is True and m.stopped_by == "torque"
+    assert m.final_deg > m.target_deg
+    assert m.peak_torque_nm >= H2.motor("I").threshold_nm
+    assert event.undergrasps == []
+    assert event.hold is not None and event.success
