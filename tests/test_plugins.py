@@ -9,6 +9,8 @@ through its distribution's entry points.
 from __future__ import annotations
 
 import json
+import os
+import re
 import shutil
 import subprocess
 import sys
@@ -21,7 +23,28 @@ from handctl.profile import load_profile
 from tests.cli import run
 
 PKGS = Path(__file__).parent / "plugin_pkgs"
+GUIDE = Path(__file__).parent.parent / "docs" / "plugins.md"
 KEYS = ["name", "kind", "distribution", "version", "status"]
+
+
+def guide_files() -> dict[str, str]:
+    """The files of the example package in docs/plugins.md: a line naming the file in
+    backquotes and a colon, then its fenced block."""
+    pattern = re.compile(r"^`(handctl-poses/[^`]+)`:\n\n```\w*\n(.*?)^```", re.M | re.S)
+    files = dict(pattern.findall(GUIDE.read_text()))
+    assert set(files) == {
+        "handctl-poses/pyproject.toml",
+        "handctl-poses/handctl_poses/__init__.py",
+        "handctl-poses/handctl_poses/recorder.py",
+    }
+    return files
+
+
+def guide_block(marker: str) -> str:
+    """The guide's fenced python block that contains ``marker``."""
+    blocks = re.findall(r"^```python\n(.*?)^```", GUIDE.read_text(), re.M | re.S)
+    (block,) = [b for b in blocks if marker in b]
+    return block
 
 
 @pytest.fixture(scope="module")
@@ -31,6 +54,9 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
     src = root / "src"
     # Build from a copy: setuptools leaves build/ and egg-info/ next to the sources.
     shutil.copytree(PKGS, src, ignore=shutil.ignore_patterns("*.egg-info", "build"))
+    for rel, text in guide_files().items():  # the authoring guide's example package
+        (src / rel).parent.mkdir(parents=True, exist_ok=True)
+        (src / rel).write_text(text)
     target = root / "site"
     subprocess.run(
         [
@@ -46,6 +72,7 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
             str(target),
             str(src / "handctl-probe"),
             str(src / "handctl-broken"),
+            str(src / "handctl-poses"),
         ],
         check=True,
         capture_output=True,
@@ -195,3 +222,62 @@ def test_teach_needs_a_known_modality_and_good_options(site, tmp_path):
         run("teach", "--modality", "probe", "--option", "oops", cwd=tmp_path, env=_env(site))
     )
     assert "'oops'" in line and "KEY=VALUE" in line
+
+
+def test_the_authoring_guides_example_installs_lists_and_runs(site, tmp_path):
+    env = _env(site)
+    rows = _listed(site, tmp_path)
+    assert rows["modality", "poses"]["distribution"] == "handctl-poses"
+    assert rows["modality", "poses"]["status"] == "ok"
+    assert rows["backend", "recorder"]["status"] == "ok"
+
+    script = tmp_path / "poses.txt"
+    script.write_text("# two poses\nI=60,M=60\nI=500,M=90,R=80\n")
+    check = run("poses", "check", str(script), "--hand", "H2", cwd=tmp_path, env=env)
+    assert check.returncode == 0, check.stderr
+    assert "2 poses for H2" in check.stdout
+
+    args = ("--option", f"file={script}", "--option", "hold_s=0.3", "--json")
+    res = run(
+        "teach", "--modality", "poses", *args, "--hand", "H2", "--object", "C22",
+        cwd=tmp_path, env=env,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    data = json.loads(res.stdout)
+    (done,) = [e for e in data["events"] if e["event"] == "say"]
+    assert done["poses"] == 2 and done["angles"]["I"] == 105.0  # 500 asked, limit applied
+    assert done["angles"]["R"] == 80.0
+
+    record = tmp_path / "cmds.csv"
+    res = run(
+        "teach", "--modality", "poses", *args, "--hand", "H1", "--backend", "recorder",
+        "--backend-option", f"record={record}", cwd=tmp_path, env=env,
+    )  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    rows_csv = record.read_text().splitlines()
+    assert rows_csv[0] == "t_s,motor,deg"
+    assert max(float(r.split(",")[2]) for r in rows_csv[1:] if ",I," in r) == 105.0
+
+    bad = tmp_path / "bad.txt"
+    bad.write_text("I=60\nwrist=10\n")
+    line = _one_line_error(
+        run("teach", "--modality", "poses", "--option", f"file={bad}", cwd=tmp_path, env=env)
+    )
+    assert "line 2: unknown motor 'wrist'" in line
+
+    # The guide's conformance check and its example test, run as written.
+    conform = subprocess.run(
+        [sys.executable, "-c", guide_block("check_backend(")],
+        capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(site)},
+        timeout=120,
+    )  # fmt: skip
+    assert conform.returncode == 0, conform.stderr
+    test_file = tmp_path / "test_guide_example.py"
+    test_file.write_text(guide_block("def test_poses"))
+    pytest_run = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(test_file)],
+        capture_output=True, text=True, cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(site)}, timeout=120,
+    )  # fmt: skip
+    assert pytest_run.returncode == 0, pytest_run.stdout + pytest_run.stderr
+    assert "1 passed" in pytest_run.stdout

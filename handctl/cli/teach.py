@@ -81,6 +81,13 @@ def teach(
             "--option", help="KEY=VALUE setting for the modality (repeatable; see its docs)."
         ),
     ] = None,
+    backend_option: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--backend-option",
+            help="KEY=VALUE setting for the backend (repeatable; see the backend's docs).",
+        ),
+    ] = None,
     periods: Annotated[
         int | None,
         typer.Option(help="End the --modality session after this many control periods."),
@@ -116,6 +123,7 @@ def teach(
             db=db,
             model=model,
             options=option or [],
+            backend_options=backend_option or [],
             periods=periods,
             object_args={
                 "object_id": object_id,
@@ -195,13 +203,13 @@ def teach(
     out.result(data, render)
 
 
-def _parse_options(items: list[str]) -> dict[str, Any]:
-    """``KEY=VALUE`` strings -> dict; values stay strings (the modality parses its own)."""
+def _parse_options(items: list[str], flag: str) -> dict[str, Any]:
+    """``KEY=VALUE`` strings -> dict; values stay strings (the plugin parses its own)."""
     options: dict[str, Any] = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise HandctlError(f"--option {item!r} is not KEY=VALUE (e.g. close_deg_per_s=20)")
+            raise HandctlError(f"{flag} {item!r} is not KEY=VALUE (e.g. speed=20)")
         options[key.strip()] = value.strip()
     return options
 
@@ -217,6 +225,7 @@ def _teach_with_modality(
     db: str | None,
     model: str | None,
     options: list[str],
+    backend_options: list[str],
     periods: int | None,
     object_args: dict[str, str | None],
     height: str,
@@ -232,7 +241,8 @@ def _teach_with_modality(
     profile = load_hand(hand)
     cls = modality_class(name)
     backend = check_backend(backend)
-    settings = _parse_options(options)
+    settings = _parse_options(options, "--option")
+    extra = _parse_options(backend_options, "--backend-option")
     if periods is not None and periods < 1:
         raise HandctlError(f"--periods {periods}: allowed a whole number of at least 1")
     if baudrate <= 0:
@@ -256,7 +266,9 @@ def _teach_with_modality(
     hand_backend = open_backend(
         backend,
         profile,
-        BackendOptions(seed=seed, gui=gui, port=port, protocol=protocol, baudrate=baudrate),
+        BackendOptions(
+            seed=seed, gui=gui, port=port, protocol=protocol, baudrate=baudrate, extra=extra
+        ),
     )
     ctx = ModalityContext(
         profile=profile,
