@@ -17,6 +17,7 @@ import random
 import statistics
 import struct
 import subprocess
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -635,3 +636,56 @@ def test_simavr_servo_pulses_adc_pads_and_watchdog(build: str) -> None:
     last_frame_end = 250_000 + len(frame(READ_SENSORS, 3)) * BYTE_US
     assert abs(trip_us - last_frame_end - 500_000) <= 2_000  # millis() ticks in ~1 ms steps
     assert all(t < trip_us for p in run.pulses.values() for t, _ in p)
+
+
+# --- handctl's serial backend against the firmware image ---------------------------------
+
+
+@pytest.fixture
+def simavr_port(build: str, tmp_path: Path) -> Iterator[str]:
+    """The firmware in simavr behind a pseudo-terminal, with fixed sensor voltages."""
+    link = tmp_path / "hand"
+    volts = {0: 2500, 1: 2700, 2: 2500, 3: 2500}  # 2.5 V is zero current on an ACS712
+    args = [str(SIMAVR), str(ELF), "--pty", str(link), "--seconds", "60"]
+    for ch, mv in volts.items():
+        args += ["--adc", f"{ch}={mv}"]
+    proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        while line.startswith("Loaded"):
+            line = proc.stdout.readline()
+        assert line.startswith("pty "), line + proc.stderr.read()
+        yield str(link)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+
+
+def test_serial_backend_passes_conformance_on_the_firmware_in_simavr(simavr_port: str) -> None:
+    """The same check the simulated hand and the emulator pass, against the real image."""
+    from handctl.hardware.conformance import check_backend
+    from handctl.hardware.serial.backend import SerialHand
+    from handctl.profile import load_profile
+
+    profile = load_profile("H2")
+    check_backend(lambda: SerialHand(profile, simavr_port))
+
+    hand = SerialHand(profile, simavr_port)
+    hand.open()
+    try:
+        hand.reset()
+        assert not hand.emulated  # the firmware NAKs the emulator's extension
+        for _ in range(3):
+            hand.command({"I": 40.0})
+            reading = hand.step()
+        sample = hand.last_sample
+        assert sample is not None and sample.flags & FLAG_CONFIGURED
+        # 2.5 V and 2.7 V on a 5 V, 10-bit ADC: counts as the AVR converts them
+        assert sample.counts == (511, 552, 511, 511)
+        m, i = reading.motors["M"], reading.motors["I"]
+        assert m.current_a is not None and i.current_a is not None
+        assert m.current_a - i.current_a == pytest.approx(0.2 / 0.185, abs=0.02)
+        assert reading.motors["I"].command_deg == pytest.approx(40.0)
+    finally:
+        hand.close()

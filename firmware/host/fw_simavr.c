@@ -6,6 +6,11 @@
  * watchdog without a board.
  *
  *   fw_simavr FIRMWARE.elf [FREQ_HZ] < script
+ *   fw_simavr FIRMWARE.elf --pty LINK [--adc CH=MILLIVOLTS]... [--seconds S]
+ *
+ * The second form bridges the simulated UART to a pseudo-terminal (LINK is made a symlink to
+ * it) and runs no faster than real time, so handctl's serial driver can talk to the firmware
+ * image as to a board on a USB port. It runs for S simulated seconds (default: until killed).
  *
  * Script lines, times in microseconds of simulated time, in nondecreasing order:
  *   T send HEX           bytes to the UART from T on (at the line rate the firmware set)
@@ -17,10 +22,18 @@
  *   pulse PIN START WIDTH a high pulse on a servo pin (Arduino pin number), microseconds
  *   stop T STATE         the run ended (STATE: end, done, crashed)
  */
+#define _XOPEN_SOURCE 600
+#define _DEFAULT_SOURCE
+#include <errno.h>
+#include <fcntl.h>
+#include <signal.h>
 #include <stdint.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <termios.h>
+#include <time.h>
+#include <unistd.h>
 
 #include "avr_adc.h"
 #include "avr_ioport.h"
@@ -59,11 +72,21 @@ static uint64_t now_us(void)
     return avr_cycles_to_usec(avr, avr->cycle);
 }
 
+static int pty_fd = -1; /* pty mode: the master side */
+
 static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
 {
     (void)irq;
     (void)param;
-    printf("rx %llu %02x\n", (unsigned long long)now_us(), value & 0xFF);
+    if (pty_fd >= 0) {
+        uint8_t b = (uint8_t)value;
+        /* With nobody reading, a full pty drops the byte, as a real line would lose it. */
+        if (write(pty_fd, &b, 1) < 0 && errno != EAGAIN) {
+            perror("fw_simavr: pty write");
+        }
+    } else {
+        printf("rx %llu %02x\n", (unsigned long long)now_us(), value & 0xFF);
+    }
 }
 
 static void on_xon(struct avr_irq_t *irq, uint32_t value, void *param)
@@ -91,6 +114,9 @@ static void on_servo_pin(struct avr_irq_t *irq, uint32_t value, void *param)
         rise_us[i] = now_us();
     } else if (!value && high[i]) {
         high[i] = 0;
+        if (pty_fd >= 0) {
+            return; /* pty mode: nobody reads stdout while the host talks */
+        }
         printf("pulse %d %llu %llu\n", SERVO_PINS[i].arduino_pin, (unsigned long long)rise_us[i],
                (unsigned long long)(now_us() - rise_us[i]));
     }
@@ -156,6 +182,89 @@ static size_t read_script(event_t **out)
     return n;
 }
 
+static volatile sig_atomic_t stop_requested;
+
+static void on_signal(int sig)
+{
+    (void)sig;
+    stop_requested = 1;
+}
+
+static double wall_s(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + ts.tv_nsec / 1e9;
+}
+
+/* Bridge the UART to a pty at LINK until stopped; simulated time never runs ahead of the
+ * wall clock (the firmware's own timing, 50 ms frame timeout and watchdog, stays honest). */
+static int run_pty(avr_irq_t *uart_in, const char *link, double seconds)
+{
+    int master = posix_openpt(O_RDWR | O_NOCTTY);
+    if (master < 0 || grantpt(master) || unlockpt(master)) {
+        perror("fw_simavr: pty");
+        return 2;
+    }
+    const char *slave_name = ptsname(master);
+    /* Raw mode on the slave, kept open so the master never sees a hang-up between clients. */
+    int slave = open(slave_name, O_RDWR | O_NOCTTY);
+    struct termios tio;
+    if (slave < 0 || tcgetattr(slave, &tio)) {
+        perror("fw_simavr: pty slave");
+        return 2;
+    }
+    cfmakeraw(&tio);
+    tcsetattr(slave, TCSANOW, &tio);
+    fcntl(master, F_SETFL, fcntl(master, F_GETFL) | O_NONBLOCK);
+    unlink(link);
+    if (symlink(slave_name, link)) {
+        perror("fw_simavr: symlink");
+        return 2;
+    }
+    pty_fd = master;
+    signal(SIGTERM, on_signal);
+    signal(SIGINT, on_signal);
+    printf("pty %s %s\n", link, slave_name);
+    fflush(stdout);
+
+    uint8_t inbuf[256];
+    size_t in_len = 0, in_pos = 0;
+    double t0 = wall_s();
+    uint64_t next_check_us = 0;
+    const char *why = "end";
+    while (!stop_requested) {
+        int state = avr_run(avr);
+        if (state == cpu_Done || state == cpu_Crashed) {
+            why = state == cpu_Done ? "done" : "crashed";
+            break;
+        }
+        uint64_t t = now_us();
+        if (t < next_check_us) {
+            continue;
+        }
+        next_check_us = t + 50; /* poll the pty every 50 us of simulated time */
+        if (seconds > 0 && t >= (uint64_t)(seconds * 1e6)) {
+            break;
+        }
+        if (in_pos == in_len) {
+            ssize_t n = read(master, inbuf, sizeof inbuf);
+            in_len = n > 0 ? (size_t)n : 0;
+            in_pos = 0;
+        }
+        if (in_pos < in_len && !uart_xoff) {
+            avr_raise_irq(uart_in, inbuf[in_pos++]);
+        }
+        double ahead = (double)t / 1e6 - (wall_s() - t0);
+        if (ahead > 0.002) {
+            usleep((useconds_t)(ahead * 1e6));
+        }
+    }
+    unlink(link);
+    printf("stop %llu %s\n", (unsigned long long)now_us(), why);
+    return 0;
+}
+
 int main(int argc, char **argv)
 {
     if (argc < 2) {
@@ -175,7 +284,27 @@ int main(int argc, char **argv)
     }
     avr_init(avr);
     avr_load_firmware(avr, &fw);
-    avr->frequency = argc > 2 ? (uint32_t)strtoul(argv[2], NULL, 10) : 16000000u;
+    const char *pty_link = NULL;
+    double seconds = 0;
+    int adc_ch[8], adc_mv[8], n_adc = 0;
+    uint32_t freq = 16000000u;
+    for (int k = 2; k < argc; k++) {
+        if (!strcmp(argv[k], "--pty") && k + 1 < argc) {
+            pty_link = argv[++k];
+        } else if (!strcmp(argv[k], "--seconds") && k + 1 < argc) {
+            seconds = atof(argv[++k]);
+        } else if (!strcmp(argv[k], "--adc") && k + 1 < argc && n_adc < 8 &&
+                   sscanf(argv[k + 1], "%d=%d", &adc_ch[n_adc], &adc_mv[n_adc]) == 2) {
+            k++;
+            n_adc++;
+        } else if (argv[k][0] != '-') {
+            freq = (uint32_t)strtoul(argv[k], NULL, 10);
+        } else {
+            fprintf(stderr, "fw_simavr: unknown argument %s\n", argv[k]);
+            return 2;
+        }
+    }
+    avr->frequency = freq;
     avr->vcc = avr->avcc = avr->aref = 5000; /* millivolts, a 5 V board */
     avr->log = 1;                             /* errors only */
 
@@ -194,6 +323,14 @@ int main(int argc, char **argv)
         avr_irq_register_notify(
             avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ(SERVO_PINS[i].port), SERVO_PINS[i].bit),
             on_servo_pin, (void *)(intptr_t)i);
+    }
+
+    for (int k = 0; k < n_adc; k++) {
+        avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0 + adc_ch[k]),
+                      (uint32_t)adc_mv[k]);
+    }
+    if (pty_link) {
+        return run_pty(uart_in, pty_link, seconds);
     }
 
     event_t *ev;
