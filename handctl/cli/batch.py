@@ -91,6 +91,11 @@ def run(
             limit=limit,
             progress=phases,
         )
+    except KeyboardInterrupt:
+        phases.close()
+        # Every finished trial was committed as it finished; say so, and how to go on.
+        out.warn(f"interrupted; finished trials are in {results}; run the same command to resume")
+        raise typer.Exit(130) from None
     finally:
         phases.close()
     with ResultStore(results, create=False) as store:

@@ -188,16 +188,18 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
         hand.close()
     data = result.to_json()
     hold = result.hold
+    # A faulty activation (the finger closed to its limit on nothing, and was opened again)
+    # is counted as that, not also as an undergrasp: the finger did not stop short.
+    faulty = set(result.faulty_activations)
+    under = [n for n in result.undergrasps if n not in faulty]
     row.update(
         success=result.success,
         dropped=bool(hold is not None and not hold.held),
-        undergrasps=len(result.undergrasps),
-        undergrasp_motors=list(result.undergrasps),
+        undergrasps=len(under),
+        undergrasp_motors=under,
         # The fingers with current sensors: the ones the two-stage controller can correct
         # (the source's thumbs have none; their undergrasps are the plan's, not the control's).
-        undergrasps_sensed=sum(
-            1 for n in result.undergrasps if profile.motor(n).sensor is not None
-        ),
+        undergrasps_sensed=sum(1 for n in under if profile.motor(n).sensor is not None),
         faulty_activations=len(result.faulty_activations),
         faulty_motors=list(result.faulty_activations),
         displacement_mm=None if hold is None else round(hold.displacement_mm, 3),
@@ -367,6 +369,14 @@ class BatchRun:
     stopped_early: bool = False
 
 
+def _children_cpu_s() -> float:
+    """User + system CPU seconds of this process's reaped children (spawned workers)."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def default_cache_dir(results: Path) -> Path:
     return results.resolve().parent / ".handctl-cache"
 
@@ -416,6 +426,7 @@ def run_batch(
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir(path)
     profile = plan.profile
     store = ResultStore(path)
+    cpu0 = _children_cpu_s()
     try:
         store.claim(plan.name, profile.name, profile.digest)
         t = time.perf_counter()
@@ -495,6 +506,9 @@ def run_batch(
                 if progress is not None:
                     progress("trials", finished, len(trials))
             phases["trials_s"] = time.perf_counter() - t
+        # CPU time of the reaped workers (pools are closed by now): unlike wall time, it does
+        # not depend on what else runs on the machine, so runs on a shared one compare.
+        phases["worker_cpu_s"] = _children_cpu_s() - cpu0
         run.phases = {k: round(v, 2) for k, v in phases.items()}
         run.seconds = time.perf_counter() - t_start
         return run
@@ -540,7 +554,9 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 def batch_json(run: BatchRun, rows: list[dict[str, Any]]) -> dict[str, Any]:
     """The ``batch run --json`` document (stable keys)."""
     keys = {tr.key for tr in run.trials}
-    mine = [r for r in rows if r["key"] in keys]
+    # In plan order (trial keys as expanded), not in the order workers finished them.
+    order = {tr.key: i for i, tr in enumerate(run.trials)}
+    mine = sorted((r for r in rows if r["key"] in keys), key=lambda r: order[r["key"]])
     conditions = sorted({r["condition"] for r in mine})
     return {
         "plan": run.plan.name,
