@@ -1,9 +1,10 @@
 """The keyboard teach session (plugins/handctl-keyboard).
 
 The main test is a person at a terminal: ``handctl teach --modality keyboard`` runs in a real
-pseudo-terminal (pexpect) on the simulated hand with C22 hanging at 2.5 in; keystrokes aim the
-thumb, close the four fingers to contact, save, save again and undo, try to jog past a limit
-and quit; then the SQLite grasp store must hold the one grasp with sensible angles.
+pseudo-terminal (pexpect) with C22 hanging at 2.5 in, on the simulated hand and on a serial
+hand (``handctl emulate`` on another pseudo-terminal); keystrokes aim the thumb, close the
+four fingers to contact, save, save again and undo, try to jog past a limit and quit; then
+the SQLite grasp store must hold the one grasp with sensible angles.
 
 The state machine behind the keys is also tested on its own, on the test double of a hand
 (tests/fakes.py: pure logic, no physics), for what the screen cannot show quickly.
@@ -11,11 +12,13 @@ The state machine behind the keys is also tested on its own, on the test double 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import subprocess
 import sys
-from collections.abc import Iterable, Mapping
+import time
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -54,10 +57,58 @@ def _spawn(tmp_path: Path, *args: str) -> pexpect.spawn:
     )
 
 
-def test_a_person_teaches_c22_by_keystrokes_and_the_store_holds_the_grasp(tmp_path):
+@contextlib.contextmanager
+def _hand(backend: str, tmp_path: Path) -> Iterator[list[str]]:
+    """The backend options of a session: the simulated hand, or a serial hand served by
+    ``handctl emulate`` on a pseudo-terminal with C22 hanging at 2.5 in."""
+    if backend == "sim":
+        yield ["--backend", "sim"]
+        return
+    link = tmp_path / "hand-tty"
+    serve = ["emulate", "--hand", "H2", "--link", str(link), "--object", "C22", "--height", "2.5"]
+    emulator = subprocess.Popen(
+        [sys.executable, "-m", "handctl", *serve, "--duration", "120s"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not link.exists():
+            assert emulator.poll() is None, emulator.stderr.read() if emulator.stderr else ""
+            assert time.monotonic() < deadline, "the emulator made no link"
+            time.sleep(0.1)
+        yield ["--backend", "serial", "--port", str(link), "--protocol", "firmware"]
+    finally:
+        emulator.terminate()
+        emulator.wait(timeout=30)
+
+
+@pytest.mark.parametrize("backend", ["sim", "serial"])
+def test_a_person_teaches_c22_by_keystrokes_and_the_store_holds_the_grasp(tmp_path, backend):
     db = tmp_path / "taught.sqlite"
-    args = ("--hand", "H2", "--backend", "sim", "--object", "C22", "--height", "2.5")
-    child = _spawn(tmp_path, *args, "--db", str(db))
+    args = ("--hand", "H2", "--object", "C22", "--height", "2.5", "--db", str(db))
+    with _hand(backend, tmp_path) as hand_args:
+        _teach_by_keys(_spawn(tmp_path, *hand_args, *args))
+
+    with GraspStore(db) as store:
+        records = store.grasps()
+    assert len(records) == 1  # two saved, one undone
+    rec = records[0]
+    assert (rec.hand, rec.object_id, rec.height_in, rec.taught_by) == ("H2", "C22", 2.5, "keyboard")
+    assert rec.angles["T1"] == pytest.approx(138.0)
+    profile = load_profile("H2")
+    for finger in ("I", "M", "R", "P"):
+        # Stopped at contact: well closed, short of the limit (a finger that met nothing
+        # would close to 105).
+        assert 40.0 < rec.angles[finger] < profile.motor(finger).max_deg - 5, rec.angles
+        assert rec.torques_nm[finger] is not None
+    assert {"I", "M", "T1"} <= set(rec.active)
+    assert "T2" not in rec.active  # aimed, never closed
+
+
+def _teach_by_keys(child: pexpect.spawn) -> None:
+    """The keystrokes of a person teaching C22, checking the screen as they go."""
     try:
         child.expect("q quit")  # the first screen: table, status, then the key help
         text = child.before + child.after
@@ -84,21 +135,6 @@ def test_a_person_teaches_c22_by_keystrokes_and_the_store_holds_the_grasp(tmp_pa
     finally:
         child.close(force=True)
     assert child.exitstatus == 0, child.before
-
-    with GraspStore(db) as store:
-        records = store.grasps()
-    assert len(records) == 1  # two saved, one undone
-    rec = records[0]
-    assert (rec.hand, rec.object_id, rec.height_in, rec.taught_by) == ("H2", "C22", 2.5, "keyboard")
-    assert rec.angles["T1"] == pytest.approx(138.0)
-    profile = load_profile("H2")
-    for finger in ("I", "M", "R", "P"):
-        # Stopped at contact: well closed, short of the limit (a finger that met nothing
-        # would close to 105).
-        assert 40.0 < rec.angles[finger] < profile.motor(finger).max_deg - 5, rec.angles
-        assert rec.torques_nm[finger] is not None
-    assert {"I", "M", "T1"} <= set(rec.active)
-    assert "T2" not in rec.active  # aimed, never closed
 
 
 def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path):

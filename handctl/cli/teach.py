@@ -15,6 +15,8 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from handctl.cli.common import (
+    BaudOpt,
+    CalibrationOpt,
     DiameterOpt,
     FrictionOpt,
     GuiOpt,
@@ -25,8 +27,12 @@ from handctl.cli.common import (
     MassOpt,
     MeshOpt,
     ObjectOpt,
+    PaceOpt,
+    PortOpt,
+    ProtocolOpt,
     SeedOpt,
     ShapeOpt,
+    backend_options,
     check_backend,
     load_hand,
     resolve_request,
@@ -59,14 +65,11 @@ def teach(
         str,
         typer.Option(help="Hand backend for --modality: sim, or any installed (plugins list)."),
     ] = "sim",
-    port: Annotated[
-        str | None,
-        typer.Option(help="Serial device or pyserial URL of a hardware backend (--modality)."),
-    ] = None,
-    protocol: Annotated[
-        str | None, typer.Option(help="Wire protocol of a serial backend (--modality).")
-    ] = None,
-    baudrate: Annotated[int, typer.Option(help="Serial speed, bit/s (--modality).")] = 115200,
+    port: PortOpt = None,
+    protocol: ProtocolOpt = "firmware",
+    baud: BaudOpt = 115200,
+    calibration: CalibrationOpt = None,
+    pace: PaceOpt = "realtime",
     db: Annotated[
         str | None,
         typer.Option("--db", help="Grasp store the session saves to (default: the user's)."),
@@ -119,11 +122,13 @@ def teach(
             backend=backend,
             port=port,
             protocol=protocol,
-            baudrate=baudrate,
+            baud=baud,
+            calibration=calibration,
+            pace=pace,
             db=db,
             model=model,
             options=option or [],
-            backend_options=backend_option or [],
+            backend_settings=backend_option or [],
             periods=periods,
             object_args={
                 "object_id": object_id,
@@ -220,12 +225,14 @@ def _teach_with_modality(
     hand: str,
     backend: str,
     port: str | None,
-    protocol: str | None,
-    baudrate: int,
+    protocol: str,
+    baud: int,
+    calibration: str | None,
+    pace: str,
     db: str | None,
     model: str | None,
     options: list[str],
-    backend_options: list[str],
+    backend_settings: list[str],
     periods: int | None,
     object_args: dict[str, str | None],
     height: str,
@@ -234,19 +241,30 @@ def _teach_with_modality(
     json_out: bool,
 ) -> None:
     """Run modality plugin ``name`` on an open backend until it quits (or ``periods``)."""
+    from dataclasses import replace
+
     from handctl.modality import ModalityContext, run_modality
-    from handctl.plugins import BackendOptions, modality_class, open_backend
+    from handctl.plugins import modality_class, open_backend
 
     out = Output(json_out)
     profile = load_hand(hand)
     cls = modality_class(name)
     backend = check_backend(backend)
     settings = _parse_options(options, "--option")
-    extra = _parse_options(backend_options, "--backend-option")
+    extra = _parse_options(backend_settings, "--backend-option")
     if periods is not None and periods < 1:
         raise HandctlError(f"--periods {periods}: allowed a whole number of at least 1")
-    if baudrate <= 0:
-        raise HandctlError(f"--baudrate {baudrate}: allowed a positive number of bit/s")
+    hand_options = backend_options(
+        backend,
+        seed=seed,
+        gui=gui,
+        port=port,
+        protocol=protocol,
+        baud=baud,
+        calibration=calibration,
+        pace=pace,
+    )
+    hand_options = replace(hand_options, extra={**hand_options.extra, **extra})
     request = None
     if any(v is not None for k, v in object_args.items() if k in ("object_id", "shape", "mesh")):
         request = resolve_request(profile, **object_args, height=height)
@@ -263,13 +281,7 @@ def _teach_with_modality(
         if not held:
             _print_event(out, event)
 
-    hand_backend = open_backend(
-        backend,
-        profile,
-        BackendOptions(
-            seed=seed, gui=gui, port=port, protocol=protocol, baudrate=baudrate, extra=extra
-        ),
-    )
+    hand_backend = open_backend(backend, profile, hand_options)
     ctx = ModalityContext(
         profile=profile,
         backend=hand_backend,
