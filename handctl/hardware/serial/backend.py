@@ -179,6 +179,14 @@ class SerialHand(HandBackend):
             raise
         self._lost = False
 
+    def open(self) -> None:
+        """Connect, configure and take the first reading; one line if the hand won't talk."""
+        try:
+            super().open()
+        except HandLinkError as exc:
+            self.close()
+            raise HandctlError(f"cannot talk to the hand on {self.port}: {exc}") from None
+
     def _open(self) -> None:
         self._connect()
 

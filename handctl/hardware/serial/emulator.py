@@ -158,7 +158,9 @@ def parse_faults(specs: list[str], profile: HandProfile) -> Faults:
         elif key == "delay":
             faults.delay_s = parse_duration(value, f"--fault {key}")
         elif key in ("stall", "stuck-sensor"):
-            motor = profile.motor(value).name  # unknown motor -> one line naming the allowed
+            by_lower = {n.lower(): n for n in profile.motor_names}
+            # An unknown motor -> one line naming the allowed ones.
+            motor = profile.motor(by_lower.get(value.lower(), value)).name
             if key == "stuck-sensor":
                 if profile.motor(motor).sensor is None:
                     sensed = ", ".join(m.name for m in profile.motors if m.sensor)
@@ -658,8 +660,8 @@ class Emulator:
                 os.write(self._master, alarm)
             if f.disconnect_after_s is not None and hand.device_s >= f.disconnect_after_s:
                 f.disconnect_after_s = None  # once: the replugged link stays up
+                self.disconnected_at = time.monotonic()  # before: the host may be quicker
                 self._unplug()
-                self.disconnected_at = time.monotonic()
                 time.sleep(f.reconnect_after_s)
                 dev.power_on()
                 self._plug()

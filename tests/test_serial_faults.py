@@ -1,0 +1,163 @@
+"""Every fault the emulator injects, seen from the serial backend: what the host notices,
+how fast, and that it recovers when it should."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import pytest
+
+from handctl.control.controllers import OpenLoopController
+from handctl.control.plan import GraspPlan
+from handctl.control.runner import run_grasp
+from handctl.errors import HandctlError
+from handctl.hardware.serial.backend import SerialHand
+from handctl.hardware.serial.emulator import Emulator, parse_faults
+from handctl.hardware.serial.protocol import FaultCode, Flag
+from handctl.hardware.serial.transport import HandLinkError
+from handctl.profile import load_profile
+
+H2 = load_profile("H2")
+
+
+def _emu(tmp_path: Path, protocol: str = "firmware", *faults: str) -> Emulator:
+    return Emulator(
+        H2,
+        tmp_path / "hand",
+        protocol=protocol,
+        faults=parse_faults(list(faults), H2),
+        line_timing=False,
+    )
+
+
+def _hand(emu: Emulator) -> SerialHand:
+    return SerialHand(H2, str(emu.link), protocol=emu.protocol, pace=False)
+
+
+def _close(hand: SerialHand, motors: dict[str, float], steps: int) -> None:
+    for _ in range(steps):
+        hand.command(motors)
+        hand.step()
+
+
+def test_fault_specs_are_checked_in_one_line() -> None:
+    f = parse_faults(["disconnect-after=2s", "delay=20ms", "drop=0.01", "stall=i"], H2)
+    assert f.disconnect_after_s == 2.0 and f.delay_s == pytest.approx(0.02)
+    assert f.drop == 0.01 and f.stall == {"I"}
+    for bad, match in [
+        (["explode=1"], "allowed: disconnect-after"),
+        (["drop=2"], "probability"),
+        (["delay=soon"], "duration"),
+        (["stall=Q"], "unknown motor"),
+        (["stuck-sensor=T1"], "no current sensor"),
+        (["drop"], "NAME=VALUE"),
+    ]:
+        with pytest.raises(HandctlError, match=match):
+            parse_faults(bad, H2)
+
+
+@pytest.mark.parametrize("protocol", ["firmware", "maestro"])
+def test_lost_connection_mid_grasp_is_found_within_100_ms_and_the_next_reset_reconnects(
+    tmp_path: Path, protocol: str
+) -> None:
+    plan = GraspPlan.from_targets(H2, {"I": 60.0, "M": 60.0})
+    with _emu(tmp_path, protocol, "disconnect-after=1s") as emu, _hand(emu) as hand:
+        result = run_grasp(hand, OpenLoopController(H2, plan), plan, object_name="x", height_in=2.5)
+        found = time.monotonic()
+        assert result.error is not None and result.error.startswith("lost the hand")
+        assert emu.disconnected_at is not None, result.error
+        assert found - emu.disconnected_at < 0.100, found - emu.disconnected_at
+        assert 0.9 < result.duration_s < 1.2  # it ended at the disconnect, not later
+        with pytest.raises(OSError):
+            hand.step()  # still gone: nothing pretends otherwise
+        time.sleep(emu.faults.reconnect_after_s + 0.2)  # the board is plugged back in
+        again = hand.reset()
+        assert again.t_s == 0.0
+        _close(hand, {"I": 30.0}, 5)
+        assert hand.last_reading.motors["I"].command_deg == 30.0
+
+
+def test_device_reset_mid_session_is_reported_not_ignored(tmp_path: Path) -> None:
+    with _emu(tmp_path, "firmware", "reset-after=0.5s") as emu, _hand(emu) as hand:
+        with pytest.raises(HandLinkError, match=r"reset|lost its configuration"):
+            _close(hand, {"I": 40.0}, 100)
+        assert emu.reset_at is not None
+        hand.reset()  # reconnects and configures the board again
+        _close(hand, {"I": 20.0}, 3)
+
+
+# Maestro replies carry no CRC, so a corrupted reply byte cannot be told from a reading: only
+# dropped bytes (a short reply) are detectable there; the firmware's CRC catches both.
+@pytest.mark.parametrize(
+    ("protocol", "faults"),
+    [("firmware", ("drop=0.0005", "corrupt=0.0005")), ("maestro", ("drop=0.0008",))],
+)
+def test_dropped_and_corrupted_bytes_are_retried_and_counted(
+    tmp_path: Path, protocol: str, faults: tuple[str, ...]
+) -> None:
+    with _emu(tmp_path, protocol, *faults) as emu, _hand(emu) as hand:
+        _close(hand, {"I": 50.0, "M": 50.0}, 400)
+        driver = hand.driver
+        assert driver is not None
+        assert driver.lost_cycles + driver.rejected > 0, "no fault reached the host"
+        assert hand.last_reading.motors["I"].command_deg == 50.0
+        if protocol == "firmware":
+            assert emu.device.rx_errors > 0  # the device counted what the host garbled
+
+
+def test_small_delays_pass_a_delay_past_the_deadline_is_a_lost_link(tmp_path: Path) -> None:
+    with _emu(tmp_path, "firmware", "delay=5ms") as emu, _hand(emu) as hand:
+        _close(hand, {"I": 20.0}, 20)
+        assert hand.driver is not None and hand.driver.lost_cycles == 0
+    with _emu(tmp_path, "firmware", "delay=150ms") as emu:
+        hand = _hand(emu)
+        with pytest.raises(HandctlError, match=r"cannot talk|no reply"):
+            hand.open()  # the configure handshake allows 300 ms, a cycle does not
+            _close(hand, {"I": 20.0}, 5)
+        hand.close()
+
+
+def test_a_stalled_servo_is_released_by_the_host_safety_guard(tmp_path: Path) -> None:
+    stall = H2.safety.stall_release_s
+    with _emu(tmp_path, "firmware", "stall=I") as emu, _hand(emu) as hand:
+        released_at = None
+        for _ in range(100):
+            hand.command({"I": 80.0})
+            reading = hand.step()
+            if "I" in reading.released:
+                released_at = reading.t_s
+                break
+        assert released_at is not None, "a stalled servo must be released"
+        assert stall <= released_at <= stall + 0.2
+        hand.step()
+        # The release went out on the wire: the I pulse is back at its open angle.
+        rest_us = round(hand.calibration.servo_range("I").angle_to_us(H2.motor("I").rest_deg))
+        assert emu.received[-1][H2.motor_names.index("I")] == rest_us
+        hand.command({"I": 80.0})
+        assert hand.step().motors["I"].command_deg == H2.motor("I").rest_deg
+
+
+def test_a_stuck_sensor_reads_the_same_counts_while_the_others_move(tmp_path: Path) -> None:
+    with _emu(tmp_path, "firmware", "stuck-sensor=M") as emu, _hand(emu) as hand:
+        seen: dict[str, set[float]] = {"I": set(), "M": set()}
+        for _ in range(60):
+            hand.command({"I": 90.0, "M": 90.0})
+            r = hand.step()
+            for name in seen:
+                seen[name].add(r.motors[name].current_a)
+        assert len(seen["M"]) == 1
+        assert len(seen["I"]) > 5
+
+
+def test_the_firmware_watchdog_relaxes_the_servos_when_the_host_goes_quiet(
+    tmp_path: Path,
+) -> None:
+    with _emu(tmp_path, "firmware") as emu, _hand(emu) as hand:
+        _close(hand, {"I": 30.0}, 5)
+        time.sleep(0.7)  # past the default 500 ms watchdog
+        reading = hand.step()
+        assert hand.last_sample is not None and hand.last_sample.flags & Flag.WATCHDOG
+        assert (FaultCode.WATCHDOG, 1) in hand.driver.faults
+        assert reading.motors["I"].command_deg == 30.0
+        assert emu.device.watchdog_trips == 1
