@@ -111,7 +111,7 @@ static void servo_begin(void)
 /* ---- current sensors and pads -----------------------------------------------------------
  * One sample set is a sweep over the configured analog channels, one conversion after the
  * other in the ADC interrupt (~104 us each at the core's 125 kHz ADC clock), started at the
- * configured rate from loop(). A set not finished when the next is due is an overrun. */
+ * configured rate from loop(). */
 static volatile uint16_t adc_val[FW_MAX_ANALOG];
 static volatile uint8_t adc_ch, adc_n, adc_busy, adc_done;
 static uint8_t sample_pads;
@@ -151,6 +151,24 @@ static uint8_t read_pads(void)
     return bits;
 }
 
+static uint8_t sample_pending; /* a sweep came due while the last one still ran */
+
+static void start_sweep(void)
+{
+    sample_pads = read_pads();
+    if (st.cfg.n_analog == 0) {
+        fw_add_sample(&st, NULL, sample_pads);
+        return;
+    }
+    adc_n = st.cfg.n_analog;
+    adc_ch = 0;
+    adc_busy = 1;
+    adc_start(0);
+}
+
+/* Sweeps come due on a fixed grid, so the mean rate is exactly sample_hz. One that comes due
+ * while the last still runs (the loop was busy with a frame) starts as soon as it ends; only
+ * a second one in that time means sampling cannot keep up (flag bit 3). */
 static void sample_tick(void)
 {
     uint32_t now = micros();
@@ -163,18 +181,13 @@ static void sample_tick(void)
         next_sample_us = now + period; /* far behind (a long transmit): resume, don't burst */
     }
     if (adc_busy || adc_done) {
-        fw_adc_overrun(&st);
+        if (sample_pending) {
+            fw_adc_overrun(&st);
+        }
+        sample_pending = 1;
         return;
     }
-    sample_pads = read_pads();
-    if (st.cfg.n_analog == 0) {
-        fw_add_sample(&st, NULL, sample_pads);
-        return;
-    }
-    adc_n = st.cfg.n_analog;
-    adc_ch = 0;
-    adc_busy = 1;
-    adc_start(0);
+    start_sweep();
 }
 
 static void collect_sample(void)
@@ -194,6 +207,10 @@ static void collect_sample(void)
     }
     if (n == st.cfg.n_analog) { /* a set from before a CONFIGURE is dropped */
         fw_add_sample(&st, v, sample_pads);
+    }
+    if (sample_pending) {
+        sample_pending = 0;
+        start_sweep();
     }
 }
 

@@ -505,6 +505,7 @@ def test_any_single_bit_flip_is_rejected(pulses: list[int], pos: int, bit: int) 
 class SimRun:
     rx: list[tuple[int, int]]  # (time us, byte)
     pulses: dict[int, list[tuple[int, int]]]  # pin -> [(start us, width us)]
+    adc: list[tuple[int, int]]  # (time us, channel) of each conversion
 
     def frames_after(self, t_us: int) -> list[Frame]:
         return decode(bytes(b for t, b in self.rx if t >= t_us))
@@ -527,15 +528,18 @@ def simulate(script: list[tuple[int, str]], end_us: int) -> SimRun:
     assert result.returncode == 0, result.stderr
     rx: list[tuple[int, int]] = []
     pulses: dict[int, list[tuple[int, int]]] = {}
+    adc: list[tuple[int, int]] = []
     for line in result.stdout.splitlines():
         parts = line.split()
         if parts[0] == "rx":
             rx.append((int(parts[1]), int(parts[2], 16)))
         elif parts[0] == "pulse":
             pulses.setdefault(int(parts[1]), []).append((int(parts[2]), int(parts[3])))
+        elif parts[0] == "adc":
+            adc.append((int(parts[1]), int(parts[2])))
         elif parts[0] == "stop":
             assert parts[2] == "end", line  # not crashed
-    return SimRun(rx, pulses)
+    return SimRun(rx, pulses, adc)
 
 
 def send(t_us: int, data: bytes) -> tuple[int, str]:
@@ -636,6 +640,28 @@ def test_simavr_servo_pulses_adc_pads_and_watchdog(build: str) -> None:
     last_frame_end = 250_000 + len(frame(READ_SENSORS, 3)) * BYTE_US
     assert abs(trip_us - last_frame_end - 500_000) <= 2_000  # millis() ticks in ~1 ms steps
     assert all(t < trip_us for p in run.pulses.values() for t, _ in p)
+
+
+@pytest.mark.parametrize(("sample_hz", "n_analog"), [(1000, 8), (900, 8), (125, 3)])
+def test_simavr_samples_at_the_configured_rate_without_overrun(
+    build: str, sample_hz: int, n_analog: int
+) -> None:
+    """Sweeps over the configured channels at sample_hz, while frames come and go; eight
+    conversions of ~107 us fit the 1 ms period of the fastest rate."""
+    script = [(0, f"adc {ch} {1000 + 400 * ch}") for ch in range(8)]
+    script += [send(50_000, configure(1, n_analog=n_analog, sample_hz=sample_hz))]
+    script += [send(60_000 + 10_000 * k, frame(READ_SENSORS, 2 + k)) for k in range(20)]
+    run = simulate(script, 270_000)
+    replies = [sensors(f, n_analog) for f in run.frames_after(50_000) if f.kind == SENSORS]
+    assert len(replies) == 20
+    for s in replies:
+        assert not s.flags & FLAG_OVERRUN
+        want = [(1000 + 400 * ch) * 1023 / 5000 for ch in range(n_analog)]
+        assert all(abs(c - w) <= 1 for c, w in zip(s.counts, want, strict=True))
+    window = [ch for t, ch in run.adc if 70_000 <= t < 270_000]
+    assert set(window) == set(range(n_analog))  # only the configured channels
+    sweeps = window.count(0)
+    assert abs(sweeps - sample_hz * 0.2) <= 1.5, sweeps  # 200 ms of sampling
 
 
 # --- handctl's serial backend against the firmware image ---------------------------------

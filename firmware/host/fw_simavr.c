@@ -20,6 +20,7 @@
  * Output lines:
  *   rx T HH              a byte the firmware sent (T when simavr's UART took it)
  *   pulse PIN START WIDTH a high pulse on a servo pin (Arduino pin number), microseconds
+ *   adc T CH             the ADC sampled analog input CH
  *   stop T STATE         the run ended (STATE: end, done, crashed)
  */
 #define _XOPEN_SOURCE 600
@@ -86,6 +87,17 @@ static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
         }
     } else {
         printf("rx %llu %02x\n", (unsigned long long)now_us(), value & 0xFF);
+    }
+}
+
+/* simavr raises this when a conversion samples its input; the value is an avr_adc_mux_t
+ * (kind in bits 0-2, gain 3-10, diff 11-18, src from bit 19). */
+static void on_adc_sample(struct avr_irq_t *irq, uint32_t value, void *param)
+{
+    (void)irq;
+    (void)param;
+    if (pty_fd < 0) {
+        printf("adc %llu %u\n", (unsigned long long)now_us(), value >> 19);
     }
 }
 
@@ -318,6 +330,8 @@ int main(int argc, char **argv)
                             on_xon, NULL);
     avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_OUT_XOFF),
                             on_xoff, NULL);
+    avr_irq_register_notify(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_OUT_TRIGGER),
+                            on_adc_sample, NULL);
     avr_irq_t *uart_in = avr_io_getirq(avr, AVR_IOCTL_UART_GETIRQ('0'), UART_IRQ_INPUT);
     for (int i = 0; i < 8; i++) {
         avr_irq_register_notify(
