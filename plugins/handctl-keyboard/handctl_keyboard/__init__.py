@@ -65,7 +65,11 @@ class KeyboardTeach(Modality):
         )
         self._redraw_every = max(1, round(REDRAW_S / ctx.backend.control_period_s))
         self._screen = Screen().__enter__()
-        self._draw(ctx.backend.last_reading)
+        try:
+            self._draw(ctx.backend.last_reading)
+        except BaseException:
+            self.stop()  # the host calls stop() only once start() has returned
+            raise
 
     def poll(self, reading: HandReading) -> Iterable[Action]:
         assert self.state is not None and self._screen is not None, "start() not called"

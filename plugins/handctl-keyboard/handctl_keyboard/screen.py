@@ -23,6 +23,11 @@ if TYPE_CHECKING:
 BAR_CELLS = 10
 """Width of the torque bar; full at the motor's threshold."""
 
+ASCII_GLYPHS = str.maketrans(
+    {"←": "<", "→": ">", "↑": "^", "↓": "v", "█": "#", "·": ".", "●": "*", "○": "o", "»": ">"}
+)
+"""Plain stand-ins for the screen's symbols on a terminal that cannot show them."""
+
 
 def torque_cell(torque_nm: float | None, threshold_nm: float | None) -> str:
     """``0.123/0.162 ██████····`` (N*m, bar full at the threshold), or ``-`` unsensed."""
@@ -92,6 +97,8 @@ class Screen:
 
         self.term: Terminal = Terminal(stream=stream)
         self._stream = stream
+        self._encoding = stream.encoding or "ascii"
+        self._unicode = "utf" in self._encoding.lower()
         self._stack = contextlib.ExitStack()
 
     def __enter__(self) -> Screen:
@@ -123,6 +130,9 @@ class Screen:
         t = self.term
         parts = [t.home]
         for y, text in enumerate(lines[: max(1, t.height - 1)]):
+            if not self._unicode:  # e.g. a latin-1 or C locale: never fail on a symbol
+                text = text.translate(ASCII_GLYPHS)
+                text = text.encode(self._encoding, "replace").decode(self._encoding)
             styled = t.reverse(text) if y == selected_row else text
             parts.append(t.move_xy(0, y) + styled + t.clear_eol)
         parts.append(t.clear_eos)
