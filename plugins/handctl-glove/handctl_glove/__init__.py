@@ -60,8 +60,8 @@ class GloveModality(Modality):
         cylinder_length_m: float | None = None,
         controller: str = "event",
         window: int = 25,
-        steady_tol: float = 0.03,
-        steady_tol_v: float = 0.03,
+        steady_tol: float = 0.015,
+        steady_tol_v: float = 0.02,
         min_bend: float = 0.25,
         min_move_v: float = 0.1,
     ) -> None:

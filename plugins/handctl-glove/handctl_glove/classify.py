@@ -38,7 +38,7 @@ def make_classifiers(seed: int = 0) -> dict[str, Any]:
     from sklearn.neural_network import MLPClassifier
     from sklearn.svm import SVC
 
-    out: dict[str, Any] = {"svm": _pipeline(SVC(kernel="linear", C=1.0))}
+    out: dict[str, Any] = {"svm": _pipeline(SVC(kernel="rbf", C=1.0, gamma="scale"))}
     for name, k in KNN_VOTES.items():
         out[f"knn-{name}"] = _pipeline(KNeighborsClassifier(n_neighbors=k))
     out["mlp"] = _pipeline(

@@ -390,6 +390,7 @@ def record_cmd(
 
     path = check_output_path(out, (".csv",), what="--out")
     output = Output(json_out)
+    _one_source(port, csv, simulate)
     if pose not in POSES:
         raise HandctlError(f"--pose {pose!r}; allowed: {', '.join(POSES)}")
     if samples < 1 or samples > 100_000:
@@ -419,11 +420,11 @@ def record_cmd(
         from handctl.units import parse_length
 
         l_mm = parse_length(length, what="--length") * 1e3
-    if pose == "grasp" and not label_shape:
-        output.warn("recording grasps without --shape/--object: the rows cannot train a classifier")
     cal = GloveCalibration.load(calibration) if calibration else None
     existing = GloveSamples.read_csv(path) if append and path.exists() else None
     source = _open_source(port, csv, simulate, baudrate=baudrate, seed=seed)
+    if pose == "grasp" and not label_shape:
+        output.warn("grasps recorded without --shape/--object cannot train a classifier")
     rows: list[tuple[float, ...]] = []
     times: list[float] = []
     t0 = time.monotonic()
@@ -531,12 +532,19 @@ def grasp_cmd(
     from handctl_glove import GloveModality
     from handctl_glove.classify import GloveRecognizer
 
+    cal_file = None
+    if calibration is not None:
+        from handctl_glove.data import GloveCalibration
+
+        cal_file = GloveCalibration.load(calibration)
     training = _load_data(data, seed)
-    recognizer = GloveRecognizer.fit(training.select([s != "" for s in training.shape]), seed=seed)
     script = f"open=1,{simulate}=4" if simulate else None
     source = _open_source(port, csv, script, baudrate=baudrate, seed=seed)
     try:
-        cal = _calibration(calibration, source, kind)
+        recognizer = GloveRecognizer.fit(
+            training.select([s != "" for s in training.shape]), seed=seed
+        )
+        cal = cal_file or _calibration(source)
         mod = GloveModality(
             source,
             recognizer,
@@ -554,11 +562,8 @@ def grasp_cmd(
     output.result(result, lambda c: _render_grasp(c, result, grasp, profile))
 
 
-def _calibration(path: str | None, source: GloveSource, kind: str) -> GloveCalibration | None:
-    if path is not None:
-        from handctl_glove.data import GloveCalibration
-
-        return GloveCalibration.load(path)
+def _calibration(source: GloveSource) -> GloveCalibration | None:
+    """The calibration a source carries (a simulated wearer's, a CSV's columns), or None."""
     own = getattr(source, "calibration", None)
     return own() if own is not None else None
 

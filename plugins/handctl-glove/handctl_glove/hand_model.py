@@ -165,11 +165,16 @@ DIP_PER_PIP = 2.0 / 3.0
 
 
 def _chain_reach(
-    segments: tuple[float, ...], joints: np.ndarray, centre: tuple[float, float]
+    segments: tuple[float, ...],
+    joints: np.ndarray,
+    centre: tuple[float, float],
+    first: int = 0,
 ) -> np.ndarray:
-    """Least distance (mm) from ``centre`` to the digit for each row of joint angles (deg).
+    """Least distance (mm) from ``centre`` to the digit's segments ``first``.. for each row
+    of joint angles (deg).
 
     The digit starts at the origin along +x and flexes toward +z; ``joints`` is (k, n).
+    Segments before ``first`` place the rest but are not measured (they already touch).
     """
     cx, cz = centre
     k = joints.shape[0]
@@ -180,8 +185,9 @@ def _chain_reach(
     for j, seg in enumerate(segments):
         heading = heading + np.radians(joints[:, j])
         ux, uz = np.cos(heading), np.sin(heading)
-        t = np.clip((cx - x) * ux + (cz - z) * uz, 0.0, seg)
-        reach = np.minimum(reach, np.hypot(x + t * ux - cx, z + t * uz - cz))
+        if j >= first:
+            t = np.clip((cx - x) * ux + (cz - z) * uz, 0.0, seg)
+            reach = np.minimum(reach, np.hypot(x + t * ux - cx, z + t * uz - cz))
         x, z = x + seg * ux, z + seg * uz
     return reach
 
@@ -218,7 +224,7 @@ def _curl_digit(
     trial[:, 1] = grid
     if n == 3:
         trial[:, 2] = np.minimum(DIP_PER_PIP * grid, limits[2])
-    touching = np.nonzero(_chain_reach(segments, trial, centre) <= radius)[0]
+    touching = np.nonzero(_chain_reach(segments, trial, centre, first=1) <= radius)[0]
     row = trial[touching[0]] if touching.size else trial[-1]
     return row.astype(float)
 

@@ -74,6 +74,8 @@ class SerialGloveSource(GloveSource):
             raise HandctlError(f"cannot open glove port {port!r}: {reason}") from None
         self.port = port
         self.parser = FrameParser()
+        # What a port buffered before we opened it is old news (an earlier pose).
+        self._ser.reset_input_buffer()
 
     def read(self) -> list[tuple[float, ...]]:
         import serial

@@ -1,0 +1,318 @@
+"""The data-glove plugin (plugins/handctl-glove): the simulated wearer's geometry, the
+classifiers on held-out simulated sets, the serial frame parser on bad input, the emulator
+over a real pseudo-terminal, and the ``handctl glove`` commands run as a user runs them."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from handctl_glove.classify import evaluate
+from handctl_glove.data import GloveCalibration, GloveSamples, generate
+from handctl_glove.emulator import GloveEmulator, corrupt
+from handctl_glove.hand_model import GraspGeometry, Wearer, grasp_joints, sample_grasp
+from handctl_glove.protocol import FrameParser, encode_frame
+from handctl_glove.sources import SerialGloveSource, SimulatedGlove
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tests.cli import run
+
+
+def one_line_error(proc: subprocess.CompletedProcess[str], *words: str) -> None:
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("handctl: error: ")
+    for word in words:
+        assert word in lines[0], lines[0]
+
+
+# -- the simulated wearer --------------------------------------------------------------------
+def test_fingers_bend_less_round_bigger_objects_and_spheres_bend_the_outer_fingers_more():
+    wearer = Wearer.random(np.random.default_rng(5), "w")
+    prev = None
+    for d in (35.0, 50.0, 65.0, 80.0):
+        joints = grasp_joints(wearer, GraspGeometry("cylinder", d, 200.0), None)
+        total = sum(float(j.sum()) for j in joints.values())
+        if prev is not None:
+            assert total < prev  # a wider cylinder wraps less
+        prev = total
+        # A long cylinder across the palm: every finger meets the same circle at its knuckle.
+        mcps = [joints[f][0] for f in ("index", "middle", "ring", "pinky")]
+        assert max(mcps) - min(mcps) < 1.0
+    sphere = grasp_joints(wearer, GraspGeometry("sphere", 65.0, 65.0), None)
+    # The index and little finger reach past the sphere's smaller slices at their offsets.
+    assert sphere["index"][0] > sphere["middle"][0] + 5.0
+    assert sphere["pinky"][0] > sphere["ring"][0] + 5.0
+    # Human DIP follows PIP (2/3, then the squeeze on both): never a bent tip on a straight
+    # middle joint.
+    for j in list(sphere.values())[1:]:
+        assert j[2] <= (j[1] - wearer.squeeze_deg) * 2 / 3 + wearer.squeeze_deg + 1e-9
+
+
+def test_strip_voltage_rises_with_bend_and_calibration_maps_open_to_0_and_fist_to_1():
+    wearer = Wearer.random(np.random.default_rng(1), "w")
+    rng = np.random.default_rng(2)
+    from handctl_glove.data import calibrate_wearer
+
+    cal = calibrate_wearer(wearer, rng, samples=30)
+    small = sample_grasp(wearer, GraspGeometry("cylinder", 35.0, 150.0), rng)
+    big = sample_grasp(wearer, GraspGeometry("cylinder", 85.0, 150.0), rng)
+    assert np.all(np.asarray(cal.closed_v) > np.asarray(cal.open_v))
+    bs, bb = cal.bend(small), cal.bend(big)
+    assert np.all(bs[1:] > bb[1:])  # a small object closes the fingers further
+    assert np.all((bb > 0.0) & (bs < 1.05))
+
+
+# -- classifiers -----------------------------------------------------------------------------
+def test_classifiers_on_held_out_simulated_sets():
+    """Three held-out sets as the source's (new grasps, new wearers, unknown objects), ten
+    times its sizes so one grasp is not 4 % of a set."""
+    result = evaluate(generate(seed=0, scale=10), seed=0)
+    assert [s["name"] for s in result["sets"]] == ["test1", "test2", "test3"]
+    assert [s["n"] for s in result["sets"]] == [260, 130, 320]
+    svm = result["svm"]["accuracy"]
+    # The source's test set 3 (unknown objects): 91 %; this set is at or above it.
+    assert svm[2] >= 91.0
+    # Sets 1 and 2 (source: 100 %) are harder here: five simulated wearers, not one person.
+    assert svm[0] >= 88.0 and svm[1] >= 88.0
+    for k in ("closest", "mv3", "mv5", "mv7"):
+        assert all(a >= 85.0 for a in result["knn"][k])
+    assert all(a >= 85.0 for a in result["mlp"]["accuracy"])
+    # Source: about 5 % error with its one-hidden-node network.
+    assert all(e <= 12.0 for e in result["diameter_error_pct"])
+
+
+def test_a_shuffled_label_data_set_is_not_learnt():
+    """The accuracy comes from the readings: with labels shuffled it falls to chance."""
+    data = generate(seed=1, scale=4)
+    rng = np.random.default_rng(0)
+    order = rng.permutation(len(data))
+    data.shape = [data.shape[i] for i in order]
+    result = evaluate(data)
+    assert np.mean(result["svm"]["accuracy"]) < 70.0
+
+
+# -- the wire protocol -----------------------------------------------------------------------
+def test_frames_round_trip_and_each_kind_of_bad_frame_is_counted():
+    parser = FrameParser()
+    good = [encode_frame(i, [1.0 + i / 100, 2.0, 2.5, 3.0, 4.999]) for i in range(5)]
+    bad = [
+        good[0].replace(b"2.000", b"2.001"),  # checksum no longer matches
+        b"$G,9,1.0,2.0*00\r\n",  # too few fields (checksum right below)
+        b"$G,7,1.0,2.0,3.0,4.0,5.0\r\n",  # no checksum
+        b"$G,3,1.000,2.000,3.000,4.000,5.000,6.000*" + b"%02X\r\n",
+        b"$G," + b"9" * 200 + b"\n",  # far too long
+        b"$G,1,1.000,2.000,3.000,4.000,nan*" + b"00\n",
+        b"$G,1,1.0\xff,2.000,3.000,4.000,5.000*00\n",  # not ASCII
+    ]
+    from handctl_glove.protocol import checksum
+
+    body = b"G,9,1.0,2.0"
+    bad[1] = b"$" + body + b"*" + f"{checksum(body):02X}".encode() + b"\n"
+    stream = b"noise\n" + good[0] + bad[0] + good[1] + b"".join(bad[1:]) + good[2][:10]
+    stream += good[3] + good[4]  # the cut-off frame is ended by the next '$'
+    frames = parser.feed(stream)
+    assert [f.seq for f in frames] == [0, 1, 3, 4]
+    assert frames[0].volts == (1.0, 2.0, 2.5, 3.0, 4.999)
+    stats = parser.stats
+    assert stats.frames == 4
+    assert stats.bad_frames == len(bad) + 1  # and the truncated one
+    assert {"checksum", "fields", "no checksum", "too long", "not ascii", "truncated"} <= set(
+        stats.bad
+    )
+    assert stats.lost == 1  # seq 2 never arrived whole
+    assert stats.junk_bytes >= 5  # 'noise', and the rest of the over-long line
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    junk=st.lists(st.binary(max_size=60), min_size=6, max_size=6),
+    cut=st.integers(min_value=1, max_value=17),
+)
+def test_parser_survives_any_junk_between_frames_and_any_chunking(junk, cut):
+    frames = [encode_frame(i, [0.5 * k + i / 10 for k in range(5)]) for i in range(5)]
+    stream = b"".join(j + f for j, f in zip(junk, [*frames, b""], strict=False))
+    parser = FrameParser()
+    got = []
+    for i in range(0, len(stream), cut):
+        got.extend(parser.feed(stream[i : i + cut]))  # never raises
+    # Junk can only cost frames, never invent one, and junk with no '$' costs none.
+    assert [f.seq for f in got] == sorted({f.seq for f in got})
+    assert all(0 <= f.seq < 5 for f in got)
+    if not any(b"$" in j for j in junk):
+        assert [f.seq for f in got] == list(range(5))
+
+
+def test_corrupted_frames_never_parse_as_good_ones():
+    rng = np.random.default_rng(3)
+    parser = FrameParser()
+    n_good = 0
+    for i in range(400):
+        frame = encode_frame(i, [1.0, 2.0, 3.0, 4.0, 4.5])
+        bad = corrupt(frame, rng)
+        got = parser.feed(bad + b"\n")
+        # Line noise in front leaves the frame itself intact: that one may parse.
+        n_good += len(got)
+        assert all(f.volts == (1.0, 2.0, 3.0, 4.0, 4.5) for f in got)
+    assert parser.stats.bad_frames > 200
+    assert n_good < 200
+
+
+# -- the emulator over a real pty ------------------------------------------------------------
+def test_emulator_on_a_pty_is_read_by_the_serial_reader(tmp_path: Path):
+    link = tmp_path / "glove0"
+    source = SimulatedGlove("open=0.5,closed=0.5", seed=4, loop=True)
+    with GloveEmulator(link, source, rate_hz=200.0, bad_fraction=0.2, seed=1) as emu:
+        assert link.is_symlink()
+        with SerialGloveSource(str(link)) as reader:
+            rows = reader.read_for(1.5)
+            stats = reader.parser.stats
+    assert not link.exists()  # the emulator removes its link
+    assert len(rows) > 100
+    volts = np.array(rows)
+    assert volts.shape[1] == 5 and np.all((volts > 0.5) & (volts < 5.0))
+    # Both poses came through: the fist reads higher on every strip.
+    assert np.all(volts.max(axis=0) - volts.min(axis=0) > 0.2)
+    # (line noise holding a '$' may cut one more frame short: a little slack)
+    assert stats.bad_frames > 5 and stats.bad_frames <= emu.corrupted + 2
+    assert stats.frames <= emu.sent and stats.lost >= stats.bad_frames - 3
+
+
+def test_a_port_that_does_not_exist_is_one_line(tmp_path: Path):
+    proc = run(
+        "glove", "record", "--port", str(tmp_path / "nope"), "--out", str(tmp_path / "r.csv"),
+        cwd=tmp_path,
+    )  # fmt: skip
+    one_line_error(proc, "cannot open glove port", "nope")
+    assert not (tmp_path / "r.csv").exists()
+
+
+# -- the commands ----------------------------------------------------------------------------
+def test_evaluate_json_has_the_stable_keys(tmp_path: Path):
+    proc = run("glove", "evaluate", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    assert set(got["svm"]) == {"accuracy"} and len(got["svm"]["accuracy"]) == 3
+    assert set(got["knn"]) == {"closest", "mv3", "mv5", "mv7"}
+    assert all(len(v) == 3 for v in got["knn"].values())
+    assert len(got["mlp"]["accuracy"]) == 3 and len(got["diameter_error_pct"]) == 3
+    assert [s["n"] for s in got["sets"]] == [26, 13, 32]  # the source's set sizes
+    assert got["features"] == "bend" and got["source"]["svm"] == [100.0, 100.0, 91.0]
+    table = run("glove", "evaluate", cwd=tmp_path)
+    assert "Table 2.2" in table.stdout and "MV 7" in table.stdout and "SVM" in table.stdout
+
+
+def test_generate_then_evaluate_from_the_csv_gives_the_same_figures(tmp_path: Path):
+    out = tmp_path / "glove.csv"
+    assert run("glove", "generate", "--out", str(out), "--seed", "2", cwd=tmp_path).returncode == 0
+    from_file = json.loads(
+        run("glove", "evaluate", "--data", str(out), "--json", cwd=tmp_path).stdout
+    )
+    direct = evaluate(generate(seed=2))
+    for key in ("svm", "knn", "mlp"):
+        assert from_file[key] == direct[key]
+
+
+def test_calibrate_and_record_round_trip_over_the_emulated_port(tmp_path: Path):
+    rec = tmp_path / "poses.csv"
+    # The open and closed hand recorded as rows, then calibrated from that file...
+    for pose in ("open", "closed"):
+        proc = run(
+            "glove", "record", "--simulate", f"{pose}=2", "--pose", pose, "--samples", "60",
+            "--seed", "3", "--out", str(rec), "--append", "--json", cwd=tmp_path,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+    cal_path = tmp_path / "cal.json"
+    proc = run("glove", "calibrate", "--csv", str(rec), "--out", str(cal_path), "--json",
+               cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    cal = GloveCalibration.load(cal_path)
+    assert cal.samples == {"open": 60, "closed": 60}
+    # ...agrees with calibrating the same simulated wearer directly.
+    direct = tmp_path / "direct.json"
+    proc = run("glove", "calibrate", "--simulate", "--seed", "3", "--out", str(direct),
+               cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    other = GloveCalibration.load(direct)
+    assert np.allclose(cal.open_v, other.open_v, atol=0.03)
+    assert np.allclose(cal.closed_v, other.closed_v, atol=0.03)
+    # Labelled grasps recorded from a glove on a pty, with that calibration.
+    link = tmp_path / "glove0"
+    grasps = tmp_path / "grasps.csv"
+    with GloveEmulator(link, SimulatedGlove("C20=60", seed=3), rate_hz=100.0, bad_fraction=0.1):
+        proc = run(
+            "glove", "record", "--port", str(link), "--object", "C20", "--samples", "40",
+            "--calibration", str(cal_path), "--set", "test1", "--wearer", "me",
+            "--out", str(grasps), "--json", cwd=tmp_path,
+        )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    assert summary["recorded"] == 40 and summary["glove"]["frames"] >= 40
+    back = GloveSamples.read_csv(grasps)
+    assert len(back) == 40 and back.calibrated
+    assert set(back.shape) == {"cylinder"} and set(back.object) == {"C20"}
+    assert back.diameter_mm[0] == pytest.approx(66.04, abs=0.01)
+    assert np.allclose(back.open_v[0], cal.open_v, atol=1e-4)
+    bends = back.features()
+    assert np.all((bends > 0.2) & (bends < 1.0))  # holding a can: part-way to a fist
+
+
+def test_bad_input_is_one_line_and_writes_nothing(tmp_path: Path):
+    out = tmp_path / "x.csv"
+    one_line_error(
+        run("glove", "record", "--simulate", "S2", "--pose", "sideways", "--out", str(out),
+            cwd=tmp_path),
+        "--pose", "sideways", "grasp",
+    )  # fmt: skip
+    one_line_error(
+        run("glove", "record", "--simulate", "S2", "--csv", "a.csv", "--out", str(out),
+            cwd=tmp_path),
+        "exactly one glove source",
+    )  # fmt: skip
+    one_line_error(run("glove", "evaluate", "--data", "missing.csv", cwd=tmp_path), "missing.csv")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("v_thumb,v_index,v_middle,v_ring,v_pinky\n1,2,3,4,five\n")
+    one_line_error(run("glove", "evaluate", "--data", str(bad), cwd=tmp_path), "line 2", "v_pinky")
+    cal = tmp_path / "cal.json"
+    cal.write_text("{not json")
+    one_line_error(
+        run("glove", "grasp", "--simulate", "S2", "--calibration", str(cal), cwd=tmp_path),
+        "cal.json",
+        "not JSON",
+    )
+    one_line_error(
+        run("glove", "grasp", "--simulate", "UO1", cwd=tmp_path), "UO1", "cylinders and spheres"
+    )
+    one_line_error(
+        run("glove", "calibrate", "--simulate", "--out", str(tmp_path / "c.txt"), cwd=tmp_path),
+        "--out",
+        ".json",
+    )
+    assert not out.exists() and not (tmp_path / "c.txt").exists()
+
+
+def test_glove_grasp_by_demonstration_on_the_simulated_hand(tmp_path: Path):
+    """A simulated wearer holds the can C20; the glove recognises a cylinder of about its
+    size, and the simulated H2 grasps that object and holds it."""
+    t0 = time.perf_counter()
+    proc = run("glove", "grasp", "--hand", "H2", "--backend", "sim", "--simulate", "C20",
+               "--height", "2.5", "--json", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    assert got["recognised"]["shape"] == "cylinder"
+    assert got["recognised"]["diameter_mm"] == pytest.approx(66.04, rel=0.15)
+    assert got["object"]["shape"] == "cylinder"
+    assert got["targets"].startswith("simulated operator")
+    grasp = got["grasp"]
+    assert got["success"] is True and grasp["success"] is True
+    assert grasp["object"] == got["object"]["id"]
+    assert grasp["undergrasps"] == []
+    assert [e["event"] for e in got["events"]][:2] == ["recognised", "say"]
+    assert got["glove"]["readings"] >= 50 + 25  # a second open, then a steady window
+    assert time.perf_counter() - t0 < 60
