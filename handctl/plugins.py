@@ -125,7 +125,7 @@ def discover(kind: str) -> list[PluginInfo]:
         try:
             obj = ep.load()
             _check_kind(kind, obj)
-        except Exception as exc:  # a third-party import may raise anything: report it
+        except (Exception, SystemExit) as exc:  # a plugin's import may raise (or exit): report
             info.status = _one_line(exc)
         else:
             info.obj = obj

@@ -128,6 +128,7 @@ def test_broken_plugins_are_listed_with_their_error_and_skipped(site, tmp_path):
     assert "not a handctl.modality.Modality subclass" in rows["modality", "notamodality"]["status"]
     assert "not callable" in rows["backend", "badbackend"]["status"]
     assert rows["modality", "badcmds"]["status"].startswith("commands(): RuntimeError")
+    assert rows["modality", "exits"]["status"] == "SystemExit: 3"
     assert all(rows[k]["distribution"] == "handctl-broken" for k in rows if "bad" in k[1])
 
     # The CLI still works around them, and the working plugin's commands are mounted.
