@@ -117,10 +117,15 @@ static void send_sensors(fw_state *st, uint8_t seq, uint32_t now_ms)
     p[3] = (uint8_t)(ms >> 24);
     p[4] = fw_flags(st);
     for (uint8_t i = 0; i < n; i++) {
-        if (st->adc_count) {
-            /* Mean of the samples since the last reply, rounded to the nearest count. */
-            st->adc_last[i] = (uint16_t)((st->adc_sum[i] + st->adc_count / 2) / st->adc_count);
+        uint32_t sum = st->adc_sum[i] + st->adc_count / 2;
+        if (st->adc_count && sum <= 0xFFFF) {
+            /* The usual case (a few dozen samples between replies): a 16-bit division, a
+             * third of the 32-bit one's ~600 cycles on the AVR, eight times per reply. */
+            st->adc_last[i] = (uint16_t)((uint16_t)sum / st->adc_count);
+        } else if (st->adc_count) {
+            st->adc_last[i] = (uint16_t)(sum / st->adc_count);
         }
+        /* Either way: the mean of the samples since the last reply, rounded half up. */
         put_u16(p + 5 + 2 * i, st->adc_last[i]);
     }
     p[5 + 2 * n] = st->pads;
