@@ -18,6 +18,7 @@ import typer
 
 from handctl import __version__
 from handctl.cli import batch as batch_cmd
+from handctl.cli import calibrate as calibrate_cmd
 from handctl.cli import dataset as dataset_cmd
 from handctl.cli import emulate as emulate_cmd
 from handctl.cli import grasp as grasp_cmd
@@ -42,6 +43,7 @@ app.add_typer(profile_cmd.app, name="profile")
 app.add_typer(objects_cmd.app, name="objects")
 app.add_typer(dataset_cmd.app, name="dataset")
 app.add_typer(plugins_cmd.app, name="plugins")
+app.add_typer(calibrate_cmd.app, name="calibrate")
 app.add_typer(batch_cmd.app, name="batch")
 app.command("grasp")(grasp_cmd.grasp)
 app.command("teach")(teach_cmd.teach)

@@ -242,6 +242,23 @@ class SerialHand(HandBackend):
         self._tick += 1
         return self._reading(t, sample)
 
+    def relaxed_sample(self) -> drivers.DeviceSample:
+        """One cycle with every servo's pulses off, for calibrating sensor zeros.
+
+        Turning pulses off is the one command that bypasses the safety guard: it moves
+        nothing (an unpowered hobby servo only goes limp) and cannot exceed any limit.
+        The next :meth:`reset` powers the hand again at its open angles.
+        """
+        if self.driver is None:
+            raise HandLinkError(f"port {self.port} is not open")
+        try:
+            sample = self.driver.exchange([0] * len(self.layout.servos))
+        except OSError:
+            self._lost = True
+            raise
+        self.last_sample = sample
+        return sample
+
     def _reading(self, t: float, sample: drivers.DeviceSample) -> HandReading:
         sensed: dict[str, tuple[float, float]] = {}
         for name, counts, (lsb, zero, sens, no_load, kt) in zip(

@@ -1,0 +1,160 @@
+"""The three calibration procedures, as library calls (``handctl calibrate`` is thin over them).
+
+* :func:`measure_current`: with every servo unpowered (pulses off: the one command that moves
+  nothing, so it needs no guard) the sensors read their zero; powered and holding the open
+  hand, with nothing to push against, they read the no-load current. The gain is the
+  datasheet's, or comes from a known current (measured with a meter on the idle servo).
+* :func:`thresholds_from_store`: mean and spread of the final torque of each sensed motor over
+  the taught grasps in a grasp store where it was active (as the source's Table 5.1 was made
+  from 112 grasps).
+* :func:`servo_ranges`: the pulse width at each motor's open and closed limits, from what the
+  operator found jogging the servo to them (default: the standard 180 degree map).
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Mapping
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from handctl.calibration.model import CalibrationError, CurrentCal, ServoRange, ThresholdStat
+from handctl.profile import HandProfile
+from handctl.units import nm_to_lbin
+
+if TYPE_CHECKING:
+    from handctl.hardware.serial.backend import SerialHand
+
+
+def measure_current(
+    hand: SerialHand,
+    *,
+    samples: int = 50,
+    known_current_a: float | None = None,
+) -> dict[str, CurrentCal]:
+    """Zero (V), sensitivity (V/A) and no-load current (A) of every current sensor.
+
+    ``hand`` is an opened serial hand at rest. ``samples`` control cycles are averaged for
+    each of the two states; with ``known_current_a`` the sensitivity is fitted from the
+    idle servos drawing that current instead of taken from the datasheet.
+    """
+    if samples < 5:
+        raise CalibrationError(f"--samples {samples}: at least 5 readings are needed")
+    if known_current_a is not None and not known_current_a > 0:
+        raise CalibrationError(f"--known-current {known_current_a:g}: must be above 0 A")
+    profile = hand.profile
+    names = hand.layout.sensors
+    if not names:
+        raise CalibrationError(f"hand {profile.name} has no current sensors to calibrate")
+    lsb = [
+        profile.sensors[s].adc_vref_v / (2 ** profile.sensors[s].adc_bits - 1)
+        for s in (profile.motor(n).sensor for n in names)
+        if s is not None
+    ]
+    relaxed = [hand.relaxed_sample().counts for _ in range(samples)]
+    hand.reset()
+    for _ in range(round(0.5 / hand.control_period_s)):  # let the start-up inrush pass
+        hand.step()
+    powered = []
+    for _ in range(samples):
+        hand.step()
+        assert hand.last_sample is not None
+        powered.append(hand.last_sample.counts)
+    out: dict[str, CurrentCal] = {}
+    for j, name in enumerate(names):
+        zero_v = statistics.fmean(s[j] for s in relaxed) * lsb[j]
+        idle_v = statistics.fmean(s[j] for s in powered) * lsb[j]
+        motor = profile.motor(name)
+        assert motor.sensor is not None
+        base = profile.sensors[motor.sensor]
+        if known_current_a is not None:
+            sens = (idle_v - zero_v) / known_current_a
+            if sens <= 0:
+                raise CalibrationError(
+                    f"motor {name}: the idle servo reads {idle_v:.3f} V, not above its zero "
+                    f"{zero_v:.3f} V; is it powered?"
+                )
+        else:
+            sens = base.sensitivity_v_per_a
+        out[name] = CurrentCal(
+            zero_v=round(zero_v, 5),
+            sensitivity_v_per_a=round(sens, 5),
+            no_load_current_a=round((idle_v - zero_v) / sens, 4),
+            torque_lbin_per_a=base.calibration.torque_lbin_per_a,
+        )
+    return out
+
+
+def thresholds_from_store(
+    profile: HandProfile, db: str | Path | None = None, *, min_grasps: int = 2
+) -> dict[str, ThresholdStat]:
+    """Per sensed motor: mean and sample spread (lb-in) of its final torque over the stored
+    grasps of this profile where it was active."""
+    from handctl.learn.store import GraspStore
+
+    with GraspStore(db, create=False) as store:
+        records = store.grasps(hand=profile.name, digest=profile.digest)
+        where = store.path
+    out: dict[str, ThresholdStat] = {}
+    for m in profile.motors:
+        if m.sensor is None:
+            continue
+        values = [
+            nm_to_lbin(t)
+            for r in records
+            if m.name in r.active and (t := r.torques_nm.get(m.name)) is not None
+        ]
+        if len(values) >= min_grasps:
+            out[m.name] = ThresholdStat(
+                mean_lbin=round(statistics.fmean(values), 4),
+                sd_lbin=round(statistics.stdev(values), 4),
+                n=len(values),
+            )
+    if not out:
+        raise CalibrationError(
+            f"{where}: fewer than {min_grasps} taught grasps with a sensed active motor of hand "
+            f"{profile.name} (this profile version); teach some first"
+        )
+    return out
+
+
+def parse_ranges(specs: list[str], profile: HandProfile) -> dict[str, tuple[float, float]]:
+    """``--range I=600:2400`` (us at the motor's min and max angle) per motor."""
+    by_lower = {n.lower(): n for n in profile.motor_names}
+    out: dict[str, tuple[float, float]] = {}
+    for spec in specs:
+        name, sep, value = spec.partition("=")
+        lo_s, colon, hi_s = value.partition(":")
+        try:
+            lo, hi = float(lo_s), float(hi_s)
+        except ValueError:
+            lo = hi = float("nan")
+        if not sep or not colon or not (0 < lo < 5000 and 0 < hi < 5000) or lo == hi:
+            raise CalibrationError(
+                f"--range {spec!r}: give MOTOR=US_AT_MIN:US_AT_MAX, e.g. I=600:2400 "
+                "(pulse widths in us, 0..5000, different)"
+            )
+        motor = profile.motor(by_lower.get(name.strip().lower(), name.strip())).name
+        out[motor] = (lo, hi)
+    return out
+
+
+def servo_ranges(
+    profile: HandProfile, measured: Mapping[str, tuple[float, float]]
+) -> dict[str, ServoRange]:
+    """A pulse map per motor: measured ``(us at min_deg, us at max_deg)`` where given, the
+    standard 180 degree map elsewhere (written out, so the file says what is used)."""
+    out: dict[str, ServoRange] = {}
+    default = ServoRange()
+    for m in profile.motors:
+        if m.name in measured:
+            lo, hi = measured[m.name]
+            out[m.name] = ServoRange(m.min_deg, lo, m.max_deg, hi)
+        else:
+            out[m.name] = ServoRange(
+                m.min_deg,
+                round(default.angle_to_us(m.min_deg), 2),
+                m.max_deg,
+                round(default.angle_to_us(m.max_deg), 2),
+            )
+    return out

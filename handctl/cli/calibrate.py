@@ -1,0 +1,249 @@
+"""``handctl calibrate``: measure one physical hand and store it in calibration/<hand-id>.json.
+
+``current`` measures the current sensors over the serial line, ``thresholds`` summarises the
+final torques of taught grasps in a grasp store (the source's Table 5.1), ``servo`` records
+each servo's pulse range. Each writes its own section and keeps the others.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+from handctl.cli.common import (
+    BaudOpt,
+    HandOpt,
+    JsonOpt,
+    PortOpt,
+    ProtocolOpt,
+    backend_options,
+    load_hand,
+)
+from handctl.cli.output import Output
+from handctl.errors import HandctlError
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from handctl.calibration.model import Calibration
+    from handctl.profile import HandProfile
+
+
+app = typer.Typer(
+    help="Calibrate a physical hand: current sensors, torque thresholds, servo pulse ranges.",
+    no_args_is_help=True,
+)
+
+HandIdOpt = Annotated[
+    str,
+    typer.Option("--hand-id", help="Name of the physical hand (file calibration/<id>.json)."),
+]
+OutOpt = Annotated[
+    str | None,
+    typer.Option("--out", help="Calibration file to write (default: calibration/<hand-id>.json)."),
+]
+FreshOpt = Annotated[
+    bool,
+    typer.Option("--fresh", help="Start a new file instead of updating (e.g. a stale one)."),
+]
+
+
+def _open_file(
+    profile: HandProfile, hand_id: str, out: str | None, fresh: bool
+) -> tuple[Calibration, Path]:
+    """The calibration to update and where it goes; refuses a stale or foreign one."""
+
+    from handctl.calibration.model import (
+        Calibration,
+        calibration_dir,
+        check_hand_id,
+        load_calibration,
+    )
+    from handctl.outfiles import check_output_path
+
+    check_hand_id(hand_id)
+    if out is None:
+        folder = calibration_dir()
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"{hand_id}.json"
+    else:
+        path = Path(out)
+    check_output_path(path, (".json",), what="--out")
+    if path.exists() and not fresh:
+        cal = load_calibration(path, profile)  # stale/foreign -> one line (use --fresh)
+        if cal.hand_id != hand_id:
+            raise HandctlError(
+                f"{path} calibrates hand {cal.hand_id!r}, not {hand_id!r}; give another --out"
+            )
+    else:
+        cal = Calibration.blank(profile, hand_id)
+    return cal, path
+
+
+def _summary(cal: Calibration, path: Any, section: str) -> dict[str, Any]:
+    data = cal.to_json()
+    return {
+        "file": str(path),
+        "hand_id": cal.hand_id,
+        "profile": cal.profile,
+        section: data[section],
+    }
+
+
+@app.command("current")
+def current(
+    hand_id: HandIdOpt,
+    port: PortOpt = None,
+    hand: HandOpt = "H2",
+    protocol: ProtocolOpt = "firmware",
+    baud: BaudOpt = 115200,
+    samples: Annotated[int, typer.Option(help="Readings averaged per state.")] = 50,
+    known_current: Annotated[
+        float | None,
+        typer.Option(
+            "--known-current",
+            help="Current (A) the idle powered servos draw, measured with a meter: fits the "
+            "sensor gain. Default: the datasheet gain (the profile's sensor model).",
+        ),
+    ] = None,
+    out: OutOpt = None,
+    fresh: FreshOpt = False,
+    json_out: JsonOpt = False,
+) -> None:
+    """Zero offset (servos unpowered) and no-load current (servos idle) of every sensor."""
+    from handctl.calibration.procedures import measure_current
+    from handctl.plugins import backend_factory
+
+    output = Output(json_out)
+    profile = load_hand(hand)
+    cal, path = _open_file(profile, hand_id, out, fresh)
+    options = backend_options(
+        "serial",
+        seed=0,
+        gui=False,
+        port=port,
+        protocol=protocol,
+        baud=baud,
+        calibration=None,
+        pace="realtime",
+    )
+    from handctl.hardware.serial.backend import SerialHand
+
+    backend = backend_factory("serial")(profile, options)
+    if not isinstance(backend, SerialHand):
+        raise HandctlError("calibrate current needs handctl's serial backend")
+    backend.open()
+    try:
+        measured = measure_current(backend, samples=samples, known_current_a=known_current)
+    except OSError as exc:
+        raise HandctlError(f"lost the hand during calibration: {exc}; nothing written") from None
+    finally:
+        backend.close()
+    cal.current.update(measured)
+    cal.save(path)
+    data = _summary(cal, path, "current")
+
+    def render(console: Console) -> None:
+        from rich.table import Table
+
+        table = Table(title=f"current sensors of {hand_id} ({profile.name})", title_justify="left")
+        for col in ("motor", "zero V", "V/A", "no-load A", "lb-in/A"):
+            table.add_column(col, justify="right" if col != "motor" else "left")
+        for name, c in measured.items():
+            table.add_row(
+                name,
+                f"{c.zero_v:.4f}",
+                f"{c.sensitivity_v_per_a:.4f}",
+                f"{c.no_load_current_a:.3f}",
+                f"{c.torque_lbin_per_a:g}",
+            )
+        console.print(table)
+        console.print(f"written to {path}")
+
+    output.result(data, render)
+
+
+@app.command("thresholds")
+def thresholds(
+    hand_id: HandIdOpt,
+    hand: HandOpt = "H2",
+    db: Annotated[str | None, typer.Option("--db", help="Grasp store (default: yours).")] = None,
+    out: OutOpt = None,
+    fresh: FreshOpt = False,
+    json_out: JsonOpt = False,
+) -> None:
+    """Per finger: mean and spread of the final torque over taught grasps (Table 5.1)."""
+    from handctl.calibration.procedures import thresholds_from_store
+
+    output = Output(json_out)
+    profile = load_hand(hand)
+    cal, path = _open_file(profile, hand_id, out, fresh)
+    stats = thresholds_from_store(profile, db)
+    cal.thresholds.update(stats)
+    cal.save(path)
+    data = _summary(cal, path, "thresholds")
+
+    def render(console: Console) -> None:
+        from rich.table import Table
+
+        table = Table(
+            title=f"torque for a secure grasp, {hand_id} ({profile.name}), lb-in",
+            title_justify="left",
+        )
+        for col in ("motor", "mean", "spread (sd)", "grasps", "profile threshold"):
+            table.add_column(col, justify="right" if col != "motor" else "left")
+        for name, st in stats.items():
+            thr = profile.motor(name).threshold_lbin
+            table.add_row(name, f"{st.mean_lbin:.2f}", f"{st.sd_lbin:.2f}", str(st.n), f"{thr:g}")
+        console.print(table)
+        console.print(f"written to {path}")
+
+    output.result(data, render)
+
+
+@app.command("servo")
+def servo(
+    hand_id: HandIdOpt,
+    hand: HandOpt = "H2",
+    pulse_range: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--range",
+            help="MOTOR=US_AT_MIN:US_AT_MAX: the pulse widths (us) that put the motor at its "
+            "profile min and max angles, found by jogging it (repeatable). Others: the "
+            "standard 180 degree map.",
+        ),
+    ] = None,
+    out: OutOpt = None,
+    fresh: FreshOpt = False,
+    json_out: JsonOpt = False,
+) -> None:
+    """Record each servo's pulse range (pulse width at its open and closed limits)."""
+    from handctl.calibration.procedures import parse_ranges, servo_ranges
+
+    output = Output(json_out)
+    profile = load_hand(hand)
+    measured = parse_ranges(pulse_range or [], profile)
+    cal, path = _open_file(profile, hand_id, out, fresh)
+    ranges = servo_ranges(profile, measured)
+    cal.servo.update(ranges)
+    cal.save(path)
+    data = _summary(cal, path, "servo")
+
+    def render(console: Console) -> None:
+        from rich.table import Table
+
+        table = Table(title=f"servo pulse ranges of {hand_id} ({profile.name})")
+        for col in ("motor", "min°", "us", "max°", "us", "source"):
+            table.add_column(col)
+        for name, r in ranges.items():
+            src = "measured" if name in measured else "standard map"
+            table.add_row(
+                name, f"{r.deg_lo:g}", f"{r.us_lo:g}", f"{r.deg_hi:g}", f"{r.us_hi:g}", src
+            )
+        console.print(table)
+        console.print(f"written to {path}")
+
+    output.result(data, render)
