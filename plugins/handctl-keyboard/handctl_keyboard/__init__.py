@@ -49,12 +49,15 @@ class KeyboardTeach(Modality):
         from handctl_keyboard.state import TeachState
 
         super().start(ctx)
-        speed = ctx.options.get("close_deg_per_s", 25.0)
+        raw = ctx.options.get("close_deg_per_s", 25.0)
         try:
-            speed = float(speed)
-            self.state = TeachState(ctx.profile, ctx.object, ctx.height_in, close_deg_per_s=speed)
-        except ValueError as exc:
-            raise HandctlError(f"keyboard option close_deg_per_s={speed!r}: {exc}") from None
+            self.state = TeachState(
+                ctx.profile, ctx.object, ctx.height_in, close_deg_per_s=float(raw)
+            )
+        except ValueError:
+            raise HandctlError(
+                f"keyboard option close_deg_per_s={raw!r}: allowed a positive number of deg/s"
+            ) from None
         what = (
             f"object {ctx.object.id} at {ctx.height_in:g} in"
             if ctx.object is not None and ctx.height_in is not None
