@@ -151,10 +151,6 @@ def servo_ranges(
             lo, hi = measured[m.name]
             out[m.name] = ServoRange(m.min_deg, lo, m.max_deg, hi)
         else:
-            out[m.name] = ServoRange(
-                m.min_deg,
-                round(default.angle_to_us(m.min_deg), 2),
-                m.max_deg,
-                round(default.angle_to_us(m.max_deg), 2),
-            )
+            lo, hi = default.angle_to_us(m.min_deg), default.angle_to_us(m.max_deg)
+            out[m.name] = ServoRange(m.min_deg, lo, m.max_deg, hi)
     return out

@@ -1,0 +1,161 @@
+"""Calibration files (round trip, stale and foreign ones refused) and the three procedures,
+the current one measured over the emulated serial line."""
+
+from __future__ import annotations
+
+import json
+import statistics
+from pathlib import Path
+
+import pytest
+
+from handctl.calibration.model import (
+    Calibration,
+    CalibrationError,
+    CurrentCal,
+    ServoRange,
+    ThresholdStat,
+    load_calibration,
+)
+from handctl.calibration.procedures import (
+    measure_current,
+    parse_ranges,
+    servo_ranges,
+    thresholds_from_store,
+)
+from handctl.errors import HandctlError
+from handctl.hardware.serial.backend import SerialHand
+from handctl.hardware.serial.emulator import Emulator
+from handctl.learn.records import GraspRecord
+from handctl.learn.store import GraspStore
+from handctl.objects import catalog
+from handctl.profile import builtin_profiles, load_profile
+from handctl.units import lbin_to_nm, nm_to_lbin
+from tests.cli import run
+
+H2 = load_profile("H2")
+
+
+def _full(profile=H2) -> Calibration:
+    cal = Calibration.blank(profile, "lab-h2")
+    cal.servo["I"] = ServoRange(0.0, 610.0, 105.0, 1790.0)
+    cal.current["M"] = CurrentCal(2.531, 0.181, 0.69, 5.3)
+    cal.thresholds["R"] = ThresholdStat(0.97, 0.31, 12)
+    return cal
+
+
+def test_round_trip(tmp_path: Path) -> None:
+    cal = _full()
+    path = cal.save(tmp_path / "lab-h2.json")
+    back = load_calibration(path, H2)
+    assert back.to_json() == cal.to_json()
+    assert back.servo_range("I").angle_to_us(105.0) == pytest.approx(1790.0)
+    assert back.servo_range("M") == ServoRange()  # not measured: the standard map
+    assert back.current_cal(H2, "M") == cal.current["M"]
+    assert back.current_cal(H2, "I").zero_v == H2.sensors["acs712"].calibration.zero_v
+    assert back.current_cal(H2, "T1") is None
+
+
+def test_stale_foreign_and_damaged_calibrations_are_refused(tmp_path: Path) -> None:
+    path = _full().save(tmp_path / "lab-h2.json")
+    # The same hand's profile, edited after calibrating: a different digest.
+    text = (
+        builtin_profiles()["H2"]
+        .read_text()
+        .replace("threshold_lbin = 1.43", "threshold_lbin = 1.5")
+    )
+    edited = tmp_path / "H2.toml"
+    edited.write_text(text)
+    with pytest.raises(CalibrationError, match="stale calibration"):
+        load_calibration(path, load_profile(edited))
+    with pytest.raises(CalibrationError, match="for profile 'H2', not 'H1'"):
+        load_calibration(path, load_profile("H1"))
+    data = json.loads(path.read_text())
+    for change, match in [
+        ({"schema": 2}, "schema 2"),
+        ({"servo": {"I": {"deg_lo": 0, "us_lo": 5, "deg_hi": 0, "us_hi": 9}}}, "two distinct"),
+        ({"current": {"Q": {**data["current"]["M"]}}}, "unknown motor"),
+    ]:
+        bad = tmp_path / "bad.json"
+        bad.write_text(json.dumps({**data, **change}))
+        with pytest.raises(
+            CalibrationError if match != "unknown motor" else Exception, match=match
+        ):
+            load_calibration(bad, H2)
+    (tmp_path / "junk.json").write_text("{not json")
+    with pytest.raises(CalibrationError, match="bad JSON"):
+        load_calibration(tmp_path / "junk.json", H2)
+
+
+def test_a_stale_calibration_is_one_line_from_the_cli(tmp_path: Path) -> None:
+    path = _full(load_profile("H1")).save(tmp_path / "old.json")
+    r = run(
+        "grasp", "--backend", "serial", "--port", str(tmp_path / "none"), "--calibration",
+        str(path), "--hand", "H2", "--object", "C22", "--angles", "I=40", cwd=tmp_path,
+    )  # fmt: skip
+    assert r.returncode == 2
+    assert r.stderr.count("\n") == 1 and "not 'H2'" in r.stderr
+    assert "Traceback" not in r.stderr
+
+
+def test_current_calibration_over_the_line_removes_a_zero_drift(tmp_path: Path) -> None:
+    drift = 0.05  # V: a sensor whose zero sits 50 mV above the datasheet's 2.5 V
+    with Emulator(H2, tmp_path / "hand", zero_drift_v=drift, line_timing=False) as emu:
+        with SerialHand(H2, str(emu.link), pace=False) as hand:
+            measured = measure_current(hand, samples=20, known_current_a=None)
+            raw = [hand.step().motors["I"].torque_nm for _ in range(20)]
+        cal = Calibration.blank(H2, "lab-h2")
+        cal.current.update(measured)
+        with SerialHand(H2, str(emu.link), pace=False, calibration=cal) as hand:
+            fixed = [hand.step().motors["I"].torque_nm for _ in range(20)]
+    for name, c in measured.items():
+        assert c.zero_v == pytest.approx(2.5 + drift, abs=0.01), name
+        servo = H2.servos[H2.motor(name).servo]
+        assert c.no_load_current_a == pytest.approx(servo.no_load_current_a, abs=0.05)
+    # Uncalibrated, the drift reads as a torque near the index's grasp threshold; calibrated,
+    # the idle finger reads about nothing.
+    assert nm_to_lbin(statistics.fmean(raw)) > 1.0
+    assert abs(nm_to_lbin(statistics.fmean(fixed))) < 0.2
+
+
+def test_thresholds_are_the_mean_and_spread_of_taught_final_torques(tmp_path: Path) -> None:
+    db = tmp_path / "grasps.db"
+    torques = {"I": [1.2, 1.5, 1.7], "M": [1.0, 1.3, 1.1], "P": [0.5]}  # lb-in
+    with GraspStore(db) as store:
+        for k in range(3):
+            t = {n: lbin_to_nm(v[k]) for n, v in torques.items() if k < len(v)}
+            active = list(t)
+            angles = {n: 40.0 + k for n in active}
+            store.add(GraspRecord.of(H2, catalog()["C22"], 1.0 + k, angles, active, torques_nm=t))
+    stats = thresholds_from_store(H2, db)
+    assert set(stats) == {"I", "M"}  # one grasp of P is no spread
+    for name in ("I", "M"):
+        assert stats[name].n == 3
+        assert stats[name].mean_lbin == pytest.approx(statistics.fmean(torques[name]), abs=1e-3)
+        assert stats[name].sd_lbin == pytest.approx(statistics.stdev(torques[name]), abs=1e-3)
+    with pytest.raises(CalibrationError, match="fewer than"):
+        thresholds_from_store(load_profile("H1"), db)
+
+
+def test_servo_ranges_and_their_one_line_errors() -> None:
+    ranges = servo_ranges(H2, parse_ranges(["i=600:1800"], H2))
+    assert ranges["I"].angle_to_us(H2.motor("I").max_deg) == pytest.approx(1800)
+    assert ranges["M"].angle_to_us(90.0) == pytest.approx(1500)
+    for bad in ["I=600", "I=a:b", "I=700:700", "Z=600:1800"]:
+        with pytest.raises(HandctlError, match=r"--range|unknown motor"):
+            parse_ranges([bad], H2)
+
+
+def test_calibrate_servo_cli_writes_the_file_and_keeps_other_sections(tmp_path: Path) -> None:
+    path = _full().save(tmp_path / "calibration.json")
+    r = run(
+        "calibrate", "servo", "--hand-id", "lab-h2", "--range", "M=550:1700",
+        "--out", str(path), "--json", cwd=tmp_path,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["servo"]["M"] == {"deg_lo": 0.0, "us_lo": 550.0, "deg_hi": 105.0, "us_hi": 1700.0}
+    back = load_calibration(path, H2)
+    assert back.thresholds == _full().thresholds  # other sections kept
+    r = run("calibrate", "servo", "--hand-id", "x y", cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.startswith("handctl: error: hand id")
