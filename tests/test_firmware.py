@@ -695,9 +695,12 @@ def test_serial_backend_passes_conformance_on_the_firmware_in_simavr(simavr_port
     from handctl.profile import load_profile
 
     profile = load_profile("H2")
-    check_backend(lambda: SerialHand(profile, simavr_port))
+    # simavr runs at about real time only on an idle core: a board's reply timeout would
+    # measure this machine's load, not the firmware
+    timeout_s = 0.5
+    check_backend(lambda: SerialHand(profile, simavr_port, reply_timeout_s=timeout_s))
 
-    hand = SerialHand(profile, simavr_port)
+    hand = SerialHand(profile, simavr_port, reply_timeout_s=timeout_s)
     hand.open()
     try:
         hand.reset()

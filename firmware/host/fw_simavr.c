@@ -243,7 +243,7 @@ static int run_pty(avr_irq_t *uart_in, const char *link, double seconds)
     uint8_t inbuf[256];
     size_t in_len = 0, in_pos = 0;
     double t0 = wall_s();
-    uint64_t next_check_us = 0;
+    avr_cycle_count_t next_check = 0, check_every = avr_usec_to_cycles(avr, 50);
     const char *why = "end";
     while (!stop_requested) {
         int state = avr_run(avr);
@@ -251,11 +251,12 @@ static int run_pty(avr_irq_t *uart_in, const char *link, double seconds)
             why = state == cpu_Done ? "done" : "crashed";
             break;
         }
-        uint64_t t = now_us();
-        if (t < next_check_us) {
+        /* Poll the pty every 50 us of simulated time, not after every instruction. */
+        if (avr->cycle < next_check) {
             continue;
         }
-        next_check_us = t + 50; /* poll the pty every 50 us of simulated time */
+        next_check = avr->cycle + check_every;
+        uint64_t t = now_us();
         if (seconds > 0 && t >= (uint64_t)(seconds * 1e6)) {
             break;
         }
@@ -352,6 +353,7 @@ int main(int argc, char **argv)
     /* Bytes waiting for the UART: the current send event and how far into it. */
     size_t send_ev = (size_t)-1, send_pos = 0;
     const char *why = "end";
+    avr_cycle_count_t next_check = 0, check_every = avr_usec_to_cycles(avr, 5);
     for (;;) {
         int state = avr_run(avr);
         if (state == cpu_Done) {
@@ -362,6 +364,11 @@ int main(int argc, char **argv)
             why = "crashed";
             break;
         }
+        /* Script events and UART input are looked at every 5 us of simulated time. */
+        if (avr->cycle < next_check) {
+            continue;
+        }
+        next_check = avr->cycle + check_every;
         uint64_t t = now_us();
         int stop = 0;
         while (next < n_ev && ev[next].t_us <= t && send_ev == (size_t)-1) {
