@@ -316,3 +316,29 @@ def test_glove_grasp_by_demonstration_on_the_simulated_hand(tmp_path: Path):
     assert [e["event"] for e in got["events"]][:2] == ["recognised", "say"]
     assert got["glove"]["readings"] >= 50 + 25  # a second open, then a steady window
     assert time.perf_counter() - t0 < 60
+
+
+def test_glove_grasp_takes_the_nearest_taught_grasp_when_the_store_has_one(tmp_path: Path):
+    from handctl.learn.records import GraspRecord
+    from handctl.learn.store import GraspStore
+    from handctl.objects import catalog_object
+    from handctl.profile import load_profile
+
+    profile = load_profile("H2")
+    pattern = {m.name: m.rest_deg for m in profile.motors}
+    closing = [m for m in profile.motors if m.max_deg > m.rest_deg + 30][:3]
+    for m in closing:
+        pattern[m.name] = m.rest_deg + 0.5 * (m.max_deg - m.rest_deg)
+    db = tmp_path / "taught.sqlite"
+    with GraspStore(db) as store:
+        gid = store.add(
+            GraspRecord.of(profile, catalog_object("C20"), 2.5, pattern, [m.name for m in closing])
+        )
+    proc = run("glove", "grasp", "--hand", "H2", "--simulate", "C20", "--db", str(db),
+               "--controller", "open-loop", "--json", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    assert got["targets"] == f"taught #{gid} (C20 at 2.5 in)"
+    motors = got["grasp"]["motors"]
+    for m in closing:  # stage 1 aimed at the taught angles
+        assert motors[m.name]["target_deg"] == pytest.approx(pattern[m.name], abs=0.01)
