@@ -115,6 +115,11 @@ def backend_options(
         raise HandctlError(f"--protocol {protocol!r}: allowed firmware or maestro")
     if baud <= 0:
         raise HandctlError(f"--baud {baud}: must be a positive bit rate, e.g. 115200")
+    if backend == "serial" and not port:
+        raise HandctlError(
+            "--backend serial needs --port: a device path (/dev/ttyACM0), the link "
+            "`handctl emulate` made, or a URL such as socket://host:port"
+        )
     if backend == "sim" and (port is not None or calibration is not None):
         raise HandctlError("--port and --calibration are for a real hand (--backend serial)")
     return BackendOptions(

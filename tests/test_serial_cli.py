@@ -1,0 +1,116 @@
+"""The user's path: ``handctl emulate`` in one process, ``handctl grasp --backend serial`` in
+another, over a real pseudo-terminal; a lost link is one line and exit code 2."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from handctl.hardware.serial.emulator import Emulator, parse_faults
+from handctl.learn.records import GraspRecord
+from handctl.learn.store import GraspStore
+from handctl.objects import catalog
+from handctl.profile import load_profile
+from tests.cli import run
+
+H2 = load_profile("H2")
+
+
+def _emulate(tmp_path: Path, *args: str) -> subprocess.Popen[str]:
+    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "handctl", "emulate", "--hand", "H2", *args, "--json"],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def test_emulate_in_one_process_grasp_in_another_over_maestro(tmp_path: Path) -> None:
+    """The taught C22 grasp, as a user would run it on the simulated hand, over the line."""
+    from handctl import session
+
+    taught = session.auto_teach(H2, catalog()["C22"], 2.5)
+    angles = ",".join(f"{k}={v:.2f}" for k, v in taught.pattern.items())
+    link = tmp_path / "hand"
+    emu = _emulate(
+        tmp_path, "--protocol", "maestro", "--link", str(link), "--object", "C22",
+        "--height", "2.5", "--duration", "120",
+    )  # fmt: skip
+    try:
+        for _ in range(200):
+            if link.is_symlink():
+                break
+            time.sleep(0.05)
+        assert link.is_symlink(), emu.stderr.read() if emu.poll() is not None else "no link"
+        r = run(
+            "grasp", "--backend", "serial", "--protocol", "maestro", "--port", str(link),
+            "--pace", "free", "--hand", "H2", "--object", "C22", "--height", "2.5",
+            "--angles", angles, "--controller", "event", "--json", cwd=tmp_path,
+        )  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        result = json.loads(r.stdout)
+        assert result["backend"] == "serial" and result["error"] is None
+        assert result["success"] is True  # the hold test ran on the emulator's object
+        assert result["undergrasps"] == []
+        assert result["motors"]["I"]["stopped_by"] == "torque"
+    finally:
+        emu.send_signal(signal.SIGINT)
+        out, err = emu.communicate(timeout=20)
+    assert emu.returncode == 0, err
+    summary = json.loads(out)
+    assert summary["protocol"] == "maestro" and summary["commands_received"] > 500
+    assert not link.exists()  # the emulator took its link away
+
+
+def test_lost_link_mid_grasp_is_one_line_exit_2_and_the_store_is_intact(tmp_path: Path) -> None:
+    db = tmp_path / "grasps.db"
+    angles = {"T1": 130.0, "T2": 140.0, "T3": 30.0, "T4": 20.0, "I": 60.0, "M": 60.0}
+    with GraspStore(db) as store:
+        store.add(GraspRecord.of(H2, catalog()["C22"], 2.5, angles, list(angles)))
+        before = [r.to_json() for r in store.grasps()]
+    faults = parse_faults(["disconnect-after=1s"], H2)
+    link = tmp_path / "hand"
+    with Emulator(H2, link, obj=catalog()["C22"], height_in=2.5, faults=faults):
+        r = run(
+            "grasp", "--backend", "serial", "--port", str(link), "--pace", "free",
+            "--hand", "H2", "--object", "C22", "--height", "2.5", "--pattern", "taught",
+            "--db", str(db), "--json", cwd=tmp_path,
+        )  # fmt: skip
+    assert r.returncode == 2
+    assert r.stderr.startswith("handctl: error: lost the hand during the grasp")
+    assert r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
+    result = json.loads(r.stdout)  # the result is still printed, with its error
+    assert result["error"].startswith("lost the hand") and result["success"] is False
+    with GraspStore(db) as store:
+        assert [x.to_json() for x in store.grasps()] == before
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["grasp", "--backend", "serial", "--object", "C22", "--angles", "I=40"], "needs --port"),
+        (["grasp", "--backend", "serial", "--port", "x", "--protocol", "can"], "--protocol"),
+        (["grasp", "--port", "/dev/ttyACM0", "--angles", "I=40"], "--backend serial"),
+        (["grasp", "--backend", "serial", "--port", "/nonexistent/tty", "--object", "C22",
+          "--angles", "I=40"],
+         "cannot open port '/nonexistent/tty'"),
+        (["emulate", "--link", "/nonexistent/dir/hand"], "directory does not exist"),
+        (["emulate", "--link", "hand", "--fault", "boom=1"], "unknown --fault 'boom'"),
+        (["emulate", "--link", "hand", "--protocol", "can"], "unknown protocol 'can'"),
+    ],
+)  # fmt: skip
+def test_bad_serial_input_is_one_line(tmp_path: Path, args: list[str], message: str) -> None:
+    r = run(*args, cwd=tmp_path)
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.startswith("handctl: error: ") and message in r.stderr
+    assert r.stderr.count("\n") == 1
