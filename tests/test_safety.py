@@ -43,14 +43,14 @@ def guard(profile: HandProfile) -> SafetyGuard:
 
 def test_commands_are_clamped_to_the_motor_limits(profile: HandProfile) -> None:
     g = guard(profile)
-    r = reading(profile)
+    periods = (reading(profile, 0.02 * k) for k in range(10_000))
     for m in profile.motors:
         for _ in range(20):  # enough periods for the step limit to let it get there
-            applied = g.filter({m.name: m.max_deg + 500.0}, r)[m.name]
+            applied = g.filter({m.name: m.max_deg + 500.0}, next(periods))[m.name]
             assert applied <= m.max_deg
         assert g.commands[m.name] == m.max_deg
         for _ in range(20):
-            applied = g.filter({m.name: m.min_deg - 500.0}, r)[m.name]
+            applied = g.filter({m.name: m.min_deg - 500.0}, next(periods))[m.name]
             assert applied >= m.min_deg
         assert g.commands[m.name] == m.min_deg
     assert g.clamped  # every changed command is recorded
@@ -65,10 +65,23 @@ def test_a_command_moves_at_most_one_step_per_period(profile: HandProfile) -> No
     # The backend ramps once per period; in the period it was commanded the motor has had
     # its step. The rest of the jump follows one step per period, without being asked again.
     assert g.ramp(reading(profile)) == {}
-    assert g.ramp(reading(profile)) == {name: rest + 2 * step}
-    assert g.ramp(reading(profile)) == {name: rest + 3 * step}
-    assert g.ramp(reading(profile)) == {}
+    assert g.ramp(reading(profile, 0.02)) == {name: rest + 2 * step}
+    assert g.ramp(reading(profile, 0.04)) == {name: rest + 3 * step}
+    assert g.ramp(reading(profile, 0.06)) == {}
     assert not g.clamped  # within the limits: nothing was refused
+
+
+def test_many_commands_in_one_period_add_up_to_one_step(profile: HandProfile) -> None:
+    g = guard(profile)
+    step = profile.safety.max_step_deg
+    rest = profile.motor("M").rest_deg
+    r = reading(profile)
+    for k in range(1, 31):  # a plugin (or a bug) asking 30 times in one period
+        applied = g.filter({"M": rest + k * step}, r)["M"]
+        assert applied <= rest + step
+    assert g.commands["M"] == rest + step
+    # The next period starts from there: one more step.
+    assert g.filter({"M": rest + 30 * step}, reading(profile, 0.02))["M"] == rest + 2 * step
 
 
 def test_a_far_command_moves_one_step_per_period_through_the_backend(

@@ -47,6 +47,8 @@ class SafetyGuard:
         self._torques: dict[str, deque[float]] = {}
         self._observed_t: float | None = None
         self._fresh: set[str] = set()
+        self._period_t: float | None = None
+        self._period_base: dict[str, float] = {}
 
     def reset(self) -> None:
         self.released.clear()
@@ -56,6 +58,8 @@ class SafetyGuard:
         self._torques.clear()
         self._observed_t = None
         self._fresh.clear()
+        self._period_t = None
+        self._period_base = {}
         self._commands = {m.name: m.rest_deg for m in self.profile.motors}
 
     @property
@@ -79,6 +83,9 @@ class SafetyGuard:
 
     def _apply(self, targets: Mapping[str, float], reading: HandReading) -> dict[str, float]:
         applied: dict[str, float] = {}
+        if reading.t_s != self._period_t:
+            self._period_t = reading.t_s
+            self._period_base = {}
         max_step = self.profile.safety.max_step_deg
         for name, asked in targets.items():
             motor = self.profile.motor(name)  # unknown motor -> CommandError
@@ -88,9 +95,12 @@ class SafetyGuard:
                     f"motor {name}: command is NaN; allowed {motor.min_deg}..{motor.max_deg} deg"
                 )
             last = self._commands.get(name, motor.rest_deg)
+            # The step limit is per control period, not per call: many commands within one
+            # period all step from where the motor was when the period began.
+            base = self._period_base.setdefault(name, last)
             value = min(max(asked_f, motor.min_deg), motor.max_deg)
             goal = value
-            value = min(max(value, last - max_step), last + max_step)
+            value = min(max(value, base - max_step), base + max_step)
             if name in self.released:
                 value = motor.rest_deg
             if value > last:
