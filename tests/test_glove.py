@@ -342,3 +342,23 @@ def test_glove_grasp_takes_the_nearest_taught_grasp_when_the_store_has_one(tmp_p
     motors = got["grasp"]["motors"]
     for m in closing:  # stage 1 aimed at the taught angles
         assert motors[m.name]["target_deg"] == pytest.approx(pattern[m.name], abs=0.01)
+
+
+def test_glove_grasp_from_a_glove_on_a_serial_port(tmp_path: Path):
+    """The whole user path over a real pty: a calibrated (emulated) glove streams frames,
+    some corrupted; the session waits in wall time for a steady hold, then grasps."""
+    cal = tmp_path / "cal.json"
+    assert run("glove", "calibrate", "--simulate", "--seed", "6", "--out", str(cal),
+               cwd=tmp_path).returncode == 0  # fmt: skip
+    link = tmp_path / "glove0"
+    source = SimulatedGlove("open=1.5,S7=30", seed=6)  # the same simulated wearer
+    with GloveEmulator(link, source, rate_hz=50.0, bad_fraction=0.05, seed=2):
+        proc = run("glove", "grasp", "--hand", "H2", "--port", str(link), "--calibration",
+                   str(cal), "--timeout", "15", "--json", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    assert got["glove"]["source"] == "port" and got["glove"]["frames"] >= 75
+    assert got["glove"]["bad_frames"] >= 0 and "lost_frames" in got["glove"]
+    assert got["recognised"]["shape"] == "sphere"
+    assert got["recognised"]["diameter_mm"] == pytest.approx(82.55, rel=0.15)
+    assert got["grasp"]["object"].startswith("glove-sphere-")
