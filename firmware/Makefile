@@ -11,6 +11,7 @@
 #   make host                 the protocol core as a host shared library (for the tests)
 #   make simavr               a libsimavr harness that runs firmware.elf (for the tests)
 #   make FW_BAUD=57600        another line rate (the host must use the same)
+#   make FW_DEFINES=-DPAD_ACTIVE_LOW=0   pads that drive their pin high
 
 BOARD ?= uno
 FW_BAUD ?= 115200
@@ -42,10 +43,20 @@ ARDUINO_QUIET := 1
 TARGET        := firmware
 OBJDIR        := $(CURDIR)/build/$(BOARD)
 MONITOR_PORT  ?= $(PORT)
-CPPFLAGS      += -DFW_BAUD=$(FW_BAUD)UL
+# Build options for the sketch (e.g. FW_DEFINES=-DPAD_ACTIVE_LOW=0); CPPFLAGS itself must not
+# be set on the command line, which would replace arduino-mk's own flags.
+FW_DEFINES    ?=
+CPPFLAGS      += -DFW_BAUD=$(FW_BAUD)UL $(FW_DEFINES)
 # Debian's avr-gcc 5.4 defines DECIMAL_DIG for C99 only, while the core's WString.cpp
 # (arduino-core-avr 1.8.7) needs it in C++ too: give it the compiler's own value.
 CXXFLAGS      += -DDECIMAL_DIG=__DECIMAL_DIG__
+
+# Objects depend on a stamp of the build options, rewritten only when they change, so a
+# build with other FW_BAUD or FW_DEFINES never leaves objects of the previous one behind.
+FLAGS_STAMP := $(OBJDIR)/build-options
+COMMON_DEPS := $(FLAGS_STAMP)
+$(shell mkdir -p $(OBJDIR) && echo '$(FW_BAUD) $(FW_DEFINES)' | cmp -s - $(FLAGS_STAMP) || \
+  echo '$(FW_BAUD) $(FW_DEFINES)' > $(FLAGS_STAMP))
 
 FW_ELF := $(OBJDIR)/$(TARGET).elf
 HOST_DIR := $(CURDIR)/build/host
