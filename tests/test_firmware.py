@@ -485,7 +485,7 @@ def test_random_bytes_never_crash_and_every_reply_is_well_formed(
     pos=st.integers(min_value=2, max_value=22),
     bit=st.integers(min_value=0, max_value=7),
 )
-def test_any_single_bit_flip_is_rejected(pulses: list[int], pos: int, bit: int) -> None:
+def test_any_single_bit_flip_is_rejected(build: str, pulses: list[int], pos: int, bit: int) -> None:
     c = Core()
     c.take()
     data = bytearray(targets(1, pulses))
