@@ -238,9 +238,13 @@ class EmulatedHand:
         """Simulated time since the emulator started (s), across scene resets."""
         return self._t_offset + self.sim.time_s
 
-    def apply(self, pulses_us: list[int]) -> None:
-        """New pulses for the servos in profile order (0 = stop pulsing: the servo goes limp)."""
-        self.received.append(tuple(pulses_us))
+    def apply(self, pulses_us: list[int], *, from_host: bool = True) -> None:
+        """New pulses for the servos in profile order (0 = stop pulsing: the servo goes limp).
+
+        ``from_host`` pulses came off the wire and are kept in :attr:`received`; the
+        device's own changes (a relax by the watchdog, a reconfiguration) are not."""
+        if from_host:
+            self.received.append(tuple(pulses_us))
         commands: dict[str, float] = {}
         horns = self.sim.servos.horn
         for i, (name, p) in enumerate(zip(self.names, pulses_us, strict=False)):
@@ -262,7 +266,7 @@ class EmulatedHand:
         return held.setdefault(i, float(self.sim.servos.horn[i]))
 
     def relax_all(self) -> None:
-        self.apply([0] * len(self.names))
+        self.apply([0] * len(self.names), from_host=False)
 
     def step(self) -> None:
         """One control period of physics, then sample the sensors."""
@@ -327,6 +331,8 @@ class FirmwareDevice:
         self.flags_pending = 0
         self.last_fault = 0
         self.tripped = False
+        self.armed = False
+        """The watchdog is armed by the first valid frame after reset."""
         self.last_valid = time.monotonic()
         self.hand.relax_all()
 
@@ -337,7 +343,7 @@ class FirmwareDevice:
 
     def watchdog(self, now: float) -> bytes:
         wd = self.config.watchdog_ms
-        if not wd or self.tripped or now - self.last_valid < wd / 1000:
+        if not wd or not self.armed or self.tripped or now - self.last_valid < wd / 1000:
             return b""
         self.tripped = True
         self.watchdog_trips += 1
@@ -375,8 +381,10 @@ class FirmwareDevice:
             self.rx_frames += 1
             self.last_valid = now
             self.tripped = False
+            self.armed = True
 
             def nak(reason: int, f=f) -> bytes:
+                self.rx_errors += 1  # a refused frame counts as an error (STATUS)
                 return encode_frame(MsgType.NAK, f.seq, bytes((f.type, reason)))
 
             if f.type == MsgType.PING:
@@ -413,7 +421,11 @@ class FirmwareDevice:
                     continue
                 self.config = cfg
                 self.configured = True
-                self.pulses = (self.pulses + [0] * cfg.n_servos)[: cfg.n_servos]
+                # Servos beyond n_servos, and pulses the new range refuses, stop pulsing.
+                kept = (self.pulses + [0] * cfg.n_servos)[: cfg.n_servos]
+                self.pulses = [p if cfg.pulse_min_us <= p <= cfg.pulse_max_us else 0 for p in kept]
+                pad = [0] * (len(self.hand.names) - len(self.pulses))
+                self.hand.apply(self.pulses + pad, from_host=False)
                 replies.append(encode_frame(MsgType.ACK, f.seq, bytes((f.type,))))
             elif f.type == MsgType.GET_STATUS:
                 status = Status(
@@ -428,7 +440,6 @@ class FirmwareDevice:
                 else:
                     replies.append(encode_frame(MsgType.SIM_REPLY, f.seq, answer))
             else:
-                self.rx_errors += 1
                 replies.append(nak(NakReason.UNKNOWN_TYPE))
         return replies
 

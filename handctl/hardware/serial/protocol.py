@@ -273,7 +273,7 @@ class Configure:
             and 0 <= self.n_analog <= MAX_ANALOG
             and self.watchdog_action in (0, 1)
             and 10 <= self.sample_hz <= 1000
-            and 0 < self.pulse_min_us < self.pulse_max_us
+            and 100 <= self.pulse_min_us < self.pulse_max_us <= 3000
         )
         if not ok:
             raise PayloadError(f"CONFIGURE values out of range: {self}")
