@@ -519,6 +519,19 @@ class MaestroDevice:
 
 
 # ---------------------------------------------------------------------- the pty server
+SPIN_S = 0.001
+"""The last stretch of a line-timing wait is spun, not slept: a shared VM's sleep overshoots
+by about a millisecond, a fifth of a whole cycle at 115200 baud."""
+
+
+def _sleep_until(due: float) -> None:
+    wait = due - time.monotonic()
+    if wait > SPIN_S:
+        time.sleep(wait - SPIN_S)
+    while time.monotonic() < due:
+        pass
+
+
 class Emulator:
     """Serve an emulated hand on a pseudo-terminal linked at ``link``, from a thread."""
 
@@ -660,6 +673,8 @@ class Emulator:
         assert self.device is not None and self.hand is not None
         dev, hand, f = self.device, self.hand, self.faults
         byte_s = 10.0 / self.baudrate
+        rx_started: float | None = None
+        rx_bytes = 0
         while not self._stop.is_set():
             if self._master < 0:
                 time.sleep(0.01)
@@ -689,16 +704,19 @@ class Emulator:
             except OSError:
                 continue
             self.bytes_in += len(data)
+            if rx_started is None:
+                rx_started = now  # the request's first byte: the line time counts from here
+            rx_bytes += len(data)
             replies = dev.handle(self._mangle(data), now)
             if not replies:
                 continue
             reply = b"".join(replies)
+            started, received = rx_started, rx_bytes
+            rx_started, rx_bytes = None, 0
             if self.line_timing:
                 # Hold the reply until request and reply would have crossed a real line.
-                due = now + byte_s * (len(data) + len(reply))
-                wait = due - time.monotonic()
-                if wait > 0:
-                    time.sleep(wait)
+                due = started + byte_s * (received + len(reply))
+                _sleep_until(due)
             if f.delay_s:
                 time.sleep(f.delay_s)
             out = self._mangle(reply)

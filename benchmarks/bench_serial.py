@@ -1,0 +1,129 @@
+"""Serial control loop over the emulator at 115200 baud: cycle rate against the line's byte
+budget, both protocols; delay from a threshold crossing to the stop command on the wire.
+
+The emulator runs in this process on a real pseudo-terminal and holds each reply until the
+request and the reply would have crossed a 115200 baud line (10 bits a byte), so the rate is
+bounded the way a real line bounds it. The baseline, computed for the same frames in the same
+run, is the byte-budget limit of the lock-step cycle: 11520 bytes/s / (request + reply bytes).
+
+- rate: cycles/s over 400 cycles with four fingers closing, host pacing off (as fast as the
+  line allows), against that limit; also the rate with line timing off, which is what the
+  host and emulator cost by themselves (the physics step is most of it);
+- stop delay: an event-based H2 grasp of C22 at 2.5 in (its taught pattern) paced in real time
+  at 50 Hz over the firmware protocol; for every threshold event, the wall time from the reply
+  carrying the crossing reading to the write of the frame that holds that motor's pulse.
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from handctl import session  # noqa: E402
+from handctl.control.controllers import EventBasedController  # noqa: E402
+from handctl.control.plan import GraspPlan  # noqa: E402
+from handctl.control.runner import run_grasp  # noqa: E402
+from handctl.hardware.serial.backend import SerialHand  # noqa: E402
+from handctl.hardware.serial.emulator import Emulator  # noqa: E402
+from handctl.objects import catalog  # noqa: E402
+from handctl.profile import load_profile  # noqa: E402
+
+BAUD = 115200
+CYCLES = 400
+
+
+def _rate(profile, protocol: str, folder: Path, line_timing: bool) -> tuple[float, int, int]:
+    link = folder / f"hand-{protocol}-{int(line_timing)}"
+    with (
+        Emulator(profile, link, protocol=protocol, baudrate=BAUD, line_timing=line_timing),
+        SerialHand(profile, str(link), protocol=protocol, baudrate=BAUD, pace=False) as hand,
+    ):
+        for _ in range(20):
+            hand.step()
+        t0 = time.perf_counter()
+        for k in range(CYCLES):
+            angle = 10.0 + 60.0 * (k % 100) / 100
+            hand.command({"I": angle, "M": angle, "R": angle, "P": angle})
+            hand.step()
+        wall = time.perf_counter() - t0
+        tx, rx = hand.cycle_bytes()
+    return CYCLES / wall, tx, rx
+
+
+def _stop_delay(profile, folder: Path) -> dict[str, float]:
+    obj = catalog()["C22"]
+    taught = session.auto_teach(profile, obj, 2.5)
+    plan = GraspPlan.from_targets(profile, taught.pattern, source="bench")
+    link = folder / "hand-delay"
+    with (
+        Emulator(profile, link, obj=obj, height_in=2.5, baudrate=BAUD),
+        SerialHand(profile, str(link), baudrate=BAUD, pace=True) as hand,
+    ):
+        log: list[tuple[float, float, tuple[int, ...]]] = []  # (write time, reply time, pulses)
+        driver = hand.driver
+        assert driver is not None
+        exchange = driver.exchange
+
+        def timed(pulses):
+            t_write = time.perf_counter()
+            sample = exchange(pulses)
+            log.append((t_write, time.perf_counter(), tuple(pulses)))
+            return sample
+
+        driver.exchange = timed  # type: ignore[method-assign]
+        hand.reset()
+        log.clear()
+        start_tick = 0
+        result = run_grasp(
+            hand, EventBasedController(profile, plan), plan, object_name="C22", height_in=2.5
+        )
+    period = hand.control_period_s
+    names = profile.motor_names
+    delays, ticks = [], []
+    for e in result.events:
+        if e.kind != "threshold":
+            continue
+        i = start_tick + round(e.t / period)  # the cycle whose reply showed the crossing
+        m = names.index(e.motor)
+        for j in range(i + 1, len(log)):
+            if log[j][2][m] <= log[j - 1][2][m]:  # the first frame that no longer closes it
+                delays.append(log[j][0] - log[i][1])
+                ticks.append(j - i)
+                break
+    return {
+        "thresholds_seen": len(delays),
+        "stop_delay_mean_ms": round(1000 * statistics.fmean(delays), 2) if delays else None,
+        "stop_delay_max_ms": round(1000 * max(delays), 2) if delays else None,
+        "stop_delay_max_periods": round(max(delays) / period, 3) if delays else None,
+        "stop_delay_max_cycles": max(ticks) if ticks else None,
+        "grasp_held": result.success,
+    }
+
+
+def main() -> dict:
+    profile = load_profile("H2")
+    out: dict = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        for protocol in ("firmware", "maestro"):
+            rate, tx, rx = _rate(profile, protocol, folder, line_timing=True)
+            bare, _, _ = _rate(profile, protocol, folder, line_timing=False)
+            limit = BAUD / 10 / (tx + rx)
+            out[f"{protocol}_bytes_per_cycle"] = f"{tx} + {rx}"
+            out[f"{protocol}_limit_hz"] = round(limit, 1)
+            out[f"{protocol}_rate_hz"] = round(rate, 1)
+            out[f"{protocol}_rate_vs_limit"] = round(rate / limit, 3)
+            out[f"{protocol}_rate_no_line_hz"] = round(bare, 1)
+        out.update(_stop_delay(profile, folder))
+    return out
+
+
+if __name__ == "__main__":
+    for key, value in main().items():
+        print(f"{key:<32} {value}")
