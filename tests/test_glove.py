@@ -79,7 +79,7 @@ def test_classifiers_on_held_out_simulated_sets():
     svm = result["svm"]["accuracy"]
     # The source's test set 3 (unknown objects): 91 %; this set is at or above it.
     assert svm[2] >= 91.0
-    # Sets 1 and 2 (source: 100 %) are harder here: five simulated wearers, not one person.
+    # Sets 1 and 2 (source: 100 %) are harder here: six simulated wearers, not one person.
     assert svm[0] >= 88.0 and svm[1] >= 88.0
     for k in ("closest", "mv3", "mv5", "mv7"):
         assert all(a >= 85.0 for a in result["knn"][k])
@@ -204,8 +204,15 @@ def test_evaluate_json_has_the_stable_keys(tmp_path: Path):
     assert len(got["mlp"]["accuracy"]) == 3 and len(got["diameter_error_pct"]) == 3
     assert [s["n"] for s in got["sets"]] == [26, 13, 32]  # the source's set sizes
     assert got["features"] == "bend" and got["source"]["svm"] == [100.0, 100.0, 91.0]
-    table = run("glove", "evaluate", cwd=tmp_path)
+    png = tmp_path / "glove.png"
+    table = run("glove", "evaluate", "--plot", str(png), cwd=tmp_path)
     assert "Table 2.2" in table.stdout and "MV 7" in table.stdout and "SVM" in table.stdout
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+    one_line_error(
+        run("glove", "evaluate", "--plot", str(tmp_path / "glove.jpg"), cwd=tmp_path),
+        "--plot",
+        ".png",
+    )
 
 
 def test_generate_then_evaluate_from_the_csv_gives_the_same_figures(tmp_path: Path):

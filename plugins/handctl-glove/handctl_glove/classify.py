@@ -15,6 +15,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -172,12 +173,14 @@ def evaluate(
     *,
     seed: int = 0,
     progress: Callable[[float], None] | None = None,
+    plot: Path | None = None,
 ) -> dict[str, Any]:
     """Train on the ``train`` rows, score every other set: the ``evaluate --json`` document.
 
     Accuracies are percent per test set in set order; ``diameter_error_pct`` is the mean
     absolute diameter error relative to the true diameter, per test set, with the shape the
-    SVM recognised (as the system runs).
+    SVM recognised (as the system runs). ``plot`` writes a PNG of the readings and scores
+    (see :func:`handctl_glove.plots.write_evaluation_plot`).
     """
     sets = samples.split()
     if "train" not in sets:
@@ -218,7 +221,7 @@ def evaluate(
         diam_err.append(round(float(100.0 * err.mean()), 1) if ok.any() else float("nan"))
         if progress:
             progress(0.5 + 0.5 * (i + 1) / len(names))
-    return {
+    result = {
         "features": "bend" if recognizer.calibrated else "volts",
         "accuracy_unit": "percent",
         "train": {"n": recognizer.trained_on},
@@ -236,3 +239,8 @@ def evaluate(
         "mlp": {"accuracy": acc["mlp"]},
         "diameter_error_pct": diam_err,
     }
+    if plot is not None:
+        from handctl_glove.plots import write_evaluation_plot
+
+        write_evaluation_plot(plot, recognizer, sets["train"], tests, result)
+    return result

@@ -154,19 +154,26 @@ def evaluate_cmd(
     scale: Annotated[
         float, typer.Option(help="With the simulated set: multiply the source's set sizes.")
     ] = 1.0,
+    plot: Annotated[
+        str | None, typer.Option(help="Write a PNG of the readings and the scores.")
+    ] = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Train SVM, KNN (closest, majority of 3, 5, 7) and MLP on the training rows; score each
     test set; regress the diameter. Tables in the source's format (its Tables 2.2 and 2.3)."""
+    from handctl.outfiles import check_output_path
     from handctl_glove.classify import evaluate
 
+    plot_path = None if plot is None else check_output_path(plot, (".png",), what="--plot")
     output = Output(json_out)
     samples = _load_data(data, seed, scale)
     with output.progress("training and testing glove classifiers") as progress:
-        result = evaluate(samples, seed=seed, progress=progress)
+        result = evaluate(samples, seed=seed, progress=progress, plot=plot_path)
     result["data"] = str(data) if data else f"simulated (seed {seed}, scale {scale:g})"
     result["source"] = SOURCE_TABLES
     output.result(result, lambda c: render_evaluation(c, result))
+    if plot_path is not None:
+        output.note(f"plot written to {plot_path}")
 
 
 def render_evaluation(console: Console, result: dict[str, Any]) -> None:

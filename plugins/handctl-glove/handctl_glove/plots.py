@@ -1,0 +1,99 @@
+"""What a person would rather look at than a table: the glove readings and the scores.
+
+``handctl glove evaluate --plot F.png`` draws two panels (matplotlib, Agg):
+
+* left, every grasp as a point: the outer fingers' bend (index and little) minus the inner
+  fingers' (middle and ring) against the mean bend of the four fingers, cylinders and
+  spheres in two colours, training grasps faint, the test grasps the SVM got wrong ringed.
+  A sphere bends its outer fingers differently from a cylinder of the same size: that is the
+  glove's whole signal.
+* right, percent accuracy per classifier and test set, the source's SVM figures as marks.
+
+Units: bend fraction (0 flat hand, 1 fist) for a calibrated glove, volts otherwise.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _axes(features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(mean of the four fingers, outer minus inner) per row; columns thumb..pinky."""
+    fingers = features[:, 1:5]
+    outer = (features[:, 1] + features[:, 4]) / 2.0
+    inner = (features[:, 2] + features[:, 3]) / 2.0
+    return fingers.mean(axis=1), outer - inner
+
+
+def write_evaluation_plot(
+    path: Path,
+    recognizer: Any,
+    train: Any,
+    tests: dict[str, Any],
+    result: dict[str, Any],
+) -> None:
+    """Write the two-panel PNG (see the module text) atomically to ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from handctl.outfiles import atomic_write
+    from handctl_glove.data import SHAPES
+
+    unit = "bend fraction" if recognizer.calibrated else "V"
+    fig, (left, right) = plt.subplots(1, 2, figsize=(12, 5), dpi=110)
+    colours = {"cylinder": "tab:blue", "sphere": "tab:orange"}
+    rows = train.select([s in SHAPES for s in train.shape])
+    x, y = _axes(recognizer.features(rows))
+    for shape in SHAPES:
+        m = np.array([s == shape for s in rows.shape])
+        left.scatter(x[m], y[m], s=10, alpha=0.25, color=colours[shape], label=f"{shape} (train)")
+    for part in tests.values():
+        feats = recognizer.features(part)
+        tx, ty = _axes(feats)
+        truth = part.labels()
+        wrong = recognizer.predict("svm", part) != truth
+        for k, shape in enumerate(SHAPES):
+            m = truth == k
+            left.scatter(tx[m], ty[m], s=14, color=colours[shape], marker="^", alpha=0.8)
+        left.scatter(
+            tx[wrong], ty[wrong], s=60, facecolors="none", edgecolors="black", linewidths=1.0
+        )
+    left.scatter([], [], s=14, color="grey", marker="^", label="test grasps")
+    left.scatter([], [], s=60, facecolors="none", edgecolors="black", label="SVM wrong")
+    left.set_xlabel(f"mean of index, middle, ring, little ({unit})")
+    left.set_ylabel(f"outer (index, little) minus inner (middle, ring) ({unit})")
+    left.set_title("glove readings by shape")
+    left.legend(fontsize=8, loc="best")
+    left.grid(alpha=0.3)
+
+    names = [s["name"] for s in result["sets"]]
+    series = {
+        "SVM": result["svm"]["accuracy"],
+        "KNN closest": result["knn"]["closest"],
+        "KNN MV 3": result["knn"]["mv3"],
+        "KNN MV 5": result["knn"]["mv5"],
+        "KNN MV 7": result["knn"]["mv7"],
+        "MLP": result["mlp"]["accuracy"],
+    }
+    width = 0.8 / len(series)
+    pos = np.arange(len(names))
+    for i, (label, acc) in enumerate(series.items()):
+        right.bar(pos + (i - (len(series) - 1) / 2) * width, acc, width, label=label)
+    source = [100.0, 100.0, 91.0][: len(names)]
+    right.scatter(pos[: len(source)], source, marker="_", s=900, color="black", zorder=3,
+                  label="source's SVM")  # fmt: skip
+    right.set_xticks(pos, names)
+    right.set_ylim(min(50.0, *(min(a) for a in series.values())), 101)
+    right.set_ylabel("accuracy (%)")
+    right.set_title("sphere vs cylinder, per test set")
+    right.legend(fontsize=8, loc="lower right")
+    right.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    with atomic_write(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
