@@ -134,3 +134,25 @@ def test_undergrasp_scenario_over_the_serial_line(taught, tmp_path: Path) -> Non
     assert m.peak_torque_nm >= H2.motor("I").threshold_nm
     assert event.undergrasps == []
     assert event.hold is not None and event.success
+
+
+def test_a_stuck_current_sensor_reads_as_no_load_and_the_finger_closes_to_its_limit(
+    taught, tmp_path: Path
+) -> None:
+    """Nothing on the line can tell a stuck sensor from a steady reading: the two-stage
+    controller sees the index never reach its threshold and closes it to its limit (a
+    faulty activation, reopened), while the other fingers still stop by torque."""
+    from handctl.hardware.serial.emulator import parse_faults
+
+    faults = parse_faults(["stuck-sensor=I"], H2)
+    with Emulator(
+        H2, tmp_path / "hand", obj=C22, height_in=2.5, faults=faults, line_timing=False
+    ) as emu:
+        options = BackendOptions(port=str(emu.link), extra={"pace": False})
+        result = session.grasp(
+            H2, C22, 2.5, targets=taught, controller="event", backend="serial",
+            backend_options=options,
+        )  # fmt: skip
+    m = result.motors["I"]
+    assert m.stopped_by == "limit" and m.faulty_activation
+    assert result.motors["M"].stopped_by == "torque"
