@@ -369,3 +369,43 @@ def test_glove_grasp_from_a_glove_on_a_serial_port(tmp_path: Path):
     assert got["recognised"]["shape"] == "sphere"
     assert got["recognised"]["diameter_mm"] == pytest.approx(82.55, rel=0.15)
     assert got["grasp"]["object"].startswith("glove-sphere-")
+
+
+def test_glove_grasp_with_a_grasp_network_aims_at_its_prediction(tmp_path: Path):
+    """--model: the recognised object goes to the network, whose angles are stage 1's
+    targets. The network learns smooth made-up patterns here (what it predicts is another
+    test's business; that the glove's object reaches it is this one's)."""
+    from handctl.learn.dataset import DEFAULT_HEIGHTS_IN, dataset_objects
+    from handctl.learn.predictor import Predictor
+    from handctl.learn.records import GraspRecord
+    from handctl.learn.store import GraspStore
+    from handctl.objects import ObjectSpec
+    from handctl.profile import load_profile
+
+    profile = load_profile("H2")
+    db = tmp_path / "grasps.sqlite"
+    with GraspStore(db) as store:
+        for obj in dataset_objects():
+            for h in DEFAULT_HEIGHTS_IN:
+                g = obj.g_r(profile)
+                angles = {
+                    m.name: m.rest_deg + (m.max_deg - m.rest_deg) * (0.85 - 0.5 * g + 0.02 * h)
+                    for m in profile.motors
+                }
+                store.add(
+                    GraspRecord.of(profile, obj, h, angles, profile.motor_names, role=obj.role)
+                )
+    model = tmp_path / "net.pt"
+    proc = run("train", "--hand", "H2", "--kind", "CySp", "--hidden", "4", "--iterations",
+               "400", "--db", str(db), "--out", str(model), cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    proc = run("glove", "grasp", "--hand", "H2", "--simulate", "C20", "--model", str(model),
+               "--controller", "open-loop", "--json", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    assert got["targets"] == "model net.pt"
+    o = got["object"]
+    spec = ObjectSpec(o["id"], o["shape"], o["length_m"], o["diameter_m"])
+    predicted = Predictor.load(model, profile).predict(spec, got["height_in"])
+    for name, m in got["grasp"]["motors"].items():
+        assert m["target_deg"] == pytest.approx(predicted.angles[name], abs=0.05), name
