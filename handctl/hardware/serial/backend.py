@@ -186,6 +186,19 @@ class SerialHand(HandBackend):
         except HandLinkError as exc:
             self.close()
             raise HandctlError(f"cannot talk to the hand on {self.port}: {exc}") from None
+        except BaseException:
+            self.close()  # nothing left half-open
+            raise
+
+    def reset(self) -> HandReading:
+        """Open the hand (reconnecting first if the link was lost); one line if it won't talk.
+
+        Only a link lost *during* a grasp stays an ``OSError`` (the runner records it)."""
+        try:
+            return super().reset()
+        except HandLinkError as exc:
+            self._lost = True
+            raise HandctlError(f"cannot talk to the hand on {self.port}: {exc}") from None
 
     def _open(self) -> None:
         self._connect()
