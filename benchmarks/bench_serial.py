@@ -1,14 +1,16 @@
 """Serial control loop over the emulator at 115200 baud: cycle rate against the line's byte
 budget, both protocols; delay from a threshold crossing to the stop command on the wire.
 
-The emulator runs in this process on a real pseudo-terminal and holds each reply until the
-request and the reply would have crossed a 115200 baud line (10 bits a byte), so the rate is
-bounded the way a real line bounds it. The baseline, computed for the same frames in the same
-run, is the byte-budget limit of the lock-step cycle: 11520 bytes/s / (request + reply bytes).
+The emulator runs as ``handctl emulate`` in its own process (as a user runs it; in-process it
+would share this interpreter's lock with the host) on a real pseudo-terminal, and holds each
+reply until the request and the reply would have crossed a 115200 baud line (10 bits a
+byte), so the rate is bounded the way a real line bounds it. The baseline, computed for the
+same frames in the same run, is the byte-budget limit of the lock-step cycle: 11520 bytes/s
+over (request + reply bytes).
 
 - rate: cycles/s over 400 cycles with four fingers closing, host pacing off (as fast as the
-  line allows), against that limit; also the rate with line timing off, which is what the
-  host and emulator cost by themselves (the physics step is most of it);
+  line allows), against that limit; also the rate with the in-process emulator and line
+  timing off, which is what host and emulator cost by themselves (mostly the physics step);
 - stop delay: an event-based H2 grasp of C22 at 2.5 in (its taught pattern) paced in real time
   at 50 Hz over the firmware protocol; for every threshold event, the wall time from the reply
   carrying the crossing reading to the write of the frame that holds that motor's pulse.
@@ -16,10 +18,13 @@ run, is the byte-budget limit of the lock-step cycle: 11520 bytes/s / (request +
 
 from __future__ import annotations
 
+import contextlib
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -38,10 +43,35 @@ BAUD = 115200
 CYCLES = 400
 
 
+@contextlib.contextmanager
+def _emulate(link: Path, *args: str) -> Iterator[None]:
+    """``handctl emulate`` in its own process, until the block ends."""
+    cmd = [sys.executable, "-m", "handctl", "emulate", "--link", str(link), "--baud", str(BAUD)]
+    proc = subprocess.Popen(
+        [*cmd, *args], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True
+    )
+    try:
+        for _ in range(600):
+            if link.is_symlink() or proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        if not link.is_symlink():
+            raise RuntimeError(f"handctl emulate did not start: {proc.stderr.read()}")
+        yield
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
 def _rate(profile, protocol: str, folder: Path, line_timing: bool) -> tuple[float, int, int]:
     link = folder / f"hand-{protocol}-{int(line_timing)}"
+    emulator = (
+        _emulate(link, "--protocol", protocol)
+        if line_timing
+        else Emulator(profile, link, protocol=protocol, baudrate=BAUD, line_timing=False)
+    )
     with (
-        Emulator(profile, link, protocol=protocol, baudrate=BAUD, line_timing=line_timing),
+        emulator,
         SerialHand(profile, str(link), protocol=protocol, baudrate=BAUD, pace=False) as hand,
     ):
         for _ in range(20):
@@ -62,7 +92,7 @@ def _stop_delay(profile, folder: Path) -> dict[str, float]:
     plan = GraspPlan.from_targets(profile, taught.pattern, source="bench")
     link = folder / "hand-delay"
     with (
-        Emulator(profile, link, obj=obj, height_in=2.5, baudrate=BAUD),
+        _emulate(link, "--object", obj.id, "--height", "2.5"),
         SerialHand(profile, str(link), baudrate=BAUD, pace=True) as hand,
     ):
         log: list[tuple[float, float, tuple[int, ...]]] = []  # (write time, reply time, pulses)
@@ -70,7 +100,7 @@ def _stop_delay(profile, folder: Path) -> dict[str, float]:
         assert driver is not None
         exchange = driver.exchange
 
-        def timed(pulses):
+        def timed(pulses: tuple[int, ...]) -> object:
             t_write = time.perf_counter()
             sample = exchange(pulses)
             log.append((t_write, time.perf_counter(), tuple(pulses)))
@@ -79,7 +109,6 @@ def _stop_delay(profile, folder: Path) -> dict[str, float]:
         driver.exchange = timed  # type: ignore[method-assign]
         hand.reset()
         log.clear()
-        start_tick = 0
         result = run_grasp(
             hand, EventBasedController(profile, plan), plan, object_name="C22", height_in=2.5
         )
@@ -89,7 +118,7 @@ def _stop_delay(profile, folder: Path) -> dict[str, float]:
     for e in result.events:
         if e.kind != "threshold":
             continue
-        i = start_tick + round(e.t / period)  # the cycle whose reply showed the crossing
+        i = round(e.t / period)  # the cycle whose reply showed the crossing
         m = names.index(e.motor)
         for j in range(i + 1, len(log)):
             if log[j][2][m] <= log[j - 1][2][m]:  # the first frame that no longer closes it
