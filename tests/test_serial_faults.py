@@ -14,6 +14,7 @@ from handctl.control.runner import run_grasp
 from handctl.errors import HandctlError
 from handctl.hardware.serial.backend import SerialHand
 from handctl.hardware.serial.emulator import Emulator, parse_faults
+from handctl.hardware.serial.maestro import MaestroError
 from handctl.hardware.serial.protocol import FaultCode, Flag
 from handctl.hardware.serial.transport import HandLinkError
 from handctl.profile import load_profile
@@ -161,3 +162,35 @@ def test_the_firmware_watchdog_relaxes_the_servos_when_the_host_goes_quiet(
         assert (FaultCode.WATCHDOG, 1) in hand.driver.faults
         assert reading.motors["I"].command_deg == 30.0
         assert emu.device.watchdog_trips == 1
+
+
+def test_maestro_crc_catches_corrupted_commands_and_a_crc_mismatch_is_one_line(
+    tmp_path: Path,
+) -> None:
+    faults = parse_faults(["corrupt=0.002"], H2)
+    with Emulator(
+        H2, tmp_path / "hand", protocol="maestro", crc=True, faults=faults, line_timing=False
+    ) as emu:
+        with SerialHand(H2, str(emu.link), protocol="maestro", pace=False, maestro_crc=True) as h:
+            _close(h, {"I": 40.0}, 300)
+            assert h.last_reading.motors["I"].command_deg == 40.0
+        assert emu.device.decoder.crc_errors > 0  # the Maestro dropped what was garbled
+        # A host that sends no CRC to a Maestro expecting one gets no answer: one line.
+        with pytest.raises(HandctlError, match="no Pololu Maestro answers"):
+            SerialHand(H2, str(emu.link), protocol="maestro", pace=False).open()
+
+
+def test_maestro_serial_timeout_turns_the_servos_off_and_the_host_says_so(
+    tmp_path: Path,
+) -> None:
+    with (
+        Emulator(
+            H2, tmp_path / "hand", protocol="maestro", serial_timeout_s=0.3, line_timing=False
+        ) as emu,
+        _hand(emu) as hand,
+    ):
+        _close(hand, {"I": 30.0}, 5)
+        time.sleep(0.5)
+        with pytest.raises(HandLinkError, match="timed out on serial input"):
+            hand.step()
+        assert hand.driver.error_bits_seen & MaestroError.SERIAL_TIMEOUT
