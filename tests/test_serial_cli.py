@@ -35,7 +35,7 @@ def _emulate(tmp_path: Path, *args: str) -> subprocess.Popen[str]:
     )
 
 
-def test_emulate_in_one_process_grasp_in_another_over_maestro(tmp_path: Path) -> None:
+def test_emulate_in_one_process_grasp_in_another_over_maestro_with_crc(tmp_path: Path) -> None:
     """The taught C22 grasp, as a user would run it on the simulated hand, over the line."""
     from handctl import session
 
@@ -43,7 +43,7 @@ def test_emulate_in_one_process_grasp_in_another_over_maestro(tmp_path: Path) ->
     angles = ",".join(f"{k}={v:.2f}" for k, v in taught.pattern.items())
     link = tmp_path / "hand"
     emu = _emulate(
-        tmp_path, "--protocol", "maestro", "--link", str(link), "--object", "C22",
+        tmp_path, "--protocol", "maestro", "--crc", "--link", str(link), "--object", "C22",
         "--height", "2.5", "--duration", "120",
     )  # fmt: skip
     try:
@@ -53,7 +53,7 @@ def test_emulate_in_one_process_grasp_in_another_over_maestro(tmp_path: Path) ->
             time.sleep(0.05)
         assert link.is_symlink(), emu.stderr.read() if emu.poll() is not None else "no link"
         r = run(
-            "grasp", "--backend", "serial", "--protocol", "maestro", "--port", str(link),
+            "grasp", "--backend", "serial", "--protocol", "maestro", "--crc", "--port", str(link),
             "--pace", "free", "--hand", "H2", "--object", "C22", "--height", "2.5",
             "--angles", angles, "--controller", "event", "--json", cwd=tmp_path,
         )  # fmt: skip

@@ -92,6 +92,11 @@ PaceOpt = Annotated[
     ),
 ]
 
+CrcOpt = Annotated[
+    bool,
+    typer.Option("--crc", help="Maestro with 'Enable CRC' set: send a CRC-7 byte per command."),
+]
+
 
 def backend_options(
     backend: str,
@@ -103,6 +108,7 @@ def backend_options(
     baud: int,
     calibration: str | None,
     pace: str,
+    crc: bool = False,
 ) -> BackendOptions:
     """The :class:`~handctl.plugins.BackendOptions` for the hand options a user gave."""
     from handctl.plugins import BackendOptions
@@ -129,7 +135,7 @@ def backend_options(
         protocol=proto,
         baudrate=baud,
         calibration=calibration,
-        extra={"pace": key == "realtime"},
+        extra={"pace": key == "realtime", "crc": crc},
     )
 
 

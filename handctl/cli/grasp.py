@@ -15,6 +15,7 @@ import typer
 from handctl.cli.common import (
     BaudOpt,
     CalibrationOpt,
+    CrcOpt,
     DiameterOpt,
     FrictionOpt,
     GuiOpt,
@@ -57,6 +58,7 @@ def grasp(
     baud: BaudOpt = 115200,
     calibration: CalibrationOpt = None,
     pace: PaceOpt = "realtime",
+    crc: CrcOpt = False,
     object_id: ObjectOpt = None,
     shape: ShapeOpt = None,
     diameter: DiameterOpt = None,
@@ -130,6 +132,7 @@ def grasp(
         baud=baud,
         calibration=calibration,
         pace=pace,
+        crc=crc,
     )
     controller = check_controller(controller)
     unit = parse_torque_unit(torque_unit)
