@@ -156,3 +156,14 @@ def test_a_stuck_current_sensor_reads_as_no_load_and_the_finger_closes_to_its_li
     m = result.motors["I"]
     assert m.stopped_by == "limit" and m.faulty_activation
     assert result.motors["M"].stopped_by == "torque"
+
+
+def test_free_pacing_is_refused_on_a_device_that_is_not_the_emulator(tmp_path: Path) -> None:
+    """A real device refuses the emulator extension; driven unpaced, its servos would move in
+    real time under a controller whose clock ran several times faster."""
+    with Emulator(H2, tmp_path / "hand", line_timing=False) as emu:
+        emu.hand.sim_request = lambda sub: None  # NAK the extension, as the firmware does
+        with pytest.raises(HandctlError, match="only for the lock-step emulator"):
+            SerialHand(H2, str(emu.link), pace=False).open()
+        with SerialHand(H2, str(emu.link), pace=True) as hand:
+            assert not hand.emulated and not hand.has_object and hand.contacts() is None

@@ -171,6 +171,13 @@ class SerialHand(HandBackend):
                 )
             self.driver.connect(self.pulse_range_us())
             self._sim = drivers.sim_info(self.driver)
+            if not self.pace and self._sim is None:
+                # Unpaced, a real hand's servos would move in real time while the
+                # controller's clock ran several times faster: only lock-step may go free.
+                raise HandctlError(
+                    f"--pace free is only for the lock-step emulator; the hand on {self.port} "
+                    "is a real device: use --pace realtime"
+                )
         except HandLinkError as exc:
             self.transport.close()
             raise HandctlError(f"cannot talk to the hand on {self.port}: {exc}") from None
