@@ -218,3 +218,33 @@ def test_report_builds_its_pngs(small_run: dict) -> None:
     assert "| open-loop | short |" in text
     # The short targets miss the taught pattern below it: undergrasp error for I.
     assert written["angle_errors"]["short"]["I"]["under_mean_deg"] > 30
+
+
+def test_mass_aware_thresholds_scale_with_the_load_and_stay_below_the_cutoff() -> None:
+    from handctl.control.controllers import (
+        MASS_THRESHOLD_CAP,
+        EventBasedController,
+        MassAwareController,
+        make_controller,
+    )
+    from handctl.control.plan import GraspPlan
+    from handctl.profile import load_profile
+    from handctl.units import lbin_to_nm
+
+    profile = load_profile("H2")
+    plan = GraspPlan.from_targets(profile, {"I": 40.0})
+    sensed = {m.name: m.threshold_nm for m in profile.motors if m.threshold_nm is not None}
+    cap = MASS_THRESHOLD_CAP * lbin_to_nm(profile.safety.torque_cutoff_lbin)
+    light = make_controller("event-mass", profile, plan, mass_kg=0.05)
+    default = make_controller("event-mass", profile, plan)
+    for ctrl in (light, default):
+        assert isinstance(ctrl, MassAwareController)
+        assert ctrl.thresholds_nm == sensed  # never below the source's thresholds
+    double = MassAwareController(profile, plan, mass_kg=2 * profile.scene.default_mass_g / 1e3)
+    for name, base in sensed.items():
+        assert double.thresholds_nm[name] == pytest.approx(min(2 * base, cap))
+    heavy = MassAwareController(profile, plan, mass_kg=5.0)
+    assert all(v == pytest.approx(max(sensed[n], cap)) for n, v in heavy.thresholds_nm.items())
+    # The other controllers take the mass and ignore it.
+    plain = make_controller("event", profile, plan, mass_kg=5.0)
+    assert type(plain) is EventBasedController and plain.thresholds_nm == {}
