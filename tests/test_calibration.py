@@ -101,12 +101,14 @@ def test_a_stale_calibration_is_one_line_from_the_cli(tmp_path: Path) -> None:
 def test_current_calibration_over_the_line_removes_a_zero_drift(tmp_path: Path) -> None:
     drift = 0.05  # V: a sensor whose zero sits 50 mV above the datasheet's 2.5 V
     with Emulator(H2, tmp_path / "hand", zero_drift_v=drift, line_timing=False) as emu:
-        with SerialHand(H2, str(emu.link), pace=False) as hand:
+        with SerialHand(H2, str(emu.link), pace=False, reply_timeout_s=0.25) as hand:
             measured = measure_current(hand, samples=20, known_current_a=None)
             raw = [hand.step().motors["I"].torque_nm for _ in range(20)]
         cal = Calibration.blank(H2, "lab-h2")
         cal.current.update(measured)
-        with SerialHand(H2, str(emu.link), pace=False, calibration=cal) as hand:
+        with SerialHand(
+            H2, str(emu.link), pace=False, calibration=cal, reply_timeout_s=0.25
+        ) as hand:
             fixed = [hand.step().motors["I"].torque_nm for _ in range(20)]
     for name, c in measured.items():
         assert c.zero_v == pytest.approx(2.5 + drift, abs=0.01), name

@@ -31,8 +31,15 @@ def emulator(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Emulato
         yield emu
 
 
+# A generous reply deadline: these tests are about what goes over the line, not about how
+# fast a loaded test machine schedules the emulator's thread (tests/test_serial_faults.py
+# checks the production deadline).
+SLACK = {"reply_timeout_s": 0.25}
+SLACK_MS = {"pace": False, "reply_timeout_ms": 250}
+
+
 def _hand(emu: Emulator, **kw) -> SerialHand:
-    return SerialHand(H2, str(emu.link), protocol=emu.protocol, pace=False, **kw)
+    return SerialHand(H2, str(emu.link), protocol=emu.protocol, pace=False, **SLACK, **kw)
 
 
 def test_conformance_over_the_emulator(emulator: Emulator) -> None:
@@ -110,7 +117,7 @@ def test_undergrasp_scenario_over_the_serial_line(taught, tmp_path: Path) -> Non
     targets = dict(taught)
     targets["I"] = taught["I"] - 15.0
     with Emulator(H2, tmp_path / "hand", obj=C22, height_in=2.5, line_timing=False) as emu:
-        options = BackendOptions(port=str(emu.link), protocol="firmware", extra={"pace": False})
+        options = BackendOptions(port=str(emu.link), protocol="firmware", extra=SLACK_MS)
 
         def run(controller: str):
             return session.grasp(
@@ -148,7 +155,7 @@ def test_a_stuck_current_sensor_reads_as_no_load_and_the_finger_closes_to_its_li
     with Emulator(
         H2, tmp_path / "hand", obj=C22, height_in=2.5, faults=faults, line_timing=False
     ) as emu:
-        options = BackendOptions(port=str(emu.link), extra={"pace": False})
+        options = BackendOptions(port=str(emu.link), extra=SLACK_MS)
         result = session.grasp(
             H2, C22, 2.5, targets=taught, controller="event", backend="serial",
             backend_options=options,

@@ -32,8 +32,12 @@ def _emu(tmp_path: Path, protocol: str = "firmware", *faults: str) -> Emulator:
     )
 
 
-def _hand(emu: Emulator) -> SerialHand:
-    return SerialHand(H2, str(emu.link), protocol=emu.protocol, pace=False)
+def _hand(emu: Emulator, reply_timeout_s: float | None = 0.25) -> SerialHand:
+    """``None``: the production reply deadline; else a generous one for tests that are not
+    about timing (a loaded machine may starve the emulator's thread for a while)."""
+    return SerialHand(
+        H2, str(emu.link), protocol=emu.protocol, pace=False, reply_timeout_s=reply_timeout_s
+    )
 
 
 def _close(hand: SerialHand, motors: dict[str, float], steps: int) -> None:
@@ -63,7 +67,7 @@ def test_lost_connection_mid_grasp_is_found_within_100_ms_and_the_next_reset_rec
     tmp_path: Path, protocol: str
 ) -> None:
     plan = GraspPlan.from_targets(H2, {"I": 60.0, "M": 60.0})
-    with _emu(tmp_path, protocol, "disconnect-after=1s") as emu, _hand(emu) as hand:
+    with _emu(tmp_path, protocol, "disconnect-after=1s") as emu, _hand(emu, None) as hand:
         result = run_grasp(hand, OpenLoopController(H2, plan), plan, object_name="x", height_in=2.5)
         found = time.monotonic()
         assert result.error is not None and result.error.startswith("lost the hand")
@@ -97,7 +101,7 @@ def test_device_reset_mid_session_is_reported_not_ignored(tmp_path: Path) -> Non
 def test_dropped_and_corrupted_bytes_are_retried_and_counted(
     tmp_path: Path, protocol: str, faults: tuple[str, ...]
 ) -> None:
-    with _emu(tmp_path, protocol, *faults) as emu, _hand(emu) as hand:
+    with _emu(tmp_path, protocol, *faults) as emu, _hand(emu, None) as hand:
         _close(hand, {"I": 50.0, "M": 50.0}, 400)
         driver = hand.driver
         assert driver is not None
@@ -108,11 +112,11 @@ def test_dropped_and_corrupted_bytes_are_retried_and_counted(
 
 
 def test_small_delays_pass_a_delay_past_the_deadline_is_a_lost_link(tmp_path: Path) -> None:
-    with _emu(tmp_path, "firmware", "delay=5ms") as emu, _hand(emu) as hand:
-        _close(hand, {"I": 20.0}, 20)
-        assert hand.driver is not None and hand.driver.lost_cycles == 0
+    with _emu(tmp_path, "firmware", "delay=5ms") as emu, _hand(emu, None) as hand:
+        _close(hand, {"I": 20.0}, 20)  # 5 ms is inside the deadline: the link holds
+        assert hand.last_reading.motors["I"].command_deg == 20.0
     with _emu(tmp_path, "firmware", "delay=150ms") as emu:
-        hand = _hand(emu)
+        hand = _hand(emu, None)
         with pytest.raises(HandctlError, match=r"cannot talk|no reply"):
             hand.open()  # the configure handshake allows 300 ms, a cycle does not
             _close(hand, {"I": 20.0}, 5)

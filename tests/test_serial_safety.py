@@ -26,7 +26,8 @@ def wired(
 ) -> Iterator[tuple[Emulator, SerialHand]]:
     link = Path(tmp_path_factory.mktemp("serial")) / "hand"
     with Emulator(H2, link, protocol=request.param, line_timing=False) as emu:
-        hand = SerialHand(H2, str(link), protocol=request.param, pace=False)
+        # A generous reply deadline: this is about what goes on the wire, not timing.
+        hand = SerialHand(H2, str(link), protocol=request.param, pace=False, reply_timeout_s=0.25)
         with hand:
             yield emu, hand
 
