@@ -98,6 +98,11 @@ def emulate(
     timeout_s = parse_duration(serial_timeout, "--serial-timeout")
     if baud <= 0:
         raise HandctlError(f"--baud {baud}: must be a positive bit rate, e.g. 115200")
+    if proto == "firmware" and (crc or timeout_s):
+        raise HandctlError(
+            "--crc and --serial-timeout are Maestro settings (--protocol maestro); the "
+            "firmware protocol always has its CRC-16 and its watchdog"
+        )
     spec = height_in = None
     if object_id or shape or mesh:
         request = resolve_request(

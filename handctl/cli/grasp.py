@@ -110,7 +110,7 @@ def grasp(
         str, typer.Option("--torque-unit", help="Torque unit shown: nm (N*m) or lbin (lb-in).")
     ] = "nm",
 ) -> None:
-    """Grasp an object with the simulated hand and run the hold test.
+    """Grasp an object with a hand (the simulated one by default) and run the hold test.
 
     The object is a catalog id (--object C22), a shape with sizes (--shape cylinder
     --diameter 2.9in --length 4.91in) or an OBJ mesh (--mesh apple.obj). Sizes take in, mm,
