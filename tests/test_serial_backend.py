@@ -100,7 +100,7 @@ def test_a_port_nobody_answers_is_one_line(tmp_path: Path) -> None:
         SerialHand(H2, str(tmp_path / "nothing-here")).open()
     # loop:// echoes our own frames back: not a device that answers PING with PONG.
     with pytest.raises(HandctlError, match="no handctl firmware answers"):
-        SerialHand(H2, "loop://").open()
+        SerialHand(H2, "loop://", connect_timeout_s=0.6).open()
 
 
 # ---------------------------------------------------------------- the source's scenario

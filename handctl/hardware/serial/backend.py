@@ -59,6 +59,7 @@ class SerialHand(HandBackend):
         pace: bool = True,
         reply_timeout_s: float | None = None,
         maestro_crc: bool = False,
+        connect_timeout_s: float | None = None,
     ) -> None:
         super().__init__(profile)
         if protocol not in PROTOCOLS:
@@ -72,6 +73,8 @@ class SerialHand(HandBackend):
         self.calibration = calibration or Calibration.blank(profile, "default")
         self.pace = pace
         self.maestro_crc = maestro_crc
+        self.connect_timeout_s = connect_timeout_s
+        """How long the board may take to answer after the port opens (None: 3 s)."""
         self.reply_timeout_s = (
             reply_timeout_s if reply_timeout_s is not None else self.default_reply_timeout_s()
         )
@@ -169,6 +172,8 @@ class SerialHand(HandBackend):
                 self.driver = drivers.MaestroDriver(
                     self.transport, self.layout, self.reply_timeout_s, crc=self.maestro_crc
                 )
+            if self.connect_timeout_s is not None:
+                self.driver.connect_timeout_s = self.connect_timeout_s
             self.driver.connect(self.pulse_range_us())
             self._sim = drivers.sim_info(self.driver)
             if not self.pace and self._sim is None:

@@ -40,6 +40,8 @@ SIM_RESET = 1
 SIM_RELEASE = 2
 SIM_OBJECT = 3
 """Emulator extension sub-commands (the byte after SIM_QUERY)."""
+CONNECT_TIMEOUT_S = 3.0
+"""How long a board may take to answer its first ping after the port opens (s)."""
 SIM_TIMEOUT_S = {SIM_INFO: 0.5, SIM_RESET: 3.0, SIM_RELEASE: 1.0, SIM_OBJECT: 1.0}
 """The emulator's physics may take a while to reset a scene; a real device refuses at once
 (firmware NAK) or stays silent (Maestro), so only the first probe waits."""
@@ -95,6 +97,7 @@ class Driver(ABC):
         """Replies dropped (bad CRC, short, stale) over the session."""
         self.lost_cycles = 0
         self.faults: list[tuple[int, int]] = []
+        self.connect_timeout_s = CONNECT_TIMEOUT_S
 
     @abstractmethod
     def connect(self, pulse_range_us: tuple[int, int]) -> None:
@@ -159,7 +162,10 @@ class FirmwareDriver(Driver):
     def connect(self, pulse_range_us: tuple[int, int]) -> None:
         self._connected = False
         pong = None
-        for _ in range(3):  # a board that just reset may miss the first ping
+        # Opening the port resets an Uno or Nano (DTR), and its bootloader waits about 1.5 s
+        # before the sketch runs: keep pinging for a while before giving up.
+        give_up = time.monotonic() + self.connect_timeout_s
+        while time.monotonic() < give_up:
             try:
                 frame = self._request(MsgType.PING, b"", MsgType.PONG, 0.3)
             except _NoReply:
