@@ -123,7 +123,7 @@ def backend_options(
         raise HandctlError(f"--baud {baud}: must be a positive bit rate, e.g. 115200")
     if backend == "serial" and not port:
         raise HandctlError(
-            "--backend serial needs --port: a device path (/dev/ttyACM0), the link "
+            f"--backend {backend!r} needs --port: a device path (/dev/ttyACM0), the link "
             "`handctl emulate` made, or a URL such as socket://host:port"
         )
     if backend == "sim" and (port is not None or calibration is not None):
