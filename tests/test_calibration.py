@@ -161,3 +161,23 @@ def test_calibrate_servo_cli_writes_the_file_and_keeps_other_sections(tmp_path: 
     assert back.thresholds == _full().thresholds  # other sections kept
     r = run("calibrate", "servo", "--hand-id", "x y", cwd=tmp_path)
     assert r.returncode == 2 and r.stderr.startswith("handctl: error: hand id")
+
+
+def test_calibrate_current_cli_over_the_emulator_and_grasp_uses_the_file(tmp_path: Path) -> None:
+    with Emulator(H2, tmp_path / "hand", zero_drift_v=0.04) as emu:
+        r = run(
+            "calibrate", "current", "--hand-id", "lab-h2", "--port", str(emu.link),
+            "--samples", "10", "--known-current", "0.7", "--json", cwd=tmp_path,
+        )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["file"] == "calibration/lab-h2.json"
+    cal = load_calibration(tmp_path / data["file"], H2)
+    for name in ("I", "M", "R", "P"):
+        assert cal.current[name].zero_v == pytest.approx(2.54, abs=0.01)
+        # Fitted from the idle servos' known 0.7 A: near the datasheet's 185 mV/A.
+        assert cal.current[name].sensitivity_v_per_a == pytest.approx(0.185, rel=0.1)
+    r = run("calibrate", "current", "--hand-id", "lab-h2", "--port", str(tmp_path / "gone"),
+            cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2 and "cannot open port" in r.stderr
+    assert load_calibration(tmp_path / data["file"], H2).to_json() == cal.to_json()  # untouched
