@@ -1,0 +1,212 @@
+"""handctl-voice: voice commands for handctl, a modality plugin.
+
+Registered in the ``handctl.modalities`` entry-point group as ``voice`` (see this
+distribution's pyproject.toml), exactly as a third-party plugin would be. Commands come as
+text (typed or piped, for scripts), WAV files or a microphone; speech is recognised offline
+by pocketsphinx against the command grammar, with a rejection path (see
+:mod:`handctl_voice.recognizer`). The modality turns understood commands into the host's
+actions; the host carries them out through the backend's safety guard.
+
+This module stays light: pocketsphinx, numpy and sounddevice are imported only when audio is
+decoded, so ``handctl --help`` does not load them.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
+
+from handctl.modality import (
+    Action,
+    GraspRequest,
+    Modality,
+    ModalityContext,
+    MotorCommand,
+    Quit,
+    Say,
+    Stop,
+)
+
+if TYPE_CHECKING:
+    import typer
+
+    from handctl.hardware.base import HandReading
+    from handctl_voice.grammar import VoiceCommand
+
+__version__ = "0.1.0"
+__all__ = ["Heard", "VoiceCommands"]
+
+
+@dataclass(frozen=True)
+class Heard:
+    """One utterance as it arrived: its source label (the text, a file name, "mic #3"),
+    the command understood (None: not understood), the recogniser's words and confidence
+    (1.0 for typed text)."""
+
+    source: str
+    command: VoiceCommand | None
+    words: str
+    confidence: float
+
+
+HeardSource = Callable[[], Iterator[Heard]]
+
+
+class VoiceCommands(Modality):
+    """Voice commands: "close hand", "half hand", "open hand", "grasp <object> at <height>",
+    "stop"; with confirmation on, a command that moves the hand waits for "yes" ("no"
+    drops it).
+
+    Options (``ctx.options``): ``source`` a callable returning an iterator of :class:`Heard`
+    (run in a thread so a microphone never blocks the control loop); ``confirm`` bool;
+    ``settle_s`` how long the hand may keep moving after the last command before the session
+    ends (s of backend time, default 3).
+    """
+
+    name: ClassVar[str] = "voice"
+    summary: ClassVar[str] = (
+        "Voice commands (close/half/open hand, grasp <object> at <height>, stop): text, WAV "
+        "files or a microphone, recognised offline by pocketsphinx."
+    )
+    realtime: ClassVar[bool] = False
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._queue: queue.Queue[Heard | BaseException | None] = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._pending: VoiceCommand | None = None
+        self._source_done = False
+        self._moving = False
+        self._last_t: float = 0.0
+        self._last_cmds: dict[str, float] = {}
+        self._still_since: float | None = None
+        self.log: list[dict[str, Any]] = []
+        """Every utterance and what was done with it (the ``voice run --json`` record)."""
+
+    @classmethod
+    def commands(cls) -> typer.Typer:
+        from handctl_voice.cli import app
+
+        return app
+
+    def start(self, ctx: ModalityContext) -> None:
+        super().start(ctx)
+        source: HeardSource | None = ctx.options.get("source")
+        if source is None:
+            self._source_done = True
+            return
+
+        def feed() -> None:
+            try:
+                for heard in source():
+                    self._queue.put(heard)
+            except BaseException as exc:  # handed to poll, which re-raises in the host
+                self._queue.put(exc)
+            self._queue.put(None)
+
+        self._thread = threading.Thread(target=feed, name="voice-source", daemon=True)
+        self._thread.start()
+
+    def poll(self, reading: HandReading) -> Iterable[Action]:
+        assert self.ctx is not None
+        # A scripted session (text, WAV files) says its next command once the hand has done
+        # the last one, as a person would; a live microphone is never held back ("stop" must
+        # reach a moving hand).
+        scripted = bool(self.ctx.options.get("scripted", True))
+        if self._moving and not self._settled(reading):
+            if scripted:
+                return []
+        else:
+            self._moving = False
+        if not self._source_done:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return []
+            if isinstance(item, BaseException):
+                raise item
+            if item is None:
+                self._source_done = True
+            else:
+                actions = self._handle(item)
+                if any(isinstance(a, MotorCommand) for a in actions):
+                    self._moving = True
+                    self._last_t = reading.t_s
+                    self._still_since = None
+                return actions
+        if not self._moving:
+            return [Quit()]
+        return []
+
+    def _settled(self, reading: HandReading) -> bool:
+        """True once the motors' commands have not changed for 0.3 s (the guard's ramp is
+        done), or ``settle_s`` of backend time passed since the last motor command."""
+        assert self.ctx is not None
+        settle_s = float(self.ctx.options.get("settle_s", 3.0))
+        now = {n: round(r.command_deg, 3) for n, r in reading.motors.items()}
+        if now != self._last_cmds or self._still_since is None:
+            self._last_cmds = now
+            self._still_since = reading.t_s
+        still = reading.t_s - self._still_since >= 0.3 and reading.t_s - self._last_t >= 0.1
+        return still or reading.t_s - self._last_t >= settle_s
+
+    def _handle(self, heard: Heard) -> list[Action]:
+        assert self.ctx is not None
+        confirm = bool(self.ctx.options.get("confirm", False))
+        cmd = heard.command
+        entry: dict[str, Any] = {
+            "input": heard.source,
+            "heard": heard.words,
+            "command": cmd.text if cmd is not None else None,
+            "confidence": heard.confidence,
+        }
+        self.log.append(entry)
+        if cmd is None:
+            entry["action"] = "not understood"
+            return [Say("not understood; please repeat", {"input": heard.source})]
+        if cmd.kind in ("yes", "no"):
+            pending, self._pending = self._pending, None
+            if pending is None:
+                entry["action"] = "nothing to confirm"
+                return [Say(f"{cmd.kind!r} heard, but nothing waits for confirmation")]
+            if cmd.kind == "no":
+                entry["action"] = f"cancelled {pending.text}"
+                return [Say(f"cancelled: {pending.text}")]
+            entry["action"] = pending.text
+            return self._actions(pending)
+        if cmd.kind == "stop":
+            self._pending = None  # "stop" also drops a command waiting for its "yes"
+            entry["action"] = "stop"
+            return [Stop(), Say("stopped")]
+        if confirm and cmd.moves_hand:
+            self._pending = cmd
+            entry["action"] = "awaiting confirmation"
+            return [Say(f"{cmd.text}? say yes or no")]
+        entry["action"] = cmd.text
+        return self._actions(cmd)
+
+    def _actions(self, cmd: VoiceCommand) -> list[Action]:
+        from handctl_voice.grammar import MOVE_ANGLES_DEG
+
+        assert self.ctx is not None
+        if cmd.kind in MOVE_ANGLES_DEG:
+            angle = MOVE_ANGLES_DEG[cmd.kind]
+            # Every motor gets the source's angle; the backend's safety guard clamps each to
+            # its own profile range (a thumb rotator limited to 80..180 goes to 80 on "open").
+            return [MotorCommand({m.name: angle for m in self.ctx.profile.motors})]
+        assert cmd.object_id is not None and cmd.height_in is not None
+        from handctl.errors import HandctlError
+        from handctl.objects import check_graspable, resolve_object
+
+        try:  # say why a grasp cannot be done rather than end the session
+            check_graspable(self.ctx.profile, resolve_object(cmd.object_id), cmd.height_in)
+        except HandctlError as exc:
+            self.log[-1]["action"] = f"refused: {exc}"
+            return [Say(f"cannot grasp: {exc}")]
+        return [GraspRequest(cmd.object_id, cmd.height_in, source="voice")]
+
+    def stop(self) -> None:
+        self._source_done = True

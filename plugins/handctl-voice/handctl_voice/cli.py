@@ -1,0 +1,225 @@
+"""``handctl voice ...``: recognise WAV files, and run voice commands on a hand.
+
+Mounted by handctl's CLI from this plugin's :meth:`VoiceCommands.commands`. Commands stay
+thin: they check their inputs, then call the recogniser or :func:`handctl.modality.run_modality`.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+from handctl.cli.common import HandOpt, JsonOpt, SeedOpt, check_backend, load_hand
+from handctl.cli.output import Output
+from handctl.errors import HandctlError
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+    from handctl_voice import Heard
+
+app = typer.Typer(
+    name="voice",
+    help="Voice commands: recognise WAV files offline, or drive a hand by voice or text.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+
+ThresholdOpt = Annotated[
+    float | None,
+    typer.Option(
+        "--threshold",
+        help="Rejection threshold 0..1 (default: the one chosen on the development corpus).",
+    ),
+]
+
+
+def _check_threshold(value: float | None) -> float | None:
+    if value is not None and not 0.0 <= value <= 1.0:
+        raise HandctlError(f"--threshold {value!r} is outside 0..1")
+    return value
+
+
+def _catalog_ids() -> list[str]:
+    from handctl.objects import catalog
+
+    return list(catalog())
+
+
+@app.command("recognize")
+def recognize(
+    files: Annotated[list[Path], typer.Argument(help="WAV files (PCM; any rate, mono or not).")],
+    threshold: ThresholdOpt = None,
+    json_out: JsonOpt = False,
+) -> None:
+    """Recognise the command in each WAV file (null: not understood)."""
+    from handctl_voice.recognizer import Recognizer, read_wav
+
+    out = Output(json_out)
+    threshold = _check_threshold(threshold)
+    audio = [read_wav(f) for f in files]  # every file checked before the model loads
+    rec = Recognizer(_catalog_ids(), threshold=threshold)
+    results = []
+    with out.progress("recognising") as progress:
+        for i, (f, samples) in enumerate(zip(files, audio, strict=True)):
+            r = rec.recognize(samples)
+            results.append(
+                {
+                    "file": str(f),
+                    "command": r.command.text if r.command is not None else None,
+                    "confidence": round(r.confidence, 4),
+                }
+            )
+            if progress:
+                progress((i + 1) / len(files))
+
+    def render(console: Console) -> None:
+        from rich.table import Table
+
+        table = Table(title="voice commands", title_justify="left")
+        table.add_column("file")
+        table.add_column("command")
+        table.add_column("confidence", justify="right")
+        for row in results:
+            table.add_row(
+                row["file"], row["command"] or "[dim]not understood[/]", f"{row['confidence']:.3f}"
+            )
+        console.print(table)
+
+    out.result(results, render)
+
+
+@app.command("run")
+def run(
+    hand: HandOpt = "H2",
+    backend: Annotated[
+        str, typer.Option("--backend", help="Hand backend (see `handctl plugins list`).")
+    ] = "sim",
+    text: Annotated[
+        list[str] | None,
+        typer.Option("--text", help="A command as text (repeatable), e.g. 'close hand'."),
+    ] = None,
+    wav: Annotated[
+        list[Path] | None, typer.Option("--wav", help="A WAV file to recognise (repeatable).")
+    ] = None,
+    mic: Annotated[
+        bool, typer.Option("--mic", help="Listen to the default microphone (extra 'mic').")
+    ] = False,
+    confirm: Annotated[
+        bool, typer.Option("--confirm", help="Commands that move the hand wait for 'yes'.")
+    ] = False,
+    threshold: ThresholdOpt = None,
+    seed: SeedOpt = 0,
+    json_out: JsonOpt = False,
+) -> None:
+    """Execute voice commands on a hand as they come.
+
+    Without --text, --wav or --mic, commands are read as text lines from standard input.
+    """
+    from handctl.modality import ModalityContext, run_modality
+    from handctl.plugins import BackendOptions, open_backend
+    from handctl_voice import VoiceCommands
+
+    out = Output(json_out)
+    threshold = _check_threshold(threshold)
+    chosen = [n for n, v in (("--text", text), ("--wav", wav), ("--mic", mic)) if v]
+    if len(chosen) > 1:
+        raise HandctlError(f"give one input, not {' and '.join(chosen)}")
+    profile = load_hand(hand)
+    backend_name = check_backend(backend)
+    ids = _catalog_ids()
+    if wav:
+        from handctl_voice.recognizer import read_wav
+
+        for f in wav:
+            read_wav(f)  # a bad file fails in one line before the hand is opened
+        source = _wav_source(wav, ids, threshold)
+    elif mic:
+        source = _mic_source(ids, threshold)
+    elif text:
+        lines = list(text)
+        source = _text_source(lambda: iter(lines), ids)
+    else:
+        source = _text_source(lambda: (ln for ln in sys.stdin if ln.strip()), ids)
+
+    modality = VoiceCommands()
+    hand_io = open_backend(backend_name, profile, BackendOptions(seed=seed))
+    try:
+        events: list[dict[str, Any]] = []
+
+        def emit(kind: str, data: Any) -> None:
+            events.append({"event": kind, **dict(data)})
+            if not json_out:
+                out.note(f"[bold]{kind}[/]: {data.get('text', '') or dict(data)}")
+
+        ctx = ModalityContext(
+            profile=profile,
+            backend=hand_io,
+            emit=emit,
+            options={"source": source, "confirm": confirm, "scripted": not mic},
+        )
+        report = run_modality(modality, ctx, realtime=mic)
+        final = {n: round(r.command_deg, 2) for n, r in hand_io.last_reading.motors.items()}
+    finally:
+        hand_io.close()
+    data = {
+        "hand": profile.name,
+        "backend": backend_name,
+        "commands": modality.log,
+        "final_angles_deg": final,
+        "grasps": [g.to_json() for g in report.grasps],
+        "periods": report.periods,
+    }
+
+    def render(console: Console) -> None:
+        from rich.table import Table
+
+        table = Table(title=f"{profile.name}: voice commands", title_justify="left")
+        for col in ("input", "command", "confidence", "action"):
+            table.add_column(col)
+        for row in modality.log:
+            table.add_row(
+                row["input"],
+                row["command"] or "-",
+                f"{row['confidence']:.3f}",
+                row["action"],
+            )
+        console.print(table)
+        console.print("final angles: " + ", ".join(f"{n}={v:g}" for n, v in final.items()))
+
+    out.result(data, render)
+
+
+def _text_source(lines: Any, ids: list[str]) -> Any:
+    from handctl_voice import Heard
+    from handctl_voice.grammar import parse
+
+    def gen() -> Iterator[Heard]:
+        for line in lines():
+            t = line.strip()
+            yield Heard(t, parse(t, ids), t, 1.0)
+
+    return gen
+
+
+def _wav_source(files: list[Path], ids: list[str], threshold: float | None) -> Any:
+    from handctl_voice import Heard
+    from handctl_voice.recognizer import Recognizer
+
+    def gen() -> Iterator[Heard]:
+        rec = Recognizer(ids, threshold=threshold)
+        for f in files:
+            r = rec.recognize_file(f)
+            yield Heard(str(f), r.command, r.text, r.confidence)
+
+    return gen
+
+
+def _mic_source(ids: list[str], threshold: float | None) -> Any:
+    from handctl_voice.mic import listen
+
+    return lambda: listen(ids, threshold)

@@ -1,0 +1,136 @@
+"""Measuring recognition like the source: speakers x commands, attempts until understood.
+
+A *trial* is one speaker saying one command. Its first attempt uses the first rendition
+(:data:`~handctl_voice.corpus.RENDITIONS`); when not understood the speaker "repeats" with the
+next rendition, up to all of them. A *false command* is any attempt that yields a command
+other than the one said (for an out-of-grammar phrase: any command at all): the hand would
+have done the wrong thing. Figures: first-try rate, mean attempts over the trials that were
+eventually understood, trials never understood, false commands.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from handctl_voice.corpus import (
+    NOISE_SNR_DB,
+    NOISES,
+    RENDITIONS,
+    Speaker,
+    Synthesizer,
+    Utterance,
+    utterances,
+)
+from handctl_voice.grammar import VoiceCommand
+from handctl_voice.recognizer import Recognition, Recognizer, read_wav
+
+
+@dataclass
+class Attempt:
+    """One decode: what was said, what came out, and its confidence before thresholding."""
+
+    utterance: Utterance
+    rendition: int
+    parsed: VoiceCommand | None
+    """The command the grammar path and coverage rule produced, before the threshold."""
+    confidence: float
+    audio_s: float
+    decode_s: float
+
+
+@dataclass
+class Condition:
+    """Every attempt of one condition (quiet, or noisy), decoded with threshold 0."""
+
+    name: str
+    attempts: list[Attempt] = field(default_factory=list)
+
+    def figures(self, threshold: float) -> dict[str, Any]:
+        """First-try rate, mean attempts, never understood, false commands at ``threshold``."""
+        by_trial: dict[tuple[Any, ...], list[Attempt]] = {}
+        for a in self.attempts:
+            key = (a.utterance.speaker, a.utterance.text)
+            by_trial.setdefault(key, []).append(a)
+        first = understood = never = false = trials = oog = 0
+        attempts_total = 0
+        for tries in by_trial.values():
+            tries.sort(key=lambda a: a.rendition)
+            truth = tries[0].utterance.command
+            if truth is None:
+                oog += 1
+                got = tries[0]  # an out-of-grammar phrase is said once
+                if got.parsed is not None and got.confidence >= threshold:
+                    false += 1
+                continue
+            trials += 1
+            for k, a in enumerate(tries, start=1):
+                out = a.parsed if a.confidence >= threshold else None
+                if out is None:
+                    continue
+                if out == truth:
+                    understood += 1
+                    attempts_total += k
+                    first += k == 1
+                    break
+                false += 1  # the wrong action happened; the person repeats
+            else:
+                never += 1
+        audio = sum(a.audio_s for a in self.attempts)
+        decode = sum(a.decode_s for a in self.attempts)
+        return {
+            "trials": trials,
+            "out_of_grammar": oog,
+            "first_try_rate": first / trials if trials else None,
+            "mean_attempts": attempts_total / understood if understood else None,
+            "never_understood": never,
+            "false_commands": false,
+            "decode_s_per_audio_s": decode / audio if audio else None,
+        }
+
+
+def run_condition(
+    name: str,
+    recognizer: Recognizer,
+    synth: Synthesizer,
+    speakers: Sequence[Speaker],
+    commands: Sequence[VoiceCommand],
+    out_of_grammar: Sequence[str],
+    *,
+    noisy: bool = False,
+    snr_db: float = NOISE_SNR_DB,
+    renditions: int = len(RENDITIONS),
+    progress: Callable[[float], None] | None = None,
+) -> Condition:
+    """Decode every utterance of ``speakers`` x ``commands`` in ``renditions`` renditions
+    (out-of-grammar phrases in the first only), quiet or mixed with noise (kinds in turn)."""
+    saved = recognizer.threshold
+    recognizer.threshold = 0.0  # keep every confidence; figures() applies the threshold
+    cond = Condition(name)
+    items = utterances(speakers, commands, out_of_grammar)
+    jobs = [(u, r) for u in items for r in range(renditions if u.command is not None else 1)]
+    try:
+        for i, (u, r) in enumerate(jobs):
+            path = synth.speech(u.text, u.speaker, RENDITIONS[r])
+            if noisy:
+                path = synth.noisy(path, NOISES[i % len(NOISES)], snr_db, seed=i)
+            rec: Recognition = recognizer.recognize(read_wav(path))
+            parsed = rec.command
+            cond.attempts.append(Attempt(u, r, parsed, rec.confidence, rec.audio_s, rec.decode_s))
+            if progress:
+                progress((i + 1) / len(jobs))
+    finally:
+        recognizer.threshold = saved
+    return cond
+
+
+def choose_threshold(conditions: Sequence[Condition], margin: float = 0.02) -> float:
+    """The lowest threshold with no false command in ``conditions`` (development data only),
+    plus ``margin``: just above the most confident wrong command."""
+    worst = 0.0
+    for cond in conditions:
+        for a in cond.attempts:
+            if a.parsed is not None and a.parsed != a.utterance.command:
+                worst = max(worst, a.confidence)
+    return min(1.0, worst + margin) if worst > 0 else margin

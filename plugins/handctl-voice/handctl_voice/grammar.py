@@ -1,0 +1,230 @@
+"""The voice command language: what can be said, as a JSGF grammar and as a text parser.
+
+Commands (the source's three plus handctl's own):
+
+* ``close hand`` / ``half hand`` / ``open hand``: every motor to 120 / 60 / 0 servo degrees
+  (the safety guard clamps each motor to its profile range, so a thumb motor whose range is
+  80..180 degrees goes to 80 on "open hand");
+* ``grasp <object> at <height> [inches]``: a whole grasp of a catalog object, the id spelled
+  as a person reads it ("c twenty two", "u c one", "s one"), the height in words ("two point
+  five", "one and a half");
+* ``stop``; and ``yes`` / ``no`` to confirm a command that moves the hand.
+
+The grammar is built from the object catalog in use, so another catalog gets its own ids.
+Everything here is pure text processing (no audio); :mod:`handctl_voice.recognizer` decodes
+speech against :func:`jsgf`.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+
+MOVE_ANGLES_DEG = {"close": 120.0, "half": 60.0, "open": 0.0}
+"""Servo degrees every motor is sent to by "<word> hand" (the source's values)."""
+
+_UNITS = [
+    "zero",
+    "one",
+    "two",
+    "three",
+    "four",
+    "five",
+    "six",
+    "seven",
+    "eight",
+    "nine",
+    "ten",
+    "eleven",
+    "twelve",
+    "thirteen",
+    "fourteen",
+    "fifteen",
+    "sixteen",
+    "seventeen",
+    "eighteen",
+    "nineteen",
+]
+_TENS = {"twenty": 20, "thirty": 30, "forty": 40, "fifty": 50}
+# Spoken ids stop at 59: enough for any catalog numbering we know of, and every extra word
+# in the grammar is one more thing a noise burst can be mistaken for.
+MAX_SPOKEN_NUMBER = 59
+MAX_HEIGHT_WHOLE = 9
+
+
+def number_words(n: int) -> str:
+    """``22`` -> ``"twenty two"`` for 0 <= n <= 59 (the spoken form the grammar uses)."""
+    if not 0 <= n <= MAX_SPOKEN_NUMBER:
+        raise ValueError(f"{n} is outside the spoken range 0..{MAX_SPOKEN_NUMBER}")
+    if n < 20:
+        return _UNITS[n]
+    tens = next(w for w, v in _TENS.items() if v == n - n % 10)
+    return tens if n % 10 == 0 else f"{tens} {_UNITS[n % 10]}"
+
+
+_WORD_NUMBERS = {number_words(n): n for n in range(MAX_SPOKEN_NUMBER + 1)}
+
+
+@dataclass(frozen=True)
+class VoiceCommand:
+    """One understood command. ``kind`` is close, half, open, grasp, stop, yes or no."""
+
+    kind: str
+    object_id: str | None = None
+    height_in: float | None = None
+
+    @property
+    def moves_hand(self) -> bool:
+        """Commands that move the hand (the ones ``--confirm`` asks about)."""
+        return self.kind in ("close", "half", "open", "grasp")
+
+    @property
+    def text(self) -> str:
+        """Canonical text: ``"close hand"``, ``"grasp C22 at 2.5"``, ``"stop"``."""
+        if self.kind in MOVE_ANGLES_DEG:
+            return f"{self.kind} hand"
+        if self.kind == "grasp":
+            return f"grasp {self.object_id} at {self.height_in:g}"
+        return self.kind
+
+
+_ID = re.compile(r"^([A-Za-z]+)(\d+)$")
+
+
+def spoken_id(object_id: str) -> str:
+    """``"UC1"`` -> ``"u c one"``: letters one by one, then the number in words."""
+    m = _ID.match(object_id)
+    if m is None or int(m.group(2)) > MAX_SPOKEN_NUMBER:
+        raise ValueError(f"object id {object_id!r} is not letters + a number up to 59")
+    return " ".join([*m.group(1).lower(), number_words(int(m.group(2)))])
+
+
+def spoken_height(height_in: float) -> str:
+    """``2.5`` -> ``"two point five"`` (one decimal, as heights are given)."""
+    tenths = round(height_in * 10)
+    whole, frac = divmod(tenths, 10)
+    if not 0 <= whole <= MAX_HEIGHT_WHOLE:
+        raise ValueError(f"height {height_in} is outside 0..{MAX_HEIGHT_WHOLE}.9 inches")
+    words = _UNITS[whole]
+    return words if frac == 0 else f"{words} point {_UNITS[frac]}"
+
+
+def spoken(command: VoiceCommand) -> str:
+    """What a person says for ``command`` (the inverse of :func:`parse`)."""
+    if command.kind == "grasp":
+        assert command.object_id is not None and command.height_in is not None
+        return f"grasp {spoken_id(command.object_id)} at {spoken_height(command.height_in)} inches"
+    return command.text
+
+
+def speakable_ids(object_ids: Iterable[str]) -> list[str]:
+    """The ids a grammar can cover (letters + a number up to 59), in the order given."""
+    return [i for i in object_ids if (m := _ID.match(i)) and int(m.group(2)) <= 59]
+
+
+def jsgf(object_ids: Sequence[str]) -> str:
+    """The JSGF grammar of every command, with ``object_ids`` spelled out.
+
+    Ids are grouped by their letters so the grammar stays a small graph ("c" then any of
+    C's numbers) rather than one branch per object.
+    """
+    by_prefix: dict[str, list[int]] = {}
+    for oid in speakable_ids(object_ids):
+        m = _ID.match(oid)
+        assert m is not None
+        by_prefix.setdefault(m.group(1).lower(), []).append(int(m.group(2)))
+    objects = " | ".join(
+        f"{' '.join(prefix)} ({' | '.join(number_words(n) for n in sorted(set(nums)))})"
+        for prefix, nums in sorted(by_prefix.items())
+    )
+    digits = " | ".join(_UNITS[:10])
+    rules = [
+        "#JSGF V1.0;",
+        "grammar handctl;",
+        "public <command> = <move> hand | stop | yes | no | grasp <object> at <height> "
+        "[inch | inches];",
+        "<move> = close | half | open;",
+        f"<object> = {objects or 'nothing'};",
+        "<height> = <digit> [point <digit> | and a half];",
+        f"<digit> = {digits};",
+    ]
+    return "\n".join(rules) + "\n"
+
+
+def grammar_words(object_ids: Sequence[str]) -> set[str]:
+    """Every word :func:`jsgf` can produce (each must be in the pronunciation dictionary)."""
+    text = jsgf(object_ids).split("\n", 2)[2]
+    return {w for w in re.findall(r"[a-z]+", text.replace("<", " <")) if w} - {
+        "command",
+        "move",
+        "object",
+        "height",
+        "digit",
+        "public",
+        "nothing",
+    }
+
+
+def parse(text: str, object_ids: Iterable[str]) -> VoiceCommand | None:
+    """The command ``text`` says, or None when it is not exactly one command.
+
+    Takes the recogniser's words ("grasp c twenty two at two point five inches") and what a
+    script types ("grasp C22 at 2.5", "Close hand."). Object ids must be in ``object_ids``
+    (case-insensitive); anything else, extra words included, is not understood.
+    """
+    ids = {i.upper(): i for i in object_ids}
+    words = re.findall(r"[a-z0-9.]+", text.lower().replace(",", " "))
+    words = [w.rstrip(".") for w in words if w.rstrip(".")]
+    if not words:
+        return None
+    if len(words) == 2 and words[1] == "hand" and words[0] in MOVE_ANGLES_DEG:
+        return VoiceCommand(words[0])
+    if len(words) == 1 and words[0] in ("stop", "yes", "no"):
+        return VoiceCommand(words[0])
+    if words[0] != "grasp" or "at" not in words:
+        return None
+    at = words.index("at")
+    oid = _parse_id(words[1:at], ids)
+    rest = words[at + 1 :]
+    if rest and rest[-1] in ("inch", "inches", "in"):
+        rest = rest[:-1]
+    height = _parse_height(rest)
+    if oid is None or height is None:
+        return None
+    return VoiceCommand("grasp", oid, height)
+
+
+def _parse_id(words: list[str], ids: dict[str, str]) -> str | None:
+    if len(words) == 1:  # typed: "C22"
+        return ids.get(words[0].upper())
+    letters = []
+    i = 0
+    while i < len(words) and len(words[i]) == 1 and words[i].isalpha():
+        letters.append(words[i])
+        i += 1
+    number = _WORD_NUMBERS.get(" ".join(words[i:]))
+    if not letters or number is None:
+        return None
+    return ids.get("".join(letters).upper() + str(number))
+
+
+def _parse_height(words: list[str]) -> float | None:
+    if len(words) == 1:  # typed: "2.5"
+        try:
+            value = float(words[0])
+        except ValueError:
+            value = None
+        if value is not None:
+            return value if value == value else None
+    if not words or words[0] not in _UNITS[:10]:
+        return None
+    whole = float(_UNITS.index(words[0]))
+    tail = words[1:]
+    if not tail:
+        return whole
+    if tail == ["and", "a", "half"]:
+        return whole + 0.5
+    if len(tail) == 2 and tail[0] == "point" and tail[1] in _UNITS[:10]:
+        return whole + _UNITS.index(tail[1]) / 10
+    return None

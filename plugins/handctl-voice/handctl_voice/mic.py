@@ -1,0 +1,52 @@
+"""Listening to a microphone: sounddevice capture, pocketsphinx's endpointer, the recogniser.
+
+Needs the optional extra ``mic`` (``pip install 'handctl-voice[mic]'``: sounddevice and the
+PortAudio library). Each stretch of speech the endpointer (voice activity detection over a
+0.3 s window) finds is recognised as one utterance. Untested on this project's machines,
+which have no audio input: the recogniser it feeds is the one the tests and benchmark use.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+
+import numpy as np
+
+from handctl.errors import HandctlError
+from handctl_voice import Heard
+from handctl_voice.recognizer import SAMPLE_RATE_HZ, Recognizer
+
+
+def listen(object_ids: Sequence[str], threshold: float | None = None) -> Iterator[Heard]:
+    """Utterances from the default input device, recognised, until the stream ends."""
+    try:
+        import sounddevice as sd
+    except (ImportError, OSError) as exc:  # OSError: PortAudio library missing
+        raise HandctlError(
+            f"--mic needs sounddevice ({exc}); install it with: pip install 'handctl-voice[mic]'"
+        ) from None
+    from pocketsphinx import Endpointer
+
+    rec = Recognizer(object_ids, threshold=threshold)
+    ep = Endpointer(window=0.3, ratio=0.9, sample_rate=SAMPLE_RATE_HZ)
+    n = ep.frame_bytes // 2
+    speech: list[bytes] = []
+    count = 0
+    try:
+        stream = sd.RawInputStream(
+            samplerate=SAMPLE_RATE_HZ, channels=1, dtype="int16", blocksize=n
+        )
+    except Exception as exc:  # PortAudioError and friends: no device, busy device
+        raise HandctlError(f"cannot open the microphone: {exc}") from None
+    with stream:
+        while True:
+            data, _overflow = stream.read(n)
+            was_in = ep.in_speech
+            out = ep.process(bytes(data))
+            if out is not None:
+                speech.append(out)
+            if was_in and not ep.in_speech and speech:
+                count += 1
+                r = rec.recognize(np.frombuffer(b"".join(speech), dtype=np.int16))
+                speech.clear()
+                yield Heard(f"mic #{count}", r.command, r.text, r.confidence)

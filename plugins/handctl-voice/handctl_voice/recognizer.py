@@ -1,0 +1,254 @@
+"""Offline speech recognition of voice commands with pocketsphinx, and its rejection path.
+
+Each utterance is decoded twice over the same features:
+
+1. against the command grammar (:func:`handctl_voice.grammar.jsgf`): the best command path;
+2. by an unconstrained phone loop (pocketsphinx's ``allphone`` search with its English
+   phone bigram): the best any sequence of English phones can do.
+
+A grammar decode always ends on *some* path, so on its own it maps anything (a cough, "close
+the door") onto a command. The phone loop is the yardstick: for speech that really is a
+command the grammar path explains the audio almost as well as free phones do; for anything
+else it fits much worse. The confidence is the per-frame likelihood ratio of the two,
+
+    confidence = exp((ln L_grammar - ln L_phones) / speech_frames)   (0..1, 1 = as good)
+
+and an utterance is "not understood" (command None) when the grammar path does not end in a
+complete command or the confidence is below the threshold. The shipped threshold was chosen
+on a development corpus of synthetic voices that the benchmark's test voices do not include
+(see docs/voice.md); ``threshold=`` overrides it.
+"""
+
+from __future__ import annotations
+
+import math
+import wave
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from handctl.errors import HandctlError
+from handctl_voice.grammar import VoiceCommand, grammar_words, jsgf, parse
+
+if TYPE_CHECKING:
+    from pocketsphinx import Decoder
+
+SAMPLE_RATE_HZ = 16000
+"""The rate of pocketsphinx's English acoustic model; other rates are resampled to it."""
+FRAME_S = 0.01
+"""pocketsphinx's feature frame period (100 frames per second)."""
+PEAK_LEVEL = 0.05
+"""Level (fraction of full scale) the loud end of an utterance is scaled to before decoding.
+
+pocketsphinx starts its cepstral mean normalisation from a value that suits the recordings
+its model was trained on; a clip several times louder or quieter decodes markedly worse
+(on our development voices: 71 % recognised at espeak-ng's own level, 92 % once scaled
+down), so every utterance is brought to one level first (a fixed gain per utterance, like a
+recording engineer's, not a compressor)."""
+GAP_SCALE = 10.0
+"""Scale of the score gap in :func:`confidence_of` (a gap of -0.1 gives 0.37)."""
+MAX_UNCOVERED_FRAMES = 5
+MAX_UNCOVERED_FRACTION = 0.05
+"""A command is rejected when more than 5 frames (50 ms) and more than 5 % of the speech the
+phone loop found lie outside its words."""
+DEFAULT_THRESHOLD = 0.0
+"""Confidence below which a decoded command is rejected (set from the development set)."""
+
+
+class AudioError(HandctlError):
+    """A sound file that cannot be used: missing, not a PCM WAV, empty."""
+
+
+@dataclass(frozen=True)
+class Recognition:
+    """What one utterance was recognised as.
+
+    ``command`` None means not understood; ``text`` is the grammar path's words (what a
+    grammar-only recogniser would have answered); ``confidence`` 0..1 (see module doc);
+    ``audio_s`` the utterance length and ``decode_s`` the time both decodes took (s).
+    """
+
+    command: VoiceCommand | None
+    text: str
+    confidence: float
+    audio_s: float
+    decode_s: float
+    reason: str = ""
+    details: dict[str, Any] = field(default_factory=dict)
+
+
+def read_wav(path: str | Path) -> np.ndarray:
+    """Mono int16 samples at 16 kHz from a PCM WAV file (any rate, 8/16/24/32-bit, channels
+    averaged); AudioError (one line) for a missing or unusable file."""
+    p = Path(path)
+    if not p.exists():
+        raise AudioError(f"WAV file {str(p)!r} does not exist")
+    if p.is_dir():
+        raise AudioError(f"WAV file {str(p)!r} is a directory, not a file")
+    try:
+        with wave.open(str(p), "rb") as w:
+            rate, width, channels = w.getframerate(), w.getsampwidth(), w.getnchannels()
+            raw = w.readframes(w.getnframes())
+    except (wave.Error, EOFError) as exc:
+        raise AudioError(
+            f"WAV file {str(p)!r} is not a PCM WAV file ({exc}); allowed: uncompressed "
+            "PCM WAV, 8/16/24/32-bit, any rate"
+        ) from None
+    except OSError as exc:
+        raise AudioError(f"WAV file {str(p)!r} cannot be read: {exc.strerror}") from None
+    samples = _pcm_to_float(raw, width)
+    if channels > 1:
+        samples = samples[: len(samples) - len(samples) % channels]
+        samples = samples.reshape(-1, channels).mean(axis=1)
+    if samples.size == 0:
+        raise AudioError(f"WAV file {str(p)!r} holds no audio")
+    return to_16k_int16(samples, rate)
+
+
+def _pcm_to_float(raw: bytes, width: int) -> np.ndarray:
+    if width == 1:  # 8-bit WAV is unsigned
+        return (np.frombuffer(raw, np.uint8).astype(np.float64) - 128.0) / 128.0
+    if width == 2:
+        return np.frombuffer(raw, "<i2").astype(np.float64) / 32768.0
+    if width == 3:
+        b = np.frombuffer(raw, np.uint8).reshape(-1, 3).astype(np.int32)
+        v = b[:, 0] | (b[:, 1] << 8) | (b[:, 2] << 16)
+        v = np.where(v >= 1 << 23, v - (1 << 24), v)
+        return v.astype(np.float64) / float(1 << 23)
+    if width == 4:
+        return np.frombuffer(raw, "<i4").astype(np.float64) / float(1 << 31)
+    raise AudioError(f"WAV sample width {8 * width} bits is not supported; allowed: 8/16/24/32")
+
+
+def to_16k_int16(samples: np.ndarray, rate_hz: int) -> np.ndarray:
+    """Float samples (-1..1) at ``rate_hz`` -> int16 at 16 kHz (polyphase resampling)."""
+    if rate_hz != SAMPLE_RATE_HZ:
+        from scipy.signal import resample_poly
+
+        g = math.gcd(int(rate_hz), SAMPLE_RATE_HZ)
+        samples = resample_poly(samples, SAMPLE_RATE_HZ // g, int(rate_hz) // g)
+    return (np.clip(samples, -1.0, 1.0) * 32767.0).astype(np.int16)
+
+
+def normalise_level(samples: np.ndarray) -> np.ndarray:
+    """int16 ``samples`` scaled so their 99.9th-percentile magnitude is :data:`PEAK_LEVEL`."""
+    x = np.asarray(samples, dtype=np.float64)
+    level = float(np.percentile(np.abs(x), 99.9)) if x.size else 0.0
+    if level <= 0:
+        return np.ascontiguousarray(x, dtype=np.int16)
+    y = x * (PEAK_LEVEL * 32767.0 / level)
+    return np.ascontiguousarray(np.clip(y, -32768, 32767), dtype=np.int16)
+
+
+def _is_word(word: str) -> bool:
+    return not (word.startswith(("<", "[", "+")) or word in ("SIL", "(NULL)"))
+
+
+def confidence_of(score_gap: float, uncovered_fraction: float) -> float:
+    """0..1 from the grammar path's score minus the phone loop's (0 or more: the command
+    explains the audio as well as free phones do) and the share of speech it leaves out."""
+    if not math.isfinite(score_gap):
+        return 0.0
+    fit = math.exp(GAP_SCALE * min(score_gap, 0.0))
+    return fit * max(0.0, 1.0 - uncovered_fraction)
+
+
+class Recognizer:
+    """pocketsphinx decoder holding the command grammar and the phone loop.
+
+    ``object_ids`` are the catalog ids the grammar spells out; ``threshold`` the confidence
+    below which a command is rejected. Building one takes about a second (model loading);
+    reuse it.
+    """
+
+    def __init__(self, object_ids: Sequence[str], threshold: float | None = None) -> None:
+        from pocketsphinx import Decoder, get_model_path
+
+        self.object_ids = list(object_ids)
+        self.threshold = DEFAULT_THRESHOLD if threshold is None else float(threshold)
+        self.decoder: Decoder = Decoder(
+            hmm=get_model_path("en-us/en-us"),
+            dict=get_model_path("en-us/cmudict-en-us.dict"),
+            lm=None,
+            loglevel="FATAL",
+            # Full-precision acoustic scoring: every frame, 16 Gaussians, no HMM cap. Costs
+            # about twice the time of the defaults and was worth several points of accuracy
+            # on synthetic voices; still far faster than real time.
+            ds=1,
+            # Synthetic and edited clips hold runs of exact zeros, whose log energy wrecks
+            # the features; dithering adds the least-significant-bit noise any microphone has.
+            dither=True,
+            topn=16,
+            maxhmmpf=-1,
+        )
+        missing = [
+            w for w in sorted(grammar_words(self.object_ids)) if self.decoder.lookup_word(w) is None
+        ]
+        if missing:
+            raise HandctlError(
+                f"the pronunciation dictionary lacks {', '.join(missing)}; object ids must "
+                "be letters and a number"
+            )
+        self.decoder.add_jsgf_string("commands", jsgf(self.object_ids))
+        self.decoder.add_allphone_file("phones", get_model_path("en-us/en-us-phone.lm.bin"))
+
+    def _decode(self, audio: bytes, search: str) -> tuple[str, float, set[int]]:
+        """(words, path score, the frames its words (not silence or noise) cover)."""
+        d = self.decoder
+        d.activate_search(search)
+        d.start_utt()
+        d.process_raw(audio, full_utt=True)
+        d.end_utt()
+        hyp = d.hyp()
+        if hyp is None:
+            return "", -math.inf, set()
+        # The binding hands the path score out of the log domain as a double; its ln is the
+        # score in nats (scaled by pocketsphinx's fixed-point shift, the same for both
+        # searches over the same frames, so differences compare).
+        score = math.log(hyp.score) if hyp.score > 0 else -math.inf
+        frames: set[int] = set()
+        for seg in d.seg() or ():
+            if _is_word(seg.word):
+                frames.update(range(seg.start_frame, seg.end_frame + 1))
+        return hyp.hypstr, score, frames
+
+    def recognize(self, samples: np.ndarray) -> Recognition:
+        """Recognise one utterance: int16 mono samples at 16 kHz."""
+        import time
+
+        audio = normalise_level(samples).tobytes()
+        audio_s = len(samples) / SAMPLE_RATE_HZ
+        t0 = time.perf_counter()
+        text, ln_g, words = self._decode(audio, "commands")
+        _, ln_p, speech = self._decode(audio, "phones")
+        decode_s = time.perf_counter() - t0
+        # Speech the phone loop found that the command's words do not cover: a command that
+        # explains only part of what was said ("open" + silence for "open a book") is not it.
+        uncovered = len(speech - words)
+        uncovered_frac = uncovered / len(speech) if speech else 1.0
+        gap = ln_g - ln_p if math.isfinite(ln_g) and math.isfinite(ln_p) else -math.inf
+        confidence = confidence_of(gap, uncovered_frac)
+        details = {
+            "score_gap": gap,
+            "uncovered_frames": uncovered,
+            "speech_frames": len(speech),
+        }
+
+        def result(command: VoiceCommand | None, reason: str) -> Recognition:
+            return Recognition(command, text, confidence, audio_s, decode_s, reason, details)
+
+        command = parse(text, self.object_ids) if text else None
+        if command is None:
+            return result(None, "no complete command" if text else "no speech")
+        if uncovered > MAX_UNCOVERED_FRAMES and uncovered_frac > MAX_UNCOVERED_FRACTION:
+            return result(None, f"{uncovered} frames of speech are not part of the command")
+        if confidence < self.threshold:
+            return result(None, f"confidence {confidence:.3f} below {self.threshold:.3f}")
+        return result(command, "")
+
+    def recognize_file(self, path: str | Path) -> Recognition:
+        """Recognise the utterance in a WAV file (see :func:`read_wav`)."""
+        return self.recognize(read_wav(path))
