@@ -7,15 +7,16 @@ teaches each object once for the report's reference; that is the data-set benchm
 business). Each trial opens a fresh simulated hand, grasps, hold-tests, renders a 320x240
 snapshot and is committed. The baseline is the same 8 trials run one after another in this
 process by :func:`run_trial` with no pool and no store: ``pool / serial`` is what the pool,
-the pickling and the per-trial commit cost. Worker CPU time (``getrusage`` of the reaped
-children) does not depend on what else runs on the shared machine; wall times do.
+the pickling and the per-trial commit cost. Each trial's own CPU time (``process_time`` in the
+worker, stored with the trial) does not depend on what else runs on the shared machine; wall
+times and the scaling do, so the load average at the start is reported with them.
 
 Aim: scaling 1 -> 2 workers >= 1.8 (trials are independent).
 """
 
 from __future__ import annotations
 
-import resource
+import os
 import tempfile
 import time
 from dataclasses import replace
@@ -23,6 +24,7 @@ from pathlib import Path
 
 from handctl.experiments.plan import load_plan
 from handctl.experiments.predictors import Prepared, targets_for
+from handctl.experiments.results import ResultStore
 from handctl.experiments.runner import TrialJob, run_batch, run_trial
 from handctl.experiments.trials import expand
 
@@ -52,21 +54,17 @@ id = "US1"
 """
 
 
-def _children_cpu_s() -> float:
-    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return usage.ru_utime + usage.ru_stime
-
-
 def _pooled(plan_path: Path, tmp: Path, workers: int) -> tuple[float, int, float]:
+    """Trial-phase wall time, trials, and the workers' own CPU seconds for those trials."""
     plan = load_plan(plan_path)
     out = tmp / f"bench-{workers}-{time.perf_counter_ns()}.sqlite"
-    cpu0 = _children_cpu_s()
     run = run_batch(plan, out, workers=workers)
-    cpu = _children_cpu_s() - cpu0
+    with ResultStore(out, create=False) as store:
+        cpu = sum(r["cpu_s"] for r in store.rows())
     return run.phases["trials_s"], run.new_trials, cpu
 
 
-def _serial(plan_path: Path) -> tuple[float, int]:
+def _serial(plan_path: Path) -> tuple[float, float, int]:
     plan = load_plan(plan_path)
     trials, _ = expand(plan, {"scripted": None})
     spec = plan.predictors[0]
@@ -76,33 +74,37 @@ def _serial(plan_path: Path) -> tuple[float, int]:
         tr = replace(tr, targets=angles, active=active)
         jobs.append(TrialJob(plan.profile, "sim", tr, plan.hold_s, False, True))
     run_trial(jobs[0])  # imports and the renderer's first frame, as a warm worker has them
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     for job in jobs:
         run_trial(job)
-    return time.perf_counter() - t0, len(jobs)
+    return time.perf_counter() - t0, time.process_time() - cpu0, len(jobs)
 
 
 def main() -> dict:
+    load = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         plan_path = tmp / "bench.toml"
         plan_path.write_text(PLAN)
-        serial_s, n = _serial(plan_path)
+        serial_s, serial_cpu, n = _serial(plan_path)
         one = min(_pooled(plan_path, tmp, 1) for _ in range(2))
         two = min(_pooled(plan_path, tmp, 2) for _ in range(2))
     wall_1, trials, cpu_1 = one
     wall_2, _, cpu_2 = two
     return {
+        "load_average_at_start": round(load, 2),
         "trials": trials,
         "serial_in_process_s": round(serial_s, 2),
+        "serial_cpu_s_per_trial": round(serial_cpu / n, 3),
         "trial_phase_1_worker_s": round(wall_1, 2),
         "trial_phase_2_workers_s": round(wall_2, 2),
         "trials_per_s_per_core_1_worker": round(trials / wall_1, 3),
         "trials_per_s_per_core_2_workers": round(trials / wall_2 / 2, 3),
         "scaling_1_to_2": round(wall_1 / wall_2, 2),
-        "pool_1_worker_over_serial": round(wall_1 / serial_s * n / trials, 2),
+        "pool_1_worker_over_serial_wall": round(wall_1 / serial_s * n / trials, 2),
         "worker_cpu_s_per_trial_1_worker": round(cpu_1 / trials, 3),
         "worker_cpu_s_per_trial_2_workers": round(cpu_2 / trials, 3),
+        "trials_per_cpu_s": round(trials / cpu_1, 3),
     }
 
 

@@ -29,8 +29,8 @@ angles = { T1 = 138, T3 = 8, T4 = 40, I = 30, M = 35, R = 30 }
 id = "S1"
 """
 
-# Wall time and the time a row was written differ from run to run; nothing else may.
-VOLATILE = ("wall_s", "created_at")
+# Wall and CPU time and the time a row was written differ from run to run; nothing else may.
+VOLATILE = ("wall_s", "cpu_s", "created_at")
 
 
 def _rows(path: Path) -> dict[str, dict]:

@@ -55,6 +55,7 @@ CREATE TABLE IF NOT EXISTS trials (
     snapshot BLOB,
     sim_s REAL NOT NULL,
     wall_s REAL NOT NULL,
+    cpu_s REAL,
     created_at TEXT NOT NULL
 );
 CREATE TABLE IF NOT EXISTS taught (
@@ -93,6 +94,7 @@ CSV_COLUMNS = (
     "active",
     "sim_s",
     "wall_s",
+    "cpu_s",
     "created_at",
 )
 """Columns of ``batch export --csv``; motor lists are ``;``-separated, angle maps JSON."""
@@ -210,6 +212,7 @@ class ResultStore:
             "snapshot",
             "sim_s",
             "wall_s",
+            "cpu_s",
             "created_at",
         ]
         values = dict(row)

@@ -111,7 +111,7 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
     from handctl.plugins import BackendOptions, backend_factory
     from handctl.units import in_to_m
 
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     trial, profile = job.trial, job.profile
     cond, obj = trial.condition, trial.object
     assert trial.targets is not None
@@ -182,6 +182,7 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
             result={},
             sim_s=0.0,
             wall_s=time.perf_counter() - t0,
+            cpu_s=time.process_time() - cpu0,
         )
         return row
     finally:
@@ -209,6 +210,9 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
         trace=_trace(result),
         sim_s=round(result.duration_s, 4),
         wall_s=round(time.perf_counter() - t0, 4),
+        # The worker's own CPU time for this trial: unlike wall time, not slowed by other
+        # jobs on a shared machine.
+        cpu_s=round(time.process_time() - cpu0, 4),
     )
     return row
 
