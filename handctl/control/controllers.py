@@ -244,6 +244,8 @@ class _MotorState:
 
     __slots__ = (
         "active",
+        "bias_n",
+        "bias_nm",
         "cmd",
         "cubic",
         "detector",
@@ -293,6 +295,9 @@ class _MotorState:
         self.dirty = False
         self.target_torque_nm: float | None = None
         self.truth_hits = 0
+        self.bias_nm = 0.0
+        """Mean sensed torque at rest (N*m), subtracted by a taring controller."""
+        self.bias_n = 0
 
     def outcome(self) -> dict[str, Any]:
         det = self.detector
@@ -350,6 +355,9 @@ class _ScheduledController(Controller):
     torque sensing with inrush rejection, completion and command output."""
 
     two_stage = False
+    tare = False
+    """Zero each sensed motor's torque on its readings at rest, before its cubic starts (the
+    current sensor's zero drifts; the source removed a no-load bias the same way)."""
 
     def __init__(
         self,
@@ -489,9 +497,15 @@ class _ScheduledController(Controller):
         det = st.detector
         if det is None or mr.torque_nm is None:
             return False
+        value = mr.torque_nm
+        if self.tare:
+            if st.phase is _Phase.WAIT:
+                st.bias_n += 1
+                st.bias_nm += (value - st.bias_nm) / st.bias_n
+            value -= st.bias_nm
         if st.move_t is not None and t - st.move_t < self._ignore_s - _EPS_T:
             return False
-        return det.push(mr.torque_nm)
+        return det.push(value)
 
     def _start_moving(self, st: _MotorState, t: float) -> None:
         st.move_t = t
@@ -696,14 +710,17 @@ def mass_scale(profile: HandProfile, mass_kg: float | None) -> float:
 
 class MassAwareController(EventBasedController):
     """The two-stage controller with thresholds scaled to the object's weight (beyond the
-    source, which named object weight as a limit).
+    source, which named object weight as a limit), on current sensors zeroed at rest.
 
     Each sensed motor's threshold is multiplied by :func:`mass_scale` for ``mass_kg``, capped
     at :data:`MASS_THRESHOLD_CAP` of the safety cut-off (and never below the profile's own
-    threshold). Without a mass it is exactly :class:`EventBasedController`.
+    threshold). Each sensed motor's torque is tared on its readings while it waits for its
+    cubic (``tare``): a sensor zero that drifted (50 mV on an ACS712 reads as the index
+    threshold itself) no longer stops fingers before they touch.
     """
 
     name = "event-mass"
+    tare = True
 
     def __init__(
         self,
