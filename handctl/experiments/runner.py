@@ -422,6 +422,8 @@ def run_batch(
         raise HandctlError(f"--limit {limit!r} must be 0 or more trials")
     if executor.strip().lower() not in EXECUTORS:
         raise HandctlError(f"unknown executor {executor!r}; allowed: {', '.join(EXECUTORS)}")
+    if address and executor.strip().lower() != "ray":
+        raise HandctlError("--address is for --executor ray; the process pool is local")
     path = Path(results)
     if path.suffix.lower() not in (".sqlite", ".db", ".sqlite3"):
         raise HandctlError(f"--out {str(path)!r}: a results file ends in .sqlite (or .db)")
