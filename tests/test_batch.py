@@ -248,3 +248,21 @@ def test_mass_aware_thresholds_scale_with_the_load_and_stay_below_the_cutoff() -
     # The other controllers take the mass and ignore it.
     plain = make_controller("event", profile, plan, mass_kg=5.0)
     assert type(plain) is EventBasedController and plain.thresholds_nm == {}
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["--workers", "0"], "--workers 0"),
+        (["--executor", "dask"], "unknown executor 'dask'"),
+        (["--address", "10.0.0.1:6379"], "--address is for --executor ray"),
+        (["--limit", "-1"], "--limit -1"),
+    ],
+)
+def test_cli_bad_run_options_are_one_line(tmp_path: Path, args: list[str], expected: str) -> None:
+    plan = _write(tmp_path, SMALL_PLAN)
+    out = tmp_path / "r.sqlite"
+    proc = cli("batch", "run", str(plan), "--out", str(out), *args, cwd=tmp_path)
+    assert proc.returncode == 2
+    assert expected in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not out.exists()
