@@ -23,7 +23,7 @@ from handctl_voice.corpus import (
     Utterance,
     utterances,
 )
-from handctl_voice.grammar import VoiceCommand
+from handctl_voice.grammar import VoiceCommand, parse
 from handctl_voice.recognizer import Recognition, Recognizer, read_wav
 
 
@@ -34,7 +34,9 @@ class Attempt:
     utterance: Utterance
     rendition: int
     parsed: VoiceCommand | None
-    """The command the grammar path and coverage rule produced, before the threshold."""
+    """The command the rejection rules let through, before the confidence threshold."""
+    plain: VoiceCommand | None
+    """What a plain grammar decode answers (its path's words, when they form a command)."""
     confidence: float
     audio_s: float
     decode_s: float
@@ -47,8 +49,15 @@ class Condition:
     name: str
     attempts: list[Attempt] = field(default_factory=list)
 
-    def figures(self, threshold: float) -> dict[str, Any]:
-        """First-try rate, mean attempts, never understood, false commands at ``threshold``."""
+    def figures(self, threshold: float, *, plain: bool = False) -> dict[str, Any]:
+        """First-try rate, mean attempts, never understood, false commands at ``threshold``
+        (``plain``: of the plain grammar decode, no rejection at all)."""
+
+        def out(a: Attempt) -> VoiceCommand | None:
+            if plain:
+                return a.plain
+            return a.parsed if a.confidence >= threshold else None
+
         by_trial: dict[tuple[Any, ...], list[Attempt]] = {}
         for a in self.attempts:
             key = (a.utterance.speaker, a.utterance.text)
@@ -60,16 +69,15 @@ class Condition:
             truth = tries[0].utterance.command
             if truth is None:
                 oog += 1
-                got = tries[0]  # an out-of-grammar phrase is said once
-                if got.parsed is not None and got.confidence >= threshold:
+                if out(tries[0]) is not None:  # an out-of-grammar phrase is said once
                     false += 1
                 continue
             trials += 1
             for k, a in enumerate(tries, start=1):
-                out = a.parsed if a.confidence >= threshold else None
-                if out is None:
+                got = out(a)
+                if got is None:
                     continue
-                if out == truth:
+                if got == truth:
                     understood += 1
                     attempts_total += k
                     first += k == 1
@@ -101,10 +109,15 @@ def run_condition(
     noisy: bool = False,
     snr_db: float = NOISE_SNR_DB,
     renditions: int = len(RENDITIONS),
+    stop_at: float | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> Condition:
     """Decode every utterance of ``speakers`` x ``commands`` in ``renditions`` renditions
-    (out-of-grammar phrases in the first only), quiet or mixed with noise (kinds in turn)."""
+    (out-of-grammar phrases in the first only), quiet or mixed with noise (kinds in turn).
+
+    With ``stop_at`` a threshold, a speaker stops repeating once understood at it (the
+    figures at that threshold are the same, for less decoding); None decodes every rendition
+    (needed to choose a threshold)."""
     saved = recognizer.threshold
     recognizer.threshold = 0.0  # keep every confidence; figures() applies the threshold
     cond = Condition(name)
@@ -117,7 +130,10 @@ def run_condition(
                 path = synth.noisy(path, NOISES[i % len(NOISES)], snr_db, seed=i)
             rec: Recognition = recognizer.recognize(read_wav(path))
             parsed = rec.command
-            cond.attempts.append(Attempt(u, r, parsed, rec.confidence, rec.audio_s, rec.decode_s))
+            plain = parse(rec.text, recognizer.object_ids) if rec.text else None
+            cond.attempts.append(
+                Attempt(u, r, parsed, plain, rec.confidence, rec.audio_s, rec.decode_s)
+            )
             if progress:
                 progress((i + 1) / len(jobs))
     finally:

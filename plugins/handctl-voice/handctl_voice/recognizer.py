@@ -54,6 +54,8 @@ MAX_UNCOVERED_FRAMES = 5
 MAX_UNCOVERED_FRACTION = 0.05
 """A command is rejected when more than 5 frames (50 ms) and more than 5 % of the speech the
 phone loop found lie outside its words."""
+PERTURBATIONS = ((10, 11), (11, 10))
+"""Resampling ratios (up, down) of the stability check: 1.1x and 0.9x speed."""
 DEFAULT_THRESHOLD = 0.0
 """Confidence below which a decoded command is rejected (set from the development set)."""
 
@@ -134,7 +136,7 @@ def to_16k_int16(samples: np.ndarray, rate_hz: int) -> np.ndarray:
 
 
 def normalise_level(samples: np.ndarray) -> np.ndarray:
-    """int16 ``samples`` scaled so their 99.9th-percentile magnitude is :data:`PEAK_LEVEL`."""
+    """``samples`` (int16 scale) scaled so their 99.9th percentile magnitude is PEAK_LEVEL."""
     x = np.asarray(samples, dtype=np.float64)
     level = float(np.percentile(np.abs(x), 99.9)) if x.size else 0.0
     if level <= 0:
@@ -247,7 +249,29 @@ class Recognizer:
             return result(None, f"{uncovered} frames of speech are not part of the command")
         if confidence < self.threshold:
             return result(None, f"confidence {confidence:.3f} below {self.threshold:.3f}")
+        unstable = self._unstable(samples, command)
+        if unstable:
+            return result(None, f"unstable: {unstable}")
         return result(command, "")
+
+    def _unstable(self, samples: np.ndarray, command: VoiceCommand) -> str:
+        """Decode the utterance again played 10 % faster and 10 % slower (speed
+        perturbation); '' when both give ``command``, else what they gave.
+
+        A confident substitution ("half hand" heard as "close hand") fits the grammar as
+        well as the right words would, so no score can flag it; but it is usually a near
+        tie that a small change of tempo tips the other way, while a clear command survives.
+        """
+        from scipy.signal import resample_poly
+
+        x = np.asarray(samples, dtype=np.float64)
+        for up, down in PERTURBATIONS:
+            y = resample_poly(x, up, down)
+            text, _, _ = self._decode(normalise_level(y).tobytes(), "commands")
+            other = parse(text, self.object_ids) if text else None
+            if other != command:
+                return f"at {down / up:.1f}x speed it was {other.text if other else 'nothing'}"
+        return ""
 
     def recognize_file(self, path: str | Path) -> Recognition:
         """Recognise the utterance in a WAV file (see :func:`read_wav`)."""

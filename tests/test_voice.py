@@ -1,0 +1,232 @@
+"""The voice-command plugin: grammar and parser, offline recognition with its rejection path
+on a small generated corpus, and the ``handctl voice`` commands as a user runs them.
+
+The corpus is synthesised at test time with espeak-ng and mixed with noise by sox (both
+installed by ``make sysdeps``; without them the corpus fixture fails with a one-line reason),
+into a temporary cache: nothing generated is committed.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import wave
+from pathlib import Path
+
+import numpy as np
+import pytest
+from handctl_voice import corpus as C
+from handctl_voice import evaluate as E
+from handctl_voice.grammar import VoiceCommand, jsgf, parse, spoken
+from handctl_voice.recognizer import Recognizer, read_wav
+
+from handctl.objects import catalog
+from handctl.profile import load_profile
+from tests.cli import run
+
+IDS = list(catalog())
+
+
+# -- grammar and text ------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("close hand", VoiceCommand("close")),
+        ("Half hand.", VoiceCommand("half")),
+        ("open hand", VoiceCommand("open")),
+        ("stop", VoiceCommand("stop")),
+        ("grasp C22 at 2.5", VoiceCommand("grasp", "C22", 2.5)),
+        ("grasp c twenty two at two point five inches", VoiceCommand("grasp", "C22", 2.5)),
+        ("grasp u c one at one and a half", VoiceCommand("grasp", "UC1", 1.5)),
+        ("grasp s one at three inch", VoiceCommand("grasp", "S1", 3.0)),
+    ],
+)
+def test_parse_understands_commands(text: str, expected: VoiceCommand) -> None:
+    assert parse(text, IDS) == expected
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "",
+        "close",
+        "close the hand",
+        "close hand now",
+        "grasp C99 at 2.5",  # not in the catalog
+        "grasp c five at 2.5",  # there is no C5
+        "grasp C22",
+        "grasp C22 at two point",
+        "grasp C22 at nan",
+        "hello",
+    ],
+)
+def test_parse_rejects_everything_else(text: str) -> None:
+    assert parse(text, IDS) is None
+
+
+def test_every_catalog_grasp_round_trips_through_its_spoken_form() -> None:
+    for oid in IDS:
+        for h in (1.0, 1.5, 2.5, 3.5, 4.0):
+            cmd = VoiceCommand("grasp", oid, h)
+            assert parse(spoken(cmd), IDS) == cmd
+    grammar = jsgf(IDS)
+    assert "u c (one | two)" in grammar and "c (one | two | three" in grammar
+
+
+# -- recognition on a generated corpus -------------------------------------------------------
+@pytest.fixture(scope="module")
+def recognizer() -> Recognizer:
+    return Recognizer(IDS)
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory: pytest.TempPathFactory) -> C.Synthesizer:
+    return C.Synthesizer(tmp_path_factory.mktemp("voice-cache"))
+
+
+# A slice of the benchmark's test set: three test speakers, the fixed commands and three
+# grasps, first rendition only, plus out-of-grammar phrases; quiet and noisy.
+SPEAKERS = (C.TEST_SPEAKERS[0], C.TEST_SPEAKERS[5], C.TEST_SPEAKERS[10])
+OOG = C.TEST_OUT_OF_GRAMMAR[:8]
+
+
+@pytest.mark.parametrize("noisy", [False, True], ids=["quiet", "noisy"])
+def test_small_corpus_has_no_false_command(
+    recognizer: Recognizer, synth: C.Synthesizer, noisy: bool
+) -> None:
+    commands = C.command_set(IDS, [1.0, 1.5, 2.5, 3.5], n_grasps=3, seed=7)
+    cond = E.run_condition(
+        "noisy" if noisy else "quiet",
+        recognizer,
+        synth,
+        SPEAKERS,
+        commands,
+        OOG,
+        noisy=noisy,
+        renditions=1,
+    )
+    fig = cond.figures(recognizer.threshold)
+    assert fig["trials"] == len(SPEAKERS) * len(commands)
+    assert fig["out_of_grammar"] == len(SPEAKERS) * len(OOG)
+    assert fig["false_commands"] == 0, fig
+    assert fig["first_try_rate"] >= MIN_FIRST_TRY[noisy], fig
+    assert fig["decode_s_per_audio_s"] < 1.0  # faster than real time
+
+
+MIN_FIRST_TRY = {False: 0.6, True: 0.4}
+
+
+def test_rejects_noise_and_silence(recognizer: Recognizer, synth: C.Synthesizer) -> None:
+    rng = np.random.default_rng(3)
+    silence = np.zeros(16000, dtype=np.int16)
+    hiss = (rng.normal(0, 2000, 16000)).astype(np.int16)
+    for audio in (silence, hiss):
+        assert recognizer.recognize(audio).command is None
+
+
+# -- the CLI -----------------------------------------------------------------------------------
+def _clamped(angle: float) -> dict[str, float]:
+    profile = load_profile("H2")
+    return {m.name: min(max(angle, m.min_deg), m.max_deg) for m in profile.motors}
+
+
+def test_voice_run_text_moves_the_simulated_hand(tmp_path: Path) -> None:
+    done = run("voice", "run", "--hand", "H2", "--text", "close hand", "--json", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    assert data["commands"][0]["command"] == "close hand"
+    assert data["final_angles_deg"] == pytest.approx(_clamped(120.0))
+    # half hand after close hand: every motor back to 60 (clamped to its range)
+    done = run(
+        "voice", "run", "--text", "close hand", "--text", "half hand", "--json", cwd=tmp_path
+    )
+    assert json.loads(done.stdout)["final_angles_deg"] == pytest.approx(_clamped(60.0))
+
+
+def test_voice_run_stdin_confirmation_and_not_understood(tmp_path: Path) -> None:
+    lines = "close hand\nno\nhalf hand\nyes\nclose the door\n"
+    done = subprocess.run(
+        [*_handctl(), "voice", "run", "--confirm", "--json"],
+        input=lines,
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    actions = [c["action"] for c in data["commands"]]
+    assert actions == [
+        "awaiting confirmation",
+        "cancelled close hand",
+        "awaiting confirmation",
+        "half hand",
+        "not understood",
+    ]
+    assert data["final_angles_deg"] == pytest.approx(_clamped(60.0))
+
+
+def test_voice_run_grasp_command_runs_a_grasp(tmp_path: Path) -> None:
+    done = run(
+        "voice", "run", "--text", "grasp c twenty two at two point five", "--json", cwd=tmp_path
+    )
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    assert data["commands"][0]["command"] == "grasp C22 at 2.5"
+    (grasp,) = data["grasps"]
+    assert grasp["success"] is True
+
+
+def _handctl() -> list[str]:
+    import sys
+
+    return [sys.executable, "-m", "handctl"]
+
+
+def _write_wav(path: Path, samples: np.ndarray, rate: int, channels: int = 1) -> None:
+    with wave.open(str(path), "wb") as w:
+        w.setnchannels(channels)
+        w.setsampwidth(2)
+        w.setframerate(rate)
+        w.writeframes(np.ascontiguousarray(samples, dtype="<i2").tobytes())
+
+
+def test_voice_recognize_json_and_resampling(tmp_path: Path, synth: C.Synthesizer) -> None:
+    speaker = C.DEV_SPEAKERS[0]
+    clean = synth.speech("close hand", speaker, C.RENDITIONS[0])
+    at_8k = tmp_path / "close-8k.wav"
+    subprocess.run(["sox", str(clean), "-r", "8000", "-c", "2", str(at_8k)], check=True)
+    assert read_wav(at_8k).size == pytest.approx(read_wav(clean).size, rel=0.01)
+    oog = synth.speech("turn on the light", speaker, C.RENDITIONS[0])
+    done = run("voice", "recognize", str(clean), str(at_8k), str(oog), "--json", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    rows = json.loads(done.stdout)
+    assert [set(r) for r in rows] == [{"file", "command", "confidence"}] * 3
+    assert [r["file"] for r in rows] == [str(clean), str(at_8k), str(oog)]
+    assert rows[0]["command"] == "close hand"
+    assert rows[1]["command"] in ("close hand", None)  # never another command
+    assert rows[2]["command"] is None
+    assert all(0.0 <= r["confidence"] <= 1.0 for r in rows)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["voice", "recognize", "missing.wav"], "'missing.wav' does not exist"),
+        (["voice", "recognize", "notes.wav"], "is not a PCM WAV file"),
+        (["voice", "recognize", "empty.wav"], "holds no audio"),
+        (["voice", "recognize", "--threshold", "2", "empty.wav"], "--threshold 2.0"),
+        (["voice", "run", "--wav", "missing.wav"], "'missing.wav' does not exist"),
+        (["voice", "run", "--text", "stop", "--wav", "x.wav"], "give one input"),
+        (["voice", "run", "--text", "stop", "--hand", "H9"], "H9"),
+    ],
+)
+def test_bad_input_is_one_line(tmp_path: Path, args: list[str], needle: str) -> None:
+    (tmp_path / "notes.wav").write_text("not audio\n")
+    _write_wav(tmp_path / "empty.wav", np.zeros(0, dtype=np.int16), 16000)
+    done = run(*args, cwd=tmp_path)
+    assert done.returncode == 2, done.stdout + done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("handctl: error: "), done.stderr
+    assert needle in lines[0]
+    assert done.stdout == ""
