@@ -121,6 +121,9 @@ class ResultStore:
                 if "trials" not in tables:
                     raise HandctlError(f"{str(self.path)!r} is not a handctl results file")
             self._conn.executescript(_SCHEMA)
+            columns = {r[1] for r in self._conn.execute("PRAGMA table_info(trials)")}
+            if "cpu_s" not in columns:  # files written before trials kept their CPU time
+                self._conn.execute("ALTER TABLE trials ADD COLUMN cpu_s REAL")
         except sqlite3.DatabaseError as exc:
             raise HandctlError(f"results file {str(self.path)!r} cannot be used: {exc}") from None
         version = self.meta().get("schema_version")
