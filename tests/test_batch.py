@@ -266,3 +266,70 @@ def test_cli_bad_run_options_are_one_line(tmp_path: Path, args: list[str], expec
     assert proc.returncode == 2
     assert expected in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+def test_ctrl_c_keeps_finished_trials_and_the_next_run_resumes(tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    plan = _write(
+        tmp_path,
+        SMALL_PLAN.replace('model = "oracle"', "angles = { T1 = 120 }").replace(
+            "[2.5]", "[2.5, 3.5]"
+        ),
+    )
+    out = tmp_path / "r.sqlite"
+    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "handctl",
+            "batch",
+            "run",
+            str(plan),
+            "--out",
+            str(out),
+            "--workers",
+            "1",
+        ],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        stored = 0
+        while stored < 1 and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+            if out.exists():
+                conn = sqlite3.connect(out, timeout=5)
+                try:
+                    stored = conn.execute("SELECT COUNT(*) FROM trials").fetchone()[0]
+                except sqlite3.OperationalError:
+                    stored = 0
+                conn.close()
+        assert proc.poll() is None, "the run finished before it could be interrupted"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130
+    assert "interrupted" in err and "Traceback" not in err
+    with ResultStore(out, create=False) as store:
+        kept = store.done_keys()
+    assert 1 <= len(kept) < 8
+    again = cli("batch", "run", str(plan), "--out", str(out), "--json", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    data = json.loads(again.stdout)
+    assert data["run"]["resumed"] == len(kept) and data["run"]["complete"]
+    conn = sqlite3.connect(out)
+    keys = [k for (k,) in conn.execute("SELECT key FROM trials")]
+    conn.close()
+    assert len(keys) == len(set(keys)) == 8 and kept <= set(keys)
