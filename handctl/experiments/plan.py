@@ -211,7 +211,6 @@ def load_plan(path: str | Path) -> BatchPlan:
     custom objects (meshes read), heights against the hand, controller and backend names,
     predictor sources and the files they name.
     """
-    from handctl.cli.common import check_controller
     from handctl.outfiles import read_user_text
     from handctl.plugins import backend_factory
 
@@ -276,7 +275,7 @@ def load_plan(path: str | Path) -> BatchPlan:
     controllers: list[str] = []
     for i, c in enumerate(p.controllers):
         try:
-            name = check_controller(c)
+            name = _controller(c)
         except HandctlError as exc:
             raise bad(f"plan.controllers[{i + 1}]", str(exc)) from None
         if name in controllers:
@@ -323,6 +322,17 @@ def load_plan(path: str | Path) -> BatchPlan:
         conditions=conditions,
         digest=digest,
     )
+
+
+def _controller(name: str) -> str:
+    """The canonical controller name (``open_loop``, ``openloop`` accepted as on the CLI)."""
+    from handctl.control.controllers import CONTROLLERS
+
+    key = name.strip().lower().replace("_", "-")
+    key = {"openloop": "open-loop", "two-stage": "event"}.get(key, key)
+    if key not in CONTROLLERS:
+        raise HandctlError(f"unknown controller {name!r}; allowed: {', '.join(CONTROLLERS)}")
+    return key
 
 
 def _predictor(
