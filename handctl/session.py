@@ -275,7 +275,11 @@ def grasp_on(
     loader = getattr(hand, "load_object", None)
     if loader is not None:
         loader(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)
-    ctrl = make_controller(controller, profile, plan)
+    # The object's mass (kg) as the hand will meet it: event-mass scales its thresholds by it.
+    mass = mass_kg if mass_kg is not None else obj.mass_kg
+    if mass is None:
+        mass = profile.scene.default_mass_g / 1000.0
+    ctrl = make_controller(controller, profile, plan, mass_kg=mass)
     result = run_grasp(
         hand,
         ctrl,
