@@ -49,6 +49,7 @@ def main() -> dict[str, Any]:
         "threshold_chosen_on_dev": round(threshold, 3),
         "threshold_shipped": DEFAULT_THRESHOLD,
     }
+    tests = []
     for name in ("quiet", "noisy"):
         test = E.run_condition(
             name,
@@ -59,6 +60,7 @@ def main() -> dict[str, Any]:
             C.TEST_OUT_OF_GRAMMAR,
             noisy=name == "noisy",
         )
+        tests.append(test)
         ours = test.figures(threshold)
         plain = test.figures(0.0, plain=True)
         figures[f"{name}_first_try"] = round(ours["first_try_rate"], 3)
@@ -70,6 +72,11 @@ def main() -> dict[str, Any]:
         figures[f"{name}_plain_grammar_false_commands"] = plain["false_commands"]
         figures[f"{name}_decode_s_per_audio_s"] = round(ours["decode_s_per_audio_s"], 3)
         figures[f"{name}_trials_and_oog"] = f"{ours['trials']} + {ours['out_of_grammar']}"
+    dump = os.environ.get("HANDCTL_VOICE_BENCH_DUMP")
+    if dump:  # every attempt, for looking into the figures (not needed for them)
+        import pickle
+
+        Path(dump).write_bytes(pickle.dumps((dev, tests)))
     return figures
 
 

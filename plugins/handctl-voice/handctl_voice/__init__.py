@@ -68,7 +68,7 @@ class VoiceCommands(Modality):
 
     name: ClassVar[str] = "voice"
     summary: ClassVar[str] = (
-        "Voice commands (close/half/open hand, grasp <object> at <height>, stop): text, WAV "
+        "Voice commands (close/half/open hand, grasp OBJECT at HEIGHT, stop): text, WAV "
         "files or a microphone, recognised offline by pocketsphinx."
     )
     realtime: ClassVar[bool] = False

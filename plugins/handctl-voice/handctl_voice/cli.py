@@ -13,7 +13,19 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from handctl.cli.common import HandOpt, JsonOpt, SeedOpt, check_backend, load_hand
+from handctl.cli.common import (
+    BaudOpt,
+    CalibrationOpt,
+    HandOpt,
+    JsonOpt,
+    PaceOpt,
+    PortOpt,
+    ProtocolOpt,
+    SeedOpt,
+    backend_options,
+    check_backend,
+    load_hand,
+)
 from handctl.cli.output import Output
 from handctl.errors import HandctlError
 
@@ -99,6 +111,11 @@ def run(
     backend: Annotated[
         str, typer.Option("--backend", help="Hand backend (see `handctl plugins list`).")
     ] = "sim",
+    port: PortOpt = None,
+    protocol: ProtocolOpt = "firmware",
+    baud: BaudOpt = 115200,
+    calibration: CalibrationOpt = None,
+    pace: PaceOpt = "realtime",
     text: Annotated[
         list[str] | None,
         typer.Option("--text", help="A command as text (repeatable), e.g. 'close hand'."),
@@ -121,7 +138,7 @@ def run(
     Without --text, --wav or --mic, commands are read as text lines from standard input.
     """
     from handctl.modality import ModalityContext, run_modality
-    from handctl.plugins import BackendOptions, open_backend
+    from handctl.plugins import open_backend
     from handctl_voice import VoiceCommands
 
     out = Output(json_out)
@@ -131,6 +148,16 @@ def run(
         raise HandctlError(f"give one input, not {' and '.join(chosen)}")
     profile = load_hand(hand)
     backend_name = check_backend(backend)
+    options = backend_options(
+        backend_name,
+        seed=seed,
+        gui=False,
+        port=port,
+        protocol=protocol,
+        baud=baud,
+        calibration=calibration,
+        pace=pace,
+    )
     ids = _catalog_ids()
     if wav:
         from handctl_voice.recognizer import read_wav
@@ -147,7 +174,7 @@ def run(
         source = _text_source(lambda: (ln for ln in sys.stdin if ln.strip()), ids)
 
     modality = VoiceCommands()
-    hand_io = open_backend(backend_name, profile, BackendOptions(seed=seed))
+    hand_io = open_backend(backend_name, profile, options)
     try:
         events: list[dict[str, Any]] = []
 

@@ -141,12 +141,41 @@ def run_condition(
     return cond
 
 
-def choose_threshold(conditions: Sequence[Condition], margin: float = 0.02) -> float:
-    """The lowest threshold with no false command in ``conditions`` (development data only),
-    plus ``margin``: just above the most confident wrong command."""
-    worst = 0.0
+FALSE_COST = 10.0
+"""How many repeats one false command is worth when choosing a threshold (the source: a
+false command is worse than a repeat; the hand does the wrong thing)."""
+
+
+def threshold_cost(conditions: Sequence[Condition], threshold: float) -> float:
+    """Extra attempts per trial (a trial never understood counts all its renditions and one
+    more) plus :data:`FALSE_COST` per false command, per trial, over ``conditions``."""
+    cost = 0.0
+    trials = 0
     for cond in conditions:
-        for a in cond.attempts:
-            if a.parsed is not None and a.parsed != a.utterance.command:
-                worst = max(worst, a.confidence)
-    return min(1.0, worst + margin) if worst > 0 else margin
+        fig = cond.figures(threshold)
+        trials += fig["trials"]
+        understood = fig["trials"] - fig["never_understood"]
+        extra = (fig["mean_attempts"] - 1.0) * understood if understood else 0.0
+        cost += (
+            extra + fig["never_understood"] * len(RENDITIONS) + FALSE_COST * fig["false_commands"]
+        )
+    return cost / trials if trials else 0.0
+
+
+def choose_threshold(conditions: Sequence[Condition]) -> float:
+    """The confidence threshold of least :func:`threshold_cost` on ``conditions``
+    (development data only); the lowest such threshold when several tie.
+
+    Candidates are 0 and just above each confidence a wrong command had: only there does
+    the number of false commands change.
+    """
+    wrong = sorted(
+        {
+            a.confidence
+            for cond in conditions
+            for a in cond.attempts
+            if a.parsed is not None and a.parsed != a.utterance.command
+        }
+    )
+    candidates = [0.0, *[min(1.0, c + 1e-6) for c in wrong]]
+    return min(candidates, key=lambda t: (threshold_cost(conditions, t), t))
