@@ -52,6 +52,25 @@ class TeachResult:
         }
 
 
+def places_objects(hand: HandBackend) -> bool:
+    """Whether ``hand`` can hang an object itself (``load_object``): the simulated hand, or
+    the emulator behind a serial hand; a real serial hand says no (``places_objects``)."""
+    return hasattr(hand, "load_object") and bool(getattr(hand, "places_objects", True))
+
+
+def _check_teachable(hand: HandBackend, obj: ObjectSpec, height_in: float) -> None:
+    """One line unless ``hand`` can hang the object and aim the thumb itself."""
+    if places_objects(hand) and hasattr(hand, "aim_angle"):
+        return
+    if hasattr(hand, "load_object"):
+        # A serial hand's own refusal says why (a real device; the Maestro's channel).
+        hand.load_object(obj, in_to_m(height_in))  # type: ignore[attr-defined]
+    raise HandctlError(
+        f"backend {hand.name} cannot teach by itself (it places no object); teach on the "
+        "simulated hand or with --modality, or give --angles, --model or --pattern taught"
+    )
+
+
 def _open_sim(profile: HandProfile, seed: int, gui: bool) -> SimHand:
     from handctl.hardware.sim.backend import SimHand
 
@@ -61,7 +80,7 @@ def _open_sim(profile: HandProfile, seed: int, gui: bool) -> SimHand:
 
 
 def _teach_on(
-    hand: SimHand,
+    hand: HandBackend,
     profile: HandProfile,
     obj: ObjectSpec,
     height_in: float,
@@ -75,13 +94,28 @@ def _teach_on(
     from handctl.control.runner import run_grasp
 
     hand.reset()
-    hand.load_object(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)
+    hand.load_object(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)  # type: ignore[attr-defined]
     _aim(hand, profile, obj, height_in)
     ctrl = AutoTeachController(profile)
     plan = GraspPlan.from_targets(profile, {}, source="teach")
-    result = run_grasp(
-        hand, ctrl, plan, object_name=obj.id, height_in=height_in, hold_s=hold_s, on_tick=progress
-    )
+    # The simulated operator feels the true load of each finger (as the source's operator
+    # watched the hand); a serial hand asks its emulator for it only while teaching.
+    truth_before = getattr(hand, "ground_truth", None)
+    if truth_before is False:
+        hand.ground_truth = True  # type: ignore[attr-defined]
+    try:
+        result = run_grasp(
+            hand,
+            ctrl,
+            plan,
+            object_name=obj.id,
+            height_in=height_in,
+            hold_s=hold_s,
+            on_tick=progress,
+        )
+    finally:
+        if truth_before is False:
+            hand.ground_truth = False  # type: ignore[attr-defined]
     pattern = ctrl.pattern()
     return TeachResult(
         hand=profile.name,
@@ -94,7 +128,7 @@ def _teach_on(
     )
 
 
-def _aim(hand: SimHand, profile: HandProfile, obj: ObjectSpec, height_in: float) -> None:
+def _aim(hand: HandBackend, profile: HandProfile, obj: ObjectSpec, height_in: float) -> None:
     """Point the profile's aimed motors (abduction) to oppose the fingers that reach the object.
 
     The operator aims the thumb at the mean height of the other fingers whose span overlaps
@@ -116,7 +150,7 @@ def _aim(hand: SimHand, profile: HandProfile, obj: ObjectSpec, height_in: float)
             if z + half >= bottom and z - half <= top:
                 heights.append(z)
         target = sum(heights) / len(heights) if heights else (bottom + top) / 2
-        commands[motor.name] = hand.aim_angle(motor.name, target)
+        commands[motor.name] = hand.aim_angle(motor.name, target)  # type: ignore[attr-defined]
     hand.command(commands)
     for _ in range(round(1.0 / hand.control_period_s)):
         hand.step()
@@ -133,16 +167,27 @@ def auto_teach(
     mass_kg: float | None = None,
     friction: float | None = None,
     progress: Callable[[float], None] | None = None,
+    backend: str = "sim",
+    backend_options: BackendOptions | None = None,
 ) -> TeachResult:
-    """Teach ``obj`` at ``height_in`` the way the source's operator did, on the simulated hand.
+    """Teach ``obj`` at ``height_in`` the way the source's operator did, on the simulated hand
+    (default) or on ``backend`` (a ``handctl.backends`` name) opened with ``backend_options``.
 
     Motors close one at a time in schedule order, each until its torque reaches its threshold
     (a finger that reaches its limit first touched nothing and is inactive); the hold test
-    then says whether the pattern holds.
+    then says whether the pattern holds. The backend must place the object itself and aim
+    the thumb (``load_object``, ``aim_angle``): the simulated hand, or a serial hand with the
+    emulator behind it; anything else gets one line before any motor moves.
     """
     check_graspable(profile, obj, height_in)
-    hand = _open_sim(profile, seed, gui)
+    if backend == "sim" and backend_options is None:
+        hand: HandBackend = _open_sim(profile, seed, gui)
+    else:
+        from handctl.plugins import BackendOptions, open_backend
+
+        hand = open_backend(backend, profile, backend_options or BackendOptions(seed=seed, gui=gui))
     try:
+        _check_teachable(hand, obj, height_in)
         return _teach_on(
             hand,
             profile,
@@ -252,15 +297,11 @@ def grasp_on(
     )
     rest = progress
     if plan is None:
-        if not hasattr(hand, "load_object"):
-            raise HandctlError(
-                f"backend {hand.name} cannot teach by itself; give --angles, --model or "
-                "--pattern taught"
-            )
+        _check_teachable(hand, obj, height_in)
         # Teaching takes about as long as the grasp: give it the first half of the bar.
         half = (lambda f: progress(0.5 * f)) if progress else None
         taught = _teach_on(
-            hand,  # type: ignore[arg-type]  # has load_object: a simulated hand
+            hand,
             profile,
             obj,
             height_in,
@@ -272,9 +313,8 @@ def grasp_on(
         plan = GraspPlan.from_targets(profile, taught.pattern, source="operator")
         rest = (lambda f: progress(0.5 + 0.5 * f)) if progress else None
     hand.reset()
-    loader = getattr(hand, "load_object", None)
-    if loader is not None:
-        loader(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)
+    if places_objects(hand):
+        hand.load_object(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)  # type: ignore[attr-defined]
     # The object's mass (kg) as the hand will meet it: event-mass scales its thresholds by it.
     mass = mass_kg if mass_kg is not None else obj.mass_kg
     if mass is None:

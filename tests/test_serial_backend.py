@@ -168,8 +168,8 @@ def test_a_stuck_current_sensor_reads_as_no_load_and_the_finger_closes_to_its_li
 def test_free_pacing_is_refused_on_a_device_that_is_not_the_emulator(tmp_path: Path) -> None:
     """A real device refuses the emulator extension; driven unpaced, its servos would move in
     real time under a controller whose clock ran several times faster."""
-    with Emulator(H2, tmp_path / "hand", line_timing=False) as emu:
-        emu.hand.sim_request = lambda sub: None  # NAK the extension, as the firmware does
+    # No extensions: the emulator NAKs them as an unknown type, as the firmware does.
+    with Emulator(H2, tmp_path / "hand", line_timing=False, extensions=False) as emu:
         with pytest.raises(HandctlError, match="only for the lock-step emulator"):
             SerialHand(H2, str(emu.link), pace=False).open()
         with SerialHand(H2, str(emu.link), pace=True) as hand:

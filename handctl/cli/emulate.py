@@ -78,6 +78,14 @@ def emulate(
     duration: Annotated[
         str | None, typer.Option("--duration", help="Stop after this long (default: Ctrl-C).")
     ] = None,
+    extensions: Annotated[
+        bool,
+        typer.Option(
+            "--extensions/--no-extensions",
+            help="Answer the emulator's extension requests (hold test, placing objects); "
+            "--no-extensions refuses them as a real device does.",
+        ),
+    ] = True,
     seed: SeedOpt = 0,
     json_out: JsonOpt = False,
 ) -> None:
@@ -132,6 +140,7 @@ def emulate(
         crc=crc,
         serial_timeout_s=timeout_s,
         zero_drift_v=zero_drift,
+        extensions=extensions,
     )
     emu.start()
     t0 = time.monotonic()
@@ -139,6 +148,7 @@ def emulate(
     out.note(
         f"emulating {profile.name} ({proto}) on {link} ({what}); "
         + ("; ".join(faults.describe()) + "; " if faults.describe() else "")
+        + ("" if extensions else "no emulator extensions (as a real device); ")
         + ("Ctrl-C to stop" if stop_after is None else f"stopping after {stop_after:g} s")
     )
     try:

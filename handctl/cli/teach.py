@@ -63,7 +63,10 @@ def teach(
     hand: HandOpt = "H2",
     backend: Annotated[
         str,
-        typer.Option(help="Hand backend for --modality: sim, or any installed (plugins list)."),
+        typer.Option(
+            help="Hand backend: sim, or any installed (plugins list); --auto needs one that "
+            "places the object itself (sim, or serial with the emulator behind it)."
+        ),
     ] = "sim",
     port: PortOpt = None,
     protocol: ProtocolOpt = "firmware",
@@ -166,6 +169,22 @@ def teach(
         height=height,
     )
 
+    backend = check_backend(backend)
+    hand_options = None
+    if backend != "sim" or port is not None or calibration is not None:
+        # Only a user who names another hand leaves the default path (the simulated hand).
+        hand_options = backend_options(
+            backend,
+            seed=seed,
+            gui=gui,
+            port=port,
+            protocol=protocol,
+            baud=baud,
+            calibration=calibration,
+            pace=pace,
+        )
+        hand_options.extra.update(_parse_options(backend_option or [], "--backend-option"))
+
     from handctl import session  # imports the simulator: only once the inputs are good
 
     with out.progress(f"teaching {request.spec.id}") as progress:
@@ -178,6 +197,8 @@ def teach(
             mass_kg=request.spec.mass_kg,
             friction=request.spec.friction,
             progress=progress,
+            backend=backend,
+            backend_options=hand_options,
         )
     data = taught.to_json()
 
@@ -330,7 +351,8 @@ def _place_object(hand_backend: Any, request: ObjectRequest | None) -> None:
     if request is None:
         return
     loader = getattr(hand_backend, "load_object", None)
-    if loader is not None:
+    # A serial hand has load_object, but only the emulator behind it can place anything.
+    if loader is not None and getattr(hand_backend, "places_objects", True):
         from handctl.units import in_to_m
 
         loader(

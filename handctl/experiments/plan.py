@@ -27,7 +27,7 @@ from handctl.errors import HandctlError, ObjectSpecError
 from handctl.objects import ObjectSpec, catalog_object, parse_height, resolve_object
 from handctl.profile import HandProfile
 
-PLAN_SECTIONS = ("plan", "predictor", "object", "condition")
+PLAN_SECTIONS = ("plan", "backend", "predictor", "object", "condition")
 SPECIAL_SOURCES = ("taught", "oracle")
 """Predictor sources that are not model files: the nearest stored grasp, and the simulated
 operator's own taught pattern for that very object and height."""
@@ -124,8 +124,33 @@ class ConditionSection(_Strict):
         return (float(self.offset_mm) / 1e3, 0.0, 0.0)
 
 
+class BackendSection(_Strict):
+    """The ``[backend]`` table: how trials reach a hand other than the simulated one.
+
+    For ``backend = "serial"``: either ``port`` (a device path, the link ``handctl emulate``
+    made, or a pyserial URL; one port serves one trial at a time, so the batch runs with one
+    worker), or ``emulate = true`` (every trial starts its own emulator on its own
+    pseudo-terminal, in its worker: the whole serial stack, in parallel)."""
+
+    port: Annotated[str, Field(min_length=1)] | None = None
+    emulate: bool = False
+    protocol: Literal["firmware", "maestro"] = "firmware"
+    baud: Annotated[int, Field(gt=0, le=4_000_000)] = 115200
+    pace: Literal["realtime", "free"] | None = None
+    """Host pacing (default: realtime on a port, as a real hand needs; free with emulate)."""
+    calibration: Annotated[str, Field(min_length=1)] | None = None
+    line_timing: bool = False
+    """emulate: hold replies for the line's byte time at ``baud`` (default off: a batch is
+    about outcomes, and the lock-step emulator gives the same ones either way)."""
+
+    def options(self) -> dict[str, Any]:
+        """The picklable settings a worker opens its backend with."""
+        return self.model_dump()
+
+
 class PlanFile(_Strict):
     plan: PlanSection
+    backend: BackendSection | None = None
     predictor: Annotated[list[PredictorSection], Field(min_length=1)]
     object: Annotated[list[ObjectSection], Field(min_length=1)]
     condition: list[ConditionSection] = Field(default_factory=list)
@@ -170,6 +195,8 @@ class BatchPlan:
     predictors: tuple[PredictorSpec, ...]
     objects: tuple[ObjectSpec, ...]
     conditions: tuple[ConditionSection, ...]
+    backend_options: dict[str, Any] = field(default_factory=dict)
+    """The ``[backend]`` table's settings (empty for the simulated hand)."""
     digest: str = field(default="")
     """SHA-256 of the plan's content (what a results file was made from)."""
 
@@ -250,10 +277,12 @@ def load_plan(path: str | Path) -> BatchPlan:
         profile = load_profile(hand_ref)
     except HandctlError as exc:
         raise bad("plan.hand", str(exc)) from None
+    backend_name = p.backend.strip().lower()
     try:
-        backend_factory(p.backend.strip().lower())
+        backend_factory(backend_name)
     except HandctlError as exc:
         raise bad("plan.backend", str(exc)) from None
+    backend_options = _backend_options(backend_name, raw, bad)
 
     heights: list[float] = []
     for i, h in enumerate(p.heights_in):
@@ -296,6 +325,16 @@ def load_plan(path: str | Path) -> BatchPlan:
         objects.append(spec)
 
     conditions = tuple(raw.condition) or (NOMINAL,)
+    if backend_options.get("port"):
+        for i, c in enumerate(conditions):
+            # The emulator (or hand) behind a port has its own sensors: a plan cannot reach them.
+            for key, default in (("zero_drift_mv", 0.0), ("noise_scale", 1.0)):
+                if getattr(c, key) != default:
+                    raise bad(
+                        f"condition[{i + 1}].{key}",
+                        "sensor drift and noise cannot be set through a port (start the "
+                        "emulator with --zero-drift, or use [backend] emulate = true)",
+                    )
     cnames = [c.name for c in conditions]
     for i, n in enumerate(cnames):
         if n in cnames[:i]:
@@ -320,8 +359,35 @@ def load_plan(path: str | Path) -> BatchPlan:
         predictors=predictors,
         objects=tuple(objects),
         conditions=conditions,
+        backend_options=backend_options,
         digest=digest,
     )
+
+
+def _backend_options(name: str, raw: PlanFile, bad: Any) -> dict[str, Any]:
+    """The checked ``[backend]`` settings for backend ``name``."""
+    section = raw.backend
+    if name != "serial":
+        if section is not None:
+            raise bad("backend", f"the [backend] table is for backend = 'serial', not {name!r}")
+        return {}
+    if section is None or (section.port is None) == (not section.emulate):
+        raise bad(
+            "backend.port",
+            "backend = 'serial' needs a [backend] table with either port = PATH (one hand, "
+            "one worker) or emulate = true (an emulator per trial), not both",
+        )
+    if section.emulate and section.protocol == "maestro":
+        raise bad(
+            "backend.protocol",
+            "emulate = true places each trial's object through the firmware protocol's "
+            "extension; the Maestro's carries no placement: use protocol = 'firmware'",
+        )
+    if section.emulate and section.calibration is not None:
+        raise bad("backend.calibration", "an emulated hand is calibrated by construction")
+    if section.port is not None and section.line_timing:
+        raise bad("backend.line_timing", "line_timing is for emulate = true")
+    return section.options()
 
 
 def _controller(name: str) -> str:

@@ -15,6 +15,7 @@ results file.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import tempfile
@@ -53,6 +54,13 @@ class TrialJob:
     hold_s: float
     shake: bool
     snapshot: bool
+    backend_options: dict[str, Any] = field(default_factory=dict)
+    """The plan's ``[backend]`` table (empty for the simulated hand)."""
+
+
+class BatchStop(HandctlError):
+    """A problem no trial of the batch can get past (the hand cannot place objects, the port
+    does not answer): the batch stops with one line instead of storing a failure per trial."""
 
 
 @dataclass(frozen=True)
@@ -105,11 +113,7 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
     A problem with this one trial (the object cannot be placed, the backend fails) is the
     trial's ``error`` and a failure, not an exception: one bad trial does not stop a batch.
     """
-    from handctl.control.controllers import make_controller
-    from handctl.control.plan import GraspPlan
-    from handctl.control.runner import run_grasp
     from handctl.plugins import BackendOptions, backend_factory
-    from handctl.units import in_to_m
 
     t0, cpu0 = time.perf_counter(), time.process_time()
     trial, profile = job.trial, job.profile
@@ -136,17 +140,110 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
         "snapshot": None,
     }
     options = BackendOptions(seed=trial.seed, extra={"zero_drift_v": cond.zero_drift_mv / 1e3})
-    hand = backend_factory(job.backend)(profile, options)
+    with contextlib.ExitStack() as stack:
+        # A serial plan: the trial's own emulator (emulate = true) or the plan's port.
+        physics = None
+        if job.backend == "serial":
+            options, physics = _serial_scene(stack, job, options)
+        hand = backend_factory(job.backend)(profile, options)
+        row = _run_on(hand, job, row, obj, mass, friction, t0, cpu0, physics)
+    return row
+
+
+def _serial_scene(
+    stack: contextlib.ExitStack, job: TrialJob, options: Any
+) -> tuple[Any, Any | None]:
+    """Options for a serial trial, and the simulated hand behind the trial's own emulator
+    (None on a plan's port). The emulator gets the trial's seed and sensor drift, so its
+    physics is the one a simulated trial would have."""
+    from dataclasses import replace as dc_replace
+
+    from handctl.plugins import BackendOptions
+
+    b = job.backend_options
+    extra: dict[str, Any] = {}
+    if b.get("pace") is not None:
+        extra["pace"] = b["pace"] == "realtime"
+    if not b.get("emulate"):
+        extra.setdefault("pace", True)
+        return (
+            BackendOptions(
+                seed=options.seed,
+                port=b["port"],
+                protocol=b.get("protocol", "firmware"),
+                baudrate=int(b.get("baud", 115200)),
+                calibration=b.get("calibration"),
+                extra=extra,
+            ),
+            None,
+        )
+    from handctl.hardware.serial.emulator import Emulator
+
+    extra.setdefault("pace", False)  # lock-step: the same trial as fast as the line allows
+    tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="handctl-emu-"))
+    link = Path(tmp) / "hand"
+    emu = Emulator(
+        job.profile,
+        link,
+        protocol=b.get("protocol", "firmware"),
+        seed=options.seed,
+        baudrate=int(b.get("baud", 115200)),
+        line_timing=bool(b.get("line_timing", False)),
+        zero_drift_v=float(options.extra.get("zero_drift_v", 0.0)),
+    )
+    stack.enter_context(emu)
+    assert emu.hand is not None
+    opts = dc_replace(
+        options,
+        port=str(link),
+        protocol=b.get("protocol", "firmware"),
+        baudrate=int(b.get("baud", 115200)),
+        extra=extra,
+    )
+    return opts, emu.hand.sim
+
+
+def _run_on(
+    hand: Any,
+    job: TrialJob,
+    row: dict[str, Any],
+    obj: ObjectSpec,
+    mass: float | None,
+    friction: float,
+    t0: float,
+    cpu0: float,
+    physics: Any | None,
+) -> dict[str, Any]:
+    """The trial on ``hand`` (unopened); ``physics`` is the simulated hand behind an
+    emulator, for sensor noise and the snapshot (None: ``hand`` is its own physics)."""
+    from handctl.control.controllers import make_controller
+    from handctl.control.plan import GraspPlan
+    from handctl.control.runner import run_grasp
+    from handctl.session import places_objects
+    from handctl.units import in_to_m
+
+    trial, profile = job.trial, job.profile
+    cond = trial.condition
+    assert trial.targets is not None
+    world = physics if physics is not None else hand
     try:
-        hand.open()
-        sensors = getattr(hand, "sensors", None)
+        try:
+            hand.open()
+        except HandctlError as exc:
+            raise BatchStop(str(exc)) from None
+        sensors = getattr(world, "sensors", None)
         if cond.noise_scale != 1.0 and sensors is not None and hasattr(sensors, "sigma_v"):
             sensors.sigma_v = sensors.sigma_v * cond.noise_scale
         hand.reset()
-        loader = getattr(hand, "load_object", None)
-        if loader is None:
-            raise HandctlError(f"backend {job.backend} cannot place objects; batch runs need one")
-        loader(
+        if not places_objects(hand):
+            loader = getattr(hand, "load_object", None)
+            try:
+                if loader is not None:
+                    loader(obj, in_to_m(trial.height_in))  # a serial hand says why not
+            except HandctlError as exc:
+                raise BatchStop(f"{exc}; batch runs need a hand that does") from None
+            raise BatchStop(f"backend {job.backend} cannot place objects; batch runs need one")
+        hand.load_object(
             obj, in_to_m(trial.height_in), mass_kg=mass, friction=friction, offset_m=cond.offset_m
         )
         plan = GraspPlan.from_targets(
@@ -162,11 +259,13 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
             hold_s=job.hold_s,
             shake=job.shake,
         )
-        if job.snapshot and hasattr(hand, "snapshot"):
+        if job.snapshot and hasattr(world, "snapshot"):
             with tempfile.TemporaryDirectory() as tmp:
                 png = Path(tmp) / "final.png"
-                hand.snapshot(png, width=SNAPSHOT_SIZE[0], height=SNAPSHOT_SIZE[1])
+                world.snapshot(png, width=SNAPSHOT_SIZE[0], height=SNAPSHOT_SIZE[1])
                 row["snapshot"] = png.read_bytes()
+    except BatchStop:
+        raise
     except HandctlError as exc:
         row.update(
             success=False,
@@ -371,6 +470,8 @@ class BatchRun:
     phases: dict[str, float] = field(default_factory=dict)
     predictors: dict[str, dict[str, Any]] = field(default_factory=dict)
     stopped_early: bool = False
+    notes: list[str] = field(default_factory=list)
+    """What the run changed from what was asked, one line each (e.g. one worker per port)."""
 
 
 def _children_cpu_s() -> float:
@@ -429,6 +530,18 @@ def run_batch(
         raise HandctlError(f"--out {str(path)!r}: a results file ends in .sqlite (or .db)")
     if not path.resolve().parent.is_dir():
         raise HandctlError(f"--out {str(path)!r}: directory {str(path.parent)!r} does not exist")
+    notes: list[str] = []
+    port = plan.backend_options.get("port")
+    if port:
+        if executor.strip().lower() == "ray":
+            raise HandctlError(
+                f"the plan's hand is on port {port} of this machine; --executor ray runs "
+                "trials elsewhere: use the process pool (or [backend] emulate = true)"
+            )
+        if n_workers != 1:
+            # One hand on one port: two trials at once would both drive it.
+            notes.append(f"one worker: the plan's hand on port {port} runs one trial at a time")
+            n_workers = 1
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir(path)
     profile = plan.profile
     store = ResultStore(path)
@@ -446,6 +559,7 @@ def run_batch(
             skips=skips,
             executor=executor.strip().lower(),
             predictors=prepared.info,
+            notes=notes,
         )
         with make_executor(executor, n_workers, address) as pool:
             run.workers = pool.workers
@@ -496,7 +610,15 @@ def run_batch(
                 missing = missing[:limit]
                 run.stopped_early = True
             jobs = (
-                TrialJob(profile, plan.backend, tr, plan.hold_s, plan.shake, plan.snapshots)
+                TrialJob(
+                    profile,
+                    plan.backend,
+                    tr,
+                    plan.hold_s,
+                    plan.shake,
+                    plan.snapshots,
+                    plan.backend_options,
+                )
                 for tr in missing
             )
             t = time.perf_counter()
@@ -600,6 +722,8 @@ def batch_json(run: BatchRun, rows: list[dict[str, Any]]) -> dict[str, Any]:
             "complete": len(mine) == len(run.trials),
             "workers": run.workers,
             "executor": run.executor,
+            "backend": run.plan.backend,
+            "notes": list(run.notes),
             "seconds": round(run.seconds, 2),
             "phases": run.phases,
             "trials_per_s": None

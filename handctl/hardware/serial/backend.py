@@ -36,11 +36,25 @@ from handctl.profile import HandProfile
 from handctl.units import lbin_to_nm
 
 if TYPE_CHECKING:
+    from handctl.hardware.sim.backend import SimHand
+    from handctl.objects import ObjectSpec
     from handctl.plugins import BackendOptions
 
 PROTOCOLS = ("firmware", "maestro")
 BASE_REPLY_TIMEOUT_S = 0.02
 """Time a device may take to answer, on top of the bytes' time on the line (s)."""
+
+
+def _flag(value: object) -> bool:
+    """A setting from ``--backend-option`` (a string) or a plan (a bool) as a bool."""
+    if isinstance(value, str):
+        key = value.strip().lower()
+        if key in ("1", "true", "yes", "on", "realtime"):
+            return True
+        if key in ("0", "false", "no", "off", "free"):
+            return False
+        raise HandctlError(f"backend option value {value!r}: allowed true or false")
+    return bool(value)
 
 
 class SerialHand(HandBackend):
@@ -103,6 +117,12 @@ class SerialHand(HandBackend):
         self._t0 = 0.0
         self._lost = False
         self._sim: drivers.SimInfo | None = None
+        self._kinematics: SimHand | None = None
+        self.ground_truth = False
+        """When True (and the emulator is behind the port), :meth:`load_torques_nm` asks the
+        emulator for the true loads, one extra request per cycle: what the simulated
+        operator of ``teach --auto`` feels. Off by default: a grasp stays one write and one
+        read per cycle."""
         self.cycles = 0
         self.last_sample: drivers.DeviceSample | None = None
         self.wire_log: list[tuple[int, ...]] | None = None
@@ -128,9 +148,9 @@ class SerialHand(HandBackend):
             protocol=(options.protocol or "firmware").strip().lower(),
             baudrate=int(options.baudrate),
             calibration=calibration,
-            pace=bool(extra.get("pace", True)),
+            pace=_flag(extra.get("pace", True)),
             reply_timeout_s=None if timeout_ms is None else float(timeout_ms) / 1000,
-            maestro_crc=bool(extra.get("crc", False)),
+            maestro_crc=_flag(extra.get("crc", False)),
         )
 
     def cycle_bytes(self) -> tuple[int, int]:
@@ -218,6 +238,9 @@ class SerialHand(HandBackend):
     def _close(self) -> None:
         self.transport.close()
         self.driver = None
+        if self._kinematics is not None:
+            self._kinematics.close()
+            self._kinematics = None
 
     def _reset(self) -> None:
         if self._lost or not self.transport.is_open:
@@ -312,6 +335,73 @@ class SerialHand(HandBackend):
     @property
     def has_object(self) -> bool:
         return self._sim is not None and self._sim.has_object
+
+    @property
+    def places_objects(self) -> bool:
+        """True when :meth:`load_object` can work: the emulator over the firmware protocol
+        (a real hand has no way to place an object; the Maestro's extension channel carries
+        no placement)."""
+        return self._sim is not None and bool(self.driver and self.driver.place_chunk)
+
+    def load_object(
+        self,
+        spec: ObjectSpec,
+        height_m: float,
+        *,
+        mass_kg: float | None = None,
+        friction: float | None = None,
+        offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> None:
+        """Have the emulator hang ``spec`` with its lowest point ``height_m`` (m) below the
+        index, as :meth:`SimHand.load_object` does (mass in kg, offset in m), and from now on
+        at every :meth:`reset`. One line (HandctlError) on a real device, which cannot place
+        anything, or if the emulator refuses the object (too large for the hand)."""
+        if self._sim is None:
+            raise HandctlError(
+                f"the hand on {self.port} cannot place objects: put the object in the hand "
+                "yourself (only the emulator places objects; teach a real hand with "
+                "--modality, or grasp with --angles, --model or --pattern taught)"
+            )
+        if not self.places_objects:
+            raise HandctlError(
+                f"the emulated Maestro on {self.port} cannot place objects (its extension "
+                "channel carries no placement); emulate with --protocol firmware for "
+                "teach --auto and batch runs"
+            )
+        assert self.driver is not None
+        placement = drivers.Placement(
+            spec,
+            float(height_m),
+            mass_kg,
+            friction,
+            tuple(float(v) for v in offset_m),  # type: ignore[arg-type]
+        )
+        info = drivers.sim_place(self.driver, placement)
+        if info is None:
+            raise HandLinkError(f"the emulator on {self.port} did not answer a placement")
+        self._sim = info
+        if info.error:
+            raise HandctlError(f"the emulator on {self.port} cannot place {spec.id}: {info.error}")
+
+    def load_torques_nm(self) -> Mapping[str, float] | None:
+        """True load per motor (N*m) from the emulator with :attr:`ground_truth` on; None
+        otherwise (a real hand knows only its sensed currents)."""
+        if not self.ground_truth or self._sim is None or self.driver is None:
+            return None
+        names = list(self.profile.motor_names)
+        return dict(zip(names, drivers.sim_loads(self.driver, len(names)), strict=True))
+
+    def aim_angle(self, motor: str, z_m: float) -> float:
+        """The angle (servo deg) of ``motor`` that puts its fingertip nearest height ``z_m``
+        (m), from the profile's kinematics alone, as :meth:`SimHand.aim_angle` finds it: a
+        real hand has no model of itself, so a kinematic copy of the profile's hand answers
+        (nothing is stepped; it is built on first use and closed with the port)."""
+        if self._kinematics is None:
+            from handctl.hardware.sim.backend import SimHand
+
+            self._kinematics = SimHand(self.profile)
+            self._kinematics.open()
+        return self._kinematics.aim_angle(motor, z_m)
 
     def release_object(self) -> None:
         if not self.has_object:

@@ -9,12 +9,14 @@ the other end answers it, and fall back cleanly when it does not.
 
 from __future__ import annotations
 
+import json
 import math
 import struct
 import time
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 from handctl.errors import HandctlError
 from handctl.hardware.serial import maestro as mp
@@ -34,15 +36,32 @@ from handctl.hardware.serial.protocol import (
     encode_set_targets,
 )
 from handctl.hardware.serial.transport import HandLinkError, Transport
+from handctl.objects import SHAPES, ObjectSpec
 
 SIM_INFO = 0
 SIM_RESET = 1
 SIM_RELEASE = 2
 SIM_OBJECT = 3
-"""Emulator extension sub-commands (the byte after SIM_QUERY)."""
+SIM_PLACE_PART = 4
+SIM_PLACE = 5
+SIM_LOADS = 6
+"""Emulator extension sub-commands (the byte after SIM_QUERY). SIM_PLACE_PART carries part
+of a placement (JSON, see :func:`encode_placement`); SIM_PLACE carries its last part and
+hangs the object. SIM_LOADS asks for the true load torque per motor (f64 N*m each, profile
+order: 8 motors fill a frame's 64 bytes exactly), what the simulated operator feels."""
+PLACE_MAX_BYTES = 4096
+"""Longest placement the emulator buffers (bytes of JSON)."""
 CONNECT_TIMEOUT_S = 3.0
 """How long a board may take to answer its first ping after the port opens (s)."""
-SIM_TIMEOUT_S = {SIM_INFO: 0.5, SIM_RESET: 3.0, SIM_RELEASE: 1.0, SIM_OBJECT: 1.0}
+SIM_TIMEOUT_S = {
+    SIM_INFO: 0.5,
+    SIM_RESET: 3.0,
+    SIM_RELEASE: 1.0,
+    SIM_OBJECT: 1.0,
+    SIM_PLACE_PART: 1.0,
+    SIM_PLACE: 5.0,  # a mesh is read and its collision shape built
+    SIM_LOADS: 0.5,
+}
 """The emulator's physics may take a while to reset a scene; a real device refuses at once
 (firmware NAK) or stays silent (Maestro), so only the first probe waits."""
 
@@ -59,15 +78,101 @@ class DeviceSample:
 
 @dataclass(frozen=True, slots=True)
 class SimInfo:
-    """What the emulator extension reports: whether an object hangs in the hand."""
+    """What the emulator extension reports: whether an object hangs in the hand, and why
+    the request failed (``error``, empty when it did not)."""
 
     has_object: bool
+    error: str = ""
 
     @classmethod
     def decode(cls, payload: bytes) -> SimInfo:
         if len(payload) < 2 or payload[0] != 1:
             raise PayloadError(f"emulator reply {payload.hex()} is not version 1 info")
-        return cls(bool(payload[1]))
+        return cls(bool(payload[1]), payload[2:].decode("utf-8", "replace"))
+
+
+INFO_ERROR_MAX = 62
+"""Bytes of error text an info reply carries: 2 + 62 fills a firmware frame (64)."""
+
+
+def sim_info_payload(has_object: bool, error: str = "") -> bytes:
+    """An info reply: ``u8 version (1), u8 has_object``, then any error text (UTF-8)."""
+    text = error.encode("utf-8")[:INFO_ERROR_MAX]
+    return bytes((1, int(has_object))) + text
+
+
+@dataclass(frozen=True, slots=True)
+class Placement:
+    """An object to hang in the emulated hand: its spec, the height of its lowest point below
+    the index (m), and the trial's mass (kg), friction and offset (m) where they override the
+    spec's (None: the spec's, then the profile's scene defaults, as the simulated hand does)."""
+
+    spec: ObjectSpec
+    height_m: float
+    mass_kg: float | None = None
+    friction: float | None = None
+    offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+def encode_placement(p: Placement) -> bytes:
+    """A placement as compact JSON (ASCII). Floats go as Python's shortest round-trip repr,
+    so the emulator hangs exactly the object the simulated hand would."""
+    s = p.spec
+    doc = {
+        "id": s.id,
+        "shape": s.shape,
+        "length_m": s.length_m,
+        "diameter_m": s.diameter_m,
+        "spec_mass_kg": s.mass_kg,
+        "spec_friction": s.friction,
+        # The emulator reads the mesh itself: it must see the same file (same machine).
+        "mesh": None if s.mesh_path is None else str(Path(s.mesh_path).resolve()),
+        "role": s.role,
+        "height_m": p.height_m,
+        "mass_kg": p.mass_kg,
+        "friction": p.friction,
+        "offset_m": list(p.offset_m),
+    }
+    return json.dumps(doc, separators=(",", ":"), ensure_ascii=True).encode("ascii")
+
+
+def decode_placement(data: bytes) -> Placement | None:
+    """The inverse of :func:`encode_placement`; JSON ``null`` empties the hand. ValueError,
+    TypeError or KeyError for anything malformed."""
+    doc = json.loads(data.decode("ascii"))
+    if doc is None:
+        return None
+    if doc["shape"] not in SHAPES:
+        raise ValueError(f"shape {doc['shape']!r}")
+
+    def num(key: str, *, optional: bool = False) -> float | None:
+        v = doc[key]
+        if v is None and optional:
+            return None
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ValueError(f"{key} {v!r} is not a finite number")
+        return float(v)
+
+    offset = doc["offset_m"]
+    if not (isinstance(offset, list) and len(offset) == 3):
+        raise ValueError(f"offset_m {offset!r} is not three numbers")
+    spec = ObjectSpec(
+        id=str(doc["id"]),
+        shape=doc["shape"],
+        length_m=num("length_m"),  # type: ignore[arg-type]
+        diameter_m=num("diameter_m"),  # type: ignore[arg-type]
+        mass_kg=num("spec_mass_kg", optional=True),
+        friction=num("spec_friction", optional=True),
+        mesh_path=None if doc["mesh"] is None else Path(doc["mesh"]),
+        role=str(doc.get("role", "custom")),
+    )
+    return Placement(
+        spec,
+        num("height_m"),  # type: ignore[arg-type]
+        num("mass_kg", optional=True),
+        num("friction", optional=True),
+        tuple(float(v) for v in offset),  # type: ignore[arg-type]
+    )
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,8 +213,11 @@ class Driver(ABC):
         """One control cycle; HandLinkError once the device stops answering."""
 
     @abstractmethod
-    def sim(self, sub: int) -> bytes | None:
+    def sim(self, sub: int, args: bytes = b"") -> bytes | None:
         """An emulator extension request; None from a real device (it does not answer)."""
+
+    place_chunk = 0
+    """Argument bytes one extension request may carry (0: placing is not possible)."""
 
     def _lost(self, what: str) -> HandLinkError:
         ms = round(1000 * self.reply_timeout_s * (self.retries + 1))
@@ -242,10 +350,12 @@ class FirmwareDriver(Driver):
             return DeviceSample(s.counts, s.pad_bits, s.device_ms, s.flags)
         raise self._lost("SET_TARGETS")
 
-    def sim(self, sub: int) -> bytes | None:
+    place_chunk = 63  # a frame's 64 payload bytes less the sub-command byte
+
+    def sim(self, sub: int, args: bytes = b"") -> bytes | None:
         try:
             frame = self._request(
-                MsgType.SIM_QUERY, bytes((sub,)), MsgType.SIM_REPLY, SIM_TIMEOUT_S[sub]
+                MsgType.SIM_QUERY, bytes((sub,)) + args, MsgType.SIM_REPLY, SIM_TIMEOUT_S[sub]
             )
         except _NoReply:
             return None
@@ -331,7 +441,9 @@ class MaestroDriver(Driver):
             return DeviceSample(counts, bits)
         raise self._lost("Set Multiple Targets")
 
-    def sim(self, sub: int) -> bytes | None:
+    def sim(self, sub: int, args: bytes = b"") -> bytes | None:
+        if args:
+            return None  # the Maestro channel carries one sub-command byte, no arguments
         self._discard()
         self.tx.write(mp.with_crc(bytes((mp.SIM_QUERY, sub)), self.crc))
         head = self._read_exactly(1, SIM_TIMEOUT_S[sub])
@@ -344,14 +456,36 @@ class MaestroDriver(Driver):
         return body if len(body) == head[0] else None
 
 
-def sim_info(driver: Driver, sub: int = SIM_INFO) -> SimInfo | None:
-    payload = driver.sim(sub)
+def sim_info(driver: Driver, sub: int = SIM_INFO, args: bytes = b"") -> SimInfo | None:
+    payload = driver.sim(sub, args)
     if payload is None:
         return None
     try:
         return SimInfo.decode(payload)
     except PayloadError:
         return None
+
+
+def sim_place(driver: Driver, placement: Placement | None) -> SimInfo | None:
+    """Hang ``placement`` in the emulated hand (None empties it); None when the device does
+    not answer (a real one) or its channel cannot carry a placement."""
+    if not driver.place_chunk:
+        return None
+    data = b"null" if placement is None else encode_placement(placement)
+    n = driver.place_chunk
+    parts = [data[i : i + n] for i in range(0, len(data), n)]
+    for part in parts[:-1]:
+        if sim_info(driver, SIM_PLACE_PART, part) is None:
+            return None
+    return sim_info(driver, SIM_PLACE, parts[-1])
+
+
+def sim_loads(driver: Driver, n_motors: int) -> tuple[float, ...]:
+    """The emulator's true load torque per motor (N*m, profile order)."""
+    payload = driver.sim(SIM_LOADS)
+    if payload is None or len(payload) != 8 * n_motors:
+        raise HandLinkError("the emulator did not answer a load query")
+    return struct.unpack(f"<{n_motors}d", payload)
 
 
 def sim_object(driver: Driver) -> SimObject:

@@ -48,6 +48,7 @@ from handctl.calibration.model import ServoRange
 from handctl.errors import HandctlError
 from handctl.hardware.serial import drivers
 from handctl.hardware.serial import maestro as mp
+from handctl.hardware.serial.drivers import Placement
 from handctl.hardware.serial.layout import (
     MAESTRO_CHANNELS,
     bits_from_pads,
@@ -194,8 +195,12 @@ class EmulatedHand:
 
         self.profile = profile
         self.layout = wire_layout(profile)
-        self.obj = obj
-        self.height_in = height_in
+        self.placement: Placement | None = (
+            None if obj is None or height_in is None else Placement(obj, in_to_m(height_in))
+        )
+        """What hangs in the hand at every scene reset: the ``--object`` the emulator was
+        started with, or the last object the host placed (SIM_PLACE)."""
+        self._place_buf = bytearray()
         self.faults = faults or Faults()
         self.servo_map = ServoRange()
         """The emulated servos' physical pulse map (a standard 180 degree servo)."""
@@ -220,18 +225,37 @@ class EmulatedHand:
         return self.sim.time_s
 
     def reset_scene(self) -> None:
-        """Open the hand and hang the object again (the emulator's SIM_RESET)."""
+        """Open the hand and hang the object again (the emulator's SIM_RESET).
+
+        HandctlError if the placement cannot be hung (too large for the hand); the hand is
+        then open and empty."""
         elapsed = self.sim.time_s
         self.sim.reset()
-        if self.obj is not None and self.height_in is not None:
-            self.sim.load_object(
-                self.obj,
-                in_to_m(self.height_in),
-                mass_kg=self.obj.mass_kg,
-                friction=self.obj.friction,
-            )
         self._t_offset = getattr(self, "_t_offset", 0.0) + elapsed
-        self.counts = self._sample()
+        p = self.placement
+        try:
+            if p is not None:
+                self.sim.load_object(
+                    p.spec, p.height_m, mass_kg=p.mass_kg, friction=p.friction, offset_m=p.offset_m
+                )
+        finally:
+            self.counts = self._sample()
+
+    def place(self, placement: Placement | None) -> str:
+        """Hang ``placement`` from now on (None: an empty hand) and reset the scene; the
+        error text ('' when placed) is what the host is told."""
+        self.placement = placement
+        try:
+            self.reset_scene()
+        except HandctlError as exc:
+            self.placement = None
+            # A reply frame has room for about 60 bytes: the host names the object, so send
+            # the reason only, up to its first clause.
+            text = str(exc)
+            if placement is not None and text.startswith(f"object {placement.spec.id} "):
+                text = text[len(f"object {placement.spec.id} ") :]
+            return text.split(";")[0].strip()
+        return ""
 
     @property
     def device_s(self) -> float:
@@ -295,7 +319,30 @@ class EmulatedHand:
         return counts
 
     # -- the emulator extension -------------------------------------------------------
-    def sim_request(self, sub: int) -> bytes | None:
+    def sim_request(self, sub: int, args: bytes = b"") -> bytes | None:
+        """The reply payload to extension request ``sub`` with its argument bytes; None for
+        a request the emulator does not know (the device NAKs it)."""
+        if sub == drivers.SIM_PLACE_PART:
+            # A placement longer than one frame comes in parts, the last one as SIM_PLACE.
+            if len(self._place_buf) + len(args) > drivers.PLACE_MAX_BYTES:
+                self._place_buf.clear()
+                return drivers.sim_info_payload(self.sim.has_object, "placement too long")
+            self._place_buf += args
+            return drivers.sim_info_payload(self.sim.has_object)
+        if sub == drivers.SIM_PLACE:
+            text = bytes(self._place_buf + args)
+            self._place_buf.clear()
+            try:
+                placement = drivers.decode_placement(text)
+            except (ValueError, TypeError, KeyError, HandctlError) as exc:
+                return drivers.sim_info_payload(self.sim.has_object, f"bad placement: {exc}")
+            error = self.place(placement)
+            return drivers.sim_info_payload(self.sim.has_object, error)
+        if args:
+            return None  # the other requests take no arguments
+        if sub == drivers.SIM_LOADS:
+            loads = self.sim.load_torques_nm() or {}
+            return struct.pack(f"<{len(self.names)}d", *(loads.get(n, 0.0) for n in self.names))
         if sub == drivers.SIM_RESET:
             self.reset_scene()
         elif sub == drivers.SIM_RELEASE:
@@ -309,15 +356,17 @@ class EmulatedHand:
             return struct.pack("<fH", self.sim.object_displacement_mm(), bits)
         elif sub != drivers.SIM_INFO:
             return None
-        return bytes((1, int(self.sim.has_object)))
+        return drivers.sim_info_payload(self.sim.has_object)
 
 
 # ---------------------------------------------------------------------- devices
 class FirmwareDevice:
     """handctl's firmware, as docs/serial-protocol.md specifies it."""
 
-    def __init__(self, hand: EmulatedHand) -> None:
+    def __init__(self, hand: EmulatedHand, *, extensions: bool = True) -> None:
         self.hand = hand
+        self.extensions = extensions
+        """False: NAK the emulator extension as an unknown type, as the real firmware does."""
         self.decoder = FrameDecoder()
         self.power_on()
         self.rx_frames = 0
@@ -433,8 +482,8 @@ class FirmwareDevice:
                     self.last_fault,
                 )  # fmt: skip
                 replies.append(encode_frame(MsgType.STATUS, f.seq, status.encode()))
-            elif f.type == MsgType.SIM_QUERY and len(f.payload) == 1:
-                answer = self.hand.sim_request(f.payload[0])
+            elif f.type == MsgType.SIM_QUERY and self.extensions and f.payload:
+                answer = self.hand.sim_request(f.payload[0], f.payload[1:])
                 if answer is None:
                     replies.append(nak(NakReason.OUT_OF_RANGE))
                 else:
@@ -455,8 +504,16 @@ class MaestroDevice:
     MIN_QUS = 2000
     MAX_QUS = 10000
 
-    def __init__(self, hand: EmulatedHand, *, crc: bool = False, serial_timeout_s: float = 0.0):
+    def __init__(
+        self,
+        hand: EmulatedHand,
+        *,
+        crc: bool = False,
+        serial_timeout_s: float = 0.0,
+        extensions: bool = True,
+    ):
         self.hand = hand
+        self.extensions = extensions
         self.decoder = mp.CommandDecoder(crc=crc)
         self.sensor_ch, self.pad_ch = maestro_channels(hand.layout)
         self.serial_timeout_s = serial_timeout_s
@@ -512,6 +569,9 @@ class MaestroDevice:
             elif cmd.op == mp.GO_HOME:
                 self.targets = [0] * len(self.targets)
                 self.hand.relax_all()
+            elif cmd.op == mp.SIM_QUERY and not self.extensions:
+                # A real Maestro does not know the byte: a protocol error, and no reply.
+                self.decoder.errors |= mp.MaestroError.SERIAL_PROTOCOL
             elif cmd.op == mp.SIM_QUERY:
                 answer = self.hand.sim_request(cmd.channel or 0) or b""
                 replies.append(bytes((len(answer),)) + answer)
@@ -550,7 +610,10 @@ class Emulator:
         crc: bool = False,
         serial_timeout_s: float = 0.0,
         zero_drift_v: float = 0.0,
+        extensions: bool = True,
     ) -> None:
+        """``extensions=False`` answers no emulator extension request, as a real device: the
+        host then runs no hold test and cannot place objects (tests of that path)."""
         if protocol not in PROTOCOLS:
             raise HandctlError(f"unknown protocol {protocol!r}; allowed: {', '.join(PROTOCOLS)}")
         if faults is not None and faults.reset_after_s is not None and protocol == "maestro":
@@ -572,6 +635,7 @@ class Emulator:
         self._init = dict(obj=obj, height_in=height_in, seed=seed, zero_drift_v=zero_drift_v)
         self._crc = crc
         self._serial_timeout_s = serial_timeout_s
+        self.extensions = extensions
         self.hand: EmulatedHand | None = None
         self.device: FirmwareDevice | MaestroDevice | None = None
         self._master = -1
@@ -590,10 +654,13 @@ class Emulator:
     def start(self) -> Emulator:
         self.hand = EmulatedHand(self.profile, faults=self.faults, **self._init)  # type: ignore[arg-type]
         if self.protocol == "firmware":
-            self.device = FirmwareDevice(self.hand)
+            self.device = FirmwareDevice(self.hand, extensions=self.extensions)
         else:
             self.device = MaestroDevice(
-                self.hand, crc=self._crc, serial_timeout_s=self._serial_timeout_s
+                self.hand,
+                crc=self._crc,
+                serial_timeout_s=self._serial_timeout_s,
+                extensions=self.extensions,
             )
         self._plug()
         self._thread = threading.Thread(target=self._serve, name="handctl-emulator", daemon=True)
