@@ -98,6 +98,8 @@ def run(
         raise typer.Exit(130) from None
     finally:
         phases.close()
+    for note in batch.notes:
+        out.note(note)  # what the run changed from what was asked (one worker per port)
     with ResultStore(results, create=False) as store:
         data = batch_json(batch, store.rows())
 
