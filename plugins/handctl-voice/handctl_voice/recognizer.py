@@ -56,7 +56,7 @@ MAX_UNCOVERED_FRACTION = 0.05
 phone loop found lie outside its words."""
 PERTURBATIONS = ((10, 11), (11, 10))
 """Resampling ratios (up, down) of the stability check: 1.1x and 0.9x speed."""
-DEFAULT_THRESHOLD = 0.0
+DEFAULT_THRESHOLD = 0.868
 """Confidence below which a decoded command is rejected (set from the development set)."""
 
 
@@ -183,6 +183,7 @@ class Recognizer:
             # Synthetic and edited clips hold runs of exact zeros, whose log energy wrecks
             # the features; dithering adds the least-significant-bit noise any microphone has.
             dither=True,
+            seed=1,  # a fixed dither seed: the same file always gives the same answer
             topn=16,
             maxhmmpf=-1,
         )
