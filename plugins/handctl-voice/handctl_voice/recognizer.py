@@ -1,22 +1,22 @@
 """Offline speech recognition of voice commands with pocketsphinx, and its rejection path.
 
-Each utterance is decoded twice over the same features:
+Each utterance (resampled to 16 kHz, brought to one level, dithered) is decoded
 
 1. against the command grammar (:func:`handctl_voice.grammar.jsgf`): the best command path;
 2. by an unconstrained phone loop (pocketsphinx's ``allphone`` search with its English
    phone bigram): the best any sequence of English phones can do.
 
 A grammar decode always ends on *some* path, so on its own it maps anything (a cough, "close
-the door") onto a command. The phone loop is the yardstick: for speech that really is a
-command the grammar path explains the audio almost as well as free phones do; for anything
-else it fits much worse. The confidence is the per-frame likelihood ratio of the two,
+the door") onto a command. The answer is "not understood" (command None) unless
 
-    confidence = exp((ln L_grammar - ln L_phones) / speech_frames)   (0..1, 1 = as good)
+* the grammar path is a complete command;
+* its words cover the speech the phone loop found (at most 50 ms / 5 % left to silence);
+* its confidence, exp(10 x min(0, grammar score - phone loop score)) x the share of speech
+  covered, reaches the threshold;
+* decoding the audio 10 % faster and 10 % slower gives the same command.
 
-and an utterance is "not understood" (command None) when the grammar path does not end in a
-complete command or the confidence is below the threshold. The shipped threshold was chosen
-on a development corpus of synthetic voices that the benchmark's test voices do not include
-(see docs/voice.md); ``threshold=`` overrides it.
+The shipped threshold was chosen on a development corpus of synthetic voices that the
+benchmark's test voices do not include (see docs/voice.md); ``threshold=`` overrides it.
 """
 
 from __future__ import annotations
@@ -38,8 +38,6 @@ if TYPE_CHECKING:
 
 SAMPLE_RATE_HZ = 16000
 """The rate of pocketsphinx's English acoustic model; other rates are resampled to it."""
-FRAME_S = 0.01
-"""pocketsphinx's feature frame period (100 frames per second)."""
 PEAK_LEVEL = 0.05
 """Level (fraction of full scale) the loud end of an utterance is scaled to before decoding.
 
@@ -57,7 +55,8 @@ phone loop found lie outside its words."""
 PERTURBATIONS = ((10, 11), (11, 10))
 """Resampling ratios (up, down) of the stability check: 1.1x and 0.9x speed."""
 DEFAULT_THRESHOLD = 0.868
-"""Confidence below which a decoded command is rejected (set from the development set)."""
+"""Confidence below which a decoded command is rejected: the least-cost threshold on the
+development corpus (benchmarks/bench_voice.py, run of 2026-12-14)."""
 
 
 class AudioError(HandctlError):
