@@ -242,13 +242,24 @@ class EmulatedHand:
             self.counts = self._sample()
 
     def place(self, placement: Placement | None) -> str:
-        """Hang ``placement`` from now on (None: an empty hand) and reset the scene; the
-        error text ('' when placed) is what the host is told."""
+        """Hang ``placement`` now and at every scene reset (None: an empty hand); the error
+        text ('' when placed) is what the host is told.
+
+        The object is hung into the hand as it stands, without resetting it, as the simulated
+        hand's ``load_object`` does after its reset: the same sequence of physics steps, so a
+        trial over the line starts from the state a simulated one does."""
         self.placement = placement
         try:
-            self.reset_scene()
+            if placement is None:
+                self.reset_scene()
+            else:
+                p = placement
+                self.sim.load_object(
+                    p.spec, p.height_m, mass_kg=p.mass_kg, friction=p.friction, offset_m=p.offset_m
+                )
         except HandctlError as exc:
             self.placement = None
+            self.reset_scene()  # an open, empty hand: nothing half placed
             # A reply frame has room for about 60 bytes: the host names the object, so send
             # the reason only, up to its first clause.
             text = str(exc)
