@@ -9,6 +9,7 @@ into a temporary cache: nothing generated is committed.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import wave
 from pathlib import Path
@@ -152,6 +153,7 @@ def test_voice_run_stdin_confirmation_and_not_understood(tmp_path: Path) -> None
         capture_output=True,
         text=True,
         cwd=tmp_path,
+        env={**os.environ, "HANDCTL_DATA_DIR": str(tmp_path / "data")},
         timeout=120,
     )
     assert done.returncode == 0, done.stderr
