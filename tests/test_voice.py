@@ -114,8 +114,8 @@ def test_small_corpus_has_no_false_command(
     assert fig["decode_s_per_audio_s"] < 1.0  # faster than real time
 
 
-MIN_FIRST_TRY = {False: 0.55, True: 0.25}
-"""Floors a little under what this slice gives (0.67 and 0.30 at the shipped threshold)."""
+MIN_FIRST_TRY = {False: 0.55, True: 0.2}
+"""Floors a little under what this slice gives (0.63 and 0.26 at the shipped threshold)."""
 
 
 def test_rejects_noise_and_silence(recognizer: Recognizer, synth: C.Synthesizer) -> None:

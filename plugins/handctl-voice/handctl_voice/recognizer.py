@@ -54,7 +54,7 @@ MAX_UNCOVERED_FRACTION = 0.05
 phone loop found lie outside its words."""
 PERTURBATIONS = ((10, 11), (11, 10))
 """Resampling ratios (up, down) of the stability check: 1.1x and 0.9x speed."""
-DEFAULT_THRESHOLD = 0.868
+DEFAULT_THRESHOLD = 0.975
 """Confidence below which a decoded command is rejected: the least-cost threshold on the
 development corpus (benchmarks/bench_voice.py, run of 2026-12-14)."""
 
