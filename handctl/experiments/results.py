@@ -186,38 +186,8 @@ class ResultStore:
     def add(self, row: Mapping[str, Any]) -> bool:
         """Store one trial (the dict :func:`handctl.experiments.runner.run_trial` returns);
         False if its key was already stored (nothing is stored twice)."""
-        cols = [
-            "key",
-            "object",
-            "object_class",
-            "shape",
-            "height_in",
-            "predictor",
-            "controller",
-            "condition",
-            "repeat",
-            "seed",
-            "mass_kg",
-            "success",
-            "dropped",
-            "undergrasps",
-            "undergrasp_motors",
-            "undergrasps_sensed",
-            "faulty_activations",
-            "faulty_motors",
-            "displacement_mm",
-            "error",
-            "targets",
-            "final",
-            "active",
-            "result",
-            "trace",
-            "snapshot",
-            "sim_s",
-            "wall_s",
-            "cpu_s",
-            "created_at",
-        ]
+        # Every CSV column plus the stored-only ones; the INSERT names columns, so order is free.
+        cols = [*CSV_COLUMNS, "result", "trace", "snapshot"]
         values = dict(row)
         for name in ("undergrasp_motors", "faulty_motors", "active"):
             values[name] = ";".join(values[name])
