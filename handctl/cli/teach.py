@@ -45,6 +45,7 @@ if TYPE_CHECKING:
 
     from handctl.cli.common import ObjectRequest
     from handctl.modality import SessionReport
+    from handctl.plugins import BackendOptions
     from handctl.profile import HandProfile
 
 
@@ -173,8 +174,9 @@ def teach(
     hand_options = None
     if backend != "sim" or port is not None or calibration is not None:
         # Only a user who names another hand leaves the default path (the simulated hand).
-        hand_options = backend_options(
+        hand_options = _hand_options(
             backend,
+            backend_option or [],
             seed=seed,
             gui=gui,
             port=port,
@@ -183,7 +185,6 @@ def teach(
             calibration=calibration,
             pace=pace,
         )
-        hand_options.extra.update(_parse_options(backend_option or [], "--backend-option"))
 
     from handctl import session  # imports the simulator: only once the inputs are good
 
@@ -240,6 +241,35 @@ def _parse_options(items: list[str], flag: str) -> dict[str, Any]:
     return options
 
 
+def _hand_options(
+    backend: str,
+    backend_settings: list[str],
+    *,
+    seed: int,
+    gui: bool,
+    port: str | None,
+    protocol: str,
+    baud: int,
+    calibration: str | None,
+    pace: str,
+) -> BackendOptions:
+    """The backend options of the hand flags, with the ``--backend-option`` KEY=VALUEs on top."""
+    # Parsed first, as before, so a malformed --backend-option is the error a user sees.
+    extra = _parse_options(backend_settings, "--backend-option")
+    options = backend_options(
+        backend,
+        seed=seed,
+        gui=gui,
+        port=port,
+        protocol=protocol,
+        baud=baud,
+        calibration=calibration,
+        pace=pace,
+    )
+    options.extra.update(extra)
+    return options
+
+
 def _teach_with_modality(
     name: str,
     *,
@@ -262,8 +292,6 @@ def _teach_with_modality(
     json_out: bool,
 ) -> None:
     """Run modality plugin ``name`` on an open backend until it quits (or ``periods``)."""
-    from dataclasses import replace
-
     from handctl.modality import ModalityContext, run_modality
     from handctl.plugins import modality_class, open_backend
 
@@ -272,11 +300,11 @@ def _teach_with_modality(
     cls = modality_class(name)
     backend = check_backend(backend)
     settings = _parse_options(options, "--option")
-    extra = _parse_options(backend_settings, "--backend-option")
     if periods is not None and periods < 1:
         raise HandctlError(f"--periods {periods}: allowed a whole number of at least 1")
-    hand_options = backend_options(
+    hand_options = _hand_options(
         backend,
+        backend_settings,
         seed=seed,
         gui=gui,
         port=port,
@@ -285,7 +313,6 @@ def _teach_with_modality(
         calibration=calibration,
         pace=pace,
     )
-    hand_options = replace(hand_options, extra={**hand_options.extra, **extra})
     request = None
     if any(v is not None for k, v in object_args.items() if k in ("object_id", "shape", "mesh")):
         request = resolve_request(profile, **object_args, height=height)
