@@ -25,6 +25,8 @@ from handctl.cli.output import Output
 from handctl.errors import HandctlError
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from rich.console import Console
 
     from handctl.calibration.model import Calibration
@@ -82,7 +84,10 @@ def _open_file(
     return cal, path
 
 
-def _summary(cal: Calibration, path: Any, section: str) -> dict[str, Any]:
+def _save(cal: Calibration, path: Path, section: str, values: dict[str, Any]) -> dict[str, Any]:
+    """Put ``values`` into the file's ``section`` (the others kept), write it, summarise it."""
+    getattr(cal, section).update(values)
+    cal.save(path)
     data = cal.to_json()
     return {
         "file": str(path),
@@ -90,6 +95,36 @@ def _summary(cal: Calibration, path: Any, section: str) -> dict[str, Any]:
         "profile": cal.profile,
         section: data[section],
     }
+
+
+def _table_render(
+    title: str,
+    columns: tuple[str, ...],
+    rows: list[tuple[str, ...]],
+    path: Path,
+    *,
+    numeric: bool,
+) -> Callable[[Console], None]:
+    """The human rendering of a section: its table, then where it was written.
+
+    ``numeric`` left-aligns the title and right-aligns every column but the first (motor).
+    """
+
+    def render(console: Console) -> None:
+        from rich.table import Table
+
+        table = Table(title=title, title_justify="left") if numeric else Table(title=title)
+        for i, col in enumerate(columns):
+            if numeric:
+                table.add_column(col, justify="left" if i == 0 else "right")
+            else:
+                table.add_column(col)
+        for row in rows:
+            table.add_row(*row)
+        console.print(table)
+        console.print(f"written to {path}")
+
+    return render
 
 
 @app.command("current")
@@ -141,28 +176,27 @@ def current(
         raise HandctlError(f"lost the hand during calibration: {exc}; nothing written") from None
     finally:
         backend.close()
-    cal.current.update(measured)
-    cal.save(path)
-    data = _summary(cal, path, "current")
-
-    def render(console: Console) -> None:
-        from rich.table import Table
-
-        table = Table(title=f"current sensors of {hand_id} ({profile.name})", title_justify="left")
-        for col in ("motor", "zero V", "V/A", "no-load A", "lb-in/A"):
-            table.add_column(col, justify="right" if col != "motor" else "left")
-        for name, c in measured.items():
-            table.add_row(
-                name,
-                f"{c.zero_v:.4f}",
-                f"{c.sensitivity_v_per_a:.4f}",
-                f"{c.no_load_current_a:.3f}",
-                f"{c.torque_lbin_per_a:g}",
-            )
-        console.print(table)
-        console.print(f"written to {path}")
-
-    output.result(data, render)
+    data = _save(cal, path, "current", measured)
+    rows = [
+        (
+            name,
+            f"{c.zero_v:.4f}",
+            f"{c.sensitivity_v_per_a:.4f}",
+            f"{c.no_load_current_a:.3f}",
+            f"{c.torque_lbin_per_a:g}",
+        )
+        for name, c in measured.items()
+    ]
+    output.result(
+        data,
+        _table_render(
+            f"current sensors of {hand_id} ({profile.name})",
+            ("motor", "zero V", "V/A", "no-load A", "lb-in/A"),
+            rows,
+            path,
+            numeric=True,
+        ),
+    )
 
 
 @app.command("thresholds")
@@ -181,26 +215,27 @@ def thresholds(
     profile = load_hand(hand)
     cal, path = _open_file(profile, hand_id, out, fresh)
     stats = thresholds_from_store(profile, db)
-    cal.thresholds.update(stats)
-    cal.save(path)
-    data = _summary(cal, path, "thresholds")
-
-    def render(console: Console) -> None:
-        from rich.table import Table
-
-        table = Table(
-            title=f"torque for a secure grasp, {hand_id} ({profile.name}), lb-in",
-            title_justify="left",
+    data = _save(cal, path, "thresholds", stats)
+    rows = [
+        (
+            name,
+            f"{st.mean_lbin:.2f}",
+            f"{st.sd_lbin:.2f}",
+            str(st.n),
+            f"{profile.motor(name).threshold_lbin:g}",
         )
-        for col in ("motor", "mean", "spread (sd)", "grasps", "profile threshold"):
-            table.add_column(col, justify="right" if col != "motor" else "left")
-        for name, st in stats.items():
-            thr = profile.motor(name).threshold_lbin
-            table.add_row(name, f"{st.mean_lbin:.2f}", f"{st.sd_lbin:.2f}", str(st.n), f"{thr:g}")
-        console.print(table)
-        console.print(f"written to {path}")
-
-    output.result(data, render)
+        for name, st in stats.items()
+    ]
+    output.result(
+        data,
+        _table_render(
+            f"torque for a secure grasp, {hand_id} ({profile.name}), lb-in",
+            ("motor", "mean", "spread (sd)", "grasps", "profile threshold"),
+            rows,
+            path,
+            numeric=True,
+        ),
+    )
 
 
 @app.command("servo")
@@ -228,22 +263,25 @@ def servo(
     measured = parse_ranges(pulse_range or [], profile)
     cal, path = _open_file(profile, hand_id, out, fresh)
     ranges = servo_ranges(profile, measured)
-    cal.servo.update(ranges)
-    cal.save(path)
-    data = _summary(cal, path, "servo")
-
-    def render(console: Console) -> None:
-        from rich.table import Table
-
-        table = Table(title=f"servo pulse ranges of {hand_id} ({profile.name})")
-        for col in ("motor", "min°", "us", "max°", "us", "source"):
-            table.add_column(col)
-        for name, r in ranges.items():
-            src = "measured" if name in measured else "standard map"
-            table.add_row(
-                name, f"{r.deg_lo:g}", f"{r.us_lo:g}", f"{r.deg_hi:g}", f"{r.us_hi:g}", src
-            )
-        console.print(table)
-        console.print(f"written to {path}")
-
-    output.result(data, render)
+    data = _save(cal, path, "servo", ranges)
+    rows = [
+        (
+            name,
+            f"{r.deg_lo:g}",
+            f"{r.us_lo:g}",
+            f"{r.deg_hi:g}",
+            f"{r.us_hi:g}",
+            "measured" if name in measured else "standard map",
+        )
+        for name, r in ranges.items()
+    ]
+    output.result(
+        data,
+        _table_render(
+            f"servo pulse ranges of {hand_id} ({profile.name})",
+            ("motor", "min°", "us", "max°", "us", "source"),
+            rows,
+            path,
+            numeric=False,
+        ),
+    )
