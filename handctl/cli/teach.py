@@ -377,12 +377,13 @@ def _place_object(hand_backend: Any, request: ObjectRequest | None) -> None:
     the person grasps something real; on hardware the person has placed it."""
     if request is None:
         return
-    loader = getattr(hand_backend, "load_object", None)
+    from handctl.session import places_objects
+
     # A serial hand has load_object, but only the emulator behind it can place anything.
-    if loader is not None and getattr(hand_backend, "places_objects", True):
+    if places_objects(hand_backend):
         from handctl.units import in_to_m
 
-        loader(
+        hand_backend.load_object(
             request.spec,
             in_to_m(request.height_in),
             mass_kg=request.spec.mass_kg,
