@@ -209,6 +209,35 @@ def resolve_request(
     return ObjectRequest(spec, height_in)
 
 
+def optional_request(
+    profile: HandProfile,
+    *,
+    object_id: str | None,
+    shape: str | None,
+    diameter: str | None,
+    length: str | None,
+    mesh: str | None,
+    mass: str | None,
+    friction: str | None,
+    height: str,
+) -> ObjectRequest | None:
+    """:func:`resolve_request` for a command whose object is optional: None when neither
+    --object, --shape nor --mesh names one (an empty value names one, and is refused)."""
+    if object_id is None and shape is None and mesh is None:
+        return None
+    return resolve_request(
+        profile,
+        object_id=object_id,
+        shape=shape,
+        diameter=diameter,
+        length=length,
+        mesh=mesh,
+        mass=mass,
+        friction=friction,
+        height=height,
+    )
+
+
 def parse_angles(text: str, profile: HandProfile) -> dict[str, float]:
     """Parse ``'I=40,M=60,T1=120'`` into servo degrees per motor.
 

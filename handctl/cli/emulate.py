@@ -27,7 +27,7 @@ from handctl.cli.common import (
     SeedOpt,
     ShapeOpt,
     load_hand,
-    resolve_request,
+    optional_request,
 )
 from handctl.cli.output import Output
 from handctl.errors import HandctlError
@@ -111,19 +111,19 @@ def emulate(
             "--crc and --serial-timeout are Maestro settings (--protocol maestro); the "
             "firmware protocol always has its CRC-16 and its watchdog"
         )
+    request = optional_request(
+        profile,
+        object_id=object_id,
+        shape=shape,
+        diameter=diameter,
+        length=length,
+        mesh=mesh,
+        mass=mass,
+        friction=friction,
+        height=height or "2.5",
+    )
     spec = height_in = None
-    if object_id or shape or mesh:
-        request = resolve_request(
-            profile,
-            object_id=object_id,
-            shape=shape,
-            diameter=diameter,
-            length=length,
-            mesh=mesh,
-            mass=mass,
-            friction=friction,
-            height=height or "2.5",
-        )
+    if request is not None:
         spec, height_in = request.spec, request.height_in
     elif height is not None:
         raise HandctlError("--height places an object: give --object, --shape or --mesh too")

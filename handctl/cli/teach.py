@@ -35,6 +35,7 @@ from handctl.cli.common import (
     backend_options,
     check_backend,
     load_hand,
+    optional_request,
     resolve_request,
 )
 from handctl.cli.output import Output
@@ -313,9 +314,7 @@ def _teach_with_modality(
         calibration=calibration,
         pace=pace,
     )
-    request = None
-    if any(v is not None for k, v in object_args.items() if k in ("object_id", "shape", "mesh")):
-        request = resolve_request(profile, **object_args, height=height)
+    request = optional_request(profile, **object_args, height=height)
     predict = _predictor(model, profile) if model is not None else None
     if db is not None:
         _check_store(db)
