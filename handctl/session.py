@@ -71,6 +71,21 @@ def _check_teachable(hand: HandBackend, obj: ObjectSpec, height_in: float) -> No
     )
 
 
+def _reset_and_hang(
+    hand: HandBackend,
+    obj: ObjectSpec,
+    height_in: float,
+    *,
+    mass_kg: float | None,
+    friction: float | None,
+) -> None:
+    """Reset ``hand`` and hang ``obj`` at ``height_in`` (in) if it can place objects (mass in
+    kg, None = the object's own); on real hardware the operator has placed it."""
+    hand.reset()
+    if places_objects(hand):
+        hand.load_object(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)  # type: ignore[attr-defined]
+
+
 def _open_sim(profile: HandProfile, seed: int, gui: bool) -> SimHand:
     from handctl.hardware.sim.backend import SimHand
 
@@ -90,11 +105,13 @@ def _teach_on(
     friction: float | None,
     progress: Callable[[float], None] | None,
 ) -> TeachResult:
+    """The simulated operator's teaching on an open ``hand``; one line first (nothing moved)
+    unless the hand can hang the object and aim the thumb itself."""
     from handctl.control.controllers import AutoTeachController
     from handctl.control.runner import run_grasp
 
-    hand.reset()
-    hand.load_object(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)  # type: ignore[attr-defined]
+    _check_teachable(hand, obj, height_in)
+    _reset_and_hang(hand, obj, height_in, mass_kg=mass_kg, friction=friction)
     _aim(hand, profile, obj, height_in)
     ctrl = AutoTeachController(profile)
     plan = GraspPlan.from_targets(profile, {}, source="teach")
@@ -187,7 +204,6 @@ def auto_teach(
 
         hand = open_backend(backend, profile, backend_options or BackendOptions(seed=seed, gui=gui))
     try:
-        _check_teachable(hand, obj, height_in)
         return _teach_on(
             hand,
             profile,
@@ -297,7 +313,6 @@ def grasp_on(
     )
     rest = progress
     if plan is None:
-        _check_teachable(hand, obj, height_in)
         # Teaching takes about as long as the grasp: give it the first half of the bar.
         half = (lambda f: progress(0.5 * f)) if progress else None
         taught = _teach_on(
@@ -312,9 +327,7 @@ def grasp_on(
         )
         plan = GraspPlan.from_targets(profile, taught.pattern, source="operator")
         rest = (lambda f: progress(0.5 + 0.5 * f)) if progress else None
-    hand.reset()
-    if places_objects(hand):
-        hand.load_object(obj, in_to_m(height_in), mass_kg=mass_kg, friction=friction)  # type: ignore[attr-defined]
+    _reset_and_hang(hand, obj, height_in, mass_kg=mass_kg, friction=friction)
     # The object's mass (kg) as the hand will meet it: event-mass scales its thresholds by it.
     mass = mass_kg if mass_kg is not None else obj.mass_kg
     if mass is None:
