@@ -270,7 +270,7 @@ def test_the_authoring_guides_example_installs_lists_and_runs(site, tmp_path):
     conform = subprocess.run(
         [sys.executable, "-c", guide_block("check_backend(")],
         capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(site)},
-        timeout=120,
+        cwd=tmp_path, timeout=120,  # the recorder writes commands.csv where it runs
     )  # fmt: skip
     assert conform.returncode == 0, conform.stderr
     test_file = tmp_path / "test_guide_example.py"
