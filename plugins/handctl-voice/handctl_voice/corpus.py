@@ -160,6 +160,28 @@ def _run(args: Sequence[str], data: bytes | None = None) -> bytes:
     return done.stdout
 
 
+def _sox_16k(wav: bytes, out: Path, *effects: str) -> None:
+    """Convert a WAV (bytes) to the corpus format (16 kHz mono 16-bit) at ``out``, with sox
+    ``effects`` applied after the conversion."""
+    _run(
+        [
+            "sox",
+            "-t",
+            "wav",
+            "-",
+            "-r",
+            str(SAMPLE_RATE_HZ),
+            "-c",
+            "1",
+            "-b",
+            "16",
+            str(out),
+            *effects,
+        ],
+        wav,
+    )
+
+
 class Synthesizer:
     """Makes corpus WAV files (16 kHz mono 16-bit) in ``cache_dir``, reusing ones made."""
 
@@ -190,25 +212,7 @@ class Synthesizer:
                 ]
             )
             tmp = path.with_suffix(".part.wav")
-            _run(
-                [
-                    "sox",
-                    "-t",
-                    "wav",
-                    "-",
-                    "-r",
-                    str(SAMPLE_RATE_HZ),
-                    "-c",
-                    "1",
-                    "-b",
-                    "16",
-                    str(tmp),
-                    "pad",
-                    "0.3",
-                    "0.3",
-                ],
-                wav,
-            )
+            _sox_16k(wav, tmp, "pad", "0.3", "0.3")
             tmp.replace(path)  # whole files only: a killed run leaves no half-made entry
         return path
 
@@ -224,31 +228,9 @@ class Synthesizer:
                 text = " ".join(rng.sample(BABBLE_SENTENCES, len(BABBLE_SENTENCES)))
                 voice = rng.choice(BABBLE_VOICES)
                 wav = _run(["espeak-ng", "-v", voice, "-s", "175", "--stdout", text])
-                _run(
-                    [
-                        "sox",
-                        "-t",
-                        "wav",
-                        "-",
-                        "-r",
-                        str(SAMPLE_RATE_HZ),
-                        "-c",
-                        "1",
-                        "-b",
-                        "16",
-                        str(tmp),
-                        "trim",
-                        f"{rng.uniform(0, 3):.2f}",
-                        f"{duration:.3f}",
-                        "pad",
-                        "0",
-                        f"{duration:.3f}",
-                        "trim",
-                        "0",
-                        f"{duration:.3f}",
-                    ],
-                    wav,
-                )
+                start, length = f"{rng.uniform(0, 3):.2f}", f"{duration:.3f}"
+                # trim a stretch, pad it in case the reading was short, cut to length
+                _sox_16k(wav, tmp, "trim", start, length, "pad", "0", length, "trim", "0", length)
             else:
                 _run(
                     [
