@@ -299,6 +299,11 @@ class Scene(_Strict):
     default_mass_g: Positive = 80.0
     default_friction: Positive = 0.8
 
+    def mass_kg(self, *given: float | None) -> float:
+        """The mass an object is hung with (kg): the first of ``given`` that is set (a
+        command's --mass, then the object's own), else the scene's default."""
+        return next((m for m in given if m is not None), self.default_mass_g / 1000.0)
+
 
 class UrdfSource(_Strict):
     """Drive a hand we did not design: an existing URDF whose joints the motors map onto."""

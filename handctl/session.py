@@ -329,9 +329,7 @@ def grasp_on(
         rest = (lambda f: progress(0.5 + 0.5 * f)) if progress else None
     _reset_and_hang(hand, obj, height_in, mass_kg=mass_kg, friction=friction)
     # The object's mass (kg) as the hand will meet it: event-mass scales its thresholds by it.
-    mass = mass_kg if mass_kg is not None else obj.mass_kg
-    if mass is None:
-        mass = profile.scene.default_mass_g / 1000.0
+    mass = profile.scene.mass_kg(mass_kg, obj.mass_kg)
     ctrl = make_controller(controller, profile, plan, mass_kg=mass)
     result = run_grasp(
         hand,

@@ -133,7 +133,7 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
         "condition": cond.name,
         "repeat": trial.repeat,
         "seed": trial.seed,
-        "mass_kg": mass if mass is not None else profile.scene.default_mass_g / 1e3,
+        "mass_kg": profile.scene.mass_kg(mass),
         "targets": {k: round(v, 3) for k, v in trial.targets.items()},
         "active": list(trial.active or ()),
         "trace": None,

@@ -355,7 +355,7 @@ def _role(obj: ObjectSpec) -> Role:
 
 def _mass_kg(profile: HandProfile, obj: ObjectSpec) -> float:
     """The mass the simulation hung: the object's, else the profile's scene default."""
-    return obj.mass_kg if obj.mass_kg is not None else profile.scene.default_mass_g / 1e3
+    return profile.scene.mass_kg(obj.mass_kg)
 
 
 def generate(
