@@ -138,6 +138,22 @@ def test_training_is_deterministic_for_a_seed() -> None:
     assert not np.allclose(a.outputs, c.outputs)
 
 
+def test_training_does_not_depend_on_the_order_grasps_were_stored(h2, h2_records) -> None:
+    # Parallel teaching stores grasps in the order workers finish them; the same grasps in
+    # another order must give the same model, bit for bit, or a CI machine trains another.
+    import random
+
+    shuffled = list(h2_records)
+    random.Random(5).shuffle(shuffled)
+    assert [r.id for r in shuffled] != [r.id for r in h2_records]
+    models = [
+        nw.train_model(grasp_arrays("CySp", recs, h2), h2, hidden=5, iterations=300, seed=0)
+        for recs in (h2_records, shuffled)
+    ]
+    for name, w in models[0].weights.items():
+        assert np.array_equal(w, models[1].weights[name]), name
+
+
 def test_unknown_optimizer_is_one_line() -> None:
     with pytest.raises(HandctlError, match="unknown optimizer 'sgd'; allowed: gd, adam"):
         nw.check_optimizer("sgd")

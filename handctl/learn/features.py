@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -127,14 +128,33 @@ class GraspArrays:
         return self.subset(np.array([r in roles for r in self.roles], dtype=bool))
 
 
+def _canonical_key(rec: GraspRecord, motors: Sequence[str]) -> tuple[Any, ...]:
+    """Sort key of a record by content alone (never its row id or time of storing)."""
+    return (
+        rec.object_id,
+        float(rec.height_in),
+        rec.shape,
+        float(rec.length_m),
+        float(rec.diameter_m),
+        tuple(float(rec.angles.get(m, math.nan)) for m in motors),
+        tuple(m in rec.active for m in motors),
+    )
+
+
 def grasp_arrays(kind: str, records: Sequence[GraspRecord], profile: HandProfile) -> GraspArrays:
     """The records a network of ``kind`` learns from, as arrays.
 
     Records of another hand, or of a shape the kind does not take, are left out. A record
     that lacks an angle for one of the profile's motors raises HandctlError naming it.
+
+    Rows come in a canonical order (object, height, angles), not the store's: the store
+    keeps grasps in the order parallel teaching finished them, and floating-point sums over
+    rows in another order train a network that differs in its last bits, which a grasp in
+    simulation can turn into a different outcome. Same data, same model, on every machine.
     """
     kind = check_kind(kind)
     motors = tuple(profile.motor_names)
+    records = sorted(records, key=lambda r: _canonical_key(r, motors))
     xs: list[tuple[float, float, float]] = []
     ys: list[list[float]] = []
     acts: list[list[bool]] = []
