@@ -8,6 +8,7 @@ import json
 import pytest
 
 from handctl.control.controllers import (
+    REGRIP_LIMIT,
     AutoTeachController,
     Controller,
     EventBasedController,
@@ -150,6 +151,32 @@ def test_event_stops_an_overreaching_finger_by_torque(
     assert ol.load_torque_nm is not None and ev.load_torque_nm is not None
     assert nm_to_lbin(ol.load_torque_nm) == pytest.approx(20 * STIFFNESS, rel=0.05)
     assert ol.load_torque_nm > 1.4 * ev.load_torque_nm
+
+
+def test_event_regrips_at_most_its_limit_when_the_object_keeps_sliding_away(
+    profile: HandProfile,
+) -> None:
+    """Each time the index grips, the object slides 6 degrees further away (a sphere rolling
+    off): the finger follows it REGRIP_LIMIT times, then stays, and the grasp still ends."""
+    plan = GraspPlan.from_targets(profile, {**THUMB[profile.name], "I": 50.0})
+    # Stiff enough that the grip is 2-3 degrees deep: a 6-degree slide leaves it empty.
+    hand = FakeHand(profile, contact_deg={"I": 60.0}, noise_lbin=0.1, stiffness_lbin_per_deg=0.8)
+    hand.open()
+    ctl = EventBasedController(profile, plan)
+    slid: list[float] = []
+
+    def slide(_: float) -> None:
+        stops = [e for e in ctl.events if e.kind == "threshold" and e.motor == "I"]
+        if len(stops) > len(slid) and len(slid) <= REGRIP_LIMIT:
+            slid.append(hand.t)
+            hand.contact_deg["I"] = 60.0 + 6.0 * len(slid)
+
+    result = run_grasp(hand, ctl, plan, object_name="x", height_in=2.5, on_tick=slide)
+    assert result.error is None
+    assert len(events(result, "regrip", "I")) == REGRIP_LIMIT
+    assert len(events(result, "threshold", "I")) == REGRIP_LIMIT + 1
+    # The last slide is not followed: the index stayed where it had last gripped.
+    assert result.motors["I"].final_deg < 60.0 + 6.0 * len(slid)
 
 
 @pytest.mark.parametrize("regrip", [True, False])

@@ -176,6 +176,12 @@ REGRIP_FRACTION = 0.5
 threshold has lost its grip (see :class:`EventBasedController`). Far below the threshold so
 that sensor noise (~0.1 lb-in against thresholds of 0.54 lb-in and up) never triggers it."""
 
+REGRIP_LIMIT = 3
+"""Regrips allowed per finger and grasp. An object settles in steps as one finger after
+another closes on it, and a finger can lose it more than once (the pinky on a sphere at
+3.5 in: at its threshold, then pressing 0.1 N after the ring finger regripped); the bound
+keeps a finger that keeps losing an object sliding away from pushing it round the palm."""
+
 
 # ---------------------------------------------------------------------------------------
 class Controller(ABC):
@@ -259,7 +265,7 @@ class _MotorState:
         "open_deg",
         "phase",
         "phase_t",
-        "regripped",
+        "regrips",
         "reopen_until",
         "sent",
         "speed_deg_s",
@@ -291,7 +297,8 @@ class _MotorState:
         self.faulty = False
         self.active = False
         self.limit_ticks = 0
-        self.regripped = False
+        self.regrips = 0
+        """How many times the finger closed again after losing its grip."""
         self.dirty = False
         self.target_torque_nm: float | None = None
         self.truth_hits = 0
@@ -605,9 +612,10 @@ class EventBasedController(_ScheduledController):
     Beyond the source, with ``regrip`` (the default): during stage 2, a finger stopped by
     torque whose filtered torque has since fallen below :data:`REGRIP_FRACTION` of its
     threshold (the object moved as other fingers closed on it) has lost its grip and closes
-    again as in stage 2 (event ``regrip``), once per grasp. The source's control law,
-    applied to every sensed finger below threshold at every step, implies as much; allowing
-    it once keeps noise from making a finger creep.
+    again as in stage 2 (event ``regrip``), up to :data:`REGRIP_LIMIT` times per grasp. The
+    source's control law, applied to every sensed finger below threshold at every step,
+    implies as much; the half-threshold trigger keeps noise from making a finger creep and
+    the limit keeps a finger from chasing an object that slides away.
 
     ``thresholds_nm`` overrides the profile's per-motor thresholds (N*m).
     """
@@ -630,7 +638,7 @@ class EventBasedController(_ScheduledController):
         det = st.detector
         return (
             self.regrip
-            and not st.regripped
+            and st.regrips < REGRIP_LIMIT
             and st.phase is _Phase.STOPPED
             and st.stopped_by == "torque"
             and self._goes_to_stage2(st)
@@ -661,7 +669,7 @@ class EventBasedController(_ScheduledController):
             if self._lost_grip(st):
                 det = st.detector
                 assert det is not None and det.filtered_nm is not None
-                st.regripped = True
+                st.regrips += 1
                 self._event(t, st.name, "regrip", f"torque fell to {det.filtered_nm:.4f} N*m")
                 self._close_in_stage2(st, t)
 
