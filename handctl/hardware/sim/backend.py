@@ -337,7 +337,7 @@ class SimHand(HandBackend):
         """
         c = self.client
         sc = self.profile.scene
-        mass = mass_kg if mass_kg is not None else (spec.mass_kg or sc.default_mass_g / 1000)
+        mass = sc.mass_kg(mass_kg, spec.mass_kg)  # the one rule session and batch use too
         mu = friction if friction is not None else (spec.friction or sc.default_friction)
         placed = _Placed(spec, height_m, mass, mu, offset_m)
         if self._object is not None:
