@@ -2,8 +2,14 @@
 2.3), diameter error, and SVM vs KNN prediction time, on the simulated glove data set.
 
 Each seed draws new wearers and grasps; sets are ten times the source's sizes (260, 130 and
-320 test grasps). Accuracies are the mean over seeds, percent. Times are measured in this
-run: the ratio is what compares across machines.
+320 test grasps). Accuracies are percent: the mean over seeds, and the lowest and highest
+seed. Baselines from the same run: the SVM with C and gamma chosen by leave-one-wearer-out
+cross-validation (tried, not kept), and the same seeds generated with no grasp-to-grasp
+variation (``variation=0``: placement, palm gap and joint scatter off), which shows how much
+of the error that variation causes. Then 40 draws of sets of the source's own sizes (26, 13
+and 32 test grasps): how often the SVM reaches the source's 100 / 100 / 91 % by the luck of
+a small set. Times are measured in this run: the
+ratio is what compares across machines.
 """
 
 from __future__ import annotations
@@ -16,8 +22,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-SEEDS = (0, 1, 2)
+SEEDS = (0, 1, 2, 3, 4)
 SCALE = 10.0
+SETS = ("test1", "test2", "test3")
 
 
 def _predict_us(model: object, x: np.ndarray, repeats: int = 20) -> float:
@@ -30,41 +37,103 @@ def _predict_us(model: object, x: np.ndarray, repeats: int = 20) -> float:
     return 1e6 * best / len(x)
 
 
+def _cv_svm_pct(data: object) -> tuple[list[float], str]:
+    """The RBF SVM with C and gamma chosen by leave-one-wearer-out cross-validation on the
+    training rows only (percent per test set, and the choice): the tuning tried and not
+    kept (docs/glove.md)."""
+    from sklearn.model_selection import GridSearchCV, LeaveOneGroupOut
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import SVC
+
+    parts = data.split()  # type: ignore[attr-defined]
+    train = parts["train"]
+    grid = {
+        "svc__C": [0.1, 0.3, 1.0, 3.0, 10.0, 30.0, 100.0, 300.0, 1000.0],
+        "svc__gamma": ["scale", 0.01, 0.03, 0.1, 0.3, 1.0, 3.0],
+    }
+    search = GridSearchCV(
+        make_pipeline(StandardScaler(), SVC()), grid, cv=LeaveOneGroupOut(), n_jobs=1
+    )
+    search.fit(train.features(), train.labels(), groups=np.asarray(train.wearer))
+    best = search.best_params_
+    return [
+        float(100.0 * np.mean(search.predict(parts[n].features()) == parts[n].labels()))
+        for n in SETS
+    ], f"C={best['svc__C']:g} gamma={best['svc__gamma']}"
+
+
+def _source_sized(seeds: range) -> dict[str, object]:
+    """The SVM on sets of the source's own sizes (26, 13, 32 test grasps, 80 training):
+    per set, the share of draws at or above the source's figure, and the mean (percent)."""
+    from handctl_glove.classify import evaluate
+    from handctl_glove.cli import SOURCE_TABLES
+    from handctl_glove.data import generate
+
+    source = SOURCE_TABLES["svm"]
+    acc = np.array([evaluate(generate(seed), seed=seed)["svm"]["accuracy"] for seed in seeds])
+    return {
+        "draws": len(seeds),
+        "svm_mean_pct": [round(float(v), 1) for v in acc.mean(axis=0)],
+        "share_at_or_above_source": [
+            round(float(np.mean(acc[:, i] >= source[i] - 1e-9)), 2) for i in range(3)
+        ],
+        "all_three_at_or_above_source": round(
+            float(np.mean((acc >= np.asarray(source) - 1e-9).all(axis=1))), 2
+        ),
+    }
+
+
+def _stats(rows: list[list[float]]) -> dict[str, list[float]]:
+    arr = np.array(rows, dtype=float)
+    return {
+        "mean": [round(float(v), 1) for v in arr.mean(axis=0)],
+        "min": [round(float(v), 1) for v in arr.min(axis=0)],
+        "max": [round(float(v), 1) for v in arr.max(axis=0)],
+    }
+
+
 def main() -> dict:
     from handctl_glove.classify import GloveRecognizer, evaluate
     from handctl_glove.data import generate
 
     figures: dict[str, object] = {}
-    runs = []
+    runs, cv_svm, cv_params, still_svm = [], [], [], []
     svm_us, knn_us = [], []
     for seed in SEEDS:
         data = generate(seed, scale=SCALE)
         runs.append(evaluate(data, seed=seed))
+        pct, params = _cv_svm_pct(data)
+        cv_svm.append(pct)
+        cv_params.append(params)
+        still = evaluate(generate(seed, scale=SCALE, variation=0.0), seed=seed)
+        still_svm.append(still["svm"]["accuracy"])
         parts = data.split()
         rec = GloveRecognizer.fit(parts["train"], seed=seed)
         x = np.concatenate([rec.features(p) for n, p in parts.items() if n != "train"])
         svm_us.append(_predict_us(rec.classifiers["svm"], x))
         knn_us.append(_predict_us(rec.classifiers["knn-mv7"], x))
 
-    def mean(path: list[str]) -> list[float]:
-        arr = []
+    def pick(*path: str) -> list[list[float]]:
+        out = []
         for r in runs:
             v = r
             for key in path:
                 v = v[key]
-            arr.append(v)
-        return [round(float(a), 1) for a in np.mean(np.array(arr, dtype=float), axis=0)]
+            out.append(v)
+        return out
 
     figures["test_set_sizes"] = [s["n"] for s in runs[0]["sets"]]
     figures["seeds"] = len(SEEDS)
     for key in ("closest", "mv3", "mv5", "mv7"):
-        figures[f"knn_{key}_pct"] = mean(["knn", key])
-    figures["mlp_pct"] = mean(["mlp", "accuracy"])
-    figures["svm_pct"] = mean(["svm", "accuracy"])
-    figures["svm_pct_min_over_seeds"] = [
-        min(r["svm"]["accuracy"][i] for r in runs) for i in range(3)
-    ]
-    figures["diameter_error_pct"] = mean(["diameter_error_pct"])
+        figures[f"knn_{key}_pct"] = _stats(pick("knn", key))
+    figures["mlp_pct"] = _stats(pick("mlp", "accuracy"))
+    figures["svm_pct"] = _stats(pick("svm", "accuracy"))
+    figures["svm_cv_tuned_pct"] = _stats(cv_svm)
+    figures["svm_cv_tuned_params"] = cv_params
+    figures["svm_no_grasp_variation_pct"] = _stats(still_svm)
+    figures["source_sized_sets"] = _source_sized(range(100, 140))
+    figures["diameter_error_pct"] = _stats(pick("diameter_error_pct"))["mean"]
     figures["svm_predict_us_per_grasp"] = round(float(np.median(svm_us)), 2)
     figures["knn7_predict_us_per_grasp"] = round(float(np.median(knn_us)), 2)
     figures["svm_vs_knn7_predict_time"] = round(float(np.median(svm_us) / np.median(knn_us)), 2)

@@ -236,9 +236,12 @@ class GloveSamples:
                     _fmt(self.length_mm[i], 2),
                     self.object[i],
                     self.set[i],
-                    *(_fmt(v, 4) for v in self.volts[i]),
-                    *(_fmt(v, 4) for v in self.open_v[i]),
-                    *(_fmt(v, 4) for v in self.closed_v[i]),
+                    # Volts to the microvolt: a reading near the SVM's boundary must read
+                    # back as the same class (ADC steps are about 5 mV, so 4 decimals were
+                    # not exact and flipped borderline grasps).
+                    *(_fmt(v, 6) for v in self.volts[i]),
+                    *(_fmt(v, 6) for v in self.open_v[i]),
+                    *(_fmt(v, 6) for v in self.closed_v[i]),
                 ]
             )
         return buf.getvalue()
@@ -357,13 +360,16 @@ def generate(
     trained_wearers: int = 3,
     new_wearers: int = 3,
     objects: dict[str, list[Any]] | None = None,
+    variation: float = 1.0,
 ) -> GloveSamples:
     """The simulated glove data set: every split of ``plan`` (sizes times ``scale``).
 
     Wearers are drawn from ``seed``; each is calibrated as a user would be (20 open-hand and
     20 fist samples). Objects of a class are taken in turn, so every object is grasped about
     equally often. ``objects`` maps "trained"/"unknown" to ObjectSpec lists (default: the
-    catalog's, see :func:`grasp_objects`).
+    catalog's, see :func:`grasp_objects`). ``variation`` scales the grasp-to-grasp
+    variation (:func:`handctl_glove.hand_model.grasp_joints`; 1 is the model's, 0 a
+    diagnostic with none).
     """
     rng = np.random.default_rng(seed)
     pools = objects or grasp_objects()
@@ -384,7 +390,7 @@ def generate(
             start = int(rng.integers(len(pool)))
             for k in range(n):
                 rows.append((wearers[k % len(wearers)], pool[(start + k) % len(pool)]))
-        parts.append(_grasp_rows(rows, split.name, calibrations, rng))
+        parts.append(_grasp_rows(rows, split.name, calibrations, rng, variation))
     return GloveSamples.concat(parts)
 
 
@@ -393,6 +399,7 @@ def _grasp_rows(
     set_name: str,
     calibrations: dict[str, GloveCalibration],
     rng: np.random.Generator,
+    variation: float = 1.0,
 ) -> GloveSamples:
     n = len(rows)
     volts = np.empty((n, 5))
@@ -400,7 +407,7 @@ def _grasp_rows(
     closed_v = np.empty((n, 5))
     for i, (wearer, spec) in enumerate(rows):
         geom = GraspGeometry(spec.shape, spec.diameter_m * 1e3, spec.length_m * 1e3)
-        volts[i] = sample_grasp(wearer, geom, rng)
+        volts[i] = sample_grasp(wearer, geom, rng, variation)
         cal = calibrations[wearer.id]
         open_v[i], closed_v[i] = cal.open_v, cal.closed_v
     return GloveSamples(

@@ -233,10 +233,19 @@ def grasp_joints(
     wearer: Wearer,
     obj: GraspGeometry,
     rng: np.random.Generator | None,
+    variation: float = 1.0,
 ) -> dict[str, np.ndarray]:
-    """Joint flexion (deg) of every digit holding ``obj``, with this grasp's variation."""
+    """Joint flexion (deg) of every digit holding ``obj``, with this grasp's variation.
+
+    ``variation`` scales the grasp-to-grasp variation (placement across and along the palm,
+    palm gap, joint scatter); 0 makes every grasp of one wearer and object the same apart
+    from sensor noise (a diagnostic: how much of the classifiers' error that variation
+    causes). The random draws are the same for any value, so runs compare grasp for grasp.
+    """
     r = obj.diameter_mm / 2.0
-    jitter = (lambda s: float(rng.normal(0.0, s))) if rng is not None else (lambda s: 0.0)
+    jitter = (
+        (lambda s: variation * float(rng.normal(0.0, s))) if rng is not None else (lambda s: 0.0)
+    )
     # Where this grasp put the object: across the palm and behind the knuckle line.
     y0 = jitter(0.12 * wearer.spacing_mm)
     back = max(0.0, (wearer.placement + jitter(0.08)) * r)
@@ -244,28 +253,34 @@ def grasp_joints(
     # The digits' bone axes lie a finger half-depth below the palm surface the object meets.
     lift = r + gap + wearer.thickness_mm
     centre = (-back, lift)
-    # A cylinder lies across the palm centred on y0; which fingers its length covers.
+    # A digit is a tube of radius ``thickness_mm`` round its bone axis, and the axis lies in
+    # the digit's plane at lateral offset y from the object's centre line. The axis meets
+    # the object inflated by the tube radius: for a cylinder lying across the palm (centred
+    # on y0) a circle of radius r + t wherever its length reaches the finger's side; for a
+    # sphere the slice of the inflated sphere, radius sqrt((r + t)^2 - y^2), so a finger
+    # whose centre line passes beside a small ball still meets it with its side.
+    t = wearer.thickness_mm
     joints: dict[str, np.ndarray] = {}
     for finger in FINGERS:
         y = wearer.lateral_mm(finger) - y0
         half_width = 0.45 * wearer.spacing_mm
+        inflated: float | None
         if obj.shape == "sphere":
-            rho_sq = r * r - y * y
-            radius = math.sqrt(rho_sq) if rho_sq > (0.3 * r) ** 2 else None
+            rho_sq = (r + t) ** 2 - y * y
+            inflated = math.sqrt(rho_sq) if rho_sq > 0.0 else None
         elif abs(y) - half_width <= obj.length_mm / 2.0:
-            radius = r
+            inflated = r + t
         else:
-            radius = None
-        inflated = None if radius is None else radius + wearer.thickness_mm
+            inflated = None
         seg = wearer.segments_mm(finger)
         limits = _JOINT_MAX_DEG[finger]
         # The thumb comes round from the other side of the object, nearer its centre.
         c = (-0.3 * back, lift) if finger == "thumb" else centre
         angles = _curl_digit(seg, limits, c, inflated, wearer.curl)
-        if radius is not None:
+        if inflated is not None:
             angles = angles + wearer.squeeze_deg
         if rng is not None:
-            angles = angles + rng.normal(0.0, 3.0, angles.shape)
+            angles = angles + variation * rng.normal(0.0, 3.0, angles.shape)
         joints[finger] = np.clip(angles, 0.0, np.asarray(limits))
     return joints
 
@@ -298,9 +313,15 @@ def read_glove(
     return wearer.volts(bends, rng)
 
 
-def sample_grasp(wearer: Wearer, obj: GraspGeometry, rng: np.random.Generator | None) -> np.ndarray:
-    """One glove reading (V, five sensors) of ``wearer`` holding ``obj``."""
-    return read_glove(wearer, grasp_joints(wearer, obj, rng), rng)
+def sample_grasp(
+    wearer: Wearer,
+    obj: GraspGeometry,
+    rng: np.random.Generator | None,
+    variation: float = 1.0,
+) -> np.ndarray:
+    """One glove reading (V, five sensors) of ``wearer`` holding ``obj`` (``variation``: see
+    :func:`grasp_joints`)."""
+    return read_glove(wearer, grasp_joints(wearer, obj, rng, variation), rng)
 
 
 def sample_pose(wearer: Wearer, pose: str, rng: np.random.Generator | None) -> np.ndarray:
