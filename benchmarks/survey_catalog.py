@@ -35,6 +35,7 @@ def one(job: tuple[str, str, float]) -> dict:
         result = session.grasp(profile, obj, height, targets=taught.pattern, controller=controller)
         row[controller] = {
             "held": result.success,
+            "firm": result.firm,
             "slip_mm": None if result.hold is None else round(result.hold.displacement_mm, 1),
             "undergrasps": result.undergrasps,
         }
@@ -56,8 +57,10 @@ def main() -> None:
         rs = [r for r in graspable if r["height_in"] == h]
         print(
             f"H = {h} in: taught held {sum(r['taught_held'] for r in rs)}/{len(rs)}, "
-            f"open-loop {sum(r['open-loop']['held'] for r in rs)}, "
-            f"event {sum(r['event']['held'] for r in rs)}"
+            f"open-loop {sum(r['open-loop']['held'] for r in rs)} "
+            f"({sum(r['open-loop']['firm'] for r in rs)} firm), "
+            f"event {sum(r['event']['held'] for r in rs)} "
+            f"({sum(r['event']['firm'] for r in rs)} firm)"
         )
 
 

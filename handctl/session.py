@@ -141,7 +141,9 @@ def _teach_on(
         pattern=pattern,
         active=ctrl.active(),
         torques_nm={n: m.load_torque_nm for n, m in result.motors.items()},
-        held=result.success,
+        # A taught pattern must hold firmly: one the object shifted in before it came to rest
+        # is not what an operator would save.
+        held=result.firm,
     )
 
 

@@ -32,6 +32,10 @@ from handctl.units import lbin_to_nm, nm_to_lbin
 GRAVITY_DOWN = (0.0, 0.0, -1.0)
 
 
+DROPPED_MM = 1000.0
+"""Where a dropped object is (mm from where it was held): gone, out of any hand."""
+
+
 class FakeHand(HandBackend):
     """TEST DOUBLE of a hand (see the module docstring). Angles servo deg, torques N*m.
 
@@ -230,7 +234,7 @@ class FakeHand(HandBackend):
         if not self._object_released:
             return 0.0
         if len(self.gripping()) < 2 or self.gravity in self.drop_when_gravity:
-            return 50.0
+            return DROPPED_MM
         return 0.0
 
     def set_gravity(self, direction: tuple[float, float, float]) -> None:

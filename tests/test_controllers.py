@@ -179,6 +179,30 @@ def test_event_regrips_at_most_its_limit_when_the_object_keeps_sliding_away(
     assert result.motors["I"].final_deg < 60.0 + 6.0 * len(slid)
 
 
+def test_event_never_regrips_a_finger_the_safety_layer_released(profile: HandProfile) -> None:
+    """The index stops on the object at its threshold; then the object is pushed into it
+    until the servo stalls and the safety layer releases it open. Its torque has fallen,
+    but it cannot close: it is stopped by the stall, with no regrip."""
+    # The middle finger, still closing in stage 2 long after, keeps the grasp going.
+    plan = GraspPlan.from_targets(profile, {**THUMB[profile.name], "I": 50.0, "M": 50.0})
+    contact = {"I": 60.0, "M": 95.0}
+    hand = FakeHand(profile, contact_deg=contact, noise_lbin=0.1, stiffness_lbin_per_deg=0.8)
+    hand.open()
+    ctl = EventBasedController(profile, plan)
+
+    def push(_: float) -> None:
+        if any(e.kind == "threshold" and e.motor == "I" for e in ctl.events):
+            hand.contact_deg["I"] = 20.0  # far inside the finger: stall torque
+
+    result = run_grasp(hand, ctl, plan, object_name="x", height_in=2.5, on_tick=push)
+    assert [e.motor for e in result.events if e.kind == "stall"] == ["I"]
+    assert not events(result, "regrip", "I")
+    assert result.motors["I"].stopped_by == "stall"
+    (stall,) = events(result, "stall", "I")
+    assert events(result, "threshold", "M")[-1] > stall + 0.5  # it watched long enough
+    assert result.error is None
+
+
 @pytest.mark.parametrize("regrip", [True, False])
 def test_event_regrips_a_finger_whose_object_moved_away(profile: HandProfile, regrip: bool) -> None:
     """Stopped by torque in stage 1, then the object shifts (as later fingers close on it)
@@ -438,6 +462,54 @@ def test_runner_reports_a_drop_and_a_failed_shake(profile: HandProfile) -> None:
     assert result.hold is not None and not result.hold.held
     assert [s["held"] for s in result.hold.shake] == [True, False]
     assert hand.gravity == (0.0, 0.0, -1.0)
+
+
+class _Shifting(FakeHand):
+    """A FakeHand whose released object moves ``rate`` mm/s until it has moved ``stop_mm``
+    (then rests), or for ever with ``stop_mm=None``."""
+
+    def __init__(self, profile: HandProfile, rate: float, stop_mm: float | None) -> None:
+        super().__init__(profile, contact_deg={"I": 50.0, "M": 50.0})
+        self.rate, self.stop_mm, self.released_t = rate, stop_mm, None
+
+    def release_object(self) -> None:
+        super().release_object()
+        self.released_t = self.t
+
+    def object_displacement_mm(self) -> float:
+        if self.released_t is None:
+            return 0.0
+        moved = self.rate * (self.t - self.released_t)
+        return moved if self.stop_mm is None else min(moved, self.stop_mm)
+
+
+@pytest.mark.parametrize(
+    ("rate", "stop_mm", "held", "firm"),
+    [
+        (40.0, 25.0, True, False),  # shifted 25 mm in the hand, then came to rest: held
+        (40.0, 6.0, True, True),  # settled within the tolerance: held firmly
+        (8.0, None, False, False),  # still sliding out at the end of the hold: a slow drop
+        (3.0, None, True, True),  # creeping, but inside the tolerance for the whole hold
+        (400.0, None, False, False),  # falls: left the hand, the hold stops there
+    ],
+)
+def test_held_is_the_sources_no_drop_test_and_firm_the_tolerance(
+    profile: HandProfile, rate: float, stop_mm: float | None, held: bool, firm: bool
+) -> None:
+    plan = GraspPlan.from_targets(profile, {"I": 60.0, "M": 60.0})
+    hand = _Shifting(profile, rate, stop_mm)
+    hand.open()
+    result = run_grasp(
+        hand, OpenLoopController(profile, plan), plan, object_name="x", height_in=2.5
+    )
+    hold = result.hold
+    assert hold is not None
+    assert (hold.held, hold.firm, result.success, result.firm) == (held, firm, held, firm)
+    assert bool(events(result, "drop")) is not held
+    if rate == 400.0:  # stopped once the object was a hand's width away, not after 2 s
+        assert events(result, "drop")[0] < events(result, "release")[0] + 0.5
+    payload = result.to_json()
+    assert payload["firm"] is firm and payload["hold"]["firm"] is firm
 
 
 def test_runner_snapshots_contacts_before_release_and_handles_no_object(

@@ -124,13 +124,15 @@ def _render_summary(console: Console, data: dict[str, Any]) -> None:
     )
     for cond, summary in data["by_condition"].items():
         table = Table(title=f"condition {cond}", title_justify="left")
-        for col in ("controller", "trials", "success", "undergrasps (sensed)", "faulty", "drops"):
+        cols = ("controller", "trials", "success", "firm", "undergrasps (sensed)", "faulty")
+        for col in (*cols, "drops"):
             table.add_column(col, justify="left" if col == "controller" else "right")
         for ctrl, s in summary.items():
             table.add_row(
                 ctrl,
                 str(s["trials"]),
                 _pct(s["success_rate"]),
+                _pct(s["firm_rate"]),
                 f"{s['undergrasps']} ({s['undergrasps_sensed']})",
                 str(s["faulty_activations"]),
                 str(s["drops"]),

@@ -271,10 +271,15 @@ def render_result(console: Console, result: GraspResult, profile: HandProfile, u
     elif hold is None:
         console.print("[yellow]NOT TESTED[/]: no hold test was run")
     else:
-        word = "[bold green]HELD[/]" if hold.held else "[bold red]DROPPED[/]"
+        if not hold.held:
+            word = "[bold red]DROPPED[/]"
+        elif hold.firm:
+            word = "[bold green]HELD[/] firmly"
+        else:
+            word = "[bold green]HELD[/], shifted before it came to rest"
         extra = f", shake test {len(hold.shake)} directions" if hold.shake else ""
         console.print(
-            f"{word}: displacement {hold.displacement_mm:.1f} mm (tolerance "
+            f"{word}: moved up to {hold.displacement_mm:.1f} mm (firm within "
             f"{hold.tolerance_mm:g} mm) over a {hold.hold_s:g} s hold{extra}"
         )
     if result.undergrasps:

@@ -460,9 +460,11 @@ class _ScheduledController(Controller):
             mr = motors.get(st.name)
             if mr is None:
                 continue
-            if released and st.name in released and st.phase is not _Phase.STOPPED:
-                # The safety layer holds a stalled motor open; stop driving it.
+            if released and st.name in released and st.stopped_by != "stall":
+                # The safety layer holds a stalled motor open; stop driving it, and never
+                # regrip with it (it cannot close), whatever had stopped it before.
                 st.phase = _Phase.STOPPED
+                st.stopped_by = "stall"
                 st.cmd = st.open_deg
                 st.dirty = True
                 self._last_change_t = t

@@ -15,7 +15,9 @@ from typing import Any, Literal
 from handctl.errors import CommandError
 from handctl.profile import HandProfile
 
-StopReason = Literal["target", "torque", "limit"]
+StopReason = Literal["target", "torque", "limit", "stall"]
+"""Why a motor stopped: at its target, at its torque threshold, at its limit with no torque
+(a faulty activation), or held open by the safety layer after a stall."""
 EventKind = Literal[
     "start",  # a motor begins its cubic
     "threshold",  # filtered torque reached the motor's threshold
@@ -178,17 +180,29 @@ class HoldResult:
     """The hold test after the string is released."""
 
     held: bool
+    """The source's test: the object did not fall (it stayed within the tolerance, or came to
+    rest in the hand)."""
     hold_s: float
     displacement_mm: float
     """Largest displacement of the object relative to the hand during the hold (mm)."""
     tolerance_mm: float
     shake: list[dict[str, Any]] = field(default_factory=list)
+    final_displacement_mm: float | None = None
+    """Displacement when the hold ended (mm); None when not measured."""
+
+    @property
+    def firm(self) -> bool:
+        """Held without ever moving more than ``tolerance_mm``: what a taught grasp must do."""
+        return self.held and self.displacement_mm <= self.tolerance_mm
 
     def to_json(self) -> dict[str, Any]:
+        final = self.final_displacement_mm
         return {
             "held": self.held,
+            "firm": self.firm,
             "hold_s": self.hold_s,
             "displacement_mm": round(self.displacement_mm, 2),
+            "final_displacement_mm": None if final is None else round(final, 2),
             "tolerance_mm": self.tolerance_mm,
             "shake": self.shake,
         }
@@ -214,7 +228,13 @@ class GraspResult:
 
     @property
     def success(self) -> bool:
+        """The object stayed in the hand after the string was released (the source's test)."""
         return self.error is None and self.hold is not None and self.hold.held
+
+    @property
+    def firm(self) -> bool:
+        """A success in which the object never moved more than the hold's tolerance."""
+        return self.success and self.hold is not None and self.hold.firm
 
     @property
     def undergrasps(self) -> list[str]:
@@ -227,6 +247,7 @@ class GraspResult:
     def to_json(self) -> dict[str, Any]:
         return {
             "success": self.success,
+            "firm": self.firm,
             "controller": self.controller,
             "hand": self.hand,
             "backend": self.backend,

@@ -24,6 +24,7 @@ from handctl.control.plan import (
     Trace,
 )
 from handctl.hardware.base import HandBackend, HandReading
+from handctl.units import in_to_m
 
 SHAKE_DIRECTIONS: tuple[tuple[float, float, float], ...] = (
     (1.0, 0.0, 0.0),
@@ -35,6 +36,11 @@ SHAKE_DIRECTIONS: tuple[tuple[float, float, float], ...] = (
 """Gravity directions (hand frame) of the shake test, after the plain hold along -z."""
 SHAKE_STEP_S = 0.5
 """How long gravity points each way during the shake test (s)."""
+REST_WINDOW_S = 0.5
+REST_MM = 2.0
+"""An object is at rest in the hand when its displacement varied by at most ``REST_MM`` (mm)
+over the last ``REST_WINDOW_S`` (s) of the hold. Measured on the simulated hands: objects
+that stay settle to well under 1 mm per 0.5 s, one that falls moves metres."""
 GRAVITY_DOWN = (0.0, 0.0, -1.0)
 
 
@@ -84,11 +90,15 @@ def run_grasp(
     The controller runs from the backend's current reading until it is done or
     ``max_time_s`` (s of backend time) has passed; a controller that does not finish in time
     makes the result an error. If the backend holds an object on a string, the string is then
-    released and the hand must keep the object within ``tolerance_mm`` of where it was for
-    ``hold_s`` seconds, commands unchanged (the source's success test); with ``shake``,
-    gravity then points along each of :data:`SHAKE_DIRECTIONS` for 0.5 s in turn, and the
-    object must stay within tolerance in each. The hold stops at the first drop. Without an
-    object there is no hold test (``hold`` is None and the grasp does not count as a success).
+    released and the hand holds it for ``hold_s`` seconds, commands unchanged: the source's
+    success test, where a drop is a failure. The object is held *firmly* when it never moves
+    more than ``tolerance_mm`` from where it was; it is *held* when it is held firmly, or
+    when it shifted further but is still in the hand (never more than the profile's D_h
+    away) and at rest when the hold ends (:data:`REST_MM` over the last
+    :data:`REST_WINDOW_S`). With ``shake``, gravity then points along each of
+    :data:`SHAKE_DIRECTIONS` for 0.5 s in turn, and the object must stay in the hand in each.
+    The hold stops when the object leaves the hand. Without an object there is no hold test
+    (``hold`` is None and the grasp does not count as a success).
 
     Times in the result (events, trace) are seconds since the grasp began. ``on_tick`` is
     called after every control tick with the fraction of the work done, 0 to 1 (estimated
@@ -226,24 +236,38 @@ def _hold_test(
     period = backend.control_period_s
     event(backend.last_reading.t_s - t0, "*", "release", "")
     backend.release_object()
+    lost_mm = in_to_m(backend.profile.dimensions.D_h_in) * 1000.0
+    rest_n = max(2, round(REST_WINDOW_S / period))
+    worst = 0.0
 
-    def watch(duration_s: float) -> tuple[float, float | None]:
-        """Step for ``duration_s``; the largest displacement (mm) and the time it first
-        exceeded the tolerance (None if it never did)."""
-        worst = 0.0
+    def watch(duration_s: float) -> tuple[float, float | None, deque[float]]:
+        """Step for ``duration_s``: the largest displacement (mm), the time the object left
+        the hand (None if it did not) and the displacements of the last ``rest_n`` periods."""
+        nonlocal worst
+        moved = 0.0
+        recent: deque[float] = deque(maxlen=rest_n)
         for _ in range(max(1, round(duration_s / period))):
             reading = backend.step()
             t = record(reading, backend.load_torques_nm())
             displacement = backend.object_displacement_mm()
+            recent.append(displacement)
+            moved = max(moved, displacement)
             worst = max(worst, displacement)
-            if displacement > tolerance_mm:
-                return worst, t
-        return worst, None
+            if displacement > lost_mm:
+                return moved, t, recent
+        return moved, None, recent
 
-    worst, dropped_at = watch(hold_s)
-    if dropped_at is not None:
-        event(dropped_at, "*", "drop", f"{worst:.1f} mm during the hold")
-        return HoldResult(False, hold_s, worst, tolerance_mm)
+    _, lost_at, recent = watch(hold_s)
+    final = recent[-1]
+    # Held: it never left the tolerance (the firm grasp a taught pattern must be), or it
+    # shifted in the hand and came to rest there. One still sliding when the hold ends, past
+    # the tolerance, is on its way out: a slow drop.
+    at_rest = max(recent) - min(recent) <= REST_MM
+    if lost_at is not None or (worst > tolerance_mm and not at_rest):
+        t = lost_at if lost_at is not None else backend.last_reading.t_s - t0
+        how = "left the hand" if lost_at is not None else "still slipping at the end"
+        event(t, "*", "drop", f"{worst:.1f} mm during the hold ({how})")
+        return HoldResult(False, hold_s, worst, tolerance_mm, final_displacement_mm=final)
 
     shakes: list[dict[str, Any]] = []
     held = True
@@ -251,17 +275,17 @@ def _hold_test(
         try:
             for direction in SHAKE_DIRECTIONS:
                 backend.set_gravity(direction)
-                moved, dropped_at = watch(SHAKE_STEP_S)
-                worst = max(worst, moved)
-                ok = dropped_at is None
+                moved, lost_at, _ = watch(SHAKE_STEP_S)
+                ok = lost_at is None
                 shakes.append(
                     {"gravity": list(direction), "displacement_mm": round(moved, 2), "held": ok}
                 )
                 if not ok:
-                    assert dropped_at is not None
-                    event(dropped_at, "*", "drop", f"{moved:.1f} mm with gravity {direction}")
+                    assert lost_at is not None
+                    event(lost_at, "*", "drop", f"{moved:.1f} mm with gravity {direction}")
                     held = False
                     break
         finally:
             backend.set_gravity(GRAVITY_DOWN)
-    return HoldResult(held, hold_s, worst, tolerance_mm, shakes)
+    final = backend.object_displacement_mm()
+    return HoldResult(held, hold_s, worst, tolerance_mm, shakes, final_displacement_mm=final)

@@ -43,6 +43,7 @@ def _stats(rows: list[dict[str, Any]]) -> dict[str, Any]:
         "trials": n,
         "success_rate": None if n == 0 else ok / n,
         "successes": ok,
+        "firm": sum(r["firm"] for r in rows),
         "drops": sum(r["dropped"] for r in rows),
         "undergrasps": sum(r["undergrasps"] for r in rows),
         "undergrasps_sensed": sum(r["undergrasps_sensed"] for r in rows),
@@ -53,7 +54,8 @@ def _stats(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def _table(
     title: str, groups: dict[tuple[Any, ...], list[dict[str, Any]]], names: list[str]
 ) -> str:
-    head = [*names, "trials", "held", "success", "drops", "undergrasps (sensed fingers)", "faulty"]
+    head = [*names, "trials", "held", "success", "firm", "drops"]
+    head += ["undergrasps (sensed fingers)", "faulty"]
     lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for key in sorted(groups, key=lambda k: tuple(str(x) for x in k)):
         s = _stats(groups[key])
@@ -63,6 +65,7 @@ def _table(
             str(s["trials"]),
             str(s["successes"]),
             rate,
+            str(s["firm"]),
             str(s["drops"]),
             f"{s['undergrasps']} ({s['undergrasps_sensed']})",
             str(s["faulty_activations"]),
@@ -285,14 +288,14 @@ def build_report(
             progress(f)
 
     md = [f"# Batch report: {meta.get('plan', '?')} on {hand}", ""]
-    md.append(f"{len(rows)} trials from `{results.name}`. Success = the object stays within 10 mm")
-    md.append(
-        "for the hold after the string is released. Undergrasp = a motor planned active whose"
-    )
-    md.append(
-        "finger touches nothing at the end of the grasp; in brackets those of the sensed fingers"
-    )
-    md.append("(I, M, R, P on the source's hands), which the event-based controller can correct.")
+    md += [
+        f"{len(rows)} trials from `{results.name}`. Success (held) = the source's test: after the",
+        "string is released the object is still in the hand, at rest, when the hold ends; firm =",
+        "held without ever moving more than the hold's tolerance (10 mm). Undergrasp = a motor",
+        "planned active whose finger touches nothing at the end of the grasp; in brackets those",
+        "of the sensed fingers (I, M, R, P on the source's hands), which the event-based",
+        "controller can correct.",
+    ]
     md.append("")
     conditions = sorted({r["condition"] for r in rows})
     if len(conditions) > 1:

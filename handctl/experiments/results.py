@@ -22,7 +22,9 @@ from typing import Any
 
 from handctl.errors import HandctlError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""2: a trial's ``firm`` (held within the hold's tolerance); ``success`` is the source's
+test, the object still in the hand at rest."""
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -39,6 +41,7 @@ CREATE TABLE IF NOT EXISTS trials (
     seed INTEGER NOT NULL,
     mass_kg REAL,
     success INTEGER NOT NULL,
+    firm INTEGER NOT NULL,
     dropped INTEGER NOT NULL,
     undergrasps INTEGER NOT NULL,
     undergrasp_motors TEXT NOT NULL,
@@ -81,6 +84,7 @@ CSV_COLUMNS = (
     "seed",
     "mass_kg",
     "success",
+    "firm",
     "dropped",
     "undergrasps",
     "undergrasp_motors",
@@ -196,6 +200,7 @@ class ResultStore:
         trace = values.get("trace")
         values["trace"] = None if trace is None else zlib.compress(json.dumps(trace).encode(), 6)
         values["success"] = int(bool(values["success"]))
+        values["firm"] = int(bool(values["firm"]))
         values["dropped"] = int(bool(values["dropped"]))
         values["created_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         with self._tx() as conn:
@@ -218,6 +223,7 @@ class ResultStore:
             for name in ("targets", "final", "result"):
                 row[name] = json.loads(row[name])
             row["success"] = bool(row["success"])
+            row["firm"] = bool(row["firm"])
             row["dropped"] = bool(row["dropped"])
             if with_blobs and row["trace"] is not None:
                 row["trace"] = json.loads(zlib.decompress(row["trace"]))

@@ -269,6 +269,7 @@ def _run_on(
     except HandctlError as exc:
         row.update(
             success=False,
+            firm=False,
             dropped=False,
             undergrasps=0,
             undergrasp_motors=[],
@@ -294,6 +295,7 @@ def _run_on(
     under = [n for n in result.undergrasps if n not in faulty]
     row.update(
         success=result.success,
+        firm=result.firm,
         dropped=bool(hold is not None and not hold.held),
         undergrasps=len(under),
         undergrasp_motors=under,
@@ -660,6 +662,8 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
                 "trials": 0,
                 "successes": 0,
                 "success_rate": None,
+                "firm": 0,
+                "firm_rate": None,
                 "undergrasps": 0,
                 "undergrasps_sensed": 0,
                 "faulty_activations": 0,
@@ -669,6 +673,7 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         )
         s["trials"] += 1
         s["successes"] += int(r["success"])
+        s["firm"] += int(r["firm"])
         s["undergrasps"] += int(r["undergrasps"])
         s["undergrasps_sensed"] += int(r["undergrasps_sensed"])
         s["faulty_activations"] += int(r["faulty_activations"])
@@ -676,6 +681,7 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         s["errors"] += int(bool(r["error"]))
     for s in out.values():
         s["success_rate"] = _rate(s["successes"], s["trials"])
+        s["firm_rate"] = _rate(s["firm"], s["trials"])
     return out
 
 
@@ -703,6 +709,7 @@ def batch_json(run: BatchRun, rows: list[dict[str, Any]]) -> dict[str, Any]:
                 "condition": r["condition"],
                 "repeat": r["repeat"],
                 "success": r["success"],
+                "firm": r["firm"],
                 "undergrasps": r["undergrasps"],
                 "undergrasp_motors": r["undergrasp_motors"],
                 "undergrasps_sensed": r["undergrasps_sensed"],
