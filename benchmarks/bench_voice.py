@@ -18,13 +18,12 @@ Aim: 0 false commands with at least 90 % first-try recognition.
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from handctl_voice import corpus as C
 from handctl_voice import evaluate as E
-from handctl_voice.recognizer import DEFAULT_THRESHOLD, Recognizer
+from handctl_voice.recognizer import DEFAULT_STABILITY, DEFAULT_THRESHOLD, Recognizer
 
 from handctl.objects import catalog
 
@@ -34,13 +33,21 @@ N_GRASPS = 8
 
 def main() -> dict[str, Any]:
     ids = list(catalog())
-    cache = os.environ.get("HANDCTL_CACHE_DIR") or tempfile.mkdtemp(prefix="voice-bench-")
-    synth = C.Synthesizer(Path(cache) / "voice-corpus")
+    # The corpus and every decode are kept in the user's cache (corpus.default_cache_dir), so
+    # a second run with the same recogniser reuses them (see evaluate.cached_recognition).
+    synth = C.Synthesizer()
     rec = Recognizer(ids)
     commands = C.command_set(ids, HEIGHTS_IN, N_GRASPS, seed=1)
     dev = [
         E.run_condition(
-            n, rec, synth, C.DEV_SPEAKERS, commands, C.DEV_OUT_OF_GRAMMAR, noisy=n == "noisy"
+            n,
+            rec,
+            synth,
+            C.DEV_SPEAKERS,
+            commands,
+            C.DEV_OUT_OF_GRAMMAR,
+            noisy=n == "noisy",
+            cache=True,
         )
         for n in ("quiet", "noisy")
     ]
@@ -48,6 +55,8 @@ def main() -> dict[str, Any]:
     figures: dict[str, Any] = {
         "threshold_chosen_on_dev": round(threshold, 3),
         "threshold_shipped": DEFAULT_THRESHOLD,
+        "stability_check": DEFAULT_STABILITY,
+        "dev_speakers": len(C.DEV_SPEAKERS),
     }
     tests = []
     for name in ("quiet", "noisy"):
@@ -59,6 +68,7 @@ def main() -> dict[str, Any]:
             commands,
             C.TEST_OUT_OF_GRAMMAR,
             noisy=name == "noisy",
+            cache=True,
         )
         tests.append(test)
         ours = test.figures(threshold)

@@ -114,8 +114,8 @@ def test_small_corpus_has_no_false_command(
     assert fig["decode_s_per_audio_s"] < 1.0  # faster than real time
 
 
-MIN_FIRST_TRY = {False: 0.55, True: 0.2}
-"""Floors a little under what this slice gives (0.63 and 0.26 at the shipped threshold)."""
+MIN_FIRST_TRY = {False: 0.75, True: 0.3}
+"""Floors a little under what this slice gives (0.85 and 0.41 at the shipped threshold)."""
 
 
 def test_rejects_noise_and_silence(recognizer: Recognizer, synth: C.Synthesizer) -> None:
@@ -124,6 +124,50 @@ def test_rejects_noise_and_silence(recognizer: Recognizer, synth: C.Synthesizer)
     hiss = (rng.normal(0, 2000, 16000)).astype(np.int16)
     for audio in (silence, hiss):
         assert recognizer.recognize(audio).command is None
+
+
+def test_answer_does_not_depend_on_what_was_decoded_before(
+    recognizer: Recognizer, synth: C.Synthesizer
+) -> None:
+    speaker = C.DEV_SPEAKERS[1]
+    a = read_wav(synth.speech("half hand", speaker, C.RENDITIONS[0]))
+    b = read_wav(synth.speech("grasp the bottle", speaker, C.RENDITIONS[0]))
+    first = recognizer.recognize(a)
+    recognizer.recognize(b)
+    again = recognizer.recognize(a)
+    assert (again.command, again.confidence, again.details) == (
+        first.command,
+        first.confidence,
+        first.details,
+    )
+
+
+def test_accent_pronunciations_are_in_the_decoder(recognizer: Recognizer) -> None:
+    from handctl_voice.recognizer import PRONUNCIATION_VARIANTS
+
+    d = recognizer.decoder
+    for word, prons in PRONUNCIATION_VARIANTS.items():
+        found = set()
+        n = 1
+        while (p := d.lookup_word(word if n == 1 else f"{word}({n})")) is not None:
+            found.add(p)
+            n += 1
+        assert set(prons) <= found, (word, found)
+
+
+def test_cached_decode_equals_a_fresh_one(
+    recognizer: Recognizer, synth: C.Synthesizer, tmp_path: Path
+) -> None:
+    clean = synth.speech(
+        "grasp c twenty two at two point five inches", C.DEV_SPEAKERS[2], C.RENDITIONS[0]
+    )
+    wav = tmp_path / clean.name
+    wav.write_bytes(clean.read_bytes())
+    fresh = E.cached_recognition(recognizer, wav, recognizer.fingerprint)  # made and stored
+    assert len(list(tmp_path.glob(f"*.{recognizer.fingerprint}.json"))) == 1
+    stored = E.cached_recognition(recognizer, wav, recognizer.fingerprint)  # read back
+    assert stored == fresh
+    assert Recognizer(IDS, threshold=0.1).fingerprint != recognizer.fingerprint
 
 
 # -- the CLI -----------------------------------------------------------------------------------

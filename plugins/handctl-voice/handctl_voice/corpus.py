@@ -62,6 +62,13 @@ DEV_SPEAKERS = (
     Speaker("en-gb-x-rp", "m3"),
     Speaker("en-029", "klatt4"),
     Speaker("en-us-nyc", "f2"),
+    # Six more, with voice variants no test speaker has (a larger set to choose on).
+    Speaker("en-us", "f4"),
+    Speaker("en-gb", "m7"),
+    Speaker("en-gb-scotland", "f4"),
+    Speaker("en-gb-x-rp", "m7"),
+    Speaker("en-029", "f5"),
+    Speaker("en-us-nyc", "m8"),
 )
 TEST_SPEAKERS = (
     Speaker("en-us", "m1"),
@@ -166,6 +173,7 @@ def _sox_16k(wav: bytes, out: Path, *effects: str) -> None:
     _run(
         [
             "sox",
+            "-R",  # sox dithers what it resamples: a fixed seed makes each file the same each run
             "-t",
             "wav",
             "-",
@@ -270,6 +278,7 @@ class Synthesizer:
         _run(
             [
                 "sox",
+                "-R",
                 "-m",
                 "-v",
                 "1",

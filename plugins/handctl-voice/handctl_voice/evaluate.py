@@ -10,8 +10,10 @@ eventually understood, trials never understood, false commands.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from handctl_voice.corpus import (
@@ -109,17 +111,18 @@ def run_condition(
     noisy: bool = False,
     snr_db: float = NOISE_SNR_DB,
     renditions: int = len(RENDITIONS),
-    stop_at: float | None = None,
     progress: Callable[[float], None] | None = None,
+    cache: bool = False,
 ) -> Condition:
     """Decode every utterance of ``speakers`` x ``commands`` in ``renditions`` renditions
     (out-of-grammar phrases in the first only), quiet or mixed with noise (kinds in turn).
 
-    With ``stop_at`` a threshold, a speaker stops repeating once understood at it (the
-    figures at that threshold are the same, for less decoding); None decodes every rendition
-    (needed to choose a threshold)."""
+    With ``cache``, each decode is kept beside its WAV file under the recogniser's
+    fingerprint and reused by a later run with the same recogniser (its ``decode_s`` is the
+    time the decode took when it was made)."""
     saved = recognizer.threshold
     recognizer.threshold = 0.0  # keep every confidence; figures() applies the threshold
+    fingerprint = recognizer.fingerprint if cache else ""
     cond = Condition(name)
     items = utterances(speakers, commands, out_of_grammar)
     jobs = [(u, r) for u in items for r in range(renditions if u.command is not None else 1)]
@@ -128,7 +131,11 @@ def run_condition(
             path = synth.speech(u.text, u.speaker, RENDITIONS[r])
             if noisy:
                 path = synth.noisy(path, NOISES[i % len(NOISES)], snr_db, seed=i)
-            rec: Recognition = recognizer.recognize(read_wav(path))
+            rec = (
+                cached_recognition(recognizer, path, fingerprint)
+                if cache
+                else recognizer.recognize(read_wav(path))
+            )
             parsed = rec.command
             plain = parse(rec.text, recognizer.object_ids) if rec.text else None
             cond.attempts.append(
@@ -139,6 +146,38 @@ def run_condition(
     finally:
         recognizer.threshold = saved
     return cond
+
+
+def cached_recognition(recognizer: Recognizer, path: Path, fingerprint: str) -> Recognition:
+    """``recognizer.recognize`` of the WAV at ``path``, kept in ``<path>.<fingerprint>.json``
+    (written whole or not at all) and read back when it is there."""
+    store = path.with_name(f"{path.stem}.{fingerprint}.json")
+    if store.exists():
+        data = json.loads(store.read_text())
+        command = parse(data["command"], recognizer.object_ids) if data["command"] else None
+        return Recognition(
+            command,
+            data["text"],
+            data["confidence"],
+            data["audio_s"],
+            data["decode_s"],
+            data["reason"],
+            data["details"],
+        )
+    rec = recognizer.recognize(read_wav(path))
+    data = {
+        "command": rec.command.text if rec.command else None,
+        "text": rec.text,
+        "confidence": rec.confidence,
+        "audio_s": rec.audio_s,
+        "decode_s": rec.decode_s,
+        "reason": rec.reason,
+        "details": rec.details,  # json writes infinite scores as Infinity and reads them back
+    }
+    tmp = store.with_suffix(".part")
+    tmp.write_text(json.dumps(data))
+    tmp.replace(store)
+    return rec
 
 
 FALSE_COST = 10.0

@@ -48,15 +48,30 @@ down), so every utterance is brought to one level first (a fixed gain per uttera
 recording engineer's, not a compressor)."""
 GAP_SCALE = 10.0
 """Scale of the score gap in :func:`confidence_of` (a gap of -0.1 gives 0.37)."""
+PRONUNCIATION_VARIANTS = {
+    "half": ("HH AA F",),
+    "grasp": ("G R AA S P",),
+    "stop": ("S T AO P",),
+    "four": ("F AO",),
+    "fourteen": ("F AO T IY N",),
+}
+"""Pronunciations the US dictionary lacks, for grammar words only: the broad A of southern
+British English ("half", "grasp": /hɑːf/, /ɡrɑːsp/), its rounded LOT vowel ("stop": /stɒp/)
+and non-rhotic accents' "four(teen)" without R. The acoustic model is American; these are
+the nearest of its phones."""
 MAX_UNCOVERED_FRAMES = 5
 MAX_UNCOVERED_FRACTION = 0.05
 """A command is rejected when more than 5 frames (50 ms) and more than 5 % of the speech the
 phone loop found lie outside its words."""
 PERTURBATIONS = ((10, 11), (11, 10))
 """Resampling ratios (up, down) of the stability check: 1.1x and 0.9x speed."""
-DEFAULT_THRESHOLD = 0.975
+DECODER_OPTIONS: dict[str, Any] = {}
+"""Decoder settings beyond pocketsphinx's defaults (see docs/voice.md for those tried)."""
+DEFAULT_STABILITY = True
+"""Whether the speed-perturbation check (rule 4) runs by default."""
+DEFAULT_THRESHOLD = 0.5605
 """Confidence below which a decoded command is rejected: the least-cost threshold on the
-development corpus (benchmarks/bench_voice.py, run of 2026-12-14)."""
+12-speaker development corpus (benchmarks/bench_voice.py, run of 2026-12-14: 0.560476)."""
 
 
 class AudioError(HandctlError):
@@ -161,15 +176,22 @@ class Recognizer:
     """pocketsphinx decoder holding the command grammar and the phone loop.
 
     ``object_ids`` are the catalog ids the grammar spells out; ``threshold`` the confidence
-    below which a command is rejected. Building one takes about a second (model loading);
-    reuse it.
+    below which a command is rejected; ``stability`` whether the speed-perturbation check
+    runs. Building one takes about a second (model loading); reuse it.
     """
 
-    def __init__(self, object_ids: Sequence[str], threshold: float | None = None) -> None:
+    def __init__(
+        self,
+        object_ids: Sequence[str],
+        threshold: float | None = None,
+        *,
+        stability: bool | None = None,
+    ) -> None:
         from pocketsphinx import Decoder, get_model_path
 
         self.object_ids = list(object_ids)
         self.threshold = DEFAULT_THRESHOLD if threshold is None else float(threshold)
+        self.stability = DEFAULT_STABILITY if stability is None else bool(stability)
         self.decoder: Decoder = Decoder(
             hmm=get_model_path("en-us/en-us"),
             dict=get_model_path("en-us/cmudict-en-us.dict"),
@@ -185,6 +207,7 @@ class Recognizer:
             seed=1,  # a fixed dither seed: the same file always gives the same answer
             topn=16,
             maxhmmpf=-1,
+            **DECODER_OPTIONS,
         )
         missing = [
             w for w in sorted(grammar_words(self.object_ids)) if self.decoder.lookup_word(w) is None
@@ -194,6 +217,15 @@ class Recognizer:
                 f"the pronunciation dictionary lacks {', '.join(missing)}; object ids must "
                 "be letters and a number"
             )
+        words = grammar_words(self.object_ids)
+        for word, prons in PRONUNCIATION_VARIANTS.items():
+            if word not in words:
+                continue
+            n = 2
+            while self.decoder.lookup_word(f"{word}({n})") is not None:
+                n += 1
+            for k, phones in enumerate(prons):
+                self.decoder.add_word(f"{word}({n + k})", phones, update=False)
         self.decoder.add_jsgf_string("commands", jsgf(self.object_ids))
         self.decoder.add_allphone_file("phones", get_model_path("en-us/en-us-phone.lm.bin"))
 
@@ -201,6 +233,9 @@ class Recognizer:
         """(words, path score, the frames its words (not silence or noise) cover)."""
         d = self.decoder
         d.activate_search(search)
+        # Reseed the dither: every decode of the same audio sees the same noise, so an
+        # answer does not depend on what was decoded before.
+        d.reinit_feat()
         d.start_utt()
         d.process_raw(audio, full_utt=True)
         d.end_utt()
@@ -208,8 +243,8 @@ class Recognizer:
         if hyp is None:
             return "", -math.inf, set()
         # The binding hands the path score out of the log domain as a double; its ln is the
-        # score in nats (scaled by pocketsphinx's fixed-point shift, the same for both
-        # searches over the same frames, so differences compare).
+        # score in nats (scaled by pocketsphinx's fixed-point shift, the same for every
+        # search over the same frames, so differences compare).
         score = math.log(hyp.score) if hyp.score > 0 else -math.inf
         frames: set[int] = set()
         for seg in d.seg() or ():
@@ -226,6 +261,7 @@ class Recognizer:
         t0 = time.perf_counter()
         text, ln_g, words = self._decode(audio, "commands")
         _, ln_p, speech = self._decode(audio, "phones")
+        command = parse(text, self.object_ids) if text else None
         decode_s = time.perf_counter() - t0
         # Speech the phone loop found that the command's words do not cover: a command that
         # explains only part of what was said ("open" + silence for "open a book") is not it.
@@ -233,7 +269,7 @@ class Recognizer:
         uncovered_frac = uncovered / len(speech) if speech else 1.0
         gap = ln_g - ln_p if math.isfinite(ln_g) and math.isfinite(ln_p) else -math.inf
         confidence = confidence_of(gap, uncovered_frac)
-        details = {
+        details: dict[str, Any] = {
             "score_gap": gap,
             "uncovered_frames": uncovered,
             "speech_frames": len(speech),
@@ -242,16 +278,19 @@ class Recognizer:
         def result(command: VoiceCommand | None, reason: str) -> Recognition:
             return Recognition(command, text, confidence, audio_s, decode_s, reason, details)
 
-        command = parse(text, self.object_ids) if text else None
         if command is None:
             return result(None, "no complete command" if text else "no speech")
         if uncovered > MAX_UNCOVERED_FRAMES and uncovered_frac > MAX_UNCOVERED_FRACTION:
             return result(None, f"{uncovered} frames of speech are not part of the command")
         if confidence < self.threshold:
             return result(None, f"confidence {confidence:.3f} below {self.threshold:.3f}")
-        unstable = self._unstable(samples, command)
-        if unstable:
-            return result(None, f"unstable: {unstable}")
+        if self.stability:
+            t1 = time.perf_counter()
+            unstable = self._unstable(samples, command)
+            decode_s += time.perf_counter() - t1
+            details["unstable"] = unstable
+            if unstable:
+                return result(None, f"unstable: {unstable}")
         return result(command, "")
 
     def _unstable(self, samples: np.ndarray, command: VoiceCommand) -> str:
@@ -272,6 +311,30 @@ class Recognizer:
             if other != command:
                 return f"at {down / up:.1f}x speed it was {other.text if other else 'nothing'}"
         return ""
+
+    @property
+    def fingerprint(self) -> str:
+        """A digest of everything that decides what :meth:`recognize` answers (grammar,
+        pronunciations, decoder settings, rule constants, threshold, pocketsphinx version):
+        equal fingerprints give equal answers on the same audio (the dither is seeded)."""
+        import hashlib
+
+        import pocketsphinx
+
+        key = (
+            jsgf(self.object_ids),
+            sorted(PRONUNCIATION_VARIANTS.items()),
+            sorted(DECODER_OPTIONS.items()),
+            GAP_SCALE,
+            MAX_UNCOVERED_FRAMES,
+            MAX_UNCOVERED_FRACTION,
+            PERTURBATIONS,
+            PEAK_LEVEL,
+            self.stability,
+            self.threshold,
+            getattr(pocketsphinx, "__version__", ""),
+        )
+        return hashlib.sha1(repr(key).encode()).hexdigest()[:12]
 
     def recognize_file(self, path: str | Path) -> Recognition:
         """Recognise the utterance in a WAV file (see :func:`read_wav`)."""
