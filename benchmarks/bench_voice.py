@@ -6,11 +6,17 @@ docs/voice.md): espeak-ng voices, each saying the six fixed commands and eight g
 up to four renditions per command (a repeat uses the next one), plus out-of-grammar phrases,
 quiet and mixed by sox with pink, brown or babble noise at 10 dB SNR.
 
-The rejection threshold is chosen on the development speakers and phrases (lowest threshold
-with no false command there), then the figures are taken on the 14 test speakers and the
-test phrases, which the choice never saw. Baseline in the same run: a plain grammar decode
-of the same audio (no rejection). Decode time per second of audio covers everything the
-recogniser does per utterance (grammar decode, phone loop, two perturbed re-decodes).
+The rejection threshold is chosen on the 12 development speakers and phrases (least cost:
+extra attempts plus 10 per false command, evaluate.choose_threshold), then the figures are
+taken on the 14 test speakers and the test phrases, which the choice never saw. Baseline in
+the same run: a plain grammar decode of the same audio (no rejection). Decode time per
+second of audio covers everything the recogniser does per utterance (grammar decode, phone
+loop, two speed-perturbed re-decodes).
+
+Every decode is kept beside its corpus file under the recogniser's fingerprint (corpus and
+decodes in ``$HANDCTL_CACHE_DIR/voice-corpus``, else ``~/.cache/handctl/voice-corpus``): a
+second run with an unchanged recogniser takes seconds and gives the same figures, its decode
+times being those measured when each decode was made. A changed recogniser decodes anew.
 
 Aim: 0 false commands with at least 90 % first-try recognition.
 """

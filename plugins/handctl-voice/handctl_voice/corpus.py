@@ -219,7 +219,7 @@ class Synthesizer:
                     text,
                 ]
             )
-            tmp = path.with_suffix(".part.wav")
+            tmp = path.with_suffix(f".{os.getpid()}.part.wav")
             _sox_16k(wav, tmp, "pad", "0.3", "0.3")
             tmp.replace(path)  # whole files only: a killed run leaves no half-made entry
         return path
@@ -230,7 +230,7 @@ class Synthesizer:
         speaker, the hardest background for a recogniser of speech)."""
         path = self._path("noise", noise, round(duration, 3), seed)
         if not path.exists():
-            tmp = path.with_suffix(".part.wav")
+            tmp = path.with_suffix(f".{os.getpid()}.part.wav")
             if noise == "babble":
                 rng = random.Random(seed)
                 text = " ".join(rng.sample(BABBLE_SENTENCES, len(BABBLE_SENTENCES)))
@@ -273,7 +273,7 @@ class Synthesizer:
         p_speech = float(np.mean(voiced**2)) if voiced.size else 0.0
         p_noise = float(np.mean(noise_s**2)) or 1e-12
         gain = np.sqrt(p_speech / (p_noise * 10 ** (snr_db / 10)))
-        tmp = path.with_suffix(".part.wav")
+        tmp = path.with_suffix(f".{os.getpid()}.part.wav")
         noise_path = self._path("noise", noise, round(duration, 3), seed)
         _run(
             [

@@ -11,6 +11,7 @@ eventually understood, trials never understood, false commands.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -174,7 +175,7 @@ def cached_recognition(recognizer: Recognizer, path: Path, fingerprint: str) -> 
         "reason": rec.reason,
         "details": rec.details,  # json writes infinite scores as Infinity and reads them back
     }
-    tmp = store.with_suffix(".part")
+    tmp = store.with_suffix(f".{os.getpid()}.part")  # runs sharing a cache never collide
     tmp.write_text(json.dumps(data))
     tmp.replace(store)
     return rec
