@@ -39,8 +39,9 @@ SHAKE_STEP_S = 0.5
 REST_WINDOW_S = 0.5
 REST_MM = 2.0
 """An object is at rest in the hand when its displacement varied by at most ``REST_MM`` (mm)
-over the last ``REST_WINDOW_S`` (s) of the hold. Measured on the simulated hands: objects
-that stay settle to well under 1 mm per 0.5 s, one that falls moves metres."""
+over the last ``REST_WINDOW_S`` (s) of the hold. On the simulated H2, objects that shifted and
+stayed over a 6 s hold moved at most 1.6 mm in its last 0.5 s; a falling one moves metres.
+An object rocking in the grip can look at rest at the wrong moment (docs/RESULTS.md)."""
 GRAVITY_DOWN = (0.0, 0.0, -1.0)
 
 
