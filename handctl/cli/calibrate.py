@@ -7,6 +7,7 @@ each servo's pulse range. Each writes its own section and keeps the others.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -100,7 +101,7 @@ def _save(cal: Calibration, path: Path, section: str, values: dict[str, Any]) ->
 def _table_render(
     title: str,
     columns: tuple[str, ...],
-    rows: list[tuple[str, ...]],
+    rows: Sequence[tuple[str, ...]],
     path: Path,
     *,
     numeric: bool,

@@ -251,7 +251,7 @@ def render_result(console: Console, result: GraspResult, profile: HandProfile, u
         threshold = motors[name].threshold_nm if name in motors else None
         torque = tq(m.torque_nm) if threshold is None else f"{tq(m.torque_nm)} / {tq(threshold)}"
         contact = {True: "yes", False: "no", None: "-"}[m.contact]
-        stopped = m.stopped_by or "-"
+        stopped: str = m.stopped_by or "-"
         if m.faulty_activation:
             stopped = f"[magenta]{stopped} (faulty, reopened)[/]"
         table.add_row(

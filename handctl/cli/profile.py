@@ -67,7 +67,7 @@ def list_profiles(json_out: JsonOpt = False) -> None:
     """List the built-in hand profiles."""
     from handctl.profile import builtin_profiles, load_profile_file
 
-    rows = []
+    rows: list[dict[str, Any]] = []
     for name, path in builtin_profiles().items():
         p = load_profile_file(path)
         rows.append(

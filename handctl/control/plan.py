@@ -168,8 +168,8 @@ class Trace:
         self.t.append(t)
         for name, value in commands.items():
             self.command_deg.setdefault(name, []).append(value)
-        for name, value in torques.items():
-            self.torque_nm.setdefault(name, []).append(value)
+        for name, torque in torques.items():
+            self.torque_nm.setdefault(name, []).append(torque)
         if loads:
             for name, value in loads.items():
                 self.load_torque_nm.setdefault(name, []).append(value)

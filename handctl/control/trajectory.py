@@ -41,9 +41,9 @@ def cubic(
     if isinstance(t_s, np.ndarray):
         s = np.clip(np.asarray(t_s, dtype=float) / t_f_s, 0.0, 1.0)
         return theta0_deg + delta * s * s * (3.0 - 2.0 * s)
-    s = min(max(float(t_s) / t_f_s, 0.0), 1.0)
+    u = min(max(float(t_s) / t_f_s, 0.0), 1.0)
     # In normalised time s = t/tf the source's polynomial is theta0 + delta * (3 s^2 - 2 s^3).
-    return theta0_deg + delta * s * s * (3.0 - 2.0 * s)
+    return theta0_deg + delta * u * u * (3.0 - 2.0 * u)
 
 
 @overload
@@ -63,8 +63,8 @@ def cubic_velocity(
     if isinstance(t_s, np.ndarray):
         s = np.clip(np.asarray(t_s, dtype=float) / t_f_s, 0.0, 1.0)
         return 6.0 * delta / t_f_s * s * (1.0 - s)
-    s = min(max(float(t_s) / t_f_s, 0.0), 1.0)
-    return 6.0 * delta / t_f_s * s * (1.0 - s)
+    u = min(max(float(t_s) / t_f_s, 0.0), 1.0)
+    return 6.0 * delta / t_f_s * u * (1.0 - u)
 
 
 @dataclass(frozen=True, slots=True)

@@ -326,10 +326,10 @@ def load_plan(path: str | Path) -> BatchPlan:
 
     conditions = tuple(raw.condition) or (NOMINAL,)
     if backend_options.get("port"):
-        for i, c in enumerate(conditions):
+        for i, cond in enumerate(conditions):
             # The emulator (or hand) behind a port has its own sensors: a plan cannot reach them.
             for key, default in (("zero_drift_mv", 0.0), ("noise_scale", 1.0)):
-                if getattr(c, key) != default:
+                if getattr(cond, key) != default:
                     raise bad(
                         f"condition[{i + 1}].{key}",
                         "sensor drift and noise cannot be set through a port (start the "

@@ -721,7 +721,8 @@ def _where(
     object_id: str | None,
     role: str | None,
 ) -> tuple[str, list[Any]]:
-    clauses, params = [], []
+    clauses: list[str] = []
+    params: list[Any] = []
     if hand is not None:
         clauses.append("g.hand = ? COLLATE NOCASE")
         params.append(hand)

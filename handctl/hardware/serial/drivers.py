@@ -307,18 +307,18 @@ class FirmwareDriver(Driver):
             pulse_min_us=pulse_range_us[0],
             pulse_max_us=pulse_range_us[1],
         )
-        frame = None
+        ack: Frame | None = None
         for _ in range(3):  # a garbled frame on a noisy line is worth another try
             try:
-                frame = self._request(MsgType.CONFIGURE, cfg.encode(), MsgType.ACK, 0.3)
+                ack = self._request(MsgType.CONFIGURE, cfg.encode(), MsgType.ACK, 0.3)
                 break
             except _NoReply:
                 continue
-        if frame is None:
+        if ack is None:
             raise HandctlError(f"the board on {self.tx.port} did not acknowledge CONFIGURE")
-        if frame.type != MsgType.ACK:
+        if ack.type != MsgType.ACK:
             raise HandctlError(
-                f"the board on {self.tx.port} refused CONFIGURE {cfg} (NAK {frame.payload.hex()})"
+                f"the board on {self.tx.port} refused CONFIGURE {cfg} (NAK {ack.payload.hex()})"
             )
         self._connected = True
 

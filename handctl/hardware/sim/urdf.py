@@ -18,6 +18,7 @@ PyBullet ignores ``<mimic>``; the simulator drives the tendon itself.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -33,7 +34,7 @@ _COLOURS = {
 }
 
 
-def _rpy_to_matrix(rpy: tuple[float, float, float]) -> np.ndarray:
+def _rpy_to_matrix(rpy: Sequence[float]) -> np.ndarray:
     r, p, y = rpy
     cr, sr, cp, sp, cy, sy = (
         math.cos(r),
@@ -122,7 +123,7 @@ def _finger_xml(finger: Finger, mimics: dict[str, tuple[str, float]], export: bo
             xyz = tuple(v / 1000 for v in finger.base_mm)
             rot = _rpy_to_matrix(tuple(math.radians(v) for v in finger.base_rpy_deg))
             rot = rot @ _rpy_to_matrix(tuple(math.radians(v) for v in link.rpy_deg))
-            rpy = _matrix_to_rpy(rot)
+            rpy: tuple[float, ...] = _matrix_to_rpy(rot)
         else:
             xyz = (finger.links[i - 1].length_mm / 1000, 0.0, 0.0)
             rpy = tuple(math.radians(v) for v in link.rpy_deg)

@@ -8,6 +8,7 @@ written atomically. numpy, scikit-learn and pyserial are imported inside the com
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -339,7 +340,7 @@ def calibrate_cmd(
             if stats.get("bad_frames"):
                 output.warn(f"{stats['bad_frames']} bad frames skipped")
     cal = GloveCalibration.from_poses(poses["open"], poses["closed"], wearer)
-    write_text_atomic(path, __import__("json").dumps(cal.to_json(), indent=2) + "\n")
+    write_text_atomic(path, json.dumps(cal.to_json(), indent=2) + "\n")
     data = {"out": str(path), **cal.to_json()}
 
     def render(c: Console) -> None:

@@ -116,7 +116,7 @@ class Screen:
 
     def commands(self) -> list[str]:
         """Key commands typed since the last call (never waits)."""
-        out = []
+        out: list[str] = []
         while True:
             key = self.term.inkey(timeout=0)
             if not key:
@@ -128,7 +128,7 @@ class Screen:
     def draw(self, lines: Sequence[str], selected_row: int) -> None:
         """Redraw in place (no clear, so no flicker); the selected motor's row in reverse."""
         t = self.term
-        parts = [t.home]
+        parts: list[str] = [str(t.home)]
         for y, text in enumerate(lines[: max(1, t.height - 1)]):
             if not self._unicode:  # e.g. a latin-1 or C locale: never fail on a symbol
                 text = text.translate(ASCII_GLYPHS)
