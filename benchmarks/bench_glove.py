@@ -84,6 +84,41 @@ def _source_sized(seeds: range) -> dict[str, object]:
     }
 
 
+def _new_wearers(seeds: range, grasps_per_object: int = 5) -> dict[str, object]:
+    """What ``handctl glove grasp --simulate OBJ --seed S`` meets: its recogniser (trained on
+    the default simulated data set of seed S) against that seed's simulated wearer, who is
+    in no data set, holding every catalog sphere and cylinder ``grasps_per_object`` times.
+    Per wearer, the share (percent) of spheres and of cylinders recognised as such."""
+    from handctl_glove.classify import GloveRecognizer
+    from handctl_glove.data import generate, grasp_objects
+    from handctl_glove.hand_model import GraspGeometry, sample_grasp
+    from handctl_glove.sources import SimulatedGlove
+
+    pool = [o for objs in grasp_objects().values() for o in objs]
+    spheres, cylinders = [], []
+    for seed in seeds:
+        data = generate(seed)
+        rec = GloveRecognizer.fit(data.select([s != "" for s in data.shape]), seed=seed)
+        glove = SimulatedGlove("open=1", seed=seed)
+        cal = glove.calibration()
+        rng = np.random.default_rng([seed, 11])
+        hits: dict[str, list[bool]] = {"sphere": [], "cylinder": []}
+        for o in pool:
+            geom = GraspGeometry(o.shape, o.diameter_m * 1e3, o.length_m * 1e3)
+            for _ in range(grasps_per_object):
+                bend = cal.bend(sample_grasp(glove.wearer, geom, rng))
+                hits[o.shape].append(rec.recognise(bend).shape == o.shape)
+        spheres.append(100.0 * float(np.mean(hits["sphere"])))
+        cylinders.append(100.0 * float(np.mean(hits["cylinder"])))
+    return {
+        "wearers": len(seeds),
+        "spheres_pct": [round(v, 1) for v in spheres],
+        "cylinders_pct": [round(v, 1) for v in cylinders],
+        "spheres_median_pct": round(float(np.median(spheres)), 1),
+        "cylinders_median_pct": round(float(np.median(cylinders)), 1),
+    }
+
+
 def _stats(rows: list[list[float]]) -> dict[str, list[float]]:
     arr = np.array(rows, dtype=float)
     return {
@@ -133,6 +168,7 @@ def main() -> dict:
     figures["svm_cv_tuned_params"] = cv_params
     figures["svm_no_grasp_variation_pct"] = _stats(still_svm)
     figures["source_sized_sets"] = _source_sized(range(100, 140))
+    figures["glove_grasp_new_wearers"] = _new_wearers(range(12))
     figures["diameter_error_pct"] = _stats(pick("diameter_error_pct"))["mean"]
     figures["svm_predict_us_per_grasp"] = round(float(np.median(svm_us)), 2)
     figures["knn7_predict_us_per_grasp"] = round(float(np.median(knn_us)), 2)
