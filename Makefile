@@ -8,9 +8,10 @@ STAMP  := $(VENV)/.installed
 PLUGINS := $(dir $(wildcard plugins/*/pyproject.toml))
 # Debian packages: speech synthesis and audio mixing for the voice corpus, the AVR toolchain
 # and Arduino core for the firmware, simavr to run it (libsimavr-dev: the test harness that
-# feeds the simulated UART is built against libsimavr).
+# feeds the simulated UART is built against libsimavr); CMU's sphinxtrain, sphinxbase-utils and
+# pocketsphinx (its tools only) for `handctl voice adapt` (speaker adaptation).
 DEB_PACKAGES := espeak-ng sox gcc-avr avr-libc binutils-avr arduino-mk arduino-core-avr simavr \
-	libsimavr-dev
+	libsimavr-dev sphinxtrain sphinxbase-utils pocketsphinx
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 
 .PHONY: demo test bench lint clean venv sysdeps
@@ -25,7 +26,9 @@ $(STAMP): pyproject.toml $(wildcard plugins/*/pyproject.toml)
 
 # Installs the Debian packages only when one is missing (apt-get needs root or sudo).
 sysdeps:
-	@ok=1; for b in espeak-ng sox avr-gcc simavr; do command -v $$b >/dev/null || ok=0; done; \
+	@ok=1; for b in espeak-ng sox avr-gcc simavr sphinx_fe pocketsphinx_mdef_convert; do \
+	  command -v $$b >/dev/null || ok=0; done; \
+	test -x /usr/lib/sphinxtrain/bw || ok=0; \
 	test -f /usr/share/arduino/Arduino.mk || ok=0; \
 	test -f /usr/include/simavr/sim_avr.h || ok=0; \
 	if [ $$ok = 0 ]; then \
