@@ -18,12 +18,23 @@ decodes in ``$HANDCTL_CACHE_DIR/voice-corpus``, else ``~/.cache/handctl/voice-co
 second run with an unchanged recogniser takes seconds and gives the same figures, its decode
 times being those measured when each decode was made. A changed recogniser decodes anew.
 
+Speaker adaptation (MLLR, ``handctl voice adapt``), measured in the same run: one transform
+is fitted on the first six development speakers (every command, all four renditions, quiet;
+what a person reading the commands three or four times gives), the threshold of the adapted
+recogniser is chosen on the other six development speakers (quiet and noisy), which the
+transform never heard, and the test set is decoded once with it. This adapts the model to
+espeak-ng's voices as a population (to synthetic speech), not to one test speaker; the
+unadapted figures of the same run are its baseline, and the unadapted recogniser with its
+threshold chosen on the same six held-out speakers is the like-for-like one.
+
 Aim: 0 false commands with at least 90 % first-try recognition.
 """
 
 from __future__ import annotations
 
 import os
+import tempfile
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,48 +46,43 @@ from handctl.objects import catalog
 
 HEIGHTS_IN = (1.0, 1.5, 2.5, 3.5)
 N_GRASPS = 8
+ADAPT_SPEAKERS = C.DEV_SPEAKERS[:6]
+"""Development speakers the transform is fitted on (one voice of each development accent)."""
+HELD_OUT_SPEAKERS = C.DEV_SPEAKERS[6:]
+"""Development speakers the adapted threshold is chosen on (the other voice of each)."""
 
 
-def main() -> dict[str, Any]:
-    ids = list(catalog())
-    # The corpus and every decode are kept in the user's cache (corpus.default_cache_dir), so
-    # a second run with the same recogniser reuses them (see evaluate.cached_recognition).
-    synth = C.Synthesizer()
-    rec = Recognizer(ids)
-    commands = C.command_set(ids, HEIGHTS_IN, N_GRASPS, seed=1)
-    dev = [
+def _conditions(
+    rec: Recognizer,
+    synth: C.Synthesizer,
+    speakers: Sequence[C.Speaker],
+    commands: Sequence[Any],
+    out_of_grammar: Sequence[str],
+    only: Sequence[C.Speaker] | None = None,
+) -> list[E.Condition]:
+    """Quiet and noisy conditions of ``speakers``; with ``only``, just those speakers' audio
+    is decoded (the same files, noise included, as in the whole condition)."""
+    keep = None if only is None else (lambda u: u.speaker in set(only))
+    return [
         E.run_condition(
             n,
             rec,
             synth,
-            C.DEV_SPEAKERS,
+            speakers,
             commands,
-            C.DEV_OUT_OF_GRAMMAR,
+            out_of_grammar,
             noisy=n == "noisy",
             cache=True,
+            only=keep,
         )
         for n in ("quiet", "noisy")
     ]
-    threshold = E.choose_threshold(dev)
-    figures: dict[str, Any] = {
-        "threshold_chosen_on_dev": round(threshold, 3),
-        "threshold_shipped": DEFAULT_THRESHOLD,
-        "stability_check": DEFAULT_STABILITY,
-        "dev_speakers": len(C.DEV_SPEAKERS),
-    }
-    tests = []
-    for name in ("quiet", "noisy"):
-        test = E.run_condition(
-            name,
-            rec,
-            synth,
-            C.TEST_SPEAKERS,
-            commands,
-            C.TEST_OUT_OF_GRAMMAR,
-            noisy=name == "noisy",
-            cache=True,
-        )
-        tests.append(test)
+
+
+def _figures(prefix: str, tests: Sequence[E.Condition], threshold: float) -> dict[str, Any]:
+    figures: dict[str, Any] = {}
+    for test in tests:
+        name = f"{prefix}{test.name}"
         ours = test.figures(threshold)
         plain = test.figures(0.0, plain=True)
         figures[f"{name}_first_try"] = round(ours["first_try_rate"], 3)
@@ -88,11 +94,74 @@ def main() -> dict[str, Any]:
         figures[f"{name}_plain_grammar_false_commands"] = plain["false_commands"]
         figures[f"{name}_decode_s_per_audio_s"] = round(ours["decode_s_per_audio_s"], 3)
         figures[f"{name}_trials_and_oog"] = f"{ours['trials']} + {ours['out_of_grammar']}"
+    return figures
+
+
+def adapted(
+    ids: Sequence[str], synth: C.Synthesizer, commands: Sequence[Any], workdir: Path
+) -> tuple[dict[str, Any], list[E.Condition], list[E.Condition]]:
+    """Fit the transform on :data:`ADAPT_SPEAKERS`, choose the adapted threshold on
+    :data:`HELD_OUT_SPEAKERS`, decode the test set: (figures, held-out, test conditions)."""
+    from handctl_voice.adapt import fit_mllr
+
+    samples = E.adaptation_samples(synth, ADAPT_SPEAKERS, commands)
+    fit = fit_mllr(samples, workdir / "mllr_matrix", object_ids=ids)
+    rec = Recognizer(ids, mllr=fit.path)
+    held = _conditions(
+        rec, synth, C.DEV_SPEAKERS, commands, C.DEV_OUT_OF_GRAMMAR, only=HELD_OUT_SPEAKERS
+    )
+    threshold = E.choose_threshold(held)
+    tests = _conditions(rec, synth, C.TEST_SPEAKERS, commands, C.TEST_OUT_OF_GRAMMAR)
+    figures: dict[str, Any] = {
+        "adapted_on": f"{len(ADAPT_SPEAKERS)} dev speakers, {fit.utterances} utterances, "
+        f"{fit.speech_s:.0f} s of speech",
+        "adapted_score_per_frame_before_after": f"{fit.score_before_per_frame:.4f} -> "
+        f"{fit.score_after_per_frame:.4f}",
+        "adapted_threshold_chosen_on_held_out_dev": round(threshold, 4),
+        **_figures("adapted_", tests, threshold),
+    }
+    return figures, held, tests
+
+
+def main() -> dict[str, Any]:
+    ids = list(catalog())
+    # The corpus and every decode are kept in the user's cache (corpus.default_cache_dir), so
+    # a second run with the same recogniser reuses them (see evaluate.cached_recognition).
+    synth = C.Synthesizer()
+    rec = Recognizer(ids)
+    commands = C.command_set(ids, HEIGHTS_IN, N_GRASPS, seed=1)
+    dev = _conditions(rec, synth, C.DEV_SPEAKERS, commands, C.DEV_OUT_OF_GRAMMAR)
+    threshold = E.choose_threshold(dev)
+    figures: dict[str, Any] = {
+        "threshold_chosen_on_dev": round(threshold, 3),
+        "threshold_shipped": DEFAULT_THRESHOLD,
+        "stability_check": DEFAULT_STABILITY,
+        "dev_speakers": len(C.DEV_SPEAKERS),
+    }
+    tests = _conditions(rec, synth, C.TEST_SPEAKERS, commands, C.TEST_OUT_OF_GRAMMAR)
+    figures.update(_figures("", tests, threshold))
+    # The like-for-like baseline of adaptation: the unadapted recogniser with its threshold
+    # chosen on the same six held-out development speakers (decodes from the cache above).
+    held_names = {sp.name for sp in HELD_OUT_SPEAKERS}
+    held_plain = [E.Condition(c.name) for c in dev]
+    for src, dst in zip(dev, held_plain, strict=True):
+        dst.attempts = [a for a in src.attempts if a.utterance.speaker.name in held_names]
+    threshold_held = E.choose_threshold(held_plain)
+    figures["unadapted_threshold_chosen_on_held_out_dev"] = round(threshold_held, 4)
+    for test in tests:
+        ours = test.figures(threshold_held)
+        figures[f"unadapted_held_out_threshold_{test.name}_first_try"] = round(
+            ours["first_try_rate"], 3
+        )
+        figures[f"unadapted_held_out_threshold_{test.name}_false_commands"] = ours["false_commands"]
+    with tempfile.TemporaryDirectory(prefix="handctl-bench-mllr-") as tmp:
+        adapted_figures, held, adapted_tests = adapted(ids, synth, commands, Path(tmp))
+    figures.update(adapted_figures)
     dump = os.environ.get("HANDCTL_VOICE_BENCH_DUMP")
     if dump:  # every attempt, for looking into the figures (not needed for them)
         import pickle
 
-        Path(dump).write_bytes(pickle.dumps((dev, tests)))
+        Path(dump).write_bytes(pickle.dumps((dev, tests, held, adapted_tests)))
     return figures
 
 

@@ -277,3 +277,172 @@ def test_bad_input_is_one_line(tmp_path: Path, args: list[str], needle: str) -> 
     assert len(lines) == 1 and lines[0].startswith("handctl: error: "), done.stderr
     assert needle in lines[0]
     assert done.stdout == ""
+
+
+# -- speaker adaptation (MLLR) ---------------------------------------------------------------
+# Adaptation data: two development speakers (never test speakers) reading the fixed commands
+# twice; the adapted recogniser is then tried on two other development speakers.
+ADAPT_SPEAKERS = (C.DEV_SPEAKERS[1], C.DEV_SPEAKERS[7])
+CHECK_SPEAKERS = (C.DEV_SPEAKERS[3], C.DEV_SPEAKERS[6])
+FIXED = [VoiceCommand(k) for k in ("close", "half", "open", "stop", "yes", "no")]
+
+
+@pytest.fixture(scope="module")
+def adapted(
+    synth: C.Synthesizer, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[Path, dict[str, object]]:
+    """``handctl voice adapt --list`` on 24 generated recordings: (transform, --json)."""
+    work = tmp_path_factory.mktemp("adapt")
+    samples = E.adaptation_samples(synth, ADAPT_SPEAKERS, FIXED, renditions=2)
+    listing = work / "list.tsv"
+    listing.write_text("# wav\ttranscript\n" + "".join(f"{s.wav}\t{s.text}\n" for s in samples))
+    done = run("voice", "adapt", "--list", str(listing), "--out", str(work), "--json", cwd=work)
+    assert done.returncode == 0, done.stderr
+    return work / "mllr_matrix", json.loads(done.stdout)
+
+
+def test_voice_adapt_writes_a_transform_that_fits_its_data_better(
+    adapted: tuple[Path, dict[str, object]],
+) -> None:
+    path, data = adapted
+    assert set(data) == {
+        "out",
+        "utterances",
+        "words",
+        "speech_s",
+        "score_before_per_frame",
+        "score_after_per_frame",
+        "pronunciations",
+    }
+    assert data["out"] == str(path) and data["utterances"] == 24
+    assert data["words"] == 2 * 2 * sum(len(spoken(c).split()) for c in FIXED)
+    # One class, three streams of 13 (the en-us model's 1s_c_d_dd features).
+    assert path.read_text().split()[:3] == ["1", "3", "13"]
+    # Fitted to this speech, the model explains it better than before.
+    assert data["score_after_per_frame"] > data["score_before_per_frame"]
+
+
+def test_adapted_recognizer_changes_scores_and_keeps_commands(
+    adapted: tuple[Path, dict[str, object]], recognizer: Recognizer, synth: C.Synthesizer
+) -> None:
+    path, _ = adapted
+    rec = Recognizer(IDS, mllr=path)
+    assert rec.fingerprint != recognizer.fingerprint
+    right = wrong = 0
+    gaps = []
+    for sp in CHECK_SPEAKERS:
+        for cmd in FIXED:
+            audio = read_wav(synth.speech(spoken(cmd), sp, C.RENDITIONS[0]))
+            a, u = rec.recognize(audio), recognizer.recognize(audio)
+            gaps.append((a.details["score_gap"], u.details["score_gap"]))
+            right += a.command == cmd
+            wrong += a.command is not None and a.command != cmd
+    assert all(g_a != g_u for g_a, g_u in gaps)  # the transform reached the acoustic scores
+    assert wrong == 0
+    assert right >= MIN_ADAPTED_RIGHT, right
+
+
+MIN_ADAPTED_RIGHT = 10
+"""Of the 12 check utterances: a little under what this slice gives (12, unadapted 10)."""
+
+
+def test_fingerprint_follows_the_transform_content(
+    adapted: tuple[Path, dict[str, object]], tmp_path: Path
+) -> None:
+    path, _ = adapted
+    copy = tmp_path / "copy_of_mllr"
+    copy.write_bytes(path.read_bytes())
+    other = tmp_path / "other_mllr"
+    # The same transform with a shifted bias: another transform, another fingerprint.
+    lines = path.read_text().splitlines()
+    lines[3 + 13] = " ".join(f"{float(v) + 0.5:.6f}" for v in lines[3 + 13].split())
+    other.write_text("\n".join(lines) + "\n")
+    a, b, c = (Recognizer(IDS, mllr=p).fingerprint for p in (path, copy, other))
+    assert a == b and a != c
+
+
+def test_voice_recognize_with_mllr(
+    adapted: tuple[Path, dict[str, object]], synth: C.Synthesizer, tmp_path: Path
+) -> None:
+    path, _ = adapted
+    clean = synth.speech("open hand", CHECK_SPEAKERS[0], C.RENDITIONS[0])
+    done = run("voice", "recognize", str(clean), "--mllr", str(path), "--json", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)[0]["command"] == "open hand"
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--wav", "missing.wav", "--text", "close hand"], "'missing.wav' does not exist"),
+        (["--wav", "ok.wav", "--text", "  "], "transcript of 'ok.wav' is empty"),
+        (["--wav", "ok.wav", "--text", "close hnad"], "'hnad' are not in the pronunciation"),
+        (["--wav", "ok.wav"], "1 --wav but 0 --text"),
+        (["--list", "bad.tsv"], "line 1: 'ok.wav close hand' is not WAV<TAB>transcript"),
+        (["--list", "nolist.tsv"], "list file 'nolist.tsv' does not exist"),
+        (["--wav", "ok.wav", "--text", "close hand"], "too little to adapt to"),
+        ([], "no recordings given"),
+    ],
+)
+def test_voice_adapt_bad_input_is_one_line_and_writes_nothing(
+    tmp_path: Path, synth: C.Synthesizer, args: list[str], needle: str
+) -> None:
+    wav = synth.speech("close hand", C.DEV_SPEAKERS[0], C.RENDITIONS[0])
+    (tmp_path / "ok.wav").write_bytes(wav.read_bytes())
+    (tmp_path / "bad.tsv").write_text("ok.wav close hand\n")
+    done = run("voice", "adapt", *args, "--out", "out.mllr", cwd=tmp_path)
+    assert done.returncode == 2, done.stdout + done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("handctl: error: "), done.stderr
+    assert needle in lines[0]
+    assert not (tmp_path / "out.mllr").exists()
+    assert [p.name for p in tmp_path.iterdir() if "mllr" in p.name] == []
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["voice", "recognize", "ok.wav", "--mllr", "nope"], "MLLR file 'nope' does not exist"),
+        (["voice", "recognize", "ok.wav", "--mllr", "ok.wav"], "is not an MLLR transform"),
+        (["voice", "recognize", "ok.wav", "--mllr", "wrong"], "cannot be used with"),
+        (["voice", "run", "--text", "stop", "--mllr", "wrong"], "give it with --wav or --mic"),
+        (["voice", "run", "--wav", "ok.wav", "--mllr", "nope"], "'nope' does not exist"),
+    ],
+)
+def test_bad_mllr_is_one_line(
+    tmp_path: Path, synth: C.Synthesizer, args: list[str], needle: str
+) -> None:
+    wav = synth.speech("close hand", C.DEV_SPEAKERS[0], C.RENDITIONS[0])
+    (tmp_path / "ok.wav").write_bytes(wav.read_bytes())
+    (tmp_path / "wrong").write_text("1\n3\n13\n1 2 3\n")  # looks like one, is cut short
+    done = run(*args, cwd=tmp_path)
+    assert done.returncode == 2, done.stdout + done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("handctl: error: "), done.stderr
+    assert needle in lines[0]
+
+
+def test_missing_cmu_tools_are_named(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    from handctl_voice import adapt as A
+
+    monkeypatch.setattr(A, "TOOL_DIRS", ())
+    monkeypatch.setenv("PATH", str(tmp_path))
+    with pytest.raises(A.AdaptError, match=r"bw, mllr_solve not found .*sphinxtrain"):
+        A.find_tools()
+
+
+def test_mixture_weights_from_sendump_are_the_decoder_weights(tmp_path: Path) -> None:
+    from handctl_voice.adapt import mixture_weights_from_sendump
+    from handctl_voice.recognizer import model_dir
+
+    out = tmp_path / "mixture_weights"
+    n_sen, n_feat, n_den = mixture_weights_from_sendump(model_dir() / "sendump", out)
+    raw = out.read_bytes()
+    start = raw.index(b"endhdr\n") + len(b"endhdr\n")
+    assert start % 4 == 0 and int.from_bytes(raw[start : start + 4], "little") == 0x11223344
+    dims = np.frombuffer(raw, "<u4", count=4, offset=start + 4)
+    assert list(dims) == [n_sen, n_feat, n_den, n_sen * n_feat * n_den]
+    w = np.frombuffer(raw, "<f4", offset=start + 20).reshape(n_sen, n_feat, n_den)
+    # en-us: 5126 senones, 3 streams, 128 densities; every senone's weights a distribution.
+    assert (n_sen, n_feat, n_den) == (5126, 3, 128)
+    assert np.allclose(w.sum(axis=2), 1.0, atol=1e-5) and (w > 0).all()

@@ -36,7 +36,10 @@ if TYPE_CHECKING:
 
 app = typer.Typer(
     name="voice",
-    help="Voice commands: recognise WAV files offline, or drive a hand by voice or text.",
+    help=(
+        "Voice commands: recognise WAV files offline, drive a hand by voice or text, "
+        "adapt the recogniser to a speaker."
+    ),
     no_args_is_help=True,
     add_completion=False,
 )
@@ -46,6 +49,15 @@ ThresholdOpt = Annotated[
     typer.Option(
         "--threshold",
         help="Rejection threshold 0..1 (default: the one chosen on the development corpus).",
+    ),
+]
+
+
+MllrOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--mllr",
+        help="MLLR transform made by `handctl voice adapt` (default: the unadapted model).",
     ),
 ]
 
@@ -66,15 +78,18 @@ def _catalog_ids() -> list[str]:
 def recognize(
     files: Annotated[list[Path], typer.Argument(help="WAV files (PCM; any rate, mono or not).")],
     threshold: ThresholdOpt = None,
+    mllr: MllrOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Recognise the command in each WAV file (null: not understood)."""
-    from handctl_voice.recognizer import Recognizer, read_wav
+    from handctl_voice.recognizer import Recognizer, read_mllr, read_wav
 
     out = Output(json_out)
     threshold = _check_threshold(threshold)
+    if mllr is not None:
+        read_mllr(mllr)
     audio = [read_wav(f) for f in files]  # every file checked before the model loads
-    rec = Recognizer(_catalog_ids(), threshold=threshold)
+    rec = Recognizer(_catalog_ids(), threshold=threshold, mllr=mllr)
     results = []
     with out.progress("recognising") as progress:
         for i, (f, samples) in enumerate(zip(files, audio, strict=True)):
@@ -130,6 +145,7 @@ def run(
         bool, typer.Option("--confirm", help="Commands that move the hand wait for 'yes'.")
     ] = False,
     threshold: ThresholdOpt = None,
+    mllr: MllrOpt = None,
     seed: SeedOpt = 0,
     json_out: JsonOpt = False,
 ) -> None:
@@ -146,6 +162,12 @@ def run(
     chosen = [n for n, v in (("--text", text), ("--wav", wav), ("--mic", mic)) if v]
     if len(chosen) > 1:
         raise HandctlError(f"give one input, not {' and '.join(chosen)}")
+    if mllr is not None:
+        from handctl_voice.recognizer import MllrError, read_mllr
+
+        if not (wav or mic):
+            raise MllrError("--mllr adapts speech recognition; give it with --wav or --mic")
+        read_mllr(mllr)  # a bad file fails in one line before the hand is opened
     profile = load_hand(hand)
     backend_name = check_backend(backend)
     options = backend_options(
@@ -164,9 +186,9 @@ def run(
 
         for f in wav:
             read_wav(f)  # a bad file fails in one line before the hand is opened
-        source = _wav_source(wav, ids, threshold)
+        source = _wav_source(wav, ids, threshold, mllr)
     elif mic:
-        source = _mic_source(ids, threshold)
+        source = _mic_source(ids, threshold, mllr)
     elif text:
         lines = list(text)
         source = _text_source(lambda: iter(lines), ids)
@@ -233,12 +255,14 @@ def _text_source(lines: Any, ids: list[str]) -> Any:
     return gen
 
 
-def _wav_source(files: list[Path], ids: list[str], threshold: float | None) -> Any:
+def _wav_source(
+    files: list[Path], ids: list[str], threshold: float | None, mllr: Path | None
+) -> Any:
     from handctl_voice import Heard
     from handctl_voice.recognizer import Recognizer
 
     def gen() -> Iterator[Heard]:
-        rec = Recognizer(ids, threshold=threshold)
+        rec = Recognizer(ids, threshold=threshold, mllr=mllr)
         for f in files:
             r = rec.recognize_file(f)
             yield Heard(str(f), r.command, r.text, r.confidence)
@@ -246,7 +270,67 @@ def _wav_source(files: list[Path], ids: list[str], threshold: float | None) -> A
     return gen
 
 
-def _mic_source(ids: list[str], threshold: float | None) -> Any:
+def _mic_source(ids: list[str], threshold: float | None, mllr: Path | None) -> Any:
     from handctl_voice.mic import listen
 
-    return lambda: listen(ids, threshold)
+    return lambda: listen(ids, threshold, mllr=mllr)
+
+
+@app.command("adapt")
+def adapt(
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out", help="Transform file to write, or a folder to write mllr_matrix into."
+        ),
+    ],
+    wav: Annotated[
+        list[Path] | None,
+        typer.Option("--wav", help="A recording (repeatable; each with its --text, in order)."),
+    ] = None,
+    text: Annotated[
+        list[str] | None,
+        typer.Option("--text", help="What was said in the --wav of the same place, as spoken."),
+    ] = None,
+    list_file: Annotated[
+        Path | None,
+        typer.Option("--list", help="A file of WAV<TAB>transcript lines (relative to it)."),
+    ] = None,
+    bias_only: Annotated[
+        bool,
+        typer.Option("--bias-only", help="Fit only a shift of the means (for little speech)."),
+    ] = False,
+    json_out: JsonOpt = False,
+) -> None:
+    """Adapt the acoustic model to a speaker: fit an MLLR transform from their recordings.
+
+    Read every command three times (docs/voice.md); then give the transform to `voice
+    recognize --mllr` or `voice run --mllr`. Needs CMU's tools (make sysdeps).
+    """
+    from handctl_voice.adapt import AdaptError, Sample, fit_mllr, read_list
+
+    output = Output(json_out)
+    wavs, texts = list(wav or []), list(text or [])
+    if len(wavs) != len(texts):
+        raise AdaptError(
+            f"{len(wavs)} --wav but {len(texts)} --text; give each recording its transcript"
+        )
+    samples = [Sample(w, t) for w, t in zip(wavs, texts, strict=True)]
+    if list_file is not None:
+        samples += read_list(list_file)
+    if not samples:
+        raise AdaptError("no recordings given; give --wav with --text, or --list")
+    with output.progress("adapting") as progress:
+        result = fit_mllr(
+            samples, out, object_ids=_catalog_ids(), mult=not bias_only, progress=progress
+        )
+    data = result.to_json()
+
+    def render(console: Console) -> None:
+        console.print(
+            f"wrote {data['out']}: MLLR transform from {data['utterances']} recordings "
+            f"({data['speech_s']:g} s of speech); alignment score per frame "
+            f"{data['score_before_per_frame']:g} -> {data['score_after_per_frame']:g}"
+        )
+
+    output.result(data, render)

@@ -114,13 +114,15 @@ def run_condition(
     renditions: int = len(RENDITIONS),
     progress: Callable[[float], None] | None = None,
     cache: bool = False,
+    only: Callable[[Utterance], bool] | None = None,
 ) -> Condition:
     """Decode every utterance of ``speakers`` x ``commands`` in ``renditions`` renditions
     (out-of-grammar phrases in the first only), quiet or mixed with noise (kinds in turn).
 
     With ``cache``, each decode is kept beside its WAV file under the recogniser's
     fingerprint and reused by a later run with the same recogniser (its ``decode_s`` is the
-    time the decode took when it was made)."""
+    time the decode took when it was made). With ``only``, just the utterances it accepts are
+    decoded, each with the same audio (noise kind and seed) as in the whole condition."""
     saved = recognizer.threshold
     recognizer.threshold = 0.0  # keep every confidence; figures() applies the threshold
     fingerprint = recognizer.fingerprint if cache else ""
@@ -129,6 +131,8 @@ def run_condition(
     jobs = [(u, r) for u in items for r in range(renditions if u.command is not None else 1)]
     try:
         for i, (u, r) in enumerate(jobs):
+            if only is not None and not only(u):
+                continue
             path = synth.speech(u.text, u.speaker, RENDITIONS[r])
             if noisy:
                 path = synth.noisy(path, NOISES[i % len(NOISES)], snr_db, seed=i)
@@ -179,6 +183,25 @@ def cached_recognition(recognizer: Recognizer, path: Path, fingerprint: str) -> 
     tmp.write_text(json.dumps(data))
     tmp.replace(store)
     return rec
+
+
+def adaptation_samples(
+    synth: Synthesizer,
+    speakers: Sequence[Speaker],
+    commands: Sequence[VoiceCommand],
+    *,
+    renditions: int = len(RENDITIONS),
+) -> list[Any]:
+    """:class:`handctl_voice.adapt.Sample` s of ``speakers`` reading every command in
+    ``renditions`` renditions (quiet): what a person does to adapt the recogniser to them."""
+    from handctl_voice.adapt import Sample
+
+    items = utterances(speakers, commands, ())
+    return [
+        Sample(synth.speech(u.text, u.speaker, RENDITIONS[r]), u.text)
+        for u in items
+        for r in range(renditions)
+    ]
 
 
 FALSE_COST = 10.0

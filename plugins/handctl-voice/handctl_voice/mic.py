@@ -9,6 +9,7 @@ which have no audio input: the recogniser it feeds is the one the tests and benc
 from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -17,8 +18,11 @@ from handctl_voice import Heard
 from handctl_voice.recognizer import SAMPLE_RATE_HZ, Recognizer
 
 
-def listen(object_ids: Sequence[str], threshold: float | None = None) -> Iterator[Heard]:
-    """Utterances from the default input device, recognised, until the stream ends."""
+def listen(
+    object_ids: Sequence[str], threshold: float | None = None, *, mllr: Path | None = None
+) -> Iterator[Heard]:
+    """Utterances from the default input device, recognised (with the MLLR transform
+    ``mllr`` if given), until the stream ends."""
     try:
         import sounddevice as sd
     except (ImportError, OSError) as exc:  # OSError: PortAudio library missing
@@ -27,7 +31,7 @@ def listen(object_ids: Sequence[str], threshold: float | None = None) -> Iterato
         ) from None
     from pocketsphinx import Endpointer
 
-    rec = Recognizer(object_ids, threshold=threshold)
+    rec = Recognizer(object_ids, threshold=threshold, mllr=mllr)
     ep = Endpointer(window=0.3, ratio=0.9, sample_rate=SAMPLE_RATE_HZ)
     n = ep.frame_bytes // 2
     speech: list[bytes] = []

@@ -74,6 +74,52 @@ DEFAULT_THRESHOLD = 0.5605
 12-speaker development corpus (benchmarks/bench_voice.py, run of 2026-12-14: 0.560476)."""
 
 
+DITHER_SEED = 1
+"""Seed of the front end's dither (the same for every decode, and for ``voice adapt``'s
+features), so the same file always gives the same answer."""
+
+
+def model_dir() -> Path:
+    """The folder of the US English acoustic model pocketsphinx's package ships."""
+    from pocketsphinx import get_model_path
+
+    return Path(get_model_path("en-us/en-us"))
+
+
+def dictionary_path() -> Path:
+    """pocketsphinx's US English pronunciation dictionary."""
+    from pocketsphinx import get_model_path
+
+    return Path(get_model_path("en-us/cmudict-en-us.dict"))
+
+
+class MllrError(HandctlError):
+    """An MLLR transform file that is missing or that pocketsphinx cannot load."""
+
+
+def read_mllr(path: str | Path) -> bytes:
+    """The bytes of an MLLR transform file (MllrError, one line, when it cannot be read or
+    does not even look like one: pocketsphinx's own check comes when the decoder loads it)."""
+    p = Path(path)
+    if not p.exists():
+        raise MllrError(
+            f"MLLR file {str(p)!r} does not exist (make one with `handctl voice adapt`)"
+        )
+    if p.is_dir():
+        raise MllrError(f"MLLR file {str(p)!r} is a directory, not a file")
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise MllrError(f"MLLR file {str(p)!r} cannot be read: {exc.strerror}") from None
+    head = data[:64].split()
+    if len(head) < 3 or not all(t.isdigit() for t in head[:3]):
+        raise MllrError(
+            f"MLLR file {str(p)!r} is not an MLLR transform (it starts with the number of "
+            "classes, streams and the stream sizes; make one with `handctl voice adapt`)"
+        )
+    return data
+
+
 class AudioError(HandctlError):
     """A sound file that cannot be used: missing, not a PCM WAV, empty."""
 
@@ -177,7 +223,9 @@ class Recognizer:
 
     ``object_ids`` are the catalog ids the grammar spells out; ``threshold`` the confidence
     below which a command is rejected; ``stability`` whether the speed-perturbation check
-    runs. Building one takes about a second (model loading); reuse it.
+    runs; ``mllr`` an MLLR transform of the acoustic model's means (``handctl voice adapt``
+    makes one from a speaker's recordings); None, the default, is the unadapted model.
+    Building one takes about a second (model loading); reuse it.
     """
 
     def __init__(
@@ -186,29 +234,53 @@ class Recognizer:
         threshold: float | None = None,
         *,
         stability: bool | None = None,
+        mllr: str | Path | None = None,
     ) -> None:
         from pocketsphinx import Decoder, get_model_path
 
         self.object_ids = list(object_ids)
         self.threshold = DEFAULT_THRESHOLD if threshold is None else float(threshold)
         self.stability = DEFAULT_STABILITY if stability is None else bool(stability)
-        self.decoder: Decoder = Decoder(
-            hmm=get_model_path("en-us/en-us"),
-            dict=get_model_path("en-us/cmudict-en-us.dict"),
-            lm=None,
-            loglevel="FATAL",
-            # Full-precision acoustic scoring: every frame, 16 Gaussians, no HMM cap. Costs
-            # about twice the time of the defaults and was worth several points of accuracy
-            # on synthetic voices; still far faster than real time.
-            ds=1,
-            # Synthetic and edited clips hold runs of exact zeros, whose log energy wrecks
-            # the features; dithering adds the least-significant-bit noise any microphone has.
-            dither=True,
-            seed=1,  # a fixed dither seed: the same file always gives the same answer
-            topn=16,
-            maxhmmpf=-1,
-            **DECODER_OPTIONS,
-        )
+        self.mllr = Path(mllr) if mllr is not None else None
+        # The transform's content (not its name) goes into the fingerprint: a decode cache
+        # must never hand out an unadapted answer for an adapted recogniser, or one made
+        # with another transform saved under the same name.
+        self._mllr_digest = ""
+        extra: dict[str, Any] = {}
+        if self.mllr is not None:
+            import hashlib
+
+            self._mllr_digest = hashlib.sha1(read_mllr(self.mllr)).hexdigest()
+            extra["mllr"] = str(self.mllr)
+        try:
+            self.decoder: Decoder = Decoder(
+                hmm=str(model_dir()),
+                dict=str(dictionary_path()),
+                lm=None,
+                loglevel="FATAL",
+                # Full-precision acoustic scoring: every frame, 16 Gaussians, no HMM cap.
+                # Costs about twice the time of the defaults and was worth several points of
+                # accuracy on synthetic voices; still far faster than real time.
+                ds=1,
+                # Synthetic and edited clips hold runs of exact zeros, whose log energy
+                # wrecks the features; dithering adds the least-significant-bit noise any
+                # microphone has. Seeded: the same file always gives the same answer.
+                dither=True,
+                seed=DITHER_SEED,
+                topn=16,
+                maxhmmpf=-1,
+                **DECODER_OPTIONS,
+                **extra,
+            )
+        except RuntimeError:
+            if self.mllr is None:
+                raise
+            # pocketsphinx says only that it failed; the model loads without the transform,
+            # so the transform is what it could not use.
+            raise MllrError(
+                f"MLLR file {str(self.mllr)!r} cannot be used with pocketsphinx's en-us "
+                "model (not a transform of its features; make one with `handctl voice adapt`)"
+            ) from None
         missing = [
             w for w in sorted(grammar_words(self.object_ids)) if self.decoder.lookup_word(w) is None
         ]
@@ -315,7 +387,8 @@ class Recognizer:
     @property
     def fingerprint(self) -> str:
         """A digest of everything that decides what :meth:`recognize` answers (grammar,
-        pronunciations, decoder settings, rule constants, threshold, pocketsphinx version):
+        pronunciations, decoder settings, rule constants, threshold, pocketsphinx version,
+        the MLLR transform's content):
         equal fingerprints give equal answers on the same audio (the dither is seeded)."""
         import hashlib
 
@@ -334,6 +407,10 @@ class Recognizer:
             self.threshold,
             getattr(pocketsphinx, "__version__", ""),
         )
+        if self._mllr_digest:
+            # Appended only when there is one, so the unadapted recogniser's fingerprint
+            # (and every decode cached under it) is what it was before adaptation existed.
+            key = (*key, ("mllr", self._mllr_digest))
         return hashlib.sha1(repr(key).encode()).hexdigest()[:12]
 
     def recognize_file(self, path: str | Path) -> Recognition:
