@@ -294,7 +294,9 @@ def adapt(
     ] = None,
     list_file: Annotated[
         Path | None,
-        typer.Option("--list", help="A file of WAV<TAB>transcript lines (relative to it)."),
+        typer.Option(
+            "--list", help="A file of lines: WAV file, a tab, transcript (relative paths: to it)."
+        ),
     ] = None,
     bias_only: Annotated[
         bool,
