@@ -20,7 +20,8 @@ times being those measured when each decode was made. A changed recogniser decod
 
 Speaker adaptation (MLLR, ``handctl voice adapt``), measured in the same run: one transform
 is fitted on the first six development speakers (every command, all four renditions, quiet;
-what a person reading the commands three or four times gives), the threshold of the adapted
+what a person reading the commands three or four times gives; a second one on the same and
+their noisy development copies: a person recording where the hand is), the threshold of the adapted
 recogniser is chosen on the other six development speakers (quiet and noisy), which the
 transform never heard, and the test set is decoded once with it. This adapts the model to
 espeak-ng's voices as a population (to synthetic speech), not to one test speaker; the
@@ -98,14 +99,22 @@ def _figures(prefix: str, tests: Sequence[E.Condition], threshold: float) -> dic
 
 
 def adapted(
-    ids: Sequence[str], synth: C.Synthesizer, commands: Sequence[Any], workdir: Path
+    ids: Sequence[str],
+    synth: C.Synthesizer,
+    commands: Sequence[Any],
+    workdir: Path,
+    *,
+    with_noisy: bool = False,
 ) -> tuple[dict[str, Any], list[E.Condition], list[E.Condition]]:
-    """Fit the transform on :data:`ADAPT_SPEAKERS`, choose the adapted threshold on
-    :data:`HELD_OUT_SPEAKERS`, decode the test set: (figures, held-out, test conditions)."""
+    """Fit the transform on :data:`ADAPT_SPEAKERS` (quiet; ``with_noisy``: and their noisy
+    development files), choose the adapted threshold on :data:`HELD_OUT_SPEAKERS`, decode
+    the test set: (figures, held-out, test conditions)."""
     from handctl_voice.adapt import fit_mllr
 
-    samples = E.adaptation_samples(synth, ADAPT_SPEAKERS, commands)
-    fit = fit_mllr(samples, workdir / "mllr_matrix", object_ids=ids)
+    prefix = "adapted_qn_" if with_noisy else "adapted_"
+    noisy_from = (C.DEV_SPEAKERS, C.DEV_OUT_OF_GRAMMAR) if with_noisy else None
+    samples = E.adaptation_samples(synth, ADAPT_SPEAKERS, commands, noisy_from=noisy_from)
+    fit = fit_mllr(samples, workdir / f"{prefix}mllr_matrix", object_ids=ids)
     rec = Recognizer(ids, mllr=fit.path)
     held = _conditions(
         rec, synth, C.DEV_SPEAKERS, commands, C.DEV_OUT_OF_GRAMMAR, only=HELD_OUT_SPEAKERS
@@ -113,12 +122,15 @@ def adapted(
     threshold = E.choose_threshold(held)
     tests = _conditions(rec, synth, C.TEST_SPEAKERS, commands, C.TEST_OUT_OF_GRAMMAR)
     figures: dict[str, Any] = {
-        "adapted_on": f"{len(ADAPT_SPEAKERS)} dev speakers, {fit.utterances} utterances, "
+        f"{prefix}on": f"{len(ADAPT_SPEAKERS)} dev speakers, {fit.utterances} utterances, "
         f"{fit.speech_s:.0f} s of speech",
-        "adapted_score_per_frame_before_after": f"{fit.score_before_per_frame:.4f} -> "
+        f"{prefix}score_per_frame_before_after": f"{fit.score_before_per_frame:.4f} -> "
         f"{fit.score_after_per_frame:.4f}",
-        "adapted_threshold_chosen_on_held_out_dev": round(threshold, 4),
-        **_figures("adapted_", tests, threshold),
+        f"{prefix}threshold_chosen_on_held_out_dev": round(threshold, 4),
+        # What the held-out development speakers say of this recogniser (the only fair way
+        # to prefer one transform to another): threshold_cost at its own threshold.
+        f"{prefix}held_out_dev_cost": round(E.threshold_cost(held, threshold), 4),
+        **_figures(prefix, tests, threshold),
     }
     return figures, held, tests
 
@@ -148,20 +160,26 @@ def main() -> dict[str, Any]:
         dst.attempts = [a for a in src.attempts if a.utterance.speaker.name in held_names]
     threshold_held = E.choose_threshold(held_plain)
     figures["unadapted_threshold_chosen_on_held_out_dev"] = round(threshold_held, 4)
+    figures["unadapted_held_out_dev_cost"] = round(E.threshold_cost(held_plain, threshold_held), 4)
     for test in tests:
         ours = test.figures(threshold_held)
         figures[f"unadapted_held_out_threshold_{test.name}_first_try"] = round(
             ours["first_try_rate"], 3
         )
         figures[f"unadapted_held_out_threshold_{test.name}_false_commands"] = ours["false_commands"]
+    runs = {}
     with tempfile.TemporaryDirectory(prefix="handctl-bench-mllr-") as tmp:
-        adapted_figures, held, adapted_tests = adapted(ids, synth, commands, Path(tmp))
-    figures.update(adapted_figures)
+        for with_noisy in (False, True):
+            adapted_figures, held, adapted_tests = adapted(
+                ids, synth, commands, Path(tmp), with_noisy=with_noisy
+            )
+            figures.update(adapted_figures)
+            runs[with_noisy] = (held, adapted_tests)
     dump = os.environ.get("HANDCTL_VOICE_BENCH_DUMP")
     if dump:  # every attempt, for looking into the figures (not needed for them)
         import pickle
 
-        Path(dump).write_bytes(pickle.dumps((dev, tests, held, adapted_tests)))
+        Path(dump).write_bytes(pickle.dumps((dev, tests, runs)))
     return figures
 
 

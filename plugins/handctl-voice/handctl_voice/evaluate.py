@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -101,6 +101,31 @@ class Condition:
         }
 
 
+def condition_files(
+    synth: Synthesizer,
+    speakers: Sequence[Speaker],
+    commands: Sequence[VoiceCommand],
+    out_of_grammar: Sequence[str],
+    *,
+    noisy: bool = False,
+    snr_db: float = NOISE_SNR_DB,
+    renditions: int = len(RENDITIONS),
+    only: Callable[[Utterance], bool] | None = None,
+) -> Iterator[tuple[int, int, Utterance, int, Path]]:
+    """(job index, job count, utterance, rendition, WAV) of every utterance of a condition
+    (see :func:`run_condition`), the noise kind and seed of each fixed by its place in the
+    whole condition; with ``only``, just the utterances it accepts (made on demand)."""
+    items = utterances(speakers, commands, out_of_grammar)
+    jobs = [(u, r) for u in items for r in range(renditions if u.command is not None else 1)]
+    for i, (u, r) in enumerate(jobs):
+        if only is not None and not only(u):
+            continue
+        path = synth.speech(u.text, u.speaker, RENDITIONS[r])
+        if noisy:
+            path = synth.noisy(path, NOISES[i % len(NOISES)], snr_db, seed=i)
+        yield i, len(jobs), u, r, path
+
+
 def run_condition(
     name: str,
     recognizer: Recognizer,
@@ -127,15 +152,18 @@ def run_condition(
     recognizer.threshold = 0.0  # keep every confidence; figures() applies the threshold
     fingerprint = recognizer.fingerprint if cache else ""
     cond = Condition(name)
-    items = utterances(speakers, commands, out_of_grammar)
-    jobs = [(u, r) for u in items for r in range(renditions if u.command is not None else 1)]
+    files = condition_files(
+        synth,
+        speakers,
+        commands,
+        out_of_grammar,
+        noisy=noisy,
+        snr_db=snr_db,
+        renditions=renditions,
+        only=only,
+    )
     try:
-        for i, (u, r) in enumerate(jobs):
-            if only is not None and not only(u):
-                continue
-            path = synth.speech(u.text, u.speaker, RENDITIONS[r])
-            if noisy:
-                path = synth.noisy(path, NOISES[i % len(NOISES)], snr_db, seed=i)
+        for i, n_jobs, u, r, path in files:
             rec = (
                 cached_recognition(recognizer, path, fingerprint)
                 if cache
@@ -147,7 +175,7 @@ def run_condition(
                 Attempt(u, r, parsed, plain, rec.confidence, rec.audio_s, rec.decode_s)
             )
             if progress:
-                progress((i + 1) / len(jobs))
+                progress((i + 1) / n_jobs)
     finally:
         recognizer.threshold = saved
     return cond
@@ -191,17 +219,38 @@ def adaptation_samples(
     commands: Sequence[VoiceCommand],
     *,
     renditions: int = len(RENDITIONS),
+    noisy_from: tuple[Sequence[Speaker], Sequence[str]] | None = None,
 ) -> list[Any]:
     """:class:`handctl_voice.adapt.Sample` s of ``speakers`` reading every command in
-    ``renditions`` renditions (quiet): what a person does to adapt the recogniser to them."""
+    ``renditions`` renditions, quiet: what a person does to adapt the recogniser to them.
+
+    ``noisy_from`` (the speakers and out-of-grammar phrases of a noisy condition that
+    includes ``speakers``) adds the noisy copies of the same commands, the very files of that
+    condition (a person recording where they will use the hand, with its background)."""
     from handctl_voice.adapt import Sample
 
     items = utterances(speakers, commands, ())
-    return [
+    samples = [
         Sample(synth.speech(u.text, u.speaker, RENDITIONS[r]), u.text)
         for u in items
         for r in range(renditions)
     ]
+    if noisy_from is not None:
+        wanted = set(speakers)
+        all_speakers, oog = noisy_from
+        samples += [
+            Sample(path, u.text)
+            for _, _, u, r, path in condition_files(
+                synth,
+                all_speakers,
+                commands,
+                oog,
+                noisy=True,
+                renditions=renditions,
+                only=lambda u: u.speaker in wanted and u.command is not None,
+            )
+        ]
+    return samples
 
 
 FALSE_COST = 10.0
