@@ -89,6 +89,7 @@ class Sample:
 class Adaptation:
     """What :func:`fit_mllr` wrote and from what.
 
+    ``utterances`` and ``words`` count the recordings used (``unaligned`` ones are left out);
     ``speech_s`` is the aligned speech without silences (s); ``score_*_per_frame`` the mean
     forced-alignment log-likelihood per 10 ms frame of the adaptation speech before and after
     the transform (pocketsphinx's scaled log units: only the difference means anything; it
@@ -102,6 +103,8 @@ class Adaptation:
     score_before_per_frame: float
     score_after_per_frame: float
     pronunciations: dict[str, int]
+    unaligned: list[str]
+    """Recordings left out: pocketsphinx could not align them to their transcripts."""
 
     def to_json(self) -> dict[str, Any]:
         """The ``voice adapt --json`` record (stable keys)."""
@@ -113,6 +116,7 @@ class Adaptation:
             "score_before_per_frame": round(self.score_before_per_frame, 4),
             "score_after_per_frame": round(self.score_after_per_frame, 4),
             "pronunciations": dict(sorted(self.pronunciations.items())),
+            "unaligned": list(self.unaligned),
         }
 
 
@@ -332,17 +336,21 @@ def fit_mllr(
         used: dict[str, int] = {}
         speech_frames = 0
         before: list[tuple[float, int]] = []
+        unaligned: list[str] = []
+        kept: list[int] = []
         for i, (sample, words, x) in enumerate(zip(samples, texts, audio, strict=True)):
             aligned, speech, score = _align(rec, x.tobytes(), " ".join(words))
             if not aligned:
-                raise AdaptError(
-                    f"{str(sample.wav)!r} does not fit its transcript {sample.text.strip()!r} "
-                    "(no alignment; is it the right file, and is the transcript what was said?)"
-                )
+                # As bw itself does with an utterance it cannot align: left out, and said so
+                # (a wrong file or transcript, or speech buried in noise).
+                unaligned.append(str(sample.wav))
+                tick(0.4 * (i + 1) / len(samples))
+                continue
             for w in aligned:
                 used[w] = used.get(w, 0) + 1
             speech_frames += speech
             before.append((score, len(x)))
+            kept.append(i)
             name = f"u{i:05d}"
             with wave.open(str(tmp / f"{name}.wav"), "wb") as w:
                 w.setnchannels(1)
@@ -353,6 +361,11 @@ def fit_mllr(
             lines_lsn.append(f"<s> {' '.join(aligned)} </s> ({name})")
             tick(0.4 * (i + 1) / len(samples))
         speech_s = speech_frames / 100.0
+        if not kept:
+            raise AdaptError(
+                f"no recording fits its transcript (first: {unaligned[0]!r}); are the "
+                "transcripts what was said, in the order of the files?"
+            )
         if speech_s < MIN_SPEECH_S:
             raise AdaptError(
                 f"{speech_s:.1f} s of speech is too little to adapt to; give at least "
@@ -435,10 +448,7 @@ def fit_mllr(
                 "mllr_solve gave a transform with non-finite numbers (too little speech?)"
             )
         adapted = Recognizer(rec.object_ids, stability=False, mllr=mllr)
-        after = [
-            _align(adapted, x.tobytes(), " ".join(ws))[2]
-            for x, ws in zip(audio, texts, strict=True)
-        ]
+        after = [_align(adapted, audio[i].tobytes(), " ".join(texts[i]))[2] for i in kept]
         tick(0.95)
         with atomic_write(target) as part:
             shutil.copyfile(mllr, part)
@@ -446,12 +456,13 @@ def fit_mllr(
     weights = [n for _, n in before]
     return Adaptation(
         path=target,
-        utterances=len(samples),
-        words=sum(len(ws) for ws in texts),
+        utterances=len(kept),
+        words=sum(len(texts[i]) for i in kept),
         speech_s=speech_s,
         score_before_per_frame=float(np.average([s for s, _ in before], weights=weights)),
         score_after_per_frame=float(np.average(after, weights=weights)),
         pronunciations={w: n for w, n in used.items() if re.search(r"\(\d+\)$", w)},
+        unaligned=unaligned,
     )
 
 

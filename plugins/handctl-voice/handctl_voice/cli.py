@@ -327,6 +327,8 @@ def adapt(
             samples, out, object_ids=_catalog_ids(), mult=not bias_only, progress=progress
         )
     data = result.to_json()
+    for f in result.unaligned:
+        output.warn(f"left out {f}: it does not fit its transcript (wrong file or text?)")
 
     def render(console: Console) -> None:
         console.print(
