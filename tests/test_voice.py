@@ -313,8 +313,9 @@ def test_voice_adapt_writes_a_transform_that_fits_its_data_better(
         "score_before_per_frame",
         "score_after_per_frame",
         "pronunciations",
+        "unaligned",
     }
-    assert data["out"] == str(path) and data["utterances"] == 24
+    assert data["out"] == str(path) and data["utterances"] == 24 and data["unaligned"] == []
     assert data["words"] == 2 * 2 * sum(len(spoken(c).split()) for c in FIXED)
     # One class, three streams of 13 (the en-us model's 1s_c_d_dd features).
     assert path.read_text().split()[:3] == ["1", "3", "13"]
