@@ -447,3 +447,23 @@ def test_mixture_weights_from_sendump_are_the_decoder_weights(tmp_path: Path) ->
     # en-us: 5126 senones, 3 streams, 128 densities; every senone's weights a distribution.
     assert (n_sen, n_feat, n_den) == (5126, 3, 128)
     assert np.allclose(w.sum(axis=2), 1.0, atol=1e-5) and (w > 0).all()
+
+
+def test_voice_adapt_leaves_out_a_recording_that_does_not_fit(
+    synth: C.Synthesizer, tmp_path: Path
+) -> None:
+    samples = E.adaptation_samples(synth, ADAPT_SPEAKERS[:1], FIXED, renditions=2)
+    hiss = tmp_path / "hiss.wav"
+    _write_wav(hiss, np.random.default_rng(0).normal(0, 2000, 16000).astype(np.int16), 16000)
+    args = [a for s in samples for a in ("--wav", str(s.wav), "--text", s.text)]
+    out = tmp_path / "me.mllr"
+    done = run(
+        "voice", "adapt", *args, "--wav", str(hiss), "--text", "grasp c one at two inches",
+        "--out", str(out), "--json", cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    assert data["unaligned"] == [str(hiss)] and data["utterances"] == len(samples)
+    said = done.stderr.replace("\n", "")  # rich may fold a long path at the terminal width
+    assert "left out" in said and str(hiss) in said
+    assert Recognizer(IDS, mllr=out).fingerprint != Recognizer(IDS).fingerprint
