@@ -152,6 +152,11 @@ def main() -> dict[str, Any]:
     }
     tests = _conditions(rec, synth, C.TEST_SPEAKERS, commands, C.TEST_OUT_OF_GRAMMAR)
     figures.update(_figures("", tests, threshold))
+    # What a user gets: the same decodes at the shipped threshold (chosen on an earlier corpus).
+    for test in tests:
+        ours = test.figures(DEFAULT_THRESHOLD)
+        for key in ("first_try_rate", "mean_attempts", "false_commands"):
+            figures[f"shipped_threshold_{test.name}_{key}"] = round(ours[key], 3)
     # The like-for-like baseline of adaptation: the unadapted recogniser with its threshold
     # chosen on the same six held-out development speakers (decodes from the cache above).
     held_names = {sp.name for sp in HELD_OUT_SPEAKERS}
