@@ -467,3 +467,15 @@ def test_voice_adapt_leaves_out_a_recording_that_does_not_fit(
     said = done.stderr.replace("\n", "")  # rich may fold a long path at the terminal width
     assert "left out" in said and str(hiss) in said
     assert Recognizer(IDS, mllr=out).fingerprint != Recognizer(IDS).fingerprint
+
+
+def test_adapt_out_written_as_a_folder_is_one_even_before_it_exists(tmp_path) -> None:
+    from handctl_voice.adapt import AdaptError, resolve_output
+
+    assert resolve_output(tmp_path) == tmp_path / "mllr_matrix"
+    assert resolve_output(tmp_path / "me.mllr") == tmp_path / "me.mllr"
+    # "adapt/" names a folder: never a file called adapt beside it.
+    with pytest.raises(AdaptError, match="does not exist"):
+        resolve_output(f"{tmp_path / 'adapt'}/")
+    (tmp_path / "adapt").mkdir()
+    assert resolve_output(f"{tmp_path / 'adapt'}/") == tmp_path / "adapt" / "mllr_matrix"

@@ -176,10 +176,14 @@ def _words(sample: Sample) -> list[str]:
     return words
 
 
-def resolve_output(out: Path) -> Path:
+def resolve_output(out: str | Path) -> Path:
     """The transform file ``--out`` names: the path itself, or ``mllr_matrix`` inside it when
-    it is a folder; AdaptError when it cannot be written."""
-    target = out / "mllr_matrix" if out.is_dir() else out
+    it is a folder or is written as one (a trailing slash); AdaptError when it cannot be
+    written."""
+    # Path() drops a trailing slash, so "adapt/" would otherwise become a file named adapt.
+    folder = str(out).endswith(("/", os.sep))
+    out = Path(out)
+    target = out / "mllr_matrix" if folder or out.is_dir() else out
     parent = target.parent
     if not parent.is_dir():
         raise AdaptError(f"--out {str(out)!r}: directory {str(parent)!r} does not exist")
@@ -295,7 +299,7 @@ def _align(rec: Recognizer, audio: bytes, text: str) -> tuple[list[str], int, fl
 
 def fit_mllr(
     samples: Sequence[Sample],
-    out: Path,
+    out: str | Path,
     *,
     object_ids: Sequence[str] = (),
     mult: bool = True,
@@ -311,7 +315,7 @@ def fit_mllr(
     """
     if not samples:
         raise AdaptError("no recordings given; give --wav with --text, or --list")
-    target = resolve_output(Path(out))
+    target = resolve_output(out)
     texts = [_words(s) for s in samples]
     audio = [normalise_level(read_wav(s.wav)) for s in samples]  # AudioError, one line
     tools = find_tools()
@@ -352,11 +356,11 @@ def fit_mllr(
             before.append((score, len(x)))
             kept.append(i)
             name = f"u{i:05d}"
-            with wave.open(str(tmp / f"{name}.wav"), "wb") as w:
-                w.setnchannels(1)
-                w.setsampwidth(2)
-                w.setframerate(SAMPLE_RATE_HZ)
-                w.writeframes(x.tobytes())
+            with wave.open(str(tmp / f"{name}.wav"), "wb") as wf:
+                wf.setnchannels(1)
+                wf.setsampwidth(2)
+                wf.setframerate(SAMPLE_RATE_HZ)
+                wf.writeframes(x.tobytes())
             lines_ctl.append(name)
             lines_lsn.append(f"<s> {' '.join(aligned)} </s> ({name})")
             tick(0.4 * (i + 1) / len(samples))

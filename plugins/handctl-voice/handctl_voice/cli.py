@@ -90,7 +90,7 @@ def recognize(
         read_mllr(mllr)
     audio = [read_wav(f) for f in files]  # every file checked before the model loads
     rec = Recognizer(_catalog_ids(), threshold=threshold, mllr=mllr)
-    results = []
+    results: list[dict[str, Any]] = []
     with out.progress("recognising") as progress:
         for i, (f, samples) in enumerate(zip(files, audio, strict=True)):
             r = rec.recognize(samples)
@@ -279,9 +279,9 @@ def _mic_source(ids: list[str], threshold: float | None, mllr: Path | None) -> A
 @app.command("adapt")
 def adapt(
     out: Annotated[
-        Path,
+        str,
         typer.Option(
-            "--out", help="Transform file to write, or a folder to write mllr_matrix into."
+            "--out", help="Transform file to write, or a folder (adapt/) to write mllr_matrix into."
         ),
     ],
     wav: Annotated[

@@ -394,7 +394,7 @@ class Recognizer:
 
         import pocketsphinx
 
-        key = (
+        key: tuple[Any, ...] = (
             jsgf(self.object_ids),
             sorted(PRONUNCIATION_VARIANTS.items()),
             sorted(DECODER_OPTIONS.items()),
