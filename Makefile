@@ -40,6 +40,7 @@ demo: $(STAMP)
 
 test: sysdeps $(STAMP)
 	$(BIN)/ruff check handctl tests benchmarks plugins
+	$(BIN)/mypy
 	$(MAKE) -C firmware firmware host simavr
 	$(BIN)/python -m pytest
 
@@ -48,6 +49,7 @@ bench: sysdeps $(STAMP)
 
 lint: $(STAMP)
 	$(BIN)/ruff check handctl tests benchmarks plugins
+	$(BIN)/mypy
 
 clean:
 	rm -rf $(VENV) build *.egg-info firmware/build
