@@ -98,6 +98,30 @@ def _figures(prefix: str, tests: Sequence[E.Condition], threshold: float) -> dic
     return figures
 
 
+def _by_kind(prefix: str, tests: Sequence[E.Condition], threshold: float) -> dict[str, Any]:
+    """The same figures for the source's own commands (close, half, open hand; and stop)
+    apart from "grasp <id> at <height>", which the source did not have, and the
+    out-of-grammar phrases' false commands alone."""
+    figures: dict[str, Any] = {}
+    for test in tests:
+        parts = {
+            "source_commands": lambda c: c is not None and c.kind != "grasp",
+            "grasp_commands": lambda c: c is not None and c.kind == "grasp",
+            "out_of_grammar": lambda c: c is None,
+        }
+        for part, keep in parts.items():
+            sub = E.Condition(test.name)
+            sub.attempts = [a for a in test.attempts if keep(a.utterance.command)]
+            ours = sub.figures(threshold)
+            name = f"{prefix}{test.name}_{part}"
+            if part != "out_of_grammar":
+                figures[f"{name}_first_try"] = round(ours["first_try_rate"], 3)
+                figures[f"{name}_mean_attempts"] = round(ours["mean_attempts"], 3)
+                figures[f"{name}_never_understood"] = ours["never_understood"]
+            figures[f"{name}_false_commands"] = ours["false_commands"]
+    return figures
+
+
 def adapted(
     ids: Sequence[str],
     synth: C.Synthesizer,
@@ -131,6 +155,7 @@ def adapted(
         # to prefer one transform to another): threshold_cost at its own threshold.
         f"{prefix}held_out_dev_cost": round(E.threshold_cost(held, threshold), 4),
         **_figures(prefix, tests, threshold),
+        **_by_kind(prefix, tests, threshold),
     }
     return figures, held, tests
 
@@ -157,6 +182,7 @@ def main() -> dict[str, Any]:
         ours = test.figures(DEFAULT_THRESHOLD)
         for key in ("first_try_rate", "mean_attempts", "false_commands"):
             figures[f"shipped_threshold_{test.name}_{key}"] = round(ours[key], 3)
+    figures.update(_by_kind("shipped_threshold_", tests, DEFAULT_THRESHOLD))
     # The like-for-like baseline of adaptation: the unadapted recogniser with its threshold
     # chosen on the same six held-out development speakers (decodes from the cache above).
     held_names = {sp.name for sp in HELD_OUT_SPEAKERS}
