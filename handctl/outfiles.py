@@ -44,16 +44,16 @@ def read_user_text(
         raise error(f"{file_label} cannot be read: {reason}") from None
 
 
-def check_output_path(path: str | Path, suffixes: Iterable[str], *, what: str) -> Path:
+def check_output_path(path: str | Path, suffixes: Iterable[str] | None, *, what: str) -> Path:
     """Return ``path`` if a file with an allowed suffix can be created there.
 
-    ``suffixes`` are lower-case with the dot (``".png"``); ``what`` names the option in
-    messages (``"--trace"``). Raises HandctlError for a wrong suffix, a missing parent
-    directory or a path that is a directory.
+    ``suffixes`` are lower-case with the dot (``".png"``), or None for any name; ``what``
+    names the option in messages (``"--trace"``). Raises HandctlError for a wrong suffix, a
+    missing or unwritable parent directory or a path that is a directory.
     """
     path = Path(path)
-    allowed = tuple(suffixes)
-    if path.suffix.lower() not in allowed:
+    allowed = None if suffixes is None else tuple(suffixes)
+    if allowed is not None and path.suffix.lower() not in allowed:
         raise HandctlError(
             f"{what} {str(path)!r} has suffix {path.suffix or '(none)'!r}; allowed: "
             f"{', '.join(allowed)}"

@@ -470,12 +470,14 @@ def test_voice_adapt_leaves_out_a_recording_that_does_not_fit(
 
 
 def test_adapt_out_written_as_a_folder_is_one_even_before_it_exists(tmp_path) -> None:
-    from handctl_voice.adapt import AdaptError, resolve_output
+    from handctl_voice.adapt import resolve_output
+
+    from handctl.errors import HandctlError
 
     assert resolve_output(tmp_path) == tmp_path / "mllr_matrix"
     assert resolve_output(tmp_path / "me.mllr") == tmp_path / "me.mllr"
     # "adapt/" names a folder: never a file called adapt beside it.
-    with pytest.raises(AdaptError, match="does not exist"):
+    with pytest.raises(HandctlError, match="does not exist"):
         resolve_output(f"{tmp_path / 'adapt'}/")
     (tmp_path / "adapt").mkdir()
     assert resolve_output(f"{tmp_path / 'adapt'}/") == tmp_path / "adapt" / "mllr_matrix"

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from handctl.errors import HandctlError
-from handctl.outfiles import atomic_write, read_user_text
+from handctl.outfiles import atomic_write, check_output_path, read_user_text
 from handctl_voice.recognizer import (
     DITHER_SEED,
     SAMPLE_RATE_HZ,
@@ -178,18 +178,13 @@ def _words(sample: Sample) -> list[str]:
 
 def resolve_output(out: str | Path) -> Path:
     """The transform file ``--out`` names: the path itself, or ``mllr_matrix`` inside it when
-    it is a folder or is written as one (a trailing slash); AdaptError when it cannot be
+    it is a folder or is written as one (a trailing slash); HandctlError when it cannot be
     written."""
     # Path() drops a trailing slash, so "adapt/" would otherwise become a file named adapt.
     folder = str(out).endswith(("/", os.sep))
     out = Path(out)
     target = out / "mllr_matrix" if folder or out.is_dir() else out
-    parent = target.parent
-    if not parent.is_dir():
-        raise AdaptError(f"--out {str(out)!r}: directory {str(parent)!r} does not exist")
-    if not os.access(parent, os.W_OK):
-        raise AdaptError(f"--out {str(out)!r}: directory {str(parent)!r} is not writable")
-    return target
+    return check_output_path(target, None, what="--out")
 
 
 def mixture_weights_from_sendump(sendump: Path, out: Path) -> tuple[int, int, int]:
