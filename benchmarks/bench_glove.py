@@ -84,38 +84,73 @@ def _source_sized(seeds: range) -> dict[str, object]:
     }
 
 
+def _own_objects() -> list[object]:
+    """What a user might record for :func:`with_prior`: each trained sphere once and as many
+    trained cylinders, spread over their diameters (10 grasps, about a minute)."""
+    from handctl_glove.data import grasp_objects
+
+    trained = grasp_objects()["trained"]
+    spheres = [o for o in trained if o.shape == "sphere"]
+    cylinders = sorted((o for o in trained if o.shape == "cylinder"), key=lambda o: o.diameter_m)
+    pick = np.linspace(0, len(cylinders) - 1, len(spheres)).round().astype(int)
+    return spheres + [cylinders[i] for i in pick]
+
+
 def _new_wearers(seeds: range, grasps_per_object: int = 5) -> dict[str, object]:
     """What ``handctl glove grasp --simulate OBJ --seed S`` meets: its recogniser (trained on
     the default simulated data set of seed S) against that seed's simulated wearer, who is
     in no data set, holding every catalog sphere and cylinder ``grasps_per_object`` times.
-    Per wearer, the share (percent) of spheres and of cylinders recognised as such."""
+    Per wearer, the share (percent) of spheres and of cylinders recognised as such; then the
+    same wearers' accuracy (percent, both shapes) when the recogniser is trained on the
+    simulated set plus 10 of the wearer's own grasps (``--data mine.csv --with-simulated``),
+    and on those 10 alone (``--data mine.csv``)."""
     from handctl_glove.classify import GloveRecognizer
-    from handctl_glove.data import generate, grasp_objects
+    from handctl_glove.data import generate, grasp_objects, wearer_grasps, with_prior
     from handctl_glove.hand_model import GraspGeometry, sample_grasp
     from handctl_glove.sources import SimulatedGlove
 
     pool = [o for objs in grasp_objects().values() for o in objs]
-    spheres, cylinders = [], []
+    own_objects = _own_objects()
+    spheres, cylinders, prior_only, combined, own_only = [], [], [], [], []
     for seed in seeds:
         data = generate(seed)
         rec = GloveRecognizer.fit(data.select([s != "" for s in data.shape]), seed=seed)
         glove = SimulatedGlove("open=1", seed=seed)
         cal = glove.calibration()
         rng = np.random.default_rng([seed, 11])
+        # Their own recordings draw from a stream of their own, so the test grasps are the
+        # same with or without them.
+        own_rng = np.random.default_rng([seed, 13])
+        own = wearer_grasps(glove.wearer, own_objects, own_rng, calibration=cal)
+        both = GloveRecognizer.fit(with_prior(own, data), seed=seed)
+        alone = GloveRecognizer.fit(own, seed=seed)
         hits: dict[str, list[bool]] = {"sphere": [], "cylinder": []}
+        hits_both: list[bool] = []
+        hits_alone: list[bool] = []
         for o in pool:
             geom = GraspGeometry(o.shape, o.diameter_m * 1e3, o.length_m * 1e3)
             for _ in range(grasps_per_object):
                 bend = cal.bend(sample_grasp(glove.wearer, geom, rng))
                 hits[o.shape].append(rec.recognise(bend).shape == o.shape)
+                hits_both.append(both.recognise(bend).shape == o.shape)
+                hits_alone.append(alone.recognise(bend).shape == o.shape)
         spheres.append(100.0 * float(np.mean(hits["sphere"])))
         cylinders.append(100.0 * float(np.mean(hits["cylinder"])))
+        prior_only.append(100.0 * float(np.mean(hits["sphere"] + hits["cylinder"])))
+        combined.append(100.0 * float(np.mean(hits_both)))
+        own_only.append(100.0 * float(np.mean(hits_alone)))
     return {
         "wearers": len(seeds),
         "spheres_pct": [round(v, 1) for v in spheres],
         "cylinders_pct": [round(v, 1) for v in cylinders],
         "spheres_median_pct": round(float(np.median(spheres)), 1),
         "cylinders_median_pct": round(float(np.median(cylinders)), 1),
+        "own_grasps": len(own_objects),
+        "simulated_only_per_wearer_pct": [round(v, 1) for v in prior_only],
+        "simulated_plus_own_per_wearer_pct": [round(v, 1) for v in combined],
+        "simulated_only_pct": _stats([[v] for v in prior_only]),
+        "simulated_plus_own_pct": _stats([[v] for v in combined]),
+        "own_only_pct": _stats([[v] for v in own_only]),
     }
 
 

@@ -455,3 +455,95 @@ def test_glove_grasp_with_a_grasp_network_aims_at_its_prediction(tmp_path: Path)
     predicted = Predictor.load(model, profile).predict(spec, got["height_in"])
     for name, m in got["grasp"]["motors"].items():
         assert m["target_deg"] == pytest.approx(predicted.angles[name], abs=0.05), name
+
+
+# -- your grasps with the simulated population -----------------------------------------------
+def _own_recordings(seed: int) -> tuple[GloveSamples, GloveSamples]:
+    """A wearer in no data set: 10 grasps of their own to train on (each trained sphere
+    once, as many cylinders across the sizes), and 5 of every catalog sphere and cylinder to
+    test on, all with one calibration."""
+    from handctl_glove.data import grasp_objects, wearer_grasps
+
+    glove = SimulatedGlove("open=1", seed=seed)
+    cal = glove.calibration()
+    objs = grasp_objects()
+    spheres = [o for o in objs["trained"] if o.shape == "sphere"]
+    cylinders = sorted(
+        (o for o in objs["trained"] if o.shape == "cylinder"), key=lambda o: o.diameter_m
+    )
+    picks = np.linspace(0, len(cylinders) - 1, len(spheres)).round().astype(int)
+    mine = spheres + [cylinders[i] for i in picks]
+    rng = np.random.default_rng([seed, 13])
+    train = wearer_grasps(glove.wearer, mine, rng, calibration=cal)
+    every = objs["trained"] + objs["unknown"]
+    test = wearer_grasps(glove.wearer, every, rng, per_object=5, set_name="mine", calibration=cal)
+    return train, test
+
+
+def test_ten_own_grasps_with_the_simulated_set_recognise_a_new_wearer_better():
+    """The wearers the simulated set fits worst (seeds 0, 2, 5: 65-78 % of their spheres)
+    gain from ten grasps of their own added to it, more than from either part alone."""
+    from handctl_glove.classify import GloveRecognizer
+    from handctl_glove.data import with_prior
+
+    gains = []
+    for seed in (0, 2, 5):
+        train, test = _own_recordings(seed)
+        prior = generate(seed)
+        y = test.labels()
+        sim_only = GloveRecognizer.fit(prior.select([s != "" for s in prior.shape]), seed=seed)
+        both = GloveRecognizer.fit(with_prior(train, prior).split()["train"], seed=seed)
+        alone = GloveRecognizer.fit(train, seed=seed)
+        acc = {
+            name: float(np.mean(rec.predict("svm", test) == y))
+            for name, rec in (("sim", sim_only), ("both", both), ("own", alone))
+        }
+        assert acc["both"] > acc["sim"] + 0.01, (seed, acc)  # measured +3.9 to +7.1 points
+        assert acc["both"] > acc["own"], (seed, acc)
+        assert acc["both"] >= 0.9, (seed, acc)
+        gains.append(acc["both"] - acc["sim"])
+    assert np.mean(gains) >= 0.03, gains  # measured 0.052
+
+
+def test_with_prior_weights_the_own_rows_and_keeps_their_test_sets():
+    from handctl_glove.data import with_prior
+
+    train, test = _own_recordings(1)
+    prior = generate(1)
+    merged = with_prior(GloveSamples.concat([train, test]), prior)
+    sets = merged.split()
+    n_prior = sum(1 for s in prior.shape if s)
+    repeat = round(n_prior / len(train))
+    assert len(sets["train"]) == n_prior + repeat * len(train)
+    assert sets["train"].wearer.count(train.wearer[0]) == repeat * len(train)
+    assert len(sets["mine"]) == len(test)  # still a test set, never trained on
+
+
+def test_evaluate_and_grasp_with_simulated_from_a_csv(tmp_path: Path):
+    train, test = _own_recordings(0)
+    mine = tmp_path / "mine.csv"
+    mine.write_text(GloveSamples.concat([train, test]).to_csv())
+    alone = json.loads(run("glove", "evaluate", "--data", str(mine), "--json", cwd=tmp_path).stdout)
+    proc = run("glove", "evaluate", "--data", str(mine), "--with-simulated", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    both = json.loads(proc.stdout)
+    assert both["with_simulated"] is True and alone["with_simulated"] is False
+    assert [s["name"] for s in both["sets"]] == ["mine"]
+    assert both["train"]["n"] > 10 * alone["train"]["n"]
+    assert both["svm"]["accuracy"][0] > alone["svm"]["accuracy"][0]
+    grasp = run(
+        "glove", "grasp", "--simulate", "S2", "--data", str(mine), "--with-simulated", "--json",
+        cwd=tmp_path,
+    )  # fmt: skip
+    assert grasp.returncode == 0, grasp.stderr
+    assert json.loads(grasp.stdout)["recognised"]["shape"] in ("sphere", "cylinder")
+    one_line_error(run("glove", "evaluate", "--with-simulated", cwd=tmp_path), "--data")
+    volts_only = tmp_path / "volts.csv"
+    volts_only.write_text(
+        "shape,diameter_mm,set,v_thumb,v_index,v_middle,v_ring,v_pinky\n"
+        "sphere,65,train,1.1,1.2,1.3,1.4,1.5\ncylinder,40,train,1.5,1.4,1.3,1.2,1.1\n"
+    )
+    one_line_error(
+        run("glove", "evaluate", "--data", str(volts_only), "--with-simulated", cwd=tmp_path),
+        "calibrated",
+    )

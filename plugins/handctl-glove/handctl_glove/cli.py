@@ -62,6 +62,14 @@ DataOpt = Annotated[
         "Default: the simulated data set.",
     ),
 ]
+WithSimOpt = Annotated[
+    bool,
+    typer.Option(
+        "--with-simulated",
+        help="With --data: train on your grasps and the simulated data set together "
+        "(equal weight), so a few grasps of your own go a long way.",
+    ),
+]
 CalOpt = Annotated[
     str | None,
     typer.Option("--calibration", help="Glove calibration file (handctl glove calibrate)."),
@@ -102,11 +110,21 @@ def _open_source(
     return SerialGloveSource(str(port), baudrate=baudrate)
 
 
-def _load_data(data: str | None, seed: int, scale: float = 1.0) -> GloveSamples:
+def _load_data(
+    data: str | None, seed: int, scale: float = 1.0, *, with_simulated: bool = False
+) -> GloveSamples:
+    """``--data``'s rows (with ``with_simulated``: plus the simulated set of ``seed``, see
+    :func:`handctl_glove.data.with_prior`), or the simulated set alone."""
+    if with_simulated and data is None:
+        raise HandctlError(
+            "--with-simulated adds the simulated data set to your recordings; give them with "
+            "--data (without --data the simulated set is used alone)"
+        )
     if data is not None:
-        from handctl_glove.data import GloveSamples
+        from handctl_glove.data import GloveSamples, generate, with_prior
 
-        return GloveSamples.read_csv(data)
+        own = GloveSamples.read_csv(data)
+        return with_prior(own, generate(seed)) if with_simulated else own
     if not (math.isfinite(scale) and 0.1 <= scale <= 100):
         raise HandctlError(f"--scale {scale:g} must be in 0.1..100")
     from handctl_glove.data import generate
@@ -158,6 +176,7 @@ def evaluate_cmd(
     plot: Annotated[
         str | None, typer.Option(help="Write a PNG of the readings and the scores.")
     ] = None,
+    with_simulated: WithSimOpt = False,
     json_out: JsonOpt = False,
 ) -> None:
     """Train SVM, KNN (closest, majority of 3, 5, 7) and MLP on the training rows; score each
@@ -167,10 +186,13 @@ def evaluate_cmd(
 
     plot_path = None if plot is None else check_output_path(plot, (".png",), what="--plot")
     output = Output(json_out)
-    samples = _load_data(data, seed, scale)
+    samples = _load_data(data, seed, scale, with_simulated=with_simulated)
     with output.progress("training and testing glove classifiers") as progress:
         result = evaluate(samples, seed=seed, progress=progress, plot=plot_path)
     result["data"] = str(data) if data else f"simulated (seed {seed}, scale {scale:g})"
+    if with_simulated:
+        result["data"] += f" + simulated (seed {seed}) in training"
+    result["with_simulated"] = with_simulated
     result["source"] = SOURCE_TABLES
     output.result(result, lambda c: render_evaluation(c, result))
     if plot_path is not None:
@@ -498,6 +520,7 @@ def grasp_cmd(
         ),
     ] = None,
     data: DataOpt = None,
+    with_simulated: WithSimOpt = False,
     calibration: CalOpt = None,
     model: Annotated[
         str | None, typer.Option(help="Grasp network for the targets (handctl train --out).")
@@ -545,7 +568,7 @@ def grasp_cmd(
         from handctl_glove.data import GloveCalibration
 
         cal_file = GloveCalibration.load(calibration)
-    training = _load_data(data, seed)
+    training = _load_data(data, seed, with_simulated=with_simulated)
     script = f"open=1,{simulate}=4" if simulate else None
     source = _open_source(port, csv, script, baudrate=baudrate, seed=seed)
     try:

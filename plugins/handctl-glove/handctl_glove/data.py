@@ -27,7 +27,7 @@ import io
 import json
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -423,3 +423,55 @@ def _grasp_rows(
         [set_name] * n,
         np.full(n, np.nan),
     )
+
+
+# -- your grasps on top of the simulated population -------------------------------------------
+def with_prior(own: GloveSamples, prior: GloveSamples) -> GloveSamples:
+    """``own`` recordings with the labelled grasps of ``prior`` (the simulated data set)
+    added to their training rows, the two given equal total weight.
+
+    A few grasps of one's own teach the classifiers how this wearer holds things; the
+    simulated population fills in the objects and variation they do not cover. Each own
+    training row is repeated round(prior / own) times so that a handful of them is not lost
+    among the prior's (repeating a row is weighting it, for the SVM exactly). ``own``'s
+    other sets stay as they are, so they still test. Both must be calibrated, since the
+    prior is in bend fractions.
+    """
+    if not own.calibrated:
+        raise HandctlError(
+            "adding the simulated set needs calibrated recordings (every row with open_* and "
+            "closed_* columns: record with --calibration)"
+        )
+    labelled = [p == "grasp" and s in SHAPES for p, s in zip(prior.pose, prior.shape, strict=True)]
+    base = prior.select(labelled)
+    mine = own.select([s == "train" for s in own.set])
+    mine = mine.select(
+        [p == "grasp" and s in SHAPES for p, s in zip(mine.pose, mine.shape, strict=True)]
+    )
+    if not len(mine):
+        raise HandctlError(
+            "the recordings have no labelled training grasps (set=train, with shape) to add "
+            "the simulated set to"
+        )
+    repeat = max(1, round(len(base) / len(mine)))
+    parts = [replace(base, set=["train"] * len(base))]
+    parts += [mine] * repeat
+    parts.append(own.select([s != "train" for s in own.set]))
+    return GloveSamples.concat(parts)
+
+
+def wearer_grasps(
+    wearer: Wearer,
+    objects: Sequence[Any],
+    rng: np.random.Generator,
+    *,
+    per_object: int = 1,
+    set_name: str = "train",
+    calibration: GloveCalibration | None = None,
+) -> GloveSamples:
+    """``wearer`` holding each of ``objects`` ``per_object`` times, with ``calibration`` (by
+    default one :func:`calibrate_wearer` measures): what a user records with ``glove
+    record``."""
+    calibrations = {wearer.id: calibration or calibrate_wearer(wearer, rng)}
+    rows = [(wearer, o) for o in objects for _ in range(per_object)]
+    return _grasp_rows(rows, set_name, calibrations, rng)
