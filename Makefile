@@ -42,7 +42,8 @@ test: sysdeps $(STAMP)
 	$(BIN)/ruff check handctl tests benchmarks plugins
 	$(BIN)/mypy
 	$(MAKE) -C firmware firmware host simavr
-	$(BIN)/python -m pytest
+	# One test file per worker (--dist loadfile): a file's module fixtures are built once.
+	$(BIN)/python -m pytest -n auto --dist loadfile
 
 bench: sysdeps $(STAMP)
 	$(BIN)/python benchmarks/run.py
