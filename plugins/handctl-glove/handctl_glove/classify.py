@@ -104,9 +104,7 @@ class GloveRecognizer:
     @classmethod
     def fit(cls, train: GloveSamples, seed: int = 0) -> GloveRecognizer:
         """Fit every model on the labelled grasp rows of ``train``."""
-        rows = train.select(
-            [p == "grasp" and s in SHAPES for p, s in zip(train.pose, train.shape, strict=True)]
-        )
+        rows = train.labelled_grasps()
         counts = {s: rows.shape.count(s) for s in SHAPES}
         if min(counts.values()) < 2:
             raise HandctlError(
@@ -191,10 +189,7 @@ def evaluate(
             "training rows set=train"
         )
     tests = {n: s for n, s in sets.items() if n != "train"}
-    tests = {
-        n: s.select([p == "grasp" and sh in SHAPES for p, sh in zip(s.pose, s.shape, strict=True)])
-        for n, s in tests.items()
-    }
+    tests = {n: s.labelled_grasps() for n, s in tests.items()}
     tests = {n: s for n, s in tests.items() if len(s)}
     if not tests:
         raise HandctlError(

@@ -180,6 +180,13 @@ class GloveSamples:
         """Class per row: 0 cylinder, 1 sphere."""
         return np.array([SHAPES.index(s) for s in self.shape])
 
+    def labelled_grasps(self) -> GloveSamples:
+        """The rows that hold an object of a known class (pose grasp, shape cylinder or
+        sphere): what the classifiers train and test on."""
+        return self.select(
+            [p == "grasp" and s in SHAPES for p, s in zip(self.pose, self.shape, strict=True)]
+        )
+
     def select(self, mask: np.ndarray | Sequence[bool]) -> GloveSamples:
         m = np.asarray(mask, dtype=bool)
         idx = np.nonzero(m)[0]
@@ -442,12 +449,8 @@ def with_prior(own: GloveSamples, prior: GloveSamples) -> GloveSamples:
             "adding the simulated set needs calibrated recordings (every row with open_* and "
             "closed_* columns: record with --calibration)"
         )
-    labelled = [p == "grasp" and s in SHAPES for p, s in zip(prior.pose, prior.shape, strict=True)]
-    base = prior.select(labelled)
-    mine = own.select([s == "train" for s in own.set])
-    mine = mine.select(
-        [p == "grasp" and s in SHAPES for p, s in zip(mine.pose, mine.shape, strict=True)]
-    )
+    base = prior.labelled_grasps()
+    mine = own.select([s == "train" for s in own.set]).labelled_grasps()
     if not len(mine):
         raise HandctlError(
             "the recordings have no labelled training grasps (set=train, with shape) to add "
