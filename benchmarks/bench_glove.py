@@ -84,18 +84,6 @@ def _source_sized(seeds: range) -> dict[str, object]:
     }
 
 
-def _own_objects() -> list[object]:
-    """What a user might record for :func:`with_prior`: each trained sphere once and as many
-    trained cylinders, spread over their diameters (10 grasps, about a minute)."""
-    from handctl_glove.data import grasp_objects
-
-    trained = grasp_objects()["trained"]
-    spheres = [o for o in trained if o.shape == "sphere"]
-    cylinders = sorted((o for o in trained if o.shape == "cylinder"), key=lambda o: o.diameter_m)
-    pick = np.linspace(0, len(cylinders) - 1, len(spheres)).round().astype(int)
-    return spheres + [cylinders[i] for i in pick]
-
-
 def _new_wearers(seeds: range, grasps_per_object: int = 5) -> dict[str, object]:
     """What ``handctl glove grasp --simulate OBJ --seed S`` meets: its recogniser (trained on
     the default simulated data set of seed S) against that seed's simulated wearer, who is
@@ -105,12 +93,18 @@ def _new_wearers(seeds: range, grasps_per_object: int = 5) -> dict[str, object]:
     simulated set plus 10 of the wearer's own grasps (``--data mine.csv --with-simulated``),
     and on those 10 alone (``--data mine.csv``)."""
     from handctl_glove.classify import GloveRecognizer
-    from handctl_glove.data import generate, grasp_objects, wearer_grasps, with_prior
+    from handctl_glove.data import (
+        generate,
+        grasp_objects,
+        short_recording_objects,
+        wearer_grasps,
+        with_prior,
+    )
     from handctl_glove.hand_model import GraspGeometry, sample_grasp
     from handctl_glove.sources import SimulatedGlove
 
     pool = [o for objs in grasp_objects().values() for o in objs]
-    own_objects = _own_objects()
+    own_objects = short_recording_objects()
     spheres, cylinders, prior_only, combined, own_only = [], [], [], [], []
     for seed in seeds:
         data = generate(seed)

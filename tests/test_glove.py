@@ -462,19 +462,13 @@ def _own_recordings(seed: int) -> tuple[GloveSamples, GloveSamples]:
     """A wearer in no data set: 10 grasps of their own to train on (each trained sphere
     once, as many cylinders across the sizes), and 5 of every catalog sphere and cylinder to
     test on, all with one calibration."""
-    from handctl_glove.data import grasp_objects, wearer_grasps
+    from handctl_glove.data import grasp_objects, short_recording_objects, wearer_grasps
 
     glove = SimulatedGlove("open=1", seed=seed)
     cal = glove.calibration()
     objs = grasp_objects()
-    spheres = [o for o in objs["trained"] if o.shape == "sphere"]
-    cylinders = sorted(
-        (o for o in objs["trained"] if o.shape == "cylinder"), key=lambda o: o.diameter_m
-    )
-    picks = np.linspace(0, len(cylinders) - 1, len(spheres)).round().astype(int)
-    mine = spheres + [cylinders[i] for i in picks]
     rng = np.random.default_rng([seed, 13])
-    train = wearer_grasps(glove.wearer, mine, rng, calibration=cal)
+    train = wearer_grasps(glove.wearer, short_recording_objects(), rng, calibration=cal)
     every = objs["trained"] + objs["unknown"]
     test = wearer_grasps(glove.wearer, every, rng, per_object=5, set_name="mine", calibration=cal)
     return train, test

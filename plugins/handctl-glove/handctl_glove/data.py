@@ -463,6 +463,17 @@ def with_prior(own: GloveSamples, prior: GloveSamples) -> GloveSamples:
     return GloveSamples.concat(parts)
 
 
+def short_recording_objects() -> list[Any]:
+    """A short set a user might record for :func:`with_prior`: each of the catalog's
+    trained spheres once and as many trained cylinders, spread over their diameters (10
+    grasps, about a minute of recording)."""
+    trained = grasp_objects()["trained"]
+    spheres = [o for o in trained if o.shape == "sphere"]
+    cylinders = sorted((o for o in trained if o.shape == "cylinder"), key=lambda o: o.diameter_m)
+    picks = np.linspace(0, len(cylinders) - 1, len(spheres)).round().astype(int)
+    return spheres + [cylinders[i] for i in picks]
+
+
 def wearer_grasps(
     wearer: Wearer,
     objects: Sequence[Any],
