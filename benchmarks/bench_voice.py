@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -102,17 +102,15 @@ def _by_kind(prefix: str, tests: Sequence[E.Condition], threshold: float) -> dic
     """The same figures for the source's own commands (close, half, open hand; and stop)
     apart from "grasp <id> at <height>", which the source did not have, and the
     out-of-grammar phrases' false commands alone."""
+    parts: dict[str, Callable[[C.Utterance], bool]] = {
+        "source_commands": lambda u: u.command is not None and u.command.kind != "grasp",
+        "grasp_commands": lambda u: u.command is not None and u.command.kind == "grasp",
+        "out_of_grammar": lambda u: u.command is None,
+    }
     figures: dict[str, Any] = {}
     for test in tests:
-        parts = {
-            "source_commands": lambda c: c is not None and c.kind != "grasp",
-            "grasp_commands": lambda c: c is not None and c.kind == "grasp",
-            "out_of_grammar": lambda c: c is None,
-        }
         for part, keep in parts.items():
-            sub = E.Condition(test.name)
-            sub.attempts = [a for a in test.attempts if keep(a.utterance.command)]
-            ours = sub.figures(threshold)
+            ours = test.subset(keep).figures(threshold)
             name = f"{prefix}{test.name}_{part}"
             if part != "out_of_grammar":
                 figures[f"{name}_first_try"] = round(ours["first_try_rate"], 3)
@@ -186,9 +184,7 @@ def main() -> dict[str, Any]:
     # The like-for-like baseline of adaptation: the unadapted recogniser with its threshold
     # chosen on the same six held-out development speakers (decodes from the cache above).
     held_names = {sp.name for sp in HELD_OUT_SPEAKERS}
-    held_plain = [E.Condition(c.name) for c in dev]
-    for src, dst in zip(dev, held_plain, strict=True):
-        dst.attempts = [a for a in src.attempts if a.utterance.speaker.name in held_names]
+    held_plain = [c.subset(lambda u: u.speaker.name in held_names) for c in dev]
     threshold_held = E.choose_threshold(held_plain)
     figures["unadapted_threshold_chosen_on_held_out_dev"] = round(threshold_held, 4)
     figures["unadapted_held_out_dev_cost"] = round(E.threshold_cost(held_plain, threshold_held), 4)

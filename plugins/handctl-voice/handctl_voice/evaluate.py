@@ -52,6 +52,11 @@ class Condition:
     name: str
     attempts: list[Attempt] = field(default_factory=list)
 
+    def subset(self, keep: Callable[[Utterance], bool]) -> Condition:
+        """The same condition with only the attempts whose utterance ``keep`` accepts (a
+        speaker's, a kind of command's), to score a part of it without decoding again."""
+        return Condition(self.name, [a for a in self.attempts if keep(a.utterance)])
+
     def figures(self, threshold: float, *, plain: bool = False) -> dict[str, Any]:
         """First-try rate, mean attempts, never understood, false commands at ``threshold``
         (``plain``: of the plain grammar decode, no rejection at all)."""
