@@ -41,7 +41,12 @@ from typing import Any
 
 from handctl_voice import corpus as C
 from handctl_voice import evaluate as E
-from handctl_voice.recognizer import DEFAULT_STABILITY, DEFAULT_THRESHOLD, Recognizer
+from handctl_voice.recognizer import (
+    CONFIRM_THRESHOLD,
+    DEFAULT_STABILITY,
+    DEFAULT_THRESHOLD,
+    Recognizer,
+)
 
 from handctl.objects import catalog
 
@@ -98,6 +103,25 @@ def _figures(prefix: str, tests: Sequence[E.Condition], threshold: float) -> dic
     return figures
 
 
+def _confirm(
+    prefix: str, tests: Sequence[E.Condition], threshold: float, confirm_threshold: float
+) -> dict[str, Any]:
+    """The figures of ``voice run --confirm`` (evaluate.Condition.confirm_figures)."""
+    figures: dict[str, Any] = {}
+    for test in tests:
+        name = f"{prefix}{test.name}"
+        ours = test.confirm_figures(threshold, confirm_threshold)
+        figures[f"{name}_first_try"] = round(ours["first_try_rate"], 3)
+        figures[f"{name}_mean_attempts"] = round(ours["mean_attempts"], 3)
+        figures[f"{name}_never_understood"] = ours["never_understood"]
+        figures[f"{name}_false_commands"] = ours["false_commands"]
+        figures[f"{name}_prompts"] = ours["prompts"]
+        figures[f"{name}_out_of_grammar_prompts"] = ours["out_of_grammar_prompts"]
+        figures[f"{name}_answers_missed"] = ours["answers_missed"]
+        figures[f"{name}_trials_and_oog"] = f"{ours['trials']} + {ours['out_of_grammar']}"
+    return figures
+
+
 def _by_kind(prefix: str, tests: Sequence[E.Condition], threshold: float) -> dict[str, Any]:
     """The same figures for the source's own commands (close, half, open hand; and stop)
     apart from "grasp <id> at <height>", which the source did not have, and the
@@ -142,6 +166,7 @@ def adapted(
         rec, synth, C.DEV_SPEAKERS, commands, C.DEV_OUT_OF_GRAMMAR, only=HELD_OUT_SPEAKERS
     )
     threshold = E.choose_threshold(held)
+    confirm_threshold = E.choose_confirm_threshold(held, threshold)
     tests = _conditions(rec, synth, C.TEST_SPEAKERS, commands, C.TEST_OUT_OF_GRAMMAR)
     figures: dict[str, Any] = {
         f"{prefix}on": f"{len(ADAPT_SPEAKERS)} dev speakers, {fit.utterances} utterances, "
@@ -154,6 +179,8 @@ def adapted(
         f"{prefix}held_out_dev_cost": round(E.threshold_cost(held, threshold), 4),
         **_figures(prefix, tests, threshold),
         **_by_kind(prefix, tests, threshold),
+        f"{prefix}confirm_threshold_chosen_on_held_out_dev": round(confirm_threshold, 4),
+        **_confirm(f"{prefix}confirm_", tests, threshold, confirm_threshold),
     }
     return figures, held, tests
 
@@ -181,6 +208,14 @@ def main() -> dict[str, Any]:
         for key in ("first_try_rate", "mean_attempts", "false_commands"):
             figures[f"shipped_threshold_{test.name}_{key}"] = round(ours[key], 3)
     figures.update(_by_kind("shipped_threshold_", tests, DEFAULT_THRESHOLD))
+    # With --confirm (what a user who confirms gets): the rules at the shipped threshold, and
+    # doubtful moving commands asked about from a confidence chosen on the development set.
+    confirm_threshold = E.choose_confirm_threshold(dev, DEFAULT_THRESHOLD)
+    figures["confirm_threshold_chosen_on_dev"] = round(confirm_threshold, 4)
+    figures["confirm_threshold_shipped"] = CONFIRM_THRESHOLD
+    figures.update(_confirm("confirm_", tests, DEFAULT_THRESHOLD, confirm_threshold))
+    if round(confirm_threshold, 4) != CONFIRM_THRESHOLD:
+        figures.update(_confirm("confirm_shipped_", tests, DEFAULT_THRESHOLD, CONFIRM_THRESHOLD))
     # The like-for-like baseline of adaptation: the unadapted recogniser with its threshold
     # chosen on the same six held-out development speakers (decodes from the cache above).
     held_names = {sp.name for sp in HELD_OUT_SPEAKERS}

@@ -213,6 +213,109 @@ def test_voice_run_stdin_confirmation_and_not_understood(tmp_path: Path) -> None
     assert data["final_angles_deg"] == pytest.approx(_clamped(60.0))
 
 
+def _run_heard(items: list, **options) -> tuple[list[dict], dict[str, float]]:
+    """Run the voice modality on the simulated H2 with ``items`` (Heard) as its input, as
+    ``voice run`` does: (its log, the final motor commands)."""
+    from handctl_voice import VoiceCommands
+
+    from handctl.modality import ModalityContext, run_modality
+    from handctl.plugins import BackendOptions, open_backend
+
+    profile = load_profile("H2")
+    modality = VoiceCommands()
+    hand = open_backend("sim", profile, BackendOptions(seed=0))
+    try:
+        ctx = ModalityContext(
+            profile=profile,
+            backend=hand,
+            emit=lambda kind, data: None,
+            options={"source": lambda: iter(items), "scripted": True, **options},
+        )
+        run_modality(modality, ctx, realtime=False)
+        final = {n: r.command_deg for n, r in hand.last_reading.motors.items()}
+    finally:
+        hand.close()
+    return modality.log, final
+
+
+def test_confirm_asks_about_a_doubtful_move_but_never_acts_on_a_doubtful_answer() -> None:
+    from handctl_voice import Heard
+
+    close, half, stop, yes = (VoiceCommand(k) for k in ("close", "half", "stop", "yes"))
+    items = [
+        Heard("1.wav", None, "close hand", 0.9, close),  # turned down by the rules
+        Heard("2.wav", None, "yes", 0.99, yes),  # a doubtful "yes" confirms nothing
+        Heard("3.wav", None, "stop", 0.99, stop),  # nor does a doubtful "stop" act
+        Heard("4.wav", yes, "yes", 1.0, yes),
+        Heard("5.wav", None, "half hand", 0.5, half),  # below the confirm threshold
+    ]
+    log, final = _run_heard(items, confirm=True, confirm_threshold=0.8)
+    assert [e["action"] for e in log] == [
+        "awaiting confirmation",
+        "not understood",
+        "not understood",
+        "close hand",
+        "not understood",
+    ]
+    assert final == pytest.approx(_clamped(120.0))
+    # Without --confirm, or with it but no confirm threshold, the rules alone decide.
+    for options in ({"confirm": False, "confirm_threshold": 0.8}, {"confirm": True}):
+        log, final = _run_heard(items[:1], **options)
+        assert [e["action"] for e in log] == ["not understood"]
+        assert final != pytest.approx(_clamped(120.0))
+
+
+def _attempt(
+    speaker: C.Speaker,
+    said: VoiceCommand | None,
+    text: str,
+    rendition: int,
+    parsed: VoiceCommand | None,
+    plain: VoiceCommand | None,
+    confidence: float,
+):
+    return E.Attempt(
+        C.Utterance(text, said, speaker), rendition, parsed, plain, confidence, 1.0, 0.1
+    )
+
+
+def test_confirm_figures_follow_the_dialogue() -> None:
+    a, b = C.Speaker("en-us", "m1"), C.Speaker("en-gb", "f1")
+    close, half, yes, no = (VoiceCommand(k) for k in ("close", "half", "yes", "no"))
+    grasp = VoiceCommand("grasp", "C18", 2.5)
+    wrong = VoiceCommand("grasp", "C19", 2.5)
+    attempts = [
+        # a: "close hand" turned down by the rules (0.9), asked about, "yes": first try.
+        _attempt(a, close, "close hand", 0, None, close, 0.9),
+        # a: the grasp heard as C19 with full confidence; "no"; then right on the repeat.
+        _attempt(a, grasp, "grasp ...", 0, wrong, wrong, 1.0),
+        _attempt(a, grasp, "grasp ...", 1, grasp, grasp, 1.0),
+        # a: an out-of-grammar phrase taken for "half hand": asked about, "no".
+        _attempt(a, None, "half past two", 0, half, half, 1.0),
+        # b: the grasp heard as C19, and b's "no" heard as "yes": a false command.
+        _attempt(b, grasp, "grasp ...", 0, wrong, wrong, 1.0),
+        _attempt(b, grasp, "grasp ...", 1, None, None, 0.0),
+    ]
+    for sp, no_heard_as in ((a, no), (b, yes)):
+        for r in (0, 1):
+            attempts.append(_attempt(sp, yes, "yes", r, yes, yes, 1.0))
+            attempts.append(_attempt(sp, no, "no", r, no_heard_as, no_heard_as, 1.0))
+    cond = E.Condition("quiet", attempts)
+    fig = cond.confirm_figures(0.5, 0.8)
+    assert fig["trials"] == 3 and fig["out_of_grammar"] == 1
+    assert fig["first_try_rate"] == pytest.approx(1 / 3)
+    assert fig["mean_attempts"] == pytest.approx(1.5)  # 1 and 2 attempts
+    assert fig["never_understood"] == 1 and fig["false_commands"] == 1
+    assert fig["prompts"] == 5 and fig["out_of_grammar_prompts"] == 1
+    # Asking about nothing the rules turned down: "close hand" is lost, the rest is the same.
+    strict = cond.confirm_figures(0.5, 1.01)
+    assert strict["first_try_rate"] == 0.0 and strict["never_understood"] == 2
+    assert strict["false_commands"] == 1 and strict["prompts"] == 4
+    # Without confirmation the same decodes do wrong things 5 times: C19 for a and for b,
+    # "half hand" for the phrase, and b's "no" (said as a command) heard as "yes" twice.
+    assert cond.figures(0.5)["false_commands"] == 5
+
+
 def test_voice_run_grasp_command_runs_a_grasp(tmp_path: Path) -> None:
     done = run(
         "voice", "run", "--text", "grasp c twenty two at two point five", "--json", cwd=tmp_path
@@ -266,6 +369,8 @@ def test_voice_recognize_json_and_resampling(tmp_path: Path, synth: C.Synthesize
         (["voice", "run", "--wav", "missing.wav"], "'missing.wav' does not exist"),
         (["voice", "run", "--text", "stop", "--wav", "x.wav"], "give one input"),
         (["voice", "run", "--text", "stop", "--hand", "H9"], "H9"),
+        (["voice", "run", "--text", "stop", "--confirm-threshold", "0.5"], "with --confirm"),
+        (["voice", "run", "--confirm", "--confirm-threshold", "-1"], "-1.0 is outside 0..1"),
     ],
 )
 def test_bad_input_is_one_line(tmp_path: Path, args: list[str], needle: str) -> None:

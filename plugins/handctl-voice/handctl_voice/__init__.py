@@ -44,12 +44,15 @@ __all__ = ["Heard", "VoiceCommands"]
 class Heard:
     """One utterance as it arrived: its source label (the text, a file name, "mic #3"),
     the command understood (None: not understood), the recogniser's words and confidence
-    (1.0 for typed text)."""
+    (1.0 for typed text), and ``candidate``, the command those words form whatever the
+    rejection rules said (what confirmation may put to the speaker; None when they form
+    none)."""
 
     source: str
     command: VoiceCommand | None
     words: str
     confidence: float
+    candidate: VoiceCommand | None = None
 
 
 HeardSource = Callable[[], Iterator[Heard]]
@@ -62,6 +65,9 @@ class VoiceCommands(Modality):
 
     Options (``ctx.options``): ``source`` a callable returning an iterator of :class:`Heard`
     (run in a thread so a microphone never blocks the control loop); ``confirm`` bool;
+    ``confirm_threshold`` (with ``confirm``): the confidence at which a command that moves
+    the hand, turned down by the rejection rules, is still put to the speaker (None, the
+    default: never; "stop", "yes" and "no" always need the rules);
     ``settle_s`` how long the hand may keep moving after the last command before the session
     ends (s of backend time, default 3).
     """
@@ -157,6 +163,18 @@ class VoiceCommands(Modality):
         assert self.ctx is not None
         confirm = bool(self.ctx.options.get("confirm", False))
         cmd = heard.command
+        loose = self.ctx.options.get("confirm_threshold") if confirm else None
+        if (
+            cmd is None
+            and loose is not None
+            and heard.candidate is not None
+            and heard.candidate.moves_hand
+            and heard.confidence >= float(loose)
+        ):
+            # The speaker checks it before anything moves, so a doubtful command is asked
+            # about rather than thrown away: a wrong one costs a "no", not a wrong move.
+            # "stop", "yes" and "no" act without a check, so they never come this way.
+            cmd = heard.candidate
         entry: dict[str, Any] = {
             "input": heard.source,
             "heard": heard.words,

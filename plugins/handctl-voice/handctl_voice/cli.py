@@ -68,6 +68,15 @@ def _check_threshold(value: float | None) -> float | None:
     return value
 
 
+def _confirm_threshold(value: float | None) -> float | None:
+    """``--confirm-threshold`` as the modality takes it: 1 means never (None)."""
+    if value is None:
+        from handctl_voice.recognizer import CONFIRM_THRESHOLD
+
+        value = CONFIRM_THRESHOLD
+    return None if value >= 1.0 else value
+
+
 def _catalog_ids() -> list[str]:
     from handctl.objects import catalog
 
@@ -145,6 +154,14 @@ def run(
         bool, typer.Option("--confirm", help="Commands that move the hand wait for 'yes'.")
     ] = False,
     threshold: ThresholdOpt = None,
+    confirm_threshold: Annotated[
+        float | None,
+        typer.Option(
+            "--confirm-threshold",
+            help="With --confirm: confidence 0..1 at which a doubtful command that moves the "
+            "hand is still asked about (default: chosen on the development corpus; 1: never).",
+        ),
+    ] = None,
     mllr: MllrOpt = None,
     seed: SeedOpt = 0,
     json_out: JsonOpt = False,
@@ -159,6 +176,11 @@ def run(
 
     out = Output(json_out)
     threshold = _check_threshold(threshold)
+    if confirm_threshold is not None:
+        if not confirm:
+            raise HandctlError("--confirm-threshold applies with --confirm; give both")
+        if not 0.0 <= confirm_threshold <= 1.0:
+            raise HandctlError(f"--confirm-threshold {confirm_threshold!r} is outside 0..1")
     chosen = [n for n, v in (("--text", text), ("--wav", wav), ("--mic", mic)) if v]
     if len(chosen) > 1:
         raise HandctlError(f"give one input, not {' and '.join(chosen)}")
@@ -209,7 +231,12 @@ def run(
             profile=profile,
             backend=hand_io,
             emit=emit,
-            options={"source": source, "confirm": confirm, "scripted": not mic},
+            options={
+                "source": source,
+                "confirm": confirm,
+                "confirm_threshold": _confirm_threshold(confirm_threshold),
+                "scripted": not mic,
+            },
         )
         report = run_modality(modality, ctx, realtime=mic)
         final = {n: round(r.command_deg, 2) for n, r in hand_io.last_reading.motors.items()}
@@ -250,7 +277,8 @@ def _text_source(lines: Any, ids: list[str]) -> Any:
     def gen() -> Iterator[Heard]:
         for line in lines():
             t = line.strip()
-            yield Heard(t, parse(t, ids), t, 1.0)
+            cmd = parse(t, ids)
+            yield Heard(t, cmd, t, 1.0, cmd)
 
     return gen
 
@@ -265,7 +293,7 @@ def _wav_source(
         rec = Recognizer(ids, threshold=threshold, mllr=mllr)
         for f in files:
             r = rec.recognize_file(f)
-            yield Heard(str(f), r.command, r.text, r.confidence)
+            yield Heard(str(f), r.command, r.text, r.confidence, r.candidate)
 
     return gen
 

@@ -105,6 +105,100 @@ class Condition:
             "decode_s_per_audio_s": decode / audio if audio else None,
         }
 
+    def confirm_figures(self, threshold: float, confirm_threshold: float) -> dict[str, Any]:
+        """The figures of :meth:`figures` for ``voice run --confirm``: the same decodes put
+        through the confirmation dialogue (the :class:`handctl_voice.VoiceCommands` rules).
+
+        A command that moves the hand is asked about when the rejection rules pass it at
+        ``threshold``, or when they turned it down but its confidence reaches
+        ``confirm_threshold``; the speaker answers "yes" when it is what they said and "no"
+        otherwise (an out-of-grammar phrase: "no"), with their own recording of that word in
+        the same rendition as the command, held to the full rules. A "yes" heard does the
+        command (the wrong one: a false command); anything else drops it and the speaker
+        says the command again (an answer heard as another command is asked about in turn,
+        and answered "no"). "stop" acts at once, as without confirmation. Trials are the
+        commands other than "yes" and "no", which serve as the answers. Extra keys:
+        ``prompts`` (confirmations asked), ``out_of_grammar_prompts`` (of them, about an
+        out-of-grammar phrase: a "no" the speaker has to say about nothing they asked for),
+        ``answers_missed`` (answers not understood).
+        """
+        answers: dict[tuple[Any, str, int], Attempt] = {}
+        for a in self.attempts:
+            c = a.utterance.command
+            if c is not None and c.kind in ("yes", "no"):
+                answers[(a.utterance.speaker, c.kind, a.rendition)] = a
+
+        def strict(a: Attempt | None) -> VoiceCommand | None:
+            return a.parsed if a is not None and a.confidence >= threshold else None
+
+        def heard(a: Attempt) -> VoiceCommand | None:
+            got = strict(a)
+            if got is None and a.plain is not None and a.plain.moves_hand:
+                got = a.plain if a.confidence >= confirm_threshold else None
+            return got
+
+        prompts = missed = oog_prompts = 0
+
+        def confirmed(a: Attempt, asked: VoiceCommand, truth: VoiceCommand | None) -> bool:
+            """Whether the speaker's answer to "``asked``?" is heard as "yes"."""
+            nonlocal prompts, missed, oog_prompts
+            for _ in range(2):  # the answer, and one more if it was heard as a command
+                prompts += 1
+                oog_prompts += truth is None
+                want = "yes" if asked == truth else "no"
+                reply = strict(answers.get((a.utterance.speaker, want, a.rendition)))
+                if reply is None:
+                    missed += 1
+                    return False
+                if reply.kind == "yes":
+                    return True
+                if not reply.moves_hand:
+                    return False  # "no"; or "stop", which drops it and holds a still hand
+                asked = reply
+            return False
+
+        by_trial: dict[tuple[Any, ...], list[Attempt]] = {}
+        for a in self.attempts:
+            c = a.utterance.command
+            if c is None or c.kind not in ("yes", "no"):
+                by_trial.setdefault((a.utterance.speaker, a.utterance.text), []).append(a)
+        first = understood = never = false = trials = oog = attempts_total = 0
+        for tries in by_trial.values():
+            tries.sort(key=lambda a: a.rendition)
+            truth = tries[0].utterance.command
+            if truth is None:
+                oog += 1
+                tries = tries[:1]
+            else:
+                trials += 1
+            done = False
+            for k, a in enumerate(tries, start=1):
+                got = heard(a)
+                if got is None or got.kind in ("yes", "no"):
+                    continue  # not understood, or nothing waits for an answer
+                if got.moves_hand and not confirmed(a, got, truth):
+                    continue
+                if got == truth:
+                    understood += 1
+                    attempts_total += k
+                    first += k == 1
+                    done = True
+                    break
+                false += 1
+            if truth is not None and not done:
+                never += 1
+        return {
+            "trials": trials,
+            "out_of_grammar": oog,
+            "first_try_rate": first / trials if trials else None,
+            "mean_attempts": attempts_total / understood if understood else None,
+            "never_understood": never,
+            "false_commands": false,
+            "prompts": prompts,
+            "out_of_grammar_prompts": oog_prompts,
+            "answers_missed": missed,
+        }
+
 
 def condition_files(
     synth: Synthesizer,
@@ -201,6 +295,7 @@ def cached_recognition(recognizer: Recognizer, path: Path, fingerprint: str) -> 
             data["decode_s"],
             data["reason"],
             data["details"],
+            parse(data["text"], recognizer.object_ids) if data["text"] else None,
         )
     rec = recognizer.recognize(read_wav(path))
     data = {
@@ -263,18 +358,33 @@ FALSE_COST = 10.0
 false command is worse than a repeat; the hand does the wrong thing)."""
 
 
-def threshold_cost(conditions: Sequence[Condition], threshold: float) -> float:
+def threshold_cost(
+    conditions: Sequence[Condition],
+    threshold: float,
+    *,
+    confirm_threshold: float | None = None,
+) -> float:
     """Extra attempts per trial (a trial never understood counts all its renditions and one
-    more) plus :data:`FALSE_COST` per false command, per trial, over ``conditions``."""
+    more) plus :data:`FALSE_COST` per false command, per trial, over ``conditions``; with
+    ``confirm_threshold``, of the confirmation dialogue (:meth:`Condition.confirm_figures`),
+    where a confirmation asked about an out-of-grammar phrase costs one attempt too (the
+    "no" it takes)."""
     cost = 0.0
     trials = 0
     for cond in conditions:
-        fig = cond.figures(threshold)
+        fig = (
+            cond.figures(threshold)
+            if confirm_threshold is None
+            else cond.confirm_figures(threshold, confirm_threshold)
+        )
         trials += fig["trials"]
         understood = fig["trials"] - fig["never_understood"]
         extra = (fig["mean_attempts"] - 1.0) * understood if understood else 0.0
         cost += (
-            extra + fig["never_understood"] * len(RENDITIONS) + FALSE_COST * fig["false_commands"]
+            extra
+            + fig["never_understood"] * len(RENDITIONS)
+            + FALSE_COST * fig["false_commands"]
+            + fig.get("out_of_grammar_prompts", 0)
         )
     return cost / trials if trials else 0.0
 
@@ -296,3 +406,23 @@ def choose_threshold(conditions: Sequence[Condition]) -> float:
     )
     candidates = [0.0, *[min(1.0, c + 1e-6) for c in wrong]]
     return min(candidates, key=lambda t: (threshold_cost(conditions, t), t))
+
+
+def choose_confirm_threshold(conditions: Sequence[Condition], threshold: float) -> float:
+    """The ``confirm_threshold`` of least :func:`threshold_cost` of the confirmation dialogue
+    on ``conditions`` (development data only) with the rules' ``threshold``; the lowest such
+    one when several tie. Candidates are 0 and just above each confidence a wrong command
+    that moves the hand had."""
+    wrong = sorted(
+        {
+            a.confidence
+            for cond in conditions
+            for a in cond.attempts
+            if a.plain is not None and a.plain.moves_hand and a.plain != a.utterance.command
+        }
+    )
+    candidates = [0.0, *[min(1.0, c + 1e-6) for c in wrong]]
+    return min(
+        candidates,
+        key=lambda t: (threshold_cost(conditions, threshold, confirm_threshold=t), t),
+    )

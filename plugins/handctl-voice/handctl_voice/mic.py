@@ -53,4 +53,4 @@ def listen(
                 count += 1
                 r = rec.recognize(np.frombuffer(b"".join(speech), dtype=np.int16))
                 speech.clear()
-                yield Heard(f"mic #{count}", r.command, r.text, r.confidence)
+                yield Heard(f"mic #{count}", r.command, r.text, r.confidence, r.candidate)

@@ -72,6 +72,13 @@ DEFAULT_STABILITY = True
 DEFAULT_THRESHOLD = 0.5605
 """Confidence below which a decoded command is rejected: the least-cost threshold on the
 12-speaker development corpus (benchmarks/bench_voice.py, run of 2026-12-14: 0.560476)."""
+CONFIRM_THRESHOLD = 0.8148
+"""With confirmation (``voice run --confirm``), the confidence at which a command that moves
+the hand but failed the rejection rules is still put to the speaker ("close hand? say yes or
+no"): a wrong one then costs a "no", not a wrong move. Chosen on the development corpus by
+the same least-cost rule, a question about an out-of-grammar phrase costing one attempt
+(benchmarks/bench_voice.py, evaluate.choose_confirm_threshold; run of 2026-12-15: 0.814795).
+Most doubtful commands are confident but unstable or partly uncovered, so it is high."""
 
 
 DITHER_SEED = 1
@@ -129,8 +136,10 @@ class Recognition:
     """What one utterance was recognised as.
 
     ``command`` None means not understood; ``text`` is the grammar path's words (what a
-    grammar-only recogniser would have answered); ``confidence`` 0..1 (see module doc);
-    ``audio_s`` the utterance length and ``decode_s`` the time both decodes took (s).
+    grammar-only recogniser would have answered) and ``candidate`` the command they form, if
+    any, whatever the rejection rules said (what ``--confirm`` may ask the speaker about);
+    ``confidence`` 0..1 (see module doc); ``audio_s`` the utterance length and ``decode_s``
+    the time both decodes took (s).
     """
 
     command: VoiceCommand | None
@@ -140,6 +149,7 @@ class Recognition:
     decode_s: float
     reason: str = ""
     details: dict[str, Any] = field(default_factory=dict)
+    candidate: VoiceCommand | None = None
 
 
 def read_wav(path: str | Path) -> np.ndarray:
@@ -333,7 +343,7 @@ class Recognizer:
         t0 = time.perf_counter()
         text, ln_g, words = self._decode(audio, "commands")
         _, ln_p, speech = self._decode(audio, "phones")
-        command = parse(text, self.object_ids) if text else None
+        command = candidate = parse(text, self.object_ids) if text else None
         decode_s = time.perf_counter() - t0
         # Speech the phone loop found that the command's words do not cover: a command that
         # explains only part of what was said ("open" + silence for "open a book") is not it.
@@ -348,7 +358,9 @@ class Recognizer:
         }
 
         def result(command: VoiceCommand | None, reason: str) -> Recognition:
-            return Recognition(command, text, confidence, audio_s, decode_s, reason, details)
+            return Recognition(
+                command, text, confidence, audio_s, decode_s, reason, details, candidate
+            )
 
         if command is None:
             return result(None, "no complete command" if text else "no speech")
