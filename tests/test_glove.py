@@ -123,6 +123,24 @@ def test_classifiers_on_held_out_simulated_sets(seed: int):
     assert all(e <= 12.0 for e in result["diameter_error_pct"]), result["diameter_error_pct"]
 
 
+def test_the_sources_svm_results_are_likely_at_the_simulated_accuracy():
+    """The source's SVM scored 26 of 26, 13 of 13 and 29 of 32 (91 %) on its three test sets.
+    At the accuracy our SVM has on each simulated held-out set (ten times the source's size),
+    a classifier tested on the source's few grasps scores that well or better with a
+    probability of at least 5 % (one-sided exact binomial): the source's table and ours can
+    not be told apart at its sample sizes. It is not the issue's bar (our SVM at or above
+    100 / 100 / 91 %), which the simulated wearers do not meet; it fails as soon as our
+    accuracy drops below about 89 % on set 1."""
+    from scipy.stats import binom
+
+    source = [(26, 26), (13, 13), (29, 32)]  # (right, grasps): its footnote 18, Table 2.3
+    for seed in (0, 1):
+        svm = evaluate(generate(seed=seed, scale=10), seed=seed)["svm"]["accuracy"]
+        for (right, n), ours_pct in zip(source, svm, strict=True):
+            p = float(binom.sf(right - 1, n, ours_pct / 100.0))
+            assert p >= 0.05, (seed, right, n, ours_pct, p)
+
+
 def test_without_grasp_to_grasp_variation_the_svm_is_near_perfect():
     """The same wearers and objects with placement, palm gap and joint scatter turned off:
     only sensor noise and wearer differences remain, and the SVM separates the shapes. So
