@@ -157,6 +157,11 @@ BAD_INPUTS = [
     (["grasp", "--object", "C22", "--mass", "3lb"], "'3lb'"),
     (["grasp", "--object", "C22", "--friction", "-0.5"], "'-0.5'"),
     (["grasp", "--object", "C22", "--hold", "-1"], "--hold -1"),
+    # numpy refuses negative seeds: refused up front, before a store or file is opened
+    (["grasp", "--object", "C22", "--seed", "-1"], "--seed -1 must be an integer of 0 or more"),
+    (["teach", "--auto", "--object", "C22", "--seed", "-1"], "--seed -1"),
+    (["dataset", "generate", "--objects", "C22", "--heights", "2.5", "--seed", "-2"], "--seed -2"),
+    (["train", "--hand", "H2", "--kind", "CySp", "--out", "m.pt", "--seed", "-1"], "--seed -1"),
     (["grasp", "--mesh", "missing.obj"], "'missing.obj'"),
     (["grasp", "--mesh", "noface.obj"], "has no faces"),
     (["grasp", "--mesh", "badindex.obj"], "face index '9'"),

@@ -24,8 +24,22 @@ HandOpt = Annotated[
     str, typer.Option("--hand", help="Hand profile: a built-in name (H1, H2) or a .toml path.")
 ]
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON on stdout.")]
+
+
+def check_seed(value: int) -> int:
+    """Typer callback for every ``--seed``: numpy's generators take only seeds of 0 or more,
+    so a negative one is refused here, before a store or output file is opened, instead of
+    ending in a traceback (or a worker's) half-way through the run."""
+    if value < 0:
+        raise HandctlError(f"--seed {value} must be an integer of 0 or more")
+    return value
+
+
 SeedOpt = Annotated[
-    int, typer.Option("--seed", help="Random seed (the simulation is deterministic).")
+    int,
+    typer.Option(
+        "--seed", help="Random seed (the simulation is deterministic).", callback=check_seed
+    ),
 ]
 GuiOpt = Annotated[
     bool, typer.Option("--gui", help="Show the PyBullet window (default: headless).")

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from handctl.cli.common import JsonOpt, load_hand
+from handctl.cli.common import JsonOpt, check_seed, load_hand
 from handctl.cli.output import Output
 from handctl.errors import HandctlError
 
@@ -272,7 +272,10 @@ def generate(
             help="Operator variation: Gaussian noise (sd, servo degrees) on active motors.",
         ),
     ] = 0.0,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the simulation and jitter.")] = 0,
+    seed: Annotated[
+        int,
+        typer.Option("--seed", help="Seed of the simulation and jitter.", callback=check_seed),
+    ] = 0,
     workers: Annotated[
         int | None, typer.Option("--workers", help="Processes (default: one per CPU).")
     ] = None,

@@ -22,6 +22,7 @@ from handctl.cli.common import (
     LengthOpt,
     ObjectOpt,
     ShapeOpt,
+    check_seed,
     load_hand,
 )
 from handctl.cli.output import Output
@@ -57,7 +58,9 @@ OptimizerOpt = Annotated[
         show_default="adam for Cy and CySp, gd for Sp",
     ),
 ]
-SeedOpt = Annotated[int, typer.Option("--seed", help="Seed of the initial weights.")]
+SeedOpt = Annotated[
+    int, typer.Option("--seed", help="Seed of the initial weights.", callback=check_seed)
+]
 HandReq = Annotated[
     str, typer.Option("--hand", help="Hand profile: a built-in name (H1, H2) or a .toml path.")
 ]
