@@ -49,6 +49,17 @@ def test_help_is_fast_and_lists_the_command_groups() -> None:
     assert elapsed < 5.0
 
 
+def test_grasp_help_names_every_controller() -> None:
+    from handctl.control.controllers import CONTROLLERS
+
+    # the help once offered only event and open-loop, though event-mass was accepted
+    proc = run("grasp", "--help", env={"COLUMNS": "200"})
+    assert proc.returncode == 0, proc.stderr
+    line = next(ln for ln in proc.stdout.splitlines() if "--controller" in ln)
+    for name in CONTROLLERS:
+        assert name in line, name
+
+
 @pytest.mark.parametrize("argv", [("--help",), ("profile", "list"), ("grasp", "--help")])
 def test_light_commands_do_not_import_the_simulator_or_plotting(argv: tuple[str, ...]) -> None:
     assert heavy_modules_after(*argv) == []

@@ -90,7 +90,11 @@ def grasp(
         str | None, typer.Option("--db", help="Grasp store for --pattern taught.")
     ] = None,
     controller: Annotated[
-        str, typer.Option(help="event (two-stage, torque-stopped) or open-loop.")
+        str,
+        typer.Option(
+            help="event (two-stage, torque-stopped), event-mass (event with each threshold "
+            "scaled by the object's mass, see --mass) or open-loop."
+        ),
     ] = "event",
     seed: SeedOpt = 0,
     hold: Annotated[float, typer.Option(help="Hold test after release (s).")] = 2.0,
