@@ -309,8 +309,13 @@ def test_model_file_round_trip_is_plain_torch_content(tmp_path: Path, h2, h2_mod
 
 def test_model_for_another_hand_or_profile_version_is_refused(tmp_path: Path, h2, h2_model) -> None:
     path = nw.save_model(h2_model, tmp_path / "m.pt")
-    with pytest.raises(HandctlError, match="trained for hand H2, not H1"):
+    with pytest.raises(HandctlError, match="trained for hand H2, not H1") as err:
         Predictor.load(path, load_profile("H1"))
+    # the model's name once appeared twice ("model N ('m.pt') N was trained ...")
+    assert str(err.value).count(h2_model.name) == 1, str(err.value)
+    with pytest.raises(HandctlError, match="trained for hand H2, not H1") as err:
+        nw.load_model(path, load_profile("H1"))
+    assert str(err.value).startswith(f"model {h2_model.name} ('{path}') was trained"), err.value
     assert h2.source_path is not None
     edited = tmp_path / "H2.toml"
     edited.write_text(

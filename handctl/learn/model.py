@@ -166,21 +166,26 @@ class GraspModel:
         return mlp_forward(self.weights, xs, prefix="a")
 
     # -- checks ------------------------------------------------------------------------
-    def check_profile(self, profile: HandProfile, *, source: str = "model") -> None:
-        """Refuse a hand this model was not trained for (name, digest or motors differ)."""
+    def check_profile(self, profile: HandProfile, *, source: str | None = None) -> None:
+        """Refuse a hand this model was not trained for (name, digest or motors differ).
+
+        ``source`` is how the message names the model (callers add its file); by default
+        ``model <name>``. It is the whole label: the name is not added again after it.
+        """
+        label = source or f"model {self.name}"
         if profile.name != self.hand:
             raise ModelError(
-                f"{source} {self.name} was trained for hand {self.hand}, not {profile.name}; "
+                f"{label} was trained for hand {self.hand}, not {profile.name}; "
                 f"use --hand {self.hand} or train a model for {profile.name}"
             )
         if list(self.motors) != profile.motor_names:
             raise ModelError(
-                f"{source} {self.name} drives motors {', '.join(self.motors)}, but profile "
+                f"{label} drives motors {', '.join(self.motors)}, but profile "
                 f"{profile.name} has {', '.join(profile.motor_names)}; retrain for this profile"
             )
         if profile.digest != self.profile_digest:
             raise ModelError(
-                f"{source} {self.name} was trained for another version of profile "
+                f"{label} was trained for another version of profile "
                 f"{profile.name} (digest {self.profile_digest[:12]}, this profile "
                 f"{profile.digest[:12]}); retrain it with `handctl train --hand {profile.name}`"
             )
