@@ -181,3 +181,16 @@ def test_calibrate_current_cli_over_the_emulator_and_grasp_uses_the_file(tmp_pat
             cwd=tmp_path)  # fmt: skip
     assert r.returncode == 2 and "cannot open port" in r.stderr
     assert load_calibration(tmp_path / data["file"], H2).to_json() == cal.to_json()  # untouched
+
+
+def test_a_failed_calibration_leaves_no_empty_calibration_folder(tmp_path: Path) -> None:
+    # the default calibration/ folder was once made before the port was even opened
+    r = run("calibrate", "current", "--hand-id", "lab-h2", "--port", str(tmp_path / "gone"),
+            cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "cannot open port" in r.stderr
+    r = run("calibrate", "thresholds", "--hand-id", "lab-h2", "--db", "none.sqlite", cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert not (tmp_path / "calibration").exists()
+    r = run("calibrate", "servo", "--hand-id", "lab-h2", "--range", "M=550:1700", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "calibration" / "lab-h2.json").is_file()

@@ -69,11 +69,14 @@ def _open_file(
     check_hand_id(hand_id)
     if out is None:
         folder = calibration_dir()
-        folder.mkdir(parents=True, exist_ok=True)
         path = folder / f"{hand_id}.json"
+        # The folder is made by _save, once there is a measurement to write: a run that
+        # fails (no port, a lost hand, an empty store) leaves no empty calibration/ behind.
+        if folder.exists():
+            check_output_path(path, (".json",), what="--out")
     else:
         path = Path(out)
-    check_output_path(path, (".json",), what="--out")
+        check_output_path(path, (".json",), what="--out")
     if path.exists() and not fresh:
         cal = load_calibration(path, profile)  # stale/foreign -> one line (use --fresh)
         if cal.hand_id != hand_id:
@@ -88,6 +91,10 @@ def _open_file(
 def _save(cal: Calibration, path: Path, section: str, values: dict[str, Any]) -> dict[str, Any]:
     """Put ``values`` into the file's ``section`` (the others kept), write it, summarise it."""
     getattr(cal, section).update(values)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)  # the default calibration/ folder
+    except OSError as exc:
+        raise HandctlError(f"cannot create {str(path.parent)!r}: {exc.strerror}") from None
     cal.save(path)
     data = cal.to_json()
     return {
