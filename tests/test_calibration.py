@@ -194,3 +194,14 @@ def test_a_failed_calibration_leaves_no_empty_calibration_folder(tmp_path: Path)
     r = run("calibrate", "servo", "--hand-id", "lab-h2", "--range", "M=550:1700", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert (tmp_path / "calibration" / "lab-h2.json").is_file()
+
+
+def test_calibrate_help_and_a_missing_port() -> None:
+    # markdown help ate "<hand-id>" ("file calibration/.json"); --port spoke of --backend
+    r = run("calibrate", "current", "--help", env={"COLUMNS": "200"})
+    assert r.returncode == 0, r.stderr
+    assert "calibration/HAND-ID.json" in r.stdout and "calibration/.json" not in r.stdout
+    assert "--backend" not in r.stdout
+    r = run("calibrate", "current", "--hand-id", "lab-h2")
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert r.stderr.startswith("handctl: error: calibrate current needs --port")

@@ -17,7 +17,6 @@ from handctl.cli.common import (
     BaudOpt,
     HandOpt,
     JsonOpt,
-    PortOpt,
     ProtocolOpt,
     backend_options,
     load_hand,
@@ -41,11 +40,21 @@ app = typer.Typer(
 
 HandIdOpt = Annotated[
     str,
-    typer.Option("--hand-id", help="Name of the physical hand (file calibration/<id>.json)."),
+    typer.Option("--hand-id", help="Name of the physical hand (file calibration/HAND-ID.json)."),
 ]
 OutOpt = Annotated[
     str | None,
-    typer.Option("--out", help="Calibration file to write (default: calibration/<hand-id>.json)."),
+    typer.Option("--out", help="Calibration file to write (default: calibration/HAND-ID.json)."),
+]
+# Not common.PortOpt: its help and the backend's message speak of --backend serial, an option
+# calibrate does not have (it always talks to the serial hand).
+PortOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--port",
+        help="Serial port of the hand: a device path (/dev/ttyACM0), the link `handctl "
+        "emulate` made, or a URL such as socket://host:port. Required.",
+    ),
 ]
 FreshOpt = Annotated[
     bool,
@@ -160,6 +169,11 @@ def current(
     from handctl.plugins import backend_factory
 
     output = Output(json_out)
+    if port is None:
+        raise HandctlError(
+            "calibrate current needs --port: a device path (/dev/ttyACM0), the link "
+            "`handctl emulate` made, or a URL such as socket://host:port"
+        )
     profile = load_hand(hand)
     cal, path = _open_file(profile, hand_id, out, fresh)
     options = backend_options(
