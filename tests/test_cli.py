@@ -219,6 +219,14 @@ def test_bad_output_paths_fail_before_any_work(
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_long_note_stays_one_line_when_stderr_is_captured(tmp_path: Path) -> None:
+    # rich once wrapped stderr at 80 columns: one note became two lines in a log
+    db = "a-grasp-store-with-a-rather-long-name-" * 3 + ".sqlite"
+    proc = run("dataset", "list", "--db", db, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == f"no grasp store at {db} yet\n"
+
+
 def test_json_mode_errors_keep_stdout_empty(tmp_path: Path) -> None:
     proc = run("grasp", "--object", "C99", "--json", cwd=tmp_path)
     assert proc.returncode == 2 and proc.stdout == ""

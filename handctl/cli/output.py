@@ -48,6 +48,10 @@ class Output:
             # Piped or captured: rich would assume 80 columns and squash the tables.
             self.console.width = 120
         self.err = Console(stderr=True, highlight=False)
+        if not self.err.is_terminal:
+            # Captured or logged: rich would break a message at 80 columns, so a note or a
+            # warning (one line each) would reach a log or a test as two.
+            self.err.soft_wrap = True
 
     def result(self, data: dict[str, Any] | list[Any], render: Render) -> None:
         """Print the command's result: ``data`` as JSON, or ``render(console)`` for people."""
