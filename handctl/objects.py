@@ -444,6 +444,24 @@ def lowest_finger_z_m(profile: HandProfile) -> float | None:
     return min((f.base_mm[2] - f.links[0].width_mm / 2.0) / 1e3 for f in profile.fingers)
 
 
+def check_height(profile: HandProfile, height_in: float, *, height_unit: str = "in") -> None:
+    """Refuse a height ``height_in`` (inches, downwards) outside 0 < H <= the profile's
+    ``dimensions.max_height_in``, whatever the object; the message shows ``height_unit``.
+
+    Apart from :func:`check_graspable` so that a command that learns its object late (the
+    glove's grasp by demonstration) can refuse a bad --height before it starts.
+    """
+    h_max = profile.dimensions.max_height_in
+    if not (math.isfinite(height_in) and 0.0 < height_in <= h_max):
+        h_m = in_to_m(height_in) if math.isfinite(height_in) else height_in
+        shown = format_length(h_m, height_unit) if math.isfinite(h_m) else f"{height_in}"
+        raise ObjectSpecError(
+            f"height {shown} is outside {profile.name}'s range 0 < H <= "
+            f"{format_length(in_to_m(h_max), height_unit)} (measured down from the index "
+            "metacarpal)"
+        )
+
+
 def check_graspable(
     profile: HandProfile,
     obj: ObjectSpec,
@@ -475,15 +493,7 @@ def check_graspable(
             f"diameter {shown} is smaller than {hand}'s smallest graspable "
             f"{profile.dimensions.min_diameter_mm:g} mm"
         )
-    h_max = profile.dimensions.max_height_in
-    if not (math.isfinite(height_in) and 0.0 < height_in <= h_max):
-        h_m = in_to_m(height_in) if math.isfinite(height_in) else height_in
-        shown = format_length(h_m, height_unit) if math.isfinite(h_m) else f"{height_in}"
-        raise ObjectSpecError(
-            f"height {shown} is outside {hand}'s range 0 < H <= "
-            f"{format_length(in_to_m(h_max), height_unit)} (measured down from the index "
-            "metacarpal)"
-        )
+    check_height(profile, height_in, height_unit=height_unit)
     z_low = lowest_finger_z_m(profile)
     top = -in_to_m(height_in) + obj.length_m
     if z_low is not None and top < z_low:

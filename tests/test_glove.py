@@ -360,6 +360,13 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path: Path):
     one_line_error(
         run("glove", "grasp", "--simulate", "UO1", cwd=tmp_path), "UO1", "cylinders and spheres"
     )
+    # a bad --height was once found only after the glove's object was recognised
+    for height in ("-1", "nan", "9in"):
+        one_line_error(
+            run("glove", "grasp", "--simulate", "S2", "--height", height, cwd=tmp_path),
+            "height",
+            "outside H2's range 0 < H <= 6",
+        )
     one_line_error(
         run("glove", "calibrate", "--simulate", "--out", str(tmp_path / "c.txt"), cwd=tmp_path),
         "--out",

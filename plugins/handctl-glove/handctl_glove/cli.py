@@ -543,7 +543,7 @@ def grasp_cmd(
     the simulated operator, and the hand grasps it with the two-stage controller.
     """
     from handctl.cli.common import check_backend, check_controller, load_hand
-    from handctl.objects import parse_height
+    from handctl.objects import check_height, parse_height
     from handctl.units import parse_length
 
     output = Output(json_out)
@@ -551,6 +551,9 @@ def grasp_cmd(
     backend = check_backend(backend)
     controller = check_controller(controller)
     height_in = parse_height(height)
+    # Checked now, not when the object is recognised: else the session starts and ends in
+    # a failed grasp (three lines) instead of one line before anything runs.
+    check_height(profile, height_in)
     length_m = parse_length(length, what="--length") if length is not None else None
     _check_positive(timeout, "--timeout", "seconds")
     kind = _one_source(port, csv, simulate)
