@@ -334,6 +334,17 @@ def test_calibrate_and_record_round_trip_over_the_emulated_port(tmp_path: Path):
     assert np.all((bends > 0.2) & (bends < 1.0))  # holding a can: part-way to a fist
 
 
+def test_grasp_help_names_every_controller():
+    from handctl.control.controllers import CONTROLLERS
+
+    # the help once offered event and open-loop only, though event-mass was accepted
+    proc = run("glove", "grasp", "--help", env={"COLUMNS": "200"})
+    assert proc.returncode == 0, proc.stderr
+    line = next(ln for ln in proc.stdout.splitlines() if "--controller" in ln)
+    for name in CONTROLLERS:
+        assert name in line, name
+
+
 def test_bad_input_is_one_line_and_writes_nothing(tmp_path: Path):
     out = tmp_path / "x.csv"
     one_line_error(

@@ -530,7 +530,13 @@ def grasp_cmd(
     length: Annotated[
         str | None, typer.Option(help="A recognised cylinder's length (default: the palm span).")
     ] = None,
-    controller: Annotated[str, typer.Option(help="event or open-loop.")] = "event",
+    controller: Annotated[
+        str,
+        typer.Option(
+            help="event (two-stage), event-mass (event at the profile's default mass: a "
+            "glove cannot weigh the object) or open-loop."
+        ),
+    ] = "event",
     timeout: Annotated[float, typer.Option(help="Wait this long for a steady grasp (s).")] = 20.0,
     baudrate: BaudOpt = 115200,
     seed: SeedOpt = 0,
