@@ -344,6 +344,14 @@ def test_cli_import_of_a_bad_csv_names_row_and_column(tmp_path: Path) -> None:
     assert not (tmp_path / "g.sqlite").exists()
 
 
+def test_cli_list_refuses_an_unknown_role(tmp_path: Path) -> None:
+    # a misspelt role once listed nothing, exit 0, as if no grasp had it
+    proc = run("dataset", "list", "--role", "tset", cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert "unknown --role 'tset'; allowed: train, test, unknown, irregular, custom" in proc.stderr
+    assert proc.stdout == "" and not (tmp_path / "data").exists()
+
+
 def test_cli_list_without_a_store_is_empty_and_creates_nothing(tmp_path: Path) -> None:
     proc = run("dataset", "list", "--json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr

@@ -71,12 +71,21 @@ def list_grasps(
     hand: HandFilter = None,
     object_id: ObjectFilter = None,
     role: Annotated[
-        str | None, typer.Option("--role", help="Only objects of this role (train, test, ...).")
+        str | None,
+        typer.Option(
+            "--role",
+            help="Only objects of this role: train, test, unknown, irregular or custom.",
+        ),
     ] = None,
     db: DbOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
     """List stored grasps (angles in servo degrees, heights in inches)."""
+    from handctl.learn.store import ROLES
+
+    # Roles are a fixed set: a misspelt one would otherwise list nothing, as if none matched.
+    if role is not None and role not in ROLES:
+        raise HandctlError(f"unknown --role {role!r}; allowed: {', '.join(ROLES)}")
     out = Output(json_out)
     path = _db_path(db)
     if not path.exists():
