@@ -68,6 +68,14 @@ BAD_PLANS = [
     ),
     (SMALL_PLAN.replace('model = "oracle"', 'kind = "Cz"\nhidden = 5\niterations = 9'), "kind"),
     (SMALL_PLAN.replace("hold_s = 0.5", "hold_s = -1"), "key plan.hold_s"),
+    # a negative seed once ended the run in a worker's traceback, results file created
+    (SMALL_PLAN.replace("seed = 3", "seed = -1"), "key plan.seed: Input should be greater"),
+    (
+        SMALL_PLAN.replace(
+            'model = "oracle"', 'kind = "CySp"\nhidden = 5\niterations = 9\nseed = -2'
+        ),
+        "key predictor[2].seed",
+    ),
     (SMALL_PLAN.replace('name = "oracle"', 'name = "short"'), "predictor[2].name"),
     (
         SMALL_PLAN + '\n[[object]]\nid = "cup"\nshape = "mesh"\nmesh = "meshes/none.obj"\n',
@@ -101,6 +109,13 @@ def test_plan_paths_are_relative_to_the_plan_file(tmp_path: Path) -> None:
     assert fruit.diameter_in == pytest.approx(3.1)
     assert fruit.length_m == pytest.approx(0.076)
     assert fruit.mass_kg == 0.12
+
+
+def test_cli_negative_plan_seed_is_one_line_and_writes_nothing(tmp_path: Path) -> None:
+    plan = _write(tmp_path, SMALL_PLAN.replace("seed = 3", "seed = -1"))
+    proc = cli("batch", "run", str(plan), "--out", str(tmp_path / "r.sqlite"), cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert "key plan.seed" in proc.stderr and not (tmp_path / "r.sqlite").exists()
 
 
 def test_cli_bad_plan_is_one_line_and_exit_2(tmp_path: Path) -> None:

@@ -53,7 +53,9 @@ class PlanSection(_Strict):
     heights_in: Annotated[list[float | str], Field(min_length=1)]
     controllers: Annotated[list[str], Field(min_length=1)]
     repeats: Annotated[int, Field(ge=1, le=1000)] = 1
-    seed: int = 0
+    # ge=0: numpy's generators refuse negative seeds, which ended a run in a worker's
+    # traceback after the results file was created.
+    seed: Annotated[int, Field(ge=0)] = 0
     hold_s: Annotated[Number, Field(gt=0, le=60)] = 2.0
     """Hold test length after the string is released (s)."""
     shake: bool = False
@@ -72,7 +74,7 @@ class PredictorSection(_Strict):
     hidden: Annotated[int, Field(ge=1, le=256)] | None = None
     iterations: Annotated[int, Field(ge=1, le=100_000)] | None = None
     optimizer: str | None = None
-    seed: int = 0
+    seed: Annotated[int, Field(ge=0)] = 0
     db: str | None = None
     """A grasp store: what ``taught`` searches, or what a network trains on (default: a data
     set generated on the simulated hand)."""
