@@ -120,6 +120,14 @@ def test_profile_validate_json_by_path(tmp_path: Path) -> None:
     assert data["digest"] == load_profile("H1").digest and data["path"] == str(path.resolve())
 
 
+def test_profile_validate_prints_one_line() -> None:
+    # the 64-hex digest once wrapped onto a second line past 120 columns
+    proc = run("profile", "validate", "H1")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.count("\n") == 1, proc.stdout
+    assert proc.stdout.rstrip().endswith(f"digest {load_profile('H1').digest}")
+
+
 def test_objects_list_json_normalises_against_the_hand() -> None:
     proc = run("objects", "list", "--hand", "H2", "--json")
     assert proc.returncode == 0, proc.stderr

@@ -172,7 +172,8 @@ def validate(
     def render(console: Console) -> None:
         console.print(
             f"[green]ok[/] {data['path']}: hand {profile.name}, "
-            f"{len(profile.motors)} motors, digest {profile.digest}"
+            f"{len(profile.motors)} motors, digest {profile.digest}",
+            soft_wrap=True,  # one line whatever the path's length: scripts read the digest
         )
 
     Output(json_out).result(data, render)
