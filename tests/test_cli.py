@@ -323,6 +323,14 @@ def test_profile_urdf_to_stdout_and_file(tmp_path: Path) -> None:
     assert root.tag == "robot" and root.get("name") == "H1"
     assert root.find("joint/mimic") is not None
     assert [p.name for p in tmp_path.iterdir()] == ["h1.urdf"]
+    proc = run("profile", "urdf", "H2", "-o", "h2.urdf", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    root = ET.parse(tmp_path / "h2.urdf").getroot()
+    assert data["hand"] == "H2" and data["output"] == "h2.urdf" and "urdf" not in data
+    assert data["joints"] == len(root.findall("joint")) and data["mimic_joints"] >= 1
+    data = json.loads(run("profile", "urdf", "H1", "--json").stdout)
+    assert data["output"] is None and ET.fromstring(data["urdf"]).get("name") == "H1"
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="DISPLAY is an X11/Wayland notion")

@@ -186,8 +186,14 @@ def urdf(
         str | None,
         typer.Option("--output", "-o", help="Write to this .urdf file (default: stdout)."),
     ] = None,
+    json_out: JsonOpt = False,
 ) -> None:
-    """Export the hand as standard URDF (coupled joints as mimic tags)."""
+    """Export the hand as standard URDF (coupled joints as mimic tags).
+
+    With --json: {"hand", "output" (the file, or null), "links", "joints", "mimic_joints",
+    "urdf" (the document, when no --output is given)}."""
+    import xml.etree.ElementTree as ET
+
     from handctl.outfiles import check_output_path, write_text_atomic
 
     profile = load_hand(name_or_path)
@@ -196,8 +202,23 @@ def urdf(
     from handctl.hardware.sim.urdf import build_urdf
 
     text = build_urdf(profile, export=True)
-    if output is None:
-        sys.stdout.write(text if text.endswith("\n") else text + "\n")
+    text = text if text.endswith("\n") else text + "\n"
+    if output is None and not json_out:
+        sys.stdout.write(text)
         return
-    write_text_atomic(output, text if text.endswith("\n") else text + "\n")
-    Output(False).note(f"wrote {output} (URDF of {profile.name})")
+    if output is not None:
+        write_text_atomic(output, text)
+    if not json_out:
+        Output(False).note(f"wrote {output} (URDF of {profile.name})")
+        return
+    root = ET.fromstring(text)
+    data = {
+        "hand": profile.name,
+        "output": output,
+        "links": len(root.findall("link")),
+        "joints": len(root.findall("joint")),
+        "mimic_joints": len(root.findall("joint/mimic")),
+    }
+    if output is None:
+        data["urdf"] = text
+    Output(True).result(data, lambda console: None)
