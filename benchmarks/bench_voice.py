@@ -28,6 +28,14 @@ espeak-ng's voices as a population (to synthetic speech), not to one test speake
 unadapted figures of the same run are its baseline, and the unadapted recogniser with its
 threshold chosen on the same six held-out speakers is the like-for-like one.
 
+With confirmation (``voice run --confirm``, evaluate.Condition.confirm_figures), measured on
+the same decodes: each speaker answers "yes" or "no" with their own recording of the word.
+
+Own-voice adaptation, also in the same run: every speaker fits a transform on their own
+reading of every command (renditions 2 and 3, quiet) and then tries with renditions 0 and 1
+(at most two attempts), thresholds chosen on the development speakers doing the same. The
+baseline is the unadapted recogniser on the same two renditions.
+
 Aim: 0 false commands with at least 90 % first-try recognition.
 """
 
@@ -185,6 +193,61 @@ def adapted(
     return figures, held, tests
 
 
+OWN_VOICE_RENDITIONS = (2, 3)
+"""Renditions each speaker records to adapt the recogniser to their own voice (the two
+pitches); the first two renditions (the two speeds), never adapted on, are then the tries."""
+
+
+def own_voice(
+    ids: Sequence[str], synth: C.Synthesizer, commands: Sequence[Any], workdir: Path
+) -> tuple[dict[str, Any], list[E.Condition]]:
+    """Every speaker adapts the recogniser to their own voice, as docs/voice.md tells a user
+    to: a transform fitted on their own reading of every command (renditions 2 and 3,
+    quiet), then their tries are renditions 0 and 1 (at most two attempts), quiet and noisy.
+    The threshold and confirm threshold are chosen on the development speakers doing the
+    same, then the test speakers are decoded once: (figures, test conditions)."""
+    from handctl_voice.adapt import Sample, fit_mllr
+
+    def run(speakers: Sequence[C.Speaker], oog: Sequence[str]) -> list[E.Condition]:
+        merged = [E.Condition("quiet"), E.Condition("noisy")]
+        for sp in speakers:
+            samples = [
+                Sample(synth.speech(u.text, sp, C.RENDITIONS[r]), u.text)
+                for u in C.utterances([sp], commands, ())
+                for r in OWN_VOICE_RENDITIONS
+            ]
+            fit = fit_mllr(samples, workdir / f"own-{sp.name}.mllr", object_ids=ids)
+            rec = Recognizer(ids, mllr=fit.path)
+            for cond in merged:
+                part = E.run_condition(
+                    cond.name,
+                    rec,
+                    synth,
+                    speakers,
+                    commands,
+                    oog,
+                    noisy=cond.name == "noisy",
+                    cache=True,
+                    only=lambda u, sp=sp: u.speaker == sp,
+                    first_renditions=min(OWN_VOICE_RENDITIONS),
+                )
+                cond.attempts += part.attempts
+        return merged
+
+    dev = run(C.DEV_SPEAKERS, C.DEV_OUT_OF_GRAMMAR)
+    threshold = E.choose_threshold(dev)
+    confirm_threshold = E.choose_confirm_threshold(dev, threshold)
+    tests = run(C.TEST_SPEAKERS, C.TEST_OUT_OF_GRAMMAR)
+    figures: dict[str, Any] = {
+        "own_voice_threshold_chosen_on_dev": round(threshold, 4),
+        "own_voice_confirm_threshold_chosen_on_dev": round(confirm_threshold, 4),
+        **_figures("own_voice_", tests, threshold),
+        **_by_kind("own_voice_", tests, threshold),
+        **_confirm("own_voice_confirm_", tests, threshold, confirm_threshold),
+    }
+    return figures, tests
+
+
 def main() -> dict[str, Any]:
     ids = list(catalog())
     # The corpus and every decode are kept in the user's cache (corpus.default_cache_dir), so
@@ -229,7 +292,7 @@ def main() -> dict[str, Any]:
             ours["first_try_rate"], 3
         )
         figures[f"unadapted_held_out_threshold_{test.name}_false_commands"] = ours["false_commands"]
-    runs = {}
+    runs: dict[Any, tuple[list[E.Condition], list[E.Condition]]] = {}
     with tempfile.TemporaryDirectory(prefix="handctl-bench-mllr-") as tmp:
         for with_noisy in (False, True):
             adapted_figures, held, adapted_tests = adapted(
@@ -237,6 +300,19 @@ def main() -> dict[str, Any]:
             )
             figures.update(adapted_figures)
             runs[with_noisy] = (held, adapted_tests)
+    # Own-voice adaptation; its baseline: the unadapted decodes of the same two renditions.
+    first_two = [
+        E.Condition(t.name, [a for a in t.attempts if a.rendition < min(OWN_VOICE_RENDITIONS)])
+        for t in tests
+    ]
+    figures.update(_figures("own_voice_baseline_", first_two, DEFAULT_THRESHOLD))
+    figures.update(
+        _confirm("own_voice_baseline_confirm_", first_two, DEFAULT_THRESHOLD, CONFIRM_THRESHOLD)
+    )
+    with tempfile.TemporaryDirectory(prefix="handctl-bench-own-") as tmp:
+        own_figures, own_tests = own_voice(ids, synth, commands, Path(tmp))
+    figures.update(own_figures)
+    runs["own"] = ([], own_tests)
     dump = os.environ.get("HANDCTL_VOICE_BENCH_DUMP")
     if dump:  # every attempt, for looking into the figures (not needed for them)
         import pickle

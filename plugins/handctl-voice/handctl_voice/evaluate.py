@@ -210,14 +210,18 @@ def condition_files(
     snr_db: float = NOISE_SNR_DB,
     renditions: int = len(RENDITIONS),
     only: Callable[[Utterance], bool] | None = None,
+    first_renditions: int | None = None,
 ) -> Iterator[tuple[int, int, Utterance, int, Path]]:
     """(job index, job count, utterance, rendition, WAV) of every utterance of a condition
     (see :func:`run_condition`), the noise kind and seed of each fixed by its place in the
-    whole condition; with ``only``, just the utterances it accepts (made on demand)."""
+    whole condition; with ``only``, just the utterances it accepts, and with
+    ``first_renditions``, just their first renditions (made on demand)."""
     items = utterances(speakers, commands, out_of_grammar)
     jobs = [(u, r) for u in items for r in range(renditions if u.command is not None else 1)]
     for i, (u, r) in enumerate(jobs):
         if only is not None and not only(u):
+            continue
+        if first_renditions is not None and r >= first_renditions:
             continue
         path = synth.speech(u.text, u.speaker, RENDITIONS[r])
         if noisy:
@@ -239,6 +243,7 @@ def run_condition(
     progress: Callable[[float], None] | None = None,
     cache: bool = False,
     only: Callable[[Utterance], bool] | None = None,
+    first_renditions: int | None = None,
 ) -> Condition:
     """Decode every utterance of ``speakers`` x ``commands`` in ``renditions`` renditions
     (out-of-grammar phrases in the first only), quiet or mixed with noise (kinds in turn).
@@ -246,7 +251,8 @@ def run_condition(
     With ``cache``, each decode is kept beside its WAV file under the recogniser's
     fingerprint and reused by a later run with the same recogniser (its ``decode_s`` is the
     time the decode took when it was made). With ``only``, just the utterances it accepts are
-    decoded, each with the same audio (noise kind and seed) as in the whole condition."""
+    decoded, and with ``first_renditions`` just their first renditions, each with the same
+    audio (noise kind and seed) as in the whole condition."""
     saved = recognizer.threshold
     recognizer.threshold = 0.0  # keep every confidence; figures() applies the threshold
     fingerprint = recognizer.fingerprint if cache else ""
@@ -260,6 +266,7 @@ def run_condition(
         snr_db=snr_db,
         renditions=renditions,
         only=only,
+        first_renditions=first_renditions,
     )
     try:
         for i, n_jobs, u, r, path in files:
