@@ -318,7 +318,7 @@ def generate(
     def render(console: Console) -> None:
         console.print(
             f"stored {result.count} of {result.jobs} {profile.name} grasps in {result.db} "
-            f"({result.seconds:.1f} s, {result.workers} workers)"
+            f"({result.seconds:.1f} s, {result.workers} worker{'' if result.workers == 1 else 's'})"
         )
         if result.skipped:
             from rich.table import Table
