@@ -265,6 +265,37 @@ def test_confirm_asks_about_a_doubtful_move_but_never_acts_on_a_doubtful_answer(
         assert final != pytest.approx(_clamped(120.0))
 
 
+def test_voice_run_confirm_asks_about_a_wav_command_the_rules_turned_down(
+    tmp_path: Path, synth: C.Synthesizer
+) -> None:
+    """A real clip: en-029+m5's "grasp s five at one inches" decodes right, confidently
+    (0.99), but 1.1x faster it is S3, so the stability rule turns it down. With --confirm it
+    is asked about and a "yes" (the same voice) does it; without, it is not understood."""
+    sp = C.TEST_SPEAKERS[10]
+    grasp = synth.speech("grasp s five at one inches", sp, C.RENDITIONS[0])
+    yes = synth.speech("yes", sp, C.RENDITIONS[0])
+    rec = Recognizer(IDS)
+    said = rec.recognize_file(grasp)
+    assert said.command is None and said.reason.startswith("unstable")
+    assert said.candidate == VoiceCommand("grasp", "S5", 1.0) and said.confidence > 0.8148
+
+    def voice_run(*extra: str) -> dict:
+        done = run(
+            "voice", "run", "--wav", str(grasp), "--wav", str(yes), *extra, "--json", cwd=tmp_path
+        )
+        assert done.returncode == 0, done.stderr
+        return json.loads(done.stdout)
+
+    data = voice_run("--confirm")
+    assert [c["command"] for c in data["commands"]] == ["grasp S5 at 1", "yes"]
+    assert [c["action"] for c in data["commands"]] == ["awaiting confirmation", "grasp S5 at 1"]
+    assert len(data["grasps"]) == 1
+    for extra in ((), ("--confirm", "--confirm-threshold", "1")):
+        data = voice_run(*extra)
+        assert data["commands"][0]["action"] == "not understood", extra
+        assert data["grasps"] == []
+
+
 def _attempt(
     speaker: C.Speaker,
     said: VoiceCommand | None,

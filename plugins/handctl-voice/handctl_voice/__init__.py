@@ -57,6 +57,9 @@ class Heard:
 
 HeardSource = Callable[[], Iterator[Heard]]
 
+IDLE_WAIT_S = 0.05
+"""Longest a scripted session waits for its source in one control period (s, wall time)."""
+
 
 class VoiceCommands(Modality):
     """Voice commands: "close hand", "half hand", "open hand", "grasp <object> at <height>",
@@ -129,7 +132,13 @@ class VoiceCommands(Modality):
             self._moving = False
         if not self._source_done:
             try:
-                item = self._queue.get_nowait()
+                # A scripted session waiting for its next command gives the source thread
+                # the processor: polled without a pause, the control loop kept the GIL so
+                # busy that decoding a WAV file crawled (minutes for one "yes"). It still
+                # polls the hand every IDLE_WAIT_S, so the backend's guard keeps running.
+                item = (
+                    self._queue.get(timeout=IDLE_WAIT_S) if scripted else self._queue.get_nowait()
+                )
             except queue.Empty:
                 return []
             if isinstance(item, BaseException):
