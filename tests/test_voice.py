@@ -331,20 +331,29 @@ def test_confirm_figures_follow_the_dialogue() -> None:
         for r in (0, 1):
             attempts.append(_attempt(sp, yes, "yes", r, yes, yes, 1.0))
             attempts.append(_attempt(sp, no, "no", r, no_heard_as, no_heard_as, 1.0))
+    # c: "close hand" heard as "half hand"; c's "no" heard as "close hand", which replaces
+    # the waiting command and is asked about in turn; c's "yes" then does it: a first try.
+    c = C.Speaker("en-029", "m5")
+    attempts += [
+        _attempt(c, close, "close hand", 0, half, half, 1.0),
+        _attempt(c, yes, "yes", 0, yes, yes, 1.0),
+        _attempt(c, no, "no", 0, close, close, 1.0),
+    ]
     cond = E.Condition("quiet", attempts)
     fig = cond.confirm_figures(0.5, 0.8)
-    assert fig["trials"] == 3 and fig["out_of_grammar"] == 1
-    assert fig["first_try_rate"] == pytest.approx(1 / 3)
-    assert fig["mean_attempts"] == pytest.approx(1.5)  # 1 and 2 attempts
+    assert fig["trials"] == 4 and fig["out_of_grammar"] == 1
+    assert fig["first_try_rate"] == pytest.approx(2 / 4)
+    assert fig["mean_attempts"] == pytest.approx(4 / 3)  # 1, 2 and 1 attempts
     assert fig["never_understood"] == 1 and fig["false_commands"] == 1
-    assert fig["prompts"] == 5 and fig["out_of_grammar_prompts"] == 1
-    # Asking about nothing the rules turned down: "close hand" is lost, the rest is the same.
+    assert fig["prompts"] == 7 and fig["out_of_grammar_prompts"] == 1
+    # Asking about nothing the rules turned down: a's "close hand" is lost, the rest is the same.
     strict = cond.confirm_figures(0.5, 1.01)
-    assert strict["first_try_rate"] == 0.0 and strict["never_understood"] == 2
-    assert strict["false_commands"] == 1 and strict["prompts"] == 4
-    # Without confirmation the same decodes do wrong things 5 times: C19 for a and for b,
-    # "half hand" for the phrase, and b's "no" (said as a command) heard as "yes" twice.
-    assert cond.figures(0.5)["false_commands"] == 5
+    assert strict["first_try_rate"] == pytest.approx(1 / 4) and strict["never_understood"] == 2
+    assert strict["false_commands"] == 1 and strict["prompts"] == 6
+    # Without confirmation the same decodes do wrong things 7 times: C19 for a and for b,
+    # "half hand" for the phrase and for c, b's "no" (said as a command) heard as "yes"
+    # twice and c's as "close hand".
+    assert cond.figures(0.5)["false_commands"] == 7
 
 
 def test_voice_run_grasp_command_runs_a_grasp(tmp_path: Path) -> None:

@@ -115,9 +115,10 @@ class Condition:
         otherwise (an out-of-grammar phrase: "no"), with their own recording of that word in
         the same rendition as the command, held to the full rules. A "yes" heard does the
         command (the wrong one: a false command); anything else drops it and the speaker
-        says the command again (an answer heard as another command is asked about in turn,
-        and answered "no"). "stop" acts at once, as without confirmation. Trials are the
-        commands other than "yes" and "no", which serve as the answers. Extra keys:
+        says the command again (an answer heard as another command that moves the hand
+        replaces the waiting one and is asked about in turn, once). "stop" acts at once, as
+        without confirmation. Trials are the commands other than "yes" and "no", which serve
+        as the answers. Extra keys:
         ``prompts`` (confirmations asked), ``out_of_grammar_prompts`` (of them, about an
         out-of-grammar phrase: a "no" the speaker has to say about nothing they asked for),
         ``answers_missed`` (answers not understood).
@@ -139,8 +140,10 @@ class Condition:
 
         prompts = missed = oog_prompts = 0
 
-        def confirmed(a: Attempt, asked: VoiceCommand, truth: VoiceCommand | None) -> bool:
-            """Whether the speaker's answer to "``asked``?" is heard as "yes"."""
+        def confirmed(
+            a: Attempt, asked: VoiceCommand, truth: VoiceCommand | None
+        ) -> VoiceCommand | None:
+            """The command done after the speaker answers "``asked``?" (None: none)."""
             nonlocal prompts, missed, oog_prompts
             for _ in range(2):  # the answer, and one more if it was heard as a command
                 prompts += 1
@@ -149,13 +152,13 @@ class Condition:
                 reply = strict(answers.get((a.utterance.speaker, want, a.rendition)))
                 if reply is None:
                     missed += 1
-                    return False
+                    return None
                 if reply.kind == "yes":
-                    return True
+                    return asked
                 if not reply.moves_hand:
-                    return False  # "no"; or "stop", which drops it and holds a still hand
-                asked = reply
-            return False
+                    return None  # "no"; or "stop", which drops it and holds a still hand
+                asked = reply  # it replaces the waiting command and is asked about
+            return None
 
         by_trial: dict[tuple[Any, ...], list[Attempt]] = {}
         for a in self.attempts:
@@ -176,8 +179,10 @@ class Condition:
                 got = heard(a)
                 if got is None or got.kind in ("yes", "no"):
                     continue  # not understood, or nothing waits for an answer
-                if got.moves_hand and not confirmed(a, got, truth):
-                    continue
+                if got.moves_hand:
+                    got = confirmed(a, got, truth)
+                    if got is None:
+                        continue
                 if got == truth:
                     understood += 1
                     attempts_total += k
