@@ -57,32 +57,29 @@ class Condition:
         speaker's, a kind of command's), to score a part of it without decoding again."""
         return Condition(self.name, [a for a in self.attempts if keep(a.utterance)])
 
-    def figures(self, threshold: float, *, plain: bool = False) -> dict[str, Any]:
-        """First-try rate, mean attempts, never understood, false commands at ``threshold``
-        (``plain``: of the plain grammar decode, no rejection at all)."""
-
-        def out(a: Attempt) -> VoiceCommand | None:
-            if plain:
-                return a.plain
-            return a.parsed if a.confidence >= threshold else None
-
+    def _score(
+        self,
+        done: Callable[[Attempt, VoiceCommand | None], VoiceCommand | None],
+        keep: Callable[[Attempt], bool] | None = None,
+    ) -> dict[str, Any]:
+        """First-try rate, mean attempts, never understood and false commands of the trials
+        (a speaker saying a command; ``keep`` picks the attempts that count) when ``done(a,
+        truth)`` is the command attempt ``a`` makes the hand do (None: nothing)."""
         by_trial: dict[tuple[Any, ...], list[Attempt]] = {}
         for a in self.attempts:
-            key = (a.utterance.speaker, a.utterance.text)
-            by_trial.setdefault(key, []).append(a)
-        first = understood = never = false = trials = oog = 0
-        attempts_total = 0
+            if keep is None or keep(a):
+                by_trial.setdefault((a.utterance.speaker, a.utterance.text), []).append(a)
+        first = understood = never = false = trials = oog = attempts_total = 0
         for tries in by_trial.values():
             tries.sort(key=lambda a: a.rendition)
             truth = tries[0].utterance.command
             if truth is None:
                 oog += 1
-                if out(tries[0]) is not None:  # an out-of-grammar phrase is said once
-                    false += 1
-                continue
-            trials += 1
+                tries = tries[:1]  # an out-of-grammar phrase is said once
+            else:
+                trials += 1
             for k, a in enumerate(tries, start=1):
-                got = out(a)
+                got = done(a, truth)
                 if got is None:
                     continue
                 if got == truth:
@@ -92,9 +89,7 @@ class Condition:
                     break
                 false += 1  # the wrong action happened; the person repeats
             else:
-                never += 1
-        audio = sum(a.audio_s for a in self.attempts)
-        decode = sum(a.decode_s for a in self.attempts)
+                never += truth is not None
         return {
             "trials": trials,
             "out_of_grammar": oog,
@@ -102,8 +97,21 @@ class Condition:
             "mean_attempts": attempts_total / understood if understood else None,
             "never_understood": never,
             "false_commands": false,
-            "decode_s_per_audio_s": decode / audio if audio else None,
         }
+
+    def figures(self, threshold: float, *, plain: bool = False) -> dict[str, Any]:
+        """First-try rate, mean attempts, never understood, false commands at ``threshold``
+        (``plain``: of the plain grammar decode, no rejection at all)."""
+
+        def out(a: Attempt, truth: VoiceCommand | None) -> VoiceCommand | None:
+            if plain:
+                return a.plain
+            return a.parsed if a.confidence >= threshold else None
+
+        scores = self._score(out)
+        audio = sum(a.audio_s for a in self.attempts)
+        decode = sum(a.decode_s for a in self.attempts)
+        return {**scores, "decode_s_per_audio_s": decode / audio if audio else None}
 
     def confirm_figures(self, threshold: float, confirm_threshold: float) -> dict[str, Any]:
         """The figures of :meth:`figures` for ``voice run --confirm``: the same decodes put
@@ -160,45 +168,18 @@ class Condition:
                 asked = reply  # it replaces the waiting command and is asked about
             return None
 
-        by_trial: dict[tuple[Any, ...], list[Attempt]] = {}
-        for a in self.attempts:
+        def done(a: Attempt, truth: VoiceCommand | None) -> VoiceCommand | None:
+            got = heard(a)
+            if got is None or got.kind in ("yes", "no"):
+                return None  # not understood, or nothing waits for an answer
+            return confirmed(a, got, truth) if got.moves_hand else got
+
+        def not_an_answer(a: Attempt) -> bool:
             c = a.utterance.command
-            if c is None or c.kind not in ("yes", "no"):
-                by_trial.setdefault((a.utterance.speaker, a.utterance.text), []).append(a)
-        first = understood = never = false = trials = oog = attempts_total = 0
-        for tries in by_trial.values():
-            tries.sort(key=lambda a: a.rendition)
-            truth = tries[0].utterance.command
-            if truth is None:
-                oog += 1
-                tries = tries[:1]
-            else:
-                trials += 1
-            done = False
-            for k, a in enumerate(tries, start=1):
-                got = heard(a)
-                if got is None or got.kind in ("yes", "no"):
-                    continue  # not understood, or nothing waits for an answer
-                if got.moves_hand:
-                    got = confirmed(a, got, truth)
-                    if got is None:
-                        continue
-                if got == truth:
-                    understood += 1
-                    attempts_total += k
-                    first += k == 1
-                    done = True
-                    break
-                false += 1
-            if truth is not None and not done:
-                never += 1
+            return c is None or c.kind not in ("yes", "no")
+
         return {
-            "trials": trials,
-            "out_of_grammar": oog,
-            "first_try_rate": first / trials if trials else None,
-            "mean_attempts": attempts_total / understood if understood else None,
-            "never_understood": never,
-            "false_commands": false,
+            **self._score(done, keep=not_an_answer),
             "prompts": prompts,
             "out_of_grammar_prompts": oog_prompts,
             "answers_missed": missed,
