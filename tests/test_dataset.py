@@ -359,6 +359,24 @@ def test_cli_list_without_a_store_is_empty_and_creates_nothing(tmp_path: Path) -
     assert not (tmp_path / "data").exists()
 
 
+@pytest.mark.parametrize(
+    ("csv", "needle"),
+    [
+        ("grasps.txt", "has suffix '.txt'; allowed: .csv"),
+        ("nodir/grasps.csv", "directory 'nodir' does not exist"),
+    ],
+)
+def test_cli_export_to_a_bad_path_is_one_line_and_writes_nothing(
+    tmp_path: Path, csv: str, needle: str
+) -> None:
+    proc = run("dataset", "export", "--csv", csv, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("handctl: error: --csv "), proc.stderr
+    assert needle in lines[0]
+    assert list(tmp_path.iterdir()) == []  # no store made, no CSV
+
+
 HEAVY = ("pybullet", "torch", "matplotlib")
 
 

@@ -175,7 +175,11 @@ def export(
     db: DbOpt = None,
 ) -> None:
     """Write grasps as CSV: units in the column names (length_in, angle_I_deg, torque_I_nm)."""
+    from handctl.outfiles import check_output_path
+
     out = Output(False)
+    if csv_path != "-":  # checked before the store is opened: a typo costs nothing
+        check_output_path(csv_path, (".csv",), what="--csv")
     with _open(db) as store:
         n = store.export_csv(csv_path, hand=hand, object_id=object_id)
     if csv_path != "-":
