@@ -82,6 +82,8 @@ def test_profile_list_json() -> None:
     assert {"H1", "H2"} <= set(rows)
     assert rows["H2"]["motors"] == ["I", "M", "R", "P", "T1", "T2", "T3", "T4"]
     assert rows["H1"]["description"] and Path(rows["H1"]["path"]).is_file()
+    shown = json.loads(run("profile", "show", "H1", "--json").stdout)
+    assert rows["H1"]["path"] == shown["path"]  # one file, named the same way by both
 
 
 def test_profile_list_human() -> None:

@@ -75,7 +75,9 @@ def list_profiles(json_out: JsonOpt = False) -> None:
                 "name": name,
                 "motors": p.motor_names,
                 "description": p.description,
-                "path": str(path),
+                # The file itself, as `profile show` names it (the shipped folder of built-ins
+                # may be a link to the repository's profiles/).
+                "path": str(p.source_path or path),
             }
         )
 
