@@ -5,7 +5,10 @@ over a real pseudo-terminal, and the ``handctl glove`` commands run as a user ru
 from __future__ import annotations
 
 import json
+import os
+import signal
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -288,6 +291,39 @@ def test_generate_then_evaluate_from_the_csv_gives_the_same_figures(tmp_path: Pa
     direct = evaluate(generate(seed=2))
     for key in ("svm", "knn", "mlp"):
         assert from_file[key] == direct[key]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_glove_emulate_stopped_by_kill_or_ctrl_c_removes_its_link(tmp_path: Path, sig: int):
+    """`glove emulate --link L &` is stopped with kill (SIGTERM) or Ctrl-C: either way it
+    ends at once, says what it sent and removes L (a link left behind points at a pty
+    number the system gives the next terminal or emulator)."""
+    link = tmp_path / "glove0"
+    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    emu = subprocess.Popen(
+        [sys.executable, "-m", "handctl", "glove", "emulate", "--link", str(link)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not link.is_symlink():
+            assert emu.poll() is None, emu.communicate()[1]
+            assert time.monotonic() < deadline, "the emulator made no link"
+            time.sleep(0.05)
+        time.sleep(0.3)
+        emu.send_signal(sig)
+        _, err = emu.communicate(timeout=30)
+    finally:
+        if emu.poll() is None:
+            emu.kill()
+            emu.wait()
+    assert emu.returncode == 0, err
+    assert "Traceback" not in err and "sent " in err
+    assert not link.is_symlink() and not link.exists()
 
 
 def test_calibrate_and_record_round_trip_over_the_emulated_port(tmp_path: Path):
