@@ -15,8 +15,10 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import signal
 import subprocess
 import sys
+import termios
 import time
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
@@ -135,6 +137,31 @@ def _teach_by_keys(child: pexpect.spawn) -> None:
     finally:
         child.close(force=True)
     assert child.exitstatus == 0, child.before
+
+
+def test_killed_with_sigterm_the_session_gives_the_terminal_back(tmp_path):
+    """`kill` (SIGTERM) during a session: it ends at once with a killed process's status
+    (143), no traceback, the alternate screen left, the cursor shown and line mode back
+    (it used to die in full screen, cbreak, cursor hidden), and what was saved stays."""
+    db = tmp_path / "taught.sqlite"
+    child = _spawn(tmp_path, "--hand", "H2", "--backend", "sim", "--object", "C22",
+                   "--height", "2.5", "--db", str(db))  # fmt: skip
+    try:
+        child.expect("q quit")
+        child.send("s")
+        child.expect(r"saved grasp #1")
+        child.kill(signal.SIGTERM)
+        child.expect(pexpect.EOF, timeout=30)
+        lflag = termios.tcgetattr(child.child_fd)[3]
+    finally:
+        child.close(force=True)
+    assert child.exitstatus == 143, (child.exitstatus, child.signalstatus)
+    after_kill = child.before  # the output since "saved grasp #1"
+    assert "Traceback" not in after_kill
+    assert "\x1b[?1049l" in after_kill and "\x1b[?25h" in after_kill  # screen, cursor back
+    assert lflag & termios.ICANON and lflag & termios.ECHO  # cbreak undone
+    with GraspStore(db) as store:
+        assert store.count() == 1
 
 
 def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path):

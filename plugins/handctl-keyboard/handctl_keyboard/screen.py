@@ -8,7 +8,9 @@ however the session ends.
 from __future__ import annotations
 
 import contextlib
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, TextIO
 
@@ -105,6 +107,13 @@ class Screen:
         self._stack.enter_context(self.term.fullscreen())
         self._stack.enter_context(self.term.cbreak())
         self._stack.enter_context(self.term.hidden_cursor())
+        if threading.current_thread() is threading.main_thread():
+            # Killed (SIGTERM) while full screen, the process died with the terminal left
+            # in the alternate screen, in cbreak mode and with no cursor. Ending by
+            # SystemExit instead unwinds the session: the screen is put back and the hand
+            # closed, and the exit status is still a killed process's (128 + 15).
+            previous = signal.signal(signal.SIGTERM, _exit_on_signal)
+            self._stack.callback(signal.signal, signal.SIGTERM, previous)
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -138,6 +147,11 @@ class Screen:
         parts.append(t.clear_eos)
         self._stream.write("".join(parts))
         self._stream.flush()
+
+
+def _exit_on_signal(signum: int, frame: object) -> None:
+    """Leave by SystemExit(128 + signum), the status of a process the signal killed."""
+    raise SystemExit(128 + signum)
 
 
 def _tty_stream() -> TextIO:
