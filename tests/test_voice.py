@@ -213,6 +213,39 @@ def test_voice_run_stdin_confirmation_and_not_understood(tmp_path: Path) -> None
     assert data["final_angles_deg"] == pytest.approx(_clamped(60.0))
 
 
+def test_voice_run_confirm_refuses_a_grasp_the_hand_cannot_take_before_asking(
+    tmp_path: Path,
+) -> None:
+    """With --confirm a grasp past the hand's height range was put to the speaker ("grasp
+    C22 at 99? say yes or no"), only to be refused after the "yes". It is refused at once,
+    and, like any other command, drops the one waiting for its answer."""
+    lines = "grasp C22 at 99\nyes\nclose hand\ngrasp C22 at 99\nyes\n"
+    done = subprocess.run(
+        [*_handctl(), "voice", "run", "--confirm", "--json"],
+        input=lines,
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env={**os.environ, "HANDCTL_DATA_DIR": str(tmp_path / "data")},
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    actions = [c["action"] for c in data["commands"]]
+    assert actions[0].startswith("refused: height 99.00 in is outside H2's range")
+    assert actions[1:] == ["nothing to confirm", "awaiting confirmation", actions[0],
+                           "nothing to confirm"]  # fmt: skip
+    assert data["grasps"] == []
+    assert data["final_angles_deg"] != pytest.approx(_clamped(120.0))  # close hand dropped
+    # A doubtful grasp the hand cannot take is not asked about either: not understood.
+    from handctl_voice import Heard
+
+    far = VoiceCommand("grasp", "C22", 99.0)
+    log, _ = _run_heard([Heard("1.wav", None, "grasp c twenty two at ninety nine", 0.9, far)],
+                        confirm=True, confirm_threshold=0.8)  # fmt: skip
+    assert [e["action"] for e in log] == ["not understood"]
+
+
 def _run_heard(items: list, **options) -> tuple[list[dict], dict[str, float]]:
     """Run the voice modality on the simulated H2 with ``items`` (Heard) as its input, as
     ``voice run`` does: (its log, the final motor commands)."""

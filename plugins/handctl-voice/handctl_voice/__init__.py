@@ -179,6 +179,7 @@ class VoiceCommands(Modality):
             and heard.candidate is not None
             and heard.candidate.moves_hand
             and heard.confidence >= float(loose)
+            and self._refusal(heard.candidate) is None  # no question about a grasp never done
         ):
             # The speaker checks it before anything moves, so a doubtful command is asked
             # about rather than thrown away: a wrong one costs a "no", not a wrong move.
@@ -208,6 +209,13 @@ class VoiceCommands(Modality):
             self._pending = None  # "stop" also drops a command waiting for its "yes"
             entry["action"] = "stop"
             return [Stop(), Say("stopped")]
+        refusal = self._refusal(cmd)
+        if refusal is not None:
+            # Said at once, not after a "yes": asking to confirm a grasp the hand cannot
+            # take only to refuse it then costs the speaker an answer for nothing.
+            self._pending = None  # another command drops the one waiting, as ever
+            entry["action"] = f"refused: {refusal}"
+            return [Say(f"cannot grasp: {refusal}")]
         if confirm and cmd.moves_hand:
             self._pending = cmd
             entry["action"] = "awaiting confirmation"
@@ -225,15 +233,22 @@ class VoiceCommands(Modality):
             # its own profile range (a thumb rotator limited to 80..180 goes to 80 on "open").
             return [MotorCommand({m.name: angle for m in self.ctx.profile.motors})]
         assert cmd.object_id is not None and cmd.height_in is not None
+        return [GraspRequest(cmd.object_id, cmd.height_in, source="voice")]
+
+    def _refusal(self, cmd: VoiceCommand) -> str | None:
+        """Why the hand cannot do a grasp command (its object or height), or None: said
+        instead of ending the session."""
+        if cmd.object_id is None or cmd.height_in is None:
+            return None
         from handctl.errors import HandctlError
         from handctl.objects import check_graspable, resolve_object
 
-        try:  # say why a grasp cannot be done rather than end the session
+        assert self.ctx is not None
+        try:
             check_graspable(self.ctx.profile, resolve_object(cmd.object_id), cmd.height_in)
         except HandctlError as exc:
-            self.log[-1]["action"] = f"refused: {exc}"
-            return [Say(f"cannot grasp: {exc}")]
-        return [GraspRequest(cmd.object_id, cmd.height_in, source="voice")]
+            return str(exc)
+        return None
 
     def stop(self) -> None:
         self._source_done = True
