@@ -686,9 +686,21 @@ def _run_session(
     finally:
         hand.close()
     if mod.recognition is None:
+        # A CSV or a simulated wearer runs out long before the timeout (a few seconds of
+        # readings, read at once): saying "within 20 s" of it was not true.
+        when = (
+            f"the glove readings ended after {mod.readings}"
+            if mod.source is not None and mod.source.finished
+            else f"{mod.readings} glove readings in {timeout:g} s"
+        )
+        closed = (
+            f"mean bend at least {mod.min_bend:g}"
+            if mod.recognizer is not None and mod.recognizer.calibrated
+            else f"some strip {mod.min_move_v:g} V from the open hand"
+        )
         raise HandctlError(
-            f"no steady grasp in the glove readings within {timeout:g} s ({mod.readings} "
-            "readings): hold the object still for half a second"
+            f"no steady grasp: {when}, and none held still for half a second closed on "
+            f"an object ({closed}): hold the object still, fingers round it"
         )
     if not report.grasps:
         said = "; ".join(report.said) or "nothing graspable"
