@@ -578,6 +578,44 @@ def test_voice_adapt_bad_input_is_one_line_and_writes_nothing(
     assert [p.name for p in tmp_path.iterdir() if "mllr" in p.name] == []
 
 
+FAKE_SOUNDDEVICE = {
+    "no sounddevice": "raise ModuleNotFoundError(\"No module named 'sounddevice'\")\n",
+    "no PortAudio": 'raise OSError("PortAudio library not found")\n',
+    "no input device": (
+        "class PortAudioError(Exception):\n    pass\n\n\n"
+        "def query_devices(kind=None):\n"
+        '    raise PortAudioError("Error querying device -1")\n\n\n'
+        "def RawInputStream(**kw):\n"
+        '    raise PortAudioError("Error querying device -1")\n'
+    ),
+}
+
+
+@pytest.mark.parametrize(
+    ("case", "needle"),
+    [
+        ("no sounddevice", "--mic needs sounddevice (No module named 'sounddevice'); install"),
+        ("no PortAudio", "--mic needs the PortAudio library (sounddevice: PortAudio library"),
+        ("no input device", "cannot open the microphone: Error querying device -1"),
+    ],
+)
+def test_voice_run_mic_without_a_microphone_fails_in_one_line_before_the_hand_opens(
+    tmp_path: Path, case: str, needle: str
+) -> None:
+    """No sounddevice (or PortAudio), or no input device: one line, before the hand is
+    opened (it was opened, and a serial hand reset, before the listening thread failed).
+    A stand-in sounddevice module on PYTHONPATH plays each machine; the serial port does
+    not exist, so a hand opened first would fail on it instead."""
+    fake = tmp_path / "fake"
+    fake.mkdir()
+    (fake / "sounddevice.py").write_text(FAKE_SOUNDDEVICE[case])
+    done = run("voice", "run", "--mic", "--backend", "serial", "--port", str(tmp_path / "nohand"),
+               cwd=tmp_path, env={"PYTHONPATH": str(fake)})  # fmt: skip
+    assert done.returncode == 2, done.stdout + done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"handctl: error: {needle}"), done.stderr
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [

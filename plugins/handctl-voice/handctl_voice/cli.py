@@ -190,6 +190,10 @@ def run(
         if not (wav or mic):
             raise MllrError("--mllr adapts speech recognition; give it with --wav or --mic")
         read_mllr(mllr)  # a bad file fails in one line before the hand is opened
+    if mic:
+        from handctl_voice.mic import check_microphone
+
+        check_microphone()  # likewise no sounddevice, or no input device
     profile = load_hand(hand)
     backend_name = check_backend(backend)
     options = backend_options(

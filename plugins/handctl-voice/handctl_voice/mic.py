@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -18,17 +19,38 @@ from handctl_voice import Heard
 from handctl_voice.recognizer import SAMPLE_RATE_HZ, Recognizer
 
 
+def _sounddevice() -> Any:
+    try:
+        import sounddevice as sd
+    except ImportError as exc:
+        raise HandctlError(
+            f"--mic needs sounddevice ({exc}); install it with: pip install 'handctl-voice[mic]'"
+        ) from None
+    except OSError as exc:  # sounddevice is there, the system's PortAudio library is not
+        raise HandctlError(
+            f"--mic needs the PortAudio library (sounddevice: {exc}); install it with the "
+            "system's packages, e.g. apt-get install libportaudio2"
+        ) from None
+    return sd
+
+
+def check_microphone() -> None:
+    """Raise a one-line HandctlError unless sounddevice loads and there is a default input
+    device. Called before the hand is opened: a session that cannot listen must not first
+    open (and on a serial hand, reset) the hand, only to fail from the listening thread."""
+    sd = _sounddevice()
+    try:
+        sd.query_devices(kind="input")
+    except Exception as exc:  # PortAudioError, ValueError: no input device
+        raise HandctlError(f"cannot open the microphone: {exc}") from None
+
+
 def listen(
     object_ids: Sequence[str], threshold: float | None = None, *, mllr: Path | None = None
 ) -> Iterator[Heard]:
     """Utterances from the default input device, recognised (with the MLLR transform
     ``mllr`` if given), until the stream ends."""
-    try:
-        import sounddevice as sd
-    except (ImportError, OSError) as exc:  # OSError: PortAudio library missing
-        raise HandctlError(
-            f"--mic needs sounddevice ({exc}); install it with: pip install 'handctl-voice[mic]'"
-        ) from None
+    sd = _sounddevice()
     from pocketsphinx import Endpointer
 
     rec = Recognizer(object_ids, threshold=threshold, mllr=mllr)
