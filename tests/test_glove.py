@@ -326,6 +326,20 @@ def test_glove_emulate_stopped_by_kill_or_ctrl_c_removes_its_link(tmp_path: Path
     assert not link.is_symlink() and not link.exists()
 
 
+def test_record_says_when_the_source_ran_out_before_the_samples_asked_for(tmp_path: Path):
+    """A simulated wearer's script (3 s, 150 readings) ends before --samples 1000: the rows
+    it gave are written, with a warning; it ended silently with exit 0, as if all were."""
+    out = tmp_path / "s2.csv"
+    proc = run("glove", "record", "--simulate", "S2=3", "--object", "S2", "--samples", "1000",
+               "--out", str(out), "--json", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["recorded"] == 150
+    assert proc.stderr.strip().splitlines() == [
+        "handctl: warning: the glove source ended after 150 of the 1000 readings asked for"
+    ]
+    assert len(GloveSamples.read_csv(out)) == 150
+
+
 def test_calibrate_and_record_round_trip_over_the_emulated_port(tmp_path: Path):
     rec = tmp_path / "poses.csv"
     # The open and closed hand recorded as rows, then calibrated from that file...

@@ -494,6 +494,8 @@ def record_cmd(
     if not rows:
         raise HandctlError("the glove source gave no readings")
     n = len(rows)
+    if n < samples:  # a CSV or a simulated wearer's script ran out: say so, never silently
+        output.warn(f"the glove source ended after {n} of the {samples} readings asked for")
     nan5 = np.full((n, 5), np.nan)
     new = GloveSamples(
         np.array(rows),
