@@ -282,3 +282,22 @@ def test_the_authoring_guides_example_installs_lists_and_runs(site, tmp_path):
     )  # fmt: skip
     assert pytest_run.returncode == 0, pytest_run.stdout + pytest_run.stderr
     assert "1 passed" in pytest_run.stdout
+
+
+@pytest.mark.parametrize(
+    ("modality", "command"),
+    [("voice", "`handctl voice run`"), ("glove", "`handctl glove grasp`")],
+)
+def test_teach_with_a_first_party_modality_that_needs_its_own_command_says_so(
+    tmp_path, modality, command
+):
+    """`plugins list` shows voice and glove as modalities, so a user tries `teach
+    --modality voice`: it ended at once with exit 0 as if commands had run, and glove with
+    "modality 'glove' failed: ValueError". Both are one line naming their own command, and
+    nothing is written (no grasp store)."""
+    proc = run("teach", "--modality", modality, "--hand", "H2", "--backend", "sim", "--json",
+               cwd=tmp_path)  # fmt: skip
+    line = _one_line_error(proc)
+    assert command in line and "failed" not in line, line
+    assert proc.stdout == ""
+    assert not (tmp_path / "data").exists()

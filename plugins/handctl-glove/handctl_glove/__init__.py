@@ -95,7 +95,14 @@ class GloveModality(Modality):
     def start(self, ctx: ModalityContext) -> None:
         super().start(ctx)
         if self.source is None or self.recognizer is None:
-            raise ValueError("GloveModality needs a glove source and a trained recognizer")
+            # What `handctl teach --modality glove` makes (no glove, nothing trained): a
+            # one-line pointer to the command that sets both up, not a plugin failure.
+            from handctl.errors import HandctlError
+
+            raise HandctlError(
+                "the glove modality needs a glove source and a trained recognizer: run it "
+                "with `handctl glove grasp` (--port, --csv or --simulate), not `teach --modality`"
+            )
 
     def _features(self, rows: Any) -> Any:
         import numpy as np

@@ -105,8 +105,14 @@ class VoiceCommands(Modality):
         super().start(ctx)
         source: HeardSource | None = ctx.options.get("source")
         if source is None:
-            self._source_done = True
-            return
+            # `handctl teach --modality voice` gives no source: it ended at once with exit 0,
+            # as if the commands had been run. Say where the commands come from instead.
+            from handctl.errors import HandctlError
+
+            raise HandctlError(
+                "the voice modality takes its commands from `handctl voice run` (--text, "
+                "--wav, --mic or lines on standard input), not from `teach --modality`"
+            )
 
         def feed() -> None:
             try:
