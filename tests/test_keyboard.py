@@ -164,6 +164,27 @@ def test_killed_with_sigterm_the_session_gives_the_terminal_back(tmp_path):
         assert store.count() == 1
 
 
+def test_ctrl_c_ends_the_session_and_its_summary_says_interrupted(tmp_path):
+    """Ctrl-C in a session: the summary says it was interrupted and what was saved (it said
+    "None periods, None commands": an interrupted session has no report)."""
+    db = tmp_path / "taught.sqlite"
+    child = _spawn(tmp_path, "--hand", "H2", "--backend", "sim", "--object", "C22",
+                   "--height", "2.5", "--db", str(db))  # fmt: skip
+    try:
+        child.expect("q quit")
+        child.send("s")
+        child.expect(r"saved grasp #1")
+        child.send("\x03")
+        child.expect(pexpect.EOF, timeout=30)
+    finally:
+        child.close(force=True)
+    after = child.before
+    assert "Traceback" not in after and "None" not in after, after
+    assert "H2 keyboard session on sim: interrupted, saved 1 grasp(s): #1" in after, after
+    with GraspStore(db) as store:
+        assert store.count() == 1
+
+
 def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path):
     db = tmp_path / "none.sqlite"
     env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}

@@ -362,9 +362,14 @@ def _teach_with_modality(
 
     def render(console: Console) -> None:
         saved = data["saved"]
+        # An interrupted session has no report (periods and commands are null in --json).
+        ran = (
+            f"{data['periods']} periods, {data['commands']} commands"
+            if data["periods"] is not None
+            else "interrupted"
+        )
         console.print(
-            f"{profile.name} {name} session on {backend}: {data['periods']} periods, "
-            f"{data['commands']} commands, saved {len(saved)} grasp(s)"
+            f"{profile.name} {name} session on {backend}: {ran}, saved {len(saved)} grasp(s)"
             + (f": {', '.join(f'#{g}' for g in saved)}" if saved else "")
         )
 
