@@ -72,6 +72,26 @@ def test_emulate_in_one_process_grasp_in_another_over_maestro_with_crc(tmp_path:
     assert not link.exists()  # the emulator took its link away
 
 
+def test_emulate_stopped_by_kill_removes_its_link_and_reports(tmp_path: Path) -> None:
+    """`kill` (SIGTERM) on a background emulator ends it as Ctrl-C does: exit 0, its
+    summary printed, its link gone (it used to die with the link left behind)."""
+    link = tmp_path / "hand"
+    emu = _emulate(tmp_path, "--link", str(link), "--duration", "120")
+    try:
+        for _ in range(200):
+            if link.is_symlink():
+                break
+            time.sleep(0.05)
+        assert link.is_symlink(), emu.stderr.read() if emu.poll() is not None else "no link"
+    finally:
+        emu.send_signal(signal.SIGTERM)
+        out, err = emu.communicate(timeout=20)
+    assert emu.returncode == 0, err
+    assert "Traceback" not in err
+    assert json.loads(out)["link"] == str(link)
+    assert not link.exists() and not link.is_symlink()
+
+
 def test_lost_link_mid_grasp_is_one_line_exit_2_and_the_store_is_intact(tmp_path: Path) -> None:
     db = tmp_path / "grasps.db"
     angles = {"T1": 130.0, "T2": 140.0, "T3": 30.0, "T4": 20.0, "I": 60.0, "M": 60.0}

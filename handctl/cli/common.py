@@ -7,7 +7,10 @@ Library modules are imported inside the functions so that ``handctl --help`` sta
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated
 
@@ -287,3 +290,19 @@ def parse_angles(text: str, profile: HandProfile) -> dict[str, float]:
             raise CommandError(f"--angles names motor {motor} twice ({token!r})")
         targets[motor] = degrees
     return targets
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """Within: SIGTERM (``kill``) stops the foreground loop as Ctrl-C does, raising
+    KeyboardInterrupt, so a process run in the background (``handctl emulate ... &``) ends
+    through its own clean-up (its pty link removed) instead of dying with it left behind."""
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

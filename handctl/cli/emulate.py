@@ -151,17 +151,23 @@ def emulate(
         + ("" if extensions else "no emulator extensions (as a real device); ")
         + ("Ctrl-C to stop" if stop_after is None else f"stopping after {stop_after:g} s")
     )
-    try:
-        while stop_after is None or time.monotonic() - t0 < stop_after:
-            if emu.error is not None:
-                break
-            time.sleep(0.05)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        error = emu.error
-        stats = _stats(emu, profile.name, proto, spec, height_in, faults.describe(), t0)
-        emu.stop()
+    from handctl.cli.common import terminate_as_interrupt
+
+    # Run in the background (`... &`) it is stopped with kill: SIGTERM ends it as Ctrl-C
+    # does, so it removes its link and prints its summary rather than dying with the link
+    # left pointing at a pty number the system hands to the next terminal.
+    with terminate_as_interrupt():
+        try:
+            while stop_after is None or time.monotonic() - t0 < stop_after:
+                if emu.error is not None:
+                    break
+                time.sleep(0.05)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            error = emu.error
+            stats = _stats(emu, profile.name, proto, spec, height_in, faults.describe(), t0)
+            emu.stop()
     if error is not None:
         raise error
     out.result(stats, lambda console: _render(console, stats))

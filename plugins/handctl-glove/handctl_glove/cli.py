@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import signal
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -283,25 +282,21 @@ def emulate_cmd(
     )
     emu = GloveEmulator(link, source, rate_hz=rate, bad_fraction=bad_frames, seed=seed)
     out = Output(False)
+    from handctl.cli.common import terminate_as_interrupt
+
     # An emulator in the background (`... &`) is stopped with kill: SIGTERM must end it
     # like Ctrl-C, else the process dies with its link left pointing at a pty number the
     # system hands to the next terminal or emulator.
-    previous = signal.signal(signal.SIGTERM, _interrupt)
-    try:
-        emu.open()
-        out.note(f"glove emulator on {link} ({rate:g} readings/s); Ctrl-C stops")
-        emu.run(duration)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        emu.close()
-        signal.signal(signal.SIGTERM, previous)
+    with terminate_as_interrupt():
+        try:
+            emu.open()
+            out.note(f"glove emulator on {link} ({rate:g} readings/s); Ctrl-C stops")
+            emu.run(duration)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            emu.close()
     out.note(f"sent {emu.sent} frames ({emu.corrupted} corrupted, {emu.dropped} dropped)")
-
-
-def _interrupt(signum: int, frame: object) -> None:
-    """A signal handler that stops the foreground loop as Ctrl-C does."""
-    raise KeyboardInterrupt
 
 
 # -- calibrate and record --------------------------------------------------------------------
