@@ -139,17 +139,27 @@ def _teach_by_keys(child: pexpect.spawn) -> None:
     assert child.exitstatus == 0, child.before
 
 
-def test_killed_with_sigterm_the_session_gives_the_terminal_back(tmp_path):
-    """`kill` (SIGTERM) during a session: it ends at once with a killed process's status
-    (143), no traceback, the alternate screen left, the cursor shown and line mode back
-    (it used to die in full screen, cbreak, cursor hidden), and what was saved stays."""
-    db = tmp_path / "taught.sqlite"
+def _session_after_one_save(tmp_path, db):
+    """A pty session teaching C22 on simulated H2 into ``db``, once its first save is shown."""
     child = _spawn(tmp_path, "--hand", "H2", "--backend", "sim", "--object", "C22",
                    "--height", "2.5", "--db", str(db))  # fmt: skip
     try:
         child.expect("q quit")
         child.send("s")
         child.expect(r"saved grasp #1")
+    except BaseException:
+        child.close(force=True)
+        raise
+    return child
+
+
+def test_killed_with_sigterm_the_session_gives_the_terminal_back(tmp_path):
+    """`kill` (SIGTERM) during a session: it ends at once with a killed process's status
+    (143), no traceback, the alternate screen left, the cursor shown and line mode back
+    (it used to die in full screen, cbreak, cursor hidden), and what was saved stays."""
+    db = tmp_path / "taught.sqlite"
+    child = _session_after_one_save(tmp_path, db)
+    try:
         child.kill(signal.SIGTERM)
         child.expect(pexpect.EOF, timeout=30)
         lflag = termios.tcgetattr(child.child_fd)[3]
@@ -168,12 +178,8 @@ def test_ctrl_c_ends_the_session_and_its_summary_says_interrupted(tmp_path):
     """Ctrl-C in a session: the summary says it was interrupted and what was saved (it said
     "None periods, None commands": an interrupted session has no report)."""
     db = tmp_path / "taught.sqlite"
-    child = _spawn(tmp_path, "--hand", "H2", "--backend", "sim", "--object", "C22",
-                   "--height", "2.5", "--db", str(db))  # fmt: skip
+    child = _session_after_one_save(tmp_path, db)
     try:
-        child.expect("q quit")
-        child.send("s")
-        child.expect(r"saved grasp #1")
         child.send("\x03")
         child.expect(pexpect.EOF, timeout=30)
     finally:

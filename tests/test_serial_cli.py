@@ -35,6 +35,15 @@ def _emulate(tmp_path: Path, *args: str) -> subprocess.Popen[str]:
     )
 
 
+def _wait_for_link(emu: subprocess.Popen[str], link: Path) -> None:
+    """Wait (up to 10 s) until the emulator has made its link; its stderr if it died."""
+    for _ in range(200):
+        if link.is_symlink():
+            return
+        time.sleep(0.05)
+    assert link.is_symlink(), emu.stderr.read() if emu.poll() is not None and emu.stderr else ""
+
+
 def test_emulate_in_one_process_grasp_in_another_over_maestro_with_crc(tmp_path: Path) -> None:
     """The taught C22 grasp, as a user would run it on the simulated hand, over the line."""
     from handctl import session
@@ -47,11 +56,7 @@ def test_emulate_in_one_process_grasp_in_another_over_maestro_with_crc(tmp_path:
         "--height", "2.5", "--duration", "120",
     )  # fmt: skip
     try:
-        for _ in range(200):
-            if link.is_symlink():
-                break
-            time.sleep(0.05)
-        assert link.is_symlink(), emu.stderr.read() if emu.poll() is not None else "no link"
+        _wait_for_link(emu, link)
         r = run(
             "grasp", "--backend", "serial", "--protocol", "maestro", "--crc", "--port", str(link),
             "--pace", "free", "--hand", "H2", "--object", "C22", "--height", "2.5",
@@ -78,11 +83,7 @@ def test_emulate_stopped_by_kill_removes_its_link_and_reports(tmp_path: Path) ->
     link = tmp_path / "hand"
     emu = _emulate(tmp_path, "--link", str(link), "--duration", "120")
     try:
-        for _ in range(200):
-            if link.is_symlink():
-                break
-            time.sleep(0.05)
-        assert link.is_symlink(), emu.stderr.read() if emu.poll() is not None else "no link"
+        _wait_for_link(emu, link)
     finally:
         emu.send_signal(signal.SIGTERM)
         out, err = emu.communicate(timeout=20)

@@ -189,10 +189,10 @@ def test_voice_run_text_moves_the_simulated_hand(tmp_path: Path) -> None:
     assert json.loads(done.stdout)["final_angles_deg"] == pytest.approx(_clamped(60.0))
 
 
-def test_voice_run_stdin_confirmation_and_not_understood(tmp_path: Path) -> None:
-    lines = "close hand\nno\nhalf hand\nyes\nclose the door\n"
-    done = subprocess.run(
-        [*_handctl(), "voice", "run", "--confirm", "--json"],
+def _voice_run_stdin(tmp_path: Path, lines: str, *args: str) -> subprocess.CompletedProcess:
+    """``handctl voice run ARGS --json`` fed ``lines`` on standard input, as a script does."""
+    return subprocess.run(
+        [*_handctl(), "voice", "run", *args, "--json"],
         input=lines,
         capture_output=True,
         text=True,
@@ -200,6 +200,11 @@ def test_voice_run_stdin_confirmation_and_not_understood(tmp_path: Path) -> None
         env={**os.environ, "HANDCTL_DATA_DIR": str(tmp_path / "data")},
         timeout=120,
     )
+
+
+def test_voice_run_stdin_confirmation_and_not_understood(tmp_path: Path) -> None:
+    lines = "close hand\nno\nhalf hand\nyes\nclose the door\n"
+    done = _voice_run_stdin(tmp_path, lines, "--confirm")
     assert done.returncode == 0, done.stderr
     data = json.loads(done.stdout)
     actions = [c["action"] for c in data["commands"]]
@@ -220,15 +225,7 @@ def test_voice_run_confirm_refuses_a_grasp_the_hand_cannot_take_before_asking(
     C22 at 99? say yes or no"), only to be refused after the "yes". It is refused at once,
     and, like any other command, drops the one waiting for its answer."""
     lines = "grasp C22 at 99\nyes\nclose hand\ngrasp C22 at 99\nyes\n"
-    done = subprocess.run(
-        [*_handctl(), "voice", "run", "--confirm", "--json"],
-        input=lines,
-        capture_output=True,
-        text=True,
-        cwd=tmp_path,
-        env={**os.environ, "HANDCTL_DATA_DIR": str(tmp_path / "data")},
-        timeout=120,
-    )
+    done = _voice_run_stdin(tmp_path, lines, "--confirm")
     assert done.returncode == 0, done.stderr
     data = json.loads(done.stdout)
     actions = [c["action"] for c in data["commands"]]
