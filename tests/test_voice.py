@@ -202,6 +202,37 @@ def _voice_run_stdin(tmp_path: Path, lines: str, *args: str) -> subprocess.Compl
     )
 
 
+def test_ctrl_c_ends_a_voice_session_with_what_was_done(tmp_path: Path) -> None:
+    """Ctrl-C is how a live session ends: the result (--json) still lists what was heard
+    and done, exit 0 and no traceback (it ended with exit 130 and no output at all)."""
+    import signal
+    import time
+
+    proc = subprocess.Popen(
+        [*_handctl(), "voice", "run", "--json"],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+        env={**os.environ, "HANDCTL_DATA_DIR": str(tmp_path / "data")},
+    )
+    assert proc.stdin is not None
+    proc.stdin.write("close hand\n")
+    proc.stdin.flush()  # and the session waits for the next line
+    time.sleep(12.0)  # long enough to start, hear it and close the hand (paced in real time)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err
+    data = json.loads(out)
+    assert data["interrupted"] is True and data["periods"] is None
+    assert [c["action"] for c in data["commands"]] == ["close hand"]
+    assert data["final_angles_deg"] == pytest.approx(_clamped(120.0))
+    done = _voice_run_stdin(tmp_path, "open hand\n")
+    assert json.loads(done.stdout)["interrupted"] is False  # a session that ran out
+
+
 def test_voice_run_stdin_confirmation_and_not_understood(tmp_path: Path) -> None:
     lines = "close hand\nno\nhalf hand\nyes\nclose the door\n"
     done = _voice_run_stdin(tmp_path, lines, "--confirm")

@@ -242,7 +242,12 @@ def run(
                 "scripted": not mic,
             },
         )
-        report = run_modality(modality, ctx, realtime=mic)
+        try:
+            report = run_modality(modality, ctx, realtime=mic)
+        except KeyboardInterrupt:
+            # Ctrl-C is how a live (--mic) session ends, and may end a scripted one: what
+            # was heard and done so far is still the result (a grasp cut short is not).
+            report = None
         final = {n: round(r.command_deg, 2) for n, r in hand_io.last_reading.motors.items()}
     finally:
         hand_io.close()
@@ -251,8 +256,9 @@ def run(
         "backend": backend_name,
         "commands": modality.log,
         "final_angles_deg": final,
-        "grasps": [g.to_json() for g in report.grasps],
-        "periods": report.periods,
+        "grasps": [g.to_json() for g in report.grasps] if report is not None else [],
+        "periods": report.periods if report is not None else None,
+        "interrupted": report is None,
     }
 
     def render(console: Console) -> None:
