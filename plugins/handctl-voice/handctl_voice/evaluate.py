@@ -389,16 +389,11 @@ def choose_threshold(conditions: Sequence[Condition]) -> float:
     Candidates are 0 and just above each confidence a wrong command had: only there does
     the number of false commands change.
     """
-    wrong = sorted(
-        {
-            a.confidence
-            for cond in conditions
-            for a in cond.attempts
-            if a.parsed is not None and a.parsed != a.utterance.command
-        }
+    return _least_cost(
+        conditions,
+        lambda a: a.parsed is not None and a.parsed != a.utterance.command,
+        lambda t: threshold_cost(conditions, t),
     )
-    candidates = [0.0, *[min(1.0, c + 1e-6) for c in wrong]]
-    return min(candidates, key=lambda t: (threshold_cost(conditions, t), t))
 
 
 def choose_confirm_threshold(conditions: Sequence[Condition], threshold: float) -> float:
@@ -406,16 +401,20 @@ def choose_confirm_threshold(conditions: Sequence[Condition], threshold: float) 
     on ``conditions`` (development data only) with the rules' ``threshold``; the lowest such
     one when several tie. Candidates are 0 and just above each confidence a wrong command
     that moves the hand had."""
-    wrong = sorted(
-        {
-            a.confidence
-            for cond in conditions
-            for a in cond.attempts
-            if a.plain is not None and a.plain.moves_hand and a.plain != a.utterance.command
-        }
+    return _least_cost(
+        conditions,
+        lambda a: a.plain is not None and a.plain.moves_hand and a.plain != a.utterance.command,
+        lambda t: threshold_cost(conditions, threshold, confirm_threshold=t),
     )
-    candidates = [0.0, *[min(1.0, c + 1e-6) for c in wrong]]
-    return min(
-        candidates,
-        key=lambda t: (threshold_cost(conditions, threshold, confirm_threshold=t), t),
-    )
+
+
+def _least_cost(
+    conditions: Sequence[Condition],
+    wrong: Callable[[Attempt], bool],
+    cost: Callable[[float], float],
+) -> float:
+    """The threshold of least ``cost`` among 0 and just above the confidence of each attempt
+    ``wrong`` picks (only there can the false commands change); the lowest on a tie."""
+    confidences = sorted({a.confidence for c in conditions for a in c.attempts if wrong(a)})
+    candidates = [0.0, *[min(1.0, c + 1e-6) for c in confidences]]
+    return min(candidates, key=lambda t: (cost(t), t))
