@@ -318,6 +318,7 @@ def test_confirm_asks_about_a_doubtful_move_but_never_acts_on_a_doubtful_answer(
         "close hand",
         "not understood",
     ]
+    assert [e["doubtful"] for e in log] == [True, False, False, False, False]
     assert final == pytest.approx(_clamped(120.0))
     # Without --confirm, or with it but no confirm threshold, the rules alone decide.
     for options in ({"confirm": False, "confirm_threshold": 0.8}, {"confirm": True}):
@@ -350,6 +351,7 @@ def test_voice_run_confirm_asks_about_a_wav_command_the_rules_turned_down(
     data = voice_run("--confirm")
     assert [c["command"] for c in data["commands"]] == ["grasp S5 at 1", "yes"]
     assert [c["action"] for c in data["commands"]] == ["awaiting confirmation", "grasp S5 at 1"]
+    assert [c["doubtful"] for c in data["commands"]] == [True, False]
     assert len(data["grasps"]) == 1
     for extra in ((), ("--confirm", "--confirm-threshold", "1")):
         data = voice_run(*extra)

@@ -196,6 +196,9 @@ class VoiceCommands(Modality):
             "heard": heard.words,
             "command": cmd.text if cmd is not None else None,
             "confidence": heard.confidence,
+            # True when the rules turned the words down and only confirmation let them be
+            # asked about: what a reader of the log needs to tell the two paths apart.
+            "doubtful": cmd is not None and heard.command is None,
         }
         self.log.append(entry)
         if cmd is None:
