@@ -19,7 +19,13 @@ import pytest
 from handctl_voice import corpus as C
 from handctl_voice import evaluate as E
 from handctl_voice.grammar import VoiceCommand, jsgf, parse, spoken
-from handctl_voice.recognizer import Recognizer, read_wav
+from handctl_voice.recognizer import (
+    ADAPTED_CONFIRM_THRESHOLD,
+    ADAPTED_THRESHOLD,
+    DEFAULT_THRESHOLD,
+    Recognizer,
+    read_wav,
+)
 
 from handctl.objects import catalog
 from handctl.profile import load_profile
@@ -182,6 +188,7 @@ def test_voice_run_text_moves_the_simulated_hand(tmp_path: Path) -> None:
     data = json.loads(done.stdout)
     assert data["commands"][0]["command"] == "close hand"
     assert data["final_angles_deg"] == pytest.approx(_clamped(120.0))
+    assert data["threshold"] is None and data["confirm_threshold"] is None  # text: no decode
     # half hand after close hand: every motor back to 60 (clamped to its range)
     done = run(
         "voice", "run", "--text", "close hand", "--text", "half hand", "--json", cwd=tmp_path
@@ -353,10 +360,12 @@ def test_voice_run_confirm_asks_about_a_wav_command_the_rules_turned_down(
     assert [c["action"] for c in data["commands"]] == ["awaiting confirmation", "grasp S5 at 1"]
     assert [c["doubtful"] for c in data["commands"]] == [True, False]
     assert len(data["grasps"]) == 1
+    assert (data["threshold"], data["confirm_threshold"]) == (DEFAULT_THRESHOLD, 0.8148)
     for extra in ((), ("--confirm", "--confirm-threshold", "1")):
         data = voice_run(*extra)
         assert data["commands"][0]["action"] == "not understood", extra
         assert data["grasps"] == []
+        assert data["confirm_threshold"] is None
 
 
 def _attempt(
@@ -578,6 +587,31 @@ def test_voice_recognize_with_mllr(
     done = run("voice", "recognize", str(clean), "--mllr", str(path), "--json", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)[0]["command"] == "open hand"
+
+
+def test_an_adapted_recognizer_takes_the_adapted_thresholds_unless_given_one(
+    adapted: tuple[Path, dict[str, object]], synth: C.Synthesizer, tmp_path: Path
+) -> None:
+    """The unadapted model's thresholds do not carry over to a transform: without
+    --threshold / --confirm-threshold, --mllr brings the ones chosen for adapted models."""
+    path, _ = adapted
+    assert Recognizer(IDS, mllr=path).threshold == ADAPTED_THRESHOLD != DEFAULT_THRESHOLD
+    assert Recognizer(IDS, 0.3, mllr=path).threshold == 0.3
+    assert Recognizer(IDS).threshold == DEFAULT_THRESHOLD
+    clip = synth.speech("open hand", CHECK_SPEAKERS[0], C.RENDITIONS[0])
+
+    def thresholds(*extra: str) -> tuple[float | None, float | None]:
+        done = run("voice", "run", "--wav", str(clip), *extra, "--json", cwd=tmp_path)
+        assert done.returncode == 0, done.stderr
+        data = json.loads(done.stdout)
+        return data["threshold"], data["confirm_threshold"]
+
+    assert thresholds("--mllr", str(path), "--confirm") == (
+        ADAPTED_THRESHOLD,
+        ADAPTED_CONFIRM_THRESHOLD,
+    )
+    given = ("--threshold", "0.7", "--confirm", "--confirm-threshold", "0.9")
+    assert thresholds("--mllr", str(path), *given) == (0.7, 0.9)
 
 
 @pytest.mark.parametrize(

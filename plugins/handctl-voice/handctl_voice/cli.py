@@ -48,7 +48,8 @@ ThresholdOpt = Annotated[
     float | None,
     typer.Option(
         "--threshold",
-        help="Rejection threshold 0..1 (default: the one chosen on the development corpus).",
+        help="Rejection threshold 0..1 (default: the one chosen on the development corpus, "
+        "another with --mllr).",
     ),
 ]
 
@@ -68,12 +69,13 @@ def _check_threshold(value: float | None) -> float | None:
     return value
 
 
-def _confirm_threshold(value: float | None) -> float | None:
-    """``--confirm-threshold`` as the modality takes it: 1 means never (None)."""
+def _confirm_threshold(value: float | None, adapted: bool) -> float | None:
+    """``--confirm-threshold`` as the modality takes it (default: the one chosen for an
+    ``adapted`` recogniser or an unadapted one); 1 means never (None)."""
     if value is None:
-        from handctl_voice.recognizer import CONFIRM_THRESHOLD
+        from handctl_voice.recognizer import default_thresholds
 
-        value = CONFIRM_THRESHOLD
+        value = default_thresholds(adapted)[1]
     return None if value >= 1.0 else value
 
 
@@ -159,7 +161,8 @@ def run(
         typer.Option(
             "--confirm-threshold",
             help="With --confirm: confidence 0..1 at which a doubtful command that moves the "
-            "hand is still asked about (default: chosen on the development corpus; 1: never).",
+            "hand is still asked about (default: chosen on the development corpus, another "
+            "with --mllr; 1: never).",
         ),
     ] = None,
     mllr: MllrOpt = None,
@@ -221,6 +224,17 @@ def run(
     else:
         source = _text_source(lambda: (ln for ln in sys.stdin if ln.strip()), ids)
 
+    from handctl_voice.recognizer import default_thresholds
+
+    # What the session applies, for its record: typed text is not recognised (no threshold).
+    applied = {
+        "threshold": None
+        if not (wav or mic)
+        else (default_thresholds(mllr is not None)[0] if threshold is None else threshold),
+        "confirm_threshold": _confirm_threshold(confirm_threshold, mllr is not None)
+        if confirm
+        else None,
+    }
     modality = VoiceCommands()
     hand_io = open_backend(backend_name, profile, options)
     try:
@@ -238,7 +252,7 @@ def run(
             options={
                 "source": source,
                 "confirm": confirm,
-                "confirm_threshold": _confirm_threshold(confirm_threshold),
+                "confirm_threshold": applied["confirm_threshold"],
                 "scripted": not mic,
             },
         )
@@ -259,6 +273,7 @@ def run(
         "grasps": [g.to_json() for g in report.grasps] if report is not None else [],
         "periods": report.periods if report is not None else None,
         "interrupted": report is None,
+        **applied,
     }
 
     def render(console: Console) -> None:

@@ -79,6 +79,22 @@ no"): a wrong one then costs a "no", not a wrong move. Chosen on the development
 the same least-cost rule, a question about an out-of-grammar phrase costing one attempt
 (benchmarks/bench_voice.py, evaluate.choose_confirm_threshold; run of 2026-12-15: 0.814795).
 Most doubtful commands are confident but unstable or partly uncovered, so it is high."""
+ADAPTED_THRESHOLD = 0.8122
+"""The rejection threshold of a recogniser with an MLLR transform (``--mllr``) when none is
+given: an adapted model scores speech differently, so the unadapted one's threshold does not
+carry over. Chosen as docs/voice.md tells a user to adapt: each of the 12 development
+speakers fitted a transform on their own reading of every command, then tried new
+renditions; least cost over them (benchmarks/bench_voice.py, own_voice; run of 2026-12-15)."""
+ADAPTED_CONFIRM_THRESHOLD = 0.6981
+""":data:`CONFIRM_THRESHOLD` of an adapted recogniser, chosen in the same run the same way."""
+
+
+def default_thresholds(adapted: bool) -> tuple[float, float]:
+    """(rejection threshold, confirm threshold) a recogniser uses when none is given:
+    ``adapted`` when it decodes with an MLLR transform."""
+    if adapted:
+        return ADAPTED_THRESHOLD, ADAPTED_CONFIRM_THRESHOLD
+    return DEFAULT_THRESHOLD, CONFIRM_THRESHOLD
 
 
 DITHER_SEED = 1
@@ -249,9 +265,11 @@ class Recognizer:
         from pocketsphinx import Decoder, get_model_path
 
         self.object_ids = list(object_ids)
-        self.threshold = DEFAULT_THRESHOLD if threshold is None else float(threshold)
-        self.stability = DEFAULT_STABILITY if stability is None else bool(stability)
         self.mllr = Path(mllr) if mllr is not None else None
+        self.threshold = (
+            default_thresholds(self.mllr is not None)[0] if threshold is None else float(threshold)
+        )
+        self.stability = DEFAULT_STABILITY if stability is None else bool(stability)
         # The transform's content (not its name) goes into the fingerprint: a decode cache
         # must never hand out an unadapted answer for an adapted recogniser, or one made
         # with another transform saved under the same name.
