@@ -34,7 +34,9 @@ the same decodes: each speaker answers "yes" or "no" with their own recording of
 Own-voice adaptation, also in the same run: every speaker fits a transform on their own
 reading of every command (renditions 2 and 3, quiet) and then tries with renditions 0 and 1
 (at most two attempts), thresholds chosen on the development speakers doing the same. The
-baseline is the unadapted recogniser on the same two renditions.
+baseline is the unadapted recogniser on the same two renditions. Then the same again with
+each transform fitted on those readings quiet and noisy (``own_voice_room_*``: recorded
+where the hand is used, background included).
 
 Aim: 0 false commands with at least 90 % first-try recognition.
 """
@@ -54,6 +56,7 @@ from handctl_voice.recognizer import (
     DEFAULT_STABILITY,
     DEFAULT_THRESHOLD,
     Recognizer,
+    default_thresholds,
 )
 
 from handctl.objects import catalog
@@ -199,24 +202,51 @@ pitches); the first two renditions (the two speeds), never adapted on, are then 
 
 
 def own_voice(
-    ids: Sequence[str], synth: C.Synthesizer, commands: Sequence[Any], workdir: Path
+    ids: Sequence[str],
+    synth: C.Synthesizer,
+    commands: Sequence[Any],
+    workdir: Path,
+    *,
+    in_the_room: bool = False,
 ) -> tuple[dict[str, Any], list[E.Condition]]:
     """Every speaker adapts the recogniser to their own voice, as docs/voice.md tells a user
     to: a transform fitted on their own reading of every command (renditions 2 and 3,
     quiet), then their tries are renditions 0 and 1 (at most two attempts), quiet and noisy.
+    ``in_the_room``: the transform is fitted on the same readings quiet and with the noisy
+    condition's background as well (recorded where the hand is used, in quiet and in noise;
+    the noise of a reading is not that of any try, see evaluate.condition_files).
     The threshold and confirm threshold are chosen on the development speakers doing the
     same, then the test speakers are decoded once: (figures, test conditions)."""
     from handctl_voice.adapt import Sample, fit_mllr
 
+    prefix = "own_voice_room_" if in_the_room else "own_voice_"
+
+    def readings(sp: C.Speaker, speakers: Sequence[C.Speaker], oog: Sequence[str]) -> list[Any]:
+        samples = [
+            Sample(synth.speech(u.text, sp, C.RENDITIONS[r]), u.text)
+            for u in C.utterances([sp], commands, ())
+            for r in OWN_VOICE_RENDITIONS
+        ]
+        if in_the_room:
+            samples += [
+                Sample(path, u.text)
+                for _, _, u, r, path in E.condition_files(
+                    synth,
+                    speakers,
+                    commands,
+                    oog,
+                    noisy=True,
+                    only=lambda u: u.speaker == sp and u.command is not None,
+                )
+                if r in OWN_VOICE_RENDITIONS
+            ]
+        return samples
+
     def run(speakers: Sequence[C.Speaker], oog: Sequence[str]) -> list[E.Condition]:
         merged = [E.Condition("quiet"), E.Condition("noisy")]
         for sp in speakers:
-            samples = [
-                Sample(synth.speech(u.text, sp, C.RENDITIONS[r]), u.text)
-                for u in C.utterances([sp], commands, ())
-                for r in OWN_VOICE_RENDITIONS
-            ]
-            fit = fit_mllr(samples, workdir / f"own-{sp.name}.mllr", object_ids=ids)
+            samples = readings(sp, speakers, oog)
+            fit = fit_mllr(samples, workdir / f"{prefix}{sp.name}.mllr", object_ids=ids)
             rec = Recognizer(ids, mllr=fit.path)
             for cond in merged:
                 part = E.run_condition(
@@ -239,12 +269,18 @@ def own_voice(
     confirm_threshold = E.choose_confirm_threshold(dev, threshold)
     tests = run(C.TEST_SPEAKERS, C.TEST_OUT_OF_GRAMMAR)
     figures: dict[str, Any] = {
-        "own_voice_threshold_chosen_on_dev": round(threshold, 4),
-        "own_voice_confirm_threshold_chosen_on_dev": round(confirm_threshold, 4),
-        **_figures("own_voice_", tests, threshold),
-        **_by_kind("own_voice_", tests, threshold),
-        **_confirm("own_voice_confirm_", tests, threshold, confirm_threshold),
+        f"{prefix}threshold_chosen_on_dev": round(threshold, 4),
+        f"{prefix}confirm_threshold_chosen_on_dev": round(confirm_threshold, 4),
+        **_figures(prefix, tests, threshold),
+        **_by_kind(prefix, tests, threshold),
+        **_confirm(f"{prefix}confirm_", tests, threshold, confirm_threshold),
     }
+    # What a user who adapts gets without --threshold: the shipped adapted thresholds.
+    shipped = default_thresholds(adapted=True)
+    figures[f"{prefix}thresholds_shipped"] = shipped
+    if (round(threshold, 4), round(confirm_threshold, 4)) != shipped:
+        figures.update(_figures(f"{prefix}shipped_", tests, shipped[0]))
+        figures.update(_confirm(f"{prefix}shipped_confirm_", tests, *shipped))
     return figures, tests
 
 
@@ -311,8 +347,11 @@ def main() -> dict[str, Any]:
     )
     with tempfile.TemporaryDirectory(prefix="handctl-bench-own-") as tmp:
         own_figures, own_tests = own_voice(ids, synth, commands, Path(tmp))
-    figures.update(own_figures)
-    runs["own"] = ([], own_tests)
+        figures.update(own_figures)
+        runs["own"] = ([], own_tests)
+        room_figures, room_tests = own_voice(ids, synth, commands, Path(tmp), in_the_room=True)
+        figures.update(room_figures)
+        runs["own_room"] = ([], room_tests)
     dump = os.environ.get("HANDCTL_VOICE_BENCH_DUMP")
     if dump:  # every attempt, for looking into the figures (not needed for them)
         import pickle
