@@ -153,23 +153,48 @@ def _session_after_one_save(tmp_path, db):
     return child
 
 
-def test_killed_with_sigterm_the_session_gives_the_terminal_back(tmp_path):
-    """`kill` (SIGTERM) during a session: it ends at once with a killed process's status
-    (143), no traceback, the alternate screen left, the cursor shown and line mode back
-    (it used to die in full screen, cbreak, cursor hidden), and what was saved stays."""
+@pytest.mark.parametrize(("signum", "status"), [(signal.SIGTERM, 143), (signal.SIGHUP, 129)])
+def test_killed_with_sigterm_the_session_gives_the_terminal_back(tmp_path, signum, status):
+    """`kill` (SIGTERM) or `kill -HUP` during a session: it ends at once with a killed
+    process's status (143, 129), no traceback, the alternate screen left, the cursor shown
+    and line mode back (it used to die in full screen, cbreak, cursor hidden: SIGHUP did
+    until it was handled as SIGTERM is), and what was saved stays."""
     db = tmp_path / "taught.sqlite"
     child = _session_after_one_save(tmp_path, db)
     try:
-        child.kill(signal.SIGTERM)
+        child.kill(signum)
         child.expect(pexpect.EOF, timeout=30)
         lflag = termios.tcgetattr(child.child_fd)[3]
     finally:
         child.close(force=True)
-    assert child.exitstatus == 143, (child.exitstatus, child.signalstatus)
+    assert child.exitstatus == status, (child.exitstatus, child.signalstatus)
     after_kill = child.before  # the output since "saved grasp #1"
     assert "Traceback" not in after_kill
     assert "\x1b[?1049l" in after_kill and "\x1b[?25h" in after_kill  # screen, cursor back
     assert lflag & termios.ICANON and lflag & termios.ECHO  # cbreak undone
+    with GraspStore(db) as store:
+        assert store.count() == 1
+
+
+def test_closing_the_terminal_ends_the_session_through_its_clean_up(tmp_path):
+    """The terminal window closed (the pty's master side gone, so SIGHUP and every write
+    failing): the session unwinds (the hand is closed) and exits 129, not killed by the
+    signal mid-loop, and the grasp saved before it stays."""
+    db = tmp_path / "taught.sqlite"
+    child = _session_after_one_save(tmp_path, db)
+    os.close(child.child_fd)  # what a terminal emulator does when its window closes
+    child.closed = True  # pexpect must not touch the fd again
+    deadline = time.monotonic() + 30
+    pid, wait_status = 0, 0
+    while pid == 0 and time.monotonic() < deadline:
+        pid, wait_status = os.waitpid(child.pid, os.WNOHANG)
+        time.sleep(0.05)
+    if pid == 0:
+        os.kill(child.pid, signal.SIGKILL)
+        os.waitpid(child.pid, 0)
+        pytest.fail("the session kept running with its terminal gone")
+    assert os.WIFEXITED(wait_status), f"killed by signal {os.WTERMSIG(wait_status)}"
+    assert os.WEXITSTATUS(wait_status) == 129
     with GraspStore(db) as store:
         assert store.count() == 1
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import signal
 import sys
+import termios
 import threading
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, TextIO
@@ -112,16 +113,22 @@ class Screen:
             # in the alternate screen, in cbreak mode and with no cursor. Ending by
             # SystemExit instead unwinds the session: the screen is put back and the hand
             # closed, and the exit status is still a killed process's (128 + 15).
-            previous = signal.signal(signal.SIGTERM, _exit_on_signal)
-            self._stack.callback(signal.signal, signal.SIGTERM, previous)
+            # Closing the terminal window (SIGHUP) is the same: a terminal still there (kill
+            # -HUP, a terminal multiplexer) gets its modes back, and the hand is closed.
+            for signum in EXIT_SIGNALS:
+                previous = signal.signal(signum, _exit_on_signal)
+                self._stack.callback(signal.signal, signum, previous)
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
     def close(self) -> None:
-        self._stack.close()
-        self._stream.flush()
+        # A terminal that was closed (hung up) fails every write and mode change with EIO:
+        # there is nothing left to restore, and the session must still end cleanly.
+        with contextlib.suppress(OSError, termios.error):
+            self._stack.close()
+            self._stream.flush()
 
     def commands(self) -> list[str]:
         """Key commands typed since the last call (never waits)."""
@@ -147,6 +154,12 @@ class Screen:
         parts.append(t.clear_eos)
         self._stream.write("".join(parts))
         self._stream.flush()
+
+
+EXIT_SIGNALS = tuple(
+    s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s
+)
+"""Signals that end a session by unwinding it (kill, the terminal closed)."""
 
 
 def _exit_on_signal(signum: int, frame: object) -> None:
