@@ -27,7 +27,7 @@ from typing import Any
 import pexpect
 import pytest
 from handctl_keyboard.keys import BINDINGS, command_for, help_items
-from handctl_keyboard.screen import frame, torque_cell
+from handctl_keyboard.screen import frame, layout, torque_cell
 from handctl_keyboard.state import TeachState
 
 from handctl.hardware.base import HandReading
@@ -45,7 +45,7 @@ from handctl.profile import load_profile
 from tests.fakes import FakeHand
 
 
-def _spawn(tmp_path: Path, *args: str) -> pexpect.spawn:
+def _spawn(tmp_path: Path, *args: str, rows: int = 30, cols: int = 130) -> pexpect.spawn:
     env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
     env.update(TERM="xterm-256color", HANDCTL_DATA_DIR=str(tmp_path / "data"))
     return pexpect.spawn(
@@ -54,7 +54,7 @@ def _spawn(tmp_path: Path, *args: str) -> pexpect.spawn:
         env=env,
         cwd=str(tmp_path),
         encoding="utf-8",
-        dimensions=(30, 130),
+        dimensions=(rows, cols),
         timeout=30,
     )
 
@@ -214,6 +214,45 @@ def test_ctrl_c_ends_the_session_and_its_summary_says_interrupted(tmp_path):
     assert "H2 keyboard session on sim: interrupted, saved 1 grasp(s): #1" in after, after
     with GraspStore(db) as store:
         assert store.count() == 1
+
+
+def test_a_40x10_terminal_shows_keys_message_and_selected_motor_and_resizing_redraws(tmp_path):
+    """A small terminal (40 x 10) still shows the message line, a key list with quit and the
+    selected motor's row (the key help, the messages and motors 7-8 of H2 were cut off the
+    bottom); made larger mid-session, the full screen comes back."""
+    child = _spawn(tmp_path, "--hand", "H2", "--object", "C22", rows=10, cols=40)
+    try:
+        child.expect("q quit")
+        child.send("9")
+        child.expect("no motor 9: this hand has 8")
+        child.send("8")
+        child.expect(r">  8 T4\s+0\.0")
+        child.setwinsize(30, 130)
+        child.expect("previous motor")  # the whole key help again
+        child.expect("saved this session: -")
+        child.send("q")
+        child.expect(pexpect.EOF)
+    finally:
+        child.close(force=True)
+    assert child.exitstatus == 0
+
+
+@pytest.mark.parametrize(("width", "height"), [(40, 9), (30, 6), (60, 12), (20, 3), (130, 29)])
+def test_the_layout_fits_any_terminal_and_keeps_what_teaching_needs(width, height):
+    profile = load_profile("H2")
+    with FakeHand(profile) as hand:
+        state = TeachState(profile)
+        state.tick(hand.last_reading)
+        rows = state.view(hand.last_reading)
+    for selected in range(len(rows)):
+        lines, at = layout("title", rows, selected, [], [3], "hello", width=width, height=height)
+        assert len(lines) <= height and all(len(line) <= width for line in lines), lines
+        assert lines[at].startswith(f" > {selected + 1:>2} {rows[selected].name} ")
+        assert "> hello" in lines
+        if height >= 6:  # room for the title, one motor row, the message and the keys
+            assert any("q quit" in line for line in lines), lines
+    full, at = layout("title", rows, 2, [], [], "hi", width=130, height=None)
+    assert full == frame("title", rows, 2, [], [], "hi", width=130) and at == 5
 
 
 def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path):

@@ -98,20 +98,23 @@ class KeyboardTeach(Modality):
             self._screen = None
 
     def _draw(self, reading: HandReading) -> None:
-        from handctl_keyboard.screen import frame
+        from handctl_keyboard.screen import layout
 
         assert self.state is not None and self._screen is not None
         self._since_draw = 0
         st = self.state
         title = f"{self._title} · t = {reading.t_s:6.1f} s"
-        lines = frame(
+        term = self._screen.term
+        # Fitted to the terminal as it is now, so a resize shows at the next redraw; the last
+        # row stays free (writing it could scroll the screen).
+        lines, selected_row = layout(
             title,
             st.view(reading),
             st.selected,
             st.moving,
             st.saved,
             st.message,
-            width=max(40, self._screen.term.width or 100),
+            width=term.width or 100,
+            height=max(1, (term.height or 30) - 1),
         )
-        # Row of the selected motor: title, blank, header, then one row per motor.
-        self._screen.draw(lines, selected_row=3 + st.selected)
+        self._screen.draw(lines, selected_row=selected_row)

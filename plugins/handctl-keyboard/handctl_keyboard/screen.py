@@ -58,34 +58,102 @@ def frame(
     message: str,
     width: int = 100,
 ) -> list[str]:
-    """The screen's lines, plain text, each cut to ``width`` columns."""
-    lines = [title, ""]
-    lines.append(
+    """The screen's lines, plain text, each cut to ``width`` columns (the whole screen, for
+    a terminal tall enough: see :func:`layout`)."""
+    return layout(title, rows, selected, moving, saved, message, width=width)[0]
+
+
+def layout(
+    title: str,
+    rows: Sequence[MotorView],
+    selected: int,
+    moving: Sequence[str],
+    saved: Sequence[int],
+    message: str,
+    width: int = 100,
+    height: int | None = None,
+) -> tuple[list[str], int]:
+    """The lines for a terminal of ``width`` x ``height`` characters (None: any height), and
+    the index of the selected motor's line in them.
+
+    A terminal too short or narrow for the whole screen still shows what teaching needs:
+    the message line, the selected motor's row and a short key list, then as many motor
+    rows around the selected one as fit; the columns shrink to motor, angle, torque, contact.
+    """
+    width = max(1, width)
+    narrow = width < FULL_WIDTH
+    table = [_header(narrow)] + [_row(i, r, i == selected, narrow) for i, r in enumerate(rows)]
+    status = [
+        f"moving: {', '.join(moving) if moving else '-'}",
+        f"saved this session: {', '.join(f'#{g}' for g in saved) if saved else '-'}",
+        f"> {message}",
+    ]
+    keys = _wrap("keys:", help_items(), width)
+    lines = [title, "", *table, "", *status, "", *keys]
+    if height is None or len(lines) <= height:
+        return [ln[:width] for ln in lines], 3 + selected
+    # Too short: drop the blank lines and the moving/saved lines, shorten the key help,
+    # then show a window of motor rows that holds the selected one.
+    keys = _wrap("keys:", SHORT_HELP, width) if len(keys) > 1 else keys
+    fixed = [status[-1], *keys]
+    room = height - len(fixed) - 2  # title and header
+    if room < 1:
+        # Not even one motor row with a title: the selected row and the message first.
+        lines = [table[1 + selected], *fixed][: max(1, height)]
+        return [ln[:width] for ln in lines], 0
+    first = min(max(0, selected - room // 2), max(0, len(rows) - room))
+    shown = table[1 + first : 1 + first + room]
+    lines = [title, table[0], *shown, *fixed]
+    return [ln[:width] for ln in lines], 2 + selected - first
+
+
+FULL_WIDTH = 78
+"""Columns the full table needs (with a contact cell); narrower, it drops finger and range."""
+
+SHORT_HELP = ("←→ motor", "↑↓ jog", "c close", "o open", "s save", "u undo", "q quit")
+"""The key help of a terminal too short for all of it."""
+
+
+def _header(narrow: bool) -> str:
+    if narrow:
+        return f"   {'#':>2} {'motor':<6}{'angle°':>7}  {'torque/thr N*m':<12} contact"
+    return (
         f"   {'#':>2} {'motor':<6}{'finger':<7}{'angle°':>8}  {'range°':<10} "
         f"{'torque/threshold N*m':<27} contact"
     )
-    for i, r in enumerate(rows):
-        mark = ">" if i == selected else " "
-        moving_mark = "»" if r.closing else " "
-        lines.append(
-            f" {mark} {i + 1:>2} {r.name:<6}{r.finger:<7}{r.angle_deg:>7.1f}{moving_mark}  "
-            f"{f'{r.min_deg:g}..{r.max_deg:g}':<10} "
-            f"{torque_cell(r.torque_nm, r.threshold_nm):<27} {contact_cell(r)}"
+
+
+def _row(i: int, r: MotorView, selected: bool, narrow: bool) -> str:
+    mark = ">" if selected else " "
+    moving_mark = "»" if r.closing else " "
+    if narrow:
+        torque = (
+            "-"
+            if r.torque_nm is None
+            else f"{r.torque_nm:.3f}" + ("" if r.threshold_nm is None else f"/{r.threshold_nm:.3f}")
         )
-    lines.append("")
-    lines.append(f"moving: {', '.join(moving) if moving else '-'}")
-    lines.append(f"saved this session: {', '.join(f'#{g}' for g in saved) if saved else '-'}")
-    lines.append(f"> {message}")
-    lines.append("")
-    # Key help, wrapped to the width.
-    line = "keys:"
-    for item in help_items():
-        if len(line) + 3 + len(item) > width:
+        return (
+            f" {mark} {i + 1:>2} {r.name:<6}{r.angle_deg:>6.1f}{moving_mark}  "
+            f"{torque:<12} {contact_cell(r)}"
+        )
+    return (
+        f" {mark} {i + 1:>2} {r.name:<6}{r.finger:<7}{r.angle_deg:>7.1f}{moving_mark}  "
+        f"{f'{r.min_deg:g}..{r.max_deg:g}':<10} "
+        f"{torque_cell(r.torque_nm, r.threshold_nm):<27} {contact_cell(r)}"
+    )
+
+
+def _wrap(lead: str, items: Sequence[str], width: int) -> list[str]:
+    """``lead`` then the items two spaces apart, wrapped to ``width`` columns."""
+    lines = []
+    line = lead
+    for item in items:
+        if line.strip() and len(line) + 3 + len(item) > width:
             lines.append(line)
-            line = "     "
+            line = " " * len(lead)
         line += ("  " if line.strip() else " ") + item
     lines.append(line)
-    return [ln[:width] for ln in lines]
+    return lines
 
 
 class Screen:
@@ -145,7 +213,7 @@ class Screen:
         """Redraw in place (no clear, so no flicker); the selected motor's row in reverse."""
         t = self.term
         parts: list[str] = [str(t.home)]
-        for y, text in enumerate(lines[: max(1, t.height - 1)]):
+        for y, text in enumerate(lines[: max(1, t.height - 1)]):  # no scroll on the last row
             if not self._unicode:  # e.g. a latin-1 or C locale: never fail on a symbol
                 text = text.translate(ASCII_GLYPHS)
                 text = text.encode(self._encoding, "replace").decode(self._encoding)
