@@ -277,6 +277,29 @@ def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path
         assert store.count() == 0
 
 
+def test_an_unknown_option_is_a_one_line_error_naming_it_and_nothing_is_saved(tmp_path):
+    """--option close_deg_per_sec=10 (a typo) was ignored without a word and the session ran
+    at the default speed; now it is refused, naming the option and the one allowed."""
+    db = tmp_path / "none.sqlite"
+    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    cmd = [sys.executable, "-m", "handctl", "teach", "--modality", "keyboard", "--hand", "H1"]
+    res = subprocess.run(
+        [*cmd, "--object", "C22", "--db", str(db), "--option", "close_deg_per_sec=10"],
+        stdin=subprocess.DEVNULL,  # the option is checked before the terminal is taken
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert res.returncode == 2
+    assert res.stderr.strip().splitlines() == [
+        "handctl: error: unknown keyboard option 'close_deg_per_sec'; allowed: close_deg_per_s"
+    ]
+    with GraspStore(db) as store:
+        assert store.count() == 0
+
+
 # -- the state machine on the test double ----------------------------------------------------
 class Keys(Modality):
     """Feeds key commands to a TeachState, one list per control period, then quits."""

@@ -27,6 +27,9 @@ __version__ = "0.1.0"
 REDRAW_S = 0.1
 """Redraw at least this often (s) while nothing is typed, so readings stay live."""
 
+OPTIONS = ("close_deg_per_s",)
+"""The ``--option KEY=VALUE`` keys the session takes (close_deg_per_s: servo deg/s of "c")."""
+
 
 class KeyboardTeach(Modality):
     """The keyboard teach session (options: ``close_deg_per_s``, default 25)."""
@@ -49,6 +52,13 @@ class KeyboardTeach(Modality):
         from handctl_keyboard.state import TeachState
 
         super().start(ctx)
+        # A misspelt option (close_deg_per_sec=10) was ignored without a word, and the
+        # session ran at the default speed.
+        unknown = sorted(set(ctx.options) - set(OPTIONS))
+        if unknown:
+            raise HandctlError(
+                f"unknown keyboard option {unknown[0]!r}; allowed: {', '.join(OPTIONS)}"
+            )
         raw = ctx.options.get("close_deg_per_s", 25.0)
         try:
             self.state = TeachState(
