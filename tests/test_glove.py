@@ -23,6 +23,7 @@ from handctl_glove.sources import SerialGloveSource, SimulatedGlove
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from handctl.errors import HandctlError
 from tests.cli import run
 
 
@@ -258,6 +259,159 @@ def test_a_port_that_does_not_exist_is_one_line(tmp_path: Path):
     )  # fmt: skip
     one_line_error(proc, "cannot open glove port", "nope")
     assert not (tmp_path / "r.csv").exists()
+
+
+# -- files a person brings ---------------------------------------------------------------------
+def _small_set() -> GloveSamples:
+    """A few grasps of each split, calibrated (what generate writes), for file tests."""
+    return generate(seed=4, scale=0.2)
+
+
+def _as_spreadsheet(text: str) -> str:
+    """``text`` (a glove CSV) as a spreadsheet in a decimal-comma locale saves it: byte-order
+    mark, CRLF, ';' between quoted fields, decimal commas, header in capitals with spaces,
+    columns reversed, a column of notes, labels capitalised, a blank line and a row of
+    empty cells."""
+    import csv
+    import io
+
+    rows = list(csv.reader(io.StringIO(text)))
+    header = [*[f" {h.upper()} " for h in rows[0]][::-1], "Notes"]
+    body = []
+    for r in rows[1:]:
+        r = [v.replace(".", ",") for v in r]
+        r[2], r[3], r[7] = r[2].upper(), r[3].capitalize(), r[7].capitalize()
+        body.append([*r[::-1], "held it firmly"])
+    out = io.StringIO()
+    writer = csv.writer(out, delimiter=";", quoting=csv.QUOTE_ALL, lineterminator="\r\n")
+    writer.writerow(header)
+    writer.writerows(body[:3])
+    out.write("\r\n" + ";" * len(header) + "\r\n")
+    writer.writerows(body[3:])
+    return "\ufeff" + out.getvalue()
+
+
+def test_a_glove_csv_saved_by_a_spreadsheet_reads_as_written(tmp_path: Path):
+    """Semicolons, decimal commas, header case and spaces, 'Sphere' and 'Train' were
+    refused (or, for 'Train', left the data with no training set); they read the same."""
+    samples = _small_set()
+    path = tmp_path / "sheet.csv"
+    path.write_bytes(_as_spreadsheet(samples.to_csv()).encode("utf-8"))
+    back = GloveSamples.read_csv(path)
+    assert len(back) == len(samples)
+    assert np.allclose(back.volts, samples.volts, atol=1e-6)
+    assert np.allclose(back.closed_v, samples.closed_v, atol=1e-6)
+    assert back.shape == samples.shape and back.pose == samples.pose
+    assert back.set == samples.set and back.object == samples.object
+    assert np.allclose(back.diameter_mm, samples.diameter_mm, atol=0.01)
+    # a tab-separated file is read too
+    tabbed = tmp_path / "tabs.csv"
+    tabbed.write_text(samples.to_csv().replace(",", "\t"))
+    assert np.allclose(GloveSamples.read_csv(tabbed).volts, samples.volts, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("edit", "words"),
+    [
+        # open == closed divided by zero: inf bends, then a scikit-learn traceback
+        (lambda r: r.update(closed_thumb=r["open_thumb"]), ["line 2", "thumb", "0.05 V"]),
+        # 1e300 V overflowed the scaler: a traceback; 99999 V (ADC counts?) was taken
+        (lambda r: r.update(v_index="1e300"), ["line 2", "v_index", "'1e300'", "0..10 V"]),
+        (lambda r: r.update(v_ring="812"), ["line 2", "v_ring", "'812'", "0..10 V"]),
+        (lambda r: r.update(v_pinky="-0.5"), ["line 2", "v_pinky", "0..10 V"]),
+        # a zero or negative diameter trained the regressor and divided the error by it
+        (lambda r: r.update(diameter_mm="0"), ["line 2", "diameter_mm", "'0'", "above 0"]),
+        (lambda r: r.update(length_mm="-40"), ["line 2", "length_mm", "above 0"]),
+        # half a calibration left the whole file on raw volts, silently
+        (lambda r: r.update(closed_ring=""), ["line 2", "partly empty", "closed_ring"]),
+    ],
+    ids=["open=closed", "1e300V", "counts", "negative", "diameter0", "length<0", "halfcal"],
+)
+def test_a_bad_value_in_a_glove_csv_names_its_line_and_what_is_allowed(tmp_path: Path, edit, words):
+    import csv
+    import io
+
+    rows = list(csv.DictReader(io.StringIO(_small_set().to_csv())))
+    edit(rows[0])
+    out = io.StringIO()
+    writer = csv.DictWriter(out, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    path = tmp_path / "bad.csv"
+    path.write_text(out.getvalue())
+    with pytest.raises(HandctlError) as err:
+        GloveSamples.read_csv(path)
+    for word in words:
+        assert word in str(err.value), str(err.value)
+
+
+def test_rows_that_do_not_fit_the_header_are_refused_by_line(tmp_path: Path):
+    text = _small_set().to_csv()
+    lines = text.splitlines()
+    path = tmp_path / "x.csv"
+    # A decimal comma in a comma-separated file splits each value in two: the row has more
+    # fields than the header, and was read shifted (object names as volts, or worse).
+    path.write_text("\n".join([lines[0], lines[1].replace(".", ","), *lines[2:]]) + "\n")
+    with pytest.raises(HandctlError, match=r"line 2 has \d+ fields but the header 23"):
+        GloveSamples.read_csv(path)
+    # A row cut off (the recording stopped mid-line) says so.
+    path.write_text(text + lines[1][:40])
+    with pytest.raises(HandctlError, match=r"fields: cut off\?\): column v_\w+ is empty"):
+        GloveSamples.read_csv(path)
+    # A column twice: which one is meant cannot be told.
+    path.write_text("\n".join(f"{ln},{ln.split(',')[8]}" for ln in lines) + "\n")
+    with pytest.raises(HandctlError, match="v_thumb appear more than once"):
+        GloveSamples.read_csv(path)
+
+
+def test_training_grasps_with_and_without_calibration_are_refused_not_mixed(tmp_path: Path):
+    """One uncalibrated grasp among calibrated ones silently turned every grasp into raw
+    volts (accuracy about 80 % instead of 93 %); now it is one line."""
+    samples = _small_set()
+    samples.open_v[0] = samples.closed_v[0] = np.nan
+    with pytest.raises(HandctlError, match=r"\d+ of the \d+ training grasps carry a calibration"):
+        evaluate(samples)
+    path = tmp_path / "mixed.csv"
+    path.write_text(samples.to_csv())
+    one_line_error(run("glove", "evaluate", "--data", str(path), cwd=tmp_path), "lack one")
+
+
+def test_a_hand_edited_calibration_file_is_refused_in_one_line_or_read(tmp_path: Path):
+    cal = GloveCalibration((1.9, 1.8, 1.6, 1.5, 1.5), (3.0, 3.3, 3.0, 2.8, 2.9))
+    path = tmp_path / "me.json"
+
+    def load(**edit: object) -> GloveCalibration:
+        data = {**cal.to_json(), **edit}
+        path.write_text(json.dumps(data))
+        return GloveCalibration.load(path)
+
+    refused: list[tuple[dict[str, object], list[str]]] = [
+        ({"open_v": [1.9, 1.8, 1.6, 1.5]}, ["me.json", "open_v has 4 values", "needs 5"]),
+        ({"closed_v": [3.0, "3,3", 3.0, 2.8, 2.9]}, ["me.json", "closed_v", "5 volts"]),
+        ({"open_v": [True, 1.8, 1.6, 1.5, 1.5]}, ["me.json", "open_v", "true"]),
+        ({"closed_v": [99999, 3.3, 3.0, 2.8, 2.9]}, ["me.json", "thumb", "0..10 V"]),
+        ({"closed_v": list(cal.open_v)}, ["me.json", "thumb", "less than 0.05 V"]),
+        ({"version": 2}, ["me.json", "version 2", "version 1"]),
+    ]
+    for edit, words in refused:
+        with pytest.raises(HandctlError) as err:
+            load(**edit)
+        for word in words:
+            assert word in str(err.value), (edit, str(err.value))
+    # What only describes the calibration may be edited freely: a "samples" that was not a
+    # mapping raised a TypeError or ValueError (a traceback), a null wearer read as "None".
+    got = load(samples="lots", wearer=None)
+    assert got.samples == {} and got.wearer == "" and got.open_v == cal.open_v
+    # a strip wired to the other side of its divider reads lower as it bends: that works
+    reversed_cal = load(open_v=list(cal.closed_v), closed_v=list(cal.open_v))
+    assert np.allclose(reversed_cal.bend(np.array(cal.closed_v)), 0.0)
+    assert np.allclose(reversed_cal.bend(np.array(cal.open_v)), 1.0)
+    path.write_text(json.dumps({**cal.to_json(), "samples": [1, 2]}))
+    proc = run(
+        "glove", "record", "--simulate", "S2", "--object", "S2", "--samples", "5",
+        "--calibration", str(path), "--out", str(tmp_path / "r.csv"), cwd=tmp_path,
+    )  # fmt: skip
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
 
 
 # -- the commands ----------------------------------------------------------------------------

@@ -116,6 +116,14 @@ class GloveRecognizer:
                 f"training needs at least {max(KNN_VOTES.values())} grasps for a 7-vote KNN; "
                 f"got {len(rows)}"
             )
+        with_cal = int(np.isfinite(rows.open_v).all(axis=1).sum())
+        if 0 < with_cal < len(rows):
+            # Else one uncalibrated row silently turns every grasp back into raw volts.
+            raise HandctlError(
+                f"{with_cal} of the {len(rows)} training grasps carry a calibration "
+                f"(open_* and closed_* columns) and {len(rows) - with_cal} lack one; record "
+                "them all with --calibration, or clear those columns to train on raw volts"
+            )
         x, y = rows.features(), rows.labels()
         fit_s: dict[str, float] = {}
         classifiers = make_classifiers(seed)
@@ -197,6 +205,14 @@ def evaluate(
             "(e.g. test1) with shape and diameter_mm"
         )
     recognizer = GloveRecognizer.fit(sets["train"], seed=seed)
+    for name, part in tests.items():
+        if recognizer.calibrated and not part.calibrated:
+            lacking = int((~np.isfinite(part.open_v).all(axis=1)).sum())
+            raise HandctlError(
+                f"test set {name!r}: {lacking} of its {len(part)} grasps lack the calibration "
+                "(open_* and closed_* columns) the training grasps have; their bend cannot "
+                "be computed"
+            )
     if progress:
         progress(0.5)
     names = list(tests)

@@ -26,6 +26,7 @@ import csv
 import io
 import json
 import math
+import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -35,6 +36,7 @@ import numpy as np
 
 from handctl.errors import HandctlError
 from handctl_glove.hand_model import FINGERS, GraspGeometry, Wearer, sample_grasp, sample_pose
+from handctl_glove.protocol import MAX_VOLTS
 
 SHAPES: tuple[str, ...] = ("cylinder", "sphere")
 """Class 0 and class 1, as the source numbered them."""
@@ -47,6 +49,27 @@ POSES = ("grasp", "open", "closed")
 MIN_SPAN_V = 0.05
 """Least open-to-closed swing (V) a working strip shows; less means a loose or dead strip."""
 CALIBRATION_FORMAT = "handctl-glove-calibration"
+MAX_SIZE_MM = 1000.0
+"""Largest object diameter or length (mm) a glove CSV may give: far beyond a hand's grasp,
+so only a typo or a unit slip (metres, micrometres) is refused."""
+
+
+def check_span(finger: str, open_v: float, closed_v: float, where: str = "calibration") -> None:
+    """Refuse a strip whose open-hand and fist voltages (V) are not numbers in 0..MAX_VOLTS
+    or differ by less than :data:`MIN_SPAN_V`. Either may be the higher: a strip wired to
+    the other side of its divider reads lower as it bends."""
+    if not (math.isfinite(open_v) and math.isfinite(closed_v)):
+        raise HandctlError(f"{where}: sensor {finger}: open and closed voltages must be numbers")
+    for pose, v in (("open", open_v), ("closed", closed_v)):
+        if not 0.0 <= v <= MAX_VOLTS:
+            raise HandctlError(
+                f"{where}: sensor {finger}: {pose} {v:g} V is outside 0..{MAX_VOLTS:g} V"
+            )
+    if abs(closed_v - open_v) < MIN_SPAN_V:
+        raise HandctlError(
+            f"{where}: sensor {finger}: open {open_v:.3f} V and closed {closed_v:.3f} V "
+            f"differ by less than {MIN_SPAN_V} V; is the strip connected and over the finger?"
+        )
 
 
 # -- calibration -----------------------------------------------------------------------------
@@ -60,15 +83,13 @@ class GloveCalibration:
     wearer: str = ""
 
     def __post_init__(self) -> None:
+        if len(self.open_v) != len(FINGERS) or len(self.closed_v) != len(FINGERS):
+            raise HandctlError(
+                f"calibration: open_v and closed_v need {len(FINGERS)} volts each, one per "
+                f"strip ({', '.join(FINGERS)}); got {len(self.open_v)} and {len(self.closed_v)}"
+            )
         for finger, lo, hi in zip(FINGERS, self.open_v, self.closed_v, strict=True):
-            if not (math.isfinite(lo) and math.isfinite(hi)):
-                raise HandctlError(f"calibration of sensor {finger}: voltages must be numbers")
-            if abs(hi - lo) < MIN_SPAN_V:
-                raise HandctlError(
-                    f"calibration of sensor {finger}: open {lo:.3f} V and closed {hi:.3f} V "
-                    f"differ by less than {MIN_SPAN_V} V; is the strip connected and over "
-                    "the finger?"
-                )
+            check_span(finger, lo, hi)
 
     @classmethod
     def from_poses(
@@ -116,16 +137,43 @@ class GloveCalibration:
             raise HandctlError(f"{label} is not JSON ({exc.msg}, line {exc.lineno})") from None
         if not isinstance(data, dict) or data.get("format") != CALIBRATION_FORMAT:
             raise HandctlError(f"{label} is not a glove calibration (format {CALIBRATION_FORMAT})")
+        if data.get("version", 1) != 1:
+            raise HandctlError(
+                f"{label} is version {data.get('version')!r}; this handctl reads version 1"
+            )
         if data.get("sensors") != list(FINGERS):
             raise HandctlError(f"{label}: sensors must be {', '.join(FINGERS)}")
-        try:
-            open_v = tuple(float(v) for v in data["open_v"])
-            closed_v = tuple(float(v) for v in data["closed_v"])
-        except (KeyError, TypeError, ValueError):
-            raise HandctlError(f"{label}: open_v and closed_v must be lists of volts") from None
-        if len(open_v) != len(FINGERS) or len(closed_v) != len(FINGERS):
-            raise HandctlError(f"{label}: open_v and closed_v need {len(FINGERS)} values each")
-        return cls(open_v, closed_v, dict(data.get("samples") or {}), str(data.get("wearer", "")))
+        volts: dict[str, tuple[float, ...]] = {}
+        for key in ("open_v", "closed_v"):
+            values = data.get(key)
+            # A bool is an int to Python; true as 1 V is a slip, not a voltage.
+            if not isinstance(values, list) or any(isinstance(v, bool) for v in values):
+                raise HandctlError(
+                    f"{label}: {key} must be a list of {len(FINGERS)} volts; got "
+                    f"{json.dumps(values)[:80]}"
+                )
+            try:
+                volts[key] = tuple(float(v) for v in values)
+            except (TypeError, ValueError):
+                raise HandctlError(
+                    f"{label}: {key} must be a list of {len(FINGERS)} volts; got {values!r}"
+                ) from None
+            if len(values) != len(FINGERS):
+                raise HandctlError(
+                    f"{label}: {key} has {len(values)} values; it needs {len(FINGERS)}, one "
+                    f"per strip ({', '.join(FINGERS)})"
+                )
+        for finger, lo, hi in zip(FINGERS, volts["open_v"], volts["closed_v"], strict=True):
+            check_span(finger, lo, hi, label)
+        # samples and wearer only describe the calibration: a hand edit there is not fatal.
+        samples = data.get("samples")
+        counts = (
+            {str(k): v for k, v in samples.items() if isinstance(v, int)}
+            if isinstance(samples, dict)
+            else {}
+        )
+        who = data.get("wearer")
+        return cls(volts["open_v"], volts["closed_v"], counts, who if isinstance(who, str) else "")
 
 
 def calibrate_wearer(
@@ -255,20 +303,52 @@ class GloveSamples:
 
     @classmethod
     def read_csv(cls, path: str | Path) -> GloveSamples:
-        """Read a glove CSV; one-line HandctlError naming the file, line and column."""
+        """Read a glove CSV; one-line HandctlError naming the file, line and column.
+
+        What a spreadsheet writes is read as it is: a UTF-8 byte-order mark, CRLF line
+        ends, ``;`` or tab as the delimiter (told by which one splits the header into the
+        ``v_*`` columns), a decimal comma (``2,18``), quoted numbers, header names in any
+        case or with spaces round them, columns in any order, extra columns, blank lines
+        and rows of empty cells. Labels (``pose``, ``shape``, ``set``) are read in any case.
+        Refused, naming the line: a row with more fields than the header (a decimal comma
+        in a comma-separated file splits a value in two), a voltage outside 0..10 V, a
+        size that is not a positive length (mm), a row whose calibration columns are only
+        partly filled, or whose open and closed voltages of a strip differ by less than
+        :data:`MIN_SPAN_V` (its bend fractions would divide by about zero).
+        """
         from handctl.outfiles import read_user_text
 
         label = f"glove CSV {str(path)!r}"
         text = read_user_text(Path(path), file_label=label, dir_label=label, expected="a CSV")
-        reader = csv.DictReader(io.StringIO(text))
-        header = reader.fieldnames or []
+        delimiter = _delimiter(text)
+        reader = csv.reader(io.StringIO(text), delimiter=delimiter)
+        header = [h.strip().lower() for h in next(reader, [])]
         missing = [c for c in VOLT_COLUMNS if c not in header]
         if missing:
             raise HandctlError(
                 f"{label} lacks column(s) {', '.join(missing)}; a glove CSV needs "
-                f"{', '.join(VOLT_COLUMNS)} (see handctl glove record)"
+                f"{', '.join(VOLT_COLUMNS)} in its first line, separated by commas, "
+                "semicolons or tabs (see handctl glove record)"
             )
-        rows = list(reader)
+        dups = sorted({h for h in header if h and header.count(h) > 1})
+        if dups:
+            raise HandctlError(
+                f"{label}: column(s) {', '.join(dups)} appear more than once in the header; "
+                "each column may be given once"
+            )
+        col = {h: k for k, h in enumerate(header)}
+        rows: list[tuple[int, list[str]]] = []
+        for fields in reader:
+            if not any(f.strip() for f in fields):
+                continue  # a blank line, or a spreadsheet's row of empty cells
+            where = f"{label} line {reader.line_num}"
+            if len(fields) > len(header):
+                raise HandctlError(
+                    f"{where} has {len(fields)} fields but the header {len(header)}; a value "
+                    f"holding {delimiter!r} (a decimal comma in a comma-separated file?) "
+                    f"must be quoted, or the file separated by semicolons"
+                )
+            rows.append((reader.line_num, fields))
         if not rows:
             raise HandctlError(f"{label} has no rows")
         n = len(rows)
@@ -279,30 +359,65 @@ class GloveSamples:
         length = np.full(n, np.nan)
         t_s = np.full(n, np.nan)
         shape, pose, obj, wearer, sets = [], [], [], [], []
-        for i, row in enumerate(rows):
-            where = f"{label} line {i + 2}"
-            volts[i] = [_num(row.get(c), where, c, required=True) for c in VOLT_COLUMNS]
-            open_v[i] = [_num(row.get(c), where, c) for c in OPEN_COLUMNS]
-            closed_v[i] = [_num(row.get(c), where, c) for c in CLOSED_COLUMNS]
-            diam[i] = _num(row.get("diameter_mm"), where, "diameter_mm")
-            length[i] = _num(row.get("length_mm"), where, "length_mm")
-            t_s[i] = _num(row.get("t_s"), where, "t_s")
-            s = (row.get("shape") or "").strip().lower()
+        for i, (line, fields) in enumerate(rows):
+            where = f"{label} line {line}"
+            if len(fields) < len(header):
+                where += f" ({len(fields)} of the header's {len(header)} fields: cut off?)"
+
+            def get(name: str, fields: list[str] = fields) -> str:
+                k = col.get(name)
+                return fields[k].strip() if k is not None and k < len(fields) else ""
+
+            volts[i] = [_volts(get(c), where, c, required=True) for c in VOLT_COLUMNS]
+            open_v[i] = [_volts(get(c), where, c) for c in OPEN_COLUMNS]
+            closed_v[i] = [_volts(get(c), where, c) for c in CLOSED_COLUMNS]
+            _check_row_calibration(open_v[i], closed_v[i], where)
+            diam[i] = _size(get("diameter_mm"), where, "diameter_mm")
+            length[i] = _size(get("length_mm"), where, "length_mm")
+            t_s[i] = _num(get("t_s"), where, "t_s")
+            s = get("shape").lower()
             if s and s not in SHAPES:
                 raise HandctlError(f"{where}: shape {s!r}; allowed: {', '.join(SHAPES)}")
-            p = (row.get("pose") or "grasp").strip().lower()
+            p = get("pose").lower() or "grasp"
             if p not in POSES:
                 raise HandctlError(f"{where}: pose {p!r}; allowed: {', '.join(POSES)}")
             shape.append(s)
             pose.append(p)
-            obj.append((row.get("object") or "").strip())
-            wearer.append((row.get("wearer") or "").strip())
-            sets.append((row.get("set") or "").strip() or "train")
+            obj.append(get("object"))
+            wearer.append(get("wearer"))
+            # Set names are labels like shape and pose: "Train" is the training set.
+            sets.append(get("set").lower() or "train")
         return cls(volts, open_v, closed_v, shape, diam, length, pose, obj, wearer, sets, t_s)
+
+
+def csv_layout(path: str | Path) -> tuple[str, list[str]]:
+    """The delimiter and the (stripped, lower-case) column names of a glove CSV's header,
+    for ``record --append``, which rewrites the file in the glove CSV's own layout."""
+    from handctl.outfiles import read_user_text
+
+    label = f"glove CSV {str(path)!r}"
+    text = read_user_text(Path(path), file_label=label, dir_label=label, expected="a CSV")
+    delimiter = _delimiter(text)
+    header = next(csv.reader(io.StringIO(text), delimiter=delimiter), [])
+    return delimiter, [h.strip().lower() for h in header]
+
+
+def _delimiter(text: str) -> str:
+    """The delimiter that splits the first line into the ``v_*`` columns (``,`` ``;`` or
+    tab); ``,`` when none does (the caller then says which columns are missing)."""
+    first = text.splitlines()[0] if text else ""
+    for delimiter in (",", ";", "\t"):
+        names = {f.strip().lower() for f in next(csv.reader([first], delimiter=delimiter), [])}
+        if all(c in names for c in VOLT_COLUMNS):
+            return delimiter
+    return ","
 
 
 def _fmt(value: float, digits: int) -> str:
     return "" if not math.isfinite(float(value)) else f"{float(value):.{digits}f}"
+
+
+_DECIMAL_COMMA = re.compile(r"[+-]?\d*,\d+(?:[eE][+-]?\d+)?")
 
 
 def _num(text: str | None, where: str, column: str, *, required: bool = False) -> float:
@@ -311,13 +426,53 @@ def _num(text: str | None, where: str, column: str, *, required: bool = False) -
         if required:
             raise HandctlError(f"{where}: column {column} is empty; it needs volts")
         return math.nan
+    # A spreadsheet in a decimal-comma locale writes 2,18: one comma and no point can only
+    # be that (a thousands separator would come with more digits and no fraction).
+    number = text.replace(",", ".") if _DECIMAL_COMMA.fullmatch(text) else text
     try:
-        value = float(text)
+        value = float(number)
     except ValueError:
         value = math.nan
     if not math.isfinite(value):
         raise HandctlError(f"{where}: column {column} value {text!r} is not a finite number")
     return value
+
+
+def _volts(text: str, where: str, column: str, *, required: bool = False) -> float:
+    """A voltage column (V): a number in 0..MAX_VOLTS, what the glove's board can read."""
+    value = _num(text, where, column, required=required)
+    if math.isfinite(value) and not 0.0 <= value <= MAX_VOLTS:
+        raise HandctlError(
+            f"{where}: column {column} value {text!r} is outside 0..{MAX_VOLTS:g} V "
+            "(a strip voltage, not ADC counts)"
+        )
+    return value
+
+
+def _size(text: str, where: str, column: str) -> float:
+    """An object size column (mm): empty, or positive and at most :data:`MAX_SIZE_MM`."""
+    value = _num(text, where, column)
+    if math.isfinite(value) and not 0.0 < value <= MAX_SIZE_MM:
+        raise HandctlError(
+            f"{where}: column {column} value {text!r} must be a size in millimetres, "
+            f"above 0 and at most {MAX_SIZE_MM:g}"
+        )
+    return value
+
+
+def _check_row_calibration(open_v: np.ndarray, closed_v: np.ndarray, where: str) -> None:
+    """A row carries all ten calibration values or none, and each strip's open and closed
+    voltages are :data:`MIN_SPAN_V` apart (else its bend fraction divides by about 0)."""
+    given = np.isfinite(np.concatenate([open_v, closed_v]))
+    if given.all():
+        for finger, lo, hi in zip(FINGERS, open_v, closed_v, strict=True):
+            check_span(finger, float(lo), float(hi), where)
+    elif given.any():
+        empty = [c for c, g in zip(OPEN_COLUMNS + CLOSED_COLUMNS, given, strict=True) if not g]
+        raise HandctlError(
+            f"{where}: calibration columns are partly empty ({', '.join(empty)}); give all "
+            "ten open_* and closed_* values, or none"
+        )
 
 
 def empty_samples() -> GloveSamples:
