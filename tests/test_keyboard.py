@@ -216,6 +216,30 @@ def test_ctrl_c_ends_the_session_and_its_summary_says_interrupted(tmp_path):
         assert store.count() == 1
 
 
+def test_keys_the_session_does_not_know_do_nothing_and_esc_alone_quits(tmp_path):
+    """Ctrl+Up, Shift+Right, Alt+x, F5 and plain unbound keys do nothing: a sequence blessed
+    does not know came as Esc (quit) and then its characters (its digits selecting
+    motors), so Ctrl+Up ended the session. Esc on its own still quits."""
+    child = _spawn(tmp_path, "--hand", "H2", "--object", "C22")
+    try:
+        child.expect("q quit")
+        child.send("\x1b[1;5A")  # Ctrl+Up
+        child.send("\x1b[1;2C")  # Shift+Right
+        child.send("\x1bx")  # Alt+x
+        child.send("\x1b[15~")  # F5
+        child.send("zZ0!")
+        child.send("k")  # still motor 1 (I) selected: no digit of a sequence chose another
+        child.expect(r">  1 I\s+I\s+1\.0 ")
+        child.send("9")
+        child.expect("no motor 9: this hand has 8")
+        child.send("\x1b")
+        child.expect(pexpect.EOF)
+    finally:
+        child.close(force=True)
+    assert child.exitstatus == 0
+    assert "H2 keyboard session on sim:" in child.before and "Traceback" not in child.before
+
+
 def test_a_40x10_terminal_shows_keys_message_and_selected_motor_and_resizing_redraws(tmp_path):
     """A small terminal (40 x 10) still shows the message line, a key list with quit and the
     selected motor's row (the key help, the messages and motors 7-8 of H2 were cut off the

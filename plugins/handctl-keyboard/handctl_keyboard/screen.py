@@ -205,9 +205,29 @@ class Screen:
             key = self.term.inkey(timeout=0)
             if not key:
                 return out
+            if key.code == self.term.KEY_ESCAPE:
+                # Esc alone quits; Esc with more already typed behind it is the start of a
+                # sequence blessed does not know (Ctrl/Shift+arrow, Alt+letter). That ended
+                # the session (as Esc), and its digits selected motors: skip it whole.
+                after = self.term.inkey(timeout=0)
+                if after:
+                    self._skip_sequence(str(after))
+                    continue
             cmd = command_for(key.name if key.is_sequence else None, str(key))
             if cmd is not None:
                 out.append(cmd)
+
+    def _skip_sequence(self, first: str) -> None:
+        """Read the rest of an escape sequence whose ESC and ``first`` character were read
+        (ECMA-48: CSI ``[`` parameters and intermediates up to a final byte @ to ~, SS3 ``O``
+        and one character, else the one character Alt sent with ESC)."""
+        if first == "[":
+            for _ in range(CSI_MAX_CHARS):
+                ch = str(self.term.inkey(timeout=0))
+                if not ch or "@" <= ch[-1] <= "~":
+                    return
+        elif first == "O":
+            self.term.inkey(timeout=0)
 
     def draw(self, lines: Sequence[str], selected_row: int) -> None:
         """Redraw in place (no clear, so no flicker); the selected motor's row in reverse."""
@@ -223,6 +243,9 @@ class Screen:
         self._stream.write("".join(parts))
         self._stream.flush()
 
+
+CSI_MAX_CHARS = 32
+"""At most this many characters are read as one unknown control sequence's tail."""
 
 EXIT_SIGNALS = tuple(
     s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s
