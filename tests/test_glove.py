@@ -4,6 +4,7 @@ over a real pseudo-terminal, and the ``handctl glove`` commands run as a user ru
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -536,6 +537,101 @@ def test_calibrate_and_record_round_trip_over_the_emulated_port(tmp_path: Path):
     assert np.allclose(back.open_v[0], cal.open_v, atol=1e-4)
     bends = back.features()
     assert np.all((bends > 0.2) & (bends < 1.0))  # holding a can: part-way to a fist
+
+
+class _Pty:
+    """A pseudo-terminal linked at ``link`` on which a thread writes ``line`` every 10 ms
+    (or nothing, for ``None``): a board that sends what the glove protocol does not."""
+
+    def __init__(self, link: Path, line: bytes | None) -> None:
+        import threading
+        import tty
+
+        self.master, self.slave = os.openpty()
+        tty.setraw(self.slave)
+        os.set_blocking(self.master, False)
+        os.symlink(os.ttyname(self.slave), link)
+        self.link, self.line = link, line
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self.stop.wait(0.01):
+            if self.line is not None:
+                with contextlib.suppress(BlockingIOError):  # full: nobody reading
+                    os.write(self.master, self.line)
+
+    def __enter__(self) -> _Pty:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join()
+        self.link.unlink()
+        os.close(self.master)
+        os.close(self.slave)
+
+
+def test_a_board_sending_frames_without_checksums_is_named_not_called_silent(tmp_path: Path):
+    """A sketch that leaves out the checksum (or a wrong --baudrate) sends plenty: record
+    said "is the glove sending?", calibrate "needs samples of the open hand; none given" and
+    grasp "0 glove readings" with no word of the bad frames counted."""
+    cal = tmp_path / "me.json"
+    assert run("glove", "calibrate", "--simulate", "--out", str(cal), cwd=tmp_path).returncode == 0
+    link = tmp_path / "glove0"
+    with _Pty(link, b"$G,1,1.500,1.600,1.700,1.800,1.900\r\n"):
+        rec = run(
+            "glove", "record", "--port", str(link), "--object", "S2", "--timeout", "1",
+            "--out", str(tmp_path / "r.csv"), cwd=tmp_path,
+        )  # fmt: skip
+        calib = run(
+            "glove", "calibrate", "--port", str(link), "--yes", "--seconds", "0.5",
+            "--out", str(tmp_path / "c.json"), cwd=tmp_path,
+        )  # fmt: skip
+        grasp = run(
+            "glove", "grasp", "--port", str(link), "--calibration", str(cal), "--timeout", "1",
+            cwd=tmp_path,
+        )  # fmt: skip
+    one_line_error(rec, "only 0 of 50 glove readings", "bad (no checksum", "--baudrate")
+    assert calib.returncode == 2 and "Traceback" not in calib.stderr
+    assert calib.stderr.strip().splitlines()[-1].startswith("handctl: error: no glove readings")
+    assert "the open hand" in calib.stderr and "bad (no checksum" in calib.stderr
+    one_line_error(grasp, "no glove readings in 1 s", "bad (no checksum")
+    assert not (tmp_path / "r.csv").exists() and not (tmp_path / "c.json").exists()
+
+
+def test_glove_grasp_without_the_calibration_it_needs_says_so_before_waiting(tmp_path: Path):
+    """Trained on calibrated readings, with no --calibration: the glove was watched first,
+    so a glove that was not yet sending gave "no steady grasp" after the whole timeout."""
+    link = tmp_path / "glove0"
+    with _Pty(link, None):
+        t0 = time.monotonic()
+        proc = run("glove", "grasp", "--port", str(link), "--timeout", "30", cwd=tmp_path)
+    assert time.monotonic() - t0 < 25
+    one_line_error(proc, "trained on calibrated readings", "--calibration")
+
+
+def test_record_append_keeps_what_it_cannot_rewrite(tmp_path: Path):
+    """--append rewrites the file: a column of the user's own vanished silently, and grasps
+    with and without a calibration were mixed into one file nothing could train on."""
+    cal = tmp_path / "me.json"
+    assert run("glove", "calibrate", "--simulate", "--out", str(cal), cwd=tmp_path).returncode == 0
+    path = tmp_path / "mine.csv"
+    text = _small_set().to_csv()
+    path.write_text("\n".join(f"{ln},{'notes' if i == 0 else 'ok'}"
+                              for i, ln in enumerate(text.splitlines())) + "\n")  # fmt: skip
+    before = path.read_bytes()
+    rec = ("glove", "record", "--simulate", "S2", "--object", "S2", "--samples", "5",
+           "--out", str(path), "--append")  # fmt: skip
+    one_line_error(run(*rec, "--calibration", str(cal), cwd=tmp_path), "'notes'", "new file")
+    path.write_text(text)
+    before = path.read_bytes()
+    one_line_error(run(*rec, cwd=tmp_path), "carry a calibration", "--calibration")
+    assert path.read_bytes() == before
+    proc = run(*rec, "--calibration", str(cal), "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert len(GloveSamples.read_csv(path)) == len(_small_set()) + 5
 
 
 def test_grasp_help_names_every_controller():

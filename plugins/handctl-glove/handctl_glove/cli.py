@@ -364,6 +364,11 @@ def calibrate_cmd(
                     )
                 src.read()  # drop what came before the pose
                 poses[pose] = np.array(src.read_for(seconds))
+                if not len(poses[pose]):
+                    raise HandctlError(
+                        f"no glove readings in the {seconds:g} s of the {pose} hand; "
+                        + src.what_arrived()
+                    )
             stats = src.stats()
             if stats.get("bad_frames"):
                 output.warn(f"{stats['bad_frames']} bad frames skipped")
@@ -457,7 +462,38 @@ def record_cmd(
 
         l_mm = parse_length(length, what="--length") * 1e3
     cal = GloveCalibration.load(calibration) if calibration else None
-    existing = GloveSamples.read_csv(path) if append and path.exists() else None
+    existing = None
+    if append and path.exists():
+        from handctl_glove.data import COLUMNS, csv_layout
+
+        existing = GloveSamples.read_csv(path)
+        # The file is rewritten in the glove CSV's layout: a column of the user's own
+        # (notes added in a spreadsheet) would silently vanish, so it is refused instead.
+        delimiter, header = csv_layout(path)
+        foreign = [h for h in header if h not in COLUMNS]
+        if foreign:
+            raise HandctlError(
+                f"--append: {str(path)!r} has column(s) {', '.join(repr(h) for h in foreign)} "
+                "that a glove CSV does not (appending rewrites the file and would drop them); "
+                "record to a new file, or remove those columns"
+            )
+        grasps = existing.select([p == "grasp" for p in existing.pose])
+        if pose == "grasp" and len(grasps):
+            # One file of calibrated and uncalibrated grasps cannot be trained on (their
+            # features differ): refused now, not at evaluate.
+            calibrated = bool(np.isfinite(grasps.open_v).all(axis=1).any())
+            if calibrated and cal is None:
+                raise HandctlError(
+                    f"--append: the grasps in {str(path)!r} carry a calibration; give "
+                    "--calibration too, or record to a new file"
+                )
+            if not calibrated and cal is not None:
+                raise HandctlError(
+                    f"--append: the grasps in {str(path)!r} carry no calibration; record "
+                    "without --calibration, or to a new file"
+                )
+        if delimiter != ",":
+            output.warn(f"{path} used {delimiter!r} between columns; it is rewritten with ','")
     source = _open_source(port, csv, simulate, baudrate=baudrate, seed=seed)
     if pose == "grasp" and not label_shape:
         output.warn("grasps recorded without --shape/--object cannot train a classifier")
@@ -480,7 +516,7 @@ def record_cmd(
                     if now > timeout:
                         raise HandctlError(
                             f"only {len(rows)} of {samples} glove readings in {timeout:g} s; "
-                            "is the glove sending? (check --port and --baudrate)"
+                            + _what_arrived(source)
                         )
                     time.sleep(0.005)
         stats = source.stats()
@@ -593,6 +629,14 @@ def grasp_cmd(
             training.select([s != "" for s in training.shape]), seed=seed
         )
         cal = cal_file or _calibration(source)
+        if recognizer.calibrated and cal is None:
+            # Said now, before the hand is opened (a serial hand is reset by that): it was
+            # found at the glove's first half second of readings, so a glove not sending
+            # yet ended the whole --timeout later as "no steady grasp".
+            raise HandctlError(
+                "the classifiers were trained on calibrated readings; give the glove's "
+                "calibration (handctl glove calibrate, then --calibration FILE)"
+            )
         mod = GloveModality(
             source,
             recognizer,
@@ -608,6 +652,15 @@ def grasp_cmd(
         source.close()
     result["glove"] = {"readings": mod.readings, "source": kind.lstrip("-"), **source.stats()}
     output.result(result, lambda c: _render_grasp(c, result, grasp, profile))
+
+
+def _what_arrived(source: GloveSource) -> str:
+    """Why a source gave no readings: a port says what came over it instead."""
+    from handctl_glove.sources import SerialGloveSource
+
+    if isinstance(source, SerialGloveSource):
+        return source.what_arrived()
+    return "is the glove sending? (check --port and --baudrate)"
 
 
 def _calibration(source: GloveSource) -> GloveCalibration | None:
@@ -683,6 +736,10 @@ def _run_session(
     finally:
         hand.close()
     if mod.recognition is None:
+        if mod.readings == 0 and mod.source is not None and not mod.source.finished:
+            # Nothing good from a port: say what did come (bad frames point at the baud
+            # rate or the board's frame format), not how to hold the object.
+            raise HandctlError(f"no glove readings in {timeout:g} s: {_what_arrived(mod.source)}")
         # A CSV or a simulated wearer runs out long before the timeout (a few seconds of
         # readings, read at once): saying "within 20 s" of it was not true.
         when = (

@@ -99,6 +99,20 @@ class SerialGloveSource(GloveSource):
                 time.sleep(0.005)
         return rows
 
+    def what_arrived(self) -> str:
+        """What came over the port, for an error when no good reading did: nothing, or how
+        many bad frames (by reason) and junk bytes, which point at the baud rate or the
+        board's frame format rather than at the glove being silent."""
+        st = self.parser.stats
+        if not (st.bad_frames or st.junk_bytes):
+            return "nothing arrived on the port; is the glove sending? (check --port, --baudrate)"
+        reasons = ", ".join(f"{k} {v}" for k, v in sorted(st.bad.items()))
+        return (
+            f"{st.frames} good frames, {st.bad_frames} bad ({reasons or 'none'}) and "
+            f"{st.junk_bytes} junk bytes arrived: check --baudrate and that the board sends "
+            "$G,<seq>,<5 volts>*<checksum> lines (docs/glove.md)"
+        )
+
     @property
     def parser_stats(self) -> ParserStats:
         return self.parser.stats
