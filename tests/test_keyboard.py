@@ -199,6 +199,42 @@ def test_closing_the_terminal_ends_the_session_through_its_clean_up(tmp_path):
         assert store.count() == 1
 
 
+def test_ctrl_z_gives_the_shell_its_terminal_and_fg_takes_it_back(tmp_path):
+    """Ctrl-Z in a shell with job control: the session leaves the alternate screen, shows
+    the cursor and puts line mode back before it stops (the shell was left in the alternate
+    screen with no cursor), and after `fg` keys act at once again (they needed Enter: the
+    shell had put line mode back)."""
+    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    env.update(TERM="xterm-256color", HANDCTL_DATA_DIR=str(tmp_path / "data"), PS1="shell$ ")
+    shell = pexpect.spawn(
+        "bash", ["--norc", "--noprofile", "-i"], env=env, cwd=str(tmp_path),
+        encoding="utf-8", dimensions=(30, 130), timeout=30,
+    )  # fmt: skip
+    try:
+        shell.expect_exact("shell$ ")
+        shell.sendline(f"{sys.executable} -m handctl teach --modality keyboard --hand H2")
+        shell.expect("q quit")
+        shell.send("\x1a")  # Ctrl-Z
+        shell.expect("Stopped")
+        stopped = shell.before  # what the session wrote as it stopped
+        shell.expect_exact("shell$ ")
+        shell.sendline("fg")
+        shell.expect("q quit")  # painted again
+        time.sleep(0.5)
+        assert not termios.tcgetattr(shell.child_fd)[3] & termios.ICANON  # cbreak again
+        shell.send("9")  # no Enter
+        shell.expect("no motor 9: this hand has 8")
+        shell.send("q")
+        shell.expect("H2 keyboard session on sim: \\d+ periods")
+        shell.expect_exact("shell$ ")
+        shell.sendline("exit")
+        shell.expect(pexpect.EOF)
+    finally:
+        shell.close(force=True)
+    # The screen was left (alternate screen off, cursor shown) before the shell's prompt.
+    assert "\x1b[?1049l" in stopped and "\x1b[?25h" in stopped, stopped
+
+
 def test_ctrl_c_ends_the_session_and_its_summary_says_interrupted(tmp_path):
     """Ctrl-C in a session: the summary says it was interrupted and what was saved (it said
     "None periods, None commands": an interrupted session has no report)."""

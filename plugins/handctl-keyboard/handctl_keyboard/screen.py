@@ -8,6 +8,7 @@ however the session ends.
 from __future__ import annotations
 
 import contextlib
+import os
 import signal
 import sys
 import termios
@@ -171,11 +172,12 @@ class Screen:
         self._encoding = stream.encoding or "ascii"
         self._unicode = "utf" in self._encoding.lower()
         self._stack = contextlib.ExitStack()
+        """Signal handlers to put back when the session ends."""
+        self._modes: contextlib.ExitStack | None = None
+        """The terminal's session modes (full screen, cbreak, hidden cursor) while taken."""
 
     def __enter__(self) -> Screen:
-        self._stack.enter_context(self.term.fullscreen())
-        self._stack.enter_context(self.term.cbreak())
-        self._stack.enter_context(self.term.hidden_cursor())
+        self._take_terminal()
         if threading.current_thread() is threading.main_thread():
             # Killed (SIGTERM) while full screen, the process died with the terminal left
             # in the alternate screen, in cbreak mode and with no cursor. Ending by
@@ -186,17 +188,46 @@ class Screen:
             for signum in EXIT_SIGNALS:
                 previous = signal.signal(signum, _exit_on_signal)
                 self._stack.callback(signal.signal, signum, previous)
+            # Ctrl-Z stopped the session with the shell left in the alternate screen and no
+            # cursor, and after `fg` keys needed Enter (the shell had put line mode back).
+            if hasattr(signal, "SIGTSTP"):
+                previous = signal.signal(signal.SIGTSTP, self._suspend)
+                self._stack.callback(signal.signal, signal.SIGTSTP, previous)
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
 
     def close(self) -> None:
+        self._stack.close()  # the signal handlers first: no suspend while restoring
+        self._give_terminal_back()
+
+    def _take_terminal(self) -> None:
+        modes = contextlib.ExitStack()
+        modes.enter_context(self.term.fullscreen())
+        modes.enter_context(self.term.cbreak())
+        modes.enter_context(self.term.hidden_cursor())
+        self._modes = modes
+
+    def _give_terminal_back(self) -> None:
+        modes, self._modes = self._modes, None
         # A terminal that was closed (hung up) fails every write and mode change with EIO:
         # there is nothing left to restore, and the session must still end cleanly.
         with contextlib.suppress(OSError, termios.error):
-            self._stack.close()
+            if modes is not None:
+                modes.close()
             self._stream.flush()
+
+    def _suspend(self, signum: int, frame: object) -> None:
+        """Ctrl-Z (SIGTSTP): give the shell its terminal back, stop, and on ``fg`` (SIGCONT)
+        take it again; the next redraw (within ``REDRAW_S``, 0.1 s) paints the whole screen."""
+        self._give_terminal_back()
+        previous = signal.signal(signal.SIGTSTP, signal.SIG_DFL)
+        try:
+            os.kill(os.getpid(), signal.SIGTSTP)  # stops here until continued
+        finally:
+            signal.signal(signal.SIGTSTP, previous)
+        self._take_terminal()
 
     def commands(self) -> list[str]:
         """Key commands typed since the last call (never waits)."""
