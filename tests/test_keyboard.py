@@ -409,10 +409,18 @@ def test_keys_in_one_period_add_up_and_the_guard_limit_is_reported():
         keys = _session(hand, {0: ["select:2"] + ["jog+5"] * 30}, 10)
         assert hand.last_reading.motors["I"].command_deg == pytest.approx(105.0)
         assert keys.state is not None
-        # 30 x 5 degrees asked at once from 21: the guard clamps the goal to the limit.
+        # 30 x 5 degrees asked at once from 21: the guard clamps the goal to the limit and
+        # ramps there. The screen said "held at 51.0°", the first step's angle, and the
+        # finger went on to 105 under it.
         step = profile.safety.max_step_deg
-        held = min(105.0, 21.0 + step)
-        assert keys.state.message == f"I: asked 171.0°, held at {held:.1f}° (limit 0..105°)"
+        assert 21.0 + step < 105.0  # the first period does not reach the limit
+        assert keys.state.message == (
+            f"I: asked 171.0°, going to 105.0° (limit 0..105°, step limit {step:g}°/period)"
+        )
+        # Asked past the limit from within one step of it: held at the limit at once.
+        keys = _session(hand, {0: ["select:2", "jog-1"], 2: ["jog+5"] * 2}, 5)
+        assert keys.state is not None
+        assert keys.state.message == "I: asked 114.0°, held at 105.0° (limit 0..105°)"
 
 
 def test_close_stops_each_finger_at_contact_or_at_its_limit():

@@ -309,15 +309,22 @@ class TeachState:
             if abs(applied - asked) <= CLAMP_TOLERANCE_DEG:
                 continue
             motor = self.profile.motor(name)
+            goal = min(max(asked, motor.min_deg), motor.max_deg)  # where the guard will take it
+            limit = f"limit {motor.min_deg:g}..{motor.max_deg:g}°"
+            step = f"step limit {self.profile.safety.max_step_deg:g}°/period"
+            held = f"{name}: asked {asked:.1f}°, held at {applied:.1f}°"
             if name in reading.released:
-                why = "released by stall protection"
-            elif asked > motor.max_deg or asked < motor.min_deg:
-                why = f"limit {motor.min_deg:g}..{motor.max_deg:g}°"
+                self.message = f"{held} (released by stall protection)"
             elif asked > applied and self._at_cutoff(name):
-                why = f"torque cut-off {self.profile.safety.torque_cutoff_lbin:g} lb-in"
+                cutoff = self.profile.safety.torque_cutoff_lbin
+                self.message = f"{held} (torque cut-off {cutoff:g} lb-in)"
+            elif abs(applied - goal) <= CLAMP_TOLERANCE_DEG:
+                self.message = f"{held} ({limit})"
+            elif goal != asked:
+                # Still ramping to the limit: "held at" the first step said it stopped there.
+                self.message = f"{name}: asked {asked:.1f}°, going to {goal:.1f}° ({limit}, {step})"
             else:
-                why = f"step limit {self.profile.safety.max_step_deg:g}°/period, ramping"
-            self.message = f"{name}: asked {asked:.1f}°, held at {applied:.1f}° ({why})"
+                self.message = f"{name}: asked {asked:.1f}°, going there ({step})"
 
     def _at_cutoff(self, name: str) -> bool:
         torque = self._smoothed(name)
