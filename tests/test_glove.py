@@ -634,6 +634,43 @@ def test_record_append_keeps_what_it_cannot_rewrite(tmp_path: Path):
     assert len(GloveSamples.read_csv(path)) == len(_small_set()) + 5
 
 
+def test_pose_rows_kept_with_the_grasps_are_not_what_calibrate_or_with_simulated_need(
+    tmp_path: Path,
+):
+    """The open and closed rows a user records to calibrate from (``calibrate --csv``) carry
+    no calibration; kept in the file of calibrated grasps, they made --with-simulated refuse
+    it ("needs calibrated recordings"). And calibrating from a CSV with no open rows said
+    "needs samples of the open hand; none given" without naming the file or the pose."""
+    from handctl_glove.data import with_prior
+
+    own = _small_set()
+    own.pose[:2] = ["open", "closed"]
+    own.open_v[:2] = own.closed_v[:2] = np.nan
+    mixed = with_prior(own, generate(seed=1, scale=0.2))
+    assert mixed.calibrated and len(mixed) > len(own)  # the pose rows are not trained on
+    path = tmp_path / "grasps.csv"
+    path.write_text(_small_set().to_csv())
+    one_line_error(
+        run("glove", "calibrate", "--csv", str(path), "--out", str(tmp_path / "c.json"),
+            cwd=tmp_path),
+        "grasps.csv", "no rows of pose open", "--pose open",
+    )  # fmt: skip
+    assert not (tmp_path / "c.json").exists()
+
+
+def test_glove_grasp_with_training_data_without_sizes_says_so_before_the_session(
+    tmp_path: Path,
+):
+    """Training rows without diameter_mm were found only once the glove recognised a
+    shape, after the hand was opened, as "no diameter regressor for spheres"."""
+    samples = _small_set()
+    samples.diameter_mm[[s == "sphere" for s in samples.shape]] = np.nan
+    path = tmp_path / "unsized.csv"
+    path.write_text(samples.to_csv())
+    proc = run("glove", "grasp", "--data", str(path), "--simulate", "S4", cwd=tmp_path)
+    one_line_error(proc, "no diameter_mm for its sphere grasps", "at least 3")
+
+
 def test_grasp_help_names_every_controller():
     from handctl.control.controllers import CONTROLLERS
 

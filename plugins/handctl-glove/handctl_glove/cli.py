@@ -337,6 +337,11 @@ def calibrate_cmd(
         samples = GloveSamples.read_csv(str(csv))
         for pose in ("open", "closed"):
             poses[pose] = samples.volts[[p == pose for p in samples.pose]]
+            if not len(poses[pose]):
+                raise HandctlError(
+                    f"glove CSV {str(csv)!r} has no rows of pose {pose}; calibrating from a "
+                    f"CSV needs rows of pose open and pose closed (record --pose {pose})"
+                )
         wearer = next((w for w in samples.wearer if w), "")
     elif kind == "--simulate":
         from handctl_glove.sources import SimulatedGlove
@@ -628,6 +633,16 @@ def grasp_cmd(
         recognizer = GloveRecognizer.fit(
             training.select([s != "" for s in training.shape]), seed=seed
         )
+        from handctl_glove.data import SHAPES
+
+        unsized = [shape for shape in SHAPES if shape not in recognizer.regressors]
+        if unsized:
+            # Found only when the glove recognised that shape, after the hand was opened.
+            raise HandctlError(
+                f"the training data gives no diameter_mm for its {' and '.join(unsized)} "
+                "grasps (at least 3 of each shape are needed): glove grasp sizes the object "
+                "it recognises"
+            )
         cal = cal_file or _calibration(source)
         if recognizer.calibrated and cal is None:
             # Said now, before the hand is opened (a serial hand is reset by that): it was

@@ -599,10 +599,12 @@ def with_prior(own: GloveSamples, prior: GloveSamples) -> GloveSamples:
     other sets stay as they are, so they still test. Both must be calibrated, since the
     prior is in bend fractions.
     """
-    if not own.calibrated:
+    # Only the grasps need a calibration: open and closed rows kept in the same file (to
+    # calibrate from with `calibrate --csv`) carry none, and are not trained on.
+    if not own.labelled_grasps().calibrated:
         raise HandctlError(
-            "adding the simulated set needs calibrated recordings (every row with open_* and "
-            "closed_* columns: record with --calibration)"
+            "adding the simulated set needs calibrated recordings (every grasp row with "
+            "open_* and closed_* columns: record with --calibration)"
         )
     base = prior.labelled_grasps()
     mine = own.select([s == "train" for s in own.set]).labelled_grasps()
