@@ -360,6 +360,30 @@ def test_an_unknown_option_is_a_one_line_error_naming_it_and_nothing_is_saved(tm
         assert store.count() == 0
 
 
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [(("--height", "99"), "--height '99'"), (("--diameter", "50mm"), "--diameter '50mm'")],
+)
+def test_a_height_or_size_with_no_object_is_refused_before_the_hand_opens(tmp_path, args, named):
+    """--height 99 (out of range too) with no --object was ignored: the session ran with
+    nothing to save against. Now one line names the flag and what to give with it."""
+    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    cmd = [sys.executable, "-m", "handctl", "teach", "--modality", "keyboard", "--hand", "H2"]
+    res = subprocess.run(
+        [*cmd, "--db", str(tmp_path / "g.sqlite"), *args],
+        stdin=subprocess.DEVNULL,
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=tmp_path,
+        timeout=120,
+    )
+    assert res.returncode == 2
+    (line,) = res.stderr.strip().splitlines()
+    assert line.startswith(f"handctl: error: {named} names no object: give --object ID"), line
+    assert not (tmp_path / "g.sqlite").exists()
+
+
 # -- the state machine on the test double ----------------------------------------------------
 class Keys(Modality):
     """Feeds key commands to a TeachState, one list per control period, then quits."""

@@ -51,6 +51,7 @@ if TYPE_CHECKING:
 
 
 def teach(
+    cli: typer.Context,
     auto: Annotated[
         bool, typer.Option("--auto", help="Let the simulated operator find the pattern.")
     ] = False,
@@ -123,6 +124,7 @@ def teach(
     if modality is not None:
         _teach_with_modality(
             modality,
+            cli=cli,
             hand=hand,
             backend=backend,
             port=port,
@@ -274,6 +276,7 @@ def _hand_options(
 def _teach_with_modality(
     name: str,
     *,
+    cli: typer.Context,
     hand: str,
     backend: str,
     port: str | None,
@@ -315,6 +318,8 @@ def _teach_with_modality(
         pace=pace,
     )
     request = optional_request(profile, **object_args, height=height)
+    if request is None:
+        _refuse_sizes_without_object(cli)
     predict = _predictor(model, profile) if model is not None else None
     if db is not None:
         _check_store(db)
@@ -374,6 +379,18 @@ def _teach_with_modality(
         )
 
     out.result(data, render)
+
+
+def _refuse_sizes_without_object(cli: typer.Context) -> None:
+    """A --height (or size) typed with no object to go with it was ignored, and the session
+    ran with nothing to save against; refuse it before the hand opens."""
+    for name in ("height", "diameter", "length", "mass", "friction"):
+        source = cli.get_parameter_source(name)
+        if source is not None and source.name == "COMMANDLINE":
+            raise HandctlError(
+                f"--{name} {cli.params[name]!r} names no object: give --object ID, or --shape "
+                "or --mesh with its sizes (grasps are saved as that object at --height)"
+            )
 
 
 def _place_object(hand_backend: Any, request: ObjectRequest | None) -> None:
