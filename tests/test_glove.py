@@ -365,6 +365,24 @@ def test_rows_that_do_not_fit_the_header_are_refused_by_line(tmp_path: Path):
         GloveSamples.read_csv(path)
 
 
+def test_errors_name_the_line_in_the_file_and_csv_errors_are_one_line(tmp_path: Path):
+    """Line numbers counted data rows (blank lines and multi-line quoted notes made them
+    wrong); a field past csv's size limit raised csv.Error (a traceback); an unclosed
+    quote swallowed the rest of the file and blamed its last line."""
+    lines = _small_set().to_csv().splitlines()
+    path = tmp_path / "x.csv"
+    bad = lines[3].replace(",train,", ",train,x", 1)
+    path.write_text("\n".join([lines[0], lines[1], "", "", lines[2], bad, *lines[4:]]) + "\n")
+    with pytest.raises(HandctlError, match=r"line 6: column v_thumb value 'x"):
+        GloveSamples.read_csv(path)
+    path.write_text("\n".join([*lines, ',"' + "x" * 200_000 + '"']) + "\n")
+    with pytest.raises(HandctlError, match=rf"line {len(lines) + 1} is not CSV: field larger"):
+        GloveSamples.read_csv(path)
+    path.write_text("\n".join([lines[0], lines[1], lines[2].replace(",w", ',"w', 1), *lines[3:]]))
+    with pytest.raises(HandctlError, match=r"line 3: a quote \(\"\) opened there is not closed"):
+        GloveSamples.read_csv(path)
+
+
 def test_training_grasps_with_and_without_calibration_are_refused_not_mixed(tmp_path: Path):
     """One uncalibrated grasp among calibrated ones silently turned every grasp into raw
     volts (accuracy about 80 % instead of 93 %); now it is one line."""

@@ -322,7 +322,10 @@ class GloveSamples:
         text = read_user_text(Path(path), file_label=label, dir_label=label, expected="a CSV")
         delimiter = _delimiter(text)
         reader = csv.reader(io.StringIO(text), delimiter=delimiter)
-        header = [h.strip().lower() for h in next(reader, [])]
+        try:
+            header = [h.strip().lower() for h in next(reader, [])]
+        except csv.Error as exc:
+            raise HandctlError(f"{label} line 1 is not CSV: {exc}") from None
         missing = [c for c in VOLT_COLUMNS if c not in header]
         if missing:
             raise HandctlError(
@@ -338,17 +341,29 @@ class GloveSamples:
             )
         col = {h: k for k, h in enumerate(header)}
         rows: list[tuple[int, list[str]]] = []
-        for fields in reader:
+        while True:
+            line = reader.line_num + 1  # where the row starts (a quoted field may span lines)
+            try:
+                fields = next(reader, None)
+            except csv.Error as exc:  # a field past csv's size limit, a stray quote
+                raise HandctlError(f"{label} line {line} is not CSV: {exc}") from None
+            if fields is None:
+                break
             if not any(f.strip() for f in fields):
                 continue  # a blank line, or a spreadsheet's row of empty cells
-            where = f"{label} line {reader.line_num}"
+            where = f"{label} line {line}"
+            if len(fields) < len(header) and any("\n" in f for f in fields):
+                raise HandctlError(
+                    f'{where}: a quote (") opened there is not closed before line '
+                    f"{reader.line_num}; the rows between were read as one value"
+                )
             if len(fields) > len(header):
                 raise HandctlError(
                     f"{where} has {len(fields)} fields but the header {len(header)}; a value "
                     f"holding {delimiter!r} (a decimal comma in a comma-separated file?) "
                     f"must be quoted, or the file separated by semicolons"
                 )
-            rows.append((reader.line_num, fields))
+            rows.append((line, fields))
         if not rows:
             raise HandctlError(f"{label} has no rows")
         n = len(rows)
