@@ -315,6 +315,33 @@ def test_the_layout_fits_any_terminal_and_keeps_what_teaching_needs(width, heigh
     assert full == frame("title", rows, 2, [], [], "hi", width=130) and at == 5
 
 
+@pytest.mark.parametrize("term", ["dumb", "no-such-terminal"])
+def test_a_terminal_that_cannot_move_the_cursor_is_a_one_line_error(tmp_path, term):
+    """TERM=dumb (an editor's shell buffer) or one with no terminfo entry: the session ran
+    and appended every redraw to the last, an endless line; it is refused in one line
+    naming TERM (no curses warning either), and nothing is saved."""
+    db = tmp_path / "none.sqlite"
+    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    env.update(TERM=term, HANDCTL_DATA_DIR=str(tmp_path / "data"))
+    child = pexpect.spawn(
+        sys.executable,
+        ["-m", "handctl", "teach", "--modality", "keyboard", "--object", "C22", "--db", str(db)],
+        env=env, cwd=str(tmp_path), encoding="utf-8", dimensions=(30, 130), timeout=60,
+    )  # fmt: skip
+    try:
+        child.expect(pexpect.EOF)
+    finally:
+        child.close(force=True)
+    assert child.exitstatus == 2, child.before
+    assert child.before.strip().splitlines() == [
+        "handctl: error: the keyboard session needs a terminal that can move the cursor: "
+        f"TERM='{term}' cannot; allowed: a terminal type with cursor addressing, e.g. "
+        "TERM=xterm-256color, screen or vt100"
+    ]
+    with GraspStore(db) as store:
+        assert store.count() == 0
+
+
 def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path):
     db = tmp_path / "none.sqlite"
     env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}

@@ -13,6 +13,7 @@ import signal
 import sys
 import termios
 import threading
+import warnings
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, TextIO
 
@@ -167,7 +168,19 @@ class Screen:
         stream = _tty_stream()
         from blessed import Terminal  # only once a session starts: discovery stays light
 
-        self.term: Terminal = Terminal(stream=stream)
+        with warnings.catch_warnings():
+            # An unknown TERM is a warning of several lines from curses; the check below
+            # says it in one.
+            warnings.simplefilter("ignore")
+            self.term: Terminal = Terminal(stream=stream)
+        if not self.term.move_xy(0, 1):
+            # TERM=dumb, unset or unknown: no cursor addressing, so every redraw was appended
+            # to the last, one endless line of frames.
+            raise HandctlError(
+                f"the keyboard session needs a terminal that can move the cursor: TERM="
+                f"{os.environ.get('TERM', '')!r} cannot; allowed: a terminal type with cursor "
+                "addressing, e.g. TERM=xterm-256color, screen or vt100"
+            )
         self._stream = stream
         self._encoding = stream.encoding or "ascii"
         self._unicode = "utf" in self._encoding.lower()
