@@ -342,6 +342,30 @@ def test_a_terminal_that_cannot_move_the_cursor_is_a_one_line_error(tmp_path, te
         assert store.count() == 0
 
 
+def test_on_a_vt100_the_screen_has_no_terminfo_delays_in_it(tmp_path):
+    """TERM=vt100 (serial consoles, old clients): its terminfo asks for delays after some
+    sequences ($<5>), which curses turns into padding; they reached the terminal as text,
+    "$<3>" and "$<5>" on every line."""
+    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
+    env.update(TERM="vt100", HANDCTL_DATA_DIR=str(tmp_path / "data"))
+    child = pexpect.spawn(
+        sys.executable, ["-m", "handctl", "teach", "--modality", "keyboard", "--hand", "H1"],
+        env=env, cwd=str(tmp_path), encoding="utf-8", dimensions=(30, 130), timeout=30,
+    )  # fmt: skip
+    try:
+        child.expect("q quit")
+        child.send("2k")
+        child.expect(r">  2 I\s+I\s+1\.0 ")
+        screen = child.before
+        child.send("q")
+        child.expect(pexpect.EOF)
+    finally:
+        child.close(force=True)
+    assert child.exitstatus == 0
+    assert "\x1b[2;1H" in screen  # it does move the cursor
+    assert "$<" not in screen + child.before, screen[:300]
+
+
 def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path):
     db = tmp_path / "none.sqlite"
     env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}

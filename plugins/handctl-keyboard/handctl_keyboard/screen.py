@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import sys
 import termios
@@ -284,9 +285,14 @@ class Screen:
             styled = t.reverse(text) if y == selected_row else text
             parts.append(t.move_xy(0, y) + styled + t.clear_eol)
         parts.append(t.clear_eos)
-        self._stream.write("".join(parts))
+        # terminfo delays ("$<5>" in vt100's) are for tputs to turn into padding; blessed
+        # passes them on, and the terminal showed them as text on every line.
+        self._stream.write(TERMINFO_DELAY.sub("", "".join(parts)))
         self._stream.flush()
 
+
+TERMINFO_DELAY = re.compile(r"\$<[0-9.]+[*/]{0,2}>")
+"""A terminfo padding delay (``$<5>``, ``$<3*/>``) in a capability string."""
 
 CSI_MAX_CHARS = 32
 """At most this many characters are read as one unknown control sequence's tail."""
