@@ -619,6 +619,34 @@ def test_a_board_sending_frames_without_checksums_is_named_not_called_silent(tmp
     assert not (tmp_path / "r.csv").exists() and not (tmp_path / "c.json").exists()
 
 
+def test_calibrate_on_a_port_measures_each_pose_after_its_prompt_not_before(tmp_path: Path):
+    """While a prompt waits for Enter the port buffers every frame (a pty tens of seconds
+    of them); calibrate dropped one read's 4 KB and averaged the rest, the pose before,
+    into this one. Here the wearer makes a fist, opens the hand, then makes a fist again;
+    Enter is pressed in the middle of each prompted pose."""
+    link = tmp_path / "glove0"
+    glove = SimulatedGlove("closed=3,open=2,closed=60", seed=0, rate_hz=200.0)
+    truth = glove.calibration()
+    with GloveEmulator(link, glove, rate_hz=200.0):
+        t0 = time.monotonic()
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "handctl", "glove", "calibrate", "--port", str(link),
+             "--seconds", "0.4", "--out", str(tmp_path / "c.json"), "--json"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            cwd=tmp_path,
+        )  # fmt: skip
+        assert proc.stdin is not None
+        for at in (4.2, 6.0):  # open hand 3.4..5 s, fist from 5.4 s
+            time.sleep(max(0.0, at - (time.monotonic() - t0)))
+            proc.stdin.write("\n")
+            proc.stdin.flush()
+        out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    got = json.loads(out)
+    assert np.allclose(got["open_v"], truth.open_v, atol=0.05), (got["open_v"], truth.open_v)
+    assert np.allclose(got["closed_v"], truth.closed_v, atol=0.05)
+
+
 def test_glove_grasp_without_the_calibration_it_needs_says_so_before_waiting(tmp_path: Path):
     """Trained on calibrated readings, with no --calibration: the glove was watched first,
     so a glove that was not yet sending gave "no steady grasp" after the whole timeout."""

@@ -367,7 +367,10 @@ def calibrate_cmd(
                         show_default=False,
                         err=True,
                     )
-                src.read()  # drop what came before the pose
+                # Drop what came before the pose: all of it. One read() took 4 KB (about
+                # 2 s of frames) of the many seconds buffered while the prompt waited, so
+                # the rest, the previous pose, was averaged into this one.
+                src.drain()
                 poses[pose] = np.array(src.read_for(seconds))
                 if not len(poses[pose]):
                     raise HandctlError(

@@ -112,6 +112,13 @@ class FrameParser:
                 self._in_frame = False
         return out
 
+    def resync(self) -> None:
+        """Forget the frame in progress and the last ``seq``: the caller dropped input on
+        purpose (old readings), so the gap that follows is not frames lost on the wire."""
+        self._buf.clear()
+        self._in_frame = False
+        self._last_seq = None
+
     def _bad(self, reason: str) -> None:
         self.stats.bad[reason] = self.stats.bad.get(reason, 0) + 1
 

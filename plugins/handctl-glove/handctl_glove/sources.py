@@ -86,6 +86,25 @@ class SerialGloveSource(GloveSource):
             raise HandctlError(f"glove port {self.port!r} failed: {exc}") from None
         return [f.volts for f in self.parser.feed(data)] if data else []
 
+    def drain(self) -> None:
+        """Drop every reading the port holds (all of them, not one read's 4 KB: a pty or a
+        USB serial port buffers tens of seconds of frames while the wearer reads a prompt),
+        so what is read next is what the glove sends from now on."""
+        import time
+
+        import serial
+
+        try:
+            self._ser.reset_input_buffer()
+            # A URL transport may not flush: read until nothing is left (bounded, for a
+            # glove sending faster than this empties it).
+            end = time.monotonic() + 0.5
+            while self._ser.read(65536) and time.monotonic() < end:
+                pass
+        except (serial.SerialException, OSError) as exc:
+            raise HandctlError(f"glove port {self.port!r} failed: {exc}") from None
+        self.parser.resync()
+
     def read_for(self, seconds: float) -> list[tuple[float, ...]]:
         """Every reading that arrives in the next ``seconds`` (s) of wall time."""
         import time
