@@ -704,6 +704,22 @@ def test_pose_rows_kept_with_the_grasps_are_not_what_calibrate_or_with_simulated
     assert not (tmp_path / "c.json").exists()
 
 
+def test_a_glove_csv_replayed_with_uncalibrated_pose_rows_still_gives_its_calibration(
+    tmp_path: Path,
+):
+    """``grasp --csv`` took the file's calibration only when every row had one, so open
+    rows recorded after the grasps made it ask for --calibration."""
+    from handctl_glove.sources import CsvGloveSource
+
+    samples = _small_set()
+    samples.pose[-1] = "open"
+    samples.open_v[-1] = samples.closed_v[-1] = np.nan
+    path = tmp_path / "replay.csv"
+    path.write_text(samples.to_csv())
+    cal = CsvGloveSource(path).calibration()
+    assert cal is not None and np.allclose(cal.open_v, samples.open_v[-2])
+
+
 def test_glove_grasp_with_training_data_without_sizes_says_so_before_the_session(
     tmp_path: Path,
 ):

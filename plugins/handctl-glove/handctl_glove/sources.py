@@ -167,13 +167,18 @@ class CsvGloveSource(GloveSource):
         return self._i >= len(self.samples)
 
     def calibration(self) -> Any:
-        """The calibration the file's rows carry (the last row's), or None."""
+        """The calibration the file's rows carry (the last such row's), or None.
+
+        Not only when every row has one: open and closed rows recorded to calibrate from
+        carry none, and kept in the file they hid the grasps' calibration."""
         from handctl_glove.data import GloveCalibration
 
         s = self.samples
-        if not len(s) or not s.calibrated:
+        have = np.nonzero(np.isfinite(s.open_v).all(axis=1))[0]
+        if not len(have):
             return None
-        return GloveCalibration(tuple(s.open_v[-1]), tuple(s.closed_v[-1]))
+        last = int(have[-1])
+        return GloveCalibration(tuple(s.open_v[last]), tuple(s.closed_v[last]))
 
 
 @dataclass(frozen=True)
