@@ -199,6 +199,47 @@ def test_closing_the_terminal_ends_the_session_through_its_clean_up(tmp_path):
         assert store.count() == 1
 
 
+def test_a_serial_hand_unplugged_mid_session_is_one_line_naming_the_link_and_the_saves(tmp_path):
+    """The emulator (the hand) gone after a save: one line saying the link failed and which
+    grasps were saved (it said "modality 'keyboard' failed: HandLinkError", blaming the
+    plugin, and the held 'saved' event was never shown), exit 2, the terminal back."""
+    db = tmp_path / "taught.sqlite"
+    link = tmp_path / "hand-tty"
+    emulator = subprocess.Popen(
+        [sys.executable, "-m", "handctl", "emulate", "--hand", "H2", "--link", str(link),
+         "--duration", "120s"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while not link.exists():
+            assert emulator.poll() is None and time.monotonic() < deadline, "no emulator link"
+            time.sleep(0.1)
+        child = _spawn(tmp_path, "--hand", "H2", "--backend", "serial", "--port", str(link),
+                       "--object", "C22", "--db", str(db))  # fmt: skip
+        try:
+            child.expect("q quit")
+            child.send("s")
+            child.expect(r"saved grasp #1")
+            emulator.terminate()  # the hand unplugged
+            child.expect(pexpect.EOF, timeout=30)
+            lflag = termios.tcgetattr(child.child_fd)[3]
+        finally:
+            child.close(force=True)
+    finally:
+        emulator.terminate()
+        emulator.wait(timeout=30)
+    assert child.exitstatus == 2
+    last = child.before.split("\x1b[?1049l")[-1]  # after the screen was put back
+    text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", last)  # the screen's last sequences
+    (line,) = [ln for ln in text.splitlines() if ln.strip()]
+    assert line.startswith("handctl: error: the session ended: port "), line
+    assert line.endswith("(saved before it: #1)") and "modality" not in line, line
+    assert lflag & termios.ICANON and lflag & termios.ECHO
+    with GraspStore(db) as store:
+        assert store.count() == 1
+
+
 def test_ctrl_z_gives_the_shell_its_terminal_and_fg_takes_it_back(tmp_path):
     """Ctrl-Z in a shell with job control: the session leaves the alternate screen, shows
     the cursor and puts line mode back before it stops (the shell was left in the alternate

@@ -349,13 +349,21 @@ def _teach_with_modality(
         report = run_modality(cls(), ctx, max_periods=periods)
     except KeyboardInterrupt:
         report = None  # Ctrl-C ends the session; what it saved is saved
-    except HandctlError:
-        raise
+    except HandctlError as exc:
+        if not _saved_ids(events):
+            raise
+        raise _ended(exc, str(exc), events) from exc
+    except OSError as exc:
+        # The hand's link broke (a serial hand unplugged, HandLinkError): not the plugin's
+        # fault, which the message said ("modality 'keyboard' failed: HandLinkError").
+        raise _ended(exc, f"the session ended: {exc}", events) from exc
     except Exception as exc:
         # A bug in a plugin: one line naming it (HANDCTL_DEBUG=1 shows the chained traceback).
         text = " ".join(str(exc).split())
-        raise HandctlError(
-            f"modality {name!r} failed: {type(exc).__name__}" + (f": {text}" if text else "")
+        raise _ended(
+            exc,
+            f"modality {name!r} failed: {type(exc).__name__}" + (f": {text}" if text else ""),
+            events,
         ) from exc
     finally:
         ctx.close()
@@ -391,6 +399,17 @@ def _refuse_sizes_without_object(cli: typer.Context) -> None:
                 f"--{name} {cli.params[name]!r} names no object: give --object ID, or --shape "
                 "or --mesh with its sizes (grasps are saved as that object at --height)"
             )
+
+
+def _ended(exc: Exception, message: str, events: list[dict[str, Any]]) -> HandctlError:
+    """The one-line error of a session that failed, with the grasps it had saved: a full-screen
+    session holds its events until it ends, so they were never shown."""
+    saved = _saved_ids(events)
+    if saved:
+        message += f" (saved before it: {', '.join(f'#{g}' for g in saved)})"
+    error = HandctlError(message)
+    error.exit_code = getattr(exc, "exit_code", HandctlError.exit_code)
+    return error
 
 
 def _place_object(hand_backend: Any, request: ObjectRequest | None) -> None:
