@@ -355,6 +355,12 @@ def test_rows_that_do_not_fit_the_header_are_refused_by_line(tmp_path: Path):
     path.write_text("\n".join([lines[0], lines[1].replace(".", ","), *lines[2:]]) + "\n")
     with pytest.raises(HandctlError, match=r"line 2 has \d+ fields but the header 23"):
         GloveSamples.read_csv(path)
+    # Quoted, it is refused too: with commas between columns, 1,234 may mean 1234.
+    quoted = lines[1].split(",")
+    quoted[8] = '"' + quoted[8].replace(".", ",") + '"'
+    path.write_text("\n".join([lines[0], ",".join(quoted), *lines[2:]]) + "\n")
+    with pytest.raises(HandctlError, match=r"v_thumb value '\d+,\d+' .*needs ';' or tabs"):
+        GloveSamples.read_csv(path)
     # A row cut off (the recording stopped mid-line) says so.
     path.write_text(text + lines[1][:40])
     with pytest.raises(HandctlError, match=r"fields: cut off\?\): column v_\w+ is empty"):

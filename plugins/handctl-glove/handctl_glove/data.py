@@ -307,9 +307,9 @@ class GloveSamples:
 
         What a spreadsheet writes is read as it is: a UTF-8 byte-order mark, CRLF line
         ends, ``;`` or tab as the delimiter (told by which one splits the header into the
-        ``v_*`` columns), a decimal comma (``2,18``), quoted numbers, header names in any
-        case or with spaces round them, columns in any order, extra columns, blank lines
-        and rows of empty cells. Labels (``pose``, ``shape``, ``set``) are read in any case.
+        ``v_*`` columns), with it a decimal comma (``2,18``), quoted numbers, header names
+        in any case or with spaces round them, columns in any order, extra columns, blank
+        lines and rows of empty cells. Labels (``pose``, ``shape``, ``set``) are read in any case.
         Refused, naming the line: a row with more fields than the header (a decimal comma
         in a comma-separated file splits a value in two), a voltage outside 0..10 V, a
         size that is not a positive length (mm), a row whose calibration columns are only
@@ -322,6 +322,7 @@ class GloveSamples:
         text = read_user_text(Path(path), file_label=label, dir_label=label, expected="a CSV")
         delimiter = _delimiter(text)
         reader = csv.reader(io.StringIO(text), delimiter=delimiter)
+        dc = delimiter != ","  # decimal commas go with ';' or tabs between columns
         try:
             header = [h.strip().lower() for h in next(reader, [])]
         except csv.Error as exc:
@@ -359,9 +360,9 @@ class GloveSamples:
                 )
             if len(fields) > len(header):
                 raise HandctlError(
-                    f"{where} has {len(fields)} fields but the header {len(header)}; a value "
-                    f"holding {delimiter!r} (a decimal comma in a comma-separated file?) "
-                    f"must be quoted, or the file separated by semicolons"
+                    f"{where} has {len(fields)} fields but the header {len(header)}: a value "
+                    f"holding {delimiter!r}? (decimal commas need ';' or tabs between "
+                    "columns; other text with commas must be quoted)"
                 )
             rows.append((line, fields))
         if not rows:
@@ -383,13 +384,13 @@ class GloveSamples:
                 k = col.get(name)
                 return fields[k].strip() if k is not None and k < len(fields) else ""
 
-            volts[i] = [_volts(get(c), where, c, required=True) for c in VOLT_COLUMNS]
-            open_v[i] = [_volts(get(c), where, c) for c in OPEN_COLUMNS]
-            closed_v[i] = [_volts(get(c), where, c) for c in CLOSED_COLUMNS]
+            volts[i] = [_volts(get(c), where, c, dc, required=True) for c in VOLT_COLUMNS]
+            open_v[i] = [_volts(get(c), where, c, dc) for c in OPEN_COLUMNS]
+            closed_v[i] = [_volts(get(c), where, c, dc) for c in CLOSED_COLUMNS]
             _check_row_calibration(open_v[i], closed_v[i], where)
-            diam[i] = _size(get("diameter_mm"), where, "diameter_mm")
-            length[i] = _size(get("length_mm"), where, "length_mm")
-            t_s[i] = _num(get("t_s"), where, "t_s")
+            diam[i] = _size(get("diameter_mm"), where, "diameter_mm", dc)
+            length[i] = _size(get("length_mm"), where, "length_mm", dc)
+            t_s[i] = _num(get("t_s"), where, "t_s", dc)
             s = get("shape").lower()
             if s and s not in SHAPES:
                 raise HandctlError(f"{where}: shape {s!r}; allowed: {', '.join(SHAPES)}")
@@ -435,27 +436,38 @@ def _fmt(value: float, digits: int) -> str:
 _DECIMAL_COMMA = re.compile(r"[+-]?\d*,\d+(?:[eE][+-]?\d+)?")
 
 
-def _num(text: str | None, where: str, column: str, *, required: bool = False) -> float:
+def _num(
+    text: str | None,
+    where: str,
+    column: str,
+    decimal_comma: bool = False,
+    *,
+    required: bool = False,
+) -> float:
+    """A number; with ``decimal_comma`` (a file separated by ';' or tabs, as a spreadsheet
+    in a decimal-comma locale writes it) ``2,18`` is 2.18. In a comma-separated file a
+    comma in a number is refused: there ``1,234`` may be a thousands separator."""
     text = (text or "").strip()
     if not text:
         if required:
             raise HandctlError(f"{where}: column {column} is empty; it needs volts")
         return math.nan
-    # A spreadsheet in a decimal-comma locale writes 2,18: one comma and no point can only
-    # be that (a thousands separator would come with more digits and no fraction).
-    number = text.replace(",", ".") if _DECIMAL_COMMA.fullmatch(text) else text
+    comma = decimal_comma and _DECIMAL_COMMA.fullmatch(text)
     try:
-        value = float(number)
+        value = float(text.replace(",", ".") if comma else text)
     except ValueError:
         value = math.nan
     if not math.isfinite(value):
-        raise HandctlError(f"{where}: column {column} value {text!r} is not a finite number")
+        hint = "; a decimal comma needs ';' or tabs between columns" if "," in text else ""
+        raise HandctlError(f"{where}: column {column} value {text!r} is not a finite number{hint}")
     return value
 
 
-def _volts(text: str, where: str, column: str, *, required: bool = False) -> float:
+def _volts(
+    text: str, where: str, column: str, decimal_comma: bool, *, required: bool = False
+) -> float:
     """A voltage column (V): a number in 0..MAX_VOLTS, what the glove's board can read."""
-    value = _num(text, where, column, required=required)
+    value = _num(text, where, column, decimal_comma, required=required)
     if math.isfinite(value) and not 0.0 <= value <= MAX_VOLTS:
         raise HandctlError(
             f"{where}: column {column} value {text!r} is outside 0..{MAX_VOLTS:g} V "
@@ -464,9 +476,9 @@ def _volts(text: str, where: str, column: str, *, required: bool = False) -> flo
     return value
 
 
-def _size(text: str, where: str, column: str) -> float:
+def _size(text: str, where: str, column: str, decimal_comma: bool) -> float:
     """An object size column (mm): empty, or positive and at most :data:`MAX_SIZE_MM`."""
-    value = _num(text, where, column)
+    value = _num(text, where, column, decimal_comma)
     if math.isfinite(value) and not 0.0 < value <= MAX_SIZE_MM:
         raise HandctlError(
             f"{where}: column {column} value {text!r} must be a size in millimetres, "
