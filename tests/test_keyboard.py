@@ -407,6 +407,33 @@ def test_on_a_vt100_the_screen_has_no_terminfo_delays_in_it(tmp_path):
     assert "$<" not in screen + child.before, screen[:300]
 
 
+def test_in_the_c_locale_without_utf8_the_screen_is_plain_ascii_with_no_question_marks(
+    tmp_path,
+):
+    """LC_ALL=C with Python's UTF-8 coercion off (the terminal is ASCII): every symbol has
+    a plain stand-in; the degree sign had none and came out as "?" ("close 1?")."""
+    env = {k: v for k, v in os.environ.items() if k not in ("HANDCTL_DEBUG", "LANG")}
+    env.update(LC_ALL="C", PYTHONUTF8="0", PYTHONCOERCECLOCALE="0", TERM="xterm-256color")
+    child = pexpect.spawn(
+        sys.executable, ["-m", "handctl", "teach", "--modality", "keyboard", "--hand", "H1"],
+        env=env, cwd=str(tmp_path), dimensions=(30, 130), timeout=30,
+    )  # fmt: skip
+    try:
+        child.expect(b"q quit")
+        child.send("2" + "K" * 30)  # past the limit: a message with angles in it
+        child.expect(rb"I: asked \d+\.\d")
+        child.expect(b"q quit")
+        child.send("q")
+        child.expect(pexpect.EOF)
+        screen = child.before
+    finally:
+        child.close(force=True)
+    assert child.exitstatus == 0
+    assert all(b < 128 for b in screen)
+    assert b"?" not in screen.replace(b"\x1b[?", b""), screen[-400:]  # but escape sequences
+    assert b"close 1 " in screen and b"</h previous motor" in screen
+
+
 def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path):
     db = tmp_path / "none.sqlite"
     env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}

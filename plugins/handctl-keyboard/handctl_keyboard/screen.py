@@ -31,6 +31,7 @@ BAR_CELLS = 10
 
 ASCII_GLYPHS = str.maketrans(
     {"←": "<", "→": ">", "↑": "^", "↓": "v", "█": "#", "·": ".", "●": "*", "○": "o", "»": ">"}
+    | {"°": ""}  # it was "?" ("close 1?", "angle?"); none longer, so lines stay in width
 )
 """Plain stand-ins for the screen's symbols on a terminal that cannot show them."""
 
