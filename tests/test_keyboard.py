@@ -233,7 +233,7 @@ def test_a_serial_hand_unplugged_mid_session_is_one_line_naming_the_link_and_the
     last = child.before.split("\x1b[?1049l")[-1]  # after the screen was put back
     text = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", last)  # the screen's last sequences
     (line,) = [ln for ln in text.splitlines() if ln.strip()]
-    assert line.startswith("handctl: error: the session ended: port "), line
+    assert line.startswith("handctl: error: lost the hand during the session: port "), line
     assert line.endswith("(saved before it: #1)") and "modality" not in line, line
     assert lflag & termios.ICANON and lflag & termios.ECHO
     with GraspStore(db) as store:

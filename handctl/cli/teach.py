@@ -356,7 +356,7 @@ def _teach_with_modality(
     except OSError as exc:
         # The hand's link broke (a serial hand unplugged, HandLinkError): not the plugin's
         # fault, which the message said ("modality 'keyboard' failed: HandLinkError").
-        raise _ended(exc, f"the session ended: {exc}", events) from exc
+        raise _ended(exc, f"lost the hand during the session: {exc}", events) from exc
     except Exception as exc:
         # A bug in a plugin: one line naming it (HANDCTL_DEBUG=1 shows the chained traceback).
         text = " ".join(str(exc).split())
