@@ -151,6 +151,26 @@ def _small_store(path: Path, n: int, *, role: str = "train") -> str:
     return str(path)
 
 
+def test_train_says_which_grasps_no_split_uses(tmp_path: Path) -> None:
+    """Grasps of a user's own object (role custom) are in neither the training nor the test
+    split; train said nothing about them, so a user's taught grasps vanished silently."""
+    import dataclasses
+
+    db = _small_store(tmp_path / "mixed.sqlite", 12)
+    with GraspStore(Path(db)) as store:
+        base = store.grasps()[0]
+        for h in (1.0, 2.0, 3.0):
+            store.add(dataclasses.replace(base, id=None, object_id="MUG1", height_in=h,
+                                          role="custom", created_at=""))  # fmt: skip
+    out = tmp_path / "m.pt"
+    proc = run("train", "--hand", "H2", "--db", db, "--iterations", "50", "--out", str(out),
+               "--json", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["n_train"] == 12
+    note = " ".join(proc.stderr.split())
+    assert "3 CySp grasp(s)" in note and "have role custom and are not used" in note, note
+
+
 def test_empty_small_or_untested_data_sets_are_one_line(tmp_path: Path) -> None:
     out = tmp_path / "m.pt"
     proc = run("train", "--hand", "H2", "--db", str(tmp_path / "none.sqlite"), "--out", str(out),

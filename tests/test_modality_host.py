@@ -99,8 +99,36 @@ def test_save_and_undo_write_the_grasp_store(tmp_path):
     assert len(records) == 1 and report.saved == [records[0].id]
     rec = records[0]
     assert rec.object_id == "C22" and rec.height_in == 2.5
+    # C22 is one of the source's test objects: a taught grasp of it belongs to the test split
+    # (it was stored as 'custom', so `dataset list --role test` and the sweep's split missed it).
+    assert rec.role == "test"
+    with GraspStore(tmp_path / "grasps.sqlite") as store:
+        assert [r.id for r in store.grasps(role="test")] == [rec.id]
     assert rec.angles["I"] == pytest.approx(70.0, abs=0.5)
     assert "I" in rec.active  # pressed past half its threshold
+
+
+def test_a_taught_grasp_goes_into_a_store_that_holds_generated_grasps_of_the_object(tmp_path):
+    """`dataset generate` stores C22 with its catalog role (test); a grasp of C22 saved by a
+    modality was role custom, so the store refused it as a second, different C22."""
+    from handctl.learn.records import GraspRecord
+    from handctl.objects import catalog_object
+
+    profile = load_profile("H1")
+    with GraspStore(tmp_path / "grasps.sqlite") as store:
+        angles = {m.name: m.rest_deg for m in profile.motors}
+        store.add(GraspRecord.of(profile, catalog_object("C22"), 1.5, angles, ["T", "I"],
+                                 role="test", taught_by="auto"))  # fmt: skip
+    with FakeHand(profile, contact_deg={"I": 40.0}) as hand:
+        events: list = []
+        ctx = _ctx(tmp_path, profile, hand, events)
+        run_modality(Script([[SaveGrasp("C22", 2.5)], [Say("done")]]), ctx)
+        ctx.close()
+    with GraspStore(tmp_path / "grasps.sqlite") as store:
+        assert [(r.height_in, r.role) for r in store.grasps(object_id="C22")] == [
+            (1.5, "test"),
+            (2.5, "test"),
+        ]
 
 
 def test_unknown_motor_is_one_line_error():

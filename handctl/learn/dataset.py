@@ -27,10 +27,10 @@ from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, get_args
+from typing import TYPE_CHECKING, Any
 
 from handctl.errors import HandctlError, ObjectSpecError
-from handctl.learn.records import GraspRecord, Role
+from handctl.learn.records import GraspRecord, Role, role_of
 from handctl.objects import ObjectSpec, catalog, catalog_object, check_graspable, parse_height
 from handctl.units import in_to_m
 
@@ -341,16 +341,11 @@ def _record(
         angles,
         active,
         taught_by="auto",
-        role=_role(obj),
+        role=role_of(obj),
         mass_kg=_mass_kg(profile, obj),
         torques_nm=dict(taught.torques_nm),
         note=note,
     )
-
-
-def _role(obj: ObjectSpec) -> Role:
-    """The object's role in the data set; anything not in the source's split is custom."""
-    return obj.role if obj.role in get_args(Role) else "custom"  # type: ignore[return-value]
 
 
 def _mass_kg(profile: HandProfile, obj: ObjectSpec) -> float:
@@ -405,7 +400,7 @@ def generate(
             length_m=obj.length_m,
             diameter_m=obj.diameter_m,
             mass_kg=_mass_kg(profile, obj),
-            role=_role(obj),
+            role=role_of(obj),
         )
         if conflict is not None:
             raise HandctlError(f"{store.path}: {conflict}")

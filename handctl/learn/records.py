@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, get_args
 
 if TYPE_CHECKING:
     from handctl.objects import ObjectSpec
@@ -14,6 +14,11 @@ if TYPE_CHECKING:
 # plugin (operator), or a CSV import.
 TaughtBy = Literal["auto", "keyboard", "voice", "glove", "operator", "imported"]
 Role = Literal["train", "test", "unknown", "irregular", "custom"]
+
+
+def role_of(obj: ObjectSpec) -> Role:
+    """The object's role in the data set; anything not in the source's split is custom."""
+    return obj.role if obj.role in get_args(Role) else "custom"  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -55,8 +60,11 @@ class GraspRecord:
         **fields: Any,
     ) -> GraspRecord:
         """A record of ``obj`` held by ``profile``'s hand at ``height_in`` with ``angles``;
-        ``active`` in the profile's motor order; other fields (role, note, ...) by name."""
+        ``active`` in the profile's motor order; other fields (role, note, ...) by name.
+        ``role`` defaults to the object's (:func:`role_of`), so a grasp of a catalog test
+        object taught by any modality is in the test split like a generated one."""
         chosen = set(active)
+        fields.setdefault("role", role_of(obj))
         return cls(
             hand=profile.name,
             profile_digest=profile.digest,
