@@ -198,3 +198,26 @@ def test_maestro_serial_timeout_turns_the_servos_off_and_the_host_says_so(
         with pytest.raises(HandLinkError, match="timed out on serial input"):
             hand.step()
         assert hand.driver.error_bits_seen & MaestroError.SERIAL_TIMEOUT
+
+
+def test_a_link_error_says_what_failed_once() -> None:
+    """A hand unplugged mid-session: the pty's other end closed. pyserial's own message
+    reads "write failed: [Errno 5] ..."; ours said "write failed: write failed: ..."."""
+    import os
+
+    from handctl.hardware.serial.transport import HandLinkError, Transport
+
+    master, slave = os.openpty()
+    t = Transport(os.ttyname(slave))
+    t.open()
+    try:
+        os.close(master)
+        with pytest.raises(HandLinkError) as got:
+            t.write(b"x" * 10)
+        assert str(got.value) == f"port {t.port}: write failed: [Errno 5] Input/output error"
+        with pytest.raises(HandLinkError) as got:
+            t.read_some(float("inf"))
+        assert str(got.value) == f"port {t.port}: read failed: [Errno 5] Input/output error"
+    finally:
+        t.close()
+        os.close(slave)

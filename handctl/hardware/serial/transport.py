@@ -68,7 +68,7 @@ class Transport:
         try:
             self._port().write(data)
         except (serial.SerialException, OSError) as exc:
-            raise HandLinkError(f"port {self.port}: write failed: {_reason(exc)}") from None
+            raise HandLinkError(f"port {self.port}: {_failed('write', exc)}") from None
         self.bytes_out += len(data)
 
     def read_some(self, deadline: float) -> bytes:
@@ -82,7 +82,7 @@ class Transport:
         try:
             data = ser.read(max(1, ser.in_waiting))
         except (serial.SerialException, OSError) as exc:
-            raise HandLinkError(f"port {self.port}: read failed: {_reason(exc)}") from None
+            raise HandLinkError(f"port {self.port}: {_failed('read', exc)}") from None
         self.bytes_in += len(data)
         return data
 
@@ -96,3 +96,9 @@ class Transport:
 def _reason(exc: BaseException) -> str:
     text = " ".join(str(exc).split())
     return text or type(exc).__name__
+
+
+def _failed(what: str, exc: BaseException) -> str:
+    """ "``what`` failed: reason", once: pyserial's own messages often begin "write failed:"."""
+    reason = _reason(exc)
+    return reason if reason.lower().startswith(f"{what} failed") else f"{what} failed: {reason}"
