@@ -110,6 +110,11 @@ Action = MotorCommand | OpenHand | Stop | GraspRequest | SaveGrasp | UndoSave | 
 EventSink = Callable[[str, Mapping[str, Any]], None]
 
 
+SAVE_WAIT_S = 0.25
+"""Longest a save waits for the grasp store's lock held by another process (s); then the
+save fails with a ``save-failed`` event and the session goes on."""
+
+
 @dataclass
 class ModalityContext:
     """What the host gives a modality when it starts.
@@ -135,7 +140,9 @@ class ModalityContext:
         if self._store is None:
             from handctl.learn.store import GraspStore
 
-            self._store = GraspStore(self.store_path)
+            # Saves run inside the control loop: waiting SQLite's usual 10 s for another
+            # process's lock would stall the loop (and the guard's torque checks) that long.
+            self._store = GraspStore(self.store_path, busy_wait_s=SAVE_WAIT_S)
         return self._store
 
     def close(self) -> None:
@@ -296,7 +303,17 @@ def _carry_out(action: Action, ctx: ModalityContext, report: SessionReport) -> N
     elif isinstance(action, GraspRequest):
         report.grasps.append(_grasp(action, ctx))
     elif isinstance(action, SaveGrasp):
-        report.saved.append(_save(action, ctx))
+        try:
+            report.saved.append(_save(action, ctx))
+        except HandctlError as exc:
+            # The session outlives a save the store refused (locked by another process, the
+            # object stored with other sizes): the pose is still on the hand, and the person
+            # can retry or quit. Nothing was stored (one transaction); the event says why.
+            ctx.emit(
+                "save-failed",
+                {"object": _object_id(action.object), "height_in": action.height_in,
+                 "reason": str(exc)},
+            )  # fmt: skip
     elif isinstance(action, UndoSave):
         if not report.saved:
             ctx.emit("undo", {"deleted": None, "message": "nothing saved in this session"})
@@ -347,6 +364,10 @@ def _grasp(action: GraspRequest, ctx: ModalityContext) -> GraspResult:
         },
     )
     return result
+
+
+def _object_id(spec: str | ObjectSpec) -> str:
+    return spec if isinstance(spec, str) else spec.id
 
 
 def _save(action: SaveGrasp, ctx: ModalityContext) -> int:

@@ -651,3 +651,12 @@ def test_a_jog_is_a_motor_command_for_the_selected_motor_only():
         assert not isinstance(action, SaveGrasp)
         with pytest.raises(ValueError, match="close speed"):
             TeachState(profile, close_deg_per_s=0.0)
+
+
+def test_a_failed_save_is_on_screen() -> None:
+    """The host reports a save the store refused (``save-failed``) and the session goes on;
+    the screen says so, or the person would think the grasp was kept."""
+    state = TeachState(load_profile("H2"))
+    state.notify("save-failed", {"object": "C22", "height_in": 2.5, "reason": "database is locked"})
+    assert state.message == "not saved: database is locked; s to try again"
+    assert state.saved == []

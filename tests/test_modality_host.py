@@ -131,6 +131,48 @@ def test_a_taught_grasp_goes_into_a_store_that_holds_generated_grasps_of_the_obj
         ]
 
 
+def test_a_save_the_store_refuses_is_reported_and_the_session_goes_on(tmp_path):
+    """Another process holding the store's write lock stalled the control loop for SQLite's
+    10 s, then ended the whole session (and a person's taught pose with it)."""
+    import sqlite3
+    import time
+
+    from handctl.modality import SAVE_WAIT_S
+
+    profile = load_profile("H1")
+    path = tmp_path / "grasps.sqlite"
+    GraspStore(path).close()
+    other = sqlite3.connect(path, isolation_level=None)
+    other.execute("BEGIN IMMEDIATE")  # another process writing, and holding the lock
+
+    class Saver(Script):
+        def poll(self, reading):
+            if len(self.seen) == 1:
+                other.execute("COMMIT")  # the other writer is done: saving again works
+            return super().poll(reading)
+
+    try:
+        with FakeHand(profile) as hand:
+            events: list = []
+            ctx = _ctx(tmp_path, profile, hand, events)
+            save = SaveGrasp("C22", 2.5)
+            t0 = time.monotonic()
+            report = run_modality(Saver([[save], [save]]), ctx)
+            waited_s = time.monotonic() - t0
+            ctx.close()
+    finally:
+        other.close()
+    kinds = [k for k, _ in events]
+    assert kinds == ["save-failed", "saved"], events
+    failed = events[0][1]
+    assert failed["object"] == "C22" and "locked" in failed["reason"]
+    with GraspStore(path) as store:
+        assert [r.id for r in store.grasps()] == report.saved and len(report.saved) == 1
+    # The loop waited SAVE_WAIT_S for the lock, not SQLite's usual 10 s (a bound, with room
+    # for a loaded machine; the whole session is a few periods).
+    assert SAVE_WAIT_S <= waited_s < 5.0
+
+
 def test_unknown_motor_is_one_line_error():
     profile = load_profile("H1")
     with FakeHand(profile) as hand:

@@ -381,9 +381,11 @@ def _teach_with_modality(
             if data["periods"] is not None
             else "interrupted"
         )
+        failed = [e["reason"] for e in data["events"] if e["event"] == "save-failed"]
         console.print(
             f"{profile.name} {name} session on {backend}: {ran}, saved {len(saved)} grasp(s)"
             + (f": {', '.join(f'#{g}' for g in saved)}" if saved else "")
+            + (f"; {len(failed)} save(s) failed, the last: {failed[-1]}" if failed else "")
         )
 
     out.result(data, render)

@@ -284,7 +284,9 @@ class GraspStore:
     :class:`~handctl.errors.HandctlError` with one line naming the file.
     """
 
-    def __init__(self, path: str | Path | None = None, *, create: bool = True) -> None:
+    def __init__(
+        self, path: str | Path | None = None, *, create: bool = True, busy_wait_s: float = 10.0
+    ) -> None:
         if path is None:
             path = default_db_path()
             if create:
@@ -308,7 +310,8 @@ class GraspStore:
         try:
             # isolation_level=None: transactions are explicit (BEGIN IMMEDIATE ... COMMIT), so
             # each grasp is exactly one transaction and nothing commits behind our back.
-            self._conn = sqlite3.connect(self.path, timeout=10.0, isolation_level=None)
+            # busy_wait_s: how long a write waits for another process's lock (s).
+            self._conn = sqlite3.connect(self.path, timeout=busy_wait_s, isolation_level=None)
             self._open()
         except sqlite3.DatabaseError as exc:
             self.close()

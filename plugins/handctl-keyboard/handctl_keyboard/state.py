@@ -250,6 +250,8 @@ class TeachState:
                 if gid in self.saved:
                     self.saved.remove(gid)
                 self.message = f"deleted grasp #{gid}"
+        elif kind == "save-failed":
+            self.message = f"not saved: {data.get('reason', '')}; s to try again"
         elif kind == "say":
             self.message = str(data.get("text", ""))
 
