@@ -248,9 +248,35 @@ def test_emulator_on_a_pty_is_read_by_the_serial_reader(tmp_path: Path):
     assert volts.shape[1] == 5 and np.all((volts > 0.5) & (volts < 5.0))
     # Both poses came through: the fist reads higher on every strip.
     assert np.all(volts.max(axis=0) - volts.min(axis=0) > 0.2)
-    # (line noise holding a '$' may cut one more frame short: a little slack)
-    assert stats.bad_frames > 5 and stats.bad_frames <= emu.corrupted + 2
+    # (line noise holding a '$' may cut one more frame short: a little slack; a reader slow
+    # on a loaded machine lets the pty fill, and the frame it took in part is bad too)
+    assert stats.bad_frames > 5 and stats.bad_frames <= emu.corrupted + emu.cut + 2
     assert stats.frames <= emu.sent and stats.lost >= stats.bad_frames - 3
+
+
+def test_a_frame_the_full_pty_took_in_part_is_counted(tmp_path: Path):
+    """A reader slower than the glove lets the pty fill; the last frame before it is full
+    goes in only in part (os.write returns fewer bytes), and the emulator counted it as sent
+    whole, so a reader's bad frame had no cause in the emulator's counts (a flaky bound in
+    the test above, on a loaded machine)."""
+    source = SimulatedGlove("open=1", seed=0, loop=True)
+    with GloveEmulator(tmp_path / "glove0", source, rate_hz=1000.0, seed=0) as emu:
+        deadline = time.monotonic() + 20.0
+        while emu.dropped == 0 and time.monotonic() < deadline:
+            time.sleep(0.01)  # nobody reads: the pty fills
+        assert emu.dropped > 0
+        parser = FrameParser()
+        good = []
+        os.set_blocking(emu._slave, False)
+        with contextlib.suppress(BlockingIOError):
+            while chunk := os.read(emu._slave, 65536):
+                good += parser.feed(chunk)
+        cut, sent = emu.cut, emu.sent
+    assert cut == 1 and emu.corrupted == 0
+    # Every frame the pty took whole is good, the one it took in part is not; the reading
+    # may have ended mid-frame at a few more the emulator wrote meanwhile.
+    assert len(good) + parser.stats.bad_frames <= sent
+    assert parser.stats.bad_frames == 1, parser.stats
 
 
 def test_a_port_that_does_not_exist_is_one_line(tmp_path: Path):

@@ -296,7 +296,10 @@ def emulate_cmd(
             pass
         finally:
             emu.close()
-    out.note(f"sent {emu.sent} frames ({emu.corrupted} corrupted, {emu.dropped} dropped)")
+    out.note(
+        f"sent {emu.sent} frames ({emu.corrupted} corrupted, {emu.dropped} dropped, {emu.cut} "
+        "cut short by a reader too slow)"
+    )
 
 
 # -- calibrate and record --------------------------------------------------------------------

@@ -77,6 +77,8 @@ class GloveEmulator:
         self.sent = 0
         self.corrupted = 0
         self.dropped = 0
+        self.cut = 0
+        """Frames of which the full pty took only the start (sent, and bad at the reader)."""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._master = self._slave = -1
@@ -136,8 +138,12 @@ class GloveEmulator:
             ):
                 return
             try:
-                os.write(self._master, frame)
+                written = os.write(self._master, frame)
                 self.sent += 1
+                if written < len(frame):
+                    # The pty took only the start of the frame before it filled (a slow
+                    # reader): the reader sees a frame cut short, as bytes overrun on a wire.
+                    self.cut += 1
             except BlockingIOError:
                 self.dropped += 1  # nobody is reading and the pty is full
             except OSError:
