@@ -36,7 +36,9 @@ reading of every command (renditions 2 and 3, quiet) and then tries with renditi
 (at most two attempts), thresholds chosen on the development speakers doing the same. The
 baseline is the unadapted recogniser on the same two renditions. Then the same again with
 each transform fitted on those readings quiet and noisy (``own_voice_room_*``: recorded
-where the hand is used, background included).
+where the hand is used, background included), and on one reading only (rendition 2, about
+20 s of speech), as a full transform and as ``--bias-only`` shifts
+(``own_voice_one_reading_*``).
 
 Aim: 0 false commands with at least 90 % first-try recognition.
 """
@@ -208,6 +210,9 @@ def own_voice(
     workdir: Path,
     *,
     in_the_room: bool = False,
+    readings: Sequence[int] = OWN_VOICE_RENDITIONS,
+    bias_only: bool = False,
+    prefix: str | None = None,
 ) -> tuple[dict[str, Any], list[E.Condition]]:
     """Every speaker adapts the recogniser to their own voice, as docs/voice.md tells a user
     to: a transform fitted on their own reading of every command (renditions 2 and 3,
@@ -215,17 +220,22 @@ def own_voice(
     ``in_the_room``: the transform is fitted on the same readings quiet and with the noisy
     condition's background as well (recorded where the hand is used, in quiet and in noise;
     the noise of a reading is not that of any try, see evaluate.condition_files).
+    ``readings`` (a subset of the two) adapts on less speech; ``bias_only`` fits shifts only
+    (``voice adapt --bias-only``).
     The threshold and confirm threshold are chosen on the development speakers doing the
     same, then the test speakers are decoded once: (figures, test conditions)."""
     from handctl_voice.adapt import Sample, fit_mllr
 
-    prefix = "own_voice_room_" if in_the_room else "own_voice_"
+    if prefix is None:
+        prefix = "own_voice_room_" if in_the_room else "own_voice_"
+    if not set(readings) <= set(OWN_VOICE_RENDITIONS):
+        raise ValueError(f"readings {readings} must be among {OWN_VOICE_RENDITIONS}")
 
-    def readings(sp: C.Speaker, speakers: Sequence[C.Speaker], oog: Sequence[str]) -> list[Any]:
+    def recorded(sp: C.Speaker, speakers: Sequence[C.Speaker], oog: Sequence[str]) -> list[Any]:
         samples = [
             Sample(synth.speech(u.text, sp, C.RENDITIONS[r]), u.text)
             for u in C.utterances([sp], commands, ())
-            for r in OWN_VOICE_RENDITIONS
+            for r in readings
         ]
         if in_the_room:
             samples += [
@@ -238,15 +248,17 @@ def own_voice(
                     noisy=True,
                     only=lambda u: u.speaker == sp and u.command is not None,
                 )
-                if r in OWN_VOICE_RENDITIONS
+                if r in readings
             ]
         return samples
 
     def run(speakers: Sequence[C.Speaker], oog: Sequence[str]) -> list[E.Condition]:
         merged = [E.Condition("quiet"), E.Condition("noisy")]
         for sp in speakers:
-            samples = readings(sp, speakers, oog)
-            fit = fit_mllr(samples, workdir / f"{prefix}{sp.name}.mllr", object_ids=ids)
+            samples = recorded(sp, speakers, oog)
+            fit = fit_mllr(
+                samples, workdir / f"{prefix}{sp.name}.mllr", object_ids=ids, mult=not bias_only
+            )
             rec = Recognizer(ids, mllr=fit.path)
             for cond in merged:
                 part = E.run_condition(
@@ -352,6 +364,15 @@ def main() -> dict[str, Any]:
         room_figures, room_tests = own_voice(ids, synth, commands, Path(tmp), in_the_room=True)
         figures.update(room_figures)
         runs["own_room"] = ([], room_tests)
+        # Less speech: one reading of every command (about 20 s), a full transform and the
+        # shift-only one `voice adapt --bias-only` fits for little speech.
+        for bias_only in (False, True):
+            name = "own_voice_one_reading_" + ("bias_" if bias_only else "")
+            part, part_tests = own_voice(
+                ids, synth, commands, Path(tmp), readings=(2,), bias_only=bias_only, prefix=name
+            )
+            figures.update(part)
+            runs[name] = ([], part_tests)
     dump = os.environ.get("HANDCTL_VOICE_BENCH_DUMP")
     if dump:  # every attempt, for looking into the figures (not needed for them)
         import pickle

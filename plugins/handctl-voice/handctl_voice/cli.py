@@ -353,7 +353,11 @@ def adapt(
     ] = None,
     bias_only: Annotated[
         bool,
-        typer.Option("--bias-only", help="Fit only a shift of the means (for little speech)."),
+        typer.Option(
+            "--bias-only",
+            help="Fit only a shift of the means (measured worse than a full transform even on "
+            "20 s of speech; docs/voice.md).",
+        ),
     ] = False,
     json_out: JsonOpt = False,
 ) -> None:
