@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -265,18 +266,19 @@ def test_a_frame_the_full_pty_took_in_part_is_counted(tmp_path: Path):
         while emu.dropped == 0 and time.monotonic() < deadline:
             time.sleep(0.01)  # nobody reads: the pty fills
         assert emu.dropped > 0
+        whole = emu.sent - 1  # the frames in the full pty before the one it took in part
         parser = FrameParser()
-        good = []
-        os.set_blocking(emu._slave, False)
-        with contextlib.suppress(BlockingIOError):
-            while chunk := os.read(emu._slave, 65536):
-                good += parser.feed(chunk)
-        cut, sent = emu.cut, emu.sent
+        good: list = []
+        # Read the full pty, then on until frames written after it have come: the frame
+        # cut short is only seen as bad once the next one's '$' follows it.
+        while len(good) < whole + 5 and time.monotonic() < deadline:
+            if select.select([emu._slave], [], [], 0.5)[0]:
+                good += parser.feed(os.read(emu._slave, 65536))
+    cut, sent = emu.cut, emu.sent  # its thread has stopped: final counts
     assert cut == 1 and emu.corrupted == 0
-    # Every frame the pty took whole is good, the one it took in part is not; the reading
-    # may have ended mid-frame at a few more the emulator wrote meanwhile.
-    assert len(good) + parser.stats.bad_frames <= sent
-    assert parser.stats.bad_frames == 1, parser.stats
+    # Every frame the pty took whole is good, the one it took in part is not.
+    assert whole + 5 <= len(good) and len(good) + parser.stats.bad_frames <= sent
+    assert parser.stats.bad == {"truncated": 1}, parser.stats
 
 
 def test_a_port_that_does_not_exist_is_one_line(tmp_path: Path):
