@@ -496,6 +496,103 @@ def test_bad_input_is_one_line(tmp_path: Path, args: list[str], needle: str) -> 
     assert done.stdout == ""
 
 
+@pytest.mark.parametrize(
+    "sox_args",
+    [
+        ["-b", "24"],
+        ["-b", "32", "-e", "signed-integer"],
+        ["-b", "32", "-e", "floating-point"],
+        ["-b", "64", "-e", "floating-point"],
+        ["-c", "3"],
+        ["-b", "8", "-e", "unsigned-integer", "-r", "48000", "-c", "2"],
+    ],
+    ids=["s24", "s32", "f32", "f64", "3ch", "u8-48k-stereo"],
+)
+def test_read_wav_takes_what_sox_and_editors_write(
+    tmp_path: Path, synth: C.Synthesizer, sox_args: list[str]
+) -> None:
+    """24/32-bit and multichannel files come as WAVE_FORMAT_EXTENSIBLE (Python's wave
+    module refused them all), float WAV is what audio editors export by default."""
+    clean = synth.speech("close hand", C.DEV_SPEAKERS[0], C.RENDITIONS[0])
+    other = tmp_path / "other.wav"
+    subprocess.run(["sox", str(clean), *sox_args, str(other)], check=True)
+    a, b = read_wav(clean).astype(np.float64), read_wav(other).astype(np.float64)
+    assert b.size == pytest.approx(a.size, abs=2)
+    n = min(a.size, b.size)
+    # the same audio within 8-bit quantisation (and resampling to 48 kHz and back)
+    assert np.abs(a[:n] - b[:n]).max() < 0.02 * 32768
+
+
+def _chunk(cid: bytes, body: bytes) -> bytes:
+    import struct
+
+    return cid + struct.pack("<I", len(body)) + body + b"\0" * (len(body) & 1)
+
+
+def test_read_wav_skips_extra_chunks_and_reads_a_file_cut_short(tmp_path: Path) -> None:
+    import struct
+
+    rng = np.random.default_rng(0)
+    x = (rng.standard_normal(1600) * 3000).astype("<i2")
+    plain = tmp_path / "plain.wav"
+    _write_wav(plain, x, 16000)
+    fmt = struct.pack("<HHIIHH", 1, 1, 16000, 32000, 2, 16)
+    body = (
+        b"WAVE"
+        + _chunk(b"fmt ", fmt)
+        + _chunk(b"LIST", b"INFOINAM\x05\0\0\0test\0")
+        + _chunk(b"fact", struct.pack("<I", x.size))
+        + _chunk(b"data", x.tobytes())
+    )
+    extra = tmp_path / "extra.wav"
+    extra.write_bytes(b"RIFF" + struct.pack("<I", len(body)) + body)
+    assert np.array_equal(read_wav(extra), read_wav(plain))
+    cut = tmp_path / "cut.wav"  # an interrupted recording, cut inside a sample
+    cut.write_bytes(plain.read_bytes()[:1001])
+    assert np.array_equal(read_wav(cut), read_wav(plain)[: (1001 - 44) // 2])
+
+
+@pytest.mark.parametrize(
+    ("make", "needle"),
+    [
+        ("header", "its format chunk is cut short"),
+        ("alaw", "its samples are A-law, not PCM"),
+        ("flac", "it is FLAC; convert it to WAV first"),
+        ("mp3", "it is MP3"),
+        ("nodata", "it has no data chunk"),
+        ("zero", "holds no audio"),
+    ],
+)
+def test_unusable_wav_is_one_line_naming_the_file_and_what_is_allowed(
+    tmp_path: Path, make: str, needle: str
+) -> None:
+    ok = tmp_path / "ok.wav"
+    _write_wav(ok, (np.sin(np.arange(8000) / 5.0) * 3000).astype(np.int16), 16000)
+    bad = tmp_path / "bad file é.wav"
+    if make == "header":
+        bad.write_bytes(ok.read_bytes()[:30])
+    elif make in ("alaw", "flac"):
+        other = tmp_path / f"x.{'flac' if make == 'flac' else 'wav'}"
+        extra = ["-e", "a-law"] if make == "alaw" else []
+        subprocess.run(["sox", str(ok), *extra, str(other)], check=True)
+        bad.write_bytes(other.read_bytes())
+    elif make == "mp3":
+        bad.write_bytes(b"ID3\x03\0\0\0\0\0\x0a" + bytes(100))
+    elif make == "nodata":
+        bad.write_bytes(ok.read_bytes()[:36])
+    else:
+        _write_wav(bad, np.zeros(0, dtype=np.int16), 16000)
+    for args in (["recognize", str(ok), bad.name], ["run", "--wav", bad.name]):
+        done = run("voice", *args, cwd=tmp_path)
+        assert done.returncode == 2, done.stdout + done.stderr
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("handctl: error: "), done.stderr
+        assert f"'{bad.name}'" in lines[0] and needle in lines[0]
+        if make != "zero":
+            assert "allowed: a WAV file of PCM samples" in lines[0]
+        assert done.stdout == ""
+
+
 # -- speaker adaptation (MLLR) ---------------------------------------------------------------
 # Adaptation data: two development speakers (never test speakers) reading the fixed commands
 # twice; the adapted recogniser is then tried on two other development speakers.
