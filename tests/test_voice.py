@@ -721,6 +721,12 @@ def test_an_adapted_recognizer_takes_the_adapted_thresholds_unless_given_one(
         (["--list", "bad.tsv"], "line 1: 'ok.wav close hand' is not WAV<TAB>transcript"),
         (["--list", "nolist.tsv"], "list file 'nolist.tsv' does not exist"),
         (["--wav", "ok.wav", "--text", "close hand"], "too little to adapt to"),
+        # Sentence punctuation and case are not words: this one gets as far as the speech.
+        (["--wav", "ok.wav", "--text", '"Close hand."'], "too little to adapt to"),
+        (["--wav", "ok.wav", "--text", "grasp C22 at 2.5"], "'2.5', 'c22' are not in the"),
+        # A spreadsheet's TSV (trailing tab per empty column), CRLF and a BOM are read.
+        (["--list", "sheet.tsv"], "too little to adapt to"),
+        (["--list", "tabs.tsv"], "line 2: 'ok.wav\\tclose\\thand' is not WAV<TAB>transcript"),
         ([], "no recordings given"),
     ],
 )
@@ -730,6 +736,8 @@ def test_voice_adapt_bad_input_is_one_line_and_writes_nothing(
     wav = synth.speech("close hand", C.DEV_SPEAKERS[0], C.RENDITIONS[0])
     (tmp_path / "ok.wav").write_bytes(wav.read_bytes())
     (tmp_path / "bad.tsv").write_text("ok.wav close hand\n")
+    (tmp_path / "sheet.tsv").write_bytes(b"\xef\xbb\xbfok.wav\tClose hand.\t\t\r\n")
+    (tmp_path / "tabs.tsv").write_text("ok.wav\tclose hand\nok.wav\tclose\thand\n")
     done = run("voice", "adapt", *args, "--out", "out.mllr", cwd=tmp_path)
     assert done.returncode == 2, done.stdout + done.stderr
     lines = done.stderr.strip().splitlines()

@@ -156,7 +156,9 @@ def read_list(path: Path) -> list[Sample]:
     for n, line in enumerate(text.splitlines(), start=1):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
-        parts = line.split("\t")
+        # Trailing tabs and spaces are dropped first: a spreadsheet saved as TSV ends a row
+        # with a tab per empty column, and the message would show the line without them.
+        parts = line.rstrip().split("\t")
         if len(parts) != 2:
             raise AdaptError(
                 f"list file {str(path)!r} line {n}: {line.strip()!r} is not "
@@ -169,8 +171,20 @@ def read_list(path: Path) -> list[Sample]:
     return samples
 
 
+SENTENCE_PUNCTUATION = '.,;:!?"'
+"""Stripped from either end of a transcript word ("Close hand." is "close hand"), as typed
+commands allow; not apostrophes, which dictionary words have ("don't"). Parentheses go too,
+except around a pronunciation's number ("half(2)")."""
+
+
 def _words(sample: Sample) -> list[str]:
-    words = sample.text.lower().split()
+    words = []
+    for w in sample.text.lower().split():
+        w = w.strip(SENTENCE_PUNCTUATION)
+        if not re.fullmatch(r"[^()]+\(\d+\)", w):
+            w = w.strip("()")
+        if w:
+            words.append(w)
     if not words:
         raise AdaptError(f"the transcript of {str(sample.wav)!r} is empty; give what was said")
     return words
