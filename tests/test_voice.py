@@ -593,6 +593,34 @@ def test_unusable_wav_is_one_line_naming_the_file_and_what_is_allowed(
         assert done.stdout == ""
 
 
+def test_recognize_reports_progress_within_a_file(
+    recognizer: Recognizer, synth: C.Synthesizer
+) -> None:
+    """A long file is one utterance; the bar moves with its decodes, not only at its end."""
+    samples = read_wav(synth.speech("close hand", C.DEV_SPEAKERS[0], C.RENDITIONS[0]))
+    seen: list[float] = []
+    with_bar = recognizer.recognize(samples, seen.append)
+    assert with_bar.command == recognizer.recognize(samples).command == VoiceCommand("close")
+    assert seen == sorted(seen) and seen[-1] == 1.0 and len(seen) >= 3 and seen[0] < 1.0
+    seen.clear()
+    recognizer.recognize(np.zeros(8000, dtype=np.int16), seen.append)  # rejected early
+    assert seen[-1] == 1.0
+
+
+def test_a_wav_far_longer_than_a_command_is_warned_about(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from handctl_voice.cli import _warn_if_long
+
+    from handctl.cli.output import Output
+
+    _warn_if_long(Output(True), Path("long.wav"), np.zeros(16000 * 29, dtype=np.int16))
+    assert capsys.readouterr().err == ""
+    _warn_if_long(Output(True), Path("long.wav"), np.zeros(16000 * 600, dtype=np.int16))
+    err = capsys.readouterr().err
+    assert "warning: WAV file 'long.wav' is 600 s long" in err
+
+
 # -- speaker adaptation (MLLR) ---------------------------------------------------------------
 # Adaptation data: two development speakers (never test speakers) reading the fixed commands
 # twice; the adapted recogniser is then tried on two other development speakers.

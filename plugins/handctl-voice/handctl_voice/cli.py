@@ -7,7 +7,7 @@ thin: they check their inputs, then call the recogniser or :func:`handctl.modali
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -100,11 +100,17 @@ def recognize(
     if mllr is not None:
         read_mllr(mllr)
     audio = [read_wav(f) for f in files]  # every file checked before the model loads
+    for f, samples in zip(files, audio, strict=True):
+        _warn_if_long(out, f, samples)
     rec = Recognizer(_catalog_ids(), threshold=threshold, mllr=mllr)
     results: list[dict[str, Any]] = []
+    # The bar moves with the audio decoded, not the files: one long file is most of the work.
+    total = float(sum(len(a) for a in audio))
     with out.progress("recognising") as progress:
-        for i, (f, samples) in enumerate(zip(files, audio, strict=True)):
-            r = rec.recognize(samples)
+        done = 0
+        for f, samples in zip(files, audio, strict=True):
+            r = rec.recognize(samples, _share(progress, done / total, len(samples) / total))
+            done += len(samples)
             results.append(
                 {
                     "file": str(f),
@@ -112,8 +118,6 @@ def recognize(
                     "confidence": round(r.confidence, 4),
                 }
             )
-            if progress:
-                progress((i + 1) / len(files))
 
     def render(console: Console) -> None:
         from rich.table import Table
@@ -214,7 +218,8 @@ def run(
         from handctl_voice.recognizer import read_wav
 
         for f in wav:
-            read_wav(f)  # a bad file fails in one line before the hand is opened
+            # a bad file fails in one line before the hand is opened
+            _warn_if_long(out, f, read_wav(f))
         source = _wav_source(wav, ids, threshold, mllr)
     elif mic:
         source = _mic_source(ids, threshold, mllr)
@@ -293,6 +298,44 @@ def run(
         console.print("final angles: " + ", ".join(f"{n}={v:g}" for n, v in final.items()))
 
     out.result(data, render)
+
+
+def _share(
+    progress: Callable[[float], None] | None, start: float, size: float
+) -> Callable[[float], None] | None:
+    """A progress callback for one part of the work: its fractions 0..1 map to ``start``
+    .. ``start + size`` of ``progress``."""
+    import time
+
+    if progress is None:
+        return None
+    bar = progress
+    last = time.monotonic()
+
+    def update(fraction: float) -> None:
+        nonlocal last
+        bar(start + fraction * size)
+        # pocketsphinx decodes holding the GIL, so the bar (and its clock) cannot be redrawn
+        # during one: after a long decode, wait one refresh (rich's 0.1 s) so the new value
+        # shows before the next decode freezes the screen again. Short ones need no wait.
+        now = time.monotonic()
+        if now - last > 1.0:
+            time.sleep(0.15)
+        last = time.monotonic()
+
+    return update
+
+
+def _warn_if_long(out: Output, path: Path, samples: Any) -> None:
+    """Warn (one line) about a WAV far longer than a command (``samples`` at 16 kHz)."""
+    from handctl_voice.recognizer import LONG_AUDIO_S, SAMPLE_RATE_HZ
+
+    seconds = len(samples) / SAMPLE_RATE_HZ
+    if seconds > LONG_AUDIO_S:
+        out.warn(
+            f"WAV file {str(path)!r} is {seconds:.0f} s long, decoded whole as one command "
+            "(slow); give one command per file"
+        )
 
 
 def _text_source(lines: Any, ids: list[str]) -> Any:

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -87,6 +87,10 @@ speakers fitted a transform on their own reading of every command, then tried ne
 renditions; least cost over them (benchmarks/bench_voice.py, own_voice; run of 2026-12-15)."""
 ADAPTED_CONFIRM_THRESHOLD = 0.6981
 """:data:`CONFIRM_THRESHOLD` of an adapted recogniser, chosen in the same run the same way."""
+LONG_AUDIO_S = 30.0
+"""A WAV longer than this (s) is warned about, not refused: a command takes a few seconds,
+and a file is decoded whole, as one utterance (up to four decodes, about 0.3 s per second of
+audio here: ten minutes take minutes), so a long one is seldom what was meant."""
 
 
 def default_thresholds(adapted: bool) -> tuple[float, float]:
@@ -435,15 +439,26 @@ class Recognizer:
                 frames.update(range(seg.start_frame, seg.end_frame + 1))
         return hyp.hypstr, score, frames
 
-    def recognize(self, samples: np.ndarray) -> Recognition:
-        """Recognise one utterance: int16 mono samples at 16 kHz."""
+    def recognize(
+        self, samples: np.ndarray, progress: Callable[[float], None] | None = None
+    ) -> Recognition:
+        """Recognise one utterance: int16 mono samples at 16 kHz. ``progress``, if given,
+        is told the fraction 0..1 of the decodes done after each (for long files)."""
         import time
+
+        steps = 2 + (len(PERTURBATIONS) if self.stability else 0)
+
+        def step(done: int) -> None:
+            if progress is not None:
+                progress(done / steps)
 
         audio = normalise_level(samples).tobytes()
         audio_s = len(samples) / SAMPLE_RATE_HZ
         t0 = time.perf_counter()
         text, ln_g, words = self._decode(audio, "commands")
+        step(1)
         _, ln_p, speech = self._decode(audio, "phones")
+        step(2)
         command = candidate = parse(text, self.object_ids) if text else None
         decode_s = time.perf_counter() - t0
         # Speech the phone loop found that the command's words do not cover: a command that
@@ -459,6 +474,7 @@ class Recognizer:
         }
 
         def result(command: VoiceCommand | None, reason: str) -> Recognition:
+            step(steps)
             return Recognition(
                 command, text, confidence, audio_s, decode_s, reason, details, candidate
             )
@@ -471,14 +487,16 @@ class Recognizer:
             return result(None, f"confidence {confidence:.3f} below {self.threshold:.3f}")
         if self.stability:
             t1 = time.perf_counter()
-            unstable = self._unstable(samples, command)
+            unstable = self._unstable(samples, command, lambda k: step(2 + k))
             decode_s += time.perf_counter() - t1
             details["unstable"] = unstable
             if unstable:
                 return result(None, f"unstable: {unstable}")
         return result(command, "")
 
-    def _unstable(self, samples: np.ndarray, command: VoiceCommand) -> str:
+    def _unstable(
+        self, samples: np.ndarray, command: VoiceCommand, done: Callable[[int], None]
+    ) -> str:
         """Decode the utterance again played 10 % faster and 10 % slower (speed
         perturbation); '' when both give ``command``, else what they gave.
 
@@ -489,9 +507,10 @@ class Recognizer:
         from scipy.signal import resample_poly
 
         x = np.asarray(samples, dtype=np.float64)
-        for up, down in PERTURBATIONS:
+        for k, (up, down) in enumerate(PERTURBATIONS, start=1):
             y = resample_poly(x, up, down)
             text, _, _ = self._decode(normalise_level(y).tobytes(), "commands")
+            done(k)
             other = parse(text, self.object_ids) if text else None
             if other != command:
                 return f"at {down / up:.1f}x speed it was {other.text if other else 'nothing'}"
