@@ -19,12 +19,13 @@ object at height H has its lowest point at z = -H.
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import json
 import tomllib
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -37,9 +38,13 @@ NonNegative = Annotated[float, Field(ge=0)]
 
 
 class _Strict(BaseModel):
-    """Base for every profile table: unknown keys are errors, models are immutable."""
+    """Base for every profile table: unknown keys are errors, models are immutable.
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    Numbers must be finite: TOML allows ``inf`` and ``nan``, and an infinite limit would pass
+    every range check while making the safety layer's clamp meaningless.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class ServoModel(_Strict):
@@ -221,6 +226,14 @@ class Motor(_Strict):
 
     @model_validator(mode="after")
     def _checks(self) -> Motor:
+        # Motor names are typed in --angles 'I=40,M=60' (split on ',' and '='), stored as
+        # one word by the grasp store, and printed in rich tables ('[' starts markup).
+        bad = [c for c in self.name if c.isspace() or c in ",=[]"]
+        if not self.name or bad:
+            raise ValueError(
+                f"motor name {self.name!r} must be one word, without spaces or any of , = [ ] "
+                "(it is typed as NAME=DEGREES in --angles)"
+            )
         if (self.tendon is None) == (self.direct is None):
             raise ValueError("needs exactly one of [motor.tendon] or [motor.direct]")
         if self.max_deg <= self.min_deg:
@@ -267,6 +280,18 @@ class Control(_Strict):
     inrush_ignore_s: NonNegative = 0.06
     settle_s: NonNegative = 0.3
     reopen_faulty: bool = True
+
+    @model_validator(mode="after")
+    def _whole_substeps(self) -> Control:
+        # The simulator advances round(physics_hz / rate_hz) steps of 1 / physics_hz per
+        # control period: any other ratio makes simulated time drift from the controller's.
+        ratio = self.physics_hz / self.rate_hz
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+            raise ValueError(
+                f"physics_hz {self.physics_hz:g} must be a whole multiple of rate_hz "
+                f"{self.rate_hz:g} (e.g. {5 * self.rate_hz:g})"
+            )
+        return self
 
 
 class Safety(_Strict):
@@ -334,9 +359,16 @@ class HandProfile(_Strict):
 
     @model_validator(mode="after")
     def _cross_checks(self) -> HandProfile:
+        # The name is printed in one-line reports and rich tables ('[' starts markup there).
+        if not self.name.strip() or any(c in "[]" or not c.isprintable() for c in self.name):
+            raise ValueError(
+                f"name {self.name!r} must be non-empty printable text without '[' or ']'"
+            )
         names = [m.name for m in self.motors]
-        if len(set(names)) != len(names):
-            raise ValueError(f"motor names repeat: {names}")
+        # --angles matches motor names case-insensitively, so 'T' and 't' would be one motor.
+        if len({n.casefold() for n in names}) != len(names):
+            raise ValueError(f"motor names repeat (ignoring case): {names}")
+        cutoff = self.safety.torque_cutoff_lbin
         joints = {link.joint for f in self.fingers for link in f.links}
         fingers = {f.name for f in self.fingers}
         if self.urdf is None and not self.fingers:
@@ -347,6 +379,25 @@ class HandProfile(_Strict):
                 raise ValueError(f"motor {m.name}: servo {m.servo!r} not in [servos]")
             if m.sensor is not None and m.sensor not in self.sensors:
                 raise ValueError(f"motor {m.name}: sensor {m.sensor!r} not in [sensors]")
+            # A torque the motor cannot reach: the safety layer stops it at the cut-off, and
+            # its servos stall below their stall torque, so the controller would close it to
+            # its limit every time and report a faulty activation.
+            stall = self.servos[m.servo].stall_torque_lbin * m.servos
+            for key in ("threshold_lbin", "teach_torque_lbin"):
+                value = getattr(m, key)
+                if value is None:
+                    continue
+                if value >= cutoff:
+                    raise ValueError(
+                        f"motor {m.name}: {key} {value:g} must be below "
+                        f"safety.torque_cutoff_lbin {cutoff:g}"
+                    )
+                if value >= stall:
+                    raise ValueError(
+                        f"motor {m.name}: {key} {value:g} must be below the stall torque of "
+                        f"its servo{'s' if m.servos > 1 else ''} ({m.servos} x {m.servo} "
+                        f"stall_torque_lbin = {stall:g})"
+                    )
             if self.urdf is None:
                 if m.finger not in fingers:
                     raise ValueError(
@@ -416,12 +467,59 @@ def builtin_profiles() -> dict[str, Path]:
     return {p.stem: p for p in sorted(PROFILE_DIR.glob("*.toml"))}
 
 
+def _model_at(loc: tuple[int | str, ...]) -> type[BaseModel] | None:
+    """The profile table (model class) that holds the key at ``loc``, or None."""
+    model: type[BaseModel] = HandProfile
+    parts = iter(loc[:-1])
+    for part in parts:
+        if isinstance(part, int):
+            continue  # a list index: the same model's items
+        fields = {f.alias or n: f for n, f in model.model_fields.items()}
+        field = fields.get(part) or model.model_fields.get(part)
+        found = None if field is None else _model_in(field.annotation)
+        if field is None or found is None:
+            return None
+        if get_origin(field.annotation) is dict:
+            next(parts, None)  # the table's own name, such as servos.MG996R
+        model = found
+    return model
+
+
+def _model_in(annotation: Any) -> type[BaseModel] | None:
+    """The model class inside ``annotation`` (``list[Link]``, ``Motor | None``, ...)."""
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return annotation
+    for arg in get_args(annotation):
+        found = _model_in(arg)
+        if found is not None:
+            return found
+    return None
+
+
+def _allowed_keys(loc: tuple[int | str, ...]) -> str:
+    """' (did you mean 'x'?); allowed: a, b' for an unknown key at ``loc`` (as batch plans)."""
+    model = _model_at(loc)
+    if model is None:
+        return ""
+    keys = [f.alias or n for n, f in model.model_fields.items() if n != "source_path"]
+    close = difflib.get_close_matches(str(loc[-1]), keys, n=1)
+    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    return f"{hint}; allowed: {', '.join(keys)}"
+
+
 def _format_validation(path: Path, err: ValidationError) -> str:
-    first = err.errors()[0]
+    # An unknown key first: a typo'd key also leaves its real key missing, and "field
+    # required" for the real one would hide the typo.
+    errors = sorted(err.errors(), key=lambda e: e["type"] != "extra_forbidden")
+    first = errors[0]
     loc = ".".join(str(p) for p in first["loc"]) or "(top level)"
-    msg = first["msg"]
+    msg = first["msg"].removeprefix("Value error, ")
     if first["type"] == "extra_forbidden":
-        msg = "unknown key"
+        msg = "unknown key" + _allowed_keys(first["loc"])
+    elif first["type"] not in ("missing", "value_error") and not isinstance(
+        first.get("input"), dict | list
+    ):
+        msg += f", got {first.get('input')!r}"
     more = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
     return f"{path}: {loc}: {msg}{more}"
 

@@ -179,3 +179,96 @@ def test_load_profile_file_reports_unreadable_content(tmp_path: Path) -> None:
     with pytest.raises(ProfileError) as info:
         load_profile_file(path)
     assert str(path) in str(info.value)
+
+
+def test_a_typo_key_is_named_before_the_missing_one_with_a_suggestion(tmp_path: Path) -> None:
+    # "[shedule]" also leaves schedule missing; the typo is what the user must see.
+    message = load_error(write_variant(tmp_path, "[schedule]\n", "[shedule]\n"))
+    assert message.split(": ", 1)[1].startswith("shedule: unknown key")
+    assert "(did you mean 'schedule'?); allowed: name, description," in message
+    motor = load_error(write_variant(tmp_path, "threshold_lbin = 1.43", "treshold_lbin = 1.43"))
+    assert "motor.0.treshold_lbin: unknown key (did you mean 'threshold_lbin'?)" in motor
+    assert "allowed: name, finger, servo" in motor
+
+
+def test_a_bad_value_is_quoted_in_the_message(tmp_path: Path) -> None:
+    message = load_error(write_variant(tmp_path, "threshold_lbin = 1.43", "threshold_lbin = -1.0"))
+    assert "motor.0.threshold_lbin: Input should be greater than 0, got -1.0" in message
+
+
+@pytest.mark.parametrize("value", ["inf", "nan", "-inf"])
+def test_infinite_or_nan_numbers_are_refused(tmp_path: Path, value: str) -> None:
+    new = MOTOR_I.replace("max_deg = 105.0", f"max_deg = {value}")
+    message = load_error(write_variant(tmp_path, MOTOR_I, new))
+    assert "motor.0.max_deg: Input should be a finite number" in message
+
+
+@pytest.mark.parametrize("physics_hz", ["260.0", "20.0"])
+def test_physics_rate_must_be_a_whole_multiple_of_the_control_rate(
+    tmp_path: Path, physics_hz: str
+) -> None:
+    path = write_variant(tmp_path, "physics_hz = 250.0", f"physics_hz = {physics_hz}")
+    message = load_error(path)
+    assert "control: physics_hz" in message and "whole multiple of rate_hz 50" in message
+
+
+def test_a_threshold_at_or_above_the_torque_cutoff_is_refused(tmp_path: Path) -> None:
+    # The safety layer stops the motor at the cut-off, so it could never reach its threshold.
+    message = load_error(write_variant(tmp_path, "threshold_lbin = 1.43", "threshold_lbin = 6.0"))
+    assert "motor I: threshold_lbin 6 must be below safety.torque_cutoff_lbin 6" in message
+
+
+def test_a_threshold_above_the_servo_stall_torque_is_refused(tmp_path: Path) -> None:
+    weak = "[servos.SG90]\nstall_torque_lbin = 1.2\n\n[servos.MG996R]"
+    path = write_variant(tmp_path, "[servos.MG996R]", weak)
+    path.write_text(
+        path.read_text().replace(
+            MOTOR_I, MOTOR_I.replace('finger = "I"\n', 'finger = "I"\nservo = "SG90"\n')
+        )
+    )
+    message = load_error(path)
+    assert "motor I: threshold_lbin 1.43 must be below the stall torque" in message
+    assert "SG90 stall_torque_lbin = 1.2" in message
+
+
+@pytest.mark.parametrize("name", ["", "index finger", "I=1", "I,J", "[/I]"])
+def test_motor_names_must_be_one_word_usable_in_angles(tmp_path: Path, name: str) -> None:
+    path = write_variant(tmp_path, MOTOR_I, MOTOR_I.replace('name = "I"', f'name = "{name}"'))
+    path.write_text(path.read_text().replace("I = 6.0,", f'"{name}" = 6.0,'))
+    message = load_error(path)
+    assert "motor.0: motor name" in message and "must be one word" in message
+
+
+def test_motor_names_differing_only_in_case_are_refused(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, MOTOR_I, MOTOR_I.replace('name = "I"', 'name = "m"'))
+    path.write_text(path.read_text().replace("I = 6.0,", "m = 6.0,"))
+    assert "motor names repeat (ignoring case)" in load_error(path)
+
+
+@pytest.mark.parametrize("name", ["", "Hand [/] v2", "two\\nlines"])
+def test_hand_names_must_be_printable_without_markup(tmp_path: Path, name: str) -> None:
+    message = load_error(write_variant(tmp_path, 'name = "H2"', f'name = "{name}"'))
+    assert "must be non-empty printable text without '[' or ']'" in message
+
+
+def test_unicode_names_load(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, 'name = "H2"', 'name = "Mão 🤖 hand/2"')
+    path.write_text(
+        path.read_text()
+        .replace(MOTOR_I, MOTOR_I.replace('"I"\nfinger', '"índice"\nfinger'))
+        .replace("I = 6.0,", '"índice" = 6.0,')
+    )
+    profile = load_profile(path)
+    assert profile.name == "Mão 🤖 hand/2" and profile.motor_names[0] == "índice"
+
+
+def test_profile_show_prints_markup_like_text_as_written(tmp_path: Path) -> None:
+    from tests.cli import run
+
+    old = 'description = "InMoov-style hand'
+    path = write_variant(tmp_path, old, 'description = "v2 [/] [bold]prototype')
+    for args in (("show", str(path)), ("validate", str(path)), ("urdf", str(path), "--json")):
+        out = run("profile", *args)
+        assert out.returncode == 0 and "Traceback" not in out.stderr, out.stderr
+    shown = run("profile", "show", str(path)).stdout
+    assert "v2 [/] [bold]prototype" in shown

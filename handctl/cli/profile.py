@@ -6,6 +6,7 @@ import sys
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+from rich.markup import escape
 
 from handctl.cli.common import JsonOpt, load_hand
 from handctl.cli.output import Output
@@ -89,7 +90,9 @@ def list_profiles(json_out: JsonOpt = False) -> None:
         table.add_column("motors")
         table.add_column("description")
         for r in rows:
-            table.add_row(r["name"], " ".join(r["motors"]), r["description"])
+            table.add_row(
+                escape(r["name"]), escape(" ".join(r["motors"])), escape(r["description"])
+            )
         console.print(table)
         console.print("Show one with `handctl profile show NAME`; any .toml path works too.")
 
@@ -106,8 +109,8 @@ def show(name_or_path: NameOrPath, json_out: JsonOpt = False) -> None:
         from rich.table import Table
 
         d = profile.dimensions
-        console.print(f"[bold]{profile.name}[/]: {profile.description}")
-        console.print(f"file {data['path']}  digest {profile.digest[:12]}")
+        console.print(f"[bold]{escape(profile.name)}[/]: {escape(profile.description)}")
+        console.print(f"file {escape(str(data['path']))}  digest {profile.digest[:12]}")
         console.print(
             f"D_h {d.D_h_in:g} in, L_h {d.L_h_in:g} in, smallest diameter "
             f"{d.min_diameter_mm:g} mm, heights 0 < H <= {d.max_height_in:g} in"
@@ -121,13 +124,13 @@ def show(name_or_path: NameOrPath, json_out: JsonOpt = False) -> None:
         for m in data["motors"]:
             thr = m["threshold_lbin"]
             table.add_row(
-                m["name"],
-                m["finger"],
-                f"{m['drive']['kind']} {','.join(m['drive']['joints'])}",
-                m["servo"] + (f" x{m['servos']}" if m["servos"] > 1 else ""),
+                escape(m["name"]),
+                escape(m["finger"]),
+                escape(f"{m['drive']['kind']} {','.join(m['drive']['joints'])}"),
+                escape(m["servo"] + (f" x{m['servos']}" if m["servos"] > 1 else "")),
                 f"{m['min_deg']:g}..{m['max_deg']:g}",
                 f"{m['open_deg']:g}",
-                m["sensor"] or "-",
+                escape(m["sensor"] or "-"),
                 "-" if thr is None else f"{thr:.2f}",
                 "-" if thr is None else f"{m['threshold_nm']:.4f}",
                 f"{m['start_s']:g}",
@@ -139,8 +142,8 @@ def show(name_or_path: NameOrPath, json_out: JsonOpt = False) -> None:
                 sensors.add_column(col)
             for name, s in profile.sensors.items():
                 sensors.add_row(
-                    name,
-                    s.model,
+                    escape(name),
+                    escape(s.model),
                     f"{s.sensitivity_v_per_a:g}",
                     f"{s.zero_v:g}",
                     f"{s.noise_vpp_v:g}",
@@ -173,7 +176,7 @@ def validate(
 
     def render(console: Console) -> None:
         console.print(
-            f"[green]ok[/] {data['path']}: hand {profile.name}, "
+            f"[green]ok[/] {escape(str(data['path']))}: hand {escape(profile.name)}, "
             f"{len(profile.motors)} motors, digest {profile.digest}",
             soft_wrap=True,  # one line whatever the path's length: scripts read the digest
         )
@@ -211,7 +214,7 @@ def urdf(
     if output is not None:
         write_text_atomic(output, text)
     if not json_out:
-        Output(False).note(f"wrote {output} (URDF of {profile.name})")
+        Output(False).note(escape(f"wrote {output} (URDF of {profile.name})"))
         return
     root = ET.fromstring(text)
     data = {
