@@ -10,7 +10,7 @@ from handctl.hardware.sim._pybullet import pb
 from handctl.hardware.sim.backend import SimHand
 from handctl.hardware.sim.urdf import build_urdf
 from handctl.objects import ObjectSpec, catalog
-from handctl.profile import load_profile
+from handctl.profile import builtin_profiles, load_profile
 from handctl.units import in_to_m, nm_to_lbin
 
 HANDS = ["H1", "H2"]
@@ -229,3 +229,14 @@ def test_exported_urdf_moves_in_another_urdf_tool_from_one_value_per_motor(
     after = robot.get_transform(tip, "palm")[:3, 3]
     # Closing the index's leading joint curls its whole tendon chain toward the palm side.
     assert after[1] > before[1] + 0.03
+
+
+@pytest.mark.parametrize("name", ["Hand/2 (left)", "Mão 🤖 " + "x" * 300])
+def test_a_hand_name_that_is_no_file_name_still_builds(tmp_path, name: str) -> None:
+    # The simulator writes the hand's URDF to a temporary file named after the hand: a '/'
+    # in the name made a path into a missing folder, a long one a name the OS refuses.
+    text = builtin_profiles()["H1"].read_text().replace('name = "H1"', f'name = "{name}"')
+    path = tmp_path / "renamed.toml"
+    path.write_text(text)
+    with SimHand(load_profile(path), seed=0) as hand:
+        assert set(hand.reset().motors) == {"T", "I", "M", "R", "P"}

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import sys
 import tempfile
 from collections.abc import Mapping
@@ -126,7 +127,10 @@ class SimHand(HandBackend):
         )
         # The URDF goes through a file of ours even for an external hand, so a relative mesh
         # path in it is resolved against the original's folder (PyBullet's search path).
-        fd, self._urdf_file = tempfile.mkstemp(prefix=f"handctl-{p.name}-", suffix=".urdf")
+        # The hand's name is free text ('/', spaces, any length): only a safe, short part of it
+        # goes into the file name.
+        tag = re.sub(r"[^A-Za-z0-9_.-]+", "_", p.name)[:40]
+        fd, self._urdf_file = tempfile.mkstemp(prefix=f"handctl-{tag}-", suffix=".urdf")
         with os.fdopen(fd, "w") as fh:
             fh.write(build_urdf(p, export=False))
         if p.urdf is not None:
