@@ -369,8 +369,16 @@ class HandProfile(_Strict):
         if len({n.casefold() for n in names}) != len(names):
             raise ValueError(f"motor names repeat (ignoring case): {names}")
         cutoff = self.safety.torque_cutoff_lbin
-        joints = {link.joint for f in self.fingers for link in f.links}
-        fingers = {f.name for f in self.fingers}
+        # Joint names become URDF joint and link names, which must be unique in the robot.
+        all_joints = [link.joint for f in self.fingers for link in f.links]
+        twice = sorted({j for j in all_joints if all_joints.count(j) > 1})
+        if twice:
+            raise ValueError(f"joint names {twice} appear more than once in [[finger]] links")
+        finger_names = [f.name for f in self.fingers]
+        if len(set(finger_names)) != len(finger_names):
+            raise ValueError(f"finger names repeat: {finger_names}")
+        joints = set(all_joints)
+        fingers = set(finger_names)
         if self.urdf is None and not self.fingers:
             raise ValueError("a profile needs [[fingers]] geometry or a [urdf] source")
         used: set[str] = set()

@@ -272,3 +272,18 @@ def test_profile_show_prints_markup_like_text_as_written(tmp_path: Path) -> None
         assert out.returncode == 0 and "Traceback" not in out.stderr, out.stderr
     shown = run("profile", "show", str(path)).stdout
     assert "v2 [/] [bold]prototype" in shown
+
+
+def test_a_joint_name_used_by_two_fingers_is_refused(tmp_path: Path) -> None:
+    # The URDF would name two joints R1 (PyBullet refused it with a traceback); reported
+    # before anything about the motors that drive them.
+    path = write_variant(tmp_path, 'joint = "P1"', 'joint = "R1"')
+    assert "joint names ['R1'] appear more than once in [[finger]] links" in load_error(path)
+
+
+def test_two_fingers_with_one_name_are_refused(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, 'name = "M"\nbase_mm', 'name = "I"\nbase_mm')
+    path.write_text(
+        path.read_text().replace('name = "M"\nfinger = "M"', 'name = "M"\nfinger = "I"')
+    )
+    assert "finger names repeat" in load_error(path)
