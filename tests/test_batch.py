@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -82,6 +83,16 @@ BAD_PLANS = [
         "key object[2].mesh",
     ),
     ("[plan\n", "not valid TOML"),
+    # A misspelt required key was reported as the right key missing, naming neither the
+    # misspelling nor what the table takes.
+    (
+        SMALL_PLAN.replace("controllers =", "controlers ="),
+        "key plan.controlers: unknown key (did you mean 'controllers'?); allowed: name, hand,",
+    ),
+    (
+        SMALL_PLAN.replace("[[object]]", "[[objects]]"),
+        "key objects: unknown key (did you mean 'object'?); allowed: plan, backend,",
+    ),
 ]
 
 
@@ -194,6 +205,110 @@ def test_json_has_the_stable_keys(small_run: dict) -> None:
     assert Path(data["results"]) == small_run["out"]
 
 
+def test_a_plan_edited_under_its_name_is_refused_not_resumed(
+    small_run: dict, tmp_path: Path
+) -> None:
+    """Trials stored under a plan's name once resumed whatever the plan had become: other
+    angles, hold or seed, and the old verdicts were reported as the new plan's."""
+    import shutil
+
+    out = tmp_path / "small.sqlite"
+    shutil.copy(small_run["out"], out)
+    edits = [
+        ("I = 20", "I = 30", "targets.I 20.0 -> 30.0"),
+        ("hold_s = 0.5", "hold_s = 1.0", "hold_s 0.5 -> 1.0"),
+        ("seed = 3", "seed = 4", "seed "),
+    ]
+    for old, new, expected in edits:
+        plan = _write(tmp_path, SMALL_PLAN.replace(old, new))
+        proc = cli("batch", "run", str(plan), "--out", str(out), cwd=tmp_path)
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.startswith("handctl: error: results file ")
+        assert "run with other settings (" + expected in proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1
+    with ResultStore(out, create=False) as store:
+        assert store.count() == 4  # nothing added, nothing lost
+    # The unchanged plan still resumes into the same file.
+    same = cli("batch", "run", str(small_run["plan"]), "--out", str(out), "--json", cwd=tmp_path)
+    assert same.returncode == 0, same.stderr
+    assert json.loads(same.stdout)["run"]["resumed"] == 4
+
+
+@pytest.fixture
+def read_only_dir(tmp_path: Path) -> Iterator[Path]:
+    """A directory to make read-only with :func:`_make_read_only` once filled: by chmod for a
+    user, as a tmpfs remounted read-only for root (root writes through file modes)."""
+    import os
+    import subprocess
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    mounted = False
+    if os.geteuid() == 0:
+        proc = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", "size=8m", "tmpfs", str(ro)], capture_output=True
+        )
+        if proc.returncode != 0:
+            pytest.skip("root without mount: no read-only directory to test with")
+        mounted = True
+    try:
+        yield ro
+    finally:
+        if mounted:
+            subprocess.run(["umount", str(ro)], check=False)
+        else:
+            ro.chmod(0o755)
+
+
+def _make_read_only(ro: Path) -> None:
+    import os
+    import subprocess
+
+    if os.geteuid() == 0:
+        subprocess.run(["mount", "-o", "remount,ro", str(ro)], check=True)
+    else:
+        for f in ro.iterdir():
+            f.chmod(0o444)
+        ro.chmod(0o555)
+
+
+def test_results_on_read_only_media_are_reported_and_exported(
+    small_run: dict, read_only_dir: Path, tmp_path: Path
+) -> None:
+    """report and export opened the results file for writing (WAL, schema): a results file
+    on read-only media or in another user's directory failed with 'unable to open database
+    file'; a report or run into such a directory ended in a traceback or that same line."""
+    import shutil
+
+    shutil.copy(small_run["out"], read_only_dir / "small.sqlite")
+    _make_read_only(read_only_dir)
+    results = read_only_dir / "small.sqlite"
+    export = cli("batch", "export", str(results), "--csv", cwd=tmp_path)
+    assert export.returncode == 0, export.stderr
+    assert len(export.stdout.strip().splitlines()) == 1 + 4
+    report = cli("batch", "report", str(results), "--out", str(tmp_path / "rep"), cwd=tmp_path)
+    assert report.returncode == 0, report.stderr
+    assert (tmp_path / "rep" / "report.md").is_file()
+
+    into_ro = cli(
+        "batch", "report", str(results), "--out", str(read_only_dir / "rep"), cwd=tmp_path
+    )
+    assert into_ro.returncode == 2 and "Traceback" not in into_ro.stderr
+    assert "is not writable" in into_ro.stderr and len(into_ro.stderr.strip().splitlines()) == 1
+    new = cli(
+        "batch",
+        "run",
+        str(small_run["plan"]),
+        "--out",
+        str(read_only_dir / "new.sqlite"),
+        cwd=tmp_path,
+    )
+    assert new.returncode == 2 and "is not writable" in new.stderr, new.stderr
+    assert len(new.stderr.strip().splitlines()) == 1
+    old = cli("batch", "run", str(small_run["plan"]), "--out", str(results), cwd=tmp_path)
+    assert old.returncode == 2 and "is read-only" in old.stderr, old.stderr
+
+
 def test_open_loop_undergrasps_and_event_based_does_not(small_run: dict) -> None:
     with ResultStore(small_run["out"], create=False) as store:
         rows = {(r["predictor"], r["controller"]): r for r in store.rows()}
@@ -283,7 +398,12 @@ def test_cli_bad_run_options_are_one_line(tmp_path: Path, args: list[str], expec
     assert not out.exists()
 
 
-def test_ctrl_c_keeps_finished_trials_and_the_next_run_resumes(tmp_path: Path) -> None:
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_ctrl_c_keeps_finished_trials_and_the_next_run_resumes(
+    tmp_path: Path, signame: str
+) -> None:
+    """Ctrl-C, and kill (SIGTERM: a job runner's stop), which once killed the run mid
+    progress bar: no resume line, and the terminal's cursor left hidden."""
     import os
     import signal
     import subprocess
@@ -330,7 +450,7 @@ def test_ctrl_c_keeps_finished_trials_and_the_next_run_resumes(tmp_path: Path) -
                     stored = 0
                 conn.close()
         assert proc.poll() is None, "the run finished before it could be interrupted"
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(getattr(signal, signame))
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from handctl.cli.common import JsonOpt
+from handctl.cli.common import JsonOpt, terminate_as_interrupt
 from handctl.cli.output import Output
 from handctl.errors import HandctlError
 
@@ -82,15 +82,19 @@ def run(
     results = Path(out_path) if out_path is not None else Path(f"{plan.name}.sqlite")
     phases = _Phases(out)
     try:
-        batch = run_batch(
-            plan,
-            results,
-            workers=workers,
-            executor=executor,
-            address=address,
-            limit=limit,
-            progress=phases,
-        )
+        # kill (SIGTERM, as a job runner or a shell's `kill %1` stops it) ends the run as
+        # Ctrl-C does: the progress bar is closed (rich hid the terminal's cursor for it) and
+        # the line that says how to resume is printed, instead of dying mid-bar.
+        with terminate_as_interrupt():
+            batch = run_batch(
+                plan,
+                results,
+                workers=workers,
+                executor=executor,
+                address=address,
+                limit=limit,
+                progress=phases,
+            )
     except KeyboardInterrupt:
         phases.close()
         # Every finished trial was committed as it finished; say so, and how to go on.
@@ -100,7 +104,7 @@ def run(
         phases.close()
     for note in batch.notes:
         out.note(note)  # what the run changed from what was asked (one worker per port)
-    with ResultStore(results, create=False) as store:
+    with ResultStore(results, readonly=True) as store:
         data = batch_json(batch, store.rows())
 
     def render(console: Console) -> None:
@@ -183,7 +187,7 @@ def export(
     if not csv_out:
         raise HandctlError("batch export needs a format: --csv")
     target = None if out_path is None else check_output_path(out_path, (".csv",), what="--out")
-    with ResultStore(Path(results_path), create=False) as store:
+    with ResultStore(Path(results_path), readonly=True) as store:
         text = store.export_csv()
     if target is None:
         typer.echo(text, nl=False)

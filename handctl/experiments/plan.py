@@ -214,14 +214,36 @@ def _loc(loc: tuple[Any, ...]) -> str:
     return out or "(top level)"
 
 
+def _allowed_keys(loc: tuple[Any, ...]) -> list[str]:
+    """The keys the table at ``loc`` (the unknown key's location, the key last) takes."""
+    sections: dict[str, type[BaseModel]] = {
+        "plan": PlanSection,
+        "backend": BackendSection,
+        "predictor": PredictorSection,
+        "object": ObjectSection,
+        "condition": ConditionSection,
+    }
+    model = sections.get(str(loc[0])) if len(loc) > 1 else PlanFile
+    return [] if model is None else list(model.model_fields)
+
+
 def _validation_line(path: Path, err: ValidationError) -> str:
-    first = err.errors()[0]
+    errors = err.errors()
+    # A misspelt key is both unknown and, when required, missing under its right name:
+    # name the misspelling (what is in the file), not the key the user meant.
+    first = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
     loc = tuple(p for p in first["loc"] if not (isinstance(p, str) and p.startswith("function")))
     # pydantic names union branches (int, str, ...) in the location; they are not keys.
     loc = tuple(p for p in loc if p not in ("float", "str", "int", "list[float]"))
     msg = first["msg"]
     if first["type"] == "extra_forbidden":
-        msg = "unknown key"
+        import difflib
+
+        allowed = _allowed_keys(loc)
+        close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
+        msg = "unknown key" + (f" (did you mean {close[0]!r}?)" if close else "")
+        if allowed:
+            msg += f"; allowed: {', '.join(allowed)}"
     elif first["type"] == "missing":
         msg = "missing (required)"
     value = first.get("input")

@@ -266,7 +266,17 @@ def build_report(
         raise HandctlError(
             f"--out {str(out_dir)!r}: directory {str(out_dir.parent)!r} does not exist"
         )
-    with ResultStore(results, create=False) as store:
+    import os
+
+    # Before any figure is drawn: a directory that cannot be written ended in mkdir's or
+    # savefig's traceback (a report of read-only results, written beside them).
+    target = out_dir if out_dir.is_dir() else out_dir.parent.resolve()
+    if not os.access(target, os.W_OK | os.X_OK):
+        raise HandctlError(
+            f"--out {str(out_dir)!r}: directory {str(target)!r} is not writable; give a "
+            "directory you can write"
+        )
+    with ResultStore(results, readonly=True) as store:
         meta = store.meta()
         rows = store.rows(with_blobs=True)
         taught = store.taught()
@@ -280,7 +290,10 @@ def build_report(
     except HandctlError:
         motors = sorted({m for r in rows for m in r["targets"]})
         sensed = motors
-    out_dir.mkdir(exist_ok=True)
+    try:
+        out_dir.mkdir(exist_ok=True)
+    except OSError as exc:
+        raise HandctlError(f"--out {str(out_dir)!r}: cannot make the directory: {exc}") from None
     figures: list[str] = []
 
     def tick(f: float) -> None:

@@ -59,7 +59,8 @@ CREATE TABLE IF NOT EXISTS trials (
     sim_s REAL NOT NULL,
     wall_s REAL NOT NULL,
     cpu_s REAL,
-    created_at TEXT NOT NULL
+    created_at TEXT NOT NULL,
+    settings TEXT
 );
 CREATE TABLE IF NOT EXISTS taught (
     object TEXT NOT NULL,
@@ -107,37 +108,82 @@ CSV_COLUMNS = (
 class ResultStore:
     """A results file. ``create=False`` refuses a path that is not an existing results file."""
 
-    def __init__(self, path: str | Path, *, create: bool = True) -> None:
+    def __init__(self, path: str | Path, *, create: bool = True, readonly: bool = False) -> None:
+        """``readonly`` (for reports and exports) opens an existing file without writing to
+        it, so results on read-only media or in another user's directory can be read."""
         self.path = Path(path)
-        if not create and not self.path.is_file():
+        if (readonly or not create) and not self.path.is_file():
             raise HandctlError(f"results file {str(self.path)!r} does not exist")
         if self.path.is_dir():
             raise HandctlError(f"results path {str(self.path)!r} is a directory; give a file")
+        if not readonly:
+            self._check_writable()
         try:
-            self._conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
-            self._conn.execute("PRAGMA journal_mode=WAL")
-            self._conn.execute("PRAGMA synchronous=FULL")
-            if not create:
+            self._conn = self._connect(readonly)
+            if readonly or not create:
                 tables = {
                     r[0]
                     for r in self._conn.execute("SELECT name FROM sqlite_master WHERE type='table'")
                 }
                 if "trials" not in tables:
                     raise HandctlError(f"{str(self.path)!r} is not a handctl results file")
-            self._conn.executescript(_SCHEMA)
+            if not readonly:
+                self._conn.executescript(_SCHEMA)
             columns = {r[1] for r in self._conn.execute("PRAGMA table_info(trials)")}
-            if "cpu_s" not in columns:  # files written before trials kept their CPU time
+            if not readonly and "cpu_s" not in columns:  # files from before trials kept CPU time
                 self._conn.execute("ALTER TABLE trials ADD COLUMN cpu_s REAL")
+                columns.add("cpu_s")
+            if not readonly and "settings" not in columns:  # ... before they kept their settings
+                self._conn.execute("ALTER TABLE trials ADD COLUMN settings TEXT")
+                columns.add("settings")
+            self._columns = columns
+            version = self.meta().get("schema_version")
         except sqlite3.DatabaseError as exc:
             raise HandctlError(f"results file {str(self.path)!r} cannot be used: {exc}") from None
-        version = self.meta().get("schema_version")
-        if version is None:
+        if version is None and not readonly:
             self.set_meta({"schema_version": str(SCHEMA_VERSION)})
-        elif version != str(SCHEMA_VERSION):
+        elif version is not None and version != str(SCHEMA_VERSION):
             raise HandctlError(
                 f"results file {str(self.path)!r} has schema version {version}; this handctl "
                 f"reads version {SCHEMA_VERSION}"
             )
+
+    def _check_writable(self) -> None:
+        """One line naming the file or directory that cannot be written (SQLite says only
+        'unable to open database file'). A run writes the file, its WAL journal and the
+        journal's index beside it, so the directory must be writable too."""
+        import os
+
+        parent = self.path.resolve().parent
+        if self.path.exists() and not os.access(self.path, os.W_OK):
+            raise HandctlError(
+                f"results file {str(self.path)!r} is read-only; give another --out (batch "
+                "report and export read it where it is)"
+            )
+        if parent.is_dir() and not os.access(parent, os.W_OK | os.X_OK):
+            raise HandctlError(
+                f"results file {str(self.path)!r}: directory {str(parent)!r} is not writable; "
+                "give an --out in a directory you can write"
+            )
+
+    def _connect(self, readonly: bool) -> sqlite3.Connection:
+        if not readonly:
+            conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA synchronous=FULL")
+            return conn
+        uri = self.path.resolve().as_uri()
+        conn = sqlite3.connect(f"{uri}?mode=ro", uri=True, timeout=30.0, isolation_level=None)
+        try:
+            conn.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
+        except sqlite3.OperationalError:
+            # A WAL file read where its -shm index cannot be made (read-only media, another
+            # user's directory): nobody can be writing it there, so read it as immutable.
+            conn.close()
+            conn = sqlite3.connect(
+                f"{uri}?mode=ro&immutable=1", uri=True, timeout=30.0, isolation_level=None
+            )
+        return conn
 
     def close(self) -> None:
         self._conn.close()
@@ -191,8 +237,10 @@ class ResultStore:
         """Store one trial (the dict :func:`handctl.experiments.runner.run_trial` returns);
         False if its key was already stored (nothing is stored twice)."""
         # Every CSV column plus the stored-only ones; the INSERT names columns, so order is free.
-        cols = [*CSV_COLUMNS, "result", "trace", "snapshot"]
+        cols = [*CSV_COLUMNS, "result", "trace", "snapshot", "settings"]
         values = dict(row)
+        settings = values.get("settings")
+        values["settings"] = None if settings is None else json.dumps(settings, sort_keys=True)
         for name in ("undergrasp_motors", "faulty_motors", "active"):
             values[name] = ";".join(values[name])
         for name in ("targets", "final", "result"):
@@ -214,7 +262,9 @@ class ResultStore:
     def rows(self, *, with_blobs: bool = False) -> list[dict[str, Any]]:
         """Every stored trial as a dict, in key order; lists and maps decoded."""
         cols = [c for c in CSV_COLUMNS] + ["result"] + (["trace", "snapshot"] if with_blobs else [])
-        cur = self._conn.execute(f"SELECT {', '.join(cols)} FROM trials ORDER BY rowid")
+        # A file opened read-only may predate a column (cpu_s): read it as NULL.
+        picked = [c if c in self._columns else f"NULL AS {c}" for c in cols]
+        cur = self._conn.execute(f"SELECT {', '.join(picked)} FROM trials ORDER BY rowid")
         out = []
         for raw in cur.fetchall():
             row = dict(zip(cols, raw, strict=True))
@@ -229,6 +279,15 @@ class ResultStore:
                 row["trace"] = json.loads(zlib.decompress(row["trace"]))
             out.append(row)
         return out
+
+    def settings(self) -> dict[str, dict[str, Any] | None]:
+        """Per stored trial key, the settings it ran with (what
+        :func:`handctl.experiments.runner.trial_settings` gave); None for trials stored before
+        results files kept them."""
+        return {
+            key: None if raw is None else json.loads(raw)
+            for key, raw in self._conn.execute("SELECT key, settings FROM trials")
+        }
 
     def count(self) -> int:
         return int(self._conn.execute("SELECT COUNT(*) FROM trials").fetchone()[0])

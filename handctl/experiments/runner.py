@@ -16,6 +16,7 @@ results file.
 from __future__ import annotations
 
 import contextlib
+import json
 import multiprocessing
 import os
 import tempfile
@@ -106,6 +107,71 @@ def _trace(result: Any) -> dict[str, Any]:
     }
 
 
+def trial_settings(job: TrialJob) -> dict[str, Any]:
+    """What a trial's outcome depends on besides its key, as stored with it: seed, stage-1
+    targets (servo degrees, rounded as stored), active motors, object (sizes in metres, mass
+    in kg, friction), condition, hold time (s), shake and backend settings. A resumed run
+    compares these with the stored ones, so a plan edited under the same name (other angles,
+    seed, hold, mass) is not reported with trials that ran under its old settings.
+
+    The port is left out: the same hand may come up on another device path.
+    """
+    trial = job.trial
+    obj = trial.object
+    return {
+        "seed": trial.seed,
+        "targets": {k: round(v, 3) for k, v in (trial.targets or {}).items()},
+        "active": sorted(trial.active or ()),
+        "object": {
+            "shape": obj.shape,
+            "diameter_m": round(obj.diameter_m, 9),
+            "length_m": round(obj.length_m, 9),
+            "mass_kg": obj.mass_kg,
+            "friction": obj.friction,
+            "mesh": None if obj.mesh_path is None else Path(obj.mesh_path).name,
+        },
+        "condition": trial.condition.model_dump(exclude={"name"}),
+        "hold_s": job.hold_s,
+        "shake": job.shake,
+        "backend": job.backend,
+        "backend_options": {k: v for k, v in job.backend_options.items() if k != "port"},
+    }
+
+
+def _changed(old: dict[str, Any], new: dict[str, Any]) -> str:
+    """The first setting that differs, as 'name OLD -> NEW' (values shortened)."""
+    for name in sorted(set(old) | set(new)):
+        a, b = old.get(name), new.get(name)
+        if a != b:
+            if isinstance(a, dict) and isinstance(b, dict):
+                inner = _changed(a, b)
+                return f"{name}.{inner}"
+            return f"{name} {_short(a)} -> {_short(b)}"
+    return "(nothing)"
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def check_stored_settings(store: ResultStore, jobs: Iterable[TrialJob]) -> None:
+    """Refuse, in one line, a results file whose stored trials ran with other settings than
+    the plan now gives the same trial keys (the plan was edited but kept its name)."""
+    stored = store.settings()
+    for job in jobs:
+        old = stored.get(job.trial.key)
+        if old is None:
+            continue  # not stored yet, or stored before results files kept settings
+        new = json.loads(json.dumps(trial_settings(job), sort_keys=True))
+        if old != new:
+            raise HandctlError(
+                f"results file {str(store.path)!r} holds trial {job.trial.key!r} run with "
+                f"other settings ({_changed(old, new)}): the plan changed since; give another "
+                "--out for the changed plan"
+            )
+
+
 def run_trial(job: TrialJob) -> dict[str, Any]:
     """One trial on a freshly opened backend: place the object (with the trial's condition),
     run the controller on the predictor's targets, hold-test, and report the row to store.
@@ -138,6 +204,7 @@ def run_trial(job: TrialJob) -> dict[str, Any]:
         "active": list(trial.active or ()),
         "trace": None,
         "snapshot": None,
+        "settings": trial_settings(job),
     }
     options = BackendOptions(seed=trial.seed, extra={"zero_drift_v": cond.zero_drift_mv / 1e3})
     with contextlib.ExitStack() as stack:
@@ -605,14 +672,8 @@ def run_batch(
                 filled.append(replace(tr, targets=angles, active=active))
             run.trials = trials = filled
 
-            stored = store.done_keys()
-            missing = [tr for tr in trials if tr.key not in stored]
-            run.resumed = len(trials) - len(missing)
-            if limit is not None and limit < len(missing):
-                missing = missing[:limit]
-                run.stopped_early = True
-            jobs = (
-                TrialJob(
+            def job_of(tr: Trial) -> TrialJob:
+                return TrialJob(
                     profile,
                     plan.backend,
                     tr,
@@ -621,8 +682,15 @@ def run_batch(
                     plan.snapshots,
                     plan.backend_options,
                 )
-                for tr in missing
-            )
+
+            check_stored_settings(store, (job_of(tr) for tr in trials))
+            stored = store.done_keys()
+            missing = [tr for tr in trials if tr.key not in stored]
+            run.resumed = len(trials) - len(missing)
+            if limit is not None and limit < len(missing):
+                missing = missing[:limit]
+                run.stopped_early = True
+            jobs = (job_of(tr) for tr in missing)
             t = time.perf_counter()
             finished = run.resumed
             if progress is not None:
