@@ -560,6 +560,7 @@ def test_read_wav_skips_extra_chunks_and_reads_a_file_cut_short(tmp_path: Path) 
         ("flac", "it is FLAC; convert it to WAV first"),
         ("mp3", "it is MP3"),
         ("nodata", "it has no data chunk"),
+        ("rate", "its header says 3 Hz); allowed: a WAV file of PCM samples"),
         ("zero", "holds no audio"),
     ],
 )
@@ -580,6 +581,10 @@ def test_unusable_wav_is_one_line_naming_the_file_and_what_is_allowed(
         bad.write_bytes(b"ID3\x03\0\0\0\0\0\x0a" + bytes(100))
     elif make == "nodata":
         bad.write_bytes(ok.read_bytes()[:36])
+    elif make == "rate":  # a corrupt rate: resampled as given, it took gigabytes
+        head = bytearray(ok.read_bytes())
+        head[24:32] = np.array([3, 6], "<u4").tobytes()
+        bad.write_bytes(bytes(head))
     else:
         _write_wav(bad, np.zeros(0, dtype=np.int16), 16000)
     for args in (["recognize", str(ok), bad.name], ["run", "--wav", bad.name]):

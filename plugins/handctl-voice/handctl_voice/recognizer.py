@@ -172,9 +172,12 @@ class Recognition:
     candidate: VoiceCommand | None = None
 
 
+MIN_RATE_HZ = 1000
+MAX_RATE_HZ = 768000
+"""Sample rates (Hz) :func:`read_wav` takes: any audio rate; outside, the header is corrupt."""
 WAV_ALLOWED = (
-    "allowed: a WAV file of PCM samples (8/16/24/32-bit integer or 32/64-bit float), any rate "
-    "and channel count"
+    "allowed: a WAV file of PCM samples (8/16/24/32-bit integer or 32/64-bit float), "
+    f"{MIN_RATE_HZ}-{MAX_RATE_HZ} Hz, any channel count"
 )
 """What :func:`read_wav` takes, as its error messages say it."""
 _WAVE_FORMAT_PCM = 1
@@ -218,8 +221,11 @@ def _wav_format(body: bytes) -> _WavFormat | str:
     if tag not in (_WAVE_FORMAT_PCM, _WAVE_FORMAT_FLOAT):
         name = _WAVE_FORMAT_NAMES.get(tag, f"format {tag}")
         return f"its samples are {name}, not PCM"
-    if channels == 0 or rate == 0:
-        return f"its header says {channels} channels at {rate} Hz"
+    if channels == 0:
+        return "its header says 0 channels"
+    if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
+        # A corrupt rate would be resampled as given: 3 Hz makes 100 kB of audio gigabytes.
+        return f"its header says {rate} Hz"
     width = block_align // channels if block_align >= channels else (bits + 7) // 8
     allowed = (1, 2, 3, 4) if tag == _WAVE_FORMAT_PCM else (4, 8)
     if width not in allowed:
