@@ -96,11 +96,13 @@ class SerialGloveSource(GloveSource):
 
         try:
             self._ser.reset_input_buffer()
-            # A URL transport may not flush: read until nothing is left (bounded, for a
-            # glove sending faster than this empties it).
+            # A URL transport may not flush: read what is waiting until nothing is (bounded,
+            # for a glove sending faster than this empties it). Only what is waiting: a
+            # blocking read() would also swallow up to 0.5 s of the glove's fresh readings,
+            # the very pose the caller wants next.
             end = time.monotonic() + 0.5
-            while self._ser.read(65536) and time.monotonic() < end:
-                pass
+            while (waiting := self._ser.in_waiting) and time.monotonic() < end:
+                self._ser.read(waiting)
         except (serial.SerialException, OSError) as exc:
             raise HandctlError(f"glove port {self.port!r} failed: {exc}") from None
         self.parser.resync()
