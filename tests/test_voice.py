@@ -256,6 +256,14 @@ def test_voice_run_stdin_confirmation_and_not_understood(tmp_path: Path) -> None
     assert data["final_angles_deg"] == pytest.approx(_clamped(60.0))
 
 
+def test_voice_run_stdin_from_a_windows_file_logs_the_commands_as_typed(tmp_path: Path) -> None:
+    done = _voice_run_stdin(tmp_path, "\ufeffClose hand.\r\n\tstop\r\n", "--pace", "free")
+    assert done.returncode == 0, done.stderr
+    rows = json.loads(done.stdout)["commands"]
+    logged = [(r["input"], r["command"]) for r in rows]
+    assert logged == [("Close hand.", "close hand"), ("stop", "stop")]
+
+
 def test_voice_run_confirm_refuses_a_grasp_the_hand_cannot_take_before_asking(
     tmp_path: Path,
 ) -> None:

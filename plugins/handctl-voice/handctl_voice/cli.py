@@ -344,7 +344,8 @@ def _text_source(lines: Any, ids: list[str]) -> Any:
 
     def gen() -> Iterator[Heard]:
         for line in lines():
-            t = line.strip()
+            # A file made on Windows starts with a BOM, which str.strip() keeps.
+            t = line.strip().lstrip("\ufeff").strip()
             cmd = parse(t, ids)
             yield Heard(t, cmd, t, 1.0, cmd)
 
