@@ -235,7 +235,7 @@ def _wav_format(body: bytes) -> _WavFormat | str:
 
 
 def read_wav(path: str | Path) -> np.ndarray:
-    """Mono int16 samples at 16 kHz from a PCM WAV file (any rate; 8/16/24/32-bit integer
+    """Mono int16 samples at 16 kHz from a PCM WAV file (1-768 kHz; 8/16/24/32-bit integer
     or 32/64-bit float samples, plain or WAVE_FORMAT_EXTENSIBLE; channels averaged; chunks
     other than the format and the data skipped); AudioError (one line) for a missing or
     unusable file."""
