@@ -326,6 +326,15 @@ def test_model_for_another_hand_or_profile_version_is_refused(tmp_path: Path, h2
     with pytest.raises(HandctlError, match="another version of profile H2") as err:
         Predictor.load(path, other)
     assert "\n" not in str(err.value)
+    # A hand from a profile file goes by its path: "use --hand G3" named no loadable hand.
+    import dataclasses
+
+    custom = dataclasses.replace(h2_model, hand="G3")
+    with pytest.raises(HandctlError) as err:
+        custom.check_profile(load_profile("H1"))
+    assert "use --hand with the profile file of hand 'G3'" in str(err.value), err.value
+    with pytest.raises(HandctlError, match="use --hand H2 or train"):
+        h2_model.check_profile(load_profile("H1"))
 
 
 class _Foreign:

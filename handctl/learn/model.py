@@ -174,9 +174,17 @@ class GraspModel:
         """
         label = source or f"model {self.name}"
         if profile.name != self.hand:
+            from handctl.profile import builtin_profiles
+
+            # A hand from a profile file is given by its path; only built-ins go by name.
+            use = (
+                f"--hand {self.hand}"
+                if self.hand in builtin_profiles()
+                else f"--hand with the profile file of hand {self.hand!r}"
+            )
             raise ModelError(
                 f"{label} was trained for hand {self.hand}, not {profile.name}; "
-                f"use --hand {self.hand} or train a model for {profile.name}"
+                f"use {use} or train a model for {profile.name}"
             )
         if list(self.motors) != profile.motor_names:
             raise ModelError(
