@@ -468,3 +468,21 @@ def test_ctrl_c_keeps_finished_trials_and_the_next_run_resumes(
     keys = [k for (k,) in conn.execute("SELECT key FROM trials")]
     conn.close()
     assert len(keys) == len(set(keys)) == 8 and kept <= set(keys)
+
+
+def test_snapshot_titles_name_the_condition_and_repeat() -> None:
+    """Two trials of one object, height and predictor under two conditions had one title."""
+    from handctl.experiments.report import snapshot_title
+
+    row = {
+        "controller": "event",
+        "object": "C22",
+        "height_in": 2.5,
+        "predictor": "oracle",
+        "condition": "nominal",
+        "repeat": 0,
+        "success": True,
+    }
+    assert snapshot_title(row) == "event: C22 2.5 in, oracle (held)"
+    shifted = snapshot_title({**row, "condition": "offset 5 mm", "repeat": 1, "success": False})
+    assert shifted == "event: C22 2.5 in, oracle, offset 5 mm, repeat 2 (dropped)"

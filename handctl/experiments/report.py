@@ -230,6 +230,19 @@ def plot_traces(pair: tuple[dict[str, Any], dict[str, Any]], path: Path, sensed:
     _save(fig, path)
 
 
+def snapshot_title(r: dict[str, Any]) -> str:
+    """A final-grasp tile's title. The condition and repeat are named (unless nominal and
+    the first): two trials of one object, height and predictor under two conditions had the
+    same title, so the grid seemed to show one trial twice with two outcomes."""
+    verdict = "held" if r["success"] else "dropped"
+    extra = "" if r["condition"] == "nominal" else f", {r['condition']}"
+    extra += "" if not r["repeat"] else f", repeat {r['repeat'] + 1}"
+    return (
+        f"{r['controller']}: {r['object']} {r['height_in']:g} in, {r['predictor']}{extra} "
+        f"({verdict})"
+    )
+
+
 def plot_snapshots(pairs: list[tuple[dict[str, Any], dict[str, Any]]], path: Path) -> bool:
     plt = _plt()
     import matplotlib.image as mpimg
@@ -242,12 +255,7 @@ def plot_snapshots(pairs: list[tuple[dict[str, Any], dict[str, Any]]], path: Pat
         for ax, r in zip(row, pair, strict=True):
             ax.imshow(mpimg.imread(io.BytesIO(r["snapshot"]), format="png"))
             ax.axis("off")
-            verdict = "held" if r["success"] else "dropped"
-            ax.set_title(
-                f"{r['controller']}: {r['object']} {r['height_in']:g} in, {r['predictor']} "
-                f"({verdict})",
-                fontsize=8,
-            )
+            ax.set_title(snapshot_title(r), fontsize=8)
     fig.suptitle("Final grasps: open-loop (left) and event-based (right)")
     fig.tight_layout()
     _save(fig, path)
