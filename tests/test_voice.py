@@ -483,7 +483,7 @@ def test_voice_recognize_json_and_resampling(tmp_path: Path, synth: C.Synthesize
     ("args", "needle"),
     [
         (["voice", "recognize", "missing.wav"], "'missing.wav' does not exist"),
-        (["voice", "recognize", "notes.wav"], "is not a PCM WAV file"),
+        (["voice", "recognize", "notes.wav"], "is not a sound file (Format not recognised)"),
         (["voice", "recognize", "empty.wav"], "holds no audio"),
         (["voice", "recognize", "--threshold", "2", "empty.wav"], "--threshold 2.0"),
         (["voice", "run", "--wav", "missing.wav"], "'missing.wav' does not exist"),
@@ -513,21 +513,25 @@ def test_bad_input_is_one_line(tmp_path: Path, args: list[str], needle: str) -> 
         ["-b", "64", "-e", "floating-point"],
         ["-c", "3"],
         ["-b", "8", "-e", "unsigned-integer", "-r", "48000", "-c", "2"],
+        ["-e", "a-law"],
+        ["-e", "mu-law"],
+        ["-t", "flac"],
     ],
-    ids=["s24", "s32", "f32", "f64", "3ch", "u8-48k-stereo"],
+    ids=["s24", "s32", "f32", "f64", "3ch", "u8-48k-stereo", "alaw", "ulaw", "flac"],
 )
 def test_read_wav_takes_what_sox_and_editors_write(
     tmp_path: Path, synth: C.Synthesizer, sox_args: list[str]
 ) -> None:
     """24/32-bit and multichannel files come as WAVE_FORMAT_EXTENSIBLE (Python's wave
-    module refused them all), float WAV is what audio editors export by default."""
+    module refused them all), float WAV is what audio editors export by default; A-law,
+    mu-law (telephony) and FLAC are read too (libsndfile)."""
     clean = synth.speech("close hand", C.DEV_SPEAKERS[0], C.RENDITIONS[0])
     other = tmp_path / "other.wav"
     subprocess.run(["sox", str(clean), *sox_args, str(other)], check=True)
     a, b = read_wav(clean).astype(np.float64), read_wav(other).astype(np.float64)
     assert b.size == pytest.approx(a.size, abs=2)
     n = min(a.size, b.size)
-    # the same audio within 8-bit quantisation (and resampling to 48 kHz and back)
+    # the same audio within 8-bit (or A-law) quantisation, and resampling to 48 kHz and back
     assert np.abs(a[:n] - b[:n]).max() < 0.02 * 32768
 
 
@@ -563,12 +567,10 @@ def test_read_wav_skips_extra_chunks_and_reads_a_file_cut_short(tmp_path: Path) 
 @pytest.mark.parametrize(
     ("make", "needle"),
     [
-        ("header", "its format chunk is cut short"),
-        ("alaw", "its samples are A-law, not PCM"),
-        ("flac", "it is FLAC; convert it to WAV first"),
-        ("mp3", "it is MP3"),
-        ("nodata", "it has no data chunk"),
-        ("rate", "its header says 3 Hz); allowed: a WAV file of PCM samples"),
+        ("header", "No 'data' chunk marker"),
+        ("mp3", "Format not recognised"),
+        ("nodata", "No 'data' chunk marker"),
+        ("rate", "its header says 3 Hz); allowed: a sound file libsndfile reads"),
         ("zero", "holds no audio"),
     ],
 )
@@ -580,11 +582,6 @@ def test_unusable_wav_is_one_line_naming_the_file_and_what_is_allowed(
     bad = tmp_path / "bad file é.wav"
     if make == "header":
         bad.write_bytes(ok.read_bytes()[:30])
-    elif make in ("alaw", "flac"):
-        other = tmp_path / f"x.{'flac' if make == 'flac' else 'wav'}"
-        extra = ["-e", "a-law"] if make == "alaw" else []
-        subprocess.run(["sox", str(ok), *extra, str(other)], check=True)
-        bad.write_bytes(other.read_bytes())
     elif make == "mp3":
         bad.write_bytes(b"ID3\x03\0\0\0\0\0\x0a" + bytes(100))
     elif make == "nodata":
@@ -602,7 +599,7 @@ def test_unusable_wav_is_one_line_naming_the_file_and_what_is_allowed(
         assert len(lines) == 1 and lines[0].startswith("handctl: error: "), done.stderr
         assert f"'{bad.name}'" in lines[0] and needle in lines[0]
         if make != "zero":
-            assert "allowed: a WAV file of PCM samples" in lines[0]
+            assert "allowed: a sound file libsndfile reads" in lines[0]
         assert done.stdout == ""
 
 

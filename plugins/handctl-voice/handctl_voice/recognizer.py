@@ -22,8 +22,7 @@ benchmark's test voices do not include (see docs/voice.md); ``threshold=`` overr
 from __future__ import annotations
 
 import math
-import struct
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -176,132 +175,55 @@ MIN_RATE_HZ = 1000
 MAX_RATE_HZ = 768000
 """Sample rates (Hz) :func:`read_wav` takes: any audio rate; outside, the header is corrupt."""
 WAV_ALLOWED = (
-    "allowed: a WAV file of PCM samples (8/16/24/32-bit integer or 32/64-bit float), "
-    f"{MIN_RATE_HZ}-{MAX_RATE_HZ} Hz, any channel count"
+    "allowed: a sound file libsndfile reads (WAV of integer, float, A-law or mu-law samples, "
+    f"FLAC, Ogg, MP3, AIFF, ...), {MIN_RATE_HZ}-{MAX_RATE_HZ} Hz, any channel count"
 )
 """What :func:`read_wav` takes, as its error messages say it."""
-_WAVE_FORMAT_PCM = 1
-_WAVE_FORMAT_FLOAT = 3
-_WAVE_FORMAT_EXTENSIBLE = 0xFFFE
-_WAVE_FORMAT_NAMES = {2: "ADPCM", 6: "A-law", 7: "mu-law", 0x11: "IMA ADPCM", 0x55: "MP3"}
-_NOT_WAV = {b"fLaC": "FLAC", b"OggS": "Ogg", b"ID3": "MP3", b"\xff\xfb": "MP3", b"\xff\xf3": "MP3"}
-"""Magic numbers of what a renamed file usually is, to say so."""
-
-
-@dataclass(frozen=True)
-class _WavFormat:
-    tag: int  # _WAVE_FORMAT_PCM or _WAVE_FORMAT_FLOAT
-    channels: int
-    rate_hz: int
-    width: int  # bytes per sample of one channel
-
-
-def _riff_chunks(data: memoryview) -> Iterator[tuple[bytes, memoryview]]:
-    """(chunk id, body) of each chunk after the ``WAVE`` form type; a body cut short by the
-    end of the file is what there is of it (a recording that was interrupted)."""
-    pos = 12
-    while pos + 8 <= len(data):
-        cid = bytes(data[pos : pos + 4])
-        (size,) = struct.unpack_from("<I", data, pos + 4)
-        yield cid, data[pos + 8 : pos + 8 + size]
-        pos += 8 + size + (size & 1)  # chunks are padded to an even length
-
-
-def _wav_format(body: bytes) -> _WavFormat | str:
-    """The format of a ``fmt `` chunk, or why it cannot be read."""
-    if len(body) < 16:
-        return "its format chunk is cut short"
-    tag, channels, rate, _, block_align, bits = struct.unpack_from("<HHIIHH", body)
-    if tag == _WAVE_FORMAT_EXTENSIBLE:
-        # WAVE_FORMAT_EXTENSIBLE (what sox and most editors write for more than 16 bits or
-        # 2 channels): the real format tag is the first two bytes of the subformat GUID.
-        if len(body) < 26:
-            return "its extensible format chunk is cut short"
-        (tag,) = struct.unpack_from("<H", body, 24)
-    if tag not in (_WAVE_FORMAT_PCM, _WAVE_FORMAT_FLOAT):
-        name = _WAVE_FORMAT_NAMES.get(tag, f"format {tag}")
-        return f"its samples are {name}, not PCM"
-    if channels == 0:
-        return "its header says 0 channels"
-    if not MIN_RATE_HZ <= rate <= MAX_RATE_HZ:
-        # A corrupt rate would be resampled as given: 3 Hz makes 100 kB of audio gigabytes.
-        return f"its header says {rate} Hz"
-    width = block_align // channels if block_align >= channels else (bits + 7) // 8
-    allowed = (1, 2, 3, 4) if tag == _WAVE_FORMAT_PCM else (4, 8)
-    if width not in allowed:
-        kind = "integer" if tag == _WAVE_FORMAT_PCM else "float"
-        return f"its samples are {8 * width}-bit {kind}"
-    return _WavFormat(tag, channels, rate, width)
 
 
 def read_wav(path: str | Path) -> np.ndarray:
-    """Mono int16 samples at 16 kHz from a PCM WAV file (1-768 kHz; 8/16/24/32-bit integer
-    or 32/64-bit float samples, plain or WAVE_FORMAT_EXTENSIBLE; channels averaged; chunks
-    other than the format and the data skipped); AudioError (one line) for a missing or
-    unusable file."""
+    """Mono int16 samples at 16 kHz from a sound file: a WAV file of any sample format
+    (8/16/24/32-bit integer, 32/64-bit float, A-law, mu-law; plain or
+    WAVE_FORMAT_EXTENSIBLE), or any other container libsndfile reads (FLAC, Ogg, MP3, ...),
+    at 1-768 kHz, channels averaged. AudioError (one line) for a missing or unusable file.
+
+    Read by soundfile (libsndfile), not by Python's ``wave`` module, which refuses the
+    extensible header sox and editors write for 24-bit or multichannel audio, and float WAVs.
+    """
+    import soundfile as sf
+
     p = Path(path)
     if not p.exists():
         raise AudioError(f"WAV file {str(p)!r} does not exist")
     if p.is_dir():
         raise AudioError(f"WAV file {str(p)!r} is a directory, not a file")
     try:
-        data = p.read_bytes()
+        with p.open("rb") as f:
+            empty = not f.read(1)
     except OSError as exc:
         raise AudioError(f"WAV file {str(p)!r} cannot be read: {exc.strerror}") from None
 
     def unusable(why: str) -> AudioError:
-        return AudioError(f"WAV file {str(p)!r} is not a PCM WAV file ({why}); {WAV_ALLOWED}")
+        return AudioError(f"WAV file {str(p)!r} is not a sound file ({why}); {WAV_ALLOWED}")
 
-    if data[:4] != b"RIFF" or data[8:12] != b"WAVE":
-        kind = next((k for magic, k in _NOT_WAV.items() if data.startswith(magic)), None)
-        if kind is not None:
-            raise unusable(f"it is {kind}; convert it to WAV first")
-        if data[:4] in (b"RIFX", b"RF64"):
-            raise unusable(f"it is a {data[:4].decode()} file")
-        raise unusable("it does not start with RIFF....WAVE" if data else "it is empty")
-    fmt: _WavFormat | None = None
-    raw: memoryview | None = None
-    for cid, body in _riff_chunks(memoryview(data)):
-        if cid == b"fmt " and fmt is None:
-            found = _wav_format(bytes(body))
-            if isinstance(found, str):
-                raise unusable(found)
-            fmt = found
-        elif cid == b"data" and raw is None:
-            raw = body
-        if fmt is not None and raw is not None:
-            break
-    if fmt is None:
-        raise unusable("it has no format chunk")
-    if raw is None:
-        raise unusable("it has no data chunk")
-    frame = fmt.width * fmt.channels
-    raw = raw[: len(raw) - len(raw) % frame]  # a file cut in the middle of a frame
-    samples = _pcm_to_float(raw, fmt.width, fmt.tag == _WAVE_FORMAT_FLOAT)
-    if fmt.channels > 1:
-        samples = samples.reshape(-1, fmt.channels).mean(axis=1)
+    if empty:
+        raise unusable("it is empty")
+    try:
+        info = sf.info(str(p))
+        # A corrupt rate would be resampled as given: 3 Hz makes 100 kB of audio gigabytes.
+        if not MIN_RATE_HZ <= info.samplerate <= MAX_RATE_HZ:
+            raise unusable(f"its header says {info.samplerate} Hz")
+        data, rate_hz = sf.read(str(p), dtype="float64", always_2d=True)
+    except sf.LibsndfileError as exc:
+        raise unusable(" ".join(str(exc.error_string).split()).rstrip(".")) from None
+    except (RuntimeError, ValueError) as exc:  # soundfile's own checks of odd headers
+        raise unusable(" ".join(str(exc).split()).rstrip(".")) from None
+    samples = data.mean(axis=1)
     if samples.size == 0:
         raise AudioError(f"WAV file {str(p)!r} holds no audio")
     if not np.all(np.isfinite(samples)):
         raise unusable("its float samples include NaN or infinity")
-    return to_16k_int16(samples, fmt.rate_hz)
-
-
-def _pcm_to_float(raw: bytes | memoryview, width: int, is_float: bool = False) -> np.ndarray:
-    if is_float:
-        return np.frombuffer(raw, "<f4" if width == 4 else "<f8").astype(np.float64)
-    if width == 1:  # 8-bit WAV is unsigned
-        return (np.frombuffer(raw, np.uint8).astype(np.float64) - 128.0) / 128.0
-    if width == 2:
-        return np.frombuffer(raw, "<i2").astype(np.float64) / 32768.0
-    if width == 3:
-        b = np.frombuffer(raw, np.uint8).reshape(-1, 3).astype(np.int32)
-        v = b[:, 0] | (b[:, 1] << 8) | (b[:, 2] << 16)
-        v = np.where(v >= 1 << 23, v - (1 << 24), v)
-        return v.astype(np.float64) / float(1 << 23)
-    if width == 4:
-        return np.frombuffer(raw, "<i4").astype(np.float64) / float(1 << 31)
-    raise AudioError(f"WAV sample width {8 * width} bits is not supported; allowed: 8/16/24/32")
+    return to_16k_int16(samples, int(rate_hz))
 
 
 def to_16k_int16(samples: np.ndarray, rate_hz: int) -> np.ndarray:
