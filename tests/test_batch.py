@@ -486,3 +486,19 @@ def test_snapshot_titles_name_the_condition_and_repeat() -> None:
     assert snapshot_title(row) == "event: C22 2.5 in, oracle (held)"
     shifted = snapshot_title({**row, "condition": "offset 5 mm", "repeat": 1, "success": False})
     assert shifted == "event: C22 2.5 in, oracle, offset 5 mm, repeat 2 (dropped)"
+
+
+def test_a_model_file_that_will_not_load_names_the_key_and_writes_nothing(
+    tmp_path: Path,
+) -> None:
+    """A plan's model that was not a model (or was for another hand) stopped the run in the
+    model's own words, without the plan's key, and left a results file with no trial."""
+    (tmp_path / "net.pt").write_text("not a model\n")
+    plan = _write(tmp_path, SMALL_PLAN.replace('model = "oracle"', 'model = "net.pt"'))
+    out = tmp_path / "r.sqlite"
+    proc = cli("batch", "run", str(plan), "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.startswith("handctl: error: plan ")
+    assert "key predictor[2].model: model file " in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+    assert not any(tmp_path.glob("r.sqlite*")), list(tmp_path.iterdir())

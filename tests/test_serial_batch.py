@@ -213,8 +213,9 @@ def test_batch_on_a_device_that_cannot_place_stops_in_one_line(tmp_path: Path) -
     lines = got.stderr.strip().splitlines()
     assert lines[-1].startswith("handctl: error: ") and "cannot place objects" in lines[-1]
     assert "Traceback" not in got.stderr
-    with ResultStore(tmp_path / "r.sqlite", create=False) as store:
-        assert store.rows() == []  # no trial stored as a failure of the hand
+    # No trial stored as a failure of the hand, and no results file left half-made (it held
+    # the teaching phase's patterns and the plan's claim, and no trial).
+    assert not (tmp_path / "r.sqlite").exists()
 
 
 BAD_BACKENDS = [

@@ -142,10 +142,20 @@ def prepare(
         return dataset
 
     trained = [s for s in plan.predictors if s.source == "train"]
-    for spec in plan.predictors:
+    for i, spec in enumerate(plan.predictors):
         if spec.source == "model":
             assert spec.model_path is not None
-            predictor = Predictor.load(spec.model_path, plan.profile, activation=spec.activation)  # type: ignore[arg-type]
+            try:
+                predictor = Predictor.load(
+                    spec.model_path,
+                    plan.profile,
+                    activation=spec.activation,  # type: ignore[arg-type]
+                )
+            except HandctlError as exc:
+                # Name the plan's key: the model's own message is worded for the CLI.
+                raise HandctlError(
+                    f"plan {plan.path}: key predictor[{i + 1}].model: {exc}"
+                ) from None
             out.networks[spec.name] = predictor
             out.kinds[spec.name] = predictor.kind
             out.info[spec.name] = {"model": predictor.name, "file": str(spec.model_path)}

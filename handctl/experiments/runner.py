@@ -613,6 +613,7 @@ def run_batch(
             n_workers = 1
     cache = Path(cache_dir) if cache_dir is not None else default_cache_dir(path)
     profile = plan.profile
+    created = not path.exists()
     store = ResultStore(path)
     cpu0 = _children_cpu_s()
     try:
@@ -710,6 +711,15 @@ def run_batch(
         run.phases = {k: round(v, 2) for k, v in phases.items()}
         run.seconds = time.perf_counter() - t_start
         return run
+    except HandctlError:
+        # A run that stops before its first trial (a model for another hand, a hand that
+        # cannot place objects, a teaching failure) leaves no results file it made itself:
+        # nothing half-written for the next run, or a report, to find.
+        if created and store.count() == 0:
+            store.close()
+            for leftover in (path, Path(f"{path}-wal"), Path(f"{path}-shm")):
+                leftover.unlink(missing_ok=True)
+        raise
     finally:
         store.close()
 
