@@ -502,3 +502,18 @@ def test_a_model_file_that_will_not_load_names_the_key_and_writes_nothing(
     assert "key predictor[2].model: model file " in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
     assert not any(tmp_path.glob("r.sqlite*")), list(tmp_path.iterdir())
+
+
+def test_a_plan_with_no_trial_to_run_is_one_line_and_writes_nothing(tmp_path: Path) -> None:
+    """Every combination refused (a ball too big for the hand) once ran '0 of 0 trials',
+    exit 0, and left an empty results file."""
+    text = SMALL_PLAN.replace('id = "C22"', 'id = "ball"\nshape = "sphere"\ndiameter = "300mm"')
+    plan = _write(tmp_path, text)
+    out = tmp_path / "r.sqlite"
+    proc = cli("batch", "run", str(plan), "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "has no trial to run: all 1 combination(s) are left out, e.g. ball at 2.5 in" in (
+        proc.stderr
+    )
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert not any(tmp_path.glob("r.sqlite*"))

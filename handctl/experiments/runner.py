@@ -622,6 +622,16 @@ def run_batch(
         prepared = prepare(plan, cache, workers=n_workers, progress=progress)
         phases = {"predictors_s": time.perf_counter() - t}
         trials, skips = expand(plan, prepared.kinds)
+        if not trials:
+            # Every combination refused (objects too big for the hand, networks not for the
+            # shapes): a results file of no trial would report "0 of 0 stored", exit 0.
+            why = (
+                f": all {len(skips)} combination(s) are left out, e.g. {skips[0].object} at "
+                f"{skips[0].height_in:g} in: {skips[0].reason}"
+                if skips
+                else ""
+            )
+            raise HandctlError(f"plan {plan.path} has no trial to run{why}")
         run = BatchRun(
             plan=plan,
             results=path,
