@@ -89,6 +89,13 @@ BAD_PLANS = [
         SMALL_PLAN.replace("controllers =", "controlers ="),
         "key plan.controlers: unknown key (did you mean 'controllers'?); allowed: name, hand,",
     ),
+    # Lax coercion read a height of `true` as 1 inch, `seed = true` as 1, "yes" as true.
+    (SMALL_PLAN.replace("[2.5]", "[true]"), "key plan.heights_in[1]: Input should be a valid"),
+    (SMALL_PLAN.replace("seed = 3", "seed = true"), "key plan.seed: Input should be a valid"),
+    (
+        SMALL_PLAN.replace("seed = 3", 'seed = 3\nsnapshots = "yes"'),
+        "key plan.snapshots: Input should be a valid boolean (got 'yes')",
+    ),
     (
         SMALL_PLAN.replace("[[object]]", "[[objects]]"),
         "key objects: unknown key (did you mean 'object'?); allowed: plan, backend,",

@@ -38,7 +38,10 @@ class PlanError(HandctlError):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # strict: TOML values come typed, so no coercion between types. In lax mode a height of
+    # `true` was 1 inch, `seed = true` seed 1 and `snapshots = "no"` a boolean; an integer
+    # still fills a float (2 for 2.0 in), as TOML writers expect.
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
 
 Number = Annotated[float, Field(allow_inf_nan=False)]
