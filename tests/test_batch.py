@@ -209,6 +209,10 @@ def test_json_has_the_stable_keys(small_run: dict) -> None:
         assert data["summary"][ctrl]["trials"] == 2
     row = data["breakdown"][0]
     assert set(row) >= {"controller", "predictor", "height_in", "object", "success", "undergrasps"}
+    # The trial's key and simulator seed, to rerun it alone with `handctl grasp --seed`.
+    with ResultStore(small_run["out"], create=False) as store:
+        seeds = {r["key"]: r["seed"] for r in store.rows()}
+    assert {r["key"]: r["seed"] for r in data["breakdown"]} == seeds
     assert Path(data["results"]) == small_run["out"]
 
 

@@ -789,6 +789,9 @@ def batch_json(run: BatchRun, rows: list[dict[str, Any]]) -> dict[str, Any]:
         },
         "breakdown": [
             {
+                # key and seed: what `handctl grasp --seed` needs to rerun this very trial.
+                "key": r["key"],
+                "seed": r["seed"],
                 "controller": r["controller"],
                 "predictor": r["predictor"],
                 "height_in": r["height_in"],
