@@ -435,12 +435,14 @@ def test_in_the_c_locale_without_utf8_the_screen_is_plain_ascii_with_no_question
     assert b"close 1 " in screen and b"</h previous motor" in screen
 
 
-def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path):
+def _teach_without_a_terminal(tmp_path: Path, *extra: str) -> list[str]:
+    """``teach --modality keyboard`` on H1 with C22 and standard input not a terminal: its
+    stderr lines, after checking it exits 2 and saves nothing."""
     db = tmp_path / "none.sqlite"
     env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
     cmd = [sys.executable, "-m", "handctl", "teach", "--modality", "keyboard", "--hand", "H1"]
     res = subprocess.run(
-        [*cmd, "--object", "C22", "--db", str(db)],
+        [*cmd, "--object", "C22", "--db", str(db), *extra],
         stdin=subprocess.DEVNULL,
         capture_output=True,
         text=True,
@@ -449,35 +451,25 @@ def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path
         timeout=120,
     )
     assert res.returncode == 2
-    assert res.stderr.strip().splitlines() == [
+    with GraspStore(db) as store:
+        assert store.count() == 0
+    return res.stderr.strip().splitlines()
+
+
+def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path):
+    assert _teach_without_a_terminal(tmp_path) == [
         "handctl: error: the keyboard session needs an interactive terminal: standard input "
         "is not one"
     ]
-    with GraspStore(db) as store:
-        assert store.count() == 0
 
 
 def test_an_unknown_option_is_a_one_line_error_naming_it_and_nothing_is_saved(tmp_path):
     """--option close_deg_per_sec=10 (a typo) was ignored without a word and the session ran
-    at the default speed; now it is refused, naming the option and the one allowed."""
-    db = tmp_path / "none.sqlite"
-    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
-    cmd = [sys.executable, "-m", "handctl", "teach", "--modality", "keyboard", "--hand", "H1"]
-    res = subprocess.run(
-        [*cmd, "--object", "C22", "--db", str(db), "--option", "close_deg_per_sec=10"],
-        stdin=subprocess.DEVNULL,  # the option is checked before the terminal is taken
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=tmp_path,
-        timeout=120,
-    )
-    assert res.returncode == 2
-    assert res.stderr.strip().splitlines() == [
+    at the default speed; now it is refused, naming the option and the one allowed (it is
+    checked before the terminal is, so no terminal is needed to see it)."""
+    assert _teach_without_a_terminal(tmp_path, "--option", "close_deg_per_sec=10") == [
         "handctl: error: unknown keyboard option 'close_deg_per_sec'; allowed: close_deg_per_s"
     ]
-    with GraspStore(db) as store:
-        assert store.count() == 0
 
 
 @pytest.mark.parametrize(
