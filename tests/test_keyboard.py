@@ -435,14 +435,12 @@ def test_in_the_c_locale_without_utf8_the_screen_is_plain_ascii_with_no_question
     assert b"close 1 " in screen and b"</h previous motor" in screen
 
 
-def _teach_without_a_terminal(tmp_path: Path, *extra: str) -> list[str]:
-    """``teach --modality keyboard`` on H1 with C22 and standard input not a terminal: its
-    stderr lines, after checking it exits 2 and saves nothing."""
-    db = tmp_path / "none.sqlite"
+def _teach_without_a_terminal(tmp_path: Path, *args: str) -> list[str]:
+    """``teach --modality keyboard ARGS`` with standard input not a terminal: its stderr
+    lines, after checking it exits 2."""
     env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
-    cmd = [sys.executable, "-m", "handctl", "teach", "--modality", "keyboard", "--hand", "H1"]
     res = subprocess.run(
-        [*cmd, "--object", "C22", "--db", str(db), *extra],
+        [sys.executable, "-m", "handctl", "teach", "--modality", "keyboard", *args],
         stdin=subprocess.DEVNULL,
         capture_output=True,
         text=True,
@@ -451,25 +449,32 @@ def _teach_without_a_terminal(tmp_path: Path, *extra: str) -> list[str]:
         timeout=120,
     )
     assert res.returncode == 2
-    with GraspStore(db) as store:
-        assert store.count() == 0
     return res.stderr.strip().splitlines()
 
 
 def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path):
-    assert _teach_without_a_terminal(tmp_path) == [
+    db = tmp_path / "none.sqlite"
+    lines = _teach_without_a_terminal(tmp_path, "--hand", "H1", "--object", "C22", "--db", str(db))
+    assert lines == [
         "handctl: error: the keyboard session needs an interactive terminal: standard input "
         "is not one"
     ]
+    with GraspStore(db) as store:
+        assert store.count() == 0
 
 
 def test_an_unknown_option_is_a_one_line_error_naming_it_and_nothing_is_saved(tmp_path):
     """--option close_deg_per_sec=10 (a typo) was ignored without a word and the session ran
     at the default speed; now it is refused, naming the option and the one allowed (it is
     checked before the terminal is, so no terminal is needed to see it)."""
-    assert _teach_without_a_terminal(tmp_path, "--option", "close_deg_per_sec=10") == [
+    db = tmp_path / "none.sqlite"
+    args = ("--hand", "H1", "--object", "C22", "--db", str(db))
+    lines = _teach_without_a_terminal(tmp_path, *args, "--option", "close_deg_per_sec=10")
+    assert lines == [
         "handctl: error: unknown keyboard option 'close_deg_per_sec'; allowed: close_deg_per_s"
     ]
+    with GraspStore(db) as store:
+        assert store.count() == 0
 
 
 @pytest.mark.parametrize(
@@ -479,19 +484,9 @@ def test_an_unknown_option_is_a_one_line_error_naming_it_and_nothing_is_saved(tm
 def test_a_height_or_size_with_no_object_is_refused_before_the_hand_opens(tmp_path, args, named):
     """--height 99 (out of range too) with no --object was ignored: the session ran with
     nothing to save against. Now one line names the flag and what to give with it."""
-    env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
-    cmd = [sys.executable, "-m", "handctl", "teach", "--modality", "keyboard", "--hand", "H2"]
-    res = subprocess.run(
-        [*cmd, "--db", str(tmp_path / "g.sqlite"), *args],
-        stdin=subprocess.DEVNULL,
-        capture_output=True,
-        text=True,
-        env=env,
-        cwd=tmp_path,
-        timeout=120,
+    (line,) = _teach_without_a_terminal(
+        tmp_path, "--hand", "H2", "--db", str(tmp_path / "g.sqlite"), *args
     )
-    assert res.returncode == 2
-    (line,) = res.stderr.strip().splitlines()
     assert line.startswith(f"handctl: error: {named} names no object: give --object ID"), line
     assert not (tmp_path / "g.sqlite").exists()
 
