@@ -890,7 +890,10 @@ def test_glove_grasp_from_a_glove_on_a_serial_port(tmp_path: Path):
                    str(cal), "--timeout", "15", "--json", cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout)
-    assert got["glove"]["source"] == "port" and got["glove"]["frames"] >= 75
+    # At least the half second (at 50 Hz) a steady hold needs; how many of the open phase
+    # come before it depends on how long the command takes to start and open the port
+    # (pyserial flushes what came before), which made a bound of 75 fail on a slow start.
+    assert got["glove"]["source"] == "port" and got["glove"]["frames"] >= 25
     assert got["glove"]["bad_frames"] >= 0 and "lost_frames" in got["glove"]
     assert got["recognised"]["shape"] == "sphere"
     assert got["recognised"]["diameter_mm"] == pytest.approx(82.55, rel=0.15)
