@@ -153,18 +153,17 @@ def _load_data(profile: HandProfile, kind: str, db: str | None, out: Output) -> 
             f"another version of the profile (digest differs); they are used"
         )
     data = grasp_arrays(kind, records, profile)
-    train, test = data.with_role("train"), data.with_role("test")
-    unused = sorted({r for r in data.roles if r not in ("train", "test")})
+    unused = [r for r in data.roles if r not in ("train", "test")]
     if unused:
         # Said, not skipped silently: a user's own objects (role custom) are in neither split
         # unless an objects or import CSV gave them role train or test (docs/data.md).
-        n = len(data.roles) - len(train.roles) - len(test.roles)
         out.note(
-            f"{n} {kind} grasp(s) in {path} have role {', '.join(unused)} and are not used "
+            f"{len(unused)} {kind} grasp(s) in {path} have role {', '.join(sorted(set(unused)))} "
+            "and are not used "
             "(networks train on role train and are scored on role test; an objects or "
             "import CSV can give an object its role, docs/data.md)"
         )
-    return _Data(train, test, path, other)
+    return _Data(data.with_role("train"), data.with_role("test"), path, other)
 
 
 def _check_out(path: str) -> Path:

@@ -340,8 +340,7 @@ def _record(
         height_in,
         angles,
         active,
-        taught_by="auto",
-        role=role_of(obj),
+        taught_by="auto",  # role: the object's, GraspRecord.of's default
         mass_kg=_mass_kg(profile, obj),
         torques_nm=dict(taught.torques_nm),
         note=note,
