@@ -724,3 +724,18 @@ def test_the_docs_list_every_output_key(small_run: dict) -> None:
     keys = {*report, *(k for s in report["summary"].values() for k in s)}
     keys |= {k for per in report["angle_errors"].values() for m in per.values() for k in m}
     assert not sorted(k for k in keys if f"`{k}`" not in report_doc)
+
+
+def test_a_finished_run_and_an_export_leave_only_the_results_file(tmp_path: Path) -> None:
+    """A finished `batch run` left empty -wal and -shm files beside its results file (the
+    summary was read through a read-only connection, which cannot remove them); so did
+    every `batch export` and `batch report`."""
+    plan = _write(tmp_path, ONE_TRIAL_PLAN.replace("seed = 3", "seed = 3\nsnapshots = false"))
+    out = tmp_path / "r.sqlite"
+    proc = cli("batch", "run", str(plan), "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.toml", "r.sqlite"]
+    exported = cli("batch", "export", str(out), "--csv", cwd=tmp_path)
+    assert exported.returncode == 0, exported.stderr
+    assert len(exported.stdout.splitlines()) == 2  # the header and the one trial
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.toml", "r.sqlite"]

@@ -112,7 +112,9 @@ class ResultStore:
 
     def __init__(self, path: str | Path, *, create: bool = True, readonly: bool = False) -> None:
         """``readonly`` (for reports and exports) opens an existing file without writing to
-        it, so results on read-only media or in another user's directory can be read."""
+        it, so results on read-only media or in another user's directory can be read (where
+        the file is writable, closing it still folds its WAL journal back, as any last
+        connection does, so no -wal or -shm file is left beside it)."""
         self.path = Path(path)
         self._run_fd: int | None = None
         """The descriptor holding :meth:`hold_for_run`'s lock (None: not held)."""
@@ -177,6 +179,16 @@ class ResultStore:
             conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
             sqlite_wal(conn, 30.0)  # a new file another process switches too: wait for it
             conn.execute("PRAGMA synchronous=FULL")
+            return conn
+        parent = self.path.resolve().parent
+        if os.access(self.path, os.W_OK) and os.access(parent, os.W_OK | os.X_OK):
+            # Where the file could be written, read it through a read-write connection that
+            # is told to write nothing: a read-only one makes the -wal and -shm files beside
+            # it and, read-only, cannot remove them when it closes (a finished `batch run`
+            # or an export left two empty files beside the results file). The last
+            # connection to close folds the journal back and removes both.
+            conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+            conn.execute("PRAGMA query_only=ON")
             return conn
         uri = self.path.resolve().as_uri()
         conn = sqlite3.connect(f"{uri}?mode=ro", uri=True, timeout=30.0, isolation_level=None)
