@@ -142,7 +142,8 @@ def test_thresholds_are_the_mean_and_spread_of_taught_final_torques(tmp_path: Pa
 def test_servo_ranges_and_their_one_line_errors() -> None:
     ranges = servo_ranges(H2, parse_ranges(["i=600:1800"], H2))
     assert ranges["I"].angle_to_us(H2.motor("I").max_deg) == pytest.approx(1800)
-    assert ranges["M"].angle_to_us(90.0) == pytest.approx(1500)
+    # the standard map, its pulses at the limits rounded to 0.01 us (1666.67 at 105 deg)
+    assert ranges["M"].angle_to_us(90.0) == pytest.approx(1500, abs=0.005)
     for bad in ["I=600", "I=a:b", "I=700:700", "Z=600:1800"]:
         with pytest.raises(HandctlError, match=r"--range|unknown motor"):
             parse_ranges([bad], H2)
@@ -544,3 +545,25 @@ def test_a_servo_calibrated_while_current_is_measured_is_kept(tmp_path: Path) ->
     with pytest.raises(CalibrationError, match="another calibrate wrote its servo section"):
         second.save(cal_file)
     assert load_calibration(cal_file, H2).servo == first.servo
+
+
+def test_servo_map_pulses_are_written_rounded_to_a_hundredth_of_a_microsecond(
+    tmp_path: Path,
+) -> None:
+    # The standard map at H2's 105 deg limits was written as 1666.6666666666667 us into a
+    # file people edit by hand; a pulse typed with many decimals was kept with all of them.
+    r = run("calibrate", "servo", "--hand-id", "lab-h2", "--range", "M=550.123456:1700",
+            cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    text = (tmp_path / "calibration" / "lab-h2.json").read_text()
+    data = json.loads(text)
+    assert data["servo"]["I"]["us_hi"] == 1666.67  # 500 + 2000 * 105 / 180
+    assert data["servo"]["M"]["us_lo"] == 550.12
+    pulses = [v[k] for v in data["servo"].values() for k in ("us_lo", "us_hi")]
+    assert all(round(p, 2) == p for p in pulses), pulses
+    assert "1666.6666" not in text
+    # the rounded file loads, and sends the same whole-microsecond pulses as before
+    back = load_calibration(tmp_path / "calibration" / "lab-h2.json", H2)
+    i = H2.motor("I")
+    for deg in (i.min_deg, 52.5, i.max_deg):
+        assert round(back.servo_range("I").angle_to_us(deg)) == round(ServoRange().angle_to_us(deg))

@@ -37,6 +37,12 @@ if TYPE_CHECKING:
     from handctl.hardware.serial.backend import SerialHand
 
 
+PULSE_DECIMALS = 2
+"""Servo-map pulse widths are written to 0.01 us: finer than any servo takes (the firmware
+sends whole microseconds, a Maestro quarter-microseconds, which 0.01 us holds exactly), and
+short enough to read and edit in the file (the standard map's 1666.6666666666667 us at 105
+deg is written 1666.67)."""
+
 GAIN_FIT_RATIO = (0.5, 2.0)
 """A fitted sensor gain (``--known-current``) must be within these factors of the profile's
 sensor datasheet gain."""
@@ -284,17 +290,27 @@ def servo_ranges(
     """A pulse map per motor: measured ``(us at min_deg, us at max_deg)`` where given, else
     the range ``kept`` from the file (a servo recorded by an earlier run, as servos are
     jogged one at a time), else the standard 180 degree map (written out, so the file says
-    what is used)."""
+    what is used). Measured and standard pulses are rounded to :data:`PULSE_DECIMALS`; the
+    degrees are the profile's limits as written, and a kept range is left as the file has it
+    (it may have been edited by hand)."""
     out: dict[str, ServoRange] = {}
     default = ServoRange()
     kept = kept or {}
     for m in profile.motors:
         if m.name in measured:
             lo, hi = measured[m.name]
-            out[m.name] = ServoRange(m.min_deg, lo, m.max_deg, hi)
+            out[m.name] = _rounded_range(m.min_deg, lo, m.max_deg, hi)
         elif m.name in kept:
             out[m.name] = kept[m.name]
         else:
             lo, hi = default.angle_to_us(m.min_deg), default.angle_to_us(m.max_deg)
-            out[m.name] = ServoRange(m.min_deg, lo, m.max_deg, hi)
+            out[m.name] = _rounded_range(m.min_deg, lo, m.max_deg, hi)
     return out
+
+
+def _rounded_range(deg_lo: float, us_lo: float, deg_hi: float, us_hi: float) -> ServoRange:
+    """A servo map through (deg_lo, us_lo) and (deg_hi, us_hi) (deg, us), its pulses rounded
+    to :data:`PULSE_DECIMALS`. The points stay at the limits themselves, so the rounding
+    moves no pulse between them by more than 0.005 us, and a pulse at a limit inside
+    :data:`PULSE_LIMITS_US` stays inside."""
+    return ServoRange(deg_lo, round(us_lo, PULSE_DECIMALS), deg_hi, round(us_hi, PULSE_DECIMALS))
