@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import sqlite3
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -739,3 +740,37 @@ def test_a_finished_run_and_an_export_leave_only_the_results_file(tmp_path: Path
     assert exported.returncode == 0, exported.stderr
     assert len(exported.stdout.splitlines()) == 2  # the header and the one trial
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.toml", "r.sqlite"]
+
+
+RESULTS_HOLDER = """
+import sqlite3, sys, time
+conn = sqlite3.connect(sys.argv[1], isolation_level=None)
+conn.execute("BEGIN IMMEDIATE")  # an sqlite3 shell left in a transaction, a stopped job
+print("holding", flush=True)
+time.sleep(120)
+"""
+
+
+def test_a_results_file_locked_by_another_process_is_one_line_naming_it(tmp_path: Path) -> None:
+    """A foreign process holding the results file's write lock past the 30 s wait ended
+    `batch run` in a traceback ('database is locked')."""
+    out = tmp_path / "r.sqlite"
+    ResultStore(out).close()  # a results file, not yet claimed by a plan
+    plan = _write(tmp_path, ONE_TRIAL_PLAN)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", RESULTS_HOLDER, str(out)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "holding"
+        proc = cli("batch", "run", str(plan), "--out", str(out), cwd=tmp_path)
+    finally:
+        holder.kill()
+        holder.wait(timeout=30)
+    assert proc.returncode == 2, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+    assert proc.stderr.startswith(f"handctl: error: results file {str(out)!r} is busy: ")
+    assert f"process {holder.pid} (" in proc.stderr  # what holds it
+    assert "has held its write lock for over 30 s" in proc.stderr
+    assert "finish or close it, then run this command again" in proc.stderr
+    with ResultStore(out, create=False) as store:
+        assert store.count() == 0 and "plan" not in store.meta()  # nothing written half-way

@@ -74,6 +74,11 @@ CREATE TABLE IF NOT EXISTS taught (
 );
 """
 
+BUSY_WAIT_S = 30.0
+"""How long a write waits for another process's lock on the file (s). A batch run's own
+writes hold it for milliseconds (one trial), so a longer wait is another program's open
+transaction: an sqlite3 shell, a stopped job."""
+
 CSV_COLUMNS = (
     "key",
     "object",
@@ -145,6 +150,8 @@ class ResultStore:
             self._columns = columns
             version = self.meta().get("schema_version")
         except sqlite3.DatabaseError as exc:
+            if exc.sqlite_errorname == "SQLITE_BUSY":
+                raise HandctlError(self._busy()) from None
             raise HandctlError(f"results file {str(self.path)!r} cannot be used: {exc}") from None
         if version is None and not readonly:
             self.set_meta({"schema_version": str(SCHEMA_VERSION)})
@@ -176,8 +183,8 @@ class ResultStore:
         if not readonly:
             from handctl.outfiles import sqlite_wal
 
-            conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
-            sqlite_wal(conn, 30.0)  # a new file another process switches too: wait for it
+            conn = sqlite3.connect(self.path, timeout=BUSY_WAIT_S, isolation_level=None)
+            sqlite_wal(conn, BUSY_WAIT_S)  # a new file another process switches too: wait for it
             conn.execute("PRAGMA synchronous=FULL")
             return conn
         parent = self.path.resolve().parent
@@ -187,11 +194,13 @@ class ResultStore:
             # it and, read-only, cannot remove them when it closes (a finished `batch run`
             # or an export left two empty files beside the results file). The last
             # connection to close folds the journal back and removes both.
-            conn = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
+            conn = sqlite3.connect(self.path, timeout=BUSY_WAIT_S, isolation_level=None)
             conn.execute("PRAGMA query_only=ON")
             return conn
         uri = self.path.resolve().as_uri()
-        conn = sqlite3.connect(f"{uri}?mode=ro", uri=True, timeout=30.0, isolation_level=None)
+        conn = sqlite3.connect(
+            f"{uri}?mode=ro", uri=True, timeout=BUSY_WAIT_S, isolation_level=None
+        )
         try:
             conn.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
         except sqlite3.OperationalError:
@@ -256,16 +265,37 @@ class ResultStore:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def _busy(self) -> str:
+        """The one line for a write that waited :data:`BUSY_WAIT_S` for the file's lock."""
+        holder = _write_lock_holder(self.path)
+        return (
+            f"results file {str(self.path)!r} is busy: {holder or 'another process'} has held "
+            f"its write lock for over {BUSY_WAIT_S:g} s (an open sqlite3 shell, a stopped "
+            "job?); finish or close it, then run this command again (stored trials are kept)"
+        )
+
     @contextmanager
     def _tx(self) -> Iterator[sqlite3.Connection]:
         conn = self._conn
-        conn.execute("BEGIN IMMEDIATE")
+        try:
+            conn.execute("BEGIN IMMEDIATE")
+        except sqlite3.OperationalError as exc:
+            if exc.sqlite_errorname == "SQLITE_BUSY":
+                raise HandctlError(self._busy()) from None
+            raise
         try:
             yield conn
         except BaseException:
             conn.execute("ROLLBACK")
             raise
-        conn.execute("COMMIT")
+        try:
+            conn.execute("COMMIT")
+        except sqlite3.OperationalError as exc:
+            if conn.in_transaction:
+                conn.execute("ROLLBACK")
+            if exc.sqlite_errorname == "SQLITE_BUSY":
+                raise HandctlError(self._busy()) from None
+            raise
 
     # -- meta ------------------------------------------------------------------------------
     def meta(self) -> dict[str, str]:
@@ -402,3 +432,38 @@ class ResultStore:
                 cells.append(v)
             writer.writerow(cells)
         return buf.getvalue()
+
+
+def _write_lock_holder(path: Path) -> str | None:
+    """'process PID (COMMAND)' holding SQLite's write lock on the results file ``path``, as
+    Linux's /proc/locks lists it; None where that cannot be told (another OS, another PID
+    namespace). In WAL mode the write lock is a POSIX lock on byte 120 of the ``-shm`` index
+    (SQLite's WAL_WRITE_LOCK); in rollback mode, one on the database file itself."""
+    targets: dict[str, str | None] = {}  # file id -> the locked byte that tells (None: any)
+    for name, byte in ((f"{path}-shm", "120"), (str(path), None)):
+        try:
+            st = os.stat(name)
+        except OSError:
+            continue
+        targets[f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"] = byte
+    try:
+        lines = Path("/proc/locks").read_text().splitlines()
+    except OSError:
+        return None
+    for line in lines:
+        fields = line.split()
+        # "1: POSIX  ADVISORY  WRITE 4504 fe:00:2181490 120 120"
+        if len(fields) < 8 or fields[1] != "POSIX" or fields[3] != "WRITE":
+            continue
+        if fields[5] not in targets or targets[fields[5]] not in (None, fields[6]):
+            continue
+        if not fields[4].isdigit() or int(fields[4]) == os.getpid():
+            continue
+        pid = fields[4]
+        try:
+            raw = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            return f"process {pid}"
+        command = " ".join(part.decode(errors="replace") for part in raw.split(b"\0") if part)
+        return f"process {pid} ({command[:60]})" if command else f"process {pid}"
+    return None
