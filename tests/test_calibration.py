@@ -498,7 +498,7 @@ def test_calibrate_json_keys_are_the_documented_ones(tmp_path: Path) -> None:
             cwd=tmp_path)  # fmt: skip
     assert r.returncode == 0, r.stderr
     data = json.loads(r.stdout)
-    assert set(data) == {"file", "hand_id", "profile", "thresholds", "grasps"}
+    assert set(data) == {"file", "hand_id", "profile", "thresholds", "grasps", "dropped"}
     section = readme.split("## `--json` output")[1].split("## ")[0]
     for key in [*data, *data["grasps"]]:
         assert f"`{key}`" in section, key
@@ -567,3 +567,35 @@ def test_servo_map_pulses_are_written_rounded_to_a_hundredth_of_a_microsecond(
     i = H2.motor("I")
     for deg in (i.min_deg, 52.5, i.max_deg):
         assert round(back.servo_range("I").angle_to_us(deg)) == round(ServoRange().angle_to_us(deg))
+
+
+def test_thresholds_again_drop_a_motor_too_few_grasps_now_take_and_say_so(
+    tmp_path: Path,
+) -> None:
+    # A second run from a store where the pinky no longer had two grasps kept its statistics
+    # from the first run without a word, as if measured now.
+    first, second = tmp_path / "first.db", tmp_path / "second.db"
+    for db, motors in ((first, ("I", "P")), (second, ("I",))):
+        with GraspStore(db) as store:
+            for k in range(3):
+                t = {n: lbin_to_nm(1.0 + 0.2 * k) for n in motors}
+                store.add(
+                    GraspRecord.of(H2, catalog()["C22"], 1.0 + k, {n: 40.0 for n in motors},
+                                   list(motors), torques_nm=t, backend="serial")
+                )  # fmt: skip
+    args = ("calibrate", "thresholds", "--hand-id", "lab-h2", "--json")
+    r = run(*args, "--db", str(first), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert set(json.loads(r.stdout)["thresholds"]) == {"I", "P"}
+    r = run(*args, "--db", str(second), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert set(data["thresholds"]) == {"I"} and data["dropped"] == ["P"]
+    assert r.stderr.count("\n") == 1, r.stderr
+    warning = " ".join(r.stderr.split())
+    assert warning.startswith("handctl: warning: motor P: fewer than 2 grasps")
+    assert "mean 1.2 lb-in over 3 grasps" in warning and "dropped" in warning
+    back = load_calibration(tmp_path / "calibration" / "lab-h2.json", H2)
+    assert set(back.thresholds) == {"I"}
+    r = run(*args, "--db", str(second), cwd=tmp_path)  # nothing more to drop: no warning
+    assert r.returncode == 0 and r.stderr == "" and json.loads(r.stdout)["dropped"] == []

@@ -137,7 +137,8 @@ class ThresholdSummary:
     ``grasps`` counts the grasps of this profile version the statistics were taken over;
     ``unknown_backend`` how many of those do not say which backend taught them (stored before
     handctl recorded it, or imported without it); ``simulated`` how many of this profile
-    version's grasps the simulated hand taught, left out unless ``include_simulated``.
+    version's grasps the simulated hand taught, left out unless ``include_simulated``;
+    ``min_grasps`` the fewest grasps a motor needed to get statistics.
     """
 
     stats: dict[str, ThresholdStat]
@@ -145,6 +146,7 @@ class ThresholdSummary:
     unknown_backend: int
     simulated: int
     include_simulated: bool
+    min_grasps: int = 2
 
     def to_json(self) -> dict[str, int | bool]:
         return {
@@ -243,6 +245,7 @@ def threshold_summary(
         unknown_backend=sum(1 for r in records if not r.backend),
         simulated=simulated,
         include_simulated=include_simulated,
+        min_grasps=min_grasps,
     )
 
 

@@ -260,8 +260,20 @@ def thresholds(
     cal, path = _open_file(profile, hand_id, out, fresh)
     summary = threshold_summary(profile, db, include_simulated=include_simulated)
     stats = summary.stats
+    # The section is this run's statistics over the store, whole: a motor an earlier run
+    # had statistics for, and that too few grasps now take (grasps deleted, simulated ones
+    # left out this time), was kept with its old numbers as if measured now.
+    dropped = {name: st for name, st in cal.thresholds.items() if name not in stats}
+    cal.thresholds.clear()
     data = _save(cal, path, "thresholds", stats)
     data["grasps"] = summary.to_json()
+    data["dropped"] = sorted(dropped)
+    for name, st in dropped.items():
+        output.warn(
+            f"motor {name}: fewer than {summary.min_grasps} grasps in the store now take it "
+            "(grasps deleted, or simulated ones left out), so its earlier thresholds (mean "
+            f"{st.mean_lbin:g} lb-in over {st.n} grasps) were dropped from {path}"
+        )
     rows = [
         (
             name,
