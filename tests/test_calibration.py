@@ -599,3 +599,24 @@ def test_thresholds_again_drop_a_motor_too_few_grasps_now_take_and_say_so(
     assert set(back.thresholds) == {"I"}
     r = run(*args, "--db", str(second), cwd=tmp_path)  # nothing more to drop: no warning
     assert r.returncode == 0 and r.stderr == "" and json.loads(r.stdout)["dropped"] == []
+
+
+def test_a_current_entry_for_a_motor_without_a_sensor_is_refused_in_one_line(
+    tmp_path: Path,
+) -> None:
+    # current.T1 (H2's thumb has no sensor) loaded and was never used, without a word: the
+    # builder believed the thumb's torque was calibrated.
+    path = _full().save(tmp_path / "lab-h2.json")
+    data = json.loads(path.read_text())
+    data["current"]["T1"] = dict(data["current"]["M"])
+    path.write_text(json.dumps(data))
+    r = run(
+        "grasp", "--backend", "serial", "--port", str(tmp_path / "none"), "--calibration",
+        str(path), "--hand", "H2", "--object", "C22", "--angles", "I=40", cwd=tmp_path,
+    )  # fmt: skip
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "current.T1: motor T1 has no current sensor" in r.stderr
+    assert "sensed motors: I, M, R, P" in r.stderr and "Traceback" not in r.stderr
+    r = run("calibrate", "servo", "--hand-id", "lab-h2", "--out", str(path), cwd=tmp_path)
+    assert r.returncode == 2 and "current.T1" in r.stderr
+    assert json.loads(path.read_text()) == data  # nothing written

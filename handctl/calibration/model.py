@@ -366,6 +366,17 @@ def load_calibration(name_or_path: str | Path, profile: HandProfile) -> Calibrat
                     f"{where}: {key}.{motor}: unknown motor for hand {profile.name}; motors: "
                     f"{', '.join(profile.motor_names)}"
                 )
+    sensed = [m.name for m in profile.motors if m.sensor is not None]
+    for motor in cal.current:
+        # Only a sensed motor's reading is turned into torque: an entry for another (a hand
+        # edit, or a sensor thought to be wired) was read and never used, without a word.
+        if motor not in sensed:
+            raise CalibrationError(
+                f"{where}: current.{motor}: motor {motor} has no current sensor in profile "
+                f"{profile.name}, so this would never be used; sensed motors: "
+                f"{', '.join(sensed) or 'none'} (remove the entry, or give the motor a "
+                "sensor in the profile and calibrate again with --fresh)"
+            )
     for motor, servo in cal.servo.items():
         m = profile.motor(motor)
         for deg in (m.min_deg, m.max_deg):
