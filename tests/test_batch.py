@@ -122,7 +122,36 @@ BAD_PLANS = [
         SMALL_PLAN.replace("[[object]]", "[[objects]]"),
         "key objects: unknown key (did you mean 'object'?); allowed: plan, backend,",
     ),
+    # '|' joins a trial key's parts: names holding it could give two trials one key.
+    (
+        SMALL_PLAN.replace('name = "short"', 'name = "short|event|x"'),
+        "key predictor[1].name: predictor name 'short|event|x' holds '|', which separates",
+    ),
+    (
+        SMALL_PLAN.replace(
+            'id = "C22"', 'id = "can|2"\nshape = "cylinder"\ndiameter = 2\nlength = 4'
+        ),
+        "key object[1].id: object id 'can|2' holds '|'",
+    ),
+    (
+        SMALL_PLAN + '\n[[condition]]\nname = "a|b"\n',
+        "key condition[1].name: condition name 'a|b' holds '|'",
+    ),
 ]
+
+
+def test_names_holding_the_key_separator_could_have_collided() -> None:
+    """Why such names are refused: these two trials of one plan had one key, so the second
+    was never run and the first was reported for both."""
+    from handctl.experiments.trials import trial_key
+
+    first = trial_key("C22", 2.5, "p|event|c", "event", "d", 0)
+    second = trial_key("C22", 2.5, "p", "event", "c|event|d", 0)
+    assert first == second
+    # Names without it keep the keys results files already store (they resume as before).
+    assert (
+        trial_key("C22", 2.5, "oracle", "event", "nominal", 0) == "C22|2.5|oracle|event|nominal|0"
+    )
 
 
 @pytest.mark.parametrize(("text", "expected"), BAD_PLANS)

@@ -32,6 +32,9 @@ PLAN_SECTIONS = ("plan", "backend", "predictor", "object", "condition")
 SPECIAL_SOURCES = ("taught", "oracle")
 """Predictor sources that are not model files: the nearest stored grasp, and the simulated
 operator's own taught pattern for that very object and height."""
+KEY_SEPARATOR = "|"
+"""Joins the parts of a trial key (:func:`handctl.experiments.trials.trial_key`); refused in
+the names that are parts of it, so that no two trials have one key."""
 
 
 class PlanError(HandctlError):
@@ -350,6 +353,24 @@ def load_plan(path: str | Path) -> BatchPlan:
         if name in controllers:
             raise bad(f"plan.controllers[{i + 1}]", f"controller {c!r} is listed twice")
         controllers.append(name)
+
+    def no_separator(key: str, what: str, name: str) -> None:
+        # '|' joins a trial key's parts: predictor 'p|event|c' with condition 'd' and
+        # predictor 'p' with condition 'c|event|d' made one key, so the second trial was
+        # never run (its key was stored) and was reported as the first.
+        if KEY_SEPARATOR in name:
+            raise bad(
+                key,
+                f"{what} {name!r} holds {KEY_SEPARATOR!r}, which separates the parts of a "
+                "trial key; use another character",
+            )
+
+    for i, s in enumerate(raw.predictor):
+        no_separator(f"predictor[{i + 1}].name", "predictor name", s.name)
+    for i, o in enumerate(raw.object):
+        no_separator(f"object[{i + 1}].id", "object id", o.id)
+    for i, section in enumerate(raw.condition):
+        no_separator(f"condition[{i + 1}].name", "condition name", section.name)
 
     predictors = tuple(_predictor(i, s, rel, bad, profile) for i, s in enumerate(raw.predictor))
     names = [s.name for s in predictors]

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from handctl.errors import HandctlError
-from handctl.experiments.plan import BatchPlan, ConditionSection, PredictorSpec
+from handctl.experiments.plan import KEY_SEPARATOR, BatchPlan, ConditionSection, PredictorSpec
 from handctl.learn.features import accepts
 from handctl.objects import ObjectSpec, check_graspable
 
@@ -33,7 +33,11 @@ def object_class(obj: ObjectSpec) -> str:
 def trial_key(
     obj: str, height_in: float, predictor: str, controller: str, condition: str, repeat: int
 ) -> str:
-    return f"{obj}|{height_in:g}|{predictor}|{controller}|{condition}|{repeat}"
+    """``OBJECT|HEIGHT|PREDICTOR|CONTROLLER|CONDITION|REPEAT`` (height in inches, 6 significant
+    digits). Unambiguous because a plan refuses names holding the separator; the format is
+    what results files store, so files from every earlier run still resume."""
+    parts = (obj, f"{height_in:g}", predictor, controller, condition, str(repeat))
+    return KEY_SEPARATOR.join(parts)
 
 
 def trial_seed(plan_seed: int, key: str) -> int:
