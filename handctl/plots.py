@@ -54,17 +54,21 @@ def check_trace_path(path: str | Path) -> Path:
     return check_output_path(path, TRACE_SUFFIXES, what="--trace")
 
 
-# Per-motor event kinds drawn on a motor's own panels: (marker, colour, legend label).
-_MOTOR_EVENTS = {
+# Per-motor event kinds drawn on a motor's own panels: (marker, colour, legend label). The
+# batch report's traces use the same markers, so one legend reads the same in both.
+MOTOR_EVENTS = {
     "start": ("^", "tab:green", "start"),
     "target": ("o", "tab:blue", "target reached"),
     "threshold": ("X", "tab:red", "threshold reached"),
+    # A finger stopped by torque whose torque fell away (it lost its grip) closes again in
+    # stage 2; without the marker its second climb to the threshold read as noise.
+    "regrip": ("P", "tab:orange", "grip lost: closes again"),
     "limit": ("s", "tab:purple", "joint limit (faulty)"),
     "reopen": ("v", "tab:purple", "reopened"),
     "stall": ("*", "black", "stall release"),
 }
 # Whole-grasp events drawn as vertical dotted lines across every panel: (colour, label).
-_GLOBAL_EVENTS = {
+GLOBAL_EVENTS = {
     "stage": ("0.45", "stage 2 (torque) begins"),
     "release": ("tab:orange", "string released"),
     "drop": ("tab:red", "object dropped"),
@@ -77,7 +81,7 @@ def _values(series: Sequence[float | None] | None, n: int, factor: float = 1.0) 
     return out + [math.nan] * (n - len(out))
 
 
-def _at(t: Sequence[float], y: Sequence[float], when: float) -> float:
+def value_at(t: Sequence[float], y: Sequence[float], when: float) -> float:
     """The sample of ``y`` at the last trace time not after ``when`` (step-wise lookup)."""
     import bisect
 
@@ -146,7 +150,7 @@ def trace_figure(result: GraspResult, profile: HandProfile, torque_unit: str = "
     by_motor: dict[str, list] = {}
     for e in result.events:
         by_motor.setdefault(e.motor, []).append(e)
-    global_events = [e for e in result.events if e.kind in _GLOBAL_EVENTS]
+    global_events = [e for e in result.events if e.kind in GLOBAL_EVENTS]
     # One legend for the whole figure, under the panels: a legend inside a panel covered
     # its data, and explained only the lines of the panel it sat in.
     key: dict[str, Line2D] = {}
@@ -156,18 +160,18 @@ def trace_figure(result: GraspResult, profile: HandProfile, torque_unit: str = "
 
     def mark_global(ax) -> None:  # type: ignore[no-untyped-def]
         for e in global_events:
-            colour, text = _GLOBAL_EVENTS[e.kind]
+            colour, text = GLOBAL_EVENTS[e.kind]
             ax.axvline(e.t, color=colour, linestyle=":", linewidth=1.2)
             add_key(text, color=colour, linestyle=":", linewidth=1.2)
 
     def mark(ax, name: str, y: list[float], kinds: set[str]) -> None:  # type: ignore[no-untyped-def]
         for e in by_motor.get(name, []):
-            if e.kind not in kinds or e.kind not in _MOTOR_EVENTS:
+            if e.kind not in kinds or e.kind not in MOTOR_EVENTS:
                 continue
-            marker, colour, text = _MOTOR_EVENTS[e.kind]
+            marker, colour, text = MOTOR_EVENTS[e.kind]
             style = dict(marker=marker, color=colour, linestyle="none", markersize=7,
                          markeredgecolor="black")  # fmt: skip
-            ax.plot([e.t], [_at(t, y, e.t)], zorder=5, **style)
+            ax.plot([e.t], [value_at(t, y, e.t)], zorder=5, **style)
             add_key(text, **style)
 
     angle_kinds = {"start", "target", "limit", "reopen", "stall"}
@@ -198,7 +202,7 @@ def trace_figure(result: GraspResult, profile: HandProfile, torque_unit: str = "
         if m.threshold_nm is not None:
             ax_t.axhline(m.threshold_nm * factor, color="black", linestyle="--", linewidth=1.0)
             add_key("torque threshold", color="black", linestyle="--", linewidth=1.0)
-        mark(ax_t, m.name, tq, {"threshold"})
+        mark(ax_t, m.name, tq, {"threshold", "regrip"})
         ax_t.set_ylabel(f"torque ({label})")
         ax_t.set_xlabel("time (s)")
         for ax in (ax_a, ax_t):

@@ -137,10 +137,15 @@ def test_report_of_a_hand_given_as_a_profile_file_keeps_its_motors_and_sensors(
     styles = {
         line.get_label(): line.get_linestyle()
         for line in trace.axes[0].get_lines()  # type: ignore[attr-defined]
+        if not line.get_label().startswith("_")  # the event lines and markers
     }
     assert styles == {"T": "--", "I": "-", "M": "-", "R": "-", "P": "-"}
-    torque_lines = {line.get_label() for line in trace.axes[2].get_lines()}  # type: ignore[attr-defined]
-    assert torque_lines == {"I", "M", "R", "P"}
+    # one torque row per sensed finger, the thumb none
+    torque_lines = [
+        {line.get_label() for line in ax.get_lines() if not line.get_label().startswith("_")}
+        for ax in trace.axes[2::2]  # type: ignore[attr-defined]
+    ]
+    assert torque_lines == [{"I"}, {"M"}, {"R"}, {"P"}]
 
 
 @pytest.mark.parametrize("sensed", [0, 1])
@@ -178,3 +183,119 @@ def test_a_trace_of_a_hand_with_few_sensed_motors_keeps_title_and_legend_in_the_
     for artist in (title, *fig.legends):
         extent = artist.get_window_extent(renderer)
         assert box.x0 - 1 <= extent.x0 and extent.x1 <= box.x1 + 1, (artist, extent, box)
+
+
+def _marker_points(ax, shape: str) -> list[tuple[float, float]]:  # type: ignore[no-untyped-def]
+    """The (x, y) of every single-point line drawn with marker ``shape`` on ``ax``."""
+    return [
+        (float(line.get_xdata()[0]), float(line.get_ydata()[0]))
+        for line in ax.get_lines()
+        if line.get_marker() == shape and len(line.get_xdata()) == 1
+    ]
+
+
+def _hlines(ax) -> list[float]:  # type: ignore[no-untyped-def]
+    """The y of every horizontal dashed line across ``ax`` (axhline: two x in axes units)."""
+    return [
+        float(line.get_ydata()[0])
+        for line in ax.get_lines()
+        if line.get_linestyle() == "--" and list(line.get_xdata()) == [0, 1]
+    ]
+
+
+def test_the_grasp_trace_marks_a_regrip_and_draws_each_threshold_at_its_value(
+    faulty: GraspResult, h2: HandProfile
+) -> None:
+    """``grasp --trace``: a finger that lost its grip and closed again got no marker, so its
+    second climb to the threshold read as noise; the threshold is the profile's, in lb-in."""
+    import dataclasses
+
+    from handctl.control.plan import Event
+    from handctl.units import LBIN_NM
+
+    regrip = dataclasses.replace(faulty, events=[*faulty.events, Event(9.5, "M", "regrip")])
+    fig = trace_figure(regrip, h2, torque_unit="lbin")
+    (legend,) = fig.legends
+    assert "grip lost: closes again" in {t.get_text() for t in legend.get_texts()}
+    # the sensed motors' torque panels, in the profile's order (one column each)
+    sensed = [m.name for m in h2.motors if m.sensor is not None]
+    panels = [ax for ax in fig.axes if ax.get_ylabel() == "torque (lb-in)"]
+    torque_axes = dict(zip(sensed, panels, strict=True))
+    assert [x for x, _ in _marker_points(torque_axes["M"], "P")] == [9.5]
+    assert _marker_points(torque_axes["I"], "P") == []
+    for name, ax in torque_axes.items():
+        assert ax.get_title() == "" and fig.axes[fig.axes.index(ax) - 1].get_title().startswith(
+            name
+        )
+        threshold = h2.motor(name).threshold_nm
+        assert threshold is not None
+        assert _hlines(ax) == [pytest.approx(threshold / LBIN_NM)]
+
+
+def _trial(controller: str, events: list[dict], torque: dict[str, list[float]]) -> dict:
+    """A stored trial as ``ResultStore.rows(with_blobs=True)`` gives it (the fields the
+    report's traces read), 10 samples at 10 Hz."""
+    t = [i / 10 for i in range(10)]
+    return {
+        "controller": controller, "object": "C22", "height_in": 2.5, "predictor": "short",
+        "condition": "nominal", "success": controller == "event",
+        "dropped": controller != "event", "undergrasp_motors": [],
+        "trace": {"t": t, "command_deg": {"T": [40.0] * 10, **{m: [10.0 * i for i in range(10)]
+                                                              for m in torque}},
+                  "torque_nm": {"T": [None] * 10, **torque}},
+        "result": {"events": events, "motors": {
+            m: {"active": True, "stopped_by": "torque", "contact": True} for m in torque}},
+    }  # fmt: skip
+
+
+def test_report_traces_draw_each_fingers_threshold_and_the_events_that_stopped_it(
+    monkeypatch,
+) -> None:
+    """``batch report``'s traces had no threshold and no events: a reader could not see why
+    a finger stopped. Each sensed finger has its own torque row with its threshold at the
+    value given, its threshold and regrip events marked where they happened, and the stage,
+    release and drop times as lines across every panel."""
+    from handctl.experiments import report
+
+    figures: list = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figures.append(fig))
+    ramp = [0.02 * i for i in range(10)]
+    ol = _trial("open-loop", [{"t": 0.5, "motor": "*", "kind": "release"},
+                              {"t": 0.7, "motor": "*", "kind": "drop"}],
+                {"I": ramp, "M": ramp})  # fmt: skip
+    ev = _trial("event", [{"t": 0.3, "motor": "*", "kind": "stage"},
+                          {"t": 0.6, "motor": "I", "kind": "threshold"},
+                          {"t": 0.75, "motor": "I", "kind": "regrip"},
+                          {"t": 0.8, "motor": "M", "kind": "limit"},
+                          {"t": 0.9, "motor": "*", "kind": "release"}],
+                {"I": ramp, "M": ramp})  # fmt: skip
+    thresholds = {"I": 0.11, "M": 0.07}
+    report.plot_traces((ol, ev), Path("unused.png"), ["I", "M"], thresholds=thresholds)
+    (fig,) = figures
+    top_ol, top_ev, i_ol, i_ev, m_ol, m_ev = fig.axes[:6]
+    for ax, name in ((i_ol, "I"), (i_ev, "I"), (m_ol, "M"), (m_ev, "M")):
+        assert _hlines(ax) == [pytest.approx(thresholds[name])]
+    # the threshold X at the sample of its time (t = 0.6 -> 0.12 N*m), on I's row only
+    assert _marker_points(i_ev, "X") == [(0.6, pytest.approx(0.12))]
+    assert _marker_points(i_ev, "P") == [(0.75, pytest.approx(0.14))]
+    assert _marker_points(m_ev, "X") == [] and _marker_points(i_ol, "X") == []
+    assert _marker_points(top_ev, "s") == [(0.8, pytest.approx(80.0))]  # M's joint limit
+
+    def vlines(ax) -> list[float]:  # type: ignore[no-untyped-def]
+        return sorted(
+            float(line.get_xdata()[0]) for line in ax.get_lines() if line.get_linestyle() == ":"
+        )
+
+    for ax in (top_ol, i_ol, m_ol):
+        assert vlines(ax) == [0.5, 0.7]
+    for ax in (top_ev, i_ev, m_ev):
+        assert vlines(ax) == [0.3, 0.9]
+    # legends off the panels: none inside an axes
+    assert all(ax.get_legend() is None for ax in fig.axes)
+    names = {t.get_text() for legend in fig.legends for t in legend.get_texts()}
+    assert {"torque threshold (profile)", "threshold reached", "grip lost: closes again"} <= names
+    assert {"stage 2 (torque) begins", "string released", "object dropped"} <= names
+    # without thresholds (a hand given as a profile file) no line is drawn
+    figures.clear()
+    report.plot_traces((ol, ev), Path("unused.png"), ["I", "M"])
+    assert all(_hlines(ax) == [] for ax in figures[0].axes)

@@ -239,60 +239,144 @@ def _pairs(rows: list[dict[str, Any]]) -> list[tuple[dict[str, Any], dict[str, A
     return sorted(out, key=interest)
 
 
+# Per-motor events drawn on the report's traces: where a finger stopped or changed course.
+# The cubics' starts and targets are left out: the command lines show them, and eight motors'
+# worth of them hid the few markers that say why a finger stopped.
+_ANGLE_EVENTS = ("limit", "reopen", "stall")
+_TORQUE_EVENTS = ("threshold", "regrip")
+
+
 def plot_traces(
     pair: tuple[dict[str, Any], dict[str, Any]],
     path: Path,
     sensed: list[str],
     *,
+    thresholds: dict[str, float] | None = None,
     subject: str = "",
 ) -> None:
-    """Open-loop (left) beside event-based (right): commanded angles (servo degrees) above,
-    the sensed fingers' torques (N*m, lb-in on the right) below, against time (s)."""
+    """Open-loop (left) beside event-based (right), against time (s): every motor's commanded
+    angle (servo degrees) on top; below it one row per sensed finger, its sensed torque (N*m,
+    lb-in on the right) with its threshold (``thresholds``, N*m per motor; none drawn for a
+    motor not in it) dashed. Markers: threshold reached and grip lost (torque rows), joint
+    limit, reopened and stall release (angle row); dotted lines: stage 2 begins, string
+    released, object dropped (the trial's stored events)."""
+    from handctl.plots import GLOBAL_EVENTS, MOTOR_EVENTS, value_at
     from handctl.units import LBIN_NM
 
     plt = _plt()
-    fig, axes = plt.subplots(2, 2, figsize=(12, 6.8), sharex=True, sharey="row",
-                             layout="constrained")  # fmt: skip
-    # A motor keeps one colour in all four panels; motors with no current sensor (the thumb)
-    # are dashed, so the eight lines of H2 fall into the two groups the torques split them in.
+    thresholds = thresholds or {}
     names = list(dict.fromkeys(m for r in pair if r["trace"] for m in r["trace"]["command_deg"]))
+    rows_t = [m for m in sensed if any(r["trace"] and r["trace"]["torque_nm"].get(m) for r in pair)]
+    # The angle row is taller: it carries every motor; a torque row carries one finger, so
+    # its threshold line and markers belong to that finger alone (four fingers' torques in
+    # one panel, with four thresholds, could not say which finger stopped where).
+    fig = plt.figure(figsize=(12, 3.2 + 1.55 * len(rows_t) + 1.2), layout="constrained")
+    grid = fig.add_gridspec(1 + len(rows_t), 2, height_ratios=[2.0] + [1.0] * len(rows_t))
+    top = [fig.add_subplot(grid[0, 0])]
+    top.append(fig.add_subplot(grid[0, 1], sharex=top[0], sharey=top[0]))
+    torque: list[list[Any]] = []
+    for i in range(len(rows_t)):
+        # One torque scale for every finger and both controllers: a finger's 0.06 N*m did
+        # not look like another's 0.16.
+        first = torque[0][0] if torque else None
+        left = fig.add_subplot(grid[1 + i, 0], sharex=top[0], sharey=first)
+        torque.append([left, fig.add_subplot(grid[1 + i, 1], sharex=top[0], sharey=left)])
+    # A motor keeps one colour in every panel; motors with no current sensor (the thumb)
+    # are dashed, so the eight lines of H2 fall into the two groups the torques split them in.
     cycle = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     style = {
         m: {"color": cycle[i % len(cycle)], "ls": "-" if m in sensed else "--"}
         for i, m in enumerate(names)
     }
+    motor_keys: dict[str, Any] = {}
+    event_keys: dict[str, Any] = {}
+    from matplotlib.lines import Line2D
+
+    def marker(ax: Any, kind: str, when: float, y: float, colour: str) -> None:
+        shape, _, text = MOTOR_EVENTS[kind]
+        ax.plot([when], [y], marker=shape, ms=8, ls="none", color=colour, mec="black", zorder=5)
+        # The legend's marker in grey: its colour on the plot is the motor's.
+        event_keys.setdefault(text, Line2D([], [], marker=shape, ms=8, ls="none", color="0.6",
+                                           mec="black"))  # fmt: skip
+
     for col, r in enumerate(pair):
         tr = r["trace"]
+        verdict = "held" if r["success"] else ("dropped" if r["dropped"] else "failed")
+        under = ", ".join(r["undergrasp_motors"]) or "none"
+        top[col].set_title(f"{r['controller']}: {verdict}; undergrasp: {under}", fontsize=10)
         if not tr:
             continue
         t = tr["t"]
+        events = (r.get("result") or {}).get("events") or []
+        outcomes = (r.get("result") or {}).get("motors") or {}
         for m, series in tr["command_deg"].items():
-            axes[0][col].plot(t, series, label=m, lw=1.1, **style[m])
-        for m in sensed:
-            series = tr["torque_nm"].get(m)
-            if series:
-                axes[1][col].plot(t, [float("nan") if v is None else v for v in series],
-                                  label=m, lw=1, **style[m])  # fmt: skip
-        verdict = "held" if r["success"] else ("dropped" if r["dropped"] else "failed")
-        under = ", ".join(r["undergrasp_motors"]) or "none"
-        axes[0][col].set_title(f"{r['controller']}: {verdict}; undergrasp: {under}", fontsize=10)
-        axes[1][col].set_xlabel("time (s)")
-    for ax in axes.flat:
+            (line,) = top[col].plot(t, series, label=m, lw=1.1, **style[m])
+            motor_keys.setdefault(m, line)
+        for e in events:
+            if e["kind"] in _ANGLE_EVENTS and e["motor"] in tr["command_deg"]:
+                y = value_at(t, tr["command_deg"][e["motor"]], e["t"])
+                marker(top[col], e["kind"], e["t"], y, style[e["motor"]]["color"])
+        for ax, m in zip((row[col] for row in torque), rows_t, strict=True):
+            series = [float("nan") if v is None else v for v in tr["torque_nm"].get(m) or []]
+            ax.plot(t[: len(series)], series, label=m, lw=1, **style[m])
+            if m in thresholds:
+                ax.axhline(thresholds[m], color="black", ls="--", lw=1.0)
+                event_keys.setdefault("torque threshold (profile)",
+                                      Line2D([], [], color="black", ls="--", lw=1.0))  # fmt: skip
+            for e in events:
+                if e["kind"] in _TORQUE_EVENTS and e["motor"] == m:
+                    marker(ax, e["kind"], e["t"], value_at(t, series, e["t"]), style[m]["color"])
+            o = outcomes.get(m)
+            how = "" if o is None else (
+                "inactive" if not o["active"] else f"stopped by {o['stopped_by']}"
+                + ("" if o["contact"] else ", no contact")
+            )  # fmt: skip
+            ax.text(0.01, 0.93, f"{m}: {how}" if how else m, transform=ax.transAxes,
+                    fontsize=8, va="top", color=style[m]["color"],
+                    bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})  # fmt: skip
+        for ax in [top[col], *(row[col] for row in torque)]:
+            for e in events:
+                if e["kind"] in GLOBAL_EVENTS:
+                    colour, text = GLOBAL_EVENTS[e["kind"]]
+                    ax.axvline(e["t"], color=colour, ls=":", lw=1.2)
+                    event_keys.setdefault(text, Line2D([], [], color=colour, ls=":", lw=1.2))
+    for ax in fig.axes:
         ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("command (deg)")
-    axes[1][0].set_ylabel("sensed torque (N·m)")
-    lbin = axes[1][1].secondary_yaxis(
-        "right", functions=(lambda nm: nm / LBIN_NM, lambda lb: lb * LBIN_NM)
-    )
-    lbin.set_ylabel("sensed torque (lb-in)")
-    # One legend for all four panels, under them: in a panel it covered the lines.
-    handles: dict[str, Any] = {}
-    for ax in axes.flat:
-        for h, label in zip(*ax.get_legend_handles_labels(), strict=True):
-            handles.setdefault(label, h)
-    if handles:
-        fig.legend(list(handles.values()), list(handles), title="motor (dashed: no current sensor)",
-                   loc="outside lower center", ncols=min(len(handles), 10), fontsize=9)  # fmt: skip
+    bottom = torque[-1] if torque else top
+    for ax in bottom:
+        ax.set_xlabel("time (s)")
+    for ax in fig.axes:
+        if ax not in bottom:
+            ax.tick_params(labelbottom=False)
+        if ax not in (top[0], *(row[0] for row in torque)):
+            ax.tick_params(labelleft=False)
+    top[0].set_ylabel("command (deg)")
+    for row in torque:
+        row[0].set_ylabel("sensed torque (N·m)")
+        lbin = row[1].secondary_yaxis(
+            "right", functions=(lambda nm: nm / LBIN_NM, lambda lb: lb * LBIN_NM)
+        )
+        lbin.set_ylabel("(lb-in)")
+    # Off the lines: the motors beside the angle row they name, the events and the threshold
+    # under the panels (two legends at one outside spot were drawn over each other).
+    if motor_keys:
+        fig.legend(
+            list(motor_keys.values()),
+            list(motor_keys),
+            title="motor\n(dashed: no\ncurrent sensor)",
+            loc="outside right upper",
+            fontsize=9,
+        )
+    if event_keys:
+        fig.legend(
+            list(event_keys.values()),
+            list(event_keys),
+            title="events (a marker takes its motor's colour); torques are raw samples, "
+            "the controller acts on their filtered value",
+            loc="outside lower center",
+            ncols=min(len(event_keys), 4),
+            fontsize=9,
+        )
     a = pair[0]
     what = f"{a['object']} at H = {a['height_in']:g} in, predictor {a['predictor']}"
     what += "" if a["condition"] == "nominal" else f", {a['condition']}"
@@ -369,10 +453,23 @@ def build_report(
     if not rows:
         raise HandctlError(f"results file {str(results)!r} holds no trials yet; run a plan first")
     hand = meta.get("hand", "?")
+    thresholds: dict[str, float] = {}
+    threshold_note = ""
     try:
         profile = load_profile(hand)
         motors = list(profile.motor_names)
         sensed = [m.name for m in profile.motors if m.sensor is not None]
+        # The results keep no thresholds: the profile's are drawn only when it is the one the
+        # trials ran with (an edited built-in would draw lines the controller never used).
+        if meta.get("profile_digest") in (None, profile.digest):
+            thresholds = {
+                m.name: m.threshold_nm for m in profile.motors if m.threshold_nm is not None
+            }
+        else:
+            threshold_note = (
+                f"the profile {hand} has changed since these trials ran, so its thresholds "
+                "are not drawn"
+            )
     except HandctlError:
         # A plan's hand given as a profile file: the results name the hand, not the file.
         # Its traces still list the motors in the profile's order (targets are stored with
@@ -393,6 +490,10 @@ def build_report(
             ]
             if traces
             else motors
+        )
+        threshold_note = (
+            f"the hand {hand!r} is a profile file the results do not keep, so its thresholds "
+            "are not drawn"
         )
     try:
         out_dir.mkdir(exist_ok=True)
@@ -487,9 +588,19 @@ def build_report(
     pairs = _pairs(rows)
     if pairs:
         md += ["## Traces: open-loop beside event-based", ""]
+        md += [
+            "Commanded angles of every motor on top; below, each sensed finger's torque (raw",
+            "samples, every 5th control tick) with its threshold dashed. The controller stops a",
+            "finger on its filtered torque (a moving average, confirmed on several ticks), so a",
+            "single raw spike above the line does not stop it; an X marks where it did. A plus",
+            "marks a finger whose torque fell away (grip lost) closing again in stage 2.",
+            "",
+        ]
+        if threshold_note:
+            md += [f"Thresholds: {threshold_note}.", ""]
         for i, pair in enumerate(pairs[:MAX_TRACE_PAIRS]):
             name = f"trace_{i + 1}.png"
-            plot_traces(pair, out_dir / name, sensed, subject=subject)
+            plot_traces(pair, out_dir / name, sensed, thresholds=thresholds, subject=subject)
             figures.append(name)
             md += [f"![trace {i + 1}]({name})", ""]
     tick(0.8)
