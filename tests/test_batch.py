@@ -803,3 +803,45 @@ def test_a_results_file_locked_by_another_process_is_one_line_naming_it(tmp_path
     assert "finish or close it, then run this command again" in proc.stderr
     with ResultStore(out, create=False) as store:
         assert store.count() == 0 and "plan" not in store.meta()  # nothing written half-way
+
+
+def test_two_runs_sharing_a_cache_teach_its_data_set_once_and_never_swap_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Two plans sharing .handctl-cache/ each taught the data set and each moved theirs to
+    the cache's name, the second over the first while the first had it open (its -wal and
+    -shm then beside a file they were not for). Now the second waits for the first and
+    reads what it made."""
+    import threading
+
+    from handctl.experiments import predictors
+    from handctl.learn import dataset
+
+    plan = load_plan(_write(tmp_path, SMALL_PLAN))
+    cache = tmp_path / "cache"
+    calls: list[str] = []
+    second_taught = threading.Event()
+    got: dict[str, Path] = {}
+
+    def second_run() -> None:
+        got["second"] = predictors.ensure_dataset(plan, cache, 1, None)
+
+    other = threading.Thread(target=second_run)
+
+    def fake_generate(*args: object, **kwargs: object) -> None:
+        calls.append(threading.current_thread().name)
+        if len(calls) == 1:
+            other.start()  # the other plan's run starts while this one teaches
+            second_taught.wait(timeout=2.0)  # a second teacher shows up here at once
+        else:
+            second_taught.set()
+
+    monkeypatch.setattr(dataset, "generate", fake_generate)
+    first = predictors.ensure_dataset(plan, cache, 1, None)
+    other.join(timeout=30)
+    assert len(calls) == 1, calls  # taught once
+    assert got["second"] == first and first.is_file()
+    inode = first.stat().st_ino
+    predictors.ensure_dataset(plan, cache, 1, None)  # cached: nothing taught, nothing swapped
+    assert len(calls) == 1 and first.stat().st_ino == inode
+    assert not [p.name for p in cache.iterdir() if p.name.endswith((".tmp", "-wal", "-shm"))]

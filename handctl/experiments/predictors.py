@@ -10,6 +10,7 @@ plan (or another plan for the same hand) trains nothing.
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -47,14 +48,38 @@ def dataset_cache(plan: BatchPlan, cache_dir: Path) -> Path:
 def ensure_dataset(
     plan: BatchPlan, cache_dir: Path, workers: int, progress: Progress | None
 ) -> Path:
-    """The simulated operator's data set for ``plan``'s hand, generated once and cached."""
+    """The simulated operator's data set for ``plan``'s hand, generated once and cached.
+
+    Runs of plans sharing the cache teach it once: the first takes an ``flock`` on a lock
+    file beside it for as long as it teaches, and the others wait for it, then read what it
+    made. A finished data set is never replaced: swapping an SQLite file another process has
+    open leaves that process's ``-wal``/``-shm`` files beside a database they are not for.
+    """
     path = dataset_cache(plan, cache_dir)
     if path.is_file():
         return path
+    import fcntl
+
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    # Left in place afterwards (it is empty): a lock file removed while another process
+    # waits on it would let a third take a lock on a new one, and both teach.
+    with open(cache_dir / f".{path.name}.lock", "a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            if progress is not None:
+                progress("waiting for another run teaching the data set", 0, 1)
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file is closed
+        if not path.is_file():  # the run that held the lock may have made it meanwhile
+            _teach_dataset(plan, path, workers, progress)
+    return path
+
+
+def _teach_dataset(plan: BatchPlan, path: Path, workers: int, progress: Progress | None) -> None:
+    """Teach the data set into a temporary store beside ``path``, then give it that name."""
     from handctl.learn.dataset import DEFAULT_HEIGHTS_IN, dataset_objects, generate
     from handctl.learn.store import GraspStore
 
-    cache_dir.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     for leftover in (tmp, Path(f"{tmp}-wal"), Path(f"{tmp}-shm")):
         leftover.unlink(missing_ok=True)
@@ -72,12 +97,14 @@ def ensure_dataset(
                 if progress is None
                 else (lambda d, t: progress("teaching data set", d, t)),
             )
-        # Only a complete data set gets the cache's name: an interrupted one is taught again.
-        os.replace(tmp, path)
+        # Only a complete data set gets the cache's name (an interrupted one is taught
+        # again), and never over one that exists: a link fails where os.replace would swap
+        # the file under a reader (a handctl from before the lock file, say).
+        with contextlib.suppress(FileExistsError):
+            os.link(tmp, path)
     finally:
         for leftover in (tmp, Path(f"{tmp}-wal"), Path(f"{tmp}-shm")):
             leftover.unlink(missing_ok=True)
-    return path
 
 
 def _train(
