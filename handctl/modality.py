@@ -14,13 +14,24 @@ The host carries every action out through the backend's ``command``, which passe
 profile's safety guard (limits, step ramp, torque cut-off), so a plugin cannot move a motor
 past what the profile allows however it is written. Time comes from the backend's readings;
 the host paces the loop to wall-clock time when a person is in it (``realtime``).
+
+A modality may declare the ``--option`` keys it takes (:attr:`Modality.option_specs`, a
+mapping of key to :class:`ModalityOption`); the host then refuses any other key and parses
+the values before the hand opens. One that declares nothing gets every option unchecked.
+
+An exception a plugin's own code raises during a session (anything but a ``HandctlError``)
+ends it with one ``HandctlError`` naming the culprit: the modality when its ``start``,
+``poll``, ``notify`` or ``stop`` raised (or it yielded something that is not an action), the
+backend when the traceback runs through a plugin backend's code.
 """
 
 from __future__ import annotations
 
+import contextlib
+import math
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -171,6 +182,90 @@ class ModalityContext:
             self._store = None
 
 
+# -- options a modality declares ------------------------------------------------------------
+@dataclass(frozen=True)
+class ModalityOption:
+    """One ``--option KEY=VALUE`` a modality takes (see :attr:`Modality.option_specs`).
+
+    ``type`` turns the string a user typed into the value the modality reads from
+    ``ctx.options``: ``str`` (as typed), ``float`` (a finite number), ``int``, ``bool``
+    (true/false, yes/no, on/off, 1/0), or any callable that raises ``ValueError`` with the
+    words "allowed ..." for a bad value. ``help`` says what it is, with its unit. ``default``
+    (None: none) is put in ``ctx.options`` when the key is not given; ``required`` refuses a
+    session without it.
+    """
+
+    help: str
+    type: Callable[[str], Any] = str
+    default: Any = None
+    required: bool = False
+
+
+_BOOLEANS = {"true": True, "yes": True, "on": True, "1": True}
+_BOOLEANS |= {"false": False, "no": False, "off": False, "0": False}
+
+
+def _parse_option(label: str, key: str, text: str, spec: ModalityOption) -> Any:
+    """The value of option ``key`` from the string a user gave; HandctlError naming it."""
+    kind = spec.type
+    try:
+        if kind is bool:
+            # bool("false") is True: read the words instead.
+            if text.strip().lower() not in _BOOLEANS:
+                raise ValueError("allowed true or false (yes/no, on/off, 1/0)")
+            return _BOOLEANS[text.strip().lower()]
+        if kind is float:
+            value = float(text)
+            if not math.isfinite(value):
+                raise ValueError("not finite")
+            return value
+        return kind(text)
+    except ValueError as exc:
+        builtins: dict[object, str] = {float: "a number", int: "a whole number", str: "text"}
+        builtin = builtins.get(kind)
+        if builtin is not None:
+            reason = f"allowed {builtin} ({spec.help})"
+        elif kind is bool or str(exc).strip():
+            reason = " ".join(str(exc).split())
+        else:
+            reason = f"allowed: {spec.help}"
+        raise HandctlError(f"{label} option {key}={text!r}: {reason}") from None
+
+
+def resolve_options(
+    modality: type[Modality] | Modality, options: Mapping[str, Any]
+) -> dict[str, Any]:
+    """``options`` checked against what ``modality`` declares (:attr:`Modality.option_specs`).
+
+    A key it does not declare, a value its type refuses, or a required key left out is a
+    HandctlError naming it and what is allowed; string values are parsed with the option's
+    type (values a program passes already typed are kept) and defaults filled in. A
+    modality that declares nothing (``option_specs`` None) gets ``options`` unchecked.
+    Safe to call twice: the host calls it before opening the hand and again in
+    :func:`run_modality`.
+    """
+    specs = modality.option_specs
+    if specs is None:
+        return dict(options)
+    label = modality.name
+    unknown = sorted(k for k in options if k not in specs)
+    if unknown:
+        allowed = ", ".join(specs) or "none (it takes no options)"
+        raise HandctlError(f"unknown {label} option {unknown[0]!r}; allowed: {allowed}")
+    resolved: dict[str, Any] = {}
+    for key, spec in specs.items():
+        if key in options:
+            value = options[key]
+            resolved[key] = (
+                _parse_option(label, key, value, spec) if isinstance(value, str) else value
+            )
+        elif spec.required:
+            raise HandctlError(f"{label} needs --option {key}=VALUE: {spec.help}")
+        elif spec.default is not None:
+            resolved[key] = spec.default
+    return resolved
+
+
 class Modality(ABC):
     """Base class of an input-modality plugin.
 
@@ -186,6 +281,10 @@ class Modality(ABC):
     owns_terminal: ClassVar[bool] = False
     """The modality draws the whole terminal (a full-screen UI): the host holds its own
     messages until the session ends instead of printing over the screen."""
+    option_specs: ClassVar[Mapping[str, ModalityOption] | None] = None
+    """The ``--option`` keys this modality takes, each with its type and help (see
+    :class:`ModalityOption`); the host refuses any other key. None (the default) declares
+    nothing: every option is passed on unchecked, as strings, for the modality to check."""
 
     def __init__(self) -> None:
         self.ctx: ModalityContext | None = None
@@ -240,8 +339,12 @@ def run_modality(
     """Run ``modality`` on ``ctx.backend`` until it yields :class:`Quit` (or ``max_periods``).
 
     Every motor command goes through ``backend.command`` and so the safety guard. The
-    backend is left open; the caller closes it.
+    backend is left open; the caller closes it. ``ctx.options`` are first checked against
+    what the modality declares (:func:`resolve_options`). An exception from the modality's
+    code, or from a plugin backend's, is one HandctlError naming that plugin; a broken link
+    to the hand (an OSError from handctl's own backends) is one saying so.
     """
+    ctx.options = resolve_options(modality, ctx.options)
     report = SessionReport()
     pace = modality.realtime if realtime is None else realtime
     period = ctx.backend.control_period_s
@@ -249,12 +352,14 @@ def run_modality(
 
     def emit(kind: str, data: Mapping[str, Any]) -> None:
         host_emit(kind, data)
-        modality.notify(kind, data)
+        with _blame_modality(modality):
+            modality.notify(kind, data)
 
     # Events the host reports (a save's new id, an undo) reach the modality too.
     ctx.emit = emit
-    modality.start(ctx)
     try:
+        with _blame_modality(modality):
+            modality.start(ctx)
         reading = ctx.backend.last_reading
         next_t = time.monotonic()
         while max_periods is None or report.periods < max_periods:
@@ -263,26 +368,31 @@ def run_modality(
             # guard's per-period step limit holds however many a plugin yields (a jog key held
             # down, 30 small MotorCommands, is one step of at most max_step_deg).
             pending: dict[str, float] = {}
-            for action in modality.poll(reading):
-                if isinstance(action, Quit):
-                    quit_now = True
-                    break
-                targets = _targets(action, ctx)
+            with _blame_modality(modality):
+                actions = iter(modality.poll(reading) or ())  # None: nothing this period
+            while True:
+                # Taken one at a time (poll may be a generator: its code runs in next()), so
+                # what the modality's own code raises is told from what carrying it out does.
+                with _blame_modality(modality):
+                    action: Any = next(actions, _END)
+                    if action is _END:
+                        break
+                    if isinstance(action, Quit):
+                        quit_now = True
+                        break
+                    targets = _targets(action, ctx)
                 if targets is not None:
                     pending.update(targets)
                     continue
-                _flush(pending, ctx, report)  # keep order: moves before a save or a grasp
-                _carry_out(action, ctx, report)
-            _flush(pending, ctx, report)
+                with _blame_backend(ctx):
+                    _flush(pending, ctx, report)  # keep order: moves before a save or a grasp
+                    _carry_out(action, ctx, report)
+            with _blame_backend(ctx):
+                _flush(pending, ctx, report)
             if quit_now:
                 break
-            try:
+            with _blame_backend(ctx):
                 reading = ctx.backend.step()
-            except OSError as exc:
-                # The hand's link broke (a serial hand unplugged, or its watchdog relaxed
-                # the servos: HandLinkError): one line for every modality's command, not
-                # a traceback, and not the plugin's fault.
-                raise HandctlError(f"lost the hand during the session: {exc}") from exc
             report.periods += 1
             if pace:
                 next_t += period
@@ -293,20 +403,96 @@ def run_modality(
                     next_t = time.monotonic()  # fell behind (a grasp ran): do not race
     finally:
         ctx.emit = host_emit
-        modality.stop()
+        with _blame_modality(modality):
+            modality.stop()
     return report
+
+
+@contextlib.contextmanager
+def _blame_modality(modality: Modality) -> Iterator[None]:
+    """Within: an exception (not a HandctlError, which is the plugin's own message for the
+    user) is the modality's bug: one line naming it and its distribution."""
+    try:
+        yield
+    except HandctlError:
+        raise
+    except Exception as exc:
+        from handctl.plugins import describe, one_line
+
+        raise HandctlError(
+            f"{describe('modality', type(modality))} failed: {one_line(exc)}"
+        ) from exc
+
+
+@contextlib.contextmanager
+def _blame_backend(ctx: ModalityContext) -> Iterator[None]:
+    """Within (the host sending, stepping, grasping): an exception whose traceback runs
+    through a plugin backend's own code is that backend's failure, named with its
+    distribution; an OSError from handctl's own backends is the link to the hand lost (a
+    serial hand unplugged, its watchdog tripped: HandLinkError). Anything else is handctl's
+    own bug and keeps its traceback."""
+    try:
+        yield
+    except HandctlError:
+        raise
+    except Exception as exc:
+        from handctl.plugins import describe, one_line
+
+        if _raised_in(exc, _plugin_modules(ctx.backend)):
+            name = ctx.backend_name or getattr(ctx.backend, "name", "")
+            label = describe("backend", name=name)
+            raise HandctlError(f"{label} failed during the session: {one_line(exc)}") from exc
+        if isinstance(exc, OSError):
+            raise HandctlError(f"lost the hand during the session: {exc}") from exc
+        raise
+
+
+def _plugin_modules(backend: HandBackend) -> set[str]:
+    """The modules of the backend's classes that are not handctl's own (nor the standard
+    library's ABC machinery): where a plugin backend's code lives."""
+    return {
+        module
+        for cls in type(backend).__mro__
+        if (module := cls.__module__) not in ("builtins", "abc")
+        and module != "handctl"
+        and not module.startswith("handctl.")
+    }
+
+
+def _raised_in(exc: BaseException, modules: set[str]) -> bool:
+    """Whether a frame of ``exc``'s traceback runs code of one of ``modules``."""
+    tb = exc.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_globals.get("__name__") in modules:
+            return True
+        tb = tb.tb_next
+    return False
+
+
+ACTIONS = (MotorCommand, OpenHand, Stop, GraspRequest, SaveGrasp, UndoSave, Say, Quit)
+_END = object()  # the end of a poll's actions (None would pass for one yielded by mistake)
 
 
 def _targets(action: Action, ctx: ModalityContext) -> dict[str, float] | None:
     """The motor targets (servo deg) a motor action asks for; None for other actions."""
     profile = ctx.profile
+    if not isinstance(action, ACTIONS):
+        # Silently skipped, a plugin yielding the class (MotorCommand, not MotorCommand(...))
+        # or a dict of angles did nothing, and its author could not tell why.
+        names = ", ".join(a.__name__ for a in ACTIONS)
+        raise TypeError(f"poll yielded {action!r}, which is not an action ({names})")
     if isinstance(action, MotorCommand):
         unknown = [m for m in action.targets if m not in profile.motor_names]
         if unknown:
             raise HandctlError(
                 f"unknown motor {unknown[0]!r}; allowed: {', '.join(profile.motor_names)}"
             )
-        return {n: float(v) for n, v in action.targets.items()}
+        targets = {n: float(v) for n, v in action.targets.items()}
+        bad = [n for n, v in targets.items() if not math.isfinite(v)]
+        if bad:
+            # NaN compares false with every limit: the guard could not clamp it.
+            raise ValueError(f"MotorCommand asks motor {bad[0]} for {targets[bad[0]]} degrees")
+        return targets
     if isinstance(action, OpenHand):
         return {m.name: m.rest_deg for m in profile.motors}
     if isinstance(action, Stop):

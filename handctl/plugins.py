@@ -126,7 +126,7 @@ def discover(kind: str) -> list[PluginInfo]:
             obj = ep.load()
             _check_kind(kind, obj)
         except (Exception, SystemExit) as exc:  # a plugin's import may raise (or exit): report
-            info.status = _one_line(exc)
+            info.status = one_line(exc)
         else:
             info.obj = obj
         found[ep.name] = info
@@ -139,7 +139,7 @@ def mark_broken(kind: str, name: str, exc: BaseException, where: str = "") -> No
     listed with the error and no longer offered, like one that failed to import."""
     for info in discover(kind):
         if info.name == name and info.status == "ok":
-            info.status = f"{where}: {_one_line(exc)}" if where else _one_line(exc)
+            info.status = f"{where}: {one_line(exc)}" if where else one_line(exc)
             info.obj = None
 
 
@@ -185,9 +185,20 @@ def open_backend(
             raise
         raise HandctlError(
             f"backend {info.name!r} (from {info.distribution} {info.version}) failed to open: "
-            + _one_line(exc)
+            + one_line(exc)
         ) from exc
     return backend
+
+
+def describe(kind: str, obj: Any = None, *, name: str | None = None) -> str:
+    """How a message names plugin ``obj`` (or the one registered as ``name``): ``modality
+    'probe' (from handctl-probe 0.3.1)``; without its distribution when it was not found
+    through an entry point (a class a program or test runs itself)."""
+    for info in discover(kind):
+        if (obj is not None and info.obj is obj) or (name is not None and info.name == name):
+            return f"{kind} {info.name!r} (from {info.distribution} {info.version})"
+    shown = name if name is not None else getattr(obj, "name", None) or repr(obj)
+    return f"{kind} {shown!r}"
 
 
 def _lookup(kind: str, name: str) -> Any:
@@ -218,6 +229,7 @@ def _canonical(dist: str) -> str:
     return dist.lower().replace("_", "-").replace(".", "-")
 
 
-def _one_line(exc: BaseException) -> str:
+def one_line(exc: BaseException) -> str:
+    """``Type: message`` of ``exc`` on one line (a plugin's error in a one-line message)."""
     text = " ".join(str(exc).split())
     return f"{type(exc).__name__}: {text}" if text else type(exc).__name__

@@ -14,6 +14,7 @@ from handctl.modality import (
     Action,
     Modality,
     ModalityContext,
+    ModalityOption,
     MotorCommand,
     OpenHand,
     Quit,
@@ -21,6 +22,7 @@ from handctl.modality import (
     Say,
     Stop,
     UndoSave,
+    resolve_options,
     run_modality,
 )
 from handctl.profile import load_profile
@@ -203,3 +205,137 @@ def test_unknown_motor_is_one_line_error():
         with pytest.raises(HandctlError, match="unknown motor 'wrist'"):
             run_modality(mod, _ctx(None, profile, hand, []))
         assert mod.stopped  # stop() runs however the session ends
+
+
+@pytest.mark.parametrize(
+    ("yielded", "message"),
+    [
+        (MotorCommand, r"modality 'script' failed: TypeError: poll yielded <class .*MotorCommand"),
+        ({"I": 40.0}, r"modality 'script' failed: TypeError: poll yielded \{'I': 40.0\}, which"),
+        (MotorCommand({"I": float("nan")}), r"modality 'script' failed: ValueError: .* motor I"),
+    ],
+)
+def test_what_is_not_an_action_ends_the_session_naming_the_modality(yielded, message):
+    """A yielded class or dict was skipped without a word (the author could not tell why
+    nothing moved); a NaN target compares false with every limit."""
+    profile = load_profile("H1")
+    with FakeHand(profile) as hand:
+        mod = Script([[yielded]])
+        with pytest.raises(HandctlError, match=message):
+            run_modality(mod, _ctx(None, profile, hand, []))
+        assert mod.stopped
+
+
+def test_a_generator_poll_and_a_poll_returning_none_are_run() -> None:
+    profile = load_profile("H1")
+
+    class Generator(Modality):
+        name = "gen"
+        realtime = False
+        after_quit = False
+
+        def poll(self, reading: HandReading) -> Iterable[Action]:
+            if reading.t_s > 0.1:  # None in the first periods: nothing to do
+                yield MotorCommand({"I": 30.0})
+                yield Quit()
+                self.after_quit = True  # never reached: the host stops at Quit
+
+    class Nones(Script):
+        def poll(self, reading: HandReading) -> Iterable[Action]:
+            # Falls off the end (None) until its last period: a common slip, taken as nothing.
+            if len(self.seen) == 3:
+                return [Quit()]
+            self.seen.append(reading)
+            return None  # type: ignore[return-value]
+
+    with FakeHand(profile) as hand:
+        mod = Generator()
+        report = run_modality(mod, _ctx(None, profile, hand, []), max_periods=50)
+        assert report.commands == 1 and report.periods < 50 and not mod.after_quit
+        report = run_modality(Nones([]), _ctx(None, profile, hand, []), max_periods=50)
+        assert report.periods == 3 and report.commands == 0
+
+
+class BrokenHand(FakeHand):
+    """A hand whose reading raises after a few periods, as a device library does."""
+
+    name = "broken"
+
+    def _step(self) -> HandReading:
+        if getattr(self, "steps", 0) >= 3:
+            raise RuntimeError("encoder read timed out")
+        self.steps = getattr(self, "steps", 0) + 1
+        return super()._step()
+
+
+def test_a_backend_failure_names_the_backend_and_a_modality_failure_the_modality():
+    profile = load_profile("H1")
+    with BrokenHand(profile) as hand:
+        hand.steps = 0
+        ctx = _ctx(None, profile, hand, [])
+        ctx.backend_name = "broken"
+        with pytest.raises(HandctlError) as err:
+            run_modality(Script([[]] * 10), ctx)
+    assert str(err.value) == "backend 'broken' failed during the session: RuntimeError: " \
+        "encoder read timed out"  # fmt: skip
+    assert isinstance(err.value.__cause__, RuntimeError)  # HANDCTL_DEBUG=1 shows it
+
+    class Raises(Script):
+        def poll(self, reading: HandReading) -> Iterable[Action]:
+            raise KeyError("x")
+
+    with FakeHand(profile) as hand, pytest.raises(HandctlError) as err:
+        run_modality(Raises([]), _ctx(None, profile, hand, []))
+    assert str(err.value) == "modality 'script' failed: KeyError: 'x'"
+
+
+class Typed(Script):
+    name = "typed"
+    option_specs = {  # noqa: RUF012  # read-only class data
+        "speed": ModalityOption("deg/s", type=float, default=25.0),
+        "loud": ModalityOption("say more", type=bool),
+        "file": ModalityOption("a script", required=True),
+    }
+
+
+@pytest.mark.parametrize(
+    ("given", "expected"),
+    [
+        ({"file": "a.txt"}, {"file": "a.txt", "speed": 25.0}),
+        ({"file": "a", "speed": "3.5", "loud": "No"}, {"file": "a", "speed": 3.5, "loud": False}),
+        ({"file": "a", "loud": "on"}, {"file": "a", "speed": 25.0, "loud": True}),
+        ({"file": "a", "speed": 7}, {"file": "a", "speed": 7}),  # a program's value, kept
+    ],
+)
+def test_declared_options_are_parsed_and_defaulted(given, expected):
+    assert resolve_options(Typed, given) == expected
+    assert resolve_options(Typed, resolve_options(Typed, given)) == expected  # twice: same
+
+
+@pytest.mark.parametrize(
+    ("given", "message"),
+    [
+        ({"file": "a", "sped": "3"}, "unknown typed option 'sped'; allowed: speed, loud, file"),
+        ({"file": "a", "speed": "fast"}, "typed option speed='fast': allowed a number (deg/s)"),
+        ({"file": "a", "speed": "inf"}, "typed option speed='inf': allowed a number (deg/s)"),
+        ({"file": "a", "loud": "maybe"}, "typed option loud='maybe': allowed true or false"),
+        ({}, "typed needs --option file=VALUE: a script"),
+    ],
+)
+def test_declared_options_refuse_what_they_do_not_take(given, message):
+    profile = load_profile("H1")
+    with FakeHand(profile) as hand:
+        ctx = _ctx(None, profile, hand, [])
+        ctx.options = dict(given)
+        mod = Typed([])
+        with pytest.raises(HandctlError) as err:
+            run_modality(mod, ctx)
+    assert str(err.value).startswith(message), err.value
+    assert mod.seen == []  # refused before the modality started
+
+
+def test_a_modality_declaring_nothing_gets_its_options_unchecked():
+    assert resolve_options(Script, {"anything": "1", "source": print}) == {
+        "anything": "1",
+        "source": print,
+    }

@@ -181,6 +181,67 @@ def test_a_plugin_command_that_raises_is_one_line_naming_the_plugin(site, tmp_pa
     assert "Traceback" in debug.stderr and "in show" in debug.stderr, debug.stderr
 
 
+@pytest.mark.parametrize(("fail_in", "error"), [
+    ("step", "RuntimeError: encoder read timed out"),
+    ("send", "RuntimeError: servo bus write timed out"),
+])  # fmt: skip
+def test_a_plugin_backend_failing_mid_session_is_one_line_naming_the_backend(
+    site, tmp_path, fail_in, error
+):
+    """A plugin backend whose _step (or _send) raised mid-session was reported as "modality
+    'probe' failed: RuntimeError", blaming the modality; the line names the backend and its
+    distribution, and HANDCTL_DEBUG=1 shows the backend's own frame."""
+    args = ("teach", "--modality", "probe", "--hand", "H1", "--backend", "badstep",
+            "--backend-option", f"fail_in={fail_in}", "--json")  # fmt: skip
+    proc = run(*args, cwd=tmp_path, env=_env(site))
+    line = _one_line_error(proc)
+    assert line == (
+        "handctl: error: backend 'badstep' (from handctl-broken 0.0.1) failed during the "
+        f"session: {error}"
+    ), line
+    assert "probe" not in line and proc.stdout == ""
+    debug = run(*args, cwd=tmp_path, env=_env(site, HANDCTL_DEBUG="1"))
+    assert debug.returncode != 0 and f"in _{fail_in}" in debug.stderr, debug.stderr
+
+
+def test_a_modality_failing_mid_session_is_one_line_naming_the_modality(site, tmp_path):
+    """The other way round: the modality's poll raising on a plugin backend names the
+    modality, not the backend."""
+    proc = run("teach", "--modality", "badpoll", "--hand", "H1", "--backend", "dryrun",
+               cwd=tmp_path, env=_env(site))  # fmt: skip
+    line = _one_line_error(proc)
+    assert line == (
+        "handctl: error: modality 'badpoll' (from handctl-broken 0.0.1) failed: "
+        "KeyError: 'no-such-key'"
+    ), line
+
+
+def test_declared_options_are_checked_and_parsed_undeclared_pass_unchecked(site, tmp_path):
+    """A modality's option_specs: an unknown key or a value its type refuses is one line
+    naming it (and the allowed keys) before the hand opens; one that declares nothing gets
+    every option as typed."""
+    env = _env(site)
+    for option, expected in (
+        ("degree=5", "unknown probe option 'degree'; allowed: motor, degrees, periods"),
+        ("periods=ten", "probe option periods='ten': allowed a whole number (control periods"),
+        ("degrees=nan", "probe option degrees='nan': allowed a number (the angle asked for"),
+    ):
+        proc = run("teach", "--modality", "probe", "--backend", "badopen", "--option", option,
+                   cwd=tmp_path, env=env)  # fmt: skip
+        # badopen would fail to open: the option is refused before the hand is touched
+        assert _one_line_error(proc).startswith(f"handctl: error: {expected}"), proc.stderr
+    # Parsed: "1e1" periods is not a whole number; "7" is, and the probe watches 7 periods.
+    data, said = _probe(site, tmp_path, "--backend", "dryrun", "--option", "periods=7",
+                        "--option", "degrees=1e1")  # fmt: skip
+    assert data["periods"] == 7 and said["asked"] == 10.0
+
+    res = run("teach", "--modality", "legacy", "--backend", "dryrun", "--option", "anything=1",
+              "--option", "taught_by=me", "--json", cwd=tmp_path, env=env)  # fmt: skip
+    assert res.returncode == 0, res.stderr
+    (said,) = [e for e in json.loads(res.stdout)["events"] if e["event"] == "say"]
+    assert said["options"] == {"anything": "1", "taught_by": "me"}
+
+
 def test_autoload_off_hides_third_party_plugins_but_keeps_handctls_own(site, tmp_path):
     rows = _listed(site, tmp_path, HANDCTL_DISABLE_PLUGIN_AUTOLOAD="1")
     assert {r["distribution"] for r in rows.values()} == {"handctl"}
@@ -297,14 +358,18 @@ def test_the_authoring_guides_example_installs_lists_and_runs(site, tmp_path):
     )
     assert "line 2: unknown motor 'wrist'" in line
     # The example refuses what a user mistypes, as the guide tells authors to: one line each.
+    # The example declares its options (option_specs): the host refuses what a user
+    # mistypes, in the words the guide prints, before the hand opens.
     for option, expected in (
-        ("hold_s=abc", "--option hold_s=abc: allowed a positive number of seconds"),
-        ("hold_s=nan", "--option hold_s=nan: allowed a positive number of seconds"),
-        ("hold=0.5", "poses has no option 'hold'; allowed: file, hold_s"),
+        ("hold_s=abc", "poses option hold_s='abc': allowed a positive number of seconds"),
+        ("hold_s=nan", "poses option hold_s='nan': allowed a positive number of seconds"),
+        ("hold=0.5", "unknown poses option 'hold'; allowed: file, hold_s"),
     ):
         res = run("teach", "--modality", "poses", "--option", f"file={script}",
                   "--option", option, cwd=tmp_path, env=env)  # fmt: skip
-        assert expected in _one_line_error(res)
+        assert _one_line_error(res) == f"handctl: error: {expected}"
+    line = _one_line_error(run("teach", "--modality", "poses", cwd=tmp_path, env=env))
+    assert line.startswith("handctl: error: poses needs --option file=VALUE: the pose script")
     line = _one_line_error(run("poses", "check", "missing.txt", cwd=tmp_path, env=env))
     assert line == "handctl: error: pose script 'missing.txt' not found"
     res = run(

@@ -263,14 +263,16 @@ def _teach_with_modality(
     json_out: bool,
 ) -> None:
     """Run modality plugin ``name`` on an open backend until it quits (or ``periods``)."""
-    from handctl.modality import ModalityContext, run_modality
+    from handctl.modality import ModalityContext, resolve_options, run_modality
     from handctl.plugins import modality_class, open_backend
 
     out = Output(json_out)
     profile = load_hand(hand)
     cls = modality_class(name)
     backend = check_backend(backend)
-    settings = parse_key_values(options, "--option")
+    # Checked against what the modality declares before the hand opens (run_modality checks
+    # again; by then the values are parsed).
+    settings = resolve_options(cls, parse_key_values(options, "--option"))
     if periods is not None and periods < 1:
         raise HandctlError(f"--periods {periods}: allowed a whole number of at least 1")
     hand_options = backend_options(
@@ -329,17 +331,11 @@ def _teach_with_modality(
             raise
         raise _ended(exc, str(exc), events) from exc
     except OSError as exc:
-        # The hand's link broke (a serial hand unplugged, HandLinkError): not the plugin's
-        # fault, which the message said ("modality 'keyboard' failed: HandLinkError").
+        # Placing the object on a hand whose link broke (the emulator gone): not the
+        # modality's fault. run_modality names the culprit of what fails in the session (the
+        # modality, a plugin backend, or the link to the hand); anything else reaching here
+        # is handctl's own bug and keeps its traceback.
         raise _ended(exc, f"lost the hand during the session: {exc}", events) from exc
-    except Exception as exc:
-        # A bug in a plugin: one line naming it (HANDCTL_DEBUG=1 shows the chained traceback).
-        text = " ".join(str(exc).split())
-        raise _ended(
-            exc,
-            f"modality {name!r} failed: {type(exc).__name__}" + (f": {text}" if text else ""),
-            events,
-        ) from exc
     finally:
         ctx.close()
         hand_backend.close()

@@ -15,7 +15,7 @@ from collections.abc import Iterable, Mapping
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from handctl.errors import HandctlError
-from handctl.modality import Action, Modality, ModalityContext
+from handctl.modality import Action, Modality, ModalityContext, ModalityOption
 
 if TYPE_CHECKING:
     from handctl.hardware.base import HandReading
@@ -38,6 +38,11 @@ class KeyboardTeach(Modality):
     summary: ClassVar[str] = "Teach grasps from the keyboard: jog motors, close to contact, save."
     realtime: ClassVar[bool] = True
     owns_terminal: ClassVar[bool] = True
+    option_specs: ClassVar[Mapping[str, ModalityOption] | None] = {
+        "close_deg_per_s": ModalityOption(
+            "servo degrees per second the c key closes a finger at", type=float, default=25.0
+        ),
+    }
 
     def __init__(self) -> None:
         super().__init__()

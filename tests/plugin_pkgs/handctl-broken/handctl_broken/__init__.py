@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from handctl.hardware.base import HandBackend, HandReading
+from handctl.hardware.base import HandBackend, HandReading, MotorReading
 from handctl.modality import Action, Modality, Quit
 
 NOT_A_MODALITY = "a string where a Modality subclass belongs"
@@ -48,3 +48,54 @@ class CannotOpen(HandBackend):
 
 def make_cannot_open(profile: Any, options: Any) -> CannotOpen:
     return CannotOpen(profile)
+
+
+class FailsInSession(HandBackend):
+    """Opens fine, then fails the way a device library does mid-session: ``_step`` (or
+    ``_send``, with ``--backend-option fail_in=send``) raises after ``after`` periods."""
+
+    name = "badstep"
+
+    def __init__(self, profile: Any, options: Any) -> None:
+        super().__init__(profile)
+        self.fail_in = options.extra.get("fail_in", "step")
+        self.after = int(options.extra.get("after", 3))
+
+    def _open(self) -> None:
+        self._t = 0.0
+        self._steps = 0
+        self._sends = 0
+
+    def _close(self) -> None:
+        pass
+
+    def _reset(self) -> None:
+        self._cmd = {m.name: m.rest_deg for m in self.profile.motors}
+
+    def _send(self, commands: Mapping[str, float]) -> None:
+        self._sends += 1
+        if self.fail_in == "send" and self._sends > 1:  # the first is open()'s reset to rest
+            raise RuntimeError("servo bus write timed out")
+        self._cmd.update(commands)
+
+    def _step(self) -> HandReading:
+        self._steps += 1
+        if self.fail_in == "step" and self._steps > self.after:
+            raise RuntimeError("encoder read timed out")
+        self._t += self.control_period_s
+        return HandReading(self._t, {n: MotorReading(v) for n, v in self._cmd.items()})
+
+
+def make_fails_in_session(profile: Any, options: Any) -> FailsInSession:
+    return FailsInSession(profile, options)
+
+
+class BadPoll(Modality):
+    """Its poll raises (a KeyError, as a plugin's own bug would)."""
+
+    name = "badpoll"
+    realtime = False
+
+    def poll(self, reading: object) -> Iterable[Action]:
+        missing: dict[str, Action] = {}
+        return [missing["no-such-key"]]

@@ -1,31 +1,46 @@
-"""A working test plugin: the ``probe`` modality and the ``dryrun`` backend.
+"""A working test plugin: the ``probe`` and ``legacy`` modalities and the ``dryrun`` backend.
 
-``probe`` asks one motor for an angle (options ``motor``, ``degrees``, ``periods``) and, after
-``periods`` control periods, says the largest and smallest command the hand applied, then
-quits: a test reads that to check the safety guard clamped the request.
+``probe`` asks one motor for an angle (options ``motor``, ``degrees``, ``periods``, declared
+with their types) and, after ``periods`` control periods, says the largest and smallest
+command the hand applied, then quits: a test reads that to check the safety guard clamped
+the request. ``legacy`` declares no options and says back the ones it was given.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import Any, ClassVar
 
 import typer
 
 from handctl.hardware.base import HandBackend, HandReading, MotorReading
-from handctl.modality import Action, Modality, ModalityContext, MotorCommand, Quit, Say
+from handctl.modality import (
+    Action,
+    Modality,
+    ModalityContext,
+    ModalityOption,
+    MotorCommand,
+    Quit,
+    Say,
+)
 
 
 class Probe(Modality):
     name = "probe"
     summary = "Test plugin: ask a motor for an angle, report what was applied."
     realtime = False  # no person in the loop: run as fast as the backend steps
+    option_specs: ClassVar[dict[str, ModalityOption]] = {
+        "motor": ModalityOption("the motor to ask (default: the hand's first)"),
+        "degrees": ModalityOption("the angle asked for, servo degrees", type=float, default=500.0),
+        "periods": ModalityOption("control periods to watch", type=int, default=60),
+    }
 
     def start(self, ctx: ModalityContext) -> None:
         super().start(ctx)
+        # Parsed by the host from what option_specs declares.
         self.motor = str(ctx.options.get("motor", ctx.profile.motors[0].name))
-        self.degrees = float(ctx.options.get("degrees", 500.0))
-        self.periods = int(ctx.options.get("periods", 60))
+        self.degrees: float = ctx.options["degrees"]
+        self.periods: int = ctx.options["periods"]
         self.seen: list[float] = []
 
     def poll(self, reading: HandReading) -> Iterable[Action]:
@@ -59,6 +74,18 @@ class Probe(Modality):
                 typer.echo(f.read())
 
         return app
+
+
+class Legacy(Modality):
+    """Declares no options (as modalities written before option_specs): it gets them all,
+    unchecked, as strings, and says them back."""
+
+    name = "legacy"
+    realtime = False
+
+    def poll(self, reading: HandReading) -> Iterable[Action]:
+        assert self.ctx is not None
+        return [Say("options", {"options": dict(self.ctx.options)}), Quit()]
 
 
 class DryRunHand(HandBackend):
