@@ -620,3 +620,52 @@ def test_a_current_entry_for_a_motor_without_a_sensor_is_refused_in_one_line(
     r = run("calibrate", "servo", "--hand-id", "lab-h2", "--out", str(path), cwd=tmp_path)
     assert r.returncode == 2 and "current.T1" in r.stderr
     assert json.loads(path.read_text()) == data  # nothing written
+
+
+def _sensed_gang(tmp_path: Path) -> Path:
+    """H2 with its index on two ganged servos (one sensor reads both): a builder's hand."""
+    text = builtin_profiles()["H2"].read_text()
+    gang = tmp_path / "H2-gang.toml"
+    gang.write_text(text.replace('[[motor]]\nname = "I"\n', '[[motor]]\nname = "I"\nservos = 2\n'))
+    assert load_profile(gang).motor("I").servos == 2
+    return gang
+
+
+def test_known_current_is_one_servos_and_a_gang_takes_its_total(tmp_path: Path) -> None:
+    # --known-current asked for "one idle servo" and fitted every sensor with it: the sensor
+    # of a ganged pair carries twice that, so its gain was fitted at twice the datasheet's
+    # (inside the 0.5..2 times then allowed) and the pair's torque read half.
+    gang = _sensed_gang(tmp_path)
+    profile = load_profile(gang)
+    one = profile.servos["MG996R"].no_load_current_a  # what the emulated servos idle at
+    common = ["calibrate", "current", "--hand", str(gang), "--samples", "10", "--json"]
+    with Emulator(profile, tmp_path / "hand") as emu:
+        for known in ([f"{one:g}"], [f"{one:g}", "--known-current", f"I={2 * one:g}"]):
+            r = run(*common, "--hand-id", "lab", "--port", str(emu.link), "--fresh",
+                    "--known-current", *known, cwd=tmp_path)  # fmt: skip
+            assert r.returncode == 0, r.stderr
+            current = json.loads(r.stdout)["current"]
+            for name in ("I", "M", "R", "P"):
+                assert current[name]["sensitivity_v_per_a"] == pytest.approx(0.185, rel=0.1)
+            assert current["I"]["no_load_current_a"] == pytest.approx(2 * one, abs=0.1)
+        before = (tmp_path / "calibration" / "lab.json").read_text()
+        # the pair's total given as one servo's: I would take twice it, a gain of half
+        r = run(*common, "--hand-id", "lab", "--port", str(emu.link),
+                "--known-current", f"{2 * one:g}", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    message = " ".join(r.stderr.split())
+    assert message.startswith(f"handctl: error: motor I: --known-current {2 * one:g} A per servo")
+    assert "2 ganged servos" in message and "MOTOR=A" in message and "nothing written" in message
+    assert (tmp_path / "calibration" / "lab.json").read_text() == before
+    for bad, says in (
+        ("T1=1.4", "motor T1 has no current sensor"),
+        ("I=0", "give a current above 0 A"),
+        ("I=x", "give a current above 0 A"),
+    ):
+        r = run(*common, "--hand-id", "lab", "--port", "none", "--known-current", bad,
+                cwd=tmp_path)  # fmt: skip
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+        assert f"--known-current {bad!r}" in r.stderr and says in r.stderr
+    r = run(*common, "--hand-id", "lab", "--port", "none", "--known-current", "0.7",
+            "--known-current", "0.8", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2 and "given twice" in r.stderr

@@ -43,9 +43,59 @@ sends whole microseconds, a Maestro quarter-microseconds, which 0.01 us holds ex
 short enough to read and edit in the file (the standard map's 1666.6666666666667 us at 105
 deg is written 1666.67)."""
 
-GAIN_FIT_RATIO = (0.5, 2.0)
+GAIN_FIT_RATIO = (0.7, 1.4)
 """A fitted sensor gain (``--known-current``) must be within these factors of the profile's
-sensor datasheet gain."""
+sensor datasheet gain. A Hall part keeps its datasheet gain to a few percent (the ACS712 5 A
+part 180..190 mV/A, ratiometric to a 5 V +-5 % supply), so this leaves room for an idle
+current that wandered between the meter and the measurement, while a current off by a
+factor of two (one servo's given for a ganged pair, or a pair's for one servo) is refused."""
+
+
+def _known_value(text: str, spec: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise CalibrationError(
+            f"--known-current {spec!r}: give a current above 0 A (one idle servo's, e.g. "
+            "0.7) or MOTOR=A (the current through that motor's sensor, e.g. T1=1.4)"
+        )
+    return value
+
+
+def parse_known_currents(
+    specs: list[str], profile: HandProfile
+) -> tuple[float | None, dict[str, float]]:
+    """``--known-current`` values: ``A`` (what one idle servo draws, A; a motor of ``n``
+    ganged servos draws ``n`` times it through its sensor) at most once, and ``MOTOR=A``
+    (what flows through that motor's sensor, A: a gang's total) per sensed motor."""
+    every: float | None = None
+    per_motor: dict[str, float] = {}
+    by_lower = {n.lower(): n for n in profile.motor_names}
+    sensed = [m.name for m in profile.motors if m.sensor is not None]
+    for spec in specs:
+        name, sep, value = spec.partition("=")
+        if not sep:
+            if every is not None:
+                raise CalibrationError(
+                    f"--known-current {spec!r}: one servo's current given twice (also "
+                    f"{every:g}); give it once, and MOTOR=A for a motor that differs"
+                )
+            every = _known_value(spec, spec)
+            continue
+        motor = profile.motor(by_lower.get(name.strip().lower(), name.strip())).name
+        if motor not in sensed:
+            raise CalibrationError(
+                f"--known-current {spec!r}: motor {motor} has no current sensor in profile "
+                f"{profile.name}; sensed motors: {', '.join(sensed) or 'none'}"
+            )
+        if motor in per_motor:
+            raise CalibrationError(
+                f"--known-current {spec!r}: motor {motor} given twice; give each motor once"
+            )
+        per_motor[motor] = _known_value(value, spec)
+    return every, per_motor
 
 
 def measure_current(
@@ -53,12 +103,15 @@ def measure_current(
     *,
     samples: int = 50,
     known_current_a: float | None = None,
+    known_motor_a: Mapping[str, float] | None = None,
 ) -> dict[str, CurrentCal]:
     """Zero (V), sensitivity (V/A) and no-load current (A) of every current sensor.
 
     ``hand`` is an opened serial hand at rest. ``samples`` control cycles are averaged for
-    each of the two states; with ``known_current_a`` the sensitivity is fitted from the
-    idle servos drawing that current instead of taken from the datasheet.
+    each of the two states. With a known current the sensitivity is fitted from the idle
+    servos drawing it instead of taken from the datasheet: ``known_motor_a`` the current
+    through a motor's sensor (A; a gang's total), else ``known_current_a`` what one idle
+    servo draws (A), times the motor's ganged servos (its sensor carries their sum).
     """
     if samples < 5:
         raise CalibrationError(f"--samples {samples}: at least 5 readings are needed")
@@ -66,6 +119,7 @@ def measure_current(
         raise CalibrationError(
             f"--known-current {known_current_a:g}: must be a finite current above 0 A"
         )
+    known_motor_a = dict(known_motor_a or {})
     profile = hand.profile
     names = hand.layout.sensors
     if not names:
@@ -101,23 +155,35 @@ def measure_current(
         motor = profile.motor(name)
         assert motor.sensor is not None
         base = profile.sensors[motor.sensor]
-        if known_current_a is not None:
-            sens = (idle_v - zero_v) / known_current_a
+        known, given = None, ""
+        if name in known_motor_a:
+            known = known_motor_a[name]
+            given = f"--known-current {name}={known:g}"
+        elif known_current_a is not None:
+            # A gang's servos each draw their idle current through the one sensor.
+            known = known_current_a * motor.servos
+            given = f"--known-current {known_current_a:g} A"
+            if motor.servos > 1:
+                given += f" per servo ({known:g} A for its {motor.servos} ganged servos)"
+        if known is not None:
+            sens = (idle_v - zero_v) / known
             if sens <= 0:
                 raise CalibrationError(
                     f"motor {name}: the idle servo reads {idle_v:.3f} V, not above its zero "
                     f"{zero_v:.3f} V; is it powered?"
                 )
             # Hall parts keep their datasheet gain to a few percent; a fit far from it says
-            # the current given is not what the idle servo draws (mA for A, a whole hand's).
+            # the current given is not what flows through this sensor (mA for A, a whole
+            # hand's, one servo's for a gang's).
             ratio = sens / base.sensitivity_v_per_a
             if not GAIN_FIT_RATIO[0] <= ratio <= GAIN_FIT_RATIO[1]:
                 raise CalibrationError(
-                    f"motor {name}: --known-current {known_current_a:g} A gives a gain of "
+                    f"motor {name}: {given} gives a gain of "
                     f"{sens:.4g} V/A, {ratio:.3g} times the {base.model}'s "
                     f"{base.sensitivity_v_per_a:g} V/A (allowed {GAIN_FIT_RATIO[0]:g} to "
-                    f"{GAIN_FIT_RATIO[1]:g} times): give the current of one idle servo, in A; "
-                    "nothing written"
+                    f"{GAIN_FIT_RATIO[1]:g} times): give what one idle servo draws, in A (a "
+                    "motor of ganged servos takes that times their number), or MOTOR=A with "
+                    "the current through that motor's sensor; nothing written"
                 )
         else:
             sens = base.sensitivity_v_per_a

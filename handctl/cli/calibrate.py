@@ -163,11 +163,15 @@ def current(
     baud: BaudOpt = 115200,
     samples: Annotated[int, typer.Option(help="Readings averaged per state.")] = 50,
     known_current: Annotated[
-        float | None,
+        list[str] | None,
         typer.Option(
             "--known-current",
-            help="Current (A) the idle powered servos draw, measured with a meter: fits the "
-            "sensor gain. Default: the datasheet gain (the profile's sensor model).",
+            metavar="A|MOTOR=A",
+            help="Fit the sensor gains from a current measured with a meter: A is what one "
+            "idle powered servo draws (a motor of N ganged servos, servos = N in the "
+            "profile, takes N x A: its sensor carries their sum); MOTOR=A is the current "
+            "through that motor's sensor (a gang's total), for a motor that differs "
+            "(repeatable). Default: the datasheet gain (the profile's sensor model).",
         ),
     ] = None,
     out: OutOpt = None,
@@ -175,7 +179,7 @@ def current(
     json_out: JsonOpt = False,
 ) -> None:
     """Zero offset (servos unpowered) and no-load current (servos idle) of every sensor."""
-    from handctl.calibration.procedures import measure_current
+    from handctl.calibration.procedures import measure_current, parse_known_currents
     from handctl.plugins import backend_factory
 
     output = Output(json_out)
@@ -185,6 +189,7 @@ def current(
             "`handctl emulate` made, or a URL such as socket://host:port"
         )
     profile = load_hand(hand)
+    every_a, motor_a = parse_known_currents(known_current or [], profile)
     cal, path = _open_file(profile, hand_id, out, fresh)
     options = backend_options(
         "serial",
@@ -203,7 +208,9 @@ def current(
         raise HandctlError("calibrate current needs handctl's serial backend")
     backend.open()
     try:
-        measured = measure_current(backend, samples=samples, known_current_a=known_current)
+        measured = measure_current(
+            backend, samples=samples, known_current_a=every_a, known_motor_a=motor_a
+        )
     except OSError as exc:
         raise HandctlError(f"lost the hand during calibration: {exc}; nothing written") from None
     finally:
