@@ -278,6 +278,12 @@ def test_cli_generate_list_show_export_import_delete(tmp_path: Path, h2) -> None
     assert proc.returncode == 0 and json.loads(proc.stdout) == grasp
     proc = run("dataset", "show", str(grasp["id"]), "--db", db, cwd=tmp_path)
     assert proc.returncode == 0 and "C22" in proc.stdout and "T1" in proc.stdout
+    # The text output names the backend too (it was only in --json).
+    assert "taught auto on backend sim at " in " ".join(proc.stdout.split())  # lines wrap
+    proc = run("dataset", "list", "--db", db, cwd=tmp_path, env={"COLUMNS": "200"})
+    assert proc.returncode == 0, proc.stderr
+    header, row = (line for line in proc.stdout.splitlines() if "hand" in line or "C22" in line)
+    assert header.split("┃")[-2].strip() == "backend" and row.split("│")[-2].strip() == "sim"
 
     out_csv = tmp_path / "out.csv"
     proc = run("dataset", "export", "--csv", str(out_csv), "--db", db, cwd=tmp_path)

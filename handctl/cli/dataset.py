@@ -52,6 +52,12 @@ def _open(db: str | None, *, create: bool = False) -> GraspStore:
     return GraspStore(None if db is None else Path(db), create=create)
 
 
+def _backend_text(backend: str) -> str:
+    """A grasp's backend as the text output shows it: stores from before grasps recorded it
+    hold '' (``--json`` prints that as it is)."""
+    return backend or "unknown"
+
+
 def _summary(r: GraspRecord) -> dict:
     return {
         "id": r.id,
@@ -105,7 +111,8 @@ def list_grasps(
         from rich.table import Table
 
         table = Table(title=f"{len(records)} grasps in {path}", title_justify="left")
-        for name in ("id", "hand", "object", "role", "H in", "angles°", "active", "taught"):
+        columns = ("id", "hand", "object", "role", "H in", "angles°", "active", "taught", "backend")
+        for name in columns:
             justify = "right" if name in ("id", "H in") else "left"
             table.add_column(name, justify=justify)  # type: ignore[arg-type]
         for r in records:
@@ -118,6 +125,7 @@ def list_grasps(
                 " ".join(f"{m}={a:.0f}" for m, a in r.angles.items()),
                 " ".join(r.active),
                 r.taught_by,
+                _backend_text(r.backend),
             )
         console.print(table)
 
@@ -144,7 +152,8 @@ def show(
             f"[bold]grasp {record.id}[/]: {record.hand} (profile {record.profile_digest[:12]}), "
             f"{record.object_id} ({record.shape}, L {m_to_in(record.length_m):.2f} in, "
             f"D {m_to_in(record.diameter_m):.2f} in, {mass}, role {record.role}) at "
-            f"H = {record.height_in:g} in; taught {record.taught_by} at {record.created_at}"
+            f"H = {record.height_in:g} in; taught {record.taught_by} on backend "
+            f"{_backend_text(record.backend)} at {record.created_at}"
             + (f"; note: {record.note}" if record.note else "")
         )
         table = Table(title_justify="left")
