@@ -299,3 +299,44 @@ def test_report_traces_draw_each_fingers_threshold_and_the_events_that_stopped_i
     figures.clear()
     report.plot_traces((ol, ev), Path("unused.png"), ["I", "M"])
     assert all(_hlines(ax) == [] for ax in figures[0].axes)
+
+
+def test_snapshot_tiles_say_they_are_not_to_one_scale_and_give_each_objects_real_size(
+    monkeypatch,
+) -> None:
+    """The renderer zooms each snapshot to fit its hand and object, so a 2.25 in sphere
+    filled its tile as a 6.5 in cup did, and the grid read as objects of one size. The
+    results keep no camera distance, so no common scale can be restored: each tile names the
+    object's real size (from the stored settings) against the hand's D_h, and says so."""
+    import io
+
+    import matplotlib.image as mpimg
+    import numpy as np
+
+    from handctl.experiments import report
+
+    figures: list = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figures.append(fig))
+    png = io.BytesIO()
+    mpimg.imsave(png, np.zeros((4, 4, 3), dtype=np.uint8), format="png")
+
+    def trial(key: str, obj: str, controller: str) -> dict:
+        return {"key": key, "controller": controller, "object": obj, "height_in": 2.5,
+                "predictor": "short", "condition": "nominal", "repeat": 0,
+                "success": True, "snapshot": png.getvalue()}  # fmt: skip
+
+    pairs = [
+        (trial("s-ol", "S1", "open-loop"), trial("s-ev", "S1", "event")),
+        (trial("c-ol", "C13", "open-loop"), trial("c-ev", "C13", "event")),
+    ]
+    sphere = {"object": {"shape": "sphere", "diameter_m": 2.25 * 0.0254, "length_m": 0.05715}}
+    cup = {"object": {"shape": "cylinder", "diameter_m": 3.5 * 0.0254, "length_m": 6.5 * 0.0254}}
+    settings = {"s-ol": sphere, "s-ev": sphere, "c-ol": cup, "c-ev": None}
+    assert report.plot_snapshots(pairs, Path("unused.png"), settings=settings, hand_width_in=3.7)
+    (fig,) = figures
+    titles = [ax.get_title() for ax in fig.axes]
+    assert titles[0].split("\n")[1] == "D_o 2.25 in = 0.61 D_h; framed on its own"
+    assert titles[2].split("\n")[1] == "D_o 3.50 in = 0.95 D_h, L_o 6.50 in; framed on its own"
+    # a trial stored before results files kept settings: no size is made up
+    assert titles[3].split("\n")[1] == "size not stored; framed on its own"
+    assert "not to one scale" in fig.get_suptitle()

@@ -397,19 +397,51 @@ def snapshot_title(r: dict[str, Any]) -> str:
     )
 
 
+def snapshot_size(settings: dict[str, Any] | None, hand_width_in: float | None) -> str:
+    """A tile's second title line: the object's real size (inches, from the trial's stored
+    settings) and its width as a fraction of the hand's D_h; "size not stored" for a trial
+    stored before results files kept its settings. Each snapshot is framed on its own, so
+    this line, not the picture, is what compares two objects' sizes."""
+    obj = (settings or {}).get("object")
+    if not obj:
+        return "size not stored; framed on its own"
+    from handctl.units import m_to_in
+
+    d_in = m_to_in(float(obj["diameter_m"]))
+    l_in = m_to_in(float(obj["length_m"]))
+    share = "" if not hand_width_in else f" = {d_in / hand_width_in:.2f} D_h"
+    size = f"D_o {d_in:.2f} in{share}"
+    if obj.get("shape") != "sphere":
+        size += f", L_o {l_in:.2f} in"
+    return f"{size}; framed on its own"
+
+
 def plot_snapshots(
-    pairs: list[tuple[dict[str, Any], dict[str, Any]]], path: Path, *, subject: str = ""
+    pairs: list[tuple[dict[str, Any], dict[str, Any]]],
+    path: Path,
+    *,
+    subject: str = "",
+    settings: dict[str, dict[str, Any] | None] | None = None,
+    hand_width_in: float | None = None,
 ) -> bool:
     """A grid of final-grasp snapshots, open-loop (left) beside event-based (right); False
-    (and nothing written) when no pair has both."""
+    (and nothing written) when no pair has both.
+
+    The simulated hand's renderer frames each snapshot to fill its picture and the results
+    keep no camera distance, so the tiles cannot be brought to one scale: each says so, with
+    the object's real size (``settings``: per trial key, the stored settings;
+    ``hand_width_in``: the hand's D_h, inches), and the figure's title warns that a small
+    sphere and a tall cup fill their tiles alike.
+    """
     plt = _plt()
     import matplotlib.image as mpimg
 
+    settings = settings or {}
     pairs = [p for p in pairs if p[0]["snapshot"] and p[1]["snapshot"]][:MAX_SNAPSHOT_ROWS]
     if not pairs:
         return False
     # constrained: tight_layout left the figure title on the first row's tile titles.
-    fig, axes = plt.subplots(len(pairs), 2, figsize=(8, 3.1 * len(pairs) + 0.5), squeeze=False,
+    fig, axes = plt.subplots(len(pairs), 2, figsize=(8, 3.3 * len(pairs) + 0.8), squeeze=False,
                              layout="constrained")  # fmt: skip
     for row, pair in zip(axes, pairs, strict=True):
         for ax, r in zip(row, pair, strict=True):
@@ -417,8 +449,12 @@ def plot_snapshots(
             ax.axis("off")
             # The outcome in colour too, so a dropped grasp stands out in a tall grid.
             colour = "black" if r["success"] else OVER_COLOUR
-            ax.set_title(snapshot_title(r), fontsize=9, color=colour)
+            size = snapshot_size(settings.get(r["key"]), hand_width_in)
+            ax.set_title(f"{snapshot_title(r)}\n{size}", fontsize=9, color=colour)
     head = "Final grasps: open-loop (left) and event-based (right)"
+    head += (
+        "\nnot to one scale: each tile is zoomed to fit its hand and object (sizes under titles)"
+    )
     fig.suptitle(f"{subject}: {head}" if subject else head)
     _save(fig, path)
     return True
@@ -450,15 +486,18 @@ def build_report(
         meta = store.meta()
         rows = store.rows(with_blobs=True)
         taught = store.taught()
+        settings = store.settings()
     if not rows:
         raise HandctlError(f"results file {str(results)!r} holds no trials yet; run a plan first")
     hand = meta.get("hand", "?")
     thresholds: dict[str, float] = {}
     threshold_note = ""
+    hand_width_in: float | None = None
     try:
         profile = load_profile(hand)
         motors = list(profile.motor_names)
         sensed = [m.name for m in profile.motors if m.sensor is not None]
+        hand_width_in = profile.dimensions.D_h_in
         # The results keep no thresholds: the profile's are drawn only when it is the one the
         # trials ran with (an edited built-in would draw lines the controller never used).
         if meta.get("profile_digest") in (None, profile.digest):
@@ -604,9 +643,24 @@ def build_report(
             figures.append(name)
             md += [f"![trace {i + 1}]({name})", ""]
     tick(0.8)
-    if pairs and plot_snapshots(pairs, out_dir / "snapshots.png", subject=subject):
+    if pairs and plot_snapshots(
+        pairs,
+        out_dir / "snapshots.png",
+        subject=subject,
+        settings=settings,
+        hand_width_in=hand_width_in,
+    ):
         figures.append("snapshots.png")
-        md += ["## Final grasps", "", "![snapshots](snapshots.png)", ""]
+        md += [
+            "## Final grasps",
+            "",
+            "Each snapshot is zoomed to fit its hand and object, so the tiles are not at one",
+            "scale: the hand is the same in every tile, and how large it looks shows the tile's",
+            "zoom. The object's real size is under each tile's title.",
+            "",
+            "![snapshots](snapshots.png)",
+            "",
+        ]
     report = out_dir / "report.md"
     from handctl.outfiles import write_text_atomic
 
