@@ -432,3 +432,22 @@ def test_store_commands_stay_light(tmp_path: Path, argv: tuple[str, ...]) -> Non
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, check=True
     )
     assert proc.stdout.strip() == "", proc.stdout
+
+
+def test_cli_import_reads_column_names_in_any_case_and_with_spaces(tmp_path: Path, h2) -> None:
+    """`dataset import` refused 'Hand' or ' height_in' ('unknown column'), as spreadsheets
+    write headers, though the glove and predict CSV readers take them."""
+    path = tmp_path / "mine.csv"
+    path.write_text(
+        "Hand, Profile_Digest ,OBJECT,Shape,Length_In,Diameter_In,Height_In,Angle_I_Deg,"
+        f"ANGLE_M_DEG ,Torque_I_Nm,Active\nH2,{h2.digest},MUG,cylinder,4,3,2.5,40,55.5,0.1,I M\n"
+    )
+    db = str(tmp_path / "g.sqlite")
+    proc = run("dataset", "import", "--csv", str(path), "--db", db, "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["imported"] == 1
+    with GraspStore(Path(db), create=False) as store:
+        (r,) = store.grasps()
+    # The motors keep their case (profiles tell them apart by it); only the affixes' goes.
+    assert r.angles == {"I": 40.0, "M": 55.5} and r.torques_nm == {"I": 0.1, "M": None}
+    assert r.hand == "H2" and r.object_id == "MUG" and r.height_in == 2.5

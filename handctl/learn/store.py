@@ -986,6 +986,22 @@ def _grasp_header(names: list[str]) -> bool:
     return len(known) > 1
 
 
+def _column_name(raw: str) -> str:
+    """A header cell as :func:`read_csv` matches it: spaces around it dropped, the fixed names
+    and the ``angle_``/``_deg`` and ``torque_``/``_nm`` around a motor in any case (as
+    spreadsheets capitalise them: ``Height_In``, `` Angle_I_Deg``); the motor name is kept as
+    written, since profiles tell motors apart by case."""
+    name = raw.strip()
+    lower = name.lower()
+    if lower in CSV_FIXED or lower == "active":
+        return lower
+    for pattern, template in ((_ANGLE_RE, "angle_{}_deg"), (_TORQUE_RE, "torque_{}_nm")):
+        if (m := re.match(pattern.pattern, name, re.IGNORECASE)) is not None:
+            # The motor as written: 'ANGLE_T1_DEG' is motor T1; only the affixes' case goes.
+            return template.format(m.group(1))
+    return name
+
+
 def read_csv(path: str | Path) -> list[tuple[int, GraspRecord]]:
     """Parse and check a grasp CSV; ``(row number, record)`` per data row (header: row 1).
 
@@ -1009,7 +1025,7 @@ def read_csv(path: str | Path) -> list[tuple[int, GraspRecord]]:
         raise HandctlError(f"CSV file {path} is empty; it needs a header row") from None
     except csv.Error as exc:
         raise HandctlError(f"{path} row 1: not CSV: {exc}") from None
-    header = [h.strip() for h in header]
+    header = [_column_name(h) for h in header]
     angle_cols: dict[int, str] = {}
     torque_cols: dict[int, str] = {}
     for i, name in enumerate(header):
