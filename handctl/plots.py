@@ -175,12 +175,17 @@ def trace_figure(result: GraspResult, profile: HandProfile, torque_unit: str = "
             add_key(text, **style)
 
     angle_kinds = {"start", "target", "limit", "reopen", "stall"}
+    torque_axes: list = []
     for col, m in enumerate(sensed):
         outcome = result.motors.get(m.name)
         cmd = _values(trace.command_deg.get(m.name), n)
         tq = _values(trace.torque_nm.get(m.name), n, factor)
         ax_a = fig.add_subplot(grid[0, col])
-        ax_t = fig.add_subplot(grid[1, col], sharex=ax_a)
+        # One torque scale for every finger: each on its own made a 0.06 N*m threshold sit
+        # as high on its panel as a 0.16 N*m one, and the fingers' loads looked alike.
+        ax_t = fig.add_subplot(grid[1, col], sharex=ax_a,
+                               sharey=torque_axes[0] if torque_axes else None)  # fmt: skip
+        torque_axes.append(ax_t)
         ax_a.plot(t, cmd, color="tab:blue", linewidth=1.5)
         add_key("commanded angle", color="tab:blue", linewidth=1.5)
         if outcome is not None:

@@ -230,6 +230,8 @@ def test_the_grasp_trace_marks_a_regrip_and_draws_each_threshold_at_its_value(
         threshold = h2.motor(name).threshold_nm
         assert threshold is not None
         assert _hlines(ax) == [pytest.approx(threshold / LBIN_NM)]
+    # one torque scale for every finger, so thresholds and loads compare by height
+    assert len({ax.get_ylim() for ax in panels}) == 1
 
 
 def _trial(controller: str, events: list[dict], torque: dict[str, list[float]]) -> dict:

@@ -129,7 +129,9 @@ def plot_success(rows: list[dict[str, Any]], path: Path, *, subject: str = "") -
         bars = ax2.bar([i + j * width for i in range(len(heights))], unders, width,
                        label=ctrl, color=colours[ctrl])  # fmt: skip
         ax2.bar_label(bars, fmt="%d", fontsize=8, padding=2)
-    ax1.set_xticks([i + 0.4 - width / 2 for i in range(len(predictors))], predictors, rotation=20)
+    # Slanted names end at their tick (rotated about their centre, they sat beside it).
+    ax1.set_xticks([i + 0.4 - width / 2 for i in range(len(predictors))], predictors,
+                   rotation=20, ha="right", rotation_mode="anchor")  # fmt: skip
     ax1.set_xlabel("predictor (source of the target angles)")
     ax1.set_ylabel("success (% of trials held)")
     ax1.set_ylim(0, 112)  # room for the bar labels above 100 %
