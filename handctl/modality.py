@@ -357,6 +357,7 @@ def run_modality(
 
     # Events the host reports (a save's new id, an undo) reach the modality too.
     ctx.emit = emit
+    failed = False
     try:
         with _blame_modality(modality):
             modality.start(ctx)
@@ -401,10 +402,19 @@ def run_modality(
                     time.sleep(delay)
                 else:
                     next_t = time.monotonic()  # fell behind (a grasp ran): do not race
+    except BaseException:
+        failed = True
+        raise
     finally:
         ctx.emit = host_emit
-        with _blame_modality(modality):
-            modality.stop()
+        try:
+            with _blame_modality(modality):
+                modality.stop()
+        except HandctlError:
+            # A stop() that trips over what a failed start() or session left half-made (an
+            # attribute never set) must not hide that failure, which is the one to report.
+            if not failed:
+                raise
     return report
 
 

@@ -339,3 +339,31 @@ def test_a_modality_declaring_nothing_gets_its_options_unchecked():
         "anything": "1",
         "source": print,
     }
+
+
+def test_a_stop_that_fails_after_a_failed_start_does_not_hide_the_start_failure():
+    """stop() runs however the session ends; one written for a session that started (it
+    closes what start() would have opened) raised AttributeError over start()'s own error,
+    and the line named the wrong failure."""
+    profile = load_profile("H1")
+
+    class HalfStarted(Script):
+        def start(self, ctx: ModalityContext) -> None:
+            super().start(ctx)
+            raise HandctlError("no glove on /dev/ttyUSB0")
+
+        def stop(self) -> None:
+            self.port.close()  # type: ignore[attr-defined]  # never opened
+
+    with FakeHand(profile) as hand, pytest.raises(HandctlError) as err:
+        run_modality(HalfStarted([]), _ctx(None, profile, hand, []))
+    assert str(err.value) == "no glove on /dev/ttyUSB0"
+
+    class BadStop(Script):
+        def stop(self) -> None:
+            raise AttributeError("'BadStop' object has no attribute 'port'")
+
+    # After a session that went well, a failing stop() is reported, naming the modality.
+    with FakeHand(profile) as hand, pytest.raises(HandctlError) as err:
+        run_modality(BadStop([]), _ctx(None, profile, hand, []))
+    assert str(err.value).startswith("modality 'script' failed: AttributeError: ")
