@@ -235,6 +235,21 @@ def test_declared_options_are_checked_and_parsed_undeclared_pass_unchecked(site,
                         "--option", "degrees=1e1")  # fmt: skip
     assert data["periods"] == 7 and said["asked"] == 10.0
 
+    # What a user reads to find the keys: declared, undeclared, and no such plugin.
+    shown = run("plugins", "show", "probe", "--json", cwd=tmp_path, env=env)
+    assert shown.returncode == 0, shown.stderr
+    (probe,) = json.loads(shown.stdout)
+    assert probe["distribution"] == "handctl-probe" and probe["status"] == "ok"
+    assert [(o["key"], o["type"], o["default"]) for o in probe["options"]] == [
+        ("motor", "str", None), ("degrees", "float", 500.0), ("periods", "int", 60),
+    ]  # fmt: skip
+    shown = run("plugins", "show", "legacy", "--json", cwd=tmp_path, env=env)
+    assert json.loads(shown.stdout)[0]["options"] is None
+    line = _one_line_error(run("plugins", "show", "prob", cwd=tmp_path, env=env))
+    assert (
+        line.startswith("handctl: error: no plugin named 'prob'; installed: ") and "probe" in line
+    )
+
     res = run("teach", "--modality", "legacy", "--backend", "dryrun", "--option", "anything=1",
               "--option", "taught_by=me", "--json", cwd=tmp_path, env=env)  # fmt: skip
     assert res.returncode == 0, res.stderr
@@ -425,6 +440,8 @@ def test_the_authoring_guides_commands_run_as_printed(site, tmp_path):
     assert re.search(r"poses\s.*modality\s.*handctl-poses\s.*ok", proc.stdout)
     assert re.search(r"recorder\s.*backend\s.*handctl-poses\s.*ok", proc.stdout)
     assert "poses.txt: 2 poses for H2" in proc.stdout
+    assert re.search(r"file\s.*Path\s.*required\s.*the pose script", proc.stdout)
+    assert re.search(r"hold_s\s.*seconds\s.*1\.0\s.*seconds each pose is held", proc.stdout)
     results = [json.loads(m) for m in re.findall(r"^\{\n.*?^\}$", proc.stdout, re.M | re.S)]
     assert [(r["backend"], r["object"]) for r in results] == [("sim", "C22"), ("recorder", None)]
     for r in results:

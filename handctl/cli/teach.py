@@ -92,7 +92,9 @@ def teach(
     option: Annotated[
         list[str] | None,
         typer.Option(
-            "--option", help="KEY=VALUE setting for the modality (repeatable; see its docs)."
+            "--option",
+            help="KEY=VALUE setting for the modality (repeatable; `handctl plugins show NAME` "
+            "lists the keys it takes).",
         ),
     ] = None,
     backend_option: BackendOptionOpt = None,
