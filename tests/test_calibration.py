@@ -4,6 +4,7 @@ the current one measured over the emulated serial line."""
 from __future__ import annotations
 
 import json
+import re
 import statistics
 from pathlib import Path
 
@@ -669,3 +670,66 @@ def test_known_current_is_one_servos_and_a_gang_takes_its_total(tmp_path: Path) 
     r = run(*common, "--hand-id", "lab", "--port", "none", "--known-current", "0.7",
             "--known-current", "0.8", cwd=tmp_path)  # fmt: skip
     assert r.returncode == 2 and "given twice" in r.stderr
+
+
+def _pushing(emu: Emulator, extra_a: dict[str, float], monkeypatch: pytest.MonkeyPatch) -> None:
+    """The emulated servos draw ``extra_a`` more (A) per motor while powered: what a finger
+    held open against something (or an idle current unlike the profile's) draws."""
+    assert emu.hand is not None
+    servos = emu.hand.sim.servos
+    plain = servos.current_a
+    names = list(emu.profile.motor_names)
+
+    def current_a(load_nm):  # type: ignore[no-untyped-def]
+        out = plain(load_nm).copy()
+        for name, extra in extra_a.items():
+            out[names.index(name)] += extra
+        return out
+
+    monkeypatch.setattr(servos, "current_a", current_a)
+
+
+def test_calibrate_current_refuses_a_finger_pushing_on_something_while_open(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The middle finger, held open against the bench, drew 0.25 A more (about 1.3 lb-in):
+    # that was written as its no-load current, so every grasp after took 1.3 lb-in off its
+    # torque and closed it that much harder than its 1.23 lb-in threshold.
+    args = ["calibrate", "current", "--hand-id", "lab-h2", "--samples", "10", "--json"]
+    with Emulator(H2, tmp_path / "hand") as emu:
+        _pushing(emu, {"M": 0.25}, monkeypatch)
+        r = run(*args, "--port", str(emu.link), cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    message = " ".join(r.stderr.split())
+    assert message.startswith("handctl: error: motor M: draws 0.9")
+    assert "more than its MG996R idle at (0.7 A" in message and "pushing on something" in message
+    assert "nothing written" in message
+    assert not (tmp_path / "calibration").exists()
+
+
+def test_calibrate_current_warns_of_a_finger_far_above_its_fellows(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Servos idling at 0.3 A (below the profile's 0.7) and one finger pushing on something at
+    # 0.55 A: below what the profile expects, but 0.25 A above the others.
+    args = ["calibrate", "current", "--hand-id", "lab-h2", "--samples", "10", "--json"]
+    with Emulator(H2, tmp_path / "hand") as emu:
+        _pushing(emu, {"I": -0.4, "M": -0.15, "R": -0.4, "P": -0.4}, monkeypatch)
+        r = run(*args, "--port", str(emu.link), cwd=tmp_path)
+        assert r.returncode == 0, r.stderr
+        assert r.stderr.count("\n") == 1, r.stderr
+        warning = " ".join(r.stderr.split())
+        assert warning.startswith("handctl: warning: motor M: idles at 0.5")
+        assert re.search(r"0\.2[3-7]\d A above the other MG996R motors' 0\.(2[89]|3[01])", warning)
+        assert "recorded as measured" in warning
+        assert json.loads(r.stdout)["current"]["M"]["no_load_current_a"] == pytest.approx(
+            0.55, abs=0.05
+        )
+    # A gain fitted from one known current gives every motor that no-load current, and put
+    # a finger's load (0.15 A here, inside the gain check) in its gain: still seen.
+    with Emulator(H2, tmp_path / "hand") as emu:
+        _pushing(emu, {"M": 0.15}, monkeypatch)
+        r = run(*args, "--port", str(emu.link), "--known-current", "0.7", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stderr.startswith("handctl: warning: motor M: idles at 0.8"), r.stderr
+    assert json.loads(r.stdout)["current"]["M"]["no_load_current_a"] == 0.7

@@ -2,7 +2,8 @@
 
 * :func:`measure_current`: with every servo unpowered (pulses off: the one command that moves
   nothing, so it needs no guard) the sensors read their zero; powered and holding the open
-  hand, with nothing to push against, they read the no-load current. The gain is the
+  hand, with nothing to push against, they read the no-load current (refused when above what
+  the profile's servo idles at, as a finger pushing on something would read). The gain is the
   datasheet's, or comes from a known current (measured with a meter on the idle servo).
 * :func:`thresholds_from_store`: mean and spread of the final torque of each sensed motor over
   the taught grasps in a grasp store where it was active (as the source's Table 5.1 was made
@@ -17,7 +18,7 @@ from __future__ import annotations
 import math
 import statistics
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -104,6 +105,7 @@ def measure_current(
     samples: int = 50,
     known_current_a: float | None = None,
     known_motor_a: Mapping[str, float] | None = None,
+    warn: Callable[[str], None] | None = None,
 ) -> dict[str, CurrentCal]:
     """Zero (V), sensitivity (V/A) and no-load current (A) of every current sensor.
 
@@ -112,6 +114,9 @@ def measure_current(
     servos drawing it instead of taken from the datasheet: ``known_motor_a`` the current
     through a motor's sensor (A; a gang's total), else ``known_current_a`` what one idle
     servo draws (A), times the motor's ganged servos (its sensor carries their sum).
+
+    A motor that draws more than an idle servo should is refused, and one far above its
+    fellows gets a ``warn`` line (see :func:`_check_unloaded`).
     """
     if samples < 5:
         raise CalibrationError(f"--samples {samples}: at least 5 readings are needed")
@@ -139,6 +144,7 @@ def measure_current(
         assert hand.last_sample is not None
         powered.append(hand.last_sample.counts)
     out: dict[str, CurrentCal] = {}
+    datasheet_a: dict[str, float] = {}  # each idle current read at the datasheet gain
     for j, name in enumerate(names):
         # A live Hall sensor's noise (ACS712: about 21 mV peak to peak, several ADC steps)
         # moves its readings, and powering the servos moves them further; one value in every
@@ -183,7 +189,8 @@ def measure_current(
                     f"{base.sensitivity_v_per_a:g} V/A (allowed {GAIN_FIT_RATIO[0]:g} to "
                     f"{GAIN_FIT_RATIO[1]:g} times): give what one idle servo draws, in A (a "
                     "motor of ganged servos takes that times their number), or MOTOR=A with "
-                    "the current through that motor's sensor; nothing written"
+                    "the current through that motor's sensor (or its finger is pushing on "
+                    "something: open the hand clear of everything); nothing written"
                 )
         else:
             sens = base.sensitivity_v_per_a
@@ -193,7 +200,90 @@ def measure_current(
             no_load_current_a=round((idle_v - zero_v) / sens, 4),
             torque_lbin_per_a=base.calibration.torque_lbin_per_a,
         )
+        datasheet_a[name] = (idle_v - zero_v) / base.sensitivity_v_per_a
+    _check_unloaded(profile, out, datasheet_a, warn)
     return out
+
+
+IDLE_MARGIN_OF_THRESHOLD = 0.5
+"""How far above its expected idle current a motor may read, as a fraction of its grasp
+threshold torque (in amperes at its servo's lb-in/A): a no-load current recorded that much
+too high hides that torque from every grasp, which then closes that much harder."""
+
+IDLE_MARGIN_OF_STALL = 0.1
+"""The same for a sensed motor with no threshold: a fraction of its servos' stall torque."""
+
+
+def idle_margin_a(profile: HandProfile, name: str) -> float:
+    """Current (A) above its expected idle current that :func:`measure_current` takes for a
+    load on motor ``name`` (see :data:`IDLE_MARGIN_OF_THRESHOLD`)."""
+    m = profile.motor(name)
+    servo = profile.servos[m.servo]
+    if m.threshold_lbin is not None:
+        lbin = IDLE_MARGIN_OF_THRESHOLD * m.threshold_lbin
+    else:
+        lbin = IDLE_MARGIN_OF_STALL * servo.stall_torque_lbin * m.servos
+    # A gang shares its load, and its summed current rises by load / (one servo's kt).
+    return lbin / servo.torque_lbin_per_a
+
+
+def _check_unloaded(
+    profile: HandProfile,
+    measured: Mapping[str, CurrentCal],
+    datasheet_a: Mapping[str, float],
+    warn: Callable[[str], None] | None,
+) -> None:
+    """Refuse a no-load current that a finger pushing on something (or a servo still moving)
+    explains better than an idle servo; warn of one far above its fellows'.
+
+    A hobby servo reports no position, so whether a finger is really open and free cannot be
+    read; what can is the current: an idle servo draws its no-load current, and a load adds
+    load / kt. Two comparisons, each with :func:`idle_margin_a` of slack:
+
+    * against the profile's servo model (``no_load_current_a``, once per ganged servo):
+      above it, the reading is refused (nothing written). A servo that really idles higher
+      is another servo than the profile says, and the message says to correct the profile.
+    * against the other sensed motors on the same servo model (their median, per servo,
+      when there are at least two others): above it, a warning, since servos of one model
+      idle a little differently and the reading may be true. These are ``datasheet_a``, the
+      idle currents read at the datasheet gain (A): a gain fitted from one known current
+      gives every motor that current as its no-load, and puts a finger's load in its gain.
+    """
+    for name, c in measured.items():
+        m = profile.motor(name)
+        servo = profile.servos[m.servo]
+        expected = servo.no_load_current_a * m.servos
+        excess = c.no_load_current_a - expected
+        if excess > idle_margin_a(profile, name):
+            servos = f"its {m.servos} ganged {m.servo}s" if m.servos > 1 else f"its {m.servo}"
+            raise CalibrationError(
+                f"motor {name}: draws {c.no_load_current_a:.3f} A holding the open hand, "
+                f"{excess:.3f} A more than {servos} idle at ({expected:g} A, the profile's "
+                f"no_load_current_a): a load of about {excess * servo.torque_lbin_per_a:.2g} "
+                "lb-in, as of a finger pushing on something; open the hand clear of "
+                "everything and run again (if it idles so high unloaded, correct "
+                f"[servos.{m.servo}] no_load_current_a in the profile); nothing written"
+            )
+    if warn is None:
+        return
+    per_servo = {n: a / profile.motor(n).servos for n, a in datasheet_a.items()}
+    for name, idle in per_servo.items():
+        m = profile.motor(name)
+        others = [
+            v for n, v in per_servo.items() if n != name and profile.motor(n).servo == m.servo
+        ]
+        if len(others) < 2:
+            continue
+        fellows = statistics.median(others)
+        excess = (idle - fellows) * m.servos
+        if excess > idle_margin_a(profile, name):
+            kt = profile.servos[m.servo].torque_lbin_per_a
+            warn(
+                f"motor {name}: idles at {idle:.3f} A per servo, {excess:.3f} A above the "
+                f"other {m.servo} motors' {fellows:.3f} A (a load of about "
+                f"{excess * kt:.2g} lb-in): if its finger was touching something, run again "
+                "with the hand clear; recorded as measured"
+            )
 
 
 @dataclass(frozen=True)

@@ -209,7 +209,11 @@ def current(
     backend.open()
     try:
         measured = measure_current(
-            backend, samples=samples, known_current_a=every_a, known_motor_a=motor_a
+            backend,
+            samples=samples,
+            known_current_a=every_a,
+            known_motor_a=motor_a,
+            warn=output.warn,
         )
     except OSError as exc:
         raise HandctlError(f"lost the hand during calibration: {exc}; nothing written") from None
