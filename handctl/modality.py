@@ -434,49 +434,13 @@ def _blame_modality(modality: Modality) -> Iterator[None]:
         ) from exc
 
 
-@contextlib.contextmanager
-def _blame_backend(ctx: ModalityContext) -> Iterator[None]:
-    """Within (the host sending, stepping, grasping): an exception whose traceback runs
-    through a plugin backend's own code is that backend's failure, named with its
-    distribution; an OSError from handctl's own backends is the link to the hand lost (a
-    serial hand unplugged, its watchdog tripped: HandLinkError). Anything else is handctl's
-    own bug and keeps its traceback."""
-    try:
-        yield
-    except HandctlError:
-        raise
-    except Exception as exc:
-        from handctl.plugins import describe, one_line
+def _blame_backend(ctx: ModalityContext) -> contextlib.AbstractContextManager[None]:
+    """Within (the host sending, stepping, grasping): a plugin backend's exception names the
+    backend (see :func:`handctl.plugins.backend_failures`)."""
+    from handctl.plugins import backend_failures
 
-        if _raised_in(exc, _plugin_modules(ctx.backend)):
-            name = ctx.backend_name or getattr(ctx.backend, "name", "")
-            label = describe("backend", name=name)
-            raise HandctlError(f"{label} failed during the session: {one_line(exc)}") from exc
-        if isinstance(exc, OSError):
-            raise HandctlError(f"lost the hand during the session: {exc}") from exc
-        raise
-
-
-def _plugin_modules(backend: HandBackend) -> set[str]:
-    """The modules of the backend's classes that are not handctl's own (nor the standard
-    library's ABC machinery): where a plugin backend's code lives."""
-    return {
-        module
-        for cls in type(backend).__mro__
-        if (module := cls.__module__) not in ("builtins", "abc")
-        and module != "handctl"
-        and not module.startswith("handctl.")
-    }
-
-
-def _raised_in(exc: BaseException, modules: set[str]) -> bool:
-    """Whether a frame of ``exc``'s traceback runs code of one of ``modules``."""
-    tb = exc.__traceback__
-    while tb is not None:
-        if tb.tb_frame.f_globals.get("__name__") in modules:
-            return True
-        tb = tb.tb_next
-    return False
+    name = ctx.backend_name or getattr(ctx.backend, "name", "")
+    return backend_failures(name, ctx.backend, "during the session")
 
 
 ACTIONS = (MotorCommand, OpenHand, Stop, GraspRequest, SaveGrasp, UndoSave, Say, Quit)

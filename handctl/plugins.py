@@ -22,8 +22,9 @@ third-party package never stops the CLI.
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from importlib import metadata
 from typing import TYPE_CHECKING, Any
@@ -199,6 +200,50 @@ def describe(kind: str, obj: Any = None, *, name: str | None = None) -> str:
             return f"{kind} {info.name!r} (from {info.distribution} {info.version})"
     shown = name if name is not None else getattr(obj, "name", None) or repr(obj)
     return f"{kind} {shown!r}"
+
+
+@contextlib.contextmanager
+def backend_failures(name: str, backend: HandBackend, when: str) -> Iterator[None]:
+    """Within (code that commands and steps ``backend``, opened as ``name``): an exception
+    whose traceback runs through a plugin backend's own code is one HandctlError naming the
+    backend and its distribution (``backend 'x' (from D V) failed <when>: ...``), whoever
+    called it; an OSError from handctl's own backends is the link to the hand lost (a serial
+    hand unplugged, its watchdog tripped: HandLinkError). Anything else is handctl's own bug
+    and keeps its traceback. A HandctlError passes unchanged."""
+    try:
+        yield
+    except HandctlError:
+        raise
+    except Exception as exc:
+        if _raised_in(exc, _plugin_modules(backend)):
+            raise HandctlError(
+                f"{describe('backend', name=name)} failed {when}: {one_line(exc)}"
+            ) from exc
+        if isinstance(exc, OSError):
+            raise HandctlError(f"lost the hand {when}: {exc}") from exc
+        raise
+
+
+def _plugin_modules(backend: HandBackend) -> set[str]:
+    """The modules of the backend's classes that are not handctl's own (nor the standard
+    library's ABC machinery): where a plugin backend's code lives."""
+    return {
+        module
+        for cls in type(backend).__mro__
+        if (module := cls.__module__) not in ("builtins", "abc")
+        and module != HOST_DISTRIBUTION
+        and not module.startswith(HOST_DISTRIBUTION + ".")
+    }
+
+
+def _raised_in(exc: BaseException, modules: set[str]) -> bool:
+    """Whether a frame of ``exc``'s traceback runs code of one of ``modules``."""
+    tb = exc.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_globals.get("__name__") in modules:
+            return True
+        tb = tb.tb_next
+    return False
 
 
 def _lookup(kind: str, name: str) -> Any:
