@@ -733,3 +733,25 @@ def test_calibrate_current_warns_of_a_finger_far_above_its_fellows(
     assert r.returncode == 0, r.stderr
     assert r.stderr.startswith("handctl: warning: motor M: idles at 0.8"), r.stderr
     assert json.loads(r.stdout)["current"]["M"]["no_load_current_a"] == 0.7
+
+
+def test_calibrate_current_waits_for_the_slowest_servo_to_open_before_reading(
+    tmp_path: Path,
+) -> None:
+    # It read the no-load currents 0.5 s after powering the hand whatever its servos: one
+    # that takes 1 s per 60 deg, left anywhere in its 105 deg by the unpowered readings, was
+    # still moving (drawing more than idle) when they were taken.
+    text = builtin_profiles()["H2"].read_text()
+    slow = tmp_path / "H2-slow.toml"
+    slow.write_text(text.replace("speed_s_per_60deg = 0.17", "speed_s_per_60deg = 1.0"))
+    profile = load_profile(slow)
+    travel_s = 105.0 / 60.0  # the fingers' 0..105 deg at 1 s per 60 deg
+    samples = 5
+    with (
+        Emulator(profile, tmp_path / "hand", line_timing=False) as emu,
+        SerialHand(profile, str(emu.link), pace=False, reply_timeout_s=0.25) as hand,
+    ):
+        start_cycles = hand.cycles
+        measure_current(hand, samples=samples)
+        powered = hand.cycles - start_cycles - samples  # the reset and the settling cycles
+    assert powered * hand.control_period_s >= travel_s

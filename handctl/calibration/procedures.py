@@ -52,6 +52,24 @@ current that wandered between the meter and the measurement, while a current off
 factor of two (one servo's given for a ganged pair, or a pair's for one servo) is refused."""
 
 
+SETTLE_MARGIN_S = 0.25
+"""Time (s) :func:`settle_s` allows past the slowest servo's travel, for it to come to rest
+inside its deadband."""
+
+
+def settle_s(profile: HandProfile) -> float:
+    """How long (s) :func:`measure_current` holds the hand powered and open before it reads
+    the no-load currents: at least 0.5 s, and long enough for the slowest servo to cross its
+    whole range (an unpowered servo may have been left anywhere in it) and its start-up
+    inrush to pass. A servo still moving draws more than an idle one."""
+    travel = max(
+        (m.max_deg - m.min_deg) / profile.servos[m.servo].max_speed_deg_s
+        + profile.servos[m.servo].inrush_s
+        for m in profile.motors
+    )
+    return max(0.5, travel + SETTLE_MARGIN_S)
+
+
 def _known_value(text: str, spec: str) -> float:
     try:
         value = float(text)
@@ -136,7 +154,7 @@ def measure_current(
     ]
     relaxed = [hand.relaxed_sample().counts for _ in range(samples)]
     hand.reset()
-    for _ in range(round(0.5 / hand.control_period_s)):  # let the start-up inrush pass
+    for _ in range(math.ceil(settle_s(profile) / hand.control_period_s)):
         hand.step()
     powered = []
     for _ in range(samples):
