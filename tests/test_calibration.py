@@ -755,3 +755,19 @@ def test_calibrate_current_waits_for_the_slowest_servo_to_open_before_reading(
         measure_current(hand, samples=samples)
         powered = hand.cycles - start_cycles - samples  # the reset and the settling cycles
     assert powered * hand.control_period_s >= travel_s
+
+
+def test_known_current_takes_what_a_meter_shows_in_a_or_ma(tmp_path: Path) -> None:
+    # A meter on a servo's supply shows 700 mA: '--known-current 700mA' was refused
+    args = ["calibrate", "current", "--hand-id", "lab-h2", "--samples", "10", "--json"]
+    with Emulator(H2, tmp_path / "hand") as emu:
+        r = run(*args, "--port", str(emu.link), "--known-current", "700mA", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    for c in json.loads(r.stdout)["current"].values():
+        assert c["sensitivity_v_per_a"] == pytest.approx(0.185, rel=0.1)
+        assert c["no_load_current_a"] == 0.7  # the fit puts the meter's reading there
+    r = run(*args, "--port", "none", "--known-current", "0,7", cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "--known-current '0,7'" in r.stderr and "write the decimal point as '.'" in r.stderr
+    r = run(*args, "--port", "none", "--known-current", "0.7V", cwd=tmp_path)
+    assert r.returncode == 2 and "0.7A or 700mA" in r.stderr

@@ -15,7 +15,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
+import re
 import statistics
 from collections import Counter
 from collections.abc import Callable, Mapping
@@ -32,7 +34,7 @@ from handctl.calibration.model import (
     in_pulse_limits,
 )
 from handctl.profile import HandProfile
-from handctl.units import nm_to_lbin
+from handctl.units import decimal_comma_hint, nm_to_lbin
 
 if TYPE_CHECKING:
     from handctl.hardware.serial.backend import SerialHand
@@ -70,15 +72,24 @@ def settle_s(profile: HandProfile) -> float:
     return max(0.5, travel + SETTLE_MARGIN_S)
 
 
+_CURRENT_UNITS_A = {"": 1.0, "a": 1.0, "ma": 1e-3}
+"""Units a known current may be given in (a meter shows A or mA); a bare number is A."""
+
+
 def _known_value(text: str, spec: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
+    """A current (A) from ``0.7``, ``0.7A`` or ``700mA``; CalibrationError naming ``spec``."""
+    number = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+    match = re.fullmatch(rf"\s*({number})\s*([a-zA-Z]*)\s*", text)
+    value = math.nan
+    if match and match.group(2).lower() in _CURRENT_UNITS_A:
+        with contextlib.suppress(ValueError):
+            # to a nanoampere: 700mA is 0.7 A, not 0.7000000000000001
+            value = round(float(match.group(1)) * _CURRENT_UNITS_A[match.group(2).lower()], 9)
     if not (math.isfinite(value) and value > 0):
         raise CalibrationError(
             f"--known-current {spec!r}: give a current above 0 A (one idle servo's, e.g. "
-            "0.7) or MOTOR=A (the current through that motor's sensor, e.g. T1=1.4)"
+            "0.7, 0.7A or 700mA) or MOTOR=A (the current through that motor's sensor, e.g. "
+            f"I=1.4){decimal_comma_hint(text)}"
         )
     return value
 

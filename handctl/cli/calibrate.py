@@ -171,7 +171,8 @@ def current(
             "idle powered servo draws (a motor of N ganged servos, servos = N in the "
             "profile, takes N x A: its sensor carries their sum); MOTOR=A is the current "
             "through that motor's sensor (a gang's total), for a motor that differs "
-            "(repeatable). Default: the datasheet gain (the profile's sensor model).",
+            "(repeatable). A bare number is amperes; 0.7A and 700mA are taken too. "
+            "Default: the datasheet gain (the profile's sensor model).",
         ),
     ] = None,
     out: OutOpt = None,
