@@ -515,6 +515,24 @@ def test_an_unknown_option_is_a_one_line_error_naming_it_and_nothing_is_saved(tm
         assert store.count() == 0
 
 
+@pytest.mark.parametrize("value", ["-1", "0", "fast", "inf"])
+def test_a_bad_close_speed_is_refused_as_typed_before_the_hand_opens(tmp_path, value):
+    """close_deg_per_s=-1 was refused by the session itself once the hand was open (a serial
+    hand reset for nothing; here the missing port was the error instead), and named the
+    value as the float it became ('-1.0'); it is refused with the other options, as typed."""
+    db = tmp_path / "none.sqlite"
+    args = ("--hand", "H1", "--object", "C22", "--db", str(db))
+    no_port = ("--backend", "serial", "--port", str(tmp_path / "no-such-port"))
+    lines = _teach_without_a_terminal(
+        tmp_path, *args, *no_port, "--option", f"close_deg_per_s={value}"
+    )
+    assert lines == [
+        f"handctl: error: keyboard option close_deg_per_s='{value}': allowed a positive "
+        "number of deg/s"
+    ]
+    assert not db.exists()
+
+
 @pytest.mark.parametrize(
     ("args", "named"),
     [(("--height", "99"), "--height '99'"), (("--diameter", "50mm"), "--diameter '50mm'")],

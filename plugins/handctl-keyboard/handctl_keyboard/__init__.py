@@ -11,10 +11,10 @@ every move passes the profile's safety guard, on the simulated hand and on a ser
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from handctl.errors import HandctlError
 from handctl.modality import Action, Modality, ModalityContext, ModalityOption
 
 if TYPE_CHECKING:
@@ -27,8 +27,17 @@ __version__ = "0.1.0"
 REDRAW_S = 0.1
 """Redraw at least this often (s) while nothing is typed, so readings stay live."""
 
-OPTIONS = ("close_deg_per_s",)
-"""The ``--option KEY=VALUE`` keys the session takes (close_deg_per_s: servo deg/s of "c")."""
+
+def positive_number(text: str) -> float:
+    """``close_deg_per_s`` as typed: a positive, finite number of servo deg/s (the name is
+    the type ``handctl plugins show keyboard`` lists)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError("allowed a positive number of deg/s")
+    return value
 
 
 class KeyboardTeach(Modality):
@@ -40,7 +49,9 @@ class KeyboardTeach(Modality):
     owns_terminal: ClassVar[bool] = True
     option_specs: ClassVar[Mapping[str, ModalityOption] | None] = {
         "close_deg_per_s": ModalityOption(
-            "servo degrees per second the c key closes a finger at", type=float, default=25.0
+            "servo degrees per second the c key closes a finger at",
+            type=positive_number,
+            default=25.0,
         ),
     }
 
@@ -57,22 +68,11 @@ class KeyboardTeach(Modality):
         from handctl_keyboard.state import TeachState
 
         super().start(ctx)
-        # A misspelt option (close_deg_per_sec=10) was ignored without a word, and the
-        # session ran at the default speed.
-        unknown = sorted(set(ctx.options) - set(OPTIONS))
-        if unknown:
-            raise HandctlError(
-                f"unknown keyboard option {unknown[0]!r}; allowed: {', '.join(OPTIONS)}"
-            )
-        raw = ctx.options.get("close_deg_per_s", 25.0)
-        try:
-            self.state = TeachState(
-                ctx.profile, ctx.object, ctx.height_in, close_deg_per_s=float(raw)
-            )
-        except ValueError:
-            raise HandctlError(
-                f"keyboard option close_deg_per_s={raw!r}: allowed a positive number of deg/s"
-            ) from None
+        # The host has checked the options against option_specs before the hand opened
+        # (an unknown key, a speed that is not a positive number): no second check here.
+        self.state = TeachState(
+            ctx.profile, ctx.object, ctx.height_in, close_deg_per_s=ctx.options["close_deg_per_s"]
+        )
         what = (
             f"object {ctx.object.id} at {ctx.height_in:g} in"
             if ctx.object is not None and ctx.height_in is not None
