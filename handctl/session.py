@@ -214,17 +214,21 @@ def auto_teach(
         from handctl.plugins import BackendOptions, open_backend
 
         hand = open_backend(backend, profile, backend_options or BackendOptions(seed=seed, gui=gui))
+    from handctl.plugins import backend_failures
+
     try:
-        return _teach_on(
-            hand,
-            profile,
-            obj,
-            height_in,
-            hold_s=hold_s,
-            mass_kg=mass_kg,
-            friction=friction,
-            progress=progress,
-        )
+        # A plugin backend failing mid-teach is one line naming it, not a traceback.
+        with backend_failures(backend, hand, "while teaching"):
+            return _teach_on(
+                hand,
+                profile,
+                obj,
+                height_in,
+                hold_s=hold_s,
+                mass_kg=mass_kg,
+                friction=friction,
+                progress=progress,
+            )
     finally:
         hand.close()
 
@@ -258,7 +262,7 @@ def grasp(
     ``handctl.backends`` entry-point group. Everything is validated before the hand opens.
     """
     from handctl.control.controllers import CONTROLLERS
-    from handctl.plugins import BackendOptions, backend_factory, open_backend
+    from handctl.plugins import BackendOptions, backend_factory, backend_failures, open_backend
 
     check_graspable(profile, obj, height_in)
     if controller not in CONTROLLERS:
@@ -271,22 +275,25 @@ def grasp(
     # it opened is closed.
     hand = open_backend(backend, profile, options)
     try:
-        return grasp_on(
-            hand,
-            profile,
-            obj,
-            height_in,
-            targets=targets,
-            controller=controller,
-            hold_s=hold_s,
-            shake=shake,
-            snapshot=snapshot,
-            friction=friction,
-            mass_kg=mass_kg,
-            progress=progress,
-            source=source,
-            active=active,
-        )
+        # A plugin backend failing mid-grasp is one line naming it (and its distribution);
+        # an OSError from handctl's own backends is the link lost; anything else is a bug.
+        with backend_failures(backend, hand, "during the grasp"):
+            return grasp_on(
+                hand,
+                profile,
+                obj,
+                height_in,
+                targets=targets,
+                controller=controller,
+                hold_s=hold_s,
+                shake=shake,
+                snapshot=snapshot,
+                friction=friction,
+                mass_kg=mass_kg,
+                progress=progress,
+                source=source,
+                active=active,
+            )
     finally:
         hand.close()
 

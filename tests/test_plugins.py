@@ -204,6 +204,20 @@ def test_a_plugin_backend_failing_mid_session_is_one_line_naming_the_backend(
     assert debug.returncode != 0 and f"in _{fail_in}" in debug.stderr, debug.stderr
 
 
+def test_a_plugin_backend_failing_mid_grasp_is_one_line_naming_the_backend(site, tmp_path):
+    """`handctl grasp --backend badstep` printed the plugin's RuntimeError as a traceback;
+    it is one line naming the backend and its distribution, and nothing is written."""
+    proc = run("grasp", "--hand", "H1", "--object", "C22", "--height", "2.5",
+               "--backend", "badstep", "--angles", "I=40", "--hold", "0",
+               "--trace", "t.png", cwd=tmp_path, env=_env(site))  # fmt: skip
+    line = _one_line_error(proc)
+    assert line == (
+        "handctl: error: backend 'badstep' (from handctl-broken 0.0.1) failed during the "
+        "grasp: RuntimeError: encoder read timed out"
+    ), line
+    assert not (tmp_path / "t.png").exists()
+
+
 def test_a_modality_failing_mid_session_is_one_line_naming_the_modality(site, tmp_path):
     """The other way round: the modality's poll raising on a plugin backend names the
     modality, not the backend."""
