@@ -741,6 +741,41 @@ def test_a_jog_is_a_motor_command_for_the_selected_motor_only():
             TeachState(profile, close_deg_per_s=0.0)
 
 
+def test_a_message_is_cleared_by_the_next_key_that_does_something() -> None:
+    """An error ("no motor 9", an unbound key) stayed on the message line under the jogs
+    and selections after it, as if they had failed too; the next valid key clears it, and
+    one with a message of its own replaces it."""
+    profile = load_profile("H1")
+    with FakeHand(profile) as hand:
+        reading = hand.last_reading
+        state = TeachState(profile)
+        for command in ("jog+1", "next", "select:2", "stop"):
+            state.handle("select:9", reading)
+            assert state.message == "no motor 9: this hand has 5"
+            state.handle(command, reading)
+            assert state.message == ("stopped" if command == "stop" else ""), command
+        state.handle("unbound:F5", reading)
+        state.handle("prev", reading)
+        assert state.message == ""
+
+
+def test_on_screen_a_valid_key_after_an_error_leaves_the_message_line_empty(tmp_path):
+    child = _spawn(tmp_path, "--hand", "H2", "--object", "C22")
+    try:
+        child.expect("q quit")
+        child.send("9")
+        child.expect_exact("> no motor 9: this hand has 8")
+        child.send("k")
+        child.expect(r">  1 I\s+I\s+1\.0 ")
+        # The frame's message line: "> " and clear-to-end-of-line, nothing between.
+        child.expect_exact("> \x1b[K")
+        child.send("q")
+        child.expect(pexpect.EOF)
+    finally:
+        child.close(force=True)
+    assert child.exitstatus == 0
+
+
 def test_a_failed_save_is_on_screen() -> None:
     """The host reports a save the store refused (``save-failed``) and the session goes on;
     the screen says so, or the person would think the grasp was kept."""

@@ -164,8 +164,12 @@ class TeachState:
 
     # -- input ---------------------------------------------------------------------------
     def handle(self, command: str, reading: HandReading) -> list[Action]:
-        """Actions for one key command (see :mod:`handctl_keyboard.keys`)."""
+        """Actions for one key command (see :mod:`handctl_keyboard.keys`). The message
+        line answers the last key: any command clears it, and says its own if it has one."""
         motors = self.profile.motors
+        # "no motor 9" stayed on screen under every jog and selection after it, as if each
+        # had failed too.
+        self.message = ""
         if command == "next":
             self.selected = (self.selected + 1) % len(motors)
         elif command == "prev":
