@@ -350,6 +350,14 @@ class _Foreign:
         ("foreign-object", "not a readable handctl model"),
         ("bad-shape", "damaged handctl model: W1"),
         ("future", "format version 99"),
+        # Each damaged field is named (a bad one said 'bad field invalid literal for int()').
+        ("bad-hidden", "damaged handctl model (field 'hidden': invalid literal for int()"),
+        ("no-seed", "damaged handctl model (no field 'seed')"),
+        ("no-x-min", "damaged handctl model (field 'scaling' has no 'x_min')"),
+        ("motors-a-number", "damaged handctl model (field 'motors': int, not a list of names)"),
+        ("no-ab1", "damaged handctl model (no field 'weights.ab1')"),
+        ("nan-b2", "damaged handctl model: non-finite values in b2"),
+        ("no-meta", "damaged handctl model (no field 'meta')"),
     ],
 )
 def test_corrupt_or_foreign_model_file_is_one_line(
@@ -368,14 +376,29 @@ def test_corrupt_or_foreign_model_file_is_one_line(
     else:
         state = h2_model.to_state()
         state["weights"] = {k: torch.from_numpy(v.copy()) for k, v in state["weights"].items()}
+        meta, weights = state["meta"], state["weights"]
         if content == "bad-shape":
-            state["weights"]["W1"] = torch.zeros(2, 2, dtype=torch.float64)
-        else:
+            weights["W1"] = torch.zeros(2, 2, dtype=torch.float64)
+        elif content == "future":
             state["format_version"] = 99
+        elif content == "bad-hidden":
+            meta["hidden"] = "x"
+        elif content == "no-seed":
+            del meta["seed"]
+        elif content == "no-x-min":
+            del meta["scaling"]["x_min"]
+        elif content == "motors-a-number":
+            meta["motors"] = 3
+        elif content == "no-ab1":
+            del weights["ab1"]
+        elif content == "nan-b2":
+            weights["b2"][0] = float("nan")
+        else:
+            del state["meta"]
         torch.save(state, path)
-    with pytest.raises(HandctlError, match=message) as err:
+    with pytest.raises(HandctlError) as err:
         Predictor.load(path, h2)
-    assert "\n" not in str(err.value)
+    assert message in str(err.value) and "\n" not in str(err.value)
     with pytest.raises(HandctlError, match="does not exist"):
         Predictor.load(tmp_path / "missing.pt", h2)
 

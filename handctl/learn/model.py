@@ -15,6 +15,7 @@ touches the object). See docs/network.md.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -244,36 +245,59 @@ class GraspModel:
                 f"{source} has model format version {version!r}; this handctl reads version "
                 f"{FORMAT_VERSION} (retrain the model)"
             )
+        damaged = f"{source} is a damaged handctl model"
         meta, weights = state.get("meta"), state.get("weights")
-        if not isinstance(meta, dict) or not isinstance(weights, dict):
-            raise ModelError(f"{source} is a damaged handctl model (no meta or weights)")
-        try:
-            model = cls(
-                hand=str(meta["hand"]),
-                profile_digest=str(meta["profile_digest"]),
-                kind=str(meta["kind"]),
-                hidden=int(meta["hidden"]),
-                iterations=int(meta["iterations"]),
-                optimizer=str(meta["optimizer"]),
-                learning_rate=float(meta["learning_rate"]),
-                seed=int(meta["seed"]),
-                inputs=tuple(str(v) for v in meta["inputs"]),
-                motors=tuple(str(v) for v in meta["motors"]),
-                scaling=Scaling.from_json(meta["scaling"]),
-                weights={k: np.asarray(weights[k], np.float64) for k in _ALL_KEYS},
-                activation_motors=tuple(str(v) for v in meta["activation_motors"]),
-                activation_hidden=int(meta["activation_hidden"]),
-                activation_iterations=int(meta["activation_iterations"]),
-                activation_optimizer=str(meta["activation_optimizer"]),
-                training_sha256=str(meta["training_sha256"]),
-                n_train=int(meta["n_train"]),
-                train_objects=tuple(str(v) for v in meta["train_objects"]),
-                metrics=dict(meta.get("metrics") or {}),
-                handctl_version=str(meta.get("handctl_version", "")),
-                created_at=str(meta.get("created_at", "")),
-            )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ModelError(f"{source} is a damaged handctl model (bad field {exc})") from None
+        for name, table in (("meta", meta), ("weights", weights)):
+            if not isinstance(table, dict):
+                got = "no field" if table is None else "not a table: field"
+                raise ModelError(f"{damaged} ({got} {name!r})")
+        assert isinstance(meta, dict) and isinstance(weights, dict)  # for mypy
+
+        def read(name: str, convert: Callable[[Any], Any], table: dict[str, Any] = meta) -> Any:
+            """``table[name]`` converted; a missing or malformed one is named in the error
+            (it said 'bad field invalid literal for int()', naming no field)."""
+            where = name if table is meta else f"weights.{name}"
+            if name not in table:
+                raise ModelError(f"{damaged} (no field {where!r})")
+            try:
+                return convert(table[name])
+            except KeyError as exc:  # inside the field: scaling without x_min
+                raise ModelError(f"{damaged} (field {where!r} has no {exc})") from None
+            except (TypeError, ValueError, AttributeError) as exc:
+                raise ModelError(f"{damaged} (field {where!r}: {exc})") from None
+
+        def names(value: Any) -> tuple[str, ...]:
+            if not isinstance(value, list | tuple):
+                raise TypeError(f"{type(value).__name__}, not a list of names")
+            return tuple(str(v) for v in value)
+
+        def optional(name: str, convert: Callable[[Any], Any], default: Any) -> Any:
+            return read(name, convert) if name in meta else default
+
+        model = cls(
+            hand=read("hand", str),
+            profile_digest=read("profile_digest", str),
+            kind=read("kind", str),
+            hidden=read("hidden", int),
+            iterations=read("iterations", int),
+            optimizer=read("optimizer", str),
+            learning_rate=read("learning_rate", float),
+            seed=read("seed", int),
+            inputs=read("inputs", names),
+            motors=read("motors", names),
+            scaling=read("scaling", Scaling.from_json),
+            weights={k: read(k, lambda w: np.asarray(w, np.float64), weights) for k in _ALL_KEYS},
+            activation_motors=read("activation_motors", names),
+            activation_hidden=read("activation_hidden", int),
+            activation_iterations=read("activation_iterations", int),
+            activation_optimizer=read("activation_optimizer", str),
+            training_sha256=read("training_sha256", str),
+            n_train=read("n_train", int),
+            train_objects=read("train_objects", names),
+            metrics=optional("metrics", lambda v: dict(v or {}), {}),
+            handctl_version=optional("handctl_version", str, ""),
+            created_at=optional("created_at", str, ""),
+        )
         model._check_shapes(source)
         return model
 
@@ -311,10 +335,11 @@ class GraspModel:
         scaled = (self.scaling.x_min, self.scaling.x_max, self.scaling.y_min, self.scaling.y_max)
         if [len(v) for v in scaled] != [n_in, n_in, m, m]:
             problems.append("scaling does not match inputs and motors")
-        if not all(np.isfinite(w).all() for w in self.weights.values()) or not all(
-            math.isfinite(v) for part in scaled for v in part
-        ):
-            problems.append("non-finite weights or scaling")
+        bad_values = [k for k, w in self.weights.items() if not np.isfinite(w).all()]
+        if not all(math.isfinite(v) for part in scaled for v in part):
+            bad_values.append("scaling")
+        if bad_values:
+            problems.append(f"non-finite values in {', '.join(bad_values)}")
         if problems:
             raise ModelError(f"{source} is a damaged handctl model: {'; '.join(problems)}")
 
