@@ -184,7 +184,11 @@ def test_empty_small_or_untested_data_sets_are_one_line(tmp_path: Path) -> None:
     only_train = _small_store(tmp_path / "train.sqlite", 12)
     proc = run("sweep", "--hand", "H2", "--db", only_train, "--hidden", "2", "--iterations",
                "100", cwd=tmp_path)  # fmt: skip
-    one_line_error(proc, "needs test grasps")
+    one_line_error(proc, "needs test grasps", f"none are in {only_train} ")
+    # The sweep's too-small training set names the store, as train's does.
+    proc = run("sweep", "--hand", "H2", "--db", small, "--hidden", "2", "--iterations", "100",
+               cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, f"{small}: the training set (role train)", "has 4 grasp(s); at least 6")
     proc = run("train", "--hand", "H2", "--db", only_train, "--out", str(tmp_path / "m.txt"),
                cwd=tmp_path)  # fmt: skip
     one_line_error(proc, "--out", ".pt")

@@ -357,7 +357,7 @@ def sweep(
     from handctl.learn import network
 
     opt = network.check_optimizer(optimizer or network.default_optimizer(kind))
-    network.check_sweep_data(data.train, data.test)
+    network.check_sweep_data(data.train, data.test, db=data.db)
     with out.progress(f"sweeping {len(sizes) * len(checkpoints)} architectures") as progress:
         result = network.sweep(
             data.train,

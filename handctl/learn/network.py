@@ -516,13 +516,15 @@ class SweepResult:
     n_train: int = 0
 
 
-def check_sweep_data(train: GraspArrays, test: GraspArrays) -> None:
-    check_training_set(train)
+def check_sweep_data(train: GraspArrays, test: GraspArrays, *, db: str | None = None) -> None:
+    """Refuse, in one line, a sweep with too few training grasps or no test grasps; ``db``
+    names the store they came from (the user's --db or the default one) in the message."""
+    check_training_set(train, what=f"{db}: the training set (role train)" if db else "training set")
     if len(test) == 0:
         raise HandctlError(
             f"the sweep needs test grasps (role 'test', the source's C22, S1, S6) for a "
-            f"{train.kind} network; none are in the data set (generate them with `handctl "
-            "dataset generate`)"
+            f"{train.kind} network; none are in {db or 'the data set'} (generate them with "
+            "`handctl dataset generate`)"
         )
 
 
