@@ -406,6 +406,36 @@ def test_voice_run_of_wav_files_drives_a_serial_hand_without_losing_it(
     assert data["final_angles_deg"] == pytest.approx(_clamped(60.0))
 
 
+def test_voice_run_of_wav_files_shows_a_progress_bar_on_a_terminal_but_not_with_json(
+    tmp_path: Path, synth: C.Synthesizer
+) -> None:
+    """Each WAV is decoded for a second or so as the session reaches it, and a long list ran
+    with nothing on screen until the table; a bar on stderr (as `voice recognize` and the
+    other long commands have) moves with the audio decoded. --json shows none."""
+    import pexpect
+
+    sp = C.TEST_SPEAKERS[0]
+    clips = [synth.speech(t, sp, C.RENDITIONS[0]) for t in ("close hand", "open hand")]
+    args = [a for clip in clips for a in ("--wav", str(clip))]
+    shown = {}
+    for mode in ((), ("--json",)):
+        child = pexpect.spawn(
+            _handctl()[0], [*_handctl()[1:], "voice", "run", "--hand", "H2", *args, *mode],
+            env={**os.environ, "HANDCTL_DATA_DIR": str(tmp_path / "data")},
+            cwd=str(tmp_path), encoding="utf-8", dimensions=(30, 120), timeout=120,
+        )  # fmt: skip
+        try:
+            child.expect(pexpect.EOF)
+        finally:
+            child.close(force=True)
+        assert child.exitstatus == 0, child.before
+        shown[mode] = child.before
+    assert "decoding 2 WAV files" in shown[()] and "100%" in shown[()], shown[()][-500:]
+    assert "open hand" in shown[()].split("100%")[-1]  # the table after the bar
+    assert "decoding" not in shown[("--json",)] and "%" not in shown[("--json",)]
+    assert json.loads(shown[("--json",)])["commands"][1]["action"] == "open hand"
+
+
 def _attempt(
     speaker: C.Speaker,
     said: VoiceCommand | None,

@@ -6,6 +6,7 @@ thin: they check their inputs, then call the recogniser or :func:`handctl.modali
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -214,13 +215,16 @@ def run(
         pace=pace,
     )
     ids = _catalog_ids()
+    sizes: list[int] = []
     if wav:
         from handctl_voice.recognizer import read_wav
 
         for f in wav:
             # a bad file fails in one line before the hand is opened
-            _warn_if_long(out, f, read_wav(f))
-        source = _wav_source(wav, ids, threshold, mllr)
+            samples = read_wav(f)
+            _warn_if_long(out, f, samples)
+            sizes.append(len(samples))
+        source = None  # made with the progress bar it moves, below
     elif mic:
         source = _mic_source(ids, threshold, mllr)
     elif text:
@@ -242,33 +246,39 @@ def run(
     }
     modality = VoiceCommands()
     hand_io = open_backend(backend_name, profile, options)
+    # WAV files are decoded (a second or so each) as the session reaches them: a bar on
+    # stderr shows how far it is (none with --json, for typed lines or a microphone).
+    bar = out.progress(f"decoding {len(sizes)} WAV files") if wav else contextlib.nullcontext(None)
     try:
-        events: list[dict[str, Any]] = []
+        with bar as progress:
+            if wav:
+                source = _wav_source(wav, sizes, ids, threshold, mllr, progress)
+            events: list[dict[str, Any]] = []
 
-        def emit(kind: str, data: Any) -> None:
-            events.append({"event": kind, **dict(data)})
-            if not json_out:
-                out.note(f"[bold]{kind}[/]: {data.get('text', '') or dict(data)}")
+            def emit(kind: str, data: Any) -> None:
+                events.append({"event": kind, **dict(data)})
+                if not json_out:
+                    out.note(f"[bold]{kind}[/]: {data.get('text', '') or dict(data)}")
 
-        ctx = ModalityContext(
-            profile=profile,
-            backend=hand_io,
-            emit=emit,
-            backend_name=backend_name,  # a saved grasp records the backend it was taught on
-            options={
-                "source": source,
-                "confirm": confirm,
-                "confirm_threshold": applied["confirm_threshold"],
-                "scripted": not mic,
-            },
-        )
-        try:
-            report = run_modality(modality, ctx, realtime=mic)
-        except KeyboardInterrupt:
-            # Ctrl-C is how a live (--mic) session ends, and may end a scripted one: what
-            # was heard and done so far is still the result (a grasp cut short is not).
-            report = None
-        final = {n: round(r.command_deg, 2) for n, r in hand_io.last_reading.motors.items()}
+            ctx = ModalityContext(
+                profile=profile,
+                backend=hand_io,
+                emit=emit,
+                backend_name=backend_name,  # a saved grasp records the backend it was taught on
+                options={
+                    "source": source,
+                    "confirm": confirm,
+                    "confirm_threshold": applied["confirm_threshold"],
+                    "scripted": not mic,
+                },
+            )
+            try:
+                report = run_modality(modality, ctx, realtime=mic)
+            except KeyboardInterrupt:
+                # Ctrl-C is how a live (--mic) session ends, and may end a scripted one: what
+                # was heard and done so far is still the result (a grasp cut short is not).
+                report = None
+            final = {n: round(r.command_deg, 2) for n, r in hand_io.last_reading.motors.items()}
     finally:
         hand_io.close()
     data = {
@@ -354,17 +364,30 @@ def _text_source(lines: Any, ids: list[str]) -> Any:
 
 
 def _wav_source(
-    files: list[Path], ids: list[str], threshold: float | None, mllr: Path | None
+    files: list[Path],
+    sizes: list[int],
+    ids: list[str],
+    threshold: float | None,
+    mllr: Path | None,
+    progress: Callable[[float], None] | None = None,
 ) -> Any:
+    """The session's source of what was heard in ``files`` (``sizes``: their lengths in
+    samples), moving ``progress`` (0..1) by the audio decoded, as ``voice recognize``."""
     from handctl_voice import Heard
     from handctl_voice.worker import RecognizerProcess
+
+    total = float(sum(sizes)) or 1.0
 
     def gen() -> Iterator[Heard]:
         # Decoded in a child process: in this one, each decode would hold the GIL long
         # enough to stall the control loop (handctl_voice.worker).
         with RecognizerProcess(ids, threshold=threshold, mllr=mllr) as rec:
-            for f in files:
+            done = 0
+            for f, size in zip(files, sizes, strict=True):
                 r = rec.recognize_file(f)
+                done += size
+                if progress is not None:
+                    progress(done / total)
                 yield Heard(str(f), r.command, r.text, r.confidence, r.candidate)
 
     return gen
