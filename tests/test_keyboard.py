@@ -356,6 +356,36 @@ def test_keys_the_session_does_not_know_do_nothing_and_esc_alone_quits(tmp_path)
     assert "H2 keyboard session on sim:" in child.before and "Traceback" not in child.before
 
 
+def test_an_arrow_key_whose_sequence_comes_in_parts_is_still_one_key(tmp_path):
+    """A slow link delivers Up's ESC [ and its A in two reads, further apart than the 50 ms
+    a lone Esc waits: it was read as "key Alt+[ does nothing" and then 'A' as a key of its
+    own, and Ctrl+Up's 1;5A as keys too (its 1 and 5 selected motors). The parts are put
+    together; Esc alone still quits."""
+    child = _spawn(tmp_path, "--hand", "H2", "--object", "C22")
+    try:
+        child.expect("q quit")
+        for first, rest, expect in [
+            ("\x1b[", "A", r">  1 I\s+I\s+1\.0 "),  # Up
+            ("\x1bO", "A", r">  1 I\s+I\s+2\.0 "),  # Up in application mode
+            ("\x1b[1;", "5A", r"> key Ctrl\+Up does nothing here"),
+            ("\x1b[", "C", r">  2 M\s+M\s+0\.0 "),  # Right: the next motor
+        ]:
+            child.send(first)
+            time.sleep(0.2)  # the rest arrives 200 ms later
+            child.send(rest)
+            child.expect(expect)
+        child.send("k")  # still motor 2: no digit of Ctrl+Up's selected one
+        child.expect(r">  2 M\s+M\s+1\.0 ")
+        child.send("\x1b[")  # Alt+[ is such a beginning and no more: named once it waited
+        child.expect_exact("> key Alt+[ does nothing here")
+        child.send("\x1b")
+        child.expect(pexpect.EOF)
+    finally:
+        child.close(force=True)
+    assert child.exitstatus == 0
+    assert "'A' does nothing" not in child.before
+
+
 def test_a_40x10_terminal_shows_keys_message_and_selected_motor_and_resizing_redraws(tmp_path):
     """A small terminal (40 x 10) still shows the message line, a key list with quit and the
     selected motor's row (the key help, the messages and motors 7-8 of H2 were cut off the

@@ -14,6 +14,7 @@ import signal
 import sys
 import termios
 import threading
+import time
 import warnings
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, TextIO
@@ -23,6 +24,7 @@ from handctl_keyboard.keys import command_for, describe, help_items
 
 if TYPE_CHECKING:
     from blessed import Terminal
+    from blessed.keyboard import Keystroke
 
     from handctl_keyboard.state import MotorView
 
@@ -190,7 +192,9 @@ class Screen:
 
     def __init__(self) -> None:
         stream = _tty_stream()
-        from blessed import Terminal  # only once a session starts: discovery stays light
+        # Only once a session starts: plugin discovery stays light.
+        from blessed import Terminal
+        from blessed.keyboard import get_keyboard_codes, get_keyboard_sequences
 
         with warnings.catch_warnings():
             # An unknown TERM is a warning of several lines from curses; the check below
@@ -212,6 +216,15 @@ class Screen:
         """Signal handlers to put back when the session ends."""
         self._modes: contextlib.ExitStack | None = None
         """The terminal's session modes (full screen, cbreak, hidden cursor) while taken."""
+        self._keymap = get_keyboard_sequences(self.term)
+        self._keycodes = get_keyboard_codes()
+        """blessed's key sequences and names, to name a sequence that came in parts."""
+        self._partial: str | None = None
+        """An escape sequence begun and not yet whole (ESC, then what came of the rest)."""
+        self._partial_since = 0.0
+        """When ``_partial`` began (s, time.monotonic)."""
+        self._held: Keystroke | None = None
+        """A key read while completing ``_partial`` that was not part of it: read next."""
 
     def __enter__(self) -> Screen:
         self._take_terminal()
@@ -268,41 +281,75 @@ class Screen:
 
     def commands(self) -> list[str]:
         """Key commands typed since the last call (never waits longer than ``ESC_DELAY_S``);
-        a key bound to nothing gives ``unbound:NAME``, so the screen can say so."""
+        a key bound to nothing gives ``unbound:NAME``, so the screen can say so.
+
+        An escape sequence whose first characters came without the rest (a slow link, ssh
+        over a busy network) is kept across calls until its final character, for at most
+        ``SEQUENCE_WAIT_S``: it was read as Esc [ (a key doing nothing) and then its letters
+        as keys of their own. Nothing waits for it: the control loop goes on meanwhile."""
         out: list[str] = []
         while True:
-            key = self.term.inkey(timeout=0, esc_delay=ESC_DELAY_S)
+            if self._partial is not None:
+                waited = time.monotonic() - self._partial_since
+                if not self._read_tail() and waited < SEQUENCE_WAIT_S:
+                    return out  # the rest of it, and the keys after it, at the next call
+                out.append(self._sequence_command(self._partial))
+                self._partial = None
+                continue
+            key = self._held or self.term.inkey(timeout=0, esc_delay=ESC_DELAY_S)
+            self._held = None
             if not key:
                 return out
             text = str(key)
             if key.code == self.term.KEY_ESCAPE:
                 # Esc alone quits; Esc with more already typed behind it is the start of a
-                # sequence blessed does not know (Ctrl/Shift+arrow, Alt+letter). That ended
-                # the session (as Esc), and its digits selected motors: skip it whole.
+                # sequence blessed does not know (Ctrl/Shift+arrow, Alt+letter), or of one
+                # whose rest has not arrived yet. That ended the session (as Esc), and its
+                # digits selected motors: it is read whole, as one key.
                 after = self.term.inkey(timeout=0, esc_delay=ESC_DELAY_S)
                 if after:
-                    text += self._skip_sequence(str(after))
-                    out.append(f"unbound:{describe(None, text)}")
+                    self._partial = text + str(after)
+                    self._partial_since = time.monotonic()
                     continue
             name = key.name if key.is_sequence else None
             cmd = command_for(name, text)
             out.append(cmd if cmd is not None else f"unbound:{describe(name, text)}")
 
-    def _skip_sequence(self, first: str) -> str:
-        """Read the rest of an escape sequence whose ESC and ``first`` character were read
-        (ECMA-48: CSI ``[`` parameters and intermediates up to a final byte @ to ~, SS3 ``O``
-        and one character, else the one character Alt sent with ESC); the characters after
-        ESC, ``first`` included."""
-        text = first
-        if first == "[":
-            for _ in range(CSI_MAX_CHARS):
-                ch = str(self.term.inkey(timeout=0, esc_delay=ESC_DELAY_S))
-                text += ch
-                if not ch or "@" <= ch[-1] <= "~":
-                    break
-        elif first == "O":
-            text += str(self.term.inkey(timeout=0, esc_delay=ESC_DELAY_S))
-        return text
+    def _read_tail(self) -> bool:
+        """Read what has arrived of the escape sequence begun in ``_partial`` (ESC and the
+        character after it); True once it is whole: ECMA-48's CSI ``[`` parameters and
+        intermediates up to a final byte @ to ~, SS3 ``O`` and one character, else the one
+        character Alt sent with ESC. A key that cannot be part of it ends it and is kept
+        (``_held``) to be read next, as itself."""
+        assert self._partial is not None
+        lead = self._partial[1]
+        if lead not in "[O" or len(self._partial) > 2 + CSI_MAX_CHARS:
+            return True
+        if lead == "O" and len(self._partial) > 2:
+            return True
+        if lead == "[" and len(self._partial) > 2 and "@" <= self._partial[-1] <= "~":
+            return True
+        while True:
+            key = self.term.inkey(timeout=0, esc_delay=ESC_DELAY_S)
+            if not key:
+                return False
+            ch = str(key)
+            if key.is_sequence or len(ch) != 1 or not " " <= ch <= "~":
+                self._held = key  # an Esc, a control character or a key of its own
+                return True
+            self._partial += ch
+            if lead == "O" or "@" <= ch <= "~" or len(self._partial) > 2 + CSI_MAX_CHARS:
+                return True
+
+    def _sequence_command(self, text: str) -> str:
+        """The command of a whole escape sequence read in parts (``KEY_UP`` for ESC [ A, as
+        blessed names it when it comes in one piece), else ``unbound:NAME``."""
+        from blessed.keyboard import resolve_sequence
+
+        key = resolve_sequence(text, self._keymap, self._keycodes)
+        name = key.name if key.is_sequence and len(str(key)) == len(text) else None
+        cmd = command_for(name, text) if name is not None else None
+        return cmd if cmd is not None else f"unbound:{describe(name, text)}"
 
     def draw(self, lines: Sequence[str], selected_row: int) -> None:
         """Redraw in place (no clear, so no flicker); the selected motor's row in reverse."""
@@ -332,6 +379,11 @@ together; blessed's default, 0.35 s, stalled the control loop that long on every
 
 CSI_MAX_CHARS = 32
 """At most this many characters are read as one unknown control sequence's tail."""
+
+SEQUENCE_WAIT_S = 0.5
+"""How long an escape sequence begun (ESC and ``[`` or ``O`` came) waits for the rest of it
+(s), as tmux's escape-time does; a lone Esc is told by ``ESC_DELAY_S`` alone and never waits
+this long. Only Alt+[ and Alt+O, which are such a beginning and no more, wait it out."""
 
 EXIT_SIGNALS = tuple(
     s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s
