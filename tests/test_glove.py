@@ -947,6 +947,32 @@ def test_glove_grasp_with_training_data_without_sizes_says_so_before_the_session
     one_line_error(proc, "no diameter_mm for its sphere grasps", "at least 3")
 
 
+def test_glove_grasp_sizes_a_shape_trained_on_two_diameters_by_its_closest_grasp(
+    tmp_path: Path,
+):
+    """Training spheres of two sizes (55 and 75 mm) gave the diameter regressor a line
+    through two points, and glove grasp sized every sphere on it (diameters no grasp was
+    trained on, or past both) without a word, where evaluate warned. Fewer than 3 sizes of a
+    shape are not regressed: the closest training grasp's diameter is used, and said."""
+    samples = _small_set()
+    spheres = np.array([s == "sphere" for s in samples.shape])
+    samples.diameter_mm[spheres] = np.where(samples.diameter_mm[spheres] < 70, 55.0, 75.0)
+    path = tmp_path / "two-sizes.csv"
+    path.write_text(samples.to_csv())
+    proc = run("glove", "grasp", "--data", str(path), "--simulate", "S4", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    assert got["sizing"] == {"cylinder": "regressed", "sphere": "nearest training grasp"}
+    assert got["recognised"]["shape"] == "sphere"
+    assert got["recognised"]["diameter_mm"] in (55.0, 75.0)
+    warned = [ln for ln in proc.stderr.splitlines() if "warning" in ln]
+    assert warned == [
+        "handctl: warning: the training sphere grasps give 2 different diameter_mm values "
+        "(55, 75 mm), too few to regress a diameter from (at least 3): a recognised sphere "
+        "is given the diameter of the training sphere grasp closest to its reading"
+    ]
+
+
 def test_grasp_help_names_every_controller():
     from handctl.control.controllers import CONTROLLERS
 

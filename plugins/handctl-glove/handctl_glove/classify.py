@@ -176,13 +176,11 @@ MIN_DIAMETERS = 3
 """Different training diameters of a shape its diameter error is reported for."""
 
 
-def _sized_shapes(
-    recognizer: GloveRecognizer, train: GloveSamples, tests: dict[str, GloveSamples]
-) -> tuple[list[str], str | None]:
-    """The shapes whose diameter error means something (a regressor, learnt from at least
-    :data:`MIN_DIAMETERS` different sizes), and a sentence on what the error leaves out."""
+def training_diameters(train: GloveSamples) -> dict[str, list[float]]:
+    """The different ``diameter_mm`` values (mm, to 0.01 mm, ascending) of the labelled
+    grasps of each shape in ``train``: how many sizes a shape's regressor learns from."""
     rows = train.labelled_grasps()
-    sizes = {
+    return {
         shape: sorted(
             {
                 round(float(d), 2)
@@ -192,6 +190,14 @@ def _sized_shapes(
         )
         for shape in SHAPES
     }
+
+
+def _sized_shapes(
+    recognizer: GloveRecognizer, train: GloveSamples, tests: dict[str, GloveSamples]
+) -> tuple[list[str], str | None]:
+    """The shapes whose diameter error means something (a regressor, learnt from at least
+    :data:`MIN_DIAMETERS` different sizes), and a sentence on what the error leaves out."""
+    sizes = training_diameters(train)
     sized = [sh for sh in SHAPES if sh in recognizer.regressors and len(sizes[sh]) >= MIN_DIAMETERS]
     parts = []
     unsized = [sh for sh in SHAPES if sh not in sized]

@@ -22,6 +22,7 @@ from handctl.errors import HandctlError
 if TYPE_CHECKING:
     from rich.console import Console
 
+    from handctl_glove.classify import GloveRecognizer
     from handctl_glove.data import GloveCalibration, GloveSamples
     from handctl_glove.sources import GloveSource
 
@@ -674,16 +675,7 @@ def grasp_cmd(
         recognizer = GloveRecognizer.fit(
             training.select([s != "" for s in training.shape]), seed=seed
         )
-        from handctl_glove.data import SHAPES
-
-        unsized = [shape for shape in SHAPES if shape not in recognizer.regressors]
-        if unsized:
-            # Found only when the glove recognised that shape, after the hand was opened.
-            raise HandctlError(
-                f"the training data gives no diameter_mm for its {' and '.join(unsized)} "
-                "grasps (at least 3 of each shape are needed): glove grasp sizes the object "
-                "it recognises"
-            )
+        sizing = _size_few_diameters_by_nearest(recognizer, training, output)
         cal = cal_file or _calibration(source)
         if recognizer.calibrated and cal is None:
             # Said now, before the hand is opened (a serial hand is reset by that): it was
@@ -706,8 +698,59 @@ def grasp_cmd(
         )
     finally:
         source.close()
+    result["sizing"] = sizing
     result["glove"] = {"readings": mod.readings, "source": kind.lstrip("-"), **source.stats()}
     output.result(result, lambda c: _render_grasp(c, result, grasp, profile))
+
+
+def _size_few_diameters_by_nearest(
+    recognizer: GloveRecognizer, training: GloveSamples, output: Output
+) -> dict[str, str]:
+    """How ``glove grasp`` sizes each shape it may recognise, per shape: ``regressed`` (the
+    source's network, learnt from at least ``MIN_DIAMETERS`` different training diameters),
+    else ``nearest training grasp`` (the diameter of the labelled training grasp of that
+    shape whose features are closest, standardised: always one of the sizes trained on),
+    with a warning; HandctlError for a shape with no diameter_mm at all."""
+    import numpy as np
+    from sklearn.neighbors import KNeighborsRegressor
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    from handctl_glove.classify import MIN_DIAMETERS, training_diameters
+    from handctl_glove.data import SHAPES
+
+    sizes = training_diameters(training)
+    unsized = [shape for shape in SHAPES if not sizes[shape]]
+    if unsized:
+        # Found only when the glove recognised that shape, after the hand was opened.
+        raise HandctlError(
+            f"the training data gives no diameter_mm for its {' and '.join(unsized)} "
+            "grasps: glove grasp sizes the object it recognises (regressed from at least "
+            f"{MIN_DIAMETERS} different diameters of a shape, else the closest training "
+            "grasp's diameter)"
+        )
+    rows = training.labelled_grasps()
+    x = rows.features()
+    sizing: dict[str, str] = {}
+    for shape in SHAPES:
+        if len(sizes[shape]) >= MIN_DIAMETERS:
+            sizing[shape] = "regressed"
+            continue
+        # One or two sizes teach the regressor a constant or a line through two points,
+        # which gives diameters no grasp was trained on (below the smaller, past the
+        # larger): the hand then closes on an object that is not there.
+        sel = np.array([s == shape for s in rows.shape]) & np.isfinite(rows.diameter_mm)
+        nearest = make_pipeline(StandardScaler(), KNeighborsRegressor(n_neighbors=1))
+        recognizer.regressors[shape] = nearest.fit(x[sel], rows.diameter_mm[sel])
+        sizing[shape] = "nearest training grasp"
+        n = len(sizes[shape])
+        output.warn(
+            f"the training {shape} grasps give {n} different diameter_mm value"
+            f"{'s' if n != 1 else ''} ({', '.join(f'{d:g}' for d in sizes[shape])} mm), too "
+            f"few to regress a diameter from (at least {MIN_DIAMETERS}): a recognised {shape} "
+            f"is given the diameter of the training {shape} grasp closest to its reading"
+        )
+    return sizing
 
 
 def _what_arrived(source: GloveSource) -> str:
@@ -839,9 +882,11 @@ def _render_grasp(c: Console, result: dict[str, Any], grasp: Any, profile: Any) 
     from handctl.cli.grasp import render_result
 
     rec = result["recognised"]
+    sized = result["sizing"].get(rec["shape"], "regressed")
     c.print(
         f"glove: [bold]{rec['shape']}[/], diameter {rec['diameter_mm']:.1f} mm "
-        f"(SVM margin {rec['svm_margin']:+.2f}; {result['glove']['readings']} readings); "
+        + ("" if sized == "regressed" else f"(from the {sized}) ")
+        + f"(SVM margin {rec['svm_margin']:+.2f}; {result['glove']['readings']} readings); "
         f"targets from {result['targets']}"
     )
     render_result(c, grasp, profile, "nm")
