@@ -46,6 +46,10 @@ IDS = list(catalog())
         ("grasp c twenty two at two point five inches", VoiceCommand("grasp", "C22", 2.5)),
         ("grasp u c one at one and a half", VoiceCommand("grasp", "UC1", 1.5)),
         ("grasp s one at three inch", VoiceCommand("grasp", "S1", 3.0)),
+        # typed with a unit, as handctl's other commands take lengths (not understood once)
+        ("grasp c22 at 2.5in", VoiceCommand("grasp", "C22", 2.5)),
+        ("grasp C22 at 50.8mm", VoiceCommand("grasp", "C22", pytest.approx(2.0))),
+        ("grasp C22 at 6.35 cm", VoiceCommand("grasp", "C22", pytest.approx(2.5))),
     ],
 )
 def test_parse_understands_commands(text: str, expected: VoiceCommand) -> None:
@@ -64,6 +68,7 @@ def test_parse_understands_commands(text: str, expected: VoiceCommand) -> None:
         "grasp C22",
         "grasp C22 at two point",
         "grasp C22 at nan",
+        "grasp C22 at 2.5 parsecs",
         "hello",
     ],
 )

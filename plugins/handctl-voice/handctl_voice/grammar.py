@@ -219,6 +219,16 @@ def _parse_height(words: list[str]) -> float | None:
             value = None
         if value is not None:
             return value if value == value else None
+    if words and len(words) <= 2 and words[0][:1].isdigit():
+        # Typed with a unit, as every other handctl command takes a length: "2.5in", "64mm",
+        # "6.4 cm" (they were "not understood"). Speech never gives digits.
+        from handctl.errors import HandctlError
+        from handctl.units import m_to_in, parse_length
+
+        try:
+            return m_to_in(parse_length("".join(words), what="height"))
+        except HandctlError:
+            return None
     if not words or words[0] not in _UNITS[:10]:
         return None
     whole = float(_UNITS.index(words[0]))
