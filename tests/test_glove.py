@@ -973,6 +973,15 @@ def test_glove_grasp_sizes_a_shape_trained_on_two_diameters_by_its_closest_grasp
     ]
 
 
+def test_a_simulated_object_that_is_no_catalog_id_names_the_forms_allowed(tmp_path: Path):
+    """--simulate sphere (no size) or a mistyped id ended "or give --shape/--mesh with
+    sizes", flags no glove command has; it names the forms --simulate takes."""
+    for name in ("sphere", "X1"):
+        proc = run("glove", "grasp", "--simulate", name, cwd=tmp_path)
+        one_line_error(proc, f"simulated object {name!r} is not a catalog id", "sphere/70mm")
+        assert "--shape" not in proc.stderr
+
+
 def test_grasp_help_names_every_controller():
     from handctl.control.controllers import CONTROLLERS
 

@@ -283,7 +283,16 @@ def _geometry(name: str) -> GraspGeometry | None:
         d = parse_length(parts[1], what="diameter")
         length = parse_length(parts[2], what="length") if len(parts) == 3 else 4 * d
         return GraspGeometry(shape, d * 1e3, (d if shape == "sphere" else length) * 1e3)
-    spec = catalog_object(name)
+    try:
+        spec = catalog_object(name)
+    except HandctlError:
+        # The catalog's own message ends "or give --shape/--mesh with sizes", flags no glove
+        # command has: name the form --simulate takes instead.
+        raise HandctlError(
+            f"simulated object {name!r} is not a catalog id; allowed: a catalog cylinder or "
+            "sphere (S2, C20; see `handctl objects list`), or sphere/DIAMETER or "
+            "cylinder/DIAMETER[/LENGTH], e.g. sphere/70mm"
+        ) from None
     if spec.shape not in ("cylinder", "sphere"):
         raise HandctlError(
             f"simulated object {spec.id} is a {spec.shape}; the glove model grasps cylinders "
