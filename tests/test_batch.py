@@ -845,3 +845,28 @@ def test_two_runs_sharing_a_cache_teach_its_data_set_once_and_never_swap_it(
     predictors.ensure_dataset(plan, cache, 1, None)  # cached: nothing taught, nothing swapped
     assert len(calls) == 1 and first.stat().st_ino == inode
     assert not [p.name for p in cache.iterdir() if p.name.endswith((".tmp", "-wal", "-shm"))]
+
+
+def test_a_grasp_store_or_foreign_database_given_as_results_is_refused_untouched(
+    tmp_path: Path,
+) -> None:
+    """`batch run --out grasps.sqlite` (the grasp store, not a results file) wrote the
+    results tables and the plan's meta keys into the store; another program's database was
+    also switched to WAL."""
+    from handctl.learn.store import GraspStore
+
+    GraspStore(tmp_path / "grasps.sqlite").close()
+    conn = sqlite3.connect(tmp_path / "other.db")
+    conn.execute("CREATE TABLE readings (t REAL, v REAL)")
+    conn.commit()
+    conn.close()
+    plan = _write(tmp_path, ONE_TRIAL_PLAN)
+    for name, what in (("grasps.sqlite", "a handctl grasp store"), ("other.db", "an SQLite")):
+        before = (tmp_path / name).read_bytes()
+        proc = cli("batch", "run", str(plan), "--out", str(tmp_path / name), cwd=tmp_path)
+        assert proc.returncode == 2, proc.stderr
+        assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+        assert f"results file {str(tmp_path / name)!r} is {what}" in proc.stderr
+        assert "not a results file; give another --out" in proc.stderr
+        assert (tmp_path / name).read_bytes() == before  # not a byte written
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["grasps.sqlite", "other.db", "plan.toml"]

@@ -79,6 +79,9 @@ BUSY_WAIT_S = 30.0
 writes hold it for milliseconds (one trial), so a longer wait is another program's open
 transaction: an sqlite3 shell, a stopped job."""
 
+RESULT_TABLES = ("meta", "trials", "taught")
+"""The tables of a results file (:data:`_SCHEMA`): a file with any other is not one."""
+
 CSV_COLUMNS = (
     "key",
     "object",
@@ -131,15 +134,15 @@ class ResultStore:
             self._check_writable()
         try:
             self._conn = self._connect(readonly)
-            if readonly or not create:
-                tables = {
-                    r[0]
-                    for r in self._conn.execute("SELECT name FROM sqlite_master WHERE type='table'")
-                }
-                if "trials" not in tables:
-                    raise HandctlError(f"{str(self.path)!r} is not a handctl results file")
-            if not readonly:
-                self._conn.executescript(_SCHEMA)
+            if (readonly or not create) and "trials" not in self._tables():
+                raise HandctlError(f"{str(self.path)!r} is not a handctl results file")
+            if not readonly and not set(RESULT_TABLES) <= self._tables():
+                # One transaction: a process opening the same new file at the same moment
+                # sees no table or all of them, never a meta table alone (a foreign file).
+                with self._tx() as conn:
+                    for statement in _SCHEMA.split(";"):
+                        if statement.strip():
+                            conn.execute(statement)
             columns = {r[1] for r in self._conn.execute("PRAGMA table_info(trials)")}
             if not readonly and "cpu_s" not in columns:  # files from before trials kept CPU time
                 self._conn.execute("ALTER TABLE trials ADD COLUMN cpu_s REAL")
@@ -150,12 +153,17 @@ class ResultStore:
             self._columns = columns
             version = self.meta().get("schema_version")
         except sqlite3.DatabaseError as exc:
+            self._close_failed_open()
             if exc.sqlite_errorname == "SQLITE_BUSY":
                 raise HandctlError(self._busy()) from None
             raise HandctlError(f"results file {str(self.path)!r} cannot be used: {exc}") from None
+        except HandctlError:
+            self._close_failed_open()  # else its -wal and -shm stay beside a foreign file
+            raise
         if version is None and not readonly:
             self.set_meta({"schema_version": str(SCHEMA_VERSION)})
         elif version is not None and version != str(SCHEMA_VERSION):
+            self._close_failed_open()
             raise HandctlError(
                 f"results file {str(self.path)!r} has schema version {version}; this handctl "
                 f"reads version {SCHEMA_VERSION}"
@@ -184,6 +192,11 @@ class ResultStore:
             from handctl.outfiles import sqlite_wal
 
             conn = sqlite3.connect(self.path, timeout=BUSY_WAIT_S, isolation_level=None)
+            try:
+                self._refuse_foreign(conn)  # before the switch to WAL: that writes the file
+            except BaseException:
+                conn.close()
+                raise
             sqlite_wal(conn, BUSY_WAIT_S)  # a new file another process switches too: wait for it
             conn.execute("PRAGMA synchronous=FULL")
             return conn
@@ -218,6 +231,36 @@ class ResultStore:
                 f"{uri}?mode=ro&immutable=1", uri=True, timeout=30.0, isolation_level=None
             )
         return conn
+
+    def _tables(self) -> set[str]:
+        return {
+            r[0] for r in self._conn.execute("SELECT name FROM sqlite_master WHERE type='table'")
+        }
+
+    def _close_failed_open(self) -> None:
+        conn = getattr(self, "_conn", None)
+        if conn is not None:
+            conn.close()
+
+    def _refuse_foreign(self, conn: sqlite3.Connection) -> None:
+        """HandctlError for an SQLite file with tables but no ``trials``: a grasp store or
+        another program's database given as ``--out`` got the results tables and the run's
+        meta keys written into it (and was switched to WAL), and its owner's next read of it
+        then found a file it had not made."""
+        tables = sorted(
+            r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")
+        )
+        if set(tables) <= set(RESULT_TABLES):
+            return  # a new (or empty) file, or a results file
+        app_id = conn.execute("PRAGMA application_id").fetchone()[0]
+        from handctl.learn.store import APPLICATION_ID
+
+        what = "a handctl grasp store" if app_id == APPLICATION_ID else "an SQLite database"
+        shown = ", ".join(t for t in tables if not t.startswith("sqlite_"))[:80]
+        raise HandctlError(
+            f"results file {str(self.path)!r} is {what} (tables: {shown}), not a results "
+            "file; give another --out (a new file is made for the run)"
+        )
 
     def hold_for_run(self) -> None:
         """Make this process the file's only ``batch run`` until :meth:`close`, or refuse.
