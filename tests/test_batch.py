@@ -870,3 +870,25 @@ def test_a_grasp_store_or_foreign_database_given_as_results_is_refused_untouched
         assert "not a results file; give another --out" in proc.stderr
         assert (tmp_path / name).read_bytes() == before  # not a byte written
     assert sorted(p.name for p in tmp_path.iterdir()) == ["grasps.sqlite", "other.db", "plan.toml"]
+
+
+def test_a_cache_directory_that_cannot_be_made_is_one_line_and_writes_nothing(
+    tmp_path: Path,
+) -> None:
+    """A file named .handctl-cache beside the results file (or one not writable) ended a run
+    that teaches the data set in a FileExistsError traceback, and left its results file."""
+    start = ONE_TRIAL_PLAN.index("[[predictor]]")
+    end = ONE_TRIAL_PLAN.index("[[object]]")
+    # The nearest taught grasp of the data set the run teaches into the cache first.
+    taught = '[[predictor]]\nname = "taught"\nmodel = "taught"\n\n'
+    plan = _write(tmp_path, ONE_TRIAL_PLAN[:start] + taught + ONE_TRIAL_PLAN[end:])
+    (tmp_path / ".handctl-cache").write_text("")
+    out = tmp_path / "r.sqlite"
+    proc = cli("batch", "run", str(plan), "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+    cache = str(tmp_path / ".handctl-cache")
+    assert f"cache directory {cache!r} cannot be used: it is a file, not a directory" in (
+        proc.stderr
+    )
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".handctl-cache", "plan.toml"]

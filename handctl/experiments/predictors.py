@@ -10,7 +10,6 @@ plan (or another plan for the same hand) trains nothing.
 
 from __future__ import annotations
 
-import contextlib
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -60,10 +59,14 @@ def ensure_dataset(
         return path
     import fcntl
 
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    # Left in place afterwards (it is empty): a lock file removed while another process
-    # waits on it would let a third take a lock on a new one, and both teach.
-    with open(cache_dir / f".{path.name}.lock", "a") as lock:
+    try:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        # Left in place afterwards (it is empty): a lock file removed while another process
+        # waits on it would let a third take a lock on a new one, and both teach.
+        lock = open(cache_dir / f".{path.name}.lock", "a")  # noqa: SIM115 (closed below)
+    except OSError as exc:
+        raise _cache_error(cache_dir, exc) from None
+    with lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -100,11 +103,30 @@ def _teach_dataset(plan: BatchPlan, path: Path, workers: int, progress: Progress
         # Only a complete data set gets the cache's name (an interrupted one is taught
         # again), and never over one that exists: a link fails where os.replace would swap
         # the file under a reader (a handctl from before the lock file, say).
-        with contextlib.suppress(FileExistsError):
+        try:
             os.link(tmp, path)
+        except FileExistsError:
+            pass  # made by a run that did not take the lock: keep it, readers may have it
+        except OSError:
+            # A file system without hard links (some network and FUSE mounts): under the
+            # lock, and with no file of that name, a rename replaces nothing.
+            if not path.exists():
+                os.replace(tmp, path)
     finally:
         for leftover in (tmp, Path(f"{tmp}-wal"), Path(f"{tmp}-shm")):
             leftover.unlink(missing_ok=True)
+
+
+def _cache_error(cache_dir: Path, exc: OSError) -> HandctlError:
+    """One line for a cache directory that cannot be used (a file of that name, no
+    permission, a full disk), instead of a traceback and a results file left empty."""
+    reason = exc.strerror or str(exc)
+    if cache_dir.exists() and not cache_dir.is_dir():
+        reason = "it is a file, not a directory"
+    return HandctlError(
+        f"cache directory {str(cache_dir)!r} cannot be used: {reason}; fix or "
+        "remove it, or give an --out in another directory (the cache is made beside it)"
+    )
 
 
 def _train(
@@ -141,8 +163,11 @@ def _train(
             optimizer=opt,
             test=test if len(test) else None,
         )
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        network.save_model(model, model_path)
+        try:
+            cache_dir.mkdir(parents=True, exist_ok=True)
+            network.save_model(model, model_path)
+        except OSError as exc:
+            raise _cache_error(cache_dir, exc) from None
     test_ad = model.metrics.get("test", {}).get("final_ad_deg") if model.metrics else None
     info = {
         "model": model.name,
