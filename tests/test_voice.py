@@ -254,6 +254,33 @@ def test_ctrl_c_ends_a_voice_session_with_what_was_done(tmp_path: Path) -> None:
     assert json.loads(done.stdout)["interrupted"] is False  # a session that ran out
 
 
+def test_voice_run_at_a_terminal_says_what_it_wants_and_what_it_did(tmp_path: Path) -> None:
+    """`handctl voice run` typed at a terminal sat silent, waiting for lines, and a move
+    said nothing until the table after Ctrl-D; it now says what to type and how to end, and
+    one line per command says what was done with it."""
+    import pexpect
+
+    child = pexpect.spawn(
+        _handctl()[0], [*_handctl()[1:], "voice", "run", "--hand", "H2", "--pace", "free"],
+        env={**os.environ, "HANDCTL_DATA_DIR": str(tmp_path / "data")},
+        cwd=str(tmp_path), encoding="utf-8", dimensions=(30, 120), timeout=60,
+    )  # fmt: skip
+    try:
+        child.expect_exact("Ctrl-D ends the session")
+        child.sendline("close hand")
+        child.expect(r"close hand\S*: close hand")  # (bold markup between)
+        child.sendline("grasp C22 at 9")
+        child.expect(r"grasp C22 at 9\S*: refused: height 9\.00 in is outside")
+        child.sendline("close the door")
+        child.expect(r"close the door\S*: not understood")
+        child.sendeof()
+        child.expect(pexpect.EOF)
+    finally:
+        child.close(force=True)
+    assert child.exitstatus == 0, child.before
+    assert "not understood; please repeat" not in child.before  # one line, not two
+
+
 def test_voice_run_stdin_confirmation_and_not_understood(tmp_path: Path) -> None:
     lines = "close hand\nno\nhalf hand\nyes\nclose the door\n"
     done = _voice_run_stdin(tmp_path, lines, "--confirm")

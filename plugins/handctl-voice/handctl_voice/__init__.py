@@ -154,6 +154,9 @@ class VoiceCommands(Modality):
                 self._source_done = True
             else:
                 actions = self._handle(item)
+                # What was done with it, as it happens: a person typing commands at a
+                # terminal saw nothing after a move until the session's table at its end.
+                self.ctx.emit("heard", dict(self.log[-1]))
                 if any(isinstance(a, MotorCommand | OpenHand) for a in actions):
                     self._moving = True
                     self._last_t = reading.t_s

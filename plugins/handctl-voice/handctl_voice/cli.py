@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+from rich.markup import escape
 
 from handctl.cli.common import (
     BaudOpt,
@@ -232,6 +233,12 @@ def run(
         source = _text_source(lambda: iter(lines), ids)
     else:
         source = _text_source(lambda: (ln for ln in sys.stdin if ln.strip()), ids)
+        if sys.stdin.isatty():
+            # At a terminal it sat silent, waiting for lines no one knew it wanted.
+            out.note(
+                "type a command a line (close hand, half hand, open hand, stop, grasp C22 at "
+                "2.5); Ctrl-D ends the session"
+            )
 
     from handctl_voice.recognizer import default_thresholds
 
@@ -257,7 +264,16 @@ def run(
 
             def emit(kind: str, data: Any) -> None:
                 events.append({"event": kind, **dict(data)})
-                if not json_out:
+                if json_out:
+                    return
+                if kind == "heard":
+                    # One line per command, what was done with it; the modality's own
+                    # answers ("say") only repeated it.
+                    action = data["action"]
+                    if action == "awaiting confirmation":
+                        action += ": yes or no?"
+                    out.note(f"[bold]{escape(data['input'])}[/]: {escape(action)}")
+                elif kind != "say":
                     out.note(f"[bold]{kind}[/]: {data.get('text', '') or dict(data)}")
 
             ctx = ModalityContext(
