@@ -892,3 +892,32 @@ def test_a_cache_directory_that_cannot_be_made_is_one_line_and_writes_nothing(
         proc.stderr
     )
     assert sorted(p.name for p in tmp_path.iterdir()) == [".handctl-cache", "plan.toml"]
+
+
+OLD_FILE_OPENER = OPENER.replace("for n in range(40):", "for n in range(20):")
+
+
+def test_processes_opening_one_old_results_file_at_once_all_migrate_it(tmp_path: Path) -> None:
+    """A results file from before trials kept their CPU time and settings gets both columns
+    when a run opens it; two processes opening it at once both added them, and one failed
+    ('duplicate column name: cpu_s')."""
+    from handctl.experiments import results
+
+    old_schema = results._SCHEMA.replace("    cpu_s REAL,\n", "").replace(
+        "    created_at TEXT NOT NULL,\n    settings TEXT\n", "    created_at TEXT NOT NULL\n"
+    )
+    assert "cpu_s" not in old_schema and "settings" not in old_schema
+    for n in range(20):
+        conn = sqlite3.connect(tmp_path / f"{n}.sqlite")
+        conn.executescript(old_schema)
+        conn.execute(
+            "INSERT INTO meta VALUES ('schema_version', ?)", (str(results.SCHEMA_VERSION),)
+        )
+        conn.commit()
+        conn.close()
+    python_at_once(OLD_FILE_OPENER, [[str(tmp_path)]] * 3)
+    for n in range(20):
+        conn = sqlite3.connect(tmp_path / f"{n}.sqlite")
+        columns = {r[1] for r in conn.execute("PRAGMA table_info(trials)")}
+        conn.close()
+        assert {"cpu_s", "settings"} <= columns

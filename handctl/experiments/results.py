@@ -143,13 +143,18 @@ class ResultStore:
                     for statement in _SCHEMA.split(";"):
                         if statement.strip():
                             conn.execute(statement)
-            columns = {r[1] for r in self._conn.execute("PRAGMA table_info(trials)")}
-            if not readonly and "cpu_s" not in columns:  # files from before trials kept CPU time
-                self._conn.execute("ALTER TABLE trials ADD COLUMN cpu_s REAL")
-                columns.add("cpu_s")
-            if not readonly and "settings" not in columns:  # ... before they kept their settings
-                self._conn.execute("ALTER TABLE trials ADD COLUMN settings TEXT")
-                columns.add("settings")
+            columns = self._trial_columns()
+            # Files from before trials kept their CPU time, then their settings. Added under
+            # the write lock, the columns read again there: two processes opening one old
+            # file at once both added them, and the second failed ('duplicate column name').
+            added = {"cpu_s": "REAL", "settings": "TEXT"}
+            if not readonly and not set(added) <= columns:
+                with self._tx() as conn:
+                    columns = self._trial_columns()
+                    for name, sql_type in added.items():
+                        if name not in columns:
+                            conn.execute(f"ALTER TABLE trials ADD COLUMN {name} {sql_type}")
+                columns = self._trial_columns()
             self._columns = columns
             version = self.meta().get("schema_version")
         except sqlite3.DatabaseError as exc:
@@ -231,6 +236,9 @@ class ResultStore:
                 f"{uri}?mode=ro&immutable=1", uri=True, timeout=30.0, isolation_level=None
             )
         return conn
+
+    def _trial_columns(self) -> set[str]:
+        return {r[1] for r in self._conn.execute("PRAGMA table_info(trials)")}
 
     def _tables(self) -> set[str]:
         return {
