@@ -251,10 +251,10 @@ class ResultStore:
             conn.close()
 
     def _refuse_foreign(self, conn: sqlite3.Connection) -> None:
-        """HandctlError for an SQLite file with tables but no ``trials``: a grasp store or
-        another program's database given as ``--out`` got the results tables and the run's
-        meta keys written into it (and was switched to WAL), and its owner's next read of it
-        then found a file it had not made."""
+        """HandctlError for an SQLite file with a table a results file does not have
+        (:data:`RESULT_TABLES`): a grasp store or another program's database given as
+        ``--out`` got the results tables and the run's meta keys written into it (and was
+        switched to WAL), and its owner's next read of it found a file it had not made."""
         tables = sorted(
             r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")
         )
