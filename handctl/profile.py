@@ -316,8 +316,12 @@ class Control(_Strict):
     rate_hz: Positive = 50.0
     physics_hz: Positive = 250.0
     """Simulator step rate; a whole multiple of rate_hz."""
-    solver_iterations: Annotated[int, Field(ge=1, le=500)] = 20
-    """Simulator contact-solver iterations per step."""
+    solver_iterations: Annotated[int, Field(ge=1, le=500)] = 100
+    """Simulator contact-solver iterations per step, every step (Bullet's early exit on a small
+    residual is not used: where it stops depends on the last digits of the state, so a grasp
+    over the serial emulator's 1 us pulses no longer matched the same grasp in-process).
+    Fewer leave a squeezed object's contacts unconverged: at 20 a grasped C22 had fingers
+    1.2 mm inside it and a 10 g ball was pushed out of the hand (docs/simulation.md)."""
     stage2_step_deg: Positive = 0.5
     filter_samples: Annotated[int, Field(ge=1, le=50)] = 3
     confirm_samples: Annotated[int, Field(ge=1, le=50)] = 3

@@ -340,3 +340,33 @@ def test_a_sensed_finger_on_ganged_servos_reads_its_own_load(tmp_path) -> None:
     cal = Calibration.blank(profile, "gang").current_cal(profile, "M")
     assert cal is not None
     assert cal.no_load_current_a == pytest.approx(2 * 0.7)
+
+
+@pytest.mark.parametrize("object_id", ["S2", "C1"])
+def test_a_10_g_object_stays_firmly_in_a_taught_grasp(object_id: str) -> None:
+    """A light object is held as firmly as a heavy one: with the contact solver stopped at
+    20 iterations a 10 g S2 or C1 was pushed out of the same grasp that holds it at 80 g."""
+    from handctl import session
+
+    result = session.grasp(
+        load_profile("H2"), catalog()[object_id], 2.5, targets=None, controller="event",
+        mass_kg=0.010,
+    )  # fmt: skip
+    assert result.hold is not None and result.hold.firm, result.hold
+    assert result.hold.displacement_mm < 4.0, result.hold  # 5.3 mm for C1 at 20 iterations
+
+
+def test_fingers_pressing_on_an_object_stay_out_of_it(h2: SimHand) -> None:
+    """Contacts converge: with every finger closed on C22 past its contact (pressing with
+    several newtons), no link is more than 0.5 mm inside the object. Unconverged (20
+    solver iterations) the deepest was 1.2 mm, and the fingers stopped at angles the
+    object does not allow."""
+    h2.reset()
+    h2.load_object(catalog()["C22"], in_to_m(2.5))
+    _run(h2, {"T1": 138.0, "T3": 8.0, "T4": 40.0}, 2.0)
+    _run(h2, {"T1": 138.0, "T3": 8.0, "T4": 40.0, "I": 95.0, "M": 95.0, "R": 95.0}, 3.0)
+    contacts = pb.getContactPoints(h2.hand, h2._object, physicsClientId=h2.client)
+    pressing = [cp for cp in contacts if cp[9] > 0.5]
+    assert len(pressing) >= 3, "the fingers press on the object"
+    deepest_mm = -min(cp[8] for cp in contacts) * 1000
+    assert deepest_mm < 0.5, f"a link is {deepest_mm:.2f} mm inside the object"
