@@ -897,27 +897,57 @@ def test_a_cache_directory_that_cannot_be_made_is_one_line_and_writes_nothing(
 OLD_FILE_OPENER = OPENER.replace("for n in range(40):", "for n in range(20):")
 
 
-def test_processes_opening_one_old_results_file_at_once_all_migrate_it(tmp_path: Path) -> None:
-    """A results file from before trials kept their CPU time and settings gets both columns
-    when a run opens it; two processes opening it at once both added them, and one failed
-    ('duplicate column name: cpu_s')."""
+def _old_results_file(path: Path) -> sqlite3.Connection:
+    """A results file as handctl wrote it before trials kept their CPU time and settings
+    (the ``cpu_s`` and ``settings`` columns); the open connection, to add rows with."""
     from handctl.experiments import results
 
     old_schema = results._SCHEMA.replace("    cpu_s REAL,\n", "").replace(
         "    created_at TEXT NOT NULL,\n    settings TEXT\n", "    created_at TEXT NOT NULL\n"
     )
     assert "cpu_s" not in old_schema and "settings" not in old_schema
+    conn = sqlite3.connect(path)
+    conn.executescript(old_schema)
+    conn.execute("INSERT INTO meta VALUES ('schema_version', ?)", (str(results.SCHEMA_VERSION),))
+    conn.commit()
+    return conn
+
+
+def test_processes_opening_one_old_results_file_at_once_all_migrate_it(tmp_path: Path) -> None:
+    """A results file from before trials kept their CPU time and settings gets both columns
+    when a run opens it; two processes opening it at once both added them, and one failed
+    ('duplicate column name: cpu_s')."""
     for n in range(20):
-        conn = sqlite3.connect(tmp_path / f"{n}.sqlite")
-        conn.executescript(old_schema)
-        conn.execute(
-            "INSERT INTO meta VALUES ('schema_version', ?)", (str(results.SCHEMA_VERSION),)
-        )
-        conn.commit()
-        conn.close()
+        _old_results_file(tmp_path / f"{n}.sqlite").close()
     python_at_once(OLD_FILE_OPENER, [[str(tmp_path)]] * 3)
     for n in range(20):
         conn = sqlite3.connect(tmp_path / f"{n}.sqlite")
         columns = {r[1] for r in conn.execute("PRAGMA table_info(trials)")}
         conn.close()
         assert {"cpu_s", "settings"} <= columns
+
+
+def test_a_report_of_a_results_file_from_before_trials_kept_settings(tmp_path: Path) -> None:
+    """`batch report` opens the file read-only, so the settings column an old file lacks is
+    not added; reading the snapshots' object sizes from it ended in a traceback ('no such
+    column: settings'). Its trials are reported, their sizes "not stored"."""
+    out = tmp_path / "old.sqlite"
+    conn = _old_results_file(out)
+    conn.execute("INSERT INTO meta VALUES ('hand', 'H2')")
+    conn.execute(
+        "INSERT INTO trials (key, object, object_class, shape, height_in, predictor, "
+        "controller, condition, repeat, seed, success, firm, dropped, undergrasps, "
+        "undergrasp_motors, undergrasps_sensed, faulty_activations, faulty_motors, targets, "
+        "final, active, result, sim_s, wall_s, created_at) VALUES ('C22|2.5|oracle|event|"
+        "nominal|0', 'C22', 'Cy', 'cylinder', 2.5, 'oracle', 'event', 'nominal', 0, 1, 1, 1, "
+        "0, 0, '', 0, 0, '', '{\"I\": 40.0}', '{\"I\": 41.0}', 'I', '{}', 5.0, 6.0, "
+        "'2026-01-01T00:00:00Z')"
+    )
+    conn.commit()
+    conn.close()
+    proc = cli("batch", "report", str(out), "--out", str(tmp_path / "rep"), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr
+    assert "oracle" in (tmp_path / "rep" / "report.md").read_text()
+    with ResultStore(out, readonly=True) as store:
+        assert store.settings() == {"C22|2.5|oracle|event|nominal|0": None}

@@ -426,10 +426,13 @@ class ResultStore:
     def settings(self) -> dict[str, dict[str, Any] | None]:
         """Per stored trial key, the settings it ran with (what
         :func:`handctl.experiments.runner.trial_settings` gave); None for trials stored before
-        results files kept them."""
+        results files kept them, and for every trial of a file from before the column existed
+        (opened read-only, as ``batch report`` does, it is not added: read it as NULL, as
+        :meth:`rows` reads such columns)."""
+        column = "settings" if "settings" in self._columns else "NULL AS settings"
         return {
             key: None if raw is None else json.loads(raw)
-            for key, raw in self._conn.execute("SELECT key, settings FROM trials")
+            for key, raw in self._conn.execute(f"SELECT key, {column} FROM trials")
         }
 
     def count(self) -> int:
