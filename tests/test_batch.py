@@ -872,6 +872,21 @@ def test_a_grasp_store_or_foreign_database_given_as_results_is_refused_untouched
     assert sorted(p.name for p in tmp_path.iterdir()) == ["grasps.sqlite", "other.db", "plan.toml"]
 
 
+def test_a_results_file_someone_ran_analyze_on_is_still_a_results_file(tmp_path: Path) -> None:
+    """ANALYZE (from an sqlite3 shell, say) adds SQLite's own sqlite_stat1 table: the check
+    for foreign databases took it for another program's table and refused the file, listing
+    only the results tables as what it held."""
+    out = tmp_path / "r.sqlite"
+    ResultStore(out).close()
+    conn = sqlite3.connect(out)
+    conn.execute("ANALYZE")
+    conn.commit()
+    assert "sqlite_stat1" in {r[0] for r in conn.execute("SELECT name FROM sqlite_master")}
+    conn.close()
+    with ResultStore(out) as store:  # as `batch run --out r.sqlite` opens it to resume
+        assert store.count() == 0
+
+
 def test_a_cache_directory_that_cannot_be_made_is_one_line_and_writes_nothing(
     tmp_path: Path,
 ) -> None:

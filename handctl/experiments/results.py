@@ -255,8 +255,12 @@ class ResultStore:
         (:data:`RESULT_TABLES`): a grasp store or another program's database given as
         ``--out`` got the results tables and the run's meta keys written into it (and was
         switched to WAL), and its owner's next read of it found a file it had not made."""
+        # SQLite's own tables are left out: ANALYZE (an sqlite3 shell's, a tool's) adds
+        # sqlite_stat1 to a results file, which was then refused as another program's.
         tables = sorted(
-            r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")
+            name
+            for (name,) in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")
+            if not name.startswith("sqlite_")
         )
         if set(tables) <= set(RESULT_TABLES):
             return  # a new (or empty) file, or a results file
@@ -264,7 +268,7 @@ class ResultStore:
         from handctl.learn.store import APPLICATION_ID
 
         what = "a handctl grasp store" if app_id == APPLICATION_ID else "an SQLite database"
-        shown = ", ".join(t for t in tables if not t.startswith("sqlite_"))[:80]
+        shown = ", ".join(tables)[:80]
         raise HandctlError(
             f"results file {str(self.path)!r} is {what} (tables: {shown}), not a results "
             "file; give another --out (a new file is made for the run)"
