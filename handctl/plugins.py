@@ -184,9 +184,9 @@ def open_backend(
         info = next(p for p in discover("backend") if p.obj is factory)
         if _canonical(info.distribution) == HOST_DISTRIBUTION:
             raise
+        # Named as a failure mid-session names it (backend_failures), by the one helper.
         raise HandctlError(
-            f"backend {info.name!r} (from {info.distribution} {info.version}) failed to open: "
-            + one_line(exc)
+            f"{describe('backend', factory)} failed to open: {one_line(exc)}"
         ) from exc
     return backend
 
