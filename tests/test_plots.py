@@ -342,3 +342,30 @@ def test_snapshot_tiles_say_they_are_not_to_one_scale_and_give_each_objects_real
     # a trial stored before results files kept settings: no size is made up
     assert titles[3].split("\n")[1] == "size not stored; framed on its own"
     assert "not to one scale" in fig.get_suptitle()
+
+
+def test_an_event_mass_trials_trace_draws_the_thresholds_it_stopped_at(monkeypatch) -> None:
+    """The report drew the profile's thresholds beside an event-mass trial, which stops its
+    fingers at thresholds scaled with the object's mass: at 0.4 kg (5 x the 80 g default)
+    the line is the scaled value, capped at 80 % of the cut-off, on the event-mass side only."""
+    from handctl.control.controllers import MASS_THRESHOLD_CAP
+    from handctl.experiments import report
+    from handctl.profile import load_profile
+    from handctl.units import lbin_to_nm
+
+    h2 = load_profile("H2")
+    figures: list = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figures.append(fig))
+    ramp = [0.02 * i for i in range(10)]
+    ol = _trial("open-loop", [], {"I": ramp, "P": ramp})
+    heavy = {**_trial("event-mass", [], {"I": ramp, "P": ramp}), "mass_kg": 0.4}
+    base = {m: h2.motor(m).threshold_nm for m in ("I", "P")}
+    report.plot_traces((ol, heavy), Path("unused.png"), ["I", "P"], thresholds=base, profile=h2)
+    (fig,) = figures
+    _, _, i_ol, i_ev, p_ol, p_ev = fig.axes[:6]
+    cap = MASS_THRESHOLD_CAP * lbin_to_nm(h2.safety.torque_cutoff_lbin)
+    assert _hlines(i_ol) == [pytest.approx(base["I"])]
+    assert _hlines(p_ol) == [pytest.approx(base["P"])]
+    assert _hlines(i_ev) == [pytest.approx(min(5 * base["I"], cap))]
+    assert _hlines(p_ev) == [pytest.approx(min(5 * base["P"], cap))]
+    assert _hlines(i_ev) != _hlines(i_ol)

@@ -741,16 +741,29 @@ class MassAwareController(EventBasedController):
         regrip: bool = True,
         mass_kg: float | None = None,
     ) -> None:
-        factor = mass_scale(profile, mass_kg)
-        cap = MASS_THRESHOLD_CAP * lbin_to_nm(profile.safety.torque_cutoff_lbin)
-        scaled: dict[str, float] = {}
-        for m in profile.motors:
-            base = (thresholds_nm or {}).get(m.name, m.threshold_nm)
-            if base is not None:
-                scaled[m.name] = max(base, min(base * factor, cap))
+        scaled = mass_thresholds_nm(profile, mass_kg, thresholds_nm)
         super().__init__(profile, plan, thresholds_nm=scaled, regrip=regrip)
         self.mass_kg = mass_kg
-        self.mass_factor = factor
+        self.mass_factor = mass_scale(profile, mass_kg)
+
+
+def mass_thresholds_nm(
+    profile: HandProfile,
+    mass_kg: float | None,
+    thresholds_nm: Mapping[str, float] | None = None,
+) -> dict[str, float]:
+    """The thresholds (N*m per sensed motor) the mass-aware controller uses for ``mass_kg``
+    (kg): each base threshold (``thresholds_nm``, else the profile's) times
+    :func:`mass_scale`, capped at :data:`MASS_THRESHOLD_CAP` of the safety cut-off and never
+    below the base. One rule for the controller and for whatever draws its thresholds."""
+    factor = mass_scale(profile, mass_kg)
+    cap = MASS_THRESHOLD_CAP * lbin_to_nm(profile.safety.torque_cutoff_lbin)
+    scaled: dict[str, float] = {}
+    for m in profile.motors:
+        base = (thresholds_nm or {}).get(m.name, m.threshold_nm)
+        if base is not None:
+            scaled[m.name] = max(base, min(base * factor, cap))
+    return scaled
 
 
 CONTROLLERS: dict[str, type[_ScheduledController]] = {

@@ -16,10 +16,13 @@ import io
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from handctl.errors import HandctlError
 from handctl.experiments.results import ResultStore
+
+if TYPE_CHECKING:
+    from handctl.profile import HandProfile
 
 MAX_TRACE_PAIRS = 2
 MAX_SNAPSHOT_ROWS = 6
@@ -255,13 +258,15 @@ def plot_traces(
     *,
     thresholds: dict[str, float] | None = None,
     subject: str = "",
+    profile: HandProfile | None = None,
 ) -> None:
     """Open-loop (left) beside event-based (right), against time (s): every motor's commanded
     angle (servo degrees) on top; below it one row per sensed finger, its sensed torque (N*m,
     lb-in on the right) with its threshold (``thresholds``, N*m per motor; none drawn for a
-    motor not in it) dashed. Markers: threshold reached and grip lost (torque rows), joint
-    limit, reopened and stall release (angle row); dotted lines: stage 2 begins, string
-    released, object dropped (the trial's stored events)."""
+    motor not in it) dashed; an ``event-mass`` trial's are scaled with its mass as that
+    controller scales them (needs ``profile``). Markers: threshold reached and grip lost
+    (torque rows), joint limit, reopened and stall release (angle row); dotted lines: stage 2
+    begins, string released, object dropped (the trial's stored events)."""
     from handctl.plots import GLOBAL_EVENTS, MOTOR_EVENTS, value_at
     from handctl.units import LBIN_NM
 
@@ -303,6 +308,14 @@ def plot_traces(
 
     for col, r in enumerate(pair):
         tr = r["trace"]
+        col_thresholds = thresholds
+        if r["controller"] == "event-mass" and profile is not None and thresholds:
+            from handctl.control.controllers import mass_thresholds_nm
+
+            # The trial's own stopping torques, not the profile's: the drawn line is where
+            # this controller stopped the finger.
+            scaled = mass_thresholds_nm(profile, r.get("mass_kg"), thresholds)
+            col_thresholds = {m: scaled[m] for m in thresholds if m in scaled}
         verdict = "held" if r["success"] else ("dropped" if r["dropped"] else "failed")
         under = ", ".join(r["undergrasp_motors"]) or "none"
         top[col].set_title(f"{r['controller']}: {verdict}; undergrasp: {under}", fontsize=10)
@@ -321,8 +334,8 @@ def plot_traces(
         for ax, m in zip((row[col] for row in torque), rows_t, strict=True):
             series = [float("nan") if v is None else v for v in tr["torque_nm"].get(m) or []]
             ax.plot(t[: len(series)], series, label=m, lw=1, **style[m])
-            if m in thresholds:
-                ax.axhline(thresholds[m], color="black", ls="--", lw=1.0)
+            if m in col_thresholds:
+                ax.axhline(col_thresholds[m], color="black", ls="--", lw=1.0)
                 event_keys.setdefault("torque threshold (profile)",
                                       Line2D([], [], color="black", ls="--", lw=1.0))  # fmt: skip
             for e in events:
@@ -494,6 +507,7 @@ def build_report(
     hand = meta.get("hand", "?")
     thresholds: dict[str, float] = {}
     threshold_note = ""
+    trace_profile: HandProfile | None = None
     hand_width_in: float | None = None
     try:
         profile = load_profile(hand)
@@ -506,6 +520,7 @@ def build_report(
             thresholds = {
                 m.name: m.threshold_nm for m in profile.motors if m.threshold_nm is not None
             }
+            trace_profile = profile
         else:
             threshold_note = (
                 f"the profile {hand} has changed since these trials ran, so its thresholds "
@@ -641,7 +656,10 @@ def build_report(
             md += [f"Thresholds: {threshold_note}.", ""]
         for i, pair in enumerate(pairs[:MAX_TRACE_PAIRS]):
             name = f"trace_{i + 1}.png"
-            plot_traces(pair, out_dir / name, sensed, thresholds=thresholds, subject=subject)
+            plot_traces(
+                pair, out_dir / name, sensed, thresholds=thresholds, subject=subject,
+                profile=trace_profile,
+            )  # fmt: skip
             figures.append(name)
             md += [f"![trace {i + 1}]({name})", ""]
     tick(0.8)
