@@ -219,7 +219,9 @@ def backend_failures(name: str, backend: HandBackend, when: str) -> Iterator[Non
             raise HandctlError(
                 f"{describe('backend', name=name)} failed {when}: {one_line(exc)}"
             ) from exc
-        if isinstance(exc, OSError):
+        if isinstance(exc, OSError) and _raised_under(exc, "handctl.hardware"):
+            # A serial hand unplugged, its port gone; an OSError elsewhere (a snapshot that
+            # could not be written) is not the hand, and keeps its own report.
             raise HandctlError(f"lost the hand {when}: {exc}") from exc
         raise
 
@@ -234,6 +236,17 @@ def _plugin_modules(backend: HandBackend) -> set[str]:
         and module != HOST_DISTRIBUTION
         and not module.startswith(HOST_DISTRIBUTION + ".")
     }
+
+
+def _raised_under(exc: BaseException, package: str) -> bool:
+    """Whether a frame of ``exc``'s traceback runs code of ``package`` or a module in it."""
+    tb = exc.__traceback__
+    while tb is not None:
+        name = tb.tb_frame.f_globals.get("__name__") or ""
+        if name == package or name.startswith(package + "."):
+            return True
+        tb = tb.tb_next
+    return False
 
 
 def _raised_in(exc: BaseException, modules: set[str]) -> bool:

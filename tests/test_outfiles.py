@@ -1,0 +1,44 @@
+"""Output files: a write the system refuses is one line naming the file, nothing half-way."""
+
+from __future__ import annotations
+
+import errno
+from pathlib import Path
+
+import pytest
+
+from handctl.errors import HandctlError
+from handctl.outfiles import atomic_write
+
+
+def test_a_write_the_disk_refuses_is_one_error_naming_the_file(tmp_path: Path) -> None:
+    """A full disk while a result is written (ENOSPC from the write) was an OSError that
+    `grasp` reported as "lost the hand during the grasp" (or a traceback elsewhere): it is a
+    HandctlError naming the file, the old file is kept and no temporary file is left."""
+    out = tmp_path / "trace.png"
+    out.write_bytes(b"old")
+    refused = pytest.raises(HandctlError, match=r"cannot write '.*trace\.png': No space left")
+    with refused, atomic_write(out) as tmp:
+        tmp.write_bytes(b"new, half")
+        raise OSError(errno.ENOSPC, "No space left on device")
+    assert out.read_bytes() == b"old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["trace.png"]
+
+
+def test_a_folder_that_cannot_be_written_is_one_error(read_only_dir: Path) -> None:
+    from tests.media import make_read_only
+
+    make_read_only(read_only_dir)
+    refused = pytest.raises(HandctlError, match=r"cannot write .*: (Read-only|Permission)")
+    with refused, atomic_write(read_only_dir / "x.png") as tmp:
+        tmp.write_bytes(b"never")
+
+
+def test_an_oserror_outside_the_hardware_is_not_the_hand_lost() -> None:
+    """backend_failures called every OSError "lost the hand"; only one raised in handctl's
+    own backends (a serial port gone) is, anything else keeps its own report."""
+    from handctl.plugins import backend_failures
+
+    kept = pytest.raises(OSError, match="unrelated")
+    with kept, backend_failures("sim", object(), "during the grasp"):  # type: ignore[arg-type]
+        raise OSError("unrelated")
