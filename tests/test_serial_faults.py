@@ -33,11 +33,18 @@ def _emu(tmp_path: Path, protocol: str = "firmware", *faults: str) -> Emulator:
 
 
 def _hand(emu: Emulator, reply_timeout_s: float | None = 0.25) -> SerialHand:
-    """``None``: the production reply deadline; else a generous one for tests that are not
-    about timing (a loaded machine may starve the emulator's thread for a while)."""
-    return SerialHand(
+    """``None``: a real board's reply deadline (what the host gives a device that is not the
+    emulator; against the emulator it would allow 0.25 s); else a generous one for tests
+    that are not about timing (a loaded machine may starve the emulator for a while)."""
+    hand = SerialHand(
         H2, str(emu.link), protocol=emu.protocol, pace=False, reply_timeout_s=reply_timeout_s
     )
+    if reply_timeout_s is None:
+        hand = SerialHand(
+            H2, str(emu.link), protocol=emu.protocol, pace=False,
+            reply_timeout_s=hand.default_reply_timeout_s(),
+        )  # fmt: skip
+    return hand
 
 
 def _close(hand: SerialHand, motors: dict[str, float], steps: int) -> None:
@@ -271,3 +278,25 @@ def test_a_link_error_says_what_failed_once() -> None:
     finally:
         t.close()
         os.close(slave)
+
+
+def test_the_emulator_gets_a_longer_reply_deadline_than_a_board(tmp_path: Path) -> None:
+    """The emulator steps its physics before it answers; on a busy machine a grasp over it
+    lost the link on the board's 27 ms deadline ("no reply ... within 77 ms"). A device that
+    answers the emulator extension gets 0.25 s per attempt unless a deadline was given; a
+    50 ms delay then passes, where the board's deadline calls it a lost link."""
+    from handctl.hardware.serial.backend import EMULATOR_REPLY_TIMEOUT_S
+
+    with _emu(tmp_path, "firmware", "delay=50ms") as emu:
+        hand = SerialHand(H2, str(emu.link), protocol=emu.protocol, pace=False)
+        board = hand.reply_timeout_s
+        with hand:
+            assert hand.emulated and hand.reply_timeout_s == EMULATOR_REPLY_TIMEOUT_S > board
+            _close(hand, {"I": 20.0}, 5)
+            assert hand.last_reading.motors["I"].command_deg == 20.0
+    with _emu(tmp_path, "firmware", "delay=50ms") as emu:
+        hand = _hand(emu, None)  # the board's deadline, given
+        with pytest.raises(HandctlError, match=r"cannot talk|no reply"):
+            hand.open()
+            _close(hand, {"I": 20.0}, 5)
+        hand.close()

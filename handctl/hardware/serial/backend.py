@@ -45,6 +45,10 @@ PROTOCOLS = ("firmware", "maestro")
 BASE_REPLY_TIMEOUT_S = 0.02
 """Time a device may take to answer, on top of the bytes' time on the line (s)."""
 
+EMULATOR_REPLY_TIMEOUT_S = 0.25
+"""Per attempt, when the device is ``handctl emulate`` (it answered the emulator extension)
+and no ``reply_timeout_ms`` was given (s): its lock-step physics is not a real-time board."""
+
 
 def _flag(value: object) -> bool:
     """A setting from ``--backend-option`` (a string) or a plan (a bool) as a bool."""
@@ -90,6 +94,7 @@ class SerialHand(HandBackend):
         self.maestro_crc = maestro_crc
         self.connect_timeout_s = connect_timeout_s
         """How long the board may take to answer after the port opens (None: 3 s)."""
+        self._reply_timeout_given = reply_timeout_s is not None
         self.reply_timeout_s = (
             reply_timeout_s if reply_timeout_s is not None else self.default_reply_timeout_s()
         )
@@ -199,6 +204,13 @@ class SerialHand(HandBackend):
             self._sim = drivers.sim_info(self.driver)
             if self._sim is not None:
                 self._check_emulated_hand()
+                if not self._reply_timeout_given:
+                    # The emulator steps a physics simulation before it answers (5 to 6 ms
+                    # of CPU per cycle while fingers press on an object), and on a busy
+                    # machine it waits for a core: a board's deadline would call a slow
+                    # simulation a lost link. A real board keeps the tight default.
+                    self.reply_timeout_s = max(self.reply_timeout_s, EMULATOR_REPLY_TIMEOUT_S)
+                    self.driver.reply_timeout_s = self.reply_timeout_s
             if not self.pace and self._sim is None:
                 # Unpaced, a real hand's servos would move in real time while the
                 # controller's clock ran several times faster: only lock-step may go free.

@@ -531,7 +531,12 @@ def sim_object(driver: Driver) -> SimObject:
     payload = driver.sim(SIM_OBJECT)
     if payload is None:
         raise HandLinkError("the emulator did not answer an object query")
-    obj = SimObject.decode(payload)
+    try:
+        obj = SimObject.decode(payload)
+    except PayloadError as exc:
+        # A reply of the wrong size is the stream out of step (on the Maestro channel, which
+        # has no sequence numbers, a late answer to an earlier query): the link, not a bug.
+        raise HandLinkError(f"the emulator's object reply was garbled ({exc})") from exc
     if math.isnan(obj.displacement_mm):
         return SimObject(0.0, obj.contact_bits)
     return obj
