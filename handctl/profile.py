@@ -588,12 +588,33 @@ class HandProfile(_Strict):
 
     @cached_property
     def digest(self) -> str:
-        """SHA-256 of the canonical profile content (ties models and calibrations to it)."""
+        """SHA-256 of the canonical profile content (ties models, grasps, results and the
+        simulator's data to it)."""
         blob = json.dumps(self.model_dump(mode="json", by_alias=True), sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+    @cached_property
+    def hardware_digest(self) -> str:
+        """SHA-256 of the profile without its simulator-only settings
+        (:data:`SIMULATOR_ONLY`): what ties a real hand's calibration file to the profile.
+        Tuning the simulator (its step rate, its contact solver) does not change the
+        servos, sensors or thresholds a calibration measured."""
+        data = self.model_dump(mode="json", by_alias=True)
+        for table, key in SIMULATOR_ONLY:
+            data.get(table, {}).pop(key, None)
+        blob = json.dumps(data, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()
 
     source_path: Path | None = Field(default=None, exclude=True)
     """The file this profile was loaded from (not part of the digest)."""
+
+
+SIMULATOR_ONLY: tuple[tuple[str, str], ...] = (
+    ("control", "physics_hz"),
+    ("control", "solver_iterations"),
+)
+"""Profile settings only the simulated hand reads ((table, key)): left out of
+:attr:`HandProfile.hardware_digest`."""
 
 
 # ---------------------------------------------------------------------------------------

@@ -88,6 +88,33 @@ def test_stale_foreign_and_damaged_calibrations_are_refused(tmp_path: Path) -> N
         load_calibration(tmp_path / "junk.json", H2)
 
 
+def test_tuning_the_simulator_leaves_a_real_hands_calibration_valid(tmp_path: Path) -> None:
+    """Raising the simulator's solver iterations (20 to 100 on 2026-12-15) made every H2
+    calibration file stale, though no servo, sensor or threshold changed. Files are tied to
+    the hardware digest, which leaves the simulator-only settings out; a file from before,
+    holding the full digest, still loads; a threshold change is still stale."""
+    path = _full().save(tmp_path / "lab-h2.json")
+    text = builtin_profiles()["H2"].read_text()
+    assert "solver_iterations = 100" in text and "physics_hz = 250.0" in text
+    tuned = tmp_path / "H2.toml"
+    tuned.write_text(
+        text.replace("solver_iterations = 100", "solver_iterations = 40").replace(
+            "physics_hz = 250.0", "physics_hz = 500.0"
+        )
+    )
+    h2, sim_tuned = load_profile("H2"), load_profile(tuned)
+    assert sim_tuned.digest != h2.digest and sim_tuned.hardware_digest == h2.hardware_digest
+    assert load_calibration(path, sim_tuned).profile_digest == h2.hardware_digest
+    old = json.loads(path.read_text())
+    old["profile_digest"] = h2.digest  # written before the hardware digest existed
+    (tmp_path / "old.json").write_text(json.dumps(old))
+    assert load_calibration(tmp_path / "old.json", h2).hand_id == "lab-h2"
+    edited = tmp_path / "H2-edited.toml"
+    edited.write_text(text.replace("threshold_lbin = 1.43", "threshold_lbin = 1.5"))
+    with pytest.raises(CalibrationError, match="stale calibration"):
+        load_calibration(path, load_profile(edited))
+
+
 def test_a_stale_calibration_is_one_line_from_the_cli(tmp_path: Path) -> None:
     path = _full(load_profile("H1")).save(tmp_path / "old.json")
     r = run(
@@ -326,7 +353,7 @@ def test_a_stale_calibration_says_the_way_forward_and_following_it_works(tmp_pat
     r = run(*argv, "--fresh", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     now = load_profile(edited)
-    assert load_calibration(path, now).profile_digest == now.digest
+    assert load_calibration(path, now).profile_digest == now.hardware_digest
     argv_h1 = ["calibrate", "servo", "--hand-id", "lab-h2", "--hand", "H1", "--out", str(path)]
     r = run(*argv_h1, cwd=tmp_path)
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr

@@ -149,7 +149,7 @@ class Calibration:
     @classmethod
     def blank(cls, profile: HandProfile, hand_id: str) -> Calibration:
         check_hand_id(hand_id)
-        return cls(hand_id=hand_id, profile=profile.name, profile_digest=profile.digest)
+        return cls(hand_id=hand_id, profile=profile.name, profile_digest=profile.hardware_digest)
 
     # -- what the serial backend uses ------------------------------------------------------
     def servo_range(self, motor: str) -> ServoRange:
@@ -242,12 +242,15 @@ class Calibration:
                 f"{self.profile!r}, not {profile.name!r}: give --hand {self.profile}, or "
                 "another calibration (calibrate: another --hand-id or --out)"
             )
-        if self.profile_digest != profile.digest:
+        # The hardware digest: a change to simulator-only settings leaves a real hand's
+        # calibration valid. A file from before it existed holds the full digest.
+        if self.profile_digest not in (profile.hardware_digest, profile.digest):
             # Calibrating over a stale file is refused too (it would mix measurements of two
             # profile versions), so the way forward is a new file: say how to make one.
             raise CalibrationError(
                 f"{where}: stale calibration: profile {profile.name} changed since it was "
-                f"made (digest {self.profile_digest[:12]} vs now {profile.digest[:12]}); "
+                f"made (digest {self.profile_digest[:12]} vs now "
+                f"{profile.hardware_digest[:12]}); "
                 f"calibrate again into a new file: handctl calibrate current|thresholds|servo "
                 f"--hand-id {self.hand_id} --fresh"
             )

@@ -53,6 +53,7 @@ def profile_summary(profile: HandProfile) -> dict[str, Any]:
         "description": profile.description,
         "path": None if profile.source_path is None else str(profile.source_path),
         "digest": profile.digest,
+        "hardware_digest": profile.hardware_digest,
         "dimensions": profile.dimensions.model_dump(mode="json"),
         "motors": motors,
         "sensors": {k: v.model_dump(mode="json") for k, v in profile.sensors.items()},
@@ -110,7 +111,10 @@ def show(name_or_path: NameOrPath, json_out: JsonOpt = False) -> None:
 
         d = profile.dimensions
         console.print(f"[bold]{escape(profile.name)}[/]: {escape(profile.description)}")
-        console.print(f"file {escape(str(data['path']))}  digest {profile.digest[:12]}")
+        console.print(
+            f"file {escape(str(data['path']))}  digest {profile.digest[:12]}  "
+            f"hardware digest {profile.hardware_digest[:12]} (calibration files)"
+        )
         console.print(
             f"D_h {d.D_h_in:g} in, L_h {d.L_h_in:g} in, smallest diameter "
             f"{d.min_diameter_mm:g} mm, heights 0 < H <= {d.max_height_in:g} in"
@@ -174,6 +178,7 @@ def validate(
         "path": None if profile.source_path is None else str(profile.source_path),
         "motors": profile.motor_names,
         "digest": profile.digest,
+        "hardware_digest": profile.hardware_digest,
         "warnings": warnings,
     }
     for line in warnings:
