@@ -798,3 +798,16 @@ def test_known_current_takes_what_a_meter_shows_in_a_or_ma(tmp_path: Path) -> No
     assert "--known-current '0,7'" in r.stderr and "write the decimal point as '.'" in r.stderr
     r = run(*args, "--port", "none", "--known-current", "0.7V", cwd=tmp_path)
     assert r.returncode == 2 and "0.7A or 700mA" in r.stderr
+
+
+def test_an_unknown_motor_in_an_option_names_the_option() -> None:
+    """`--known-current Z=1` (and `--range Z=600:1800`) said "unknown motor 'Z' for hand
+    H2" without the option; the line names the option and the value as typed."""
+    from handctl.calibration.procedures import parse_known_currents
+
+    with pytest.raises(CalibrationError) as err:
+        parse_known_currents(["Z=1"], H2)
+    assert str(err.value).startswith("--known-current 'Z=1': unknown motor 'Z' for hand H2")
+    with pytest.raises(CalibrationError) as err:
+        parse_ranges(["Z=600:1800"], H2)
+    assert str(err.value).startswith("--range 'Z=600:1800': unknown motor 'Z'")

@@ -76,6 +76,18 @@ _CURRENT_UNITS_A = {"": 1.0, "a": 1.0, "ma": 1e-3}
 """Units a known current may be given in (a meter shows A or mA); a bare number is A."""
 
 
+def _motor_named(profile: HandProfile, by_lower: Mapping[str, str], name: str, where: str) -> str:
+    """The profile's motor ``name`` names, in any case (``by_lower``: lower-case name to
+    name); an unknown one is a CalibrationError that starts with ``where`` (the option and
+    the value as typed), so the line says which option was wrong."""
+    from handctl.errors import CommandError
+
+    try:
+        return profile.motor(by_lower.get(name.strip().lower(), name.strip())).name
+    except CommandError as exc:
+        raise CalibrationError(f"{where}: {exc}") from None
+
+
 def _known_value(text: str, spec: str) -> float:
     """A current (A) from ``0.7``, ``0.7A`` or ``700mA``; CalibrationError naming ``spec``."""
     number = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
@@ -114,7 +126,7 @@ def parse_known_currents(
                 )
             every = _known_value(spec, spec)
             continue
-        motor = profile.motor(by_lower.get(name.strip().lower(), name.strip())).name
+        motor = _motor_named(profile, by_lower, name, f"--known-current {spec!r}")
         if motor not in sensed:
             raise CalibrationError(
                 f"--known-current {spec!r}: motor {motor} has no current sensor in profile "
@@ -459,7 +471,7 @@ def parse_ranges(specs: list[str], profile: HandProfile) -> dict[str, tuple[floa
                     f"{PULSE_LIMITS_US[0]:g}..{PULSE_LIMITS_US[1]:g} us (a hobby servo's "
                     "travel; the firmware refuses such a range, a Maestro clamps it)"
                 )
-        motor = profile.motor(by_lower.get(name.strip().lower(), name.strip())).name
+        motor = _motor_named(profile, by_lower, name, f"--range {spec!r}")
         if motor in out:
             raise CalibrationError(
                 f"--range {spec!r}: motor {motor} given twice (also as {given[motor]!r}); "
