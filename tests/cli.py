@@ -103,3 +103,27 @@ def python_at_once(script: str, args: list[list[str]], start_in_s: float = 3.0) 
     outs = [child.communicate(timeout=120) for child in children]
     assert [c.returncode for c in children] == [0] * len(children), outs
     assert [out for out, _ in outs] == [""] * len(children)
+
+
+_LOCK_HOLDER = """
+import sqlite3, sys, time
+conn = sqlite3.connect(sys.argv[1], isolation_level=None)
+conn.execute("BEGIN IMMEDIATE")  # an sqlite3 shell left in a transaction, a stopped job
+print("holding", flush=True)
+time.sleep(120)
+"""
+
+
+@contextlib.contextmanager
+def sqlite_write_lock_held(path: Path) -> Iterator[subprocess.Popen[str]]:
+    """Another process holding ``path``'s SQLite write lock (an open transaction) for the
+    duration of the block; it is killed at the end."""
+    holder = subprocess.Popen(
+        [sys.executable, "-c", _LOCK_HOLDER, str(path)], stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "holding"
+        yield holder
+    finally:
+        holder.kill()
+        holder.wait(timeout=30)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import sqlite3
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -21,7 +20,7 @@ from handctl.errors import HandctlError
 from handctl.experiments.plan import PlanError, load_plan
 from handctl.experiments.results import ResultStore
 from handctl.experiments.runner import run_batch
-from tests.cli import python_at_once, start
+from tests.cli import python_at_once, sqlite_write_lock_held, start
 from tests.cli import run as cli
 from tests.media import make_read_only
 
@@ -771,30 +770,14 @@ def test_a_finished_run_and_an_export_leave_only_the_results_file(tmp_path: Path
     assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.toml", "r.sqlite"]
 
 
-RESULTS_HOLDER = """
-import sqlite3, sys, time
-conn = sqlite3.connect(sys.argv[1], isolation_level=None)
-conn.execute("BEGIN IMMEDIATE")  # an sqlite3 shell left in a transaction, a stopped job
-print("holding", flush=True)
-time.sleep(120)
-"""
-
-
 def test_a_results_file_locked_by_another_process_is_one_line_naming_it(tmp_path: Path) -> None:
     """A foreign process holding the results file's write lock past the 30 s wait ended
     `batch run` in a traceback ('database is locked')."""
     out = tmp_path / "r.sqlite"
     ResultStore(out).close()  # a results file, not yet claimed by a plan
     plan = _write(tmp_path, ONE_TRIAL_PLAN)
-    holder = subprocess.Popen(
-        [sys.executable, "-c", RESULTS_HOLDER, str(out)], stdout=subprocess.PIPE, text=True
-    )
-    try:
-        assert holder.stdout is not None and holder.stdout.readline().strip() == "holding"
+    with sqlite_write_lock_held(out) as holder:
         proc = cli("batch", "run", str(plan), "--out", str(out), cwd=tmp_path)
-    finally:
-        holder.kill()
-        holder.wait(timeout=30)
     assert proc.returncode == 2, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
     assert proc.stderr.startswith(f"handctl: error: results file {str(out)!r} is busy: ")

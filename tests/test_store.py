@@ -24,7 +24,7 @@ from handctl.learn.store import (
     default_db_path,
     read_csv,
 )
-from tests.cli import python_at_once
+from tests.cli import python_at_once, sqlite_write_lock_held
 from tests.media import make_read_only
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -206,31 +206,14 @@ def test_a_killed_writers_wal_on_read_only_media_is_refused_not_read_short(
     assert "has grasps in its WAL journal 'grasps.sqlite-wal'" in r.stderr and "copy" in r.stderr
 
 
-HOLDER = """
-import sqlite3, sys, time
-conn = sqlite3.connect(sys.argv[1], isolation_level=None)
-conn.execute("BEGIN IMMEDIATE")  # an sqlite3 shell left in a transaction, a stopped job
-print("holding", flush=True)
-time.sleep(120)
-"""
-
-
 def test_a_write_lock_held_past_the_wait_is_one_line_saying_what_to_do(tmp_path: Path) -> None:
     db = tmp_path / "grasps.sqlite"
     with GraspStore(db) as store:
         store.add(record(0))
-    holder = subprocess.Popen(
-        [sys.executable, "-c", HOLDER, str(db)], stdout=subprocess.PIPE, text=True
-    )
-    try:
-        assert holder.stdout is not None and holder.stdout.readline().strip() == "holding"
-        with GraspStore(db, busy_wait_s=0.5) as store:
-            assert store.count() == 1  # reading does not wait for a writer
-            with pytest.raises(HandctlError) as err:
-                store.add(record(1))
-    finally:
-        holder.kill()
-        holder.wait(timeout=30)
+    with sqlite_write_lock_held(db), GraspStore(db, busy_wait_s=0.5) as store:
+        assert store.count() == 1  # reading does not wait for a writer
+        with pytest.raises(HandctlError) as err:
+            store.add(record(1))
     message = str(err.value)
     assert "\n" not in message and "busy: another process has held its write lock" in message
     assert "then run this again" in message and "database is locked" not in message
