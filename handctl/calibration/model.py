@@ -20,20 +20,18 @@ degrees as for any other motor, and only the pulse that goes out is mirrored.
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import json
 import math
 import os
 import re
 import time
-from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field, fields
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from handctl.errors import HandctlError
+from handctl.locks import Flock
 from handctl.profile import HandProfile
 
 SCHEMA_VERSION = 1
@@ -184,7 +182,9 @@ class Calibration:
         from handctl.outfiles import check_output_path, write_text_atomic
 
         target = check_output_path(path, (".json",), what="calibration file")
-        with _locked(target.parent):
+        # The folder's lock, not the file's: the write replaces the file (a lock on the old
+        # one would not stop a second writer); it is held for milliseconds.
+        with Flock(target.parent):
             self._merge_from(target)
             self.created_at = datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
             write_text_atomic(target, json.dumps(self.to_json(), indent=2) + "\n")
@@ -254,18 +254,6 @@ class Calibration:
                 f"calibrate again into a new file: handctl calibrate current|thresholds|servo "
                 f"--hand-id {self.hand_id} --fresh"
             )
-
-
-@contextlib.contextmanager
-def _locked(folder: Path) -> Iterator[None]:
-    """Hold the OS's ``flock`` on ``folder`` (a calibration file's read-merge-write takes
-    milliseconds); the kernel drops it however the process ends."""
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        os.close(fd)
 
 
 def check_hand_id(hand_id: str) -> str:

@@ -57,22 +57,22 @@ def ensure_dataset(
     path = dataset_cache(plan, cache_dir)
     if path.is_file():
         return path
-    import fcntl
+    from handctl.locks import Flock
+
+    # Left in place afterwards (it is empty): a lock file removed while another process
+    # waits on it would let a third take a lock on a new one, and both teach.
+    lock = Flock(cache_dir / f".{path.name}.lock", create=True)
+
+    def waiting() -> None:
+        if progress is not None:
+            progress("waiting for another run teaching the data set", 0, 1)
 
     try:
         cache_dir.mkdir(parents=True, exist_ok=True)
-        # Left in place afterwards (it is empty): a lock file removed while another process
-        # waits on it would let a third take a lock on a new one, and both teach.
-        lock = open(cache_dir / f".{path.name}.lock", "a")  # noqa: SIM115 (closed below)
+        lock.acquire(on_wait=waiting)
     except OSError as exc:
         raise _cache_error(cache_dir, exc) from None
-    with lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            if progress is not None:
-                progress("waiting for another run teaching the data set", 0, 1)
-            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file is closed
+    with lock:  # held already: released at the end of the block
         if not path.is_file():  # the run that held the lock may have made it meanwhile
             _teach_dataset(plan, path, workers, progress)
     return path

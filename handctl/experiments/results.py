@@ -10,7 +10,6 @@ the same file.
 from __future__ import annotations
 
 import csv
-import fcntl
 import io
 import json
 import os
@@ -23,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from handctl.errors import HandctlError
+from handctl.locks import Flock
 
 SCHEMA_VERSION = 2
 """2: a trial's ``firm`` (held within the hold's tolerance); ``success`` is the source's
@@ -124,7 +124,7 @@ class ResultStore:
         the file is writable, closing it still folds its WAL journal back, as any last
         connection does, so no -wal or -shm file is left beside it)."""
         self.path = Path(path)
-        self._run_fd: int | None = None
+        self._run_lock: Flock | None = None
         """The descriptor holding :meth:`hold_for_run`'s lock (None: not held)."""
         if (readonly or not create) and not self.path.is_file():
             raise HandctlError(f"results file {str(self.path)!r} does not exist")
@@ -280,23 +280,21 @@ class ResultStore:
         Two runs of one plan on one file would each run every missing trial (the second's
         rows then ignored as already stored: twice the work for nothing). SQLite has no lock
         a process keeps across its commits that leaves readers free (``batch report`` reads a
-        running file), so the run takes the OS's: ``flock`` on the database file, which
-        SQLite's own (POSIX record) locks do not see. The kernel drops it when the process
-        ends however it ends (kill -9 too), so no stale lock is ever left to clear. It is
+        running file), so the run takes the OS's: a :class:`~handctl.locks.Flock` on the
+        database file, which SQLite's own (POSIX record) locks do not see. The kernel drops
+        it when the process ends however it ends (kill -9 too), so no stale lock is ever
+        left to clear. It is
         released in :meth:`close` only after the connection is closed: closing another
         descriptor of the file would drop that connection's POSIX locks.
         """
-        fd = os.open(self.path, os.O_RDONLY)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
+        lock = Flock(self.path)
+        if not lock.acquire(wait=False):
             raise HandctlError(
                 f"results file {str(self.path)!r} is being written by another batch run that "
                 "is still going; wait for it to finish (run this command again then: it "
                 "resumes), or give another --out"
-            ) from None
-        self._run_fd = fd
+            )
+        self._run_lock = lock
 
     def discard(self) -> None:
         """Close the file and delete it with its WAL journal and index. A lock taken by
@@ -310,9 +308,9 @@ class ResultStore:
     def close(self) -> None:
         """Close the file (idempotent); releases :meth:`hold_for_run`'s lock."""
         self._conn.close()
-        if self._run_fd is not None:
-            os.close(self._run_fd)  # releases hold_for_run's lock, after the connection
-            self._run_fd = None
+        if self._run_lock is not None:
+            self._run_lock.release()  # hold_for_run's lock, only after the connection
+            self._run_lock = None
 
     def __enter__(self) -> ResultStore:
         return self
