@@ -370,3 +370,88 @@ def test_fingers_pressing_on_an_object_stay_out_of_it(h2: SimHand) -> None:
     assert len(pressing) >= 3, "the fingers press on the object"
     deepest_mm = -min(cp[8] for cp in contacts) * 1000
     assert deepest_mm < 0.5, f"a link is {deepest_mm:.2f} mm inside the object"
+
+
+def _silhouettes(path) -> tuple[tuple[int, int, int, int], np.ndarray]:
+    """The hand's silhouette box (col0, row0, col1, row1; px) in a snapshot PNG, and the mask
+    of the object's pixels. The hand is drawn in greys and beiges, the catalog's objects in
+    saturated colours, on white."""
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(path)[:, :, :3]
+    drawn = np.any(img < 0.97, axis=2)
+    top = img.max(axis=2)
+    saturation = (top - img.min(axis=2)) / np.maximum(top, 1e-6)
+    rows, cols = np.nonzero(drawn & (saturation < 0.25))
+    return (cols.min(), rows.min(), cols.max(), rows.max()), drawn & (saturation >= 0.25)
+
+
+def test_the_fixed_camera_draws_the_hand_at_one_scale_whatever_the_object(
+    h2: SimHand, tmp_path
+) -> None:
+    """Auto framing zooms to each grasp, so the report's tiles of a 2 in sphere and a 9.5 in
+    bottle drew the same hand at different sizes; the fixed camera draws the hand in one
+    pose the same, pixel for pixel, with either object, and says so in the PNG."""
+    from handctl.hardware.sim.snapshot import read_scale
+
+    hands: dict[str, list[tuple[int, int, int, int]]] = {"fixed": [], "auto": []}
+    for object_id in ("S3", "C17"):
+        h2.reset()
+        h2.load_object(catalog()[object_id], in_to_m(1.0))
+        for framing in hands:
+            path = tmp_path / f"{object_id}-{framing}.png"
+            scale = h2.snapshot(path, width=200, height=150, framing=framing)
+            stored = read_scale(path.read_bytes())
+            assert stored is not None and stored.framing == framing
+            assert stored.mm_per_px == pytest.approx(scale.mm_per_px, rel=1e-5)
+            hands[framing].append(_silhouettes(path)[0])
+    assert hands["fixed"][0] == hands["fixed"][1]
+    # Auto framing: the hand beside the small sphere is drawn far larger.
+    beside_sphere, beside_bottle = hands["auto"]
+    assert beside_sphere[2] - beside_sphere[0] > 1.5 * (beside_bottle[2] - beside_bottle[0])
+
+
+def test_the_fixed_cameras_scale_is_the_drawn_size(h2: SimHand, tmp_path) -> None:
+    """The scale the PNG carries (mm per pixel at the hand's centre) is what the report's
+    scale bar is drawn from: a sphere held in the hand spans its diameter in it (to 10 %)."""
+    from handctl.hardware.sim.snapshot import read_scale
+
+    sphere = catalog()["S3"]
+    h2.reset()
+    h2.load_object(sphere, in_to_m(1.0))
+    path = tmp_path / "fixed.png"
+    h2.snapshot(path, width=400, height=300, framing="fixed")
+    scale = read_scale(path.read_bytes())
+    assert scale is not None and scale.framing == "fixed"
+    _, obj = _silhouettes(path)
+    cols = np.nonzero(obj.any(axis=0))[0]
+    drawn_mm = (cols.max() - cols.min() + 1) * scale.mm_per_px
+    assert drawn_mm == pytest.approx(sphere.diameter_m * 1000, rel=0.1)
+
+
+@pytest.mark.parametrize(
+    ("spec", "height_in"),
+    [
+        (catalog()["C17"], 0.3),  # the longest catalog object, hung as high as it goes
+        # as wide as the hand (G_r = 1), hung as low as the profile allows
+        (
+            ObjectSpec("wide", "cylinder", length_m=0.09, diameter_m=load_profile("H2").D_h_m),
+            load_profile("H2").dimensions.max_height_in,
+        ),
+    ],
+)
+def test_the_fixed_camera_keeps_the_whole_hand_and_any_object_it_takes_in_view(
+    h2: SimHand, tmp_path, spec: ObjectSpec, height_in: float
+) -> None:
+    h2.reset()
+    h2.load_object(spec, in_to_m(height_in))
+    closed = {m.name: m.max_deg for m in h2.profile.motors}
+    _run(h2, closed, 1.0)  # the hand closed on it as far as it goes
+    path = tmp_path / "fixed.png"
+    h2.snapshot(path, width=200, height=150, framing="fixed")
+    _, obj = _silhouettes(path)
+    assert obj.any()
+    import matplotlib.image as mpimg
+
+    drawn = np.any(mpimg.imread(path)[:, :, :3] < 0.97, axis=2)
+    assert not (drawn[0].any() or drawn[-1].any() or drawn[:, 0].any() or drawn[:, -1].any())

@@ -37,6 +37,7 @@ from handctl.errors import HandctlError, ProfileError
 from handctl.hardware.base import HandBackend, HandReading, MotorReading
 from handctl.hardware.sim._pybullet import pb
 from handctl.hardware.sim.servo import CurrentSensors, ServoBank
+from handctl.hardware.sim.snapshot import Framing, SnapshotScale, parse_framing, png_text
 from handctl.hardware.sim.urdf import build_urdf, link_name, urdf_path
 from handctl.objects import ObjectSpec, read_obj
 from handctl.outfiles import atomic_write
@@ -100,6 +101,7 @@ class SimHand(HandBackend):
         self._released_pos: np.ndarray | None = None
         self._grip_local = np.zeros(3)
         self._urdf_file: str | None = None
+        self._reach: np.ndarray | None = None  # see _hand_reach
 
     # ------------------------------------------------------------------ set-up
     def _open(self) -> None:
@@ -716,23 +718,128 @@ class SimHand(HandBackend):
         return self._t
 
     # ------------------------------------------------------------------ pictures
-    def snapshot(self, path: Path, *, width: int = 800, height: int = 600) -> None:
-        """Render the hand and object offscreen to a PNG (like the source's photographs)."""
-        import matplotlib
+    SNAPSHOT_FOV_DEG = 45.0
+    """The snapshot camera's vertical field of view (deg), both framings."""
 
-        matplotlib.use("Agg")
-        import matplotlib.image as mpimg
+    def _look(self, target: list[float], distance: float) -> list[float]:
+        """The snapshot camera's view matrix (PyBullet's column-major 16 floats) aimed at
+        ``target`` (m) from ``distance`` (m): the palm side of the hand, slightly from above
+        and from the fingertips. z is up."""
+        return list(pb.computeViewMatrixFromYawPitchRoll(
+            target, distance, yaw=205, pitch=-22, roll=0, upAxisIndex=2,
+            physicsClientId=self.client,
+        ))  # fmt: skip
 
+    def _fit(
+        self, points: np.ndarray, aspect: float, *, margin: float = 1.1
+    ) -> tuple[list[float], float]:
+        """The camera's target and distance (m) that put every one of ``points`` (N x 3, m)
+        inside the field of view at width/height ``aspect``, with ``margin`` (1.1: 10 %),
+        centred.
+
+        In camera coordinates (OpenGL, looking down -z) moving back by d - 1 from distance 1
+        adds d - 1 to each point's depth and leaves x and y as they are; the target is then
+        moved sideways onto the middle of the points' projection, and the distance fitted
+        again (three passes settle it to a pixel)."""
+        tan_v = math.tan(math.radians(self.SNAPSHOT_FOV_DEG / 2))
+        tan_h = tan_v * aspect
+        target = ((points.min(axis=0) + points.max(axis=0)) / 2).tolist()
+        homogeneous = np.hstack([points, np.ones((len(points), 1))])
+        distance = 1.0
+        for _ in range(3):
+            m = np.asarray(self._look(target, 1.0)).reshape(4, 4).T  # column-major
+            cam = homogeneous @ m.T
+            depth = -cam[:, 2]
+            reach = np.maximum(np.abs(cam[:, 0]) / tan_h, np.abs(cam[:, 1]) / tan_v)
+            distance = max(float((1.0 - depth + margin * reach).max()), 0.05)
+            # Where the points land (normalised device coordinates, -1..1) from there.
+            at = depth + distance - 1.0
+            x, y = cam[:, 0] / (tan_h * at), cam[:, 1] / (tan_v * at)
+            cx, cy = (x.min() + x.max()) / 2, (y.min() + y.max()) / 2
+            shift = m[0, :3] * cx * tan_h * distance + m[1, :3] * cy * tan_v * distance
+            target = (np.asarray(target) + shift).tolist()
+        return target, distance
+
+    def _hand_corners(self) -> np.ndarray:
+        """The corners (N x 3, m) of every link's axis-aligned box as the hand stands now."""
         c = self.client
-        # Frame what is there: the hand, and the object as far as it lies near the hand (a
-        # fixed camera cut off a long bottle, a large cup and a dropped object). Above and
+        corners = []
+        for link in range(-1, pb.getNumJoints(self.hand, physicsClientId=c)):
+            lo, hi = pb.getAABB(self.hand, link, physicsClientId=c)
+            corners += [[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                        for z in (lo[2], hi[2])]  # fmt: skip
+        return np.asarray(corners)
+
+    def _hand_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """The hand's axis-aligned box (m) as it stands now, every link."""
+        corners = self._hand_corners()
+        return corners.min(axis=0), corners.max(axis=0)
+
+    def _hand_reach(self) -> np.ndarray:
+        """Points (N x 3, m) around everything the hand fills in any pose: its links' box
+        corners with every joint at its lower limit, at zero (open, as it starts) and at its
+        upper limit (closed). Found on the kinematics alone (nothing stepped); the simulator
+        state is restored. Cached: the hand's base is fixed, so they are the profile's."""
+        if self._reach is not None:
+            return self._reach
+        c = self.client
+        joints = []
+        for j in range(pb.getNumJoints(self.hand, physicsClientId=c)):
+            info = pb.getJointInfo(self.hand, j, physicsClientId=c)
+            if info[2] == pb.JOINT_REVOLUTE and info[9] > info[8]:
+                joints.append((j, float(info[8]), float(info[9])))
+        saved = pb.saveState(physicsClientId=c)
+        poses = []
+        try:
+            for pose in ("lower", "zero", "upper"):
+                for j, lower, upper in joints:
+                    q = {"lower": lower, "upper": upper}.get(pose, min(max(0.0, lower), upper))
+                    pb.resetJointState(self.hand, j, q, physicsClientId=c)
+                poses.append(self._hand_corners())
+        finally:
+            pb.restoreState(saved, physicsClientId=c)
+            pb.removeState(saved, physicsClientId=c)
+        self._reach = np.vstack(poses)
+        return self._reach
+
+    def fixed_frame_points(self) -> np.ndarray:
+        """Points (N x 3, m; the hand frame is the world frame) that the fixed camera keeps in
+        view: the hand in any pose (:meth:`_hand_reach`) and the space any object the hand
+        can take occupies when placed, a vertical cylinder D_h across (G_r <= 1) with its
+        axis at ``scene.object_x_mm``, its side at the palm gap, from
+        ``dimensions.max_height_in`` below the index metacarpal up to where the catalog's
+        longest object the hand can take (9.5 in) reaches. A longer object is cut off at the
+        top; a dropped one falls out of the picture."""
+        from handctl.objects import catalog, diameter_too_large
+        from handctl.units import in_to_m
+
+        p = self.profile
+        r = p.D_h_m / 2
+        longest = max(
+            (s.length_m for s in catalog().values() if not diameter_too_large(p, s.diameter_m)),
+            default=2 * r,
+        )
+        x, y = p.scene.object_x_mm / 1000, p.scene.palm_gap_mm / 1000 + r
+        # 16 points around a circle, pushed out so that the polygon holds the circle.
+        angles = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+        ring = r / math.cos(math.pi / 16)
+        rim = np.stack([x + ring * np.cos(angles), y + ring * np.sin(angles)], axis=1)
+        cylinder = [
+            [px, py, z] for px, py in rim for z in (-in_to_m(p.dimensions.max_height_in), longest)
+        ]
+        return np.vstack([self._hand_reach(), np.asarray(cylinder)])
+
+    def _auto_camera(
+        self, width: int, height: int
+    ) -> tuple[list[float], float, np.ndarray, np.ndarray]:
+        """Target and distance (m) framing what is there now: the hand, and the object as far
+        as it lies near the hand, filling 85 % of the picture; and that box (m)."""
+        c = self.client
+        # A fixed camera cut off a long bottle, a large cup and a dropped object: above and
         # beside the hand that is the longest catalog object (9.5 in); below it, an object
         # that fell further is shown at the edge, falling, rather than the hand shrunk to a
         # speck. z is up.
-        boxes = [pb.getAABB(self.hand, link, physicsClientId=c)
-                 for link in range(-1, pb.getNumJoints(self.hand, physicsClientId=c))]  # fmt: skip
-        lo = np.min([b[0] for b in boxes], axis=0)
-        hi = np.max([b[1] for b in boxes], axis=0)
+        lo, hi = self._hand_box()
         if self._object is not None:
             olo, ohi = (np.asarray(v) for v in pb.getAABB(self._object, physicsClientId=c))
             near_lo = lo - np.array([0.25, 0.25, 0.08])  # m
@@ -740,33 +847,13 @@ class SimHand(HandBackend):
             olo = np.clip(olo, near_lo, near_hi)
             ohi = np.clip(ohi, near_lo, near_hi)
             lo, hi = np.minimum(lo, olo), np.maximum(hi, ohi)
-        target = ((lo + hi) / 2).tolist()
-        fov_deg = 45.0  # vertical
-        tan_v = math.tan(math.radians(fov_deg / 2))
-        tan_h = tan_v * width / height
-
-        # Look at the palm side of the hand, slightly from above and from the fingertips.
-        def look(target: list[float], distance: float) -> list[float]:
-            return list(pb.computeViewMatrixFromYawPitchRoll(
-                target, distance, yaw=205, pitch=-22, roll=0, upAxisIndex=2, physicsClientId=c
-            ))  # fmt: skip
-
-        # Back off until every corner of the box is inside the field of view, with a 10 %
-        # margin: in camera coordinates (OpenGL, looking down -z) moving back by d - 1 from
-        # distance 1 adds d - 1 to each corner's depth and leaves x and y as they are.
-        m = np.asarray(look(target, 1.0)).reshape(4, 4).T  # PyBullet's matrices are column-major
-        corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
                             for z in (lo[2], hi[2])])  # fmt: skip
-        cam = corners @ m.T
-        depth = -cam[:, 2]
-        need = 1.0 - depth + 1.1 * np.maximum(np.abs(cam[:, 0]) / tan_h, np.abs(cam[:, 1]) / tan_v)
-        distance = max(float(need.max()), 0.05)
-        radius = float(np.linalg.norm(hi - lo)) / 2
-
-        def proj_for(d: float) -> list[float]:
-            return list(pb.computeProjectionMatrixFOV(
-                fov_deg, width / height, 0.01, d + 2 * radius + 0.1, physicsClientId=c
-            ))  # fmt: skip
+        target, distance = self._fit(corners, width / height)
+        tan_v = math.tan(math.radians(self.SNAPSHOT_FOV_DEG / 2))
+        tan_h = tan_v * width / height
+        m = np.asarray(self._look(target, 1.0)).reshape(4, 4).T
+        far = distance + float(np.linalg.norm(hi - lo)) + 0.1
 
         # The box's corners stick out beyond the bodies in it (an oblique box's silhouette is
         # larger than what it holds), so a small draft render finds where the pixels of the
@@ -778,8 +865,8 @@ class SimHand(HandBackend):
                 pb.getCameraImage(
                     dw,
                     dh,
-                    look(target, distance),
-                    proj_for(distance),
+                    self._look(target, distance),
+                    self._projection(width / height, far),
                     renderer=pb.ER_TINY_RENDERER,
                     physicsClientId=c,
                 )[4]
@@ -796,22 +883,63 @@ class SimHand(HandBackend):
             target = (np.asarray(target) + shift).tolist()
             fill = max((x1 - x0) / 2, (y1 - y0) / 2)
             distance = max(0.05, distance * fill / 0.85)
-        view = look(target, distance)
-        proj = proj_for(distance)
+        return target, distance, lo, hi
+
+    def _projection(self, aspect: float, far: float) -> list[float]:
+        return list(pb.computeProjectionMatrixFOV(
+            self.SNAPSHOT_FOV_DEG, aspect, 0.01, far, physicsClientId=self.client
+        ))  # fmt: skip
+
+    def snapshot(
+        self, path: Path, *, width: int = 800, height: int = 600, framing: Framing = "auto"
+    ) -> SnapshotScale:
+        """Render the hand and object offscreen to a PNG (like the source's photographs).
+
+        ``framing`` ``"auto"`` moves the camera in until this grasp's hand and object fill
+        the picture (a small sphere fills it as a tall bottle does); ``"fixed"`` uses one
+        camera for the hand profile (:meth:`fixed_frame_points` in view), so every object and
+        hand pose of this hand is drawn at one scale. ``width`` and ``height`` are pixels.
+        Returns the framing and the scale (mm per pixel at the hand's centre), which the PNG
+        also carries as text chunks (:mod:`handctl.hardware.sim.snapshot`).
+        """
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.image as mpimg
+
+        framing = parse_framing(framing, what="framing")
+        if framing == "fixed":
+            points = self.fixed_frame_points()
+            # A small margin: the points are box corners and a polygon around a circle,
+            # already outside what they stand for.
+            target, distance = self._fit(points, width / height, margin=1.03)
+            lo, hi = points.min(axis=0), points.max(axis=0)
+        else:
+            target, distance, lo, hi = self._auto_camera(width, height)
+        view = self._look(target, distance)
+        far = distance + float(np.linalg.norm(hi - lo)) + 0.5  # m; also a dropped object
         _, _, rgba, _, _ = pb.getCameraImage(
             width,
             height,
             view,
-            proj,
+            self._projection(width / height, far),
             renderer=pb.ER_TINY_RENDERER,
             lightDirection=[0.4, 1, 1],
-            physicsClientId=c,
+            physicsClientId=self.client,
         )
         img = np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+        # The scale at the depth of the centre of the hand's reach (not of its pose now, so
+        # that two fixed snapshots of one hand give one number).
+        reach = self._hand_reach()
+        centre = np.append((reach.min(axis=0) + reach.max(axis=0)) / 2, 1.0)
+        depth = -float((np.asarray(view).reshape(4, 4).T @ centre)[2])
+        tan_v = math.tan(math.radians(self.SNAPSHOT_FOV_DEG / 2))
+        scale = SnapshotScale(framing, 2 * depth * tan_v / height * 1000)
         # A temporary file of its own beside the PNG (an X.tmp.png of the user's would be
         # overwritten and removed), replacing the PNG in one step.
         with atomic_write(path) as tmp:
-            mpimg.imsave(tmp, img, format="png")
+            mpimg.imsave(tmp, img, format="png", metadata=png_text(scale))
+        return scale
 
 
 __all__ = ["SimHand", "link_name"]
