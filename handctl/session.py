@@ -245,6 +245,7 @@ def grasp(
     shake: bool = False,
     gui: bool = False,
     snapshot: Path | None = None,
+    snapshot_framing: str = "auto",
     friction: float | None = None,
     mass_kg: float | None = None,
     progress: Callable[[float], None] | None = None,
@@ -258,7 +259,9 @@ def grasp(
     ``targets`` are servo degrees per motor (unlisted motors stay open); ``None`` uses the
     simulated operator's taught pattern for this object and height. ``source`` names where
     the targets came from (a model's name, ``taught``); ``active`` overrides which motors are
-    expected to touch (a network's activation head). ``backend`` is a name registered in the
+    expected to touch (a network's activation head). ``snapshot_framing`` is the simulated
+    hand's ``auto`` (zoomed to this grasp) or ``fixed`` (one scale for the hand) framing of
+    ``snapshot``. ``backend`` is a name registered in the
     ``handctl.backends`` entry-point group. Everything is validated before the hand opens.
     """
     from handctl.control.controllers import CONTROLLERS
@@ -288,6 +291,7 @@ def grasp(
                 hold_s=hold_s,
                 shake=shake,
                 snapshot=snapshot,
+                snapshot_framing=snapshot_framing,
                 friction=friction,
                 mass_kg=mass_kg,
                 progress=progress,
@@ -309,6 +313,7 @@ def grasp_on(
     hold_s: float = 2.0,
     shake: bool = False,
     snapshot: Path | None = None,
+    snapshot_framing: str = "auto",
     friction: float | None = None,
     mass_kg: float | None = None,
     progress: Callable[[float], None] | None = None,
@@ -364,5 +369,5 @@ def grasp_on(
         shoot = getattr(hand, "snapshot", None)
         if shoot is None:
             raise HandctlError(f"backend {hand.name} cannot take snapshots (only sim)")
-        shoot(Path(snapshot))
+        shoot(Path(snapshot), framing=snapshot_framing)
     return result

@@ -219,6 +219,11 @@ def test_bad_input_gives_one_line_and_exit_2(workdir: Path, argv: list[str], nee
         (["grasp", "--object", "C22", "--snapshot", "snap.jpg"], "allowed: .png"),
         # a folder where a file is wanted: said so, not "has suffix '(none)'"
         (["grasp", "--object", "C22", "--snapshot", "snaps/"], "'snaps/' is a directory"),
+        (
+            ["grasp", "--object", "C22", "--snapshot", "snap.png", "--snapshot-framing", "zoom"],
+            "--snapshot-framing 'zoom' is not a framing; allowed: auto, fixed",
+        ),
+        (["grasp", "--object", "C22", "--snapshot-framing", "fixed"], "needs --snapshot"),
         (["profile", "urdf", "H2", "-o", "nodir/h2.urdf"], "'nodir' does not exist"),
         (["profile", "urdf", "H2", "-o", "h2.png"], "allowed: .urdf, .xml"),
     ],
@@ -425,3 +430,26 @@ def test_objects_list_graspable_agrees_with_what_grasp_accepts(tmp_path: Path) -
             accepted = False
         assert graspable[oid] == accepted, oid
     assert graspable["C4"] and not graspable["C10"]
+
+
+def test_grasp_snapshot_is_zoomed_to_the_grasp_unless_fixed_framing_is_asked_for(
+    tmp_path: Path,
+) -> None:
+    """A single snapshot is framed on its own by default; --snapshot-framing fixed takes it
+    with the hand's one camera (the batch report's tiles), and the PNG says which."""
+    from handctl.hardware.sim.snapshot import read_scale
+
+    scales = {}
+    for framing in (None, "fixed"):
+        name = f"{framing or 'default'}.png"
+        extra = [] if framing is None else ["--snapshot-framing", framing]
+        proc = run("grasp", "--object", "S3", "--height", "1.0", "--hold", "0",
+                   "--snapshot", name, *extra, cwd=tmp_path)  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        assert f"snapshot written to {name}" in proc.stderr
+        scales[framing] = read_scale((tmp_path / name).read_bytes())
+    auto, fixed = scales[None], scales["fixed"]
+    assert auto is not None and auto.framing == "auto"
+    assert fixed is not None and fixed.framing == "fixed"
+    # zoomed in on a small sphere: fewer millimetres per pixel than the hand's one camera
+    assert auto.mm_per_px < 0.6 * fixed.mm_per_px

@@ -111,6 +111,15 @@ def grasp(
     snapshot: Annotated[
         str | None, typer.Option(help="Write an offscreen render of the final grasp (.png).")
     ] = None,
+    snapshot_framing: Annotated[
+        str | None,
+        typer.Option(
+            "--snapshot-framing",
+            help="How --snapshot is framed: auto (zoomed to fit this grasp's hand and "
+            "object; the default) or fixed (one camera for the hand, at one scale for every "
+            "object, as the batch report's tiles are).",
+        ),
+    ] = None,
     trace: Annotated[
         str | None,
         typer.Option(help="Write angle and torque against time: .png plot or .csv table."),
@@ -198,6 +207,11 @@ def grasp(
     snapshot_path = (
         None if snapshot is None else check_output_path(snapshot, (".png",), what="--snapshot")
     )
+    from handctl.hardware.sim.snapshot import parse_framing
+
+    framing = parse_framing(snapshot_framing or "auto")
+    if snapshot_framing is not None and snapshot is None:
+        raise HandctlError(f"--snapshot-framing {snapshot_framing} needs --snapshot FILE.png")
     trace_path = None if trace is None else check_trace_path(trace)
 
     spec = request.spec
@@ -229,6 +243,7 @@ def grasp(
             shake=shake,
             gui=gui,
             snapshot=snapshot_path,
+            snapshot_framing=framing,
             friction=request.spec.friction,
             mass_kg=request.spec.mass_kg,
             progress=progress,
