@@ -566,7 +566,8 @@ def test_a_second_run_on_a_file_a_run_is_writing_is_refused_and_reports_read_it(
             first.kill()
     assert second.returncode == 2, second.stderr
     assert second.stderr.count("\n") == 1 and "Traceback" not in second.stderr
-    assert "is being written by another batch run" in second.stderr
+    # The holder named as a held SQLite lock's is (it said only "another batch run").
+    assert f"is being written by another batch run, process {first.pid} (" in second.stderr
     assert "give another --out" in second.stderr
     assert exported.returncode == 0, exported.stderr
     assert exported.stdout.startswith("key,") and len(exported.stdout.splitlines()) >= 2
@@ -771,21 +772,27 @@ def test_a_finished_run_and_an_export_leave_only_the_results_file(tmp_path: Path
 
 
 def test_a_results_file_locked_by_another_process_is_one_line_naming_it(tmp_path: Path) -> None:
-    """A foreign process holding the results file's write lock past the 30 s wait ended
-    `batch run` in a traceback ('database is locked')."""
+    """A foreign process holding the results file's write lock past the wait (30 s; 1 s
+    here through HANDCTL_BUSY_WAIT_S, which took the test 30 s) ended `batch run` in a
+    traceback ('database is locked')."""
     out = tmp_path / "r.sqlite"
     ResultStore(out).close()  # a results file, not yet claimed by a plan
     plan = _write(tmp_path, ONE_TRIAL_PLAN)
+    wait = {"HANDCTL_BUSY_WAIT_S": "1"}
     with sqlite_write_lock_held(out) as holder:
-        proc = cli("batch", "run", str(plan), "--out", str(out), cwd=tmp_path)
+        proc = cli("batch", "run", str(plan), "--out", str(out), cwd=tmp_path, env=wait)
     assert proc.returncode == 2, proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
     assert proc.stderr.startswith(f"handctl: error: results file {str(out)!r} is busy: ")
     assert f"process {holder.pid} (" in proc.stderr  # what holds it
-    assert "has held its write lock for over 30 s" in proc.stderr
+    assert "has held its write lock for over 1 s" in proc.stderr  # the wait it was given
     assert "finish or close it, then run this command again" in proc.stderr
     with ResultStore(out, create=False) as store:
         assert store.count() == 0 and "plan" not in store.meta()  # nothing written half-way
+    bad_wait = {"HANDCTL_BUSY_WAIT_S": "0"}
+    bad = cli("batch", "export", str(out), "--csv", cwd=tmp_path, env=bad_wait)
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1, bad.stderr
+    assert "HANDCTL_BUSY_WAIT_S='0': allowed a number of seconds above 0" in bad.stderr
 
 
 def test_two_runs_sharing_a_cache_teach_its_data_set_once_and_never_swap_it(

@@ -210,13 +210,16 @@ def test_a_write_lock_held_past_the_wait_is_one_line_saying_what_to_do(tmp_path:
     db = tmp_path / "grasps.sqlite"
     with GraspStore(db) as store:
         store.add(record(0))
-    with sqlite_write_lock_held(db), GraspStore(db, busy_wait_s=0.5) as store:
+    with sqlite_write_lock_held(db) as holder, GraspStore(db, busy_wait_s=0.5) as store:
         assert store.count() == 1  # reading does not wait for a writer
         with pytest.raises(HandctlError) as err:
             store.add(record(1))
     message = str(err.value)
-    assert "\n" not in message and "busy: another process has held its write lock" in message
-    assert "then run this again" in message and "database is locked" not in message
+    # The holder named, in the results file's words (it said only "another process").
+    assert "\n" not in message and message.startswith(f"grasp store {db} is busy: ")
+    assert f"process {holder.pid} (" in message
+    assert "has held its write lock for over 0.5 s" in message
+    assert "then run this command again" in message and "database is locked" not in message
     with GraspStore(db) as store:
         assert store.count() == 1  # nothing half-written; the lock is gone with its holder
         store.add(record(1))

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from handctl.errors import HandctlError
-from handctl.locks import Flock
+from handctl.locks import Flock, busy_message, busy_wait_s, lock_holder
 
 SCHEMA_VERSION = 2
 """2: a trial's ``firm`` (held within the hold's tolerance); ``success`` is the source's
@@ -115,15 +115,29 @@ CSV_COLUMNS = (
 """Columns of ``batch export --csv``; motor lists are ``;``-separated, angle maps JSON."""
 
 
+def _busy_wait(given: float | None) -> float:
+    return busy_wait_s(BUSY_WAIT_S) if given is None else given
+
+
 class ResultStore:
     """A results file. ``create=False`` refuses a path that is not an existing results file."""
 
-    def __init__(self, path: str | Path, *, create: bool = True, readonly: bool = False) -> None:
+    def __init__(
+        self,
+        path: str | Path,
+        *,
+        create: bool = True,
+        readonly: bool = False,
+        busy_wait_s: float | None = None,
+    ) -> None:
         """``readonly`` (for reports and exports) opens an existing file without writing to
         it, so results on read-only media or in another user's directory can be read (where
         the file is writable, closing it still folds its WAL journal back, as any last
-        connection does, so no -wal or -shm file is left beside it)."""
+        connection does, so no -wal or -shm file is left beside it). ``busy_wait_s``: how
+        long a write waits for another process's lock (s); None: ``$HANDCTL_BUSY_WAIT_S``,
+        else :data:`BUSY_WAIT_S`."""
         self.path = Path(path)
+        self._busy_wait_s = _busy_wait(busy_wait_s)
         self._run_lock: Flock | None = None
         """The descriptor holding :meth:`hold_for_run`'s lock (None: not held)."""
         if (readonly or not create) and not self.path.is_file():
@@ -196,13 +210,15 @@ class ResultStore:
         if not readonly:
             from handctl.outfiles import sqlite_wal
 
-            conn = sqlite3.connect(self.path, timeout=BUSY_WAIT_S, isolation_level=None)
+            conn = sqlite3.connect(self.path, timeout=self._busy_wait_s, isolation_level=None)
             try:
                 self._refuse_foreign(conn)  # before the switch to WAL: that writes the file
             except BaseException:
                 conn.close()
                 raise
-            sqlite_wal(conn, BUSY_WAIT_S)  # a new file another process switches too: wait for it
+            sqlite_wal(
+                conn, self._busy_wait_s
+            )  # a new file another process switches too: wait for it
             conn.execute("PRAGMA synchronous=FULL")
             return conn
         parent = self.path.resolve().parent
@@ -212,12 +228,12 @@ class ResultStore:
             # it and, read-only, cannot remove them when it closes (a finished `batch run`
             # or an export left two empty files beside the results file). The last
             # connection to close folds the journal back and removes both.
-            conn = sqlite3.connect(self.path, timeout=BUSY_WAIT_S, isolation_level=None)
+            conn = sqlite3.connect(self.path, timeout=self._busy_wait_s, isolation_level=None)
             conn.execute("PRAGMA query_only=ON")
             return conn
         uri = self.path.resolve().as_uri()
         conn = sqlite3.connect(
-            f"{uri}?mode=ro", uri=True, timeout=BUSY_WAIT_S, isolation_level=None
+            f"{uri}?mode=ro", uri=True, timeout=self._busy_wait_s, isolation_level=None
         )
         try:
             conn.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
@@ -289,8 +305,10 @@ class ResultStore:
         """
         lock = Flock(self.path)
         if not lock.acquire(wait=False):
+            holder = lock_holder({str(self.path): None}, kind="FLOCK")
+            by = f"another batch run, {holder}," if holder else "another batch run"
             raise HandctlError(
-                f"results file {str(self.path)!r} is being written by another batch run that "
+                f"results file {str(self.path)!r} is being written by {by} that "
                 "is still going; wait for it to finish (run this command again then: it "
                 "resumes), or give another --out"
             )
@@ -319,13 +337,9 @@ class ResultStore:
         self.close()
 
     def _busy(self) -> str:
-        """The one line for a write that waited :data:`BUSY_WAIT_S` for the file's lock."""
-        holder = _write_lock_holder(self.path)
-        return (
-            f"results file {str(self.path)!r} is busy: {holder or 'another process'} has held "
-            f"its write lock for over {BUSY_WAIT_S:g} s (an open sqlite3 shell, a stopped "
-            "job?); finish or close it, then run this command again (stored trials are kept)"
-        )
+        """The one line for a write that waited its busy wait for the file's lock."""
+        what = f"results file {str(self.path)!r}"
+        return f"{busy_message(what, self.path, self._busy_wait_s)} (stored trials are kept)"
 
     @contextmanager
     def _tx(self) -> Iterator[sqlite3.Connection]:
@@ -488,38 +502,3 @@ class ResultStore:
                 cells.append(v)
             writer.writerow(cells)
         return buf.getvalue()
-
-
-def _write_lock_holder(path: Path) -> str | None:
-    """'process PID (COMMAND)' holding SQLite's write lock on the results file ``path``, as
-    Linux's /proc/locks lists it; None where that cannot be told (another OS, another PID
-    namespace). In WAL mode the write lock is a POSIX lock on byte 120 of the ``-shm`` index
-    (SQLite's WAL_WRITE_LOCK); in rollback mode, one on the database file itself."""
-    targets: dict[str, str | None] = {}  # file id -> the locked byte that tells (None: any)
-    for name, byte in ((f"{path}-shm", "120"), (str(path), None)):
-        try:
-            st = os.stat(name)
-        except OSError:
-            continue
-        targets[f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"] = byte
-    try:
-        lines = Path("/proc/locks").read_text().splitlines()
-    except OSError:
-        return None
-    for line in lines:
-        fields = line.split()
-        # "1: POSIX  ADVISORY  WRITE 4504 fe:00:2181490 120 120"
-        if len(fields) < 8 or fields[1] != "POSIX" or fields[3] != "WRITE":
-            continue
-        if fields[5] not in targets or targets[fields[5]] not in (None, fields[6]):
-            continue
-        if not fields[4].isdigit() or int(fields[4]) == os.getpid():
-            continue
-        pid = fields[4]
-        try:
-            raw = Path(f"/proc/{pid}/cmdline").read_bytes()
-        except OSError:
-            return f"process {pid}"
-        command = " ".join(part.decode(errors="replace") for part in raw.split(b"\0") if part)
-        return f"process {pid} ({command[:60]})" if command else f"process {pid}"
-    return None

@@ -51,6 +51,10 @@ SCHEMA_VERSION = 2
 APPLICATION_ID = 0x48414E44
 """``PRAGMA application_id`` of a handctl grasp store ("HAND" in ASCII)."""
 DB_FILENAME = "grasps.sqlite"
+BUSY_WAIT_S = 10.0
+"""How long a write waits for another process's lock on the store (s). Handctl's own writes
+hold it for milliseconds (one grasp, one import), so a longer wait is another program's open
+transaction: an sqlite3 shell, a stopped job."""
 
 SHAPES: tuple[str, ...] = ("cylinder", "sphere", "box", "mesh")
 ROLES: tuple[str, ...] = get_args(Role)
@@ -313,8 +317,17 @@ class GraspStore:
     """
 
     def __init__(
-        self, path: str | Path | None = None, *, create: bool = True, busy_wait_s: float = 10.0
+        self,
+        path: str | Path | None = None,
+        *,
+        create: bool = True,
+        busy_wait_s: float | None = None,
     ) -> None:
+        from handctl.locks import busy_wait_s as env_busy_wait_s
+
+        # busy_wait_s: how long a write waits for another process's lock (s); None:
+        # $HANDCTL_BUSY_WAIT_S, else BUSY_WAIT_S.
+        busy_wait_s = env_busy_wait_s(BUSY_WAIT_S) if busy_wait_s is None else busy_wait_s
         if path is None:
             path = default_db_path()
             if create:
@@ -344,13 +357,12 @@ class GraspStore:
         try:
             # isolation_level=None: transactions are explicit (BEGIN IMMEDIATE ... COMMIT), so
             # each grasp is exactly one transaction and nothing commits behind our back.
-            # busy_wait_s: how long a write waits for another process's lock (s).
             self._conn = sqlite3.connect(self.path, timeout=busy_wait_s, isolation_level=None)
             self._open(writing=create)
         except sqlite3.DatabaseError as exc:
             self.close()
             if exc.sqlite_errorname != "SQLITE_CANTOPEN":
-                raise HandctlError(f"grasp store {self.path}: {_reason(exc)}") from None
+                raise HandctlError(self._failure(exc)) from None
             # SQLite opens a store for writing with its -wal and -shm files beside it; where
             # they cannot be made it says only 'unable to open database file'.
             if create or not self.path.is_file():
@@ -392,7 +404,7 @@ class GraspStore:
                 self._open(writing=False, read_only=True)
         except sqlite3.DatabaseError as exc:
             self.close()
-            raise HandctlError(f"grasp store {self.path}: {_reason(exc)}") from None
+            raise HandctlError(self._failure(exc)) from None
         self._read_only = True
 
     # -- opening ---------------------------------------------------------------------------
@@ -503,7 +515,7 @@ class GraspStore:
         try:
             conn.execute("BEGIN IMMEDIATE")
         except sqlite3.OperationalError as exc:
-            raise HandctlError(f"grasp store {self.path}: {_reason(exc)}") from None
+            raise HandctlError(self._failure(exc)) from None
         try:
             yield conn
         except BaseException:
@@ -514,7 +526,16 @@ class GraspStore:
         except sqlite3.DatabaseError as exc:
             with contextlib.suppress(sqlite3.Error):
                 conn.execute("ROLLBACK")
-            raise HandctlError(f"grasp store {self.path}: {_reason(exc)}") from None
+            raise HandctlError(self._failure(exc)) from None
+
+    def _failure(self, exc: sqlite3.Error) -> str:
+        """The one line for an SQLite error on the store; a lock held past the wait names its
+        holder in the results file's words (:func:`handctl.locks.busy_message`)."""
+        if getattr(exc, "sqlite_errorname", "") == "SQLITE_BUSY":
+            from handctl.locks import busy_message
+
+            return busy_message(f"grasp store {self.path}", self.path, self._busy_wait_s)
+        return f"grasp store {self.path}: {_reason(exc)}"
 
     def close(self) -> None:
         """Close the file (idempotent)."""
@@ -737,7 +758,7 @@ class GraspStore:
         try:
             return self._db.execute(sql, params).fetchall()
         except sqlite3.DatabaseError as exc:
-            raise HandctlError(f"grasp store {self.path}: {_reason(exc)}") from None
+            raise HandctlError(self._failure(exc)) from None
 
     # -- CSV -------------------------------------------------------------------------------
     def export_csv(
@@ -850,14 +871,6 @@ def _reason(exc: sqlite3.Error) -> str:
     text = str(exc)
     if "not a database" in text or "malformed" in text:
         return f"not a readable SQLite database ({text})"
-    if getattr(exc, "sqlite_errorname", "") == "SQLITE_BUSY":
-        # Handctl's own writes hold the lock for milliseconds (one grasp, one import): this
-        # is another program's open transaction (an sqlite3 shell, a stopped process).
-        return (
-            "busy: another process has held its write lock for longer than handctl waits; "
-            "finish or close that process (an open sqlite3 shell, a stopped job), "
-            "then run this again"
-        )
     return text
 
 
