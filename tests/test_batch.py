@@ -455,6 +455,26 @@ def test_report_builds_its_pngs(small_run: dict) -> None:
     assert written["angle_errors"]["short"]["I"]["under_mean_deg"] > 30
 
 
+def test_batch_snapshots_are_taken_with_the_fixed_camera_and_reported_at_one_scale(
+    small_run: dict,
+) -> None:
+    """The report's tiles were zoomed to each grasp ("not to one scale"); every trial's
+    snapshot is now taken with the hand's one camera, so the report states one scale."""
+    from handctl.experiments.report import build_report
+    from handctl.hardware.sim.snapshot import read_scale
+
+    with ResultStore(small_run["out"], create=False) as store:
+        scales = [read_scale(r["snapshot"]) for r in store.rows(with_blobs=True)]
+    assert scales and all(s is not None and s.framing == "fixed" for s in scales)
+    assert len({s.mm_per_px for s in scales if s is not None}) == 1
+    out_dir = small_run["tmp"] / "report-scale"
+    build_report(small_run["out"], out_dir)
+    text = (out_dir / "report.md").read_text()
+    assert scales[0] is not None
+    assert f"one scale: {scales[0].mm_per_px:.2f} mm per pixel" in text
+    assert "not at one" not in text
+
+
 def test_mass_aware_thresholds_scale_with_the_load_and_stay_below_the_cutoff() -> None:
     from handctl.control.controllers import (
         MASS_THRESHOLD_CAP,

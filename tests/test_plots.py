@@ -306,10 +306,11 @@ def test_report_traces_draw_each_fingers_threshold_and_the_events_that_stopped_i
 def test_snapshot_tiles_say_they_are_not_to_one_scale_and_give_each_objects_real_size(
     monkeypatch,
 ) -> None:
-    """The renderer zooms each snapshot to fit its hand and object, so a 2.25 in sphere
-    filled its tile as a 6.5 in cup did, and the grid read as objects of one size. The
-    results keep no camera distance, so no common scale can be restored: each tile names the
-    object's real size (from the stored settings) against the hand's D_h, and says so."""
+    """Snapshots stored before batch trials used the fixed camera were zoomed to fit their
+    hand and object, so a 2.25 in sphere filled its tile as a 6.5 in cup did, and the grid
+    read as objects of one size. Their PNGs carry no scale, so none can be restored: each
+    tile names the object's real size (from the stored settings) against the hand's D_h, and
+    says it was framed on its own."""
     import io
 
     import matplotlib.image as mpimg
@@ -369,3 +370,101 @@ def test_an_event_mass_trials_trace_draws_the_thresholds_it_stopped_at(monkeypat
     assert _hlines(i_ev) == [pytest.approx(min(5 * base["I"], cap))]
     assert _hlines(p_ev) == [pytest.approx(min(5 * base["P"], cap))]
     assert _hlines(i_ev) != _hlines(i_ol)
+
+
+def _snapshot_png(framing: str | None, mm_per_px: float = 1.9) -> bytes:
+    """A 320 x 240 stand-in snapshot carrying ``framing`` and ``mm_per_px`` as the simulated
+    hand writes them (None: none, as stored before snapshots carried their scale)."""
+    import io
+
+    import matplotlib.image as mpimg
+    import numpy as np
+
+    from handctl.hardware.sim.snapshot import SnapshotScale, png_text
+
+    png = io.BytesIO()
+    meta = None if framing is None else png_text(SnapshotScale(framing, mm_per_px))
+    mpimg.imsave(png, np.full((240, 320, 3), 255, dtype=np.uint8), format="png", metadata=meta)
+    return png.getvalue()
+
+
+def _snapshot_pairs(pngs: list[bytes]) -> list:
+    def trial(key: str, png: bytes, controller: str) -> dict:
+        return {"key": key, "controller": controller, "object": "C22", "height_in": 2.5,
+                "predictor": "short", "condition": "nominal", "repeat": 0,
+                "success": True, "snapshot": png}  # fmt: skip
+
+    return [
+        (trial(f"{i}-ol", a, "open-loop"), trial(f"{i}-ev", b, "event"))
+        for i, (a, b) in enumerate(zip(pngs[::2], pngs[1::2], strict=True))
+    ]
+
+
+def _bars(ax) -> list[str]:
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    return [a.txt_label.get_text() for a in ax.artists if isinstance(a, AnchoredSizeBar)]
+
+
+def test_snapshot_tiles_from_the_fixed_camera_are_at_one_scale_with_one_scale_bar(
+    monkeypatch, tmp_path
+) -> None:
+    """Batch snapshots are taken with the hand's fixed camera: the grid says the tiles are at
+    one scale, draws the same millimetre bar (as long as the scale says) on every tile and
+    drops "framed on its own"; the report's text gives the scale."""
+    from handctl.experiments import report
+
+    figures: list = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figures.append(fig))
+    pairs = _snapshot_pairs([_snapshot_png("fixed", 1.9)] * 4)
+    assert report.snapshots_scale(pairs) == 1.9
+    assert report.plot_snapshots(pairs, tmp_path / "unused.png", hand_width_in=3.7)
+    (fig,) = figures
+    assert "at one scale" in fig.get_suptitle() and "not to one scale" not in fig.get_suptitle()
+    # 320 px at 1.9 mm/px is 608 mm across; a quarter of it rounds down to 100 mm
+    assert [_bars(ax) for ax in fig.axes] == [["100 mm"]] * 4
+    bar = next(a for a in fig.axes[0].artists if hasattr(a, "size_bar"))
+    (rect,) = bar.size_bar.get_children()
+    assert rect.get_width() == pytest.approx(100 / 1.9)  # image pixels
+    assert all("framed on its own" not in ax.get_title() for ax in fig.axes)
+
+
+@pytest.mark.parametrize(
+    "pngs",
+    [
+        # one tile stored before snapshots carried a scale
+        [
+            _snapshot_png("fixed"),
+            _snapshot_png(None),
+            _snapshot_png("fixed"),
+            _snapshot_png("fixed"),
+        ],
+        # one tile zoomed to its own grasp
+        [
+            _snapshot_png("fixed"),
+            _snapshot_png("auto", 0.7),
+            _snapshot_png("fixed"),
+            _snapshot_png("fixed"),
+        ],
+        # two hands' cameras
+        [_snapshot_png("fixed", 1.9), _snapshot_png("fixed", 2.4)] * 2,
+    ],
+)
+def test_snapshot_tiles_of_mixed_framing_are_not_called_one_scale(
+    monkeypatch, tmp_path, pngs: list[bytes]
+) -> None:
+    from handctl.experiments import report
+
+    figures: list = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figures.append(fig))
+    pairs = _snapshot_pairs(pngs)
+    assert report.snapshots_scale(pairs) is None
+    assert report.plot_snapshots(pairs, tmp_path / "unused.png")
+    (fig,) = figures
+    assert "not to one scale" in fig.get_suptitle()
+    assert all("framed on its own" in ax.get_title() for ax in fig.axes)
+    # a tile whose own scale is known keeps its own bar; one without gets none
+    from handctl.hardware.sim.snapshot import read_scale
+
+    for ax, png in zip(fig.axes, pngs, strict=True):
+        assert bool(_bars(ax)) == (read_scale(png) is not None)

@@ -412,14 +412,18 @@ def snapshot_title(r: dict[str, Any]) -> str:
     )
 
 
-def snapshot_size(settings: dict[str, Any] | None, hand_width_in: float | None) -> str:
+def snapshot_size(
+    settings: dict[str, Any] | None, hand_width_in: float | None, *, framed_alone: bool = True
+) -> str:
     """A tile's second title line: the object's real size (inches, from the trial's stored
     settings) and its width as a fraction of the hand's D_h; "size not stored" for a trial
-    stored before results files kept its settings. Each snapshot is framed on its own, so
-    this line, not the picture, is what compares two objects' sizes."""
+    stored before results files kept its settings. ``framed_alone``: the snapshot was zoomed
+    to fit its own grasp (stored before snapshots were taken with the fixed camera), so this
+    line, not the picture, is what compares two objects' sizes, and it says so."""
+    alone = "; framed on its own" if framed_alone else ""
     obj = (settings or {}).get("object")
     if not obj:
-        return "size not stored; framed on its own"
+        return f"size not stored{alone}"
     from handctl.units import m_to_in
 
     d_in = m_to_in(float(obj["diameter_m"]))
@@ -428,7 +432,52 @@ def snapshot_size(settings: dict[str, Any] | None, hand_width_in: float | None) 
     size = f"D_o {d_in:.2f} in{share}"
     if obj.get("shape") != "sphere":
         size += f", L_o {l_in:.2f} in"
-    return f"{size}; framed on its own"
+    return f"{size}{alone}"
+
+
+def _shown_pairs(
+    pairs: list[tuple[dict[str, Any], dict[str, Any]]],
+) -> list[tuple[dict[str, Any], dict[str, Any]]]:
+    """The pairs the snapshot grid shows: both trials have a snapshot, at most
+    :data:`MAX_SNAPSHOT_ROWS`."""
+    return [p for p in pairs if p[0]["snapshot"] and p[1]["snapshot"]][:MAX_SNAPSHOT_ROWS]
+
+
+def snapshots_scale(pairs: list[tuple[dict[str, Any], dict[str, Any]]]) -> float | None:
+    """The one scale (mm per pixel at the hand's centre) of every snapshot the grid shows,
+    when each was taken with the simulated hand's fixed camera and they agree (to 0.5 %);
+    None when any was framed on its own (auto framing, or stored before snapshots carried
+    their scale) or when the grid is empty."""
+    from handctl.hardware.sim.snapshot import read_scale
+
+    scales = [read_scale(r["snapshot"]) for pair in _shown_pairs(pairs) for r in pair]
+    if not scales or any(s is None or s.framing != "fixed" for s in scales):
+        return None
+    values = [s.mm_per_px for s in scales if s is not None]
+    if max(values) > min(values) * 1.005:
+        return None  # fixed cameras of two hands: not one scale
+    return values[0]
+
+
+def _scale_bar(ax: Any, mm_per_px: float, bar_mm: float) -> None:
+    """A ``bar_mm`` long scale bar in the lower right of an image tile whose data units are
+    the image's pixels (``imshow``), at ``mm_per_px``."""
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    ax.add_artist(
+        AnchoredSizeBar(
+            ax.transData,
+            bar_mm / mm_per_px,
+            f"{bar_mm:g} mm",
+            "lower right",
+            pad=0.4,
+            sep=3,
+            color="black",
+            frameon=False,
+            size_vertical=2,
+            fontproperties={"size": 8},
+        )
+    )
 
 
 def plot_snapshots(
@@ -442,34 +491,52 @@ def plot_snapshots(
     """A grid of final-grasp snapshots, open-loop (left) beside event-based (right); False
     (and nothing written) when no pair has both.
 
-    The simulated hand's renderer frames each snapshot to fill its picture and the results
-    keep no camera distance, so the tiles cannot be brought to one scale: each says so, with
-    the object's real size (``settings``: per trial key, the stored settings;
-    ``hand_width_in``: the hand's D_h, inches), and the figure's title warns that a small
-    sphere and a tall cup fill their tiles alike.
+    Batch trials are shot with the simulated hand's fixed camera (one camera for the hand),
+    so the tiles are at one scale (:func:`snapshots_scale`): each gets the same scale bar
+    (mm, at the hand's centre) and the figure's title says so. Tiles stored before that, or
+    of mixed scales, were zoomed to fit their own hand and object: each says it was framed
+    on its own, and the title warns that a small sphere and a tall cup fill their tiles
+    alike; a tile whose own scale is known still gets its own bar. Each tile names the
+    object's real size (``settings``: per trial key, the stored settings; ``hand_width_in``:
+    the hand's D_h, inches).
     """
     plt = _plt()
     import matplotlib.image as mpimg
 
+    from handctl.hardware.sim.snapshot import read_scale, scale_bar_mm
+
     settings = settings or {}
-    pairs = [p for p in pairs if p[0]["snapshot"] and p[1]["snapshot"]][:MAX_SNAPSHOT_ROWS]
+    pairs = _shown_pairs(pairs)
     if not pairs:
         return False
+    common = snapshots_scale(pairs)
     # constrained: tight_layout left the figure title on the first row's tile titles.
     fig, axes = plt.subplots(len(pairs), 2, figsize=(8, 3.3 * len(pairs) + 0.8), squeeze=False,
                              layout="constrained")  # fmt: skip
+    bar_mm: float | None = None
     for row, pair in zip(axes, pairs, strict=True):
         for ax, r in zip(row, pair, strict=True):
-            ax.imshow(mpimg.imread(io.BytesIO(r["snapshot"]), format="png"))
+            img = mpimg.imread(io.BytesIO(r["snapshot"]), format="png")
+            ax.imshow(img)
             ax.axis("off")
             # The outcome in colour too, so a dropped grasp stands out in a tall grid.
             colour = "black" if r["success"] else OVER_COLOUR
-            size = snapshot_size(settings.get(r["key"]), hand_width_in)
+            size = snapshot_size(settings.get(r["key"]), hand_width_in, framed_alone=common is None)
             ax.set_title(f"{snapshot_title(r)}\n{size}", fontsize=9, color=colour)
+            scale = read_scale(r["snapshot"])
+            if scale is not None:
+                # One bar length for the whole grid when it is at one scale.
+                tile_bar = scale_bar_mm(scale.mm_per_px, img.shape[1])
+                bar_mm = tile_bar if bar_mm is None or common is None else bar_mm
+                _scale_bar(ax, scale.mm_per_px, bar_mm)
     head = "Final grasps: open-loop (left) and event-based (right)"
-    head += (
-        "\nnot to one scale: each tile is zoomed to fit its hand and object (sizes under titles)"
-    )
+    if common is not None:
+        head += f"\nat one scale (one camera for the hand): the bar is {bar_mm:g} mm at the hand"
+    else:
+        head += (
+            "\nnot to one scale: each tile is zoomed to fit its hand and object (sizes under "
+            "titles)"
+        )
     fig.suptitle(f"{subject}: {head}" if subject else head)
     _save(fig, path)
     return True
@@ -671,13 +738,25 @@ def build_report(
         hand_width_in=hand_width_in,
     ):
         figures.append("snapshots.png")
+        md += ["## Final grasps", ""]
+        common = snapshots_scale(pairs)
+        if common is not None:
+            md += [
+                "Every snapshot is taken by one camera fixed for the hand, so the tiles are at",
+                f"one scale: {common:.2f} mm per pixel at the hand's centre (parts nearer the",
+                "camera look a little larger), shown by the bar in each tile. The object's real",
+                "size is under each tile's title.",
+                "",
+            ]
+        else:
+            md += [
+                "Each snapshot is zoomed to fit its hand and object (trials stored before",
+                "snapshots were taken with the fixed camera), so the tiles are not at one",
+                "scale: the hand is the same in every tile, and how large it looks shows the",
+                "tile's zoom. The object's real size is under each tile's title.",
+                "",
+            ]
         md += [
-            "## Final grasps",
-            "",
-            "Each snapshot is zoomed to fit its hand and object, so the tiles are not at one",
-            "scale: the hand is the same in every tile, and how large it looks shows the tile's",
-            "zoom. The object's real size is under each tile's title.",
-            "",
             "![snapshots](snapshots.png)",
             "",
         ]

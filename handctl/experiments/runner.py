@@ -333,7 +333,11 @@ def _run_on(
         if job.snapshot and hasattr(world, "snapshot"):
             with tempfile.TemporaryDirectory() as tmp:
                 png = Path(tmp) / "final.png"
-                world.snapshot(png, width=SNAPSHOT_SIZE[0], height=SNAPSHOT_SIZE[1])
+                # One camera for the hand (not zoomed to each grasp), so the report's tiles
+                # of a small sphere and a tall bottle are at one scale.
+                world.snapshot(
+                    png, width=SNAPSHOT_SIZE[0], height=SNAPSHOT_SIZE[1], framing="fixed"
+                )
                 row["snapshot"] = png.read_bytes()
     except BatchStop:
         raise
