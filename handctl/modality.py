@@ -229,7 +229,7 @@ def _parse_option(label: str, key: str, text: str, spec: ModalityOption) -> Any:
             reason = " ".join(str(exc).split())
         else:
             reason = f"allowed: {spec.help}"
-        raise HandctlError(f"{label} option {key}={text!r}: {reason}") from None
+        raise HandctlError(f"{label}: option {key}={text!r}: {reason}") from None
 
 
 def resolve_options(
@@ -247,11 +247,14 @@ def resolve_options(
     specs = modality.option_specs
     if specs is None:
         return dict(options)
-    label = modality.name
+    from handctl.plugins import describe
+
+    # Named as every message about a plugin names it: modality 'x' (from DIST VERSION).
+    label = describe("modality", modality if isinstance(modality, type) else type(modality))
     unknown = sorted(k for k in options if k not in specs)
     if unknown:
         allowed = ", ".join(specs) or "none (it takes no options)"
-        raise HandctlError(f"unknown {label} option {unknown[0]!r}; allowed: {allowed}")
+        raise HandctlError(f"{label}: unknown option {unknown[0]!r}; allowed: {allowed}")
     resolved: dict[str, Any] = {}
     for key, spec in specs.items():
         if key in options:

@@ -194,7 +194,9 @@ def open_backend(
 def describe(kind: str, obj: Any = None, *, name: str | None = None) -> str:
     """How a message names plugin ``obj`` (or the one registered as ``name``): ``modality
     'probe' (from handctl-probe 0.3.1)``; without its distribution when it was not found
-    through an entry point (a class a program or test runs itself)."""
+    through an entry point (a class a program or test runs itself). Every message about an
+    installed plugin (a backend or a modality, handctl's own too) names it through this, so
+    the user reads one form: its options, its failures, what it cannot do."""
     for info in discover(kind):
         if (obj is not None and info.obj is obj) or (name is not None and info.name == name):
             return f"{kind} {info.name!r} (from {info.distribution} {info.version})"
@@ -268,7 +270,8 @@ def _lookup(kind: str, name: str) -> Any:
     allowed = ", ".join(sorted(n for n, p in infos.items() if p.status == "ok")) or "none"
     if info is not None:
         raise HandctlError(
-            f"{kind} {name!r} is installed but broken ({info.status}); working: {allowed}"
+            f"{describe(kind, name=key)} is installed but broken ({info.status}); "
+            f"working: {allowed}"
         )
     raise HandctlError(f"unknown {kind} {name!r}; allowed: {allowed}")
 

@@ -65,8 +65,11 @@ def _check_teachable(hand: HandBackend, obj: ObjectSpec, height_in: float) -> No
     if hasattr(hand, "load_object"):
         # A serial hand's own refusal says why (a real device; the Maestro's channel).
         hand.load_object(obj, in_to_m(height_in))  # type: ignore[attr-defined]
+    from handctl.plugins import describe
+
     raise HandctlError(
-        f"backend {hand.name} cannot teach by itself (it places no object); teach on the "
+        f"{describe('backend', name=hand.name)} cannot teach by itself (it places no "
+        "object); teach on the "
         "simulated hand or with --modality, or give --angles, --model or --pattern taught"
     )
 
@@ -368,6 +371,10 @@ def grasp_on(
     if snapshot is not None:
         shoot = getattr(hand, "snapshot", None)
         if shoot is None:
-            raise HandctlError(f"backend {hand.name} cannot take snapshots (only sim)")
+            from handctl.plugins import describe
+
+            raise HandctlError(
+                f"{describe('backend', name=hand.name)} cannot take snapshots (only sim)"
+            )
         shoot(Path(snapshot), framing=snapshot_framing)
     return result

@@ -1239,3 +1239,17 @@ def test_evaluate_and_grasp_with_simulated_from_a_csv(tmp_path: Path):
         run("glove", "evaluate", "--data", str(volts_only), "--with-simulated", cwd=tmp_path),
         "calibrated",
     )
+
+
+def test_teach_with_the_glove_modality_names_it_as_every_plugin_message_does(tmp_path):
+    """`teach --modality glove` said "the glove modality needs ...", not the
+    "modality 'glove' (from handctl-glove V)" every other plugin message uses."""
+    from importlib.metadata import version
+
+    db = tmp_path / "g.sqlite"
+    proc = run("teach", "--modality", "glove", "--hand", "H2", "--object", "C22",
+               "--height", "2.5", "--db", str(db), cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    named = f"modality 'glove' (from handctl-glove {version('handctl-glove')})"
+    assert proc.stderr.startswith(f"handctl: error: {named} needs a glove source"), proc.stderr
+    assert "handctl glove grasp" in proc.stderr

@@ -21,6 +21,7 @@ import sys
 import termios
 import time
 from collections.abc import Iterable, Iterator, Mapping
+from importlib.metadata import version
 from pathlib import Path
 from typing import Any
 
@@ -531,6 +532,9 @@ def test_without_a_terminal_it_is_a_one_line_error_and_nothing_is_saved(tmp_path
         assert store.count() == 0
 
 
+KEYBOARD = f"modality 'keyboard' (from handctl-keyboard {version('handctl-keyboard')})"
+
+
 def test_an_unknown_option_is_a_one_line_error_naming_it_and_nothing_is_saved(tmp_path):
     """--option close_deg_per_sec=10 (a typo) was ignored without a word and the session ran
     at the default speed; now it is refused, naming the option and the one allowed (it is
@@ -538,8 +542,8 @@ def test_an_unknown_option_is_a_one_line_error_naming_it_and_nothing_is_saved(tm
     db = tmp_path / "none.sqlite"
     args = ("--hand", "H1", "--object", "C22", "--db", str(db))
     lines = _teach_without_a_terminal(tmp_path, *args, "--option", "close_deg_per_sec=10")
-    assert lines == [
-        "handctl: error: unknown keyboard option 'close_deg_per_sec'; allowed: close_deg_per_s"
+    assert lines == [  # the plugin named as every plugin message names it
+        f"handctl: error: {KEYBOARD}: unknown option 'close_deg_per_sec'; allowed: close_deg_per_s"
     ]
     with GraspStore(db) as store:
         assert store.count() == 0
@@ -557,7 +561,7 @@ def test_a_bad_close_speed_is_refused_as_typed_before_the_hand_opens(tmp_path, v
         tmp_path, *args, *no_port, "--option", f"close_deg_per_s={value}"
     )
     assert lines == [
-        f"handctl: error: keyboard option close_deg_per_s='{value}': allowed a positive "
+        f"handctl: error: {KEYBOARD}: option close_deg_per_s='{value}': allowed a positive "
         "number of deg/s"
     ]
     assert not db.exists()

@@ -298,6 +298,10 @@ class Typed(Script):
     }
 
 
+TYPED = "modality 'typed'"
+"""How the option errors name Typed: run directly, not found through an entry point."""
+
+
 @pytest.mark.parametrize(
     ("given", "expected"),
     [
@@ -315,11 +319,11 @@ def test_declared_options_are_parsed_and_defaulted(given, expected):
 @pytest.mark.parametrize(
     ("given", "message"),
     [
-        ({"file": "a", "sped": "3"}, "unknown typed option 'sped'; allowed: speed, loud, file"),
-        ({"file": "a", "speed": "fast"}, "typed option speed='fast': allowed a number (deg/s)"),
-        ({"file": "a", "speed": "inf"}, "typed option speed='inf': allowed a number (deg/s)"),
-        ({"file": "a", "loud": "maybe"}, "typed option loud='maybe': allowed true or false"),
-        ({}, "typed needs --option file=VALUE: a script"),
+        ({"file": "a", "sped": "3"}, f"{TYPED}: unknown option 'sped'; allowed: speed, loud, file"),
+        ({"file": "a", "speed": "fast"}, f"{TYPED}: option speed='fast': allowed a number (deg/s)"),
+        ({"file": "a", "speed": "inf"}, f"{TYPED}: option speed='inf': allowed a number (deg/s)"),
+        ({"file": "a", "loud": "maybe"}, f"{TYPED}: option loud='maybe': allowed true or false"),
+        ({}, f"{TYPED} needs --option file=VALUE: a script"),
     ],
 )
 def test_declared_options_refuse_what_they_do_not_take(given, message):

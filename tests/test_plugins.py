@@ -83,6 +83,10 @@ def site(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return target
 
 
+PROBE = "modality 'probe' (from handctl-probe 0.3.1)"
+POSES = "modality 'poses' (from handctl-poses 0.1.0)"
+
+
 def _env(site: Path, **extra: str) -> dict[str, str]:
     return {"PYTHONPATH": str(site), **extra}
 
@@ -142,7 +146,10 @@ def test_broken_plugins_are_listed_with_their_error_and_skipped(site, tmp_path):
     line = _one_line_error(
         run("teach", "--modality", "crashy", "--hand", "H1", cwd=tmp_path, env=_env(site))
     )
-    assert "installed but broken" in line and "ModuleNotFoundError" in line and "probe" in line
+    assert line.startswith(  # named as every plugin message names it (it said "modality 'x'")
+        "handctl: error: modality 'crashy' (from handctl-broken 0.0.1) is installed but broken"
+    )
+    assert "ModuleNotFoundError" in line and "probe" in line
     line = _one_line_error(
         run("teach", "--modality", "probe", "--backend", "badbackend", cwd=tmp_path, env=_env(site))
     )
@@ -175,7 +182,9 @@ def test_a_plugin_command_that_raises_is_one_line_naming_the_plugin(site, tmp_pa
     shown = run("probe", "show", "there.txt", cwd=tmp_path, env=_env(site))
     assert shown.returncode == 0 and shown.stdout.strip() == "hello from a file", shown.stderr
     line = _one_line_error(run("probe", "show", "missing.txt", cwd=tmp_path, env=_env(site)))
-    assert line.startswith("handctl: error: `handctl probe` (handctl-probe 0.3.1) failed: ")
+    assert line.startswith(
+        "handctl: error: modality 'probe' (from handctl-probe 0.3.1) failed in `handctl probe`: "
+    )
     assert "FileNotFoundError" in line and "missing.txt" in line, line
     debug = run("probe", "show", "missing.txt", cwd=tmp_path, env=_env(site, HANDCTL_DEBUG="1"))
     assert "Traceback" in debug.stderr and "in show" in debug.stderr, debug.stderr
@@ -230,15 +239,27 @@ def test_a_modality_failing_mid_session_is_one_line_naming_the_modality(site, tm
     ), line
 
 
+def test_what_a_plugin_backend_cannot_do_names_it_as_its_failures_do(site, tmp_path):
+    """'backend dryrun cannot teach by itself': named neither as its failures nor as its
+    options are ('backend 'x' (from DIST VERSION)')."""
+    proc = run("teach", "--auto", "--hand", "H1", "--backend", "dryrun", "--object", "C22",
+               "--height", "1.5", cwd=tmp_path, env=_env(site))  # fmt: skip
+    line = _one_line_error(proc)
+    assert line.startswith(
+        "handctl: error: backend 'dryrun' (from handctl-probe 0.3.1) cannot teach by itself"
+    ), line
+
+
 def test_declared_options_are_checked_and_parsed_undeclared_pass_unchecked(site, tmp_path):
     """A modality's option_specs: an unknown key or a value its type refuses is one line
     naming it (and the allowed keys) before the hand opens; one that declares nothing gets
     every option as typed."""
     env = _env(site)
     for option, expected in (
-        ("degree=5", "unknown probe option 'degree'; allowed: motor, degrees, periods"),
-        ("periods=ten", "probe option periods='ten': allowed a whole number (control periods"),
-        ("degrees=nan", "probe option degrees='nan': allowed a number (the angle asked for"),
+        # Named as every message about a plugin names it (these said "probe option").
+        ("degree=5", f"{PROBE}: unknown option 'degree'; allowed: motor, degrees, periods"),
+        ("periods=ten", f"{PROBE}: option periods='ten': allowed a whole number (control"),
+        ("degrees=nan", f"{PROBE}: option degrees='nan': allowed a number (the angle asked"),
     ):
         proc = run("teach", "--modality", "probe", "--backend", "badopen", "--option", option,
                    cwd=tmp_path, env=env)  # fmt: skip
@@ -390,15 +411,15 @@ def test_the_authoring_guides_example_installs_lists_and_runs(site, tmp_path):
     # The example declares its options (option_specs): the host refuses what a user
     # mistypes, in the words the guide prints, before the hand opens.
     for option, expected in (
-        ("hold_s=abc", "poses option hold_s='abc': allowed a positive number of seconds"),
-        ("hold_s=nan", "poses option hold_s='nan': allowed a positive number of seconds"),
-        ("hold=0.5", "unknown poses option 'hold'; allowed: file, hold_s"),
+        ("hold_s=abc", f"{POSES}: option hold_s='abc': allowed a positive number of seconds"),
+        ("hold_s=nan", f"{POSES}: option hold_s='nan': allowed a positive number of seconds"),
+        ("hold=0.5", f"{POSES}: unknown option 'hold'; allowed: file, hold_s"),
     ):
         res = run("teach", "--modality", "poses", "--option", f"file={script}",
                   "--option", option, cwd=tmp_path, env=env)  # fmt: skip
         assert _one_line_error(res) == f"handctl: error: {expected}"
     line = _one_line_error(run("teach", "--modality", "poses", cwd=tmp_path, env=env))
-    assert line.startswith("handctl: error: poses needs --option file=VALUE: the pose script")
+    assert line.startswith(f"handctl: error: {POSES} needs --option file=VALUE: the pose script")
     line = _one_line_error(run("poses", "check", "missing.txt", cwd=tmp_path, env=env))
     assert line == "handctl: error: pose script 'missing.txt' not found"
     res = run(

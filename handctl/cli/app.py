@@ -59,7 +59,7 @@ def _mount_modalities() -> None:
     Discovery imports only the plugins' entry modules (they keep heavy imports lazy); a
     broken plugin is skipped here and shown by ``handctl plugins list``.
     """
-    from handctl.plugins import discover, mark_broken
+    from handctl.plugins import describe, discover, mark_broken
 
     taken = {c.name for c in app.registered_commands} | {g.name for g in app.registered_groups}
     for info in discover("modality"):
@@ -72,7 +72,8 @@ def _mount_modalities() -> None:
             mark_broken("modality", name, exc, "commands()")
             continue
         if sub is not None and name not in taken:
-            _guard_commands(sub, f"`handctl {name}` ({info.distribution} {info.version})")
+            # Named as every message about a plugin names it, with the command that failed.
+            _guard_commands(sub, f"{describe('modality', cls)} failed in `handctl {name}`")
             app.add_typer(sub, name=name, help=cls.summary or None)
 
 
@@ -95,10 +96,9 @@ def _guard_commands(sub: typer.Typer, label: str) -> None:
             except _PASSED_THROUGH:
                 raise
             except Exception as exc:
-                text = " ".join(str(exc).split())
-                raise HandctlError(
-                    f"{label} failed: {type(exc).__name__}" + (f": {text}" if text else "")
-                ) from exc
+                from handctl.plugins import one_line
+
+                raise HandctlError(f"{label}: {one_line(exc)}") from exc
 
         return run
 

@@ -98,10 +98,12 @@ class GloveModality(Modality):
             # What `handctl teach --modality glove` makes (no glove, nothing trained): a
             # one-line pointer to the command that sets both up, not a plugin failure.
             from handctl.errors import HandctlError
+            from handctl.plugins import describe
 
             raise HandctlError(
-                "the glove modality needs a glove source and a trained recognizer: run it "
-                "with `handctl glove grasp` (--port, --csv or --simulate), not `teach --modality`"
+                f"{describe('modality', type(self))} needs a glove source and a trained "
+                "recognizer: run it with `handctl glove grasp` (--port, --csv or --simulate), "
+                "not `teach --modality`"
             )
 
     def _features(self, rows: Any) -> Any:
