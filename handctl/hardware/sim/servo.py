@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from handctl.profile import HandProfile
+from handctl.profile import SERVO_TRAVEL_DEG, HandProfile
 from handctl.units import lbin_to_nm
 
 
@@ -40,8 +40,6 @@ class ServoBank:
         servos = [self.profile.servos[m.servo] for m in motors]
         gang = np.array([m.servos for m in motors], dtype=float)
         self.names = [m.name for m in motors]
-        self.min_deg = np.array([m.min_deg for m in motors])
-        self.max_deg = np.array([m.max_deg for m in motors])
         self.rest_deg = np.array([m.rest_deg for m in motors])
         self.stall_nm = np.array([s.stall_torque_nm for s in servos]) * gang
         self.w_max = np.array([s.max_speed_deg_s for s in servos])
@@ -71,8 +69,13 @@ class ServoBank:
         self.t = 0.0
 
     def set_commands(self, commands: np.ndarray) -> None:
-        """New commands (deg); each servo takes its command at its next frame."""
-        self.command = np.clip(commands, self.min_deg, self.max_deg)
+        """New commands (deg); each servo takes its command at its next frame.
+
+        A servo knows only its own travel (:data:`SERVO_TRAVEL_DEG`), not the profile's
+        range: that range is the host's to keep (its safety guard), and a device without one,
+        the serial emulator behind a miscalibrated or jogging host, drives the horn past it,
+        the finger's stops and tendon then pushing back as a real hand's do."""
+        self.command = np.clip(commands, *SERVO_TRAVEL_DEG)
 
     def advance(self, dt: float, load_nm: np.ndarray, substeps: int = 1) -> np.ndarray:
         """Move every horn for ``dt`` seconds against ``load_nm`` (>0 resists closing).
