@@ -2,7 +2,8 @@
 
 ``current`` measures the current sensors over the serial line, ``thresholds`` summarises the
 final torques of taught grasps in a grasp store (the source's Table 5.1), ``servo`` records
-each servo's pulse range. Each writes its own section and keeps the others.
+each servo's pulse range as typed, ``jog`` finds it by moving the servo (and records it as
+``servo`` does). Each writes its own section and keeps the others.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ if TYPE_CHECKING:
 
 
 app = typer.Typer(
-    help="Calibrate a physical hand: current sensors, torque thresholds, servo pulse ranges.",
+    help="Calibrate a physical hand: current sensors, torque thresholds, servo pulse ranges "
+    "(typed, or found by jogging).",
     no_args_is_help=True,
 )
 
@@ -344,12 +346,26 @@ def servo(
     json_out: JsonOpt = False,
 ) -> None:
     """Record each servo's pulse range (pulse width at its open and closed limits)."""
-    from handctl.calibration.procedures import parse_ranges, servo_ranges
+    from handctl.calibration.procedures import parse_ranges
 
     output = Output(json_out)
     profile = load_hand(hand)
     measured = parse_ranges(pulse_range or [], profile)
     cal, path = _open_file(profile, hand_id, out, fresh)
+    output.result(*_write_servo(profile, hand_id, cal, path, measured))
+
+
+def _write_servo(
+    profile: HandProfile,
+    hand_id: str,
+    cal: Calibration,
+    path: Path,
+    measured: dict[str, tuple[float, float]],
+) -> tuple[dict[str, Any], Callable[[Console], None]]:
+    """Write the ``servo`` section with the ``measured`` ranges ((us at min_deg, us at
+    max_deg) per motor); its JSON and its table."""
+    from handctl.calibration.procedures import servo_ranges
+
     standard = servo_ranges(profile, {})
     # Servos are jogged one at a time: a range an earlier run recorded is kept (--fresh
     # starts over), and the table says which ranges are whose.
@@ -372,13 +388,110 @@ def servo(
         )
         for name, r in ranges.items()
     ]
-    output.result(
-        data,
-        _table_render(
-            f"servo pulse ranges of {hand_id} ({profile.name})",
-            ("motor", "min°", "us", "max°", "us", "source"),
-            rows,
-            path,
-            numeric=False,
-        ),
+    return data, _table_render(
+        f"servo pulse ranges of {hand_id} ({profile.name})",
+        ("motor", "min°", "us", "max°", "us", "source"),
+        rows,
+        path,
+        numeric=False,
     )
+
+
+@app.command("jog")
+def jog(
+    hand_id: HandIdOpt,
+    port: PortOpt = None,
+    hand: HandOpt = "H2",
+    motor: Annotated[
+        str | None,
+        typer.Option(
+            "--motor",
+            help="Motors to jog, in order, e.g. I,M (any case). Default: every motor.",
+        ),
+    ] = None,
+    step_us: Annotated[
+        float, typer.Option("--step-us", help="Pulse step of a bare + or - (us), 1..200.")
+    ] = 10.0,
+    protocol: ProtocolOpt = "firmware",
+    baud: BaudOpt = 115200,
+    out: OutOpt = None,
+    fresh: FreshOpt = False,
+    json_out: JsonOpt = False,
+) -> None:
+    """Find each servo's pulse widths at its open and closed limits by jogging it, and record
+    them (as `calibrate servo --range` does).
+
+    One typed line per step (a script may pipe them): `+`/`-` move one --step-us, `+N`/`-N`
+    N us, `N` goes to N us; `open` / `closed` mark the pulse the finger is at as its open
+    (min angle) or closed (max angle) limit; `next`, `reset`, `write` (save and end), `quit`.
+    The motors jogged may go past the profile's range, as far as 500..2500 us; the torque
+    cut-off and stall release stay on. Nothing is written before `write`.
+    """
+    import sys
+
+    from handctl.calibration.jog import JogSession, stdin_lines
+    from handctl.hardware.serial.backend import SerialHand
+
+    output = Output(json_out)
+    if port is None:
+        raise HandctlError(
+            "calibrate jog needs --port: a device path (/dev/ttyACM0), the link "
+            "`handctl emulate` made, or a URL such as socket://host:port"
+        )
+    if not (1.0 <= step_us <= 200.0):
+        raise HandctlError(f"--step-us {step_us:g}: allowed 1..200 us")
+    profile = load_hand(hand)
+    by_upper = {n.upper(): n for n in profile.motor_names}
+    motors: list[str] = []
+    for given in (motor or ",".join(profile.motor_names)).split(","):
+        name = by_upper.get(given.strip().upper())
+        if name is None:
+            raise HandctlError(
+                f"--motor {given.strip()!r}: hand {profile.name} has motors "
+                f"{', '.join(profile.motor_names)}"
+            )
+        if name not in motors:
+            motors.append(name)
+    # The serial options are checked as every other command checks them (one line each).
+    backend_options(
+        "serial",
+        seed=0,
+        gui=False,
+        port=port,
+        protocol=protocol,
+        baud=baud,
+        calibration=None,
+        pace="realtime",
+    )
+    cal, path = _open_file(profile, hand_id, out, fresh)
+    backend = SerialHand(
+        profile,
+        port,
+        protocol=protocol.strip().lower(),
+        baudrate=baud,
+        calibration=cal,
+        jog_motors=motors,
+    )
+
+    def say(message: str) -> None:
+        output.err.print(message, markup=False)
+
+    backend.open()
+    try:
+        session = JogSession(backend, motors, step_us=step_us, say=say)
+        result = session.run(stdin_lines(sys.stdin))
+    except OSError as exc:
+        raise HandctlError(f"lost the hand while jogging: {exc}; nothing written") from None
+    finally:
+        backend.close()
+    marked = {name: dict(sorted(m.items())) for name, m in result.marks.items()}
+    if not result.write:
+        say(f"session ended ({result.reason}): nothing written to {path}")
+        output.result(
+            {"file": str(path), "hand_id": hand_id, "written": False, "marked": marked},
+            lambda console: None,
+        )
+        return
+    data, render = _write_servo(profile, hand_id, cal, path, result.complete())
+    data.update(written=True, marked=marked)
+    output.result(data, render)

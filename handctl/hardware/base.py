@@ -58,9 +58,15 @@ class HandBackend(ABC):
 
     name: str = "abstract"
 
-    def __init__(self, profile: HandProfile) -> None:
+    def __init__(
+        self,
+        profile: HandProfile,
+        *,
+        jog_limits_deg: Mapping[str, tuple[float, float]] | None = None,
+    ) -> None:
+        """``jog_limits_deg``: only for ``handctl calibrate jog`` (see :class:`SafetyGuard`)."""
         self.profile = profile
-        self.safety = SafetyGuard(profile)
+        self.safety = SafetyGuard(profile, jog_limits_deg)
         self._last: HandReading | None = None
         self._opened = False
 

@@ -4,7 +4,9 @@ Every command any controller, teach session or plugin sends goes through
 :meth:`SafetyGuard.filter` inside :meth:`HandBackend.command`; there is no other path to a
 motor. It enforces, per motor:
 
-* the profile's angle range (``min_deg`` to ``max_deg``);
+* the profile's angle range (``min_deg`` to ``max_deg``), or, in a guard made for
+  ``calibrate jog`` only, the wider range a motor's uncalibrated pulse map reaches (see
+  ``jog_limits_deg``: fixed when the guard is made, never by a command);
 * a largest change per control period (``safety.max_step_deg``): a larger jump is remembered
   and ramped toward, one step per period, by :meth:`SafetyGuard.ramp`;
 * a torque cut-off: once a sensed motor's estimated torque (the median of its last three
@@ -39,8 +41,25 @@ class SafetyGuard:
     STALL_FRACTION = 0.9
     """Current above this fraction of the servo's stall current counts as stalling."""
 
-    def __init__(self, profile: HandProfile) -> None:
+    def __init__(
+        self,
+        profile: HandProfile,
+        jog_limits_deg: Mapping[str, tuple[float, float]] | None = None,
+    ) -> None:
+        """``jog_limits_deg``: for ``handctl calibrate jog`` only, per motor the angles
+        (servo degrees, low and high) its pulse map sends as the servo's pulse limits. The
+        profile's range is what a calibrated servo may reach; finding that range means
+        jogging past it, so a jog guard lets those motors travel as far as the servo's
+        pulses go, with the step limit, torque cut-off and stall release all still on. The
+        limits are fixed here, when the backend is made: no command can widen them."""
         self.profile = profile
+        self.limits: dict[str, tuple[float, float]] = {
+            m.name: (m.min_deg, m.max_deg) for m in profile.motors
+        }
+        """Per motor the angle range commands are clamped to (servo degrees)."""
+        for name, (a, b) in (jog_limits_deg or {}).items():
+            m = profile.motor(name)
+            self.limits[m.name] = (min(a, b, m.min_deg), max(a, b, m.max_deg))
         self.cutoff_nm = lbin_to_nm(profile.safety.torque_cutoff_lbin)
         self.released: set[str] = set()
         self.clamped: list[tuple[float, str, float, float]] = []
@@ -99,16 +118,15 @@ class SafetyGuard:
         max_step = self.profile.safety.max_step_deg
         for name, asked in targets.items():
             motor = self.profile.motor(name)  # unknown motor -> CommandError
+            lo, hi = self.limits[motor.name]
             asked_f = float(asked)
             if asked_f != asked_f:  # NaN
-                raise CommandError(
-                    f"motor {name}: command is NaN; allowed {motor.min_deg}..{motor.max_deg} deg"
-                )
+                raise CommandError(f"motor {name}: command is NaN; allowed {lo:g}..{hi:g} deg")
             last = self._commands.get(name, motor.rest_deg)
             # The step limit is per control period, not per call: many commands within one
             # period all step from where the motor was when the period began.
             base = self._period_base.setdefault(name, last)
-            value = min(max(asked_f, motor.min_deg), motor.max_deg)
+            value = min(max(asked_f, lo), hi)
             goal = value
             value = min(max(value, base - max_step), base + max_step)
             if name in self.released:

@@ -23,10 +23,10 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from typing import TYPE_CHECKING
 
-from handctl.calibration.model import Calibration
+from handctl.calibration.model import PULSE_LIMITS_US, Calibration
 from handctl.errors import HandctlError
 from handctl.hardware.base import HandBackend, HandReading, MotorReading
 from handctl.hardware.serial import drivers
@@ -79,8 +79,21 @@ class SerialHand(HandBackend):
         reply_timeout_s: float | None = None,
         maestro_crc: bool = False,
         connect_timeout_s: float | None = None,
+        jog_motors: Collection[str] = (),
     ) -> None:
-        super().__init__(profile)
+        """``jog_motors``: only for ``handctl calibrate jog``: motors that may travel as far
+        as their pulse map reaches the servo's pulse limits (``PULSE_LIMITS_US``), past the
+        profile's range, to find where their real limits lie (the safety guard's
+        ``jog_limits_deg``; the step limit, torque cut-off and stall release stay on)."""
+        calib = calibration or Calibration.blank(profile, "default")
+        jog: dict[str, tuple[float, float]] = {}
+        for name in jog_motors:
+            servo = calib.servo_range(profile.motor(name).name)
+            jog[name] = (
+                servo.us_to_angle(PULSE_LIMITS_US[0]),
+                servo.us_to_angle(PULSE_LIMITS_US[1]),
+            )
+        super().__init__(profile, jog_limits_deg=jog)
         if protocol not in PROTOCOLS:
             raise HandctlError(f"unknown serial protocol {protocol!r}; allowed: firmware, maestro")
         if baudrate <= 0:
@@ -89,7 +102,7 @@ class SerialHand(HandBackend):
         self.port = port
         self.protocol = protocol
         self.baudrate = baudrate
-        self.calibration = calibration or Calibration.blank(profile, "default")
+        self.calibration = calib
         self.pace = pace
         self.maestro_crc = maestro_crc
         self.connect_timeout_s = connect_timeout_s
@@ -183,8 +196,8 @@ class SerialHand(HandBackend):
         """Smallest and largest pulse any motor may be sent inside its limits (us)."""
         pulses = []
         for name, servo in zip(self.layout.servos, self._servo, strict=True):
-            m = self.profile.motor(name)
-            pulses += [servo.angle_to_us(m.min_deg), servo.angle_to_us(m.max_deg)]
+            lo, hi = self.safety.limits[name]  # the profile's, or a jog's (see __init__)
+            pulses += [servo.angle_to_us(lo), servo.angle_to_us(hi)]
         return int(min(pulses)), math.ceil(max(pulses))
 
     def _connect(self) -> None:
