@@ -440,9 +440,12 @@ def test_the_fixed_cameras_scale_is_the_drawn_size(h2: SimHand, tmp_path) -> Non
         ),
     ],
 )
-def test_the_fixed_camera_keeps_the_whole_hand_and_any_object_it_takes_in_view(
+def test_the_fixed_camera_keeps_the_whole_hand_and_the_grasped_object_in_view(
     h2: SimHand, tmp_path, spec: ObjectSpec, height_in: float
 ) -> None:
+    """The hand closed on the longest object hung highest, and on the widest hung lowest, is
+    drawn whole (no hand pixel at the border), with the object between its fingers; the
+    long bottle is cut off at the edge (the camera frames the hand, not every object)."""
     h2.reset()
     h2.load_object(spec, in_to_m(height_in))
     closed = {m.name: m.max_deg for m in h2.profile.motors}
@@ -453,5 +456,11 @@ def test_the_fixed_camera_keeps_the_whole_hand_and_any_object_it_takes_in_view(
     assert obj.any()
     import matplotlib.image as mpimg
 
-    drawn = np.any(mpimg.imread(path)[:, :, :3] < 0.97, axis=2)
-    assert not (drawn[0].any() or drawn[-1].any() or drawn[:, 0].any() or drawn[:, -1].any())
+    img = mpimg.imread(path)[:, :, :3]
+    drawn = np.any(img < 0.97, axis=2)
+    hand = drawn & ~obj
+    assert not (hand[0].any() or hand[-1].any() or hand[:, 0].any() or hand[:, -1].any())
+    # The object shows inside the hand's box (it is held there), not only at an edge.
+    rows, cols = np.nonzero(hand)
+    inside = obj[rows.min() : rows.max() + 1, cols.min() : cols.max() + 1]
+    assert inside.sum() > 0.05 * obj.sum()

@@ -802,32 +802,30 @@ class SimHand(HandBackend):
         self._reach = np.vstack(poses)
         return self._reach
 
+    FIXED_FRAME_MARGIN_M = 0.025
+    """How far above and below the hand's reach (m) the fixed camera shows an object."""
+
     def fixed_frame_points(self) -> np.ndarray:
         """Points (N x 3, m; the hand frame is the world frame) that the fixed camera keeps in
-        view: the hand in any pose (:meth:`_hand_reach`) and the space any object the hand
-        can take occupies when placed, a vertical cylinder D_h across (G_r <= 1) with its
-        axis at ``scene.object_x_mm``, its side at the palm gap, from
-        ``dimensions.max_height_in`` below the index metacarpal up to where the catalog's
-        longest object the hand can take (9.5 in) reaches. A longer object is cut off at the
-        top; a dropped one falls out of the picture."""
-        from handctl.objects import catalog, diameter_too_large
-        from handctl.units import in_to_m
-
+        view: the hand in any pose (:meth:`_hand_reach`) and where an object it grasps lies,
+        a vertical cylinder D_h across (the widest the hand takes, G_r = 1) with its axis at
+        ``scene.object_x_mm`` and its side at the palm gap, over the hand's own height and
+        :data:`FIXED_FRAME_MARGIN_M` above and below. Framing every object whole (the
+        catalog's 9.5 in bottle hung at the profile's lowest height) drew H2 about 90 px
+        across a 320 x 240 tile: what is grasped is inside the hand, so a long object is
+        cut off at the picture's edge instead, and a dropped one falls out of it."""
         p = self.profile
         r = p.D_h_m / 2
-        longest = max(
-            (s.length_m for s in catalog().values() if not diameter_too_large(p, s.diameter_m)),
-            default=2 * r,
-        )
+        reach = self._hand_reach()
+        z_lo = float(reach[:, 2].min()) - self.FIXED_FRAME_MARGIN_M
+        z_hi = float(reach[:, 2].max()) + self.FIXED_FRAME_MARGIN_M
         x, y = p.scene.object_x_mm / 1000, p.scene.palm_gap_mm / 1000 + r
         # 16 points around a circle, pushed out so that the polygon holds the circle.
         angles = np.linspace(0, 2 * np.pi, 16, endpoint=False)
         ring = r / math.cos(math.pi / 16)
         rim = np.stack([x + ring * np.cos(angles), y + ring * np.sin(angles)], axis=1)
-        cylinder = [
-            [px, py, z] for px, py in rim for z in (-in_to_m(p.dimensions.max_height_in), longest)
-        ]
-        return np.vstack([self._hand_reach(), np.asarray(cylinder)])
+        cylinder = [[px, py, z] for px, py in rim for z in (z_lo, z_hi)]
+        return np.vstack([reach, np.asarray(cylinder)])
 
     def _auto_camera(
         self, width: int, height: int
