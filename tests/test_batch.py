@@ -20,6 +20,7 @@ from handctl.errors import HandctlError
 from handctl.experiments.plan import PlanError, load_plan
 from handctl.experiments.results import ResultStore
 from handctl.experiments.runner import run_batch
+from handctl.profile import load_profile
 from tests.cli import python_at_once, sqlite_write_lock_held, start
 from tests.cli import run as cli
 from tests.media import make_read_only
@@ -216,8 +217,53 @@ def test_results_of_another_plan_are_refused(tmp_path: Path) -> None:
     with ResultStore(tmp_path / "r.sqlite") as store:
         store.claim("other", "H2", "0" * 64)
     plan = load_plan(_write(tmp_path, SMALL_PLAN))
-    with pytest.raises(HandctlError, match="holds plan 'other'"):
+    with pytest.raises(HandctlError, match="holds trials of plan 'other'"):
         run_batch(plan, tmp_path / "r.sqlite", workers=1)
+
+
+def _h1_model(path: Path) -> Path:
+    """A model file for hand H1 (a tiny network on made-up grasps: only its hand matters)."""
+    import numpy as np
+
+    from handctl.learn import network
+    from handctl.learn.features import GraspArrays
+
+    h1 = load_profile("H1")
+    n, motors = 6, tuple(h1.motor_names)
+    rng = np.random.default_rng(0)
+    grasps = GraspArrays(
+        kind="CySp", motors=motors, x=rng.uniform(0.2, 1.0, (n, 3)),
+        y=rng.uniform(10, 80, (n, len(motors))), active=np.ones((n, len(motors)), bool),
+        objects=tuple(f"o{i}" for i in range(n)), roles=("train",) * n, heights_in=(1.5,) * n,
+    )  # fmt: skip
+    return network.save_model(network.train_model(grasps, h1, hidden=2, iterations=5), path)
+
+
+def test_a_hand_mismatch_names_the_plan_key_the_hand_comes_from_not_hand(tmp_path: Path) -> None:
+    """A batch run takes no --hand, yet an H1 model in an H2 plan said "use --hand H1", and
+    an H1 results file "holds hand 'H1', not 'H2'", neither naming the plan's [plan] hand."""
+    _h1_model(tmp_path / "h1.pt")
+    plan = _write(tmp_path, SMALL_PLAN.replace('model = "oracle"', 'model = "h1.pt"'))
+    proc = cli("batch", "run", str(plan), "--out", str(tmp_path / "r.sqlite"), cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    line = proc.stderr.strip()
+    assert "key predictor[2].model: model H1-CySp-2-5 (" in line
+    assert (
+        "was trained for hand H1, but [plan] hand is H2; allowed: a model trained for H2 " in line
+    )
+    assert line.endswith('or [plan] hand = "H1"') and "--hand H1" not in line
+
+    out = tmp_path / "h1.sqlite"
+    with ResultStore(out) as store:
+        store.claim("small", "H1", load_profile("H1").digest)
+    plan = _write(tmp_path, SMALL_PLAN)
+    proc = cli("batch", "run", str(plan), "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert proc.stderr.strip() == (
+        f"handctl: error: results file {str(out)!r} holds trials of hand 'H1', but the plan's "
+        "[plan] hand is 'H2'; allowed: another --out for a new run, or a plan of that hand to "
+        "resume this file"
+    )
 
 
 # -- one small run, cut short and resumed ----------------------------------------------------

@@ -198,8 +198,18 @@ def prepare(
         if spec.source == "model":
             assert spec.model_path is not None
             try:
-                predictor = Predictor.load(
-                    spec.model_path,
+                from handctl.learn.network import load_model
+                from handctl.learn.predictor import Predictor
+
+                model = load_model(spec.model_path)
+                # The plan's hand, not --hand: the message names the key that chose it.
+                model.check_profile(
+                    plan.profile,
+                    source=f"model {model.name} ({str(spec.model_path)!r})",
+                    hand_key="[plan] hand",
+                )
+                predictor = Predictor(
+                    model,
                     plan.profile,
                     activation=spec.activation,  # type: ignore[arg-type]
                 )

@@ -378,12 +378,20 @@ class ResultStore:
         """Mark the file as results of this plan and hand, or refuse one made by another."""
         meta = self.meta()
         wanted = {"plan": plan_name, "hand": hand, "profile_digest": profile_digest}
+        # Where each value comes from: the plan file, not an option of the command.
+        given_by = {
+            "plan": "the plan's [plan] name",
+            "hand": "the plan's [plan] hand",
+            "profile_digest": f"the digest of the plan's hand {hand}'s profile",
+        }
         if "plan" in meta:
             for k, v in wanted.items():
                 if meta.get(k) != v:
+                    theirs = "profile version" if k == "profile_digest" else k
                     raise HandctlError(
-                        f"results file {str(self.path)!r} holds {k} {meta.get(k)!r}, not "
-                        f"{v!r}; give another --out to start a new run"
+                        f"results file {str(self.path)!r} holds trials of {k} "
+                        f"{meta.get(k)!r}, but {given_by[k]} is {v!r}; allowed: another --out "
+                        f"for a new run, or a plan of that {theirs} to resume this file"
                     )
             return
         self.set_meta(wanted)

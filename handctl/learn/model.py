@@ -167,25 +167,35 @@ class GraspModel:
         return mlp_forward(self.weights, xs, prefix="a")
 
     # -- checks ------------------------------------------------------------------------
-    def check_profile(self, profile: HandProfile, *, source: str | None = None) -> None:
+    def check_profile(
+        self, profile: HandProfile, *, source: str | None = None, hand_key: str | None = None
+    ) -> None:
         """Refuse a hand this model was not trained for (name, digest or motors differ).
 
         ``source`` is how the message names the model (callers add its file); by default
         ``model <name>``. It is the whole label: the name is not added again after it.
+        ``hand_key`` names where the hand was chosen when it was not the ``--hand`` option
+        (a batch plan's key ``plan.hand``), so the message points at what to change.
         """
         label = source or f"model {self.name}"
         if profile.name != self.hand:
             from handctl.profile import builtin_profiles
 
             # A hand from a profile file is given by its path; only built-ins go by name.
-            use = (
-                f"--hand {self.hand}"
-                if self.hand in builtin_profiles()
-                else f"--hand with the profile file of hand {self.hand!r}"
-            )
+            builtin = self.hand in builtin_profiles()
+            if hand_key is not None:
+                # A plan file chose the hand: a batch run has no --hand (it said "use
+                # --hand H1"), the key is what to change.
+                theirs = f'"{self.hand}"' if builtin else f"the path of hand {self.hand}'s file"
+                raise ModelError(
+                    f"{label} was trained for hand {self.hand}, but {hand_key} is "
+                    f"{profile.name}; allowed: a model trained for {profile.name} (handctl "
+                    f"train --hand {profile.name}), or {hand_key} = {theirs}"
+                )
+            theirs = self.hand if builtin else f"with the profile file of hand {self.hand!r}"
             raise ModelError(
                 f"{label} was trained for hand {self.hand}, not {profile.name}; "
-                f"use {use} or train a model for {profile.name}"
+                f"use --hand {theirs} or train a model for {profile.name}"
             )
         if list(self.motors) != profile.motor_names:
             raise ModelError(
