@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from handctl_voice import corpus as C
 from handctl_voice import evaluate as E
-from handctl_voice.grammar import VoiceCommand, jsgf, parse, spoken
+from handctl_voice.grammar import VoiceCommand, jsgf, parse, spoken, typed_object_id
 from handctl_voice.recognizer import (
     ADAPTED_CONFIRM_THRESHOLD,
     ADAPTED_THRESHOLD,
@@ -74,6 +74,23 @@ def test_parse_understands_commands(text: str, expected: VoiceCommand) -> None:
 )
 def test_parse_rejects_everything_else(text: str) -> None:
     assert parse(text, IDS) is None
+
+
+@pytest.mark.parametrize(
+    ("text", "typed"),
+    [
+        ("grasp X99 at 2", "X99"),
+        ("Grasp x99 at 2.5in.", "x99"),  # as typed, its case kept
+        ("grasp C22 at 2.5", "C22"),  # a catalog id too: the caller checks the catalog
+        ("grasp X99 at high", None),  # no height: not a grasp command at all
+        ("grasp X99", None),
+        ("grasp x ninety nine at two", None),  # words as spoken: the grammar decides
+        ("grasp c twenty two at two point five", None),
+        ("close hand", None),
+    ],
+)
+def test_typed_object_id_is_the_id_of_a_typed_grasp_only(text: str, typed: str | None) -> None:
+    assert typed_object_id(text) == typed
 
 
 def test_every_catalog_grasp_round_trips_through_its_spoken_form() -> None:
@@ -185,6 +202,23 @@ def test_cached_decode_equals_a_fresh_one(
 def _clamped(angle: float) -> dict[str, float]:
     profile = load_profile("H2")
     return {m.name: min(max(angle, m.min_deg), m.max_deg) for m in profile.motors}
+
+
+def test_a_typed_grasp_of_an_object_not_in_the_catalog_says_so(tmp_path: Path) -> None:
+    """`voice run --text "grasp X99 at 2"` said "not understood; please repeat", which no
+    repeating fixes: the object is not in the catalog, and `handctl objects list` has them.
+    Text that is not a command stays not understood."""
+    texts = ("grasp X99 at 2", "grasp X99 at high")
+    args = [a for t in texts for a in ("--text", t)]
+    done = run("voice", "run", "--hand", "H2", *args, "--json", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    refused = "object 'X99' is not in the catalog; `handctl objects list` lists its ids"
+    assert [e["action"] for e in data["commands"]] == [f"refused: {refused}", "not understood"]
+    assert [e["command"] for e in data["commands"]] == [None, None]
+    assert data["grasps"] == [] and data["final_angles_deg"] == pytest.approx(
+        {m.name: m.rest_deg for m in load_profile("H2").motors}
+    )  # nothing moved
 
 
 def test_voice_run_text_moves_the_simulated_hand(tmp_path: Path) -> None:

@@ -206,6 +206,13 @@ class VoiceCommands(Modality):
         }
         self.log.append(entry)
         if cmd is None:
+            missing = _missing_object(heard.words)
+            if missing is not None:
+                # A typed grasp of an id the catalog lacks was "not understood; please
+                # repeat", which repeating cannot fix: say what is wrong, and where the ids are.
+                self._pending = None  # another command drops the one waiting, as ever
+                entry["action"] = f"refused: {missing}"
+                return [Say(f"cannot grasp: {missing}")]
             entry["action"] = "not understood"
             return [Say("not understood; please repeat", {"input": heard.source})]
         if cmd.kind in ("yes", "no"):
@@ -270,3 +277,16 @@ class VoiceCommands(Modality):
 
     def stop(self) -> None:
         self._source_done = True
+
+
+def _missing_object(words: str) -> str | None:
+    """Why typed ``words`` name no grasp when they type an object id the catalog lacks
+    ("grasp X99 at 2"), or None (not such a command; spoken words never are one, see
+    :func:`handctl_voice.grammar.typed_object_id`)."""
+    from handctl.objects import catalog
+    from handctl_voice.grammar import typed_object_id
+
+    typed = typed_object_id(words)
+    if typed is None or typed.upper() in {i.upper() for i in catalog()}:
+        return None
+    return f"object {typed!r} is not in the catalog; `handctl objects list` lists its ids"

@@ -176,25 +176,58 @@ def parse(text: str, object_ids: Iterable[str]) -> VoiceCommand | None:
     (case-insensitive); anything else, extra words included, is not understood.
     """
     ids = {i.upper(): i for i in object_ids}
-    words = re.findall(r"[a-z0-9.]+", text.lower().replace(",", " "))
-    words = [w.rstrip(".") for w in words if w.rstrip(".")]
+    words = _words(text)
     if not words:
         return None
     if len(words) == 2 and words[1] == "hand" and words[0] in MOVE_ANGLES_DEG:
         return VoiceCommand(words[0])
     if len(words) == 1 and words[0] in ("stop", "yes", "no"):
         return VoiceCommand(words[0])
-    if words[0] != "grasp" or "at" not in words:
+    grasp = _grasp_parts(words)
+    if grasp is None:
+        return None
+    oid = _parse_id(grasp[0], ids)
+    if oid is None:
+        return None
+    return VoiceCommand("grasp", oid, grasp[1])
+
+
+def typed_object_id(text: str) -> str | None:
+    """The object id typed in a grasp command, catalog id or not ("grasp X99 at 2" ->
+    "X99", as typed); None unless ``text`` is ``grasp <id> at <height>`` with the id typed
+    as one word of letters then digits and a height that parses.
+
+    For a typed command whose object is not in the catalog, to say so instead of "not
+    understood". Speech stays bound to the grammar: the recogniser only ever returns the
+    grammar's words, which spell numbers out and never hold a digit, so its words never
+    give an id here.
+    """
+    grasp = _grasp_parts(_words(text))
+    if grasp is None or len(grasp[0]) != 1:
+        return None
+    typed = re.findall(r"[A-Za-z0-9.]+", text)[1]  # the id as typed, its case kept
+    return typed if re.fullmatch(r"[A-Za-z]+[0-9]+", typed) else None
+
+
+def _words(text: str) -> list[str]:
+    """``text`` as lower-case words (commas and full stops dropped)."""
+    words = re.findall(r"[a-z0-9.]+", text.lower().replace(",", " "))
+    return [w.rstrip(".") for w in words if w.rstrip(".")]
+
+
+def _grasp_parts(words: list[str]) -> tuple[list[str], float] | None:
+    """The id words and the height (inches) of ``grasp <id words> at <height> [inches]``;
+    None when ``words`` are not that, or the height does not parse."""
+    if not words or words[0] != "grasp" or "at" not in words:
         return None
     at = words.index("at")
-    oid = _parse_id(words[1:at], ids)
     rest = words[at + 1 :]
     if rest and rest[-1] in ("inch", "inches", "in"):
         rest = rest[:-1]
     height = _parse_height(rest)
-    if oid is None or height is None:
+    if height is None:
         return None
-    return VoiceCommand("grasp", oid, height)
+    return words[1:at], height
 
 
 def _parse_id(words: list[str], ids: dict[str, str]) -> str | None:
