@@ -387,6 +387,34 @@ def test_an_arrow_key_whose_sequence_comes_in_parts_is_still_one_key(tmp_path):
     assert "'A' does nothing" not in child.before
 
 
+def test_an_arrow_key_split_right_after_its_esc_is_one_key_and_esc_alone_still_quits(tmp_path):
+    """A slow link delivering Up's ESC in one read and its [ A in the next, more than the
+    50 ms a read waits behind an ESC, quit the session (the ESC read as Esc). The ESC now
+    waits, without holding up the session, for the rest (as curses' ESCDELAY does); only
+    then is it Esc."""
+    child = _spawn(tmp_path, "--hand", "H2", "--object", "C22")
+    try:
+        child.expect("q quit")
+        for rest, expect in [
+            ("[A", r">  1 I\s+I\s+1\.0 "),  # Up
+            ("OA", r">  1 I\s+I\s+2\.0 "),  # Up in application mode
+            ("[1;5A", r"> key Ctrl\+Up does nothing here"),
+            ("[C", r">  2 M\s+M\s+0\.0 "),  # Right: the next motor
+        ]:
+            child.send("\x1b")
+            time.sleep(0.1)  # the rest arrives 100 ms later: twice the 50 ms a read waits
+            child.send(rest)
+            child.expect(expect)
+        child.send("k")  # still motor 2 and the session going: no ESC was read as Esc
+        child.expect(r">  2 M\s+M\s+1\.0 ")
+        child.send("\x1b")  # Esc alone, nothing behind it: quits
+        child.expect(pexpect.EOF)
+    finally:
+        child.close(force=True)
+    assert child.exitstatus == 0
+    assert "H2 keyboard session on sim:" in child.before and "Traceback" not in child.before
+
+
 def test_a_40x10_terminal_shows_keys_message_and_selected_motor_and_resizing_redraws(tmp_path):
     """A small terminal (40 x 10) still shows the message line, a key list with quit and the
     selected motor's row (the key help, the messages and motors 7-8 of H2 were cut off the

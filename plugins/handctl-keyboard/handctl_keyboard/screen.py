@@ -280,18 +280,22 @@ class Screen:
         self._take_terminal()
 
     def commands(self) -> list[str]:
-        """Key commands typed since the last call (never waits longer than ``ESC_DELAY_S``);
-        a key bound to nothing gives ``unbound:NAME``, so the screen can say so.
+        """Key commands typed since the last call (never waits: at most ``ESC_DELAY_S`` for
+        an ESC's next byte); a key bound to nothing gives ``unbound:NAME``, so the screen
+        can say so.
 
         An escape sequence whose first characters came without the rest (a slow link, ssh
         over a busy network) is kept across calls until its final character, for at most
         ``SEQUENCE_WAIT_S``: it was read as Esc [ (a key doing nothing) and then its letters
-        as keys of their own. Nothing waits for it: the control loop goes on meanwhile."""
+        as keys of their own. An ESC with nothing behind it is kept the same way, for at most
+        ``ESC_WAIT_S``, and only then is it Esc (quit): a sequence split right after its ESC
+        quit the session. Nothing waits for either: the control loop goes on meanwhile."""
         out: list[str] = []
         while True:
             if self._partial is not None:
                 waited = time.monotonic() - self._partial_since
-                if not self._read_tail() and waited < SEQUENCE_WAIT_S:
+                limit = ESC_WAIT_S if len(self._partial) == 1 else SEQUENCE_WAIT_S
+                if not self._read_tail() and waited < limit:
                     return out  # the rest of it, and the keys after it, at the next call
                 out.append(self._sequence_command(self._partial))
                 self._partial = None
@@ -302,15 +306,14 @@ class Screen:
                 return out
             text = str(key)
             if key.code == self.term.KEY_ESCAPE:
-                # Esc alone quits; Esc with more already typed behind it is the start of a
-                # sequence blessed does not know (Ctrl/Shift+arrow, Alt+letter), or of one
-                # whose rest has not arrived yet. That ended the session (as Esc), and its
-                # digits selected motors: it is read whole, as one key.
-                after = self.term.inkey(timeout=0, esc_delay=ESC_DELAY_S)
-                if after:
-                    self._partial = text + str(after)
-                    self._partial_since = time.monotonic()
-                    continue
+                # Esc alone quits, but an ESC is also the start of a sequence blessed does not
+                # know (Ctrl/Shift+arrow, Alt+letter), or of one whose rest has not arrived
+                # yet (curses and prompt_toolkit wait for it the same way). Read as Esc, it
+                # ended the session, and its digits selected motors: it is read whole, as one
+                # key, or as Esc once nothing came behind it for ESC_WAIT_S.
+                self._partial = text
+                self._partial_since = time.monotonic()
+                continue
             name = key.name if key.is_sequence else None
             cmd = command_for(name, text)
             out.append(cmd if cmd is not None else f"unbound:{describe(name, text)}")
@@ -322,6 +325,15 @@ class Screen:
         character Alt sent with ESC. A key that cannot be part of it ends it and is kept
         (``_held``) to be read next, as itself."""
         assert self._partial is not None
+        if len(self._partial) == 1:  # ESC alone so far: what comes next tells
+            key = self.term.inkey(timeout=0, esc_delay=ESC_DELAY_S)
+            if not key:
+                return False
+            ch = str(key)
+            if key.is_sequence or len(ch) != 1 or not " " <= ch <= "~":
+                self._held = key  # Esc, then a key of its own (another Esc, Enter)
+                return True
+            self._partial += ch
         lead = self._partial[1]
         if lead not in "[O" or len(self._partial) > 2 + CSI_MAX_CHARS:
             return True
@@ -372,18 +384,26 @@ TERMINFO_DELAY = re.compile(r"\$<[0-9.]+[*/]{0,2}>")
 """A terminfo padding delay (``$<5>``, ``$<3*/>``) in a capability string."""
 
 ESC_DELAY_S = 0.05
-"""How long an Esc waits for the rest of an escape sequence (s) before it counts as Esc
-alone. Terminals (and tmux, ssh) send a key's whole sequence in one write, so its bytes come
-together; blessed's default, 0.35 s, stalled the control loop that long on every lone Esc.
-50 ms is the ESCDELAY full-screen programs commonly set for curses."""
+"""How long a read blocks for the rest of an escape sequence after an ESC (s, blessed's
+esc_delay); a longer gap is waited for without blocking (``ESC_WAIT_S``). Terminals (and
+tmux, ssh) send a key's whole sequence in one write, so its bytes come together; blessed's
+default, 0.35 s, stalled the control loop that long on every lone Esc. 50 ms is the
+ESCDELAY full-screen programs commonly set for curses."""
 
 CSI_MAX_CHARS = 32
 """At most this many characters are read as one unknown control sequence's tail."""
 
 SEQUENCE_WAIT_S = 0.5
 """How long an escape sequence begun (ESC and ``[`` or ``O`` came) waits for the rest of it
-(s), as tmux's escape-time does; a lone Esc is told by ``ESC_DELAY_S`` alone and never waits
-this long. Only Alt+[ and Alt+O, which are such a beginning and no more, wait it out."""
+(s), as tmux's escape-time does. Only Alt+[ and Alt+O, which are such a beginning and no
+more, wait it out."""
+
+ESC_WAIT_S = 0.25
+"""How long an ESC with nothing behind it waits for the rest of a sequence (s) before it is
+Esc (quit), without holding up the control loop: curses' ESCDELAY and prompt_toolkit's
+ttimeoutlen do the same. A sequence split right after its ESC (a slow link) came more than
+``ESC_DELAY_S`` behind it and quit the session; a quarter of a second is a delay on Esc a
+person does not mind (q quits at once) and room for such a gap."""
 
 EXIT_SIGNALS = tuple(
     s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s
