@@ -433,6 +433,10 @@ def read_csv_text(path: str | Path) -> str:
     a byte-order mark), or UTF-16 or UTF-32 with one (a spreadsheet's "Unicode text"). Line
     ends come back as ``\\n`` (as :meth:`Path.read_text` gives them). A file that cannot be
     read, or holds bytes its encoding cannot decode, is one line naming the file and where.
+
+    Not :func:`handctl.outfiles.read_user_text`: that reads UTF-8 only (a UTF-16 file is
+    "not UTF-8 text"), and says neither the line of a bad byte nor that NULs mean UTF-16
+    without its mark; the glove CSV tests hold this reader to all three.
     """
     label = f"glove CSV {str(path)!r}"
     try:
