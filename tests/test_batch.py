@@ -903,6 +903,47 @@ def test_two_runs_sharing_a_cache_teach_its_data_set_once_and_never_swap_it(
     assert not [p.name for p in cache.iterdir() if p.name.endswith((".tmp", "-wal", "-shm"))]
 
 
+def test_a_run_waiting_for_the_data_set_names_the_run_that_teaches_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The wait for another run's data set has no time limit (its lock goes when that run
+    ends, however it ends), so it must say whom it waits for: it said only "another run"."""
+    import subprocess
+    import sys
+    import threading
+
+    from handctl.experiments import predictors
+    from handctl.learn import dataset
+
+    plan = load_plan(_write(tmp_path, SMALL_PLAN))
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    lock = cache / f".{predictors.dataset_cache(plan, cache).name}.lock"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, sys, time; f = open(sys.argv[1], 'w'); "
+         "fcntl.flock(f, fcntl.LOCK_EX); print('held', flush=True); time.sleep(60)", str(lock)],
+        stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        said: list[str] = []
+        monkeypatch.setattr(dataset, "generate", lambda *a, **k: None)
+        waiter = threading.Thread(
+            target=predictors.ensure_dataset,
+            args=(plan, cache, 1, lambda what, done, total: said.append(what)),
+        )
+        waiter.start()
+        waiter.join(timeout=1.0)
+        assert waiter.is_alive()  # still waiting while the other process holds the lock
+    finally:
+        holder.kill()
+        holder.wait()
+    waiter.join(timeout=30)
+    assert not waiter.is_alive()
+    assert said and said[0].startswith(f"waiting for process {holder.pid} (")
+    assert said[0].endswith("which is teaching the data set"), said
+
+
 def test_a_grasp_store_or_foreign_database_given_as_results_is_refused_untouched(
     tmp_path: Path,
 ) -> None:

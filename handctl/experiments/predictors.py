@@ -64,8 +64,14 @@ def ensure_dataset(
     lock = Flock(cache_dir / f".{path.name}.lock", create=True)
 
     def waiting() -> None:
+        # No time limit: the kernel drops the lock when its holder ends, however it ends, so
+        # the wait lasts as long as a live run teaches (a few minutes); named, so that a user
+        # can tell which run it is.
         if progress is not None:
-            progress("waiting for another run teaching the data set", 0, 1)
+            from handctl.locks import lock_holder
+
+            holder = lock_holder({str(lock.path): None}, kind="FLOCK") or "another run"
+            progress(f"waiting for {holder}, which is teaching the data set", 0, 1)
 
     try:
         cache_dir.mkdir(parents=True, exist_ok=True)
