@@ -33,6 +33,7 @@ if TYPE_CHECKING:
 
     from handctl.calibration.model import Calibration
     from handctl.calibration.procedures import ThresholdSummary
+    from handctl.plugins import BackendOptions
     from handctl.profile import HandProfile
 
 
@@ -103,6 +104,26 @@ def _open_file(
     else:
         cal = Calibration.blank(profile, hand_id)
     return cal, path
+
+
+def _serial_options(command: str, port: str | None, protocol: str, baud: int) -> BackendOptions:
+    """The serial hand's options for ``calibrate COMMAND``, checked as every other command
+    checks them (one line each); --port is required (calibrate always talks to a real hand)."""
+    if port is None:
+        raise HandctlError(
+            f"calibrate {command} needs --port: a device path (/dev/ttyACM0), the link "
+            "`handctl emulate` made, or a URL such as socket://host:port"
+        )
+    return backend_options(
+        "serial",
+        seed=0,
+        gui=False,
+        port=port,
+        protocol=protocol,
+        baud=baud,
+        calibration=None,
+        pace="realtime",
+    )
 
 
 def _save(cal: Calibration, path: Path, section: str, values: dict[str, Any]) -> dict[str, Any]:
@@ -186,24 +207,10 @@ def current(
     from handctl.plugins import backend_factory
 
     output = Output(json_out)
-    if port is None:
-        raise HandctlError(
-            "calibrate current needs --port: a device path (/dev/ttyACM0), the link "
-            "`handctl emulate` made, or a URL such as socket://host:port"
-        )
+    options = _serial_options("current", port, protocol, baud)
     profile = load_hand(hand)
     every_a, motor_a = parse_known_currents(known_current or [], profile)
     cal, path = _open_file(profile, hand_id, out, fresh)
-    options = backend_options(
-        "serial",
-        seed=0,
-        gui=False,
-        port=port,
-        protocol=protocol,
-        baud=baud,
-        calibration=None,
-        pace="realtime",
-    )
     from handctl.hardware.serial.backend import SerialHand
 
     backend = backend_factory("serial")(profile, options)
@@ -433,11 +440,7 @@ def jog(
     from handctl.hardware.serial.backend import SerialHand
 
     output = Output(json_out)
-    if port is None:
-        raise HandctlError(
-            "calibrate jog needs --port: a device path (/dev/ttyACM0), the link "
-            "`handctl emulate` made, or a URL such as socket://host:port"
-        )
+    options = _serial_options("jog", port, protocol, baud)
     if not (1.0 <= step_us <= 200.0):
         raise HandctlError(f"--step-us {step_us:g}: allowed 1..200 us")
     profile = load_hand(hand)
@@ -452,23 +455,13 @@ def jog(
             )
         if name not in motors:
             motors.append(name)
-    # The serial options are checked as every other command checks them (one line each).
-    backend_options(
-        "serial",
-        seed=0,
-        gui=False,
-        port=port,
-        protocol=protocol,
-        baud=baud,
-        calibration=None,
-        pace="realtime",
-    )
     cal, path = _open_file(profile, hand_id, out, fresh)
+    assert options.port is not None
     backend = SerialHand(
         profile,
-        port,
-        protocol=protocol.strip().lower(),
-        baudrate=baud,
+        options.port,
+        protocol=options.protocol or "firmware",
+        baudrate=int(options.baudrate),
         calibration=cal,
         jog_motors=motors,
     )
