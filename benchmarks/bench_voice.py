@@ -40,6 +40,12 @@ where the hand is used, background included), and on one reading only (rendition
 20 s of speech), as a full transform and as ``--bias-only`` shifts
 (``own_voice_one_reading_*``).
 
+The speech-enhancement front end (``--denoise``: DeepFilterNet3 before decoding), also in
+the same run: its rejection and confirm thresholds chosen on the development set by the same
+least-cost rule, the test set decoded once with it (the quiet and noisy conditions in two
+processes). ``python benchmarks/bench_voice.py --only denoise`` runs just that part and its
+unadapted baseline (the baseline's decodes come from the cache).
+
 Aim: 0 false commands with at least 90 % first-try recognition.
 """
 
@@ -296,7 +302,63 @@ def own_voice(
     return figures, tests
 
 
-def main() -> dict[str, Any]:
+def _denoised_condition(name: str, test: bool) -> E.Condition:
+    """One condition of the development (``test`` False) or test set decoded with
+    ``Recognizer(denoise=True)`` (in a worker process: see :func:`denoised`)."""
+    ids = list(catalog())
+    commands = C.command_set(ids, HEIGHTS_IN, N_GRASPS, seed=1)
+    speakers, oog = (
+        (C.TEST_SPEAKERS, C.TEST_OUT_OF_GRAMMAR) if test else (C.DEV_SPEAKERS, C.DEV_OUT_OF_GRAMMAR)
+    )
+    return E.run_condition(
+        name,
+        Recognizer(ids, denoise=True),
+        C.Synthesizer(),
+        speakers,
+        commands,
+        oog,
+        noisy=name == "noisy",
+        cache=True,
+    )
+
+
+def denoised(dev_plain: Sequence[E.Condition]) -> dict[str, Any]:
+    """``--denoise``: thresholds chosen on the development set, then the test set decoded
+    once; DeepFilterNet takes longer than the decodes, so quiet and noisy run side by side."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from handctl_voice.recognizer import default_thresholds as shipped_thresholds
+
+    def both(test: bool) -> list[E.Condition]:
+        with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+            jobs = [pool.submit(_denoised_condition, n, test) for n in ("quiet", "noisy")]
+            return [j.result() for j in jobs]
+
+    dev = both(test=False)
+    threshold = E.choose_threshold(dev)
+    confirm_threshold = E.choose_confirm_threshold(dev, threshold)
+    plain_threshold = E.choose_threshold(dev_plain)
+    figures: dict[str, Any] = {
+        "denoise_threshold_chosen_on_dev": round(threshold, 4),
+        "denoise_confirm_threshold_chosen_on_dev": round(confirm_threshold, 4),
+        "denoise_thresholds_shipped": shipped_thresholds(False, denoised=True),
+        # The development cost of each front end at its own threshold, by condition.
+        **{f"denoise_dev_cost_{c.name}": round(E.threshold_cost([c], threshold), 4) for c in dev},
+        **{
+            f"unadapted_dev_cost_{c.name}": round(E.threshold_cost([c], plain_threshold), 4)
+            for c in dev_plain
+        },
+    }
+    tests = both(test=True)
+    figures.update(_figures("denoise_", tests, threshold))
+    figures.update(_confirm("denoise_confirm_", tests, threshold, confirm_threshold))
+    return figures
+
+
+def main(only: str | None = None) -> dict[str, Any]:
+    """Every figure of this benchmark; ``only="denoise"``: just the unadapted baseline and
+    the ``--denoise`` front end."""
     ids = list(catalog())
     # The corpus and every decode are kept in the user's cache (corpus.default_cache_dir), so
     # a second run with the same recogniser reuses them (see evaluate.cached_recognition).
@@ -318,6 +380,10 @@ def main() -> dict[str, Any]:
         ours = test.figures(DEFAULT_THRESHOLD)
         for key in ("first_try_rate", "mean_attempts", "false_commands"):
             figures[f"shipped_threshold_{test.name}_{key}"] = round(ours[key], 3)
+    if only == "denoise":
+        figures.update(_confirm("confirm_", tests, DEFAULT_THRESHOLD, CONFIRM_THRESHOLD))
+        figures.update(denoised(dev))
+        return figures
     figures.update(_by_kind("shipped_threshold_", tests, DEFAULT_THRESHOLD))
     # With --confirm (what a user who confirms gets): the rules at the shipped threshold, and
     # doubtful moving commands asked about from a confidence chosen on the development set.
@@ -373,6 +439,7 @@ def main() -> dict[str, Any]:
             )
             figures.update(part)
             runs[name] = ([], part_tests)
+    figures.update(denoised(dev))
     dump = os.environ.get("HANDCTL_VOICE_BENCH_DUMP")
     if dump:  # every attempt, for looking into the figures (not needed for them)
         import pickle
@@ -382,5 +449,13 @@ def main() -> dict[str, Any]:
 
 
 if __name__ == "__main__":
-    for key, value in main().items():
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
+    parser.add_argument(
+        "--only",
+        choices=["denoise"],
+        help="run only this part (and the unadapted baseline it is compared with)",
+    )
+    for key, value in main(parser.parse_args().only).items():
         print(f"{key:<40} {value}")

@@ -332,12 +332,15 @@ def fit_mllr(
     *,
     object_ids: Sequence[str] = (),
     mult: bool = True,
+    denoise: bool = False,
     progress: Callable[[float], None] | None = None,
 ) -> Adaptation:
     """Fit an MLLR transform to ``samples`` and write it to ``out`` (a file, or a folder to
     hold ``mllr_matrix``). ``mult`` False fits only the shift (bias) of each stream, for
     very little speech. ``object_ids`` only add their grammar words' accent pronunciations
-    to the dictionary (a transcript may use any dictionary word).
+    to the dictionary (a transcript may use any dictionary word). ``denoise`` fits it to the
+    audio as ``Recognizer(denoise=True)`` hears it (each WAV through DeepFilterNet3 before
+    the level), for a transform used with ``--denoise``.
 
     Everything is checked before any tool runs (WAVs, transcripts, words, tools, ``out``);
     any failure is one AdaptError line and leaves ``out`` untouched.
@@ -346,7 +349,14 @@ def fit_mllr(
         raise AdaptError("no recordings given; give --wav with --text, or --list")
     target = resolve_output(out)
     texts = [_words(s) for s in samples]
-    audio = [normalise_level(read_wav(s.wav)) for s in samples]  # AudioError, one line
+    audio = [read_wav(s.wav) for s in samples]  # AudioError, one line
+    if denoise:
+        from handctl_voice.denoise import check
+        from handctl_voice.denoise import denoise as enhance
+
+        check()
+        audio = [enhance(a) for a in audio]
+    audio = [normalise_level(a) for a in audio]
     tools = find_tools()
     model = model_dir()
     rec = Recognizer(list(object_ids) or _catalog_ids(), stability=False)

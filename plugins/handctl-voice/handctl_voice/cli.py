@@ -65,19 +65,29 @@ MllrOpt = Annotated[
 ]
 
 
+DenoiseOpt = Annotated[
+    bool,
+    typer.Option(
+        "--denoise",
+        help="Enhance speech with DeepFilterNet3 before decoding: for loud background noise "
+        "(measured better in 10 dB noise, worse in quiet; docs/voice.md).",
+    ),
+]
+
+
 def _check_threshold(value: float | None) -> float | None:
     if value is not None and not 0.0 <= value <= 1.0:
         raise HandctlError(f"--threshold {value!r} is outside 0..1")
     return value
 
 
-def _confirm_threshold(value: float | None, adapted: bool) -> float | None:
+def _confirm_threshold(value: float | None, adapted: bool, denoised: bool) -> float | None:
     """``--confirm-threshold`` as the modality takes it (default: the one chosen for an
-    ``adapted`` recogniser or an unadapted one); 1 means never (None)."""
+    ``adapted`` recogniser, a ``denoised`` one or a plain one); 1 means never (None)."""
     if value is None:
         from handctl_voice.recognizer import default_thresholds
 
-        value = default_thresholds(adapted)[1]
+        value = default_thresholds(adapted, denoised)[1]
     return None if value >= 1.0 else value
 
 
@@ -92,6 +102,7 @@ def recognize(
     files: Annotated[list[Path], typer.Argument(help="WAV files (PCM; any rate, mono or not).")],
     threshold: ThresholdOpt = None,
     mllr: MllrOpt = None,
+    denoise: DenoiseOpt = False,
     json_out: JsonOpt = False,
 ) -> None:
     """Recognise the command in each WAV file (null: not understood)."""
@@ -104,7 +115,7 @@ def recognize(
     audio = [read_wav(f) for f in files]  # every file checked before the model loads
     for f, samples in zip(files, audio, strict=True):
         _warn_if_long(out, f, samples)
-    rec = Recognizer(_catalog_ids(), threshold=threshold, mllr=mllr)
+    rec = Recognizer(_catalog_ids(), threshold=threshold, mllr=mllr, denoise=denoise)
     results: list[dict[str, Any]] = []
     # The bar moves with the audio decoded, not the files: one long file is most of the work.
     total = float(sum(len(a) for a in audio))
@@ -172,6 +183,7 @@ def run(
         ),
     ] = None,
     mllr: MllrOpt = None,
+    denoise: DenoiseOpt = False,
     seed: SeedOpt = 0,
     json_out: JsonOpt = False,
 ) -> None:
@@ -199,6 +211,12 @@ def run(
         if not (wav or mic):
             raise MllrError("--mllr adapts speech recognition; give it with --wav or --mic")
         read_mllr(mllr)  # a bad file fails in one line before the hand is opened
+    if denoise:
+        if not (wav or mic):
+            raise HandctlError("--denoise cleans up speech; give it with --wav or --mic")
+        from handctl_voice.denoise import check
+
+        check()  # a missing runtime fails in one line before the hand is opened
     if mic:
         from handctl_voice.mic import check_microphone
 
@@ -227,7 +245,7 @@ def run(
             sizes.append(len(samples))
         source = None  # made with the progress bar it moves, below
     elif mic:
-        source = _mic_source(ids, threshold, mllr)
+        source = _mic_source(ids, threshold, mllr, denoise)
     elif text:
         lines = list(text)
         source = _text_source(lambda: iter(lines), ids)
@@ -246,8 +264,8 @@ def run(
     applied = {
         "threshold": None
         if not (wav or mic)
-        else (default_thresholds(mllr is not None)[0] if threshold is None else threshold),
-        "confirm_threshold": _confirm_threshold(confirm_threshold, mllr is not None)
+        else (default_thresholds(mllr is not None, denoise)[0] if threshold is None else threshold),
+        "confirm_threshold": _confirm_threshold(confirm_threshold, mllr is not None, denoise)
         if confirm
         else None,
     }
@@ -259,7 +277,7 @@ def run(
     try:
         with bar as progress:
             if wav:
-                source = _wav_source(wav, sizes, ids, threshold, mllr, progress)
+                source = _wav_source(wav, sizes, ids, threshold, mllr, denoise, progress)
             events: list[dict[str, Any]] = []
 
             def emit(kind: str, data: Any) -> None:
@@ -385,6 +403,7 @@ def _wav_source(
     ids: list[str],
     threshold: float | None,
     mllr: Path | None,
+    denoise: bool,
     progress: Callable[[float], None] | None = None,
 ) -> Any:
     """The session's source of what was heard in ``files`` (``sizes``: their lengths in
@@ -397,7 +416,7 @@ def _wav_source(
     def gen() -> Iterator[Heard]:
         # Decoded in a child process: in this one, each decode would hold the GIL long
         # enough to stall the control loop (handctl_voice.worker).
-        with RecognizerProcess(ids, threshold=threshold, mllr=mllr) as rec:
+        with RecognizerProcess(ids, threshold=threshold, mllr=mllr, denoise=denoise) as rec:
             done = 0
             for f, size in zip(files, sizes, strict=True):
                 r = rec.recognize_file(f)
@@ -409,10 +428,10 @@ def _wav_source(
     return gen
 
 
-def _mic_source(ids: list[str], threshold: float | None, mllr: Path | None) -> Any:
+def _mic_source(ids: list[str], threshold: float | None, mllr: Path | None, denoise: bool) -> Any:
     from handctl_voice.mic import listen
 
-    return lambda: listen(ids, threshold, mllr=mllr)
+    return lambda: listen(ids, threshold, mllr=mllr, denoise=denoise)
 
 
 @app.command("adapt")
@@ -445,6 +464,14 @@ def adapt(
             "20 s of speech; docs/voice.md).",
         ),
     ] = False,
+    denoise: Annotated[
+        bool,
+        typer.Option(
+            "--denoise",
+            help="Fit the transform to the recordings as --denoise hears them (DeepFilterNet3 "
+            "first), for a transform used with --denoise.",
+        ),
+    ] = False,
     json_out: JsonOpt = False,
 ) -> None:
     """Adapt the acoustic model to a speaker: fit an MLLR transform from their recordings.
@@ -467,7 +494,12 @@ def adapt(
         raise AdaptError("no recordings given; give --wav with --text, or --list")
     with output.progress("adapting") as progress:
         result = fit_mllr(
-            samples, out, object_ids=_catalog_ids(), mult=not bias_only, progress=progress
+            samples,
+            out,
+            object_ids=_catalog_ids(),
+            mult=not bias_only,
+            denoise=denoise,
+            progress=progress,
         )
     data = result.to_json()
     for f in result.unaligned:

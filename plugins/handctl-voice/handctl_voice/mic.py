@@ -47,16 +47,20 @@ def check_microphone() -> None:
 
 
 def listen(
-    object_ids: Sequence[str], threshold: float | None = None, *, mllr: Path | None = None
+    object_ids: Sequence[str],
+    threshold: float | None = None,
+    *,
+    mllr: Path | None = None,
+    denoise: bool = False,
 ) -> Iterator[Heard]:
     """Utterances from the default input device, recognised (with the MLLR transform
-    ``mllr`` if given), until the stream ends."""
+    ``mllr`` if given, through the denoiser with ``denoise``), until the stream ends."""
     sd = _sounddevice()
     from pocketsphinx import Endpointer
 
     # Decoded in a child process, so that a decode never stalls the control loop
     # (handctl_voice.worker).
-    rec = RecognizerProcess(object_ids, threshold=threshold, mllr=mllr)
+    rec = RecognizerProcess(object_ids, threshold=threshold, mllr=mllr, denoise=denoise)
     ep = Endpointer(window=0.3, ratio=0.9, sample_rate=SAMPLE_RATE_HZ)
     n = ep.frame_bytes // 2
     speech: list[bytes] = []

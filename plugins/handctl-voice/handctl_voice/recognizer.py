@@ -92,11 +92,25 @@ and a file is decoded whole, as one utterance (up to four decodes, about 0.3 s p
 audio here: ten minutes take minutes), so a long one is seldom what was meant."""
 
 
-def default_thresholds(adapted: bool) -> tuple[float, float]:
+DENOISE_THRESHOLD = 0.9583
+"""The rejection threshold with ``denoise`` (``--denoise``) and no MLLR transform when none
+is given: the enhanced audio scores differently (its wrong commands fit as well as free
+phones more often), so it has its own, chosen by the same least-cost rule on the
+development corpus decoded through the denoiser, quiet and noisy (benchmarks/bench_voice.py,
+denoised; run of 2026-12-15: 0.958334)."""
+DENOISE_CONFIRM_THRESHOLD = 0.5824
+""":data:`CONFIRM_THRESHOLD` with ``denoise``, chosen in the same run the same way
+(0.582361)."""
+
+
+def default_thresholds(adapted: bool, denoised: bool = False) -> tuple[float, float]:
     """(rejection threshold, confirm threshold) a recogniser uses when none is given:
-    ``adapted`` when it decodes with an MLLR transform."""
+    ``adapted`` when it decodes with an MLLR transform, ``denoised`` with ``--denoise``
+    (an adapted one keeps the adapted thresholds: the two together were not measured)."""
     if adapted:
         return ADAPTED_THRESHOLD, ADAPTED_CONFIRM_THRESHOLD
+    if denoised:
+        return DENOISE_THRESHOLD, DENOISE_CONFIRM_THRESHOLD
     return DEFAULT_THRESHOLD, CONFIRM_THRESHOLD
 
 
@@ -158,7 +172,7 @@ class Recognition:
     grammar-only recogniser would have answered) and ``candidate`` the command they form, if
     any, whatever the rejection rules said (what ``--confirm`` may ask the speaker about);
     ``confidence`` 0..1 (see module doc); ``audio_s`` the utterance length and ``decode_s``
-    the time both decodes took (s).
+    the time the decodes (and the denoiser, when on) took (s).
     """
 
     command: VoiceCommand | None
@@ -266,6 +280,8 @@ class Recognizer:
     below which a command is rejected; ``stability`` whether the speed-perturbation check
     runs; ``mllr`` an MLLR transform of the acoustic model's means (``handctl voice adapt``
     makes one from a speaker's recordings); None, the default, is the unadapted model.
+    ``denoise`` puts every utterance through DeepFilterNet3 (:mod:`handctl_voice.denoise`)
+    before everything else: better in loud noise, a little worse in quiet (docs/voice.md).
     Building one takes about a second (model loading); reuse it.
     """
 
@@ -276,15 +292,23 @@ class Recognizer:
         *,
         stability: bool | None = None,
         mllr: str | Path | None = None,
+        denoise: bool = False,
     ) -> None:
         from pocketsphinx import Decoder, get_model_path
 
         self.object_ids = list(object_ids)
         self.mllr = Path(mllr) if mllr is not None else None
         self.threshold = (
-            default_thresholds(self.mllr is not None)[0] if threshold is None else float(threshold)
+            default_thresholds(self.mllr is not None, bool(denoise))[0]
+            if threshold is None
+            else float(threshold)
         )
         self.stability = DEFAULT_STABILITY if stability is None else bool(stability)
+        self.denoise = bool(denoise)
+        if self.denoise:
+            from handctl_voice.denoise import check
+
+            check()  # a missing runtime fails now, in one line, not at the first utterance
         # The transform's content (not its name) goes into the fingerprint: a decode cache
         # must never hand out an unadapted answer for an adapted recogniser, or one made
         # with another transform saved under the same name.
@@ -380,9 +404,16 @@ class Recognizer:
             if progress is not None:
                 progress(done / steps)
 
+        t0 = time.perf_counter()  # the denoiser's time counts as decoding time
+        if self.denoise:
+            from handctl_voice.denoise import denoise
+
+            # After resampling to 16 kHz (read_wav) and before the level normalisation, so
+            # the level is set on the speech that is left; the stability re-decodes
+            # perturb the enhanced audio.
+            samples = denoise(samples)
         audio = normalise_level(samples).tobytes()
         audio_s = len(samples) / SAMPLE_RATE_HZ
-        t0 = time.perf_counter()
         text, ln_g, words = self._decode(audio, "commands")
         step(1)
         _, ln_p, speech = self._decode(audio, "phones")
@@ -448,7 +479,7 @@ class Recognizer:
     def fingerprint(self) -> str:
         """A digest of everything that decides what :meth:`recognize` answers (grammar,
         pronunciations, decoder settings, rule constants, threshold, pocketsphinx version,
-        the MLLR transform's content):
+        the MLLR transform's content, the denoiser):
         equal fingerprints give equal answers on the same audio (the dither is seeded)."""
         import hashlib
 
@@ -471,6 +502,10 @@ class Recognizer:
             # Appended only when there is one, so the unadapted recogniser's fingerprint
             # (and every decode cached under it) is what it was before adaptation existed.
             key = (*key, ("mllr", self._mllr_digest))
+        if self.denoise:
+            from handctl_voice.denoise import DENOISER
+
+            key = (*key, ("denoise", DENOISER))  # likewise only when on
         return hashlib.sha1(repr(key).encode()).hexdigest()[:12]
 
     def recognize_file(self, path: str | Path) -> Recognition:

@@ -41,30 +41,32 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _recognizer(ids: list[str], threshold: float | None, mllr: str | None) -> Recognizer:
+def _recognizer(
+    ids: list[str], threshold: float | None, mllr: str | None, denoise: bool
+) -> Recognizer:
     global _REC
     if _REC is None:
         from handctl_voice.recognizer import Recognizer
 
-        _REC = Recognizer(ids, threshold=threshold, mllr=mllr)
+        _REC = Recognizer(ids, threshold=threshold, mllr=mllr, denoise=denoise)
     return _REC
 
 
-def _start(ids: list[str], threshold: float | None, mllr: str | None) -> bool:
-    _recognizer(ids, threshold, mllr)
+def _start(ids: list[str], threshold: float | None, mllr: str | None, denoise: bool) -> bool:
+    _recognizer(ids, threshold, mllr, denoise)
     return True
 
 
 def _recognize(
-    ids: list[str], threshold: float | None, mllr: str | None, samples: np.ndarray
+    ids: list[str], threshold: float | None, mllr: str | None, denoise: bool, samples: np.ndarray
 ) -> Recognition:
-    return _recognizer(ids, threshold, mllr).recognize(samples)
+    return _recognizer(ids, threshold, mllr, denoise).recognize(samples)
 
 
 class RecognizerProcess:
-    """The recogniser of ``Recognizer(object_ids, threshold, mllr=mllr)``, decoding in a
-    child process. Building it starts the process and loads the model (about a second);
-    use it as a context manager or :meth:`close` it."""
+    """The recogniser of ``Recognizer(object_ids, threshold, mllr=mllr, denoise=denoise)``,
+    decoding in a child process. Building it starts the process and loads the model (about
+    a second); use it as a context manager or :meth:`close` it."""
 
     def __init__(
         self,
@@ -72,8 +74,14 @@ class RecognizerProcess:
         threshold: float | None = None,
         *,
         mllr: str | Path | None = None,
+        denoise: bool = False,
     ) -> None:
-        self._args = (list(object_ids), threshold, None if mllr is None else str(mllr))
+        self._args = (
+            list(object_ids),
+            threshold,
+            None if mllr is None else str(mllr),
+            bool(denoise),
+        )
         # spawn, not fork: the parent may hold threads (the voice source, PyBullet's) whose
         # locks a forked child would inherit taken.
         self._pool = ProcessPoolExecutor(
