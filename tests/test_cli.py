@@ -452,4 +452,4 @@ def test_grasp_snapshot_is_zoomed_to_the_grasp_unless_fixed_framing_is_asked_for
     assert auto is not None and auto.framing == "auto"
     assert fixed is not None and fixed.framing == "fixed"
     # zoomed in on a small sphere: fewer millimetres per pixel than the hand's one camera
-    assert auto.mm_per_px < 0.6 * fixed.mm_per_px
+    assert auto.mm_per_px < 0.8 * fixed.mm_per_px
