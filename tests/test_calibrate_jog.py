@@ -94,6 +94,19 @@ def test_nothing_is_written_on_quit_or_end_of_input(tmp_path: Path) -> None:
     assert path.read_text() == text
 
 
+def test_a_motor_without_a_current_sensor_is_said_to_have_no_cut_off(tmp_path: Path) -> None:
+    with Emulator(H2, tmp_path / "hand") as emu:
+        r = subprocess.run(
+            [sys.executable, "-m", "handctl", "calibrate", "jog", "--hand-id", "lab-h2",
+             "--port", str(emu.link), "--motor", "T3,I"],
+            input="quit\n", capture_output=True, text=True, cwd=tmp_path,
+            env=_env(tmp_path, None), timeout=120,
+        )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    blind = [line for line in r.stderr.splitlines() if "no current sensor" in line]
+    assert len(blind) == 1 and blind[0].startswith("T3: "), r.stderr  # I has one
+
+
 def test_bad_options_are_one_line() -> None:
     for args, says in (
         (["--port", "/nonexistent", "--motor", "Z"], "--motor 'Z': hand H2 has motors I, M"),

@@ -279,6 +279,13 @@ class JogSession:
 
         threading.Thread(target=reader, name="jog-input", daemon=True).start()
         self.say(f"jogging {', '.join(self.motors)}; {HELP}")
+        blind = [n for n in self.motors if self.profile.motor(n).sensor is None]
+        if blind:
+            # No current, so neither the cut-off nor stall release can act on these.
+            self.say(
+                f"{', '.join(blind)}: no current sensor, so no torque cut-off or stall "
+                "release: only you can stop the servo at the finger's stop (small steps)"
+            )
         self.say(f"now {self.status()}")
         try:
             while True:
