@@ -224,6 +224,11 @@ def test_bad_input_gives_one_line_and_exit_2(workdir: Path, argv: list[str], nee
             "--snapshot-framing 'zoom' is not a framing; allowed: auto, fixed",
         ),
         (["grasp", "--object", "C22", "--snapshot-framing", "fixed"], "needs --snapshot"),
+        # an empty value is not taken as the default
+        (
+            ["grasp", "--object", "C22", "--snapshot", "snap.png", "--snapshot-framing", ""],
+            "--snapshot-framing '' is not a framing; allowed: auto, fixed",
+        ),
         (["profile", "urdf", "H2", "-o", "nodir/h2.urdf"], "'nodir' does not exist"),
         (["profile", "urdf", "H2", "-o", "h2.png"], "allowed: .urdf, .xml"),
     ],

@@ -209,7 +209,8 @@ def grasp(
     )
     from handctl.hardware.sim.snapshot import parse_framing
 
-    framing = parse_framing(snapshot_framing or "auto")
+    # None only is the default: an empty value is a bad one, named as such.
+    framing = parse_framing("auto" if snapshot_framing is None else snapshot_framing)
     if snapshot_framing is not None and snapshot is None:
         raise HandctlError(f"--snapshot-framing {snapshot_framing} needs --snapshot FILE.png")
     trace_path = None if trace is None else check_trace_path(trace)
