@@ -110,6 +110,8 @@ def test_a_motor_without_a_current_sensor_is_said_to_have_no_cut_off(tmp_path: P
 def test_bad_options_are_one_line() -> None:
     for args, says in (
         (["--port", "/nonexistent", "--motor", "Z"], "--motor 'Z': hand H2 has motors I, M"),
+        # empty is refused, not read as "every motor" (whose limits a jog widens)
+        (["--port", "/nonexistent", "--motor", ""], "--motor '': hand H2 has motors I, M"),
         (["--port", "/nonexistent", "--step-us", "0"], "--step-us 0: allowed 1..200 us"),
         ([], "calibrate jog needs --port"),
     ):

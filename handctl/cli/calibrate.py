@@ -446,7 +446,8 @@ def jog(
     profile = load_hand(hand)
     by_upper = {n.upper(): n for n in profile.motor_names}
     motors: list[str] = []
-    for given in (motor or ",".join(profile.motor_names)).split(","):
+    # Only an absent --motor means every motor: an empty one is a bad value, not a wider jog.
+    for given in (",".join(profile.motor_names) if motor is None else motor).split(","):
         name = by_upper.get(given.strip().upper())
         if name is None:
             raise HandctlError(
