@@ -107,6 +107,31 @@ def test_a_motor_without_a_current_sensor_is_said_to_have_no_cut_off(tmp_path: P
     assert len(blind) == 1 and blind[0].startswith("T3: "), r.stderr  # I has one
 
 
+def test_ctrl_c_ends_a_jog_writing_nothing_with_the_interrupt_status(tmp_path: Path) -> None:
+    import signal
+
+    with Emulator(H2, tmp_path / "hand") as emu:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "handctl", "calibrate", "jog", "--hand-id", "lab-h2",
+             "--port", str(emu.link), "--motor", "I"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            cwd=tmp_path, env=_env(tmp_path, None),
+        )  # fmt: skip
+        assert proc.stdin is not None and proc.stderr is not None
+        proc.stdin.write("600\nclosed\n500\nopen\n")  # marked, not written
+        proc.stdin.flush()
+        seen = ""
+        while "I done" not in seen:
+            line = proc.stderr.readline()
+            assert line, seen
+            seen += line
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, seen + err
+    assert "interrupted: nothing written" in err and "Traceback" not in err
+    assert not (tmp_path / "calibration").exists()
+
+
 def test_bad_options_are_one_line() -> None:
     for args, says in (
         (["--port", "/nonexistent", "--motor", "Z"], "--motor 'Z': hand H2 has motors I, M"),

@@ -39,7 +39,8 @@ inrush) before its torque is reported: a servo still moving draws more than one 
 JOG_SPEED_US_S = 300.0
 """How fast a jog moves a servo (us of pulse per second; about 27 deg/s on a standard
 servo, a fifth of an MG996R's speed): slowly enough that the torque cut-off, checked every
-control period, stops a finger within a few microseconds of where it starts to press."""
+control period, holds a finger within a period's step (6 us) of where its torque reaches
+the cut-off."""
 
 MIN_SPAN_US = 20.0
 """Open and closed marks closer than this (us) are refused: a finger's range is hundreds of
@@ -48,7 +49,7 @@ microseconds, and a map through two near points would send any angle far off."""
 HELP = (
     "jog: +/- (one step), +N/-N (N us), N (go to N us); mark: open (this pulse is the "
     "motor's open limit, its min angle), closed (its closed limit, max angle); next, "
-    "write (save the marks and end), quit (end, write nothing), help"
+    "reset (open the hand), write (save the marks and end), quit (end, write nothing), help"
 )
 
 

@@ -430,7 +430,8 @@ def jog(
 
     One typed line per step (a script may pipe them): `+`/`-` move one --step-us, `+N`/`-N`
     N us, `N` goes to N us; `open` / `closed` mark the pulse the finger is at as its open
-    (min angle) or closed (max angle) limit; `next`, `reset`, `write` (save and end), `quit`.
+    (min angle) or closed (max angle) limit; `next`, `reset`, `write` (save and end), `quit`
+    (end, write nothing; Ctrl-C too, exit status 130).
     The motors jogged may go past the profile's range, as far as 500..2500 us; the torque
     cut-off and stall release stay on. Nothing is written before `write`.
     """
@@ -479,6 +480,10 @@ def jog(
     finally:
         backend.close()
     marked = {name: dict(sorted(m.items())) for name, m in result.marks.items()}
+    if result.reason == "interrupted":
+        # An abort, as Ctrl-C is elsewhere in handctl: the shell's status for SIGINT.
+        say(f"interrupted: nothing written to {path}")
+        raise typer.Exit(130)
     if not result.write:
         say(f"session ended ({result.reason}): nothing written to {path}")
         output.result(
