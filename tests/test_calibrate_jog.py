@@ -132,6 +132,34 @@ def test_ctrl_c_ends_a_jog_writing_nothing_with_the_interrupt_status(tmp_path: P
     assert not (tmp_path / "calibration").exists()
 
 
+def test_stop_typed_during_a_move_holds_the_servo_where_it_got_to(tmp_path: Path) -> None:
+    """Lines typed during a move wait for it (so a mark marks where the servo came to rest),
+    all but `stop`: a move asked too far (six seconds to 2400 us) is stopped part-way."""
+    import time
+
+    with Emulator(H2, tmp_path / "hand") as emu:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "handctl", "calibrate", "jog", "--hand-id", "lab-h2",
+             "--port", str(emu.link), "--motor", "I"],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            cwd=tmp_path, env=_env(tmp_path, None),
+        )  # fmt: skip
+        assert proc.stdin is not None and proc.stderr is not None
+        while not proc.stderr.readline().startswith("now I:"):
+            pass
+        proc.stdin.write("2400\n")
+        proc.stdin.flush()
+        time.sleep(1.0)
+        proc.stdin.write("stop\nquit\n")
+        proc.stdin.flush()
+        _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    m = re.search(r"^stopped at (\d+) us$", err, re.M)
+    assert m, err
+    assert 600 < float(m.group(1)) < 2200
+    assert "I: 2400 us" not in err
+
+
 def test_bad_options_are_one_line() -> None:
     for args, says in (
         (["--port", "/nonexistent", "--motor", "Z"], "--motor 'Z': hand H2 has motors I, M"),

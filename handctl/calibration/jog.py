@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import queue
 import threading
+from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, TextIO
@@ -49,7 +50,8 @@ microseconds, and a map through two near points would send any angle far off."""
 HELP = (
     "jog: +/- (one step), +N/-N (N us), N (go to N us); mark: open (this pulse is the "
     "motor's open limit, its min angle), closed (its closed limit, max angle); next, "
-    "reset (open the hand), write (save the marks and end), quit (end, write nothing), help"
+    "reset (open the hand), stop (during a move: stay where it got to), write (save the "
+    "marks and end), quit (end, write nothing), help"
 )
 
 
@@ -191,6 +193,8 @@ class JogSession:
                 self.say(f"not written for {', '.join(half)}: only one limit marked")
             self.result.write, self.result.reason = True, "write"
             return False
+        elif word == "stop":
+            self.say(f"nothing is moving: {self.status()}")
         elif word in ("quit", "q", "exit"):
             self.result.reason = "quit"
             return False
@@ -279,6 +283,7 @@ class JogSession:
                 inbox.put(None)
 
         threading.Thread(target=reader, name="jog-input", daemon=True).start()
+        pending: deque[str | None] = deque()
         self.say(f"jogging {', '.join(self.motors)}; {HELP}")
         blind = [n for n in self.motors if self.profile.motor(n).sensor is None]
         if blind:
@@ -295,7 +300,20 @@ class JogSession:
                 if self._target_us is not None:
                     self._advance()
                 self.backend.step()
+                while True:  # take what was typed meanwhile
+                    try:
+                        pending.append(inbox.get_nowait())
+                    except queue.Empty:
+                        break
                 if self._target_us is not None:
+                    stops = [p for p in pending if p is not None and p.strip().lower() == "stop"]
+                    if stops:
+                        # The one line that acts during a move: the servo stays where its
+                        # command has got to (a finger straining, a move asked too far).
+                        pending.remove(stops[0])
+                        self._target_us = None
+                        self._report_at = self.backend.last_reading.t_s
+                        self.say(f"stopped at {self.pulse_us():.0f} us")
                     continue  # a move under way: the next line waits for it
                 if self._report_at is not None:
                     if self.backend.last_reading.t_s < self._report_at:
@@ -304,10 +322,9 @@ class JogSession:
                         continue
                     self._report_at = None
                     self.say(self.status())
-                try:
-                    line = inbox.get_nowait()
-                except queue.Empty:
+                if not pending:
                     continue
+                line = pending.popleft()
                 if line is None:
                     self.result.reason = "end of input"
                     break
