@@ -25,15 +25,22 @@ INDEX_STOP_US = ServoRange().angle_to_us(H2.motor("I").max_deg)
 (500 us at 0 deg, 2500 at 180) and the finger's joints end at the profile's 105 deg."""
 
 
+def _start(tmp_path: Path, link: Path, *args: str) -> subprocess.Popen[str]:
+    """``calibrate jog`` on the hand at ``link`` (``args``: --motor and the rest), its stdin,
+    stdout and stderr piped, for lines typed as a session goes."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "handctl", "calibrate", "jog", "--hand-id", "lab-h2",
+         "--port", str(link), *args],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        cwd=tmp_path, env=_env(tmp_path, None),
+    )  # fmt: skip
+
+
 def _jog(tmp_path: Path, link: Path, lines: list[str], *extra: str) -> tuple[int, str, str]:
     """``calibrate jog`` on the index, ``lines`` typed (piped) on its stdin."""
-    r = subprocess.run(
-        [sys.executable, "-m", "handctl", "calibrate", "jog", "--hand-id", "lab-h2",
-         "--port", str(link), "--motor", "i", *extra],
-        input="".join(f"{line}\n" for line in lines), capture_output=True, text=True,
-        cwd=tmp_path, env=_env(tmp_path, None), timeout=240,
-    )  # fmt: skip
-    return r.returncode, r.stdout, r.stderr
+    proc = _start(tmp_path, link, "--motor", "i", *extra)
+    out, err = proc.communicate("".join(f"{line}\n" for line in lines), timeout=240)
+    return proc.returncode, out, err
 
 
 def test_jogging_finds_the_index_stop_and_the_cut_off_holds_it_there(tmp_path: Path) -> None:
@@ -96,27 +103,18 @@ def test_nothing_is_written_on_quit_or_end_of_input(tmp_path: Path) -> None:
 
 def test_a_motor_without_a_current_sensor_is_said_to_have_no_cut_off(tmp_path: Path) -> None:
     with Emulator(H2, tmp_path / "hand") as emu:
-        r = subprocess.run(
-            [sys.executable, "-m", "handctl", "calibrate", "jog", "--hand-id", "lab-h2",
-             "--port", str(emu.link), "--motor", "T3,I"],
-            input="quit\n", capture_output=True, text=True, cwd=tmp_path,
-            env=_env(tmp_path, None), timeout=120,
-        )  # fmt: skip
-    assert r.returncode == 0, r.stderr
-    blind = [line for line in r.stderr.splitlines() if "no current sensor" in line]
-    assert len(blind) == 1 and blind[0].startswith("T3: "), r.stderr  # I has one
+        proc = _start(tmp_path, emu.link, "--motor", "T3,I")
+        _, err = proc.communicate("quit\n", timeout=120)
+    assert proc.returncode == 0, err
+    blind = [line for line in err.splitlines() if "no current sensor" in line]
+    assert len(blind) == 1 and blind[0].startswith("T3: "), err  # I has one
 
 
 def test_ctrl_c_ends_a_jog_writing_nothing_with_the_interrupt_status(tmp_path: Path) -> None:
     import signal
 
     with Emulator(H2, tmp_path / "hand") as emu:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "handctl", "calibrate", "jog", "--hand-id", "lab-h2",
-             "--port", str(emu.link), "--motor", "I"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            cwd=tmp_path, env=_env(tmp_path, None),
-        )  # fmt: skip
+        proc = _start(tmp_path, emu.link, "--motor", "I")
         assert proc.stdin is not None and proc.stderr is not None
         proc.stdin.write("600\nclosed\n500\nopen\n")  # marked, not written
         proc.stdin.flush()
@@ -138,12 +136,7 @@ def test_stop_typed_during_a_move_holds_the_servo_where_it_got_to(tmp_path: Path
     import time
 
     with Emulator(H2, tmp_path / "hand") as emu:
-        proc = subprocess.Popen(
-            [sys.executable, "-m", "handctl", "calibrate", "jog", "--hand-id", "lab-h2",
-             "--port", str(emu.link), "--motor", "I"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-            cwd=tmp_path, env=_env(tmp_path, None),
-        )  # fmt: skip
+        proc = _start(tmp_path, emu.link, "--motor", "I")
         assert proc.stdin is not None and proc.stderr is not None
         while not proc.stderr.readline().startswith("now I:"):
             pass
