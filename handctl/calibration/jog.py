@@ -61,9 +61,13 @@ class JogResult:
     motor marked, and whether the user asked to write them."""
 
     marks: dict[str, dict[str, float]] = field(default_factory=dict)
-    write: bool = False
     reason: str = ""
     """How it ended: "write", "quit", "end of input" or "interrupted"."""
+
+    @property
+    def write(self) -> bool:
+        """Whether the session ended with ``write``."""
+        return self.reason == "write"
 
     def complete(self) -> dict[str, tuple[float, float]]:
         """``(us at min_deg, us at max_deg)`` per motor with both marks."""
@@ -124,11 +128,10 @@ class JogSession:
     def motor(self) -> str:
         return self.motors[self._i]
 
-    def pulse_us(self, name: str | None = None) -> float:
-        """The pulse width (us) the motor's applied command goes out as."""
-        name = name or self.motor
-        servo = self.backend.calibration.servo_range(name)
-        return servo.angle_to_us(self.backend.safety.commands[name])
+    def pulse_us(self) -> float:
+        """The pulse width (us) the jogged motor's applied command goes out as."""
+        servo = self.backend.calibration.servo_range(self.motor)
+        return servo.angle_to_us(self.backend.safety.commands[self.motor])
 
     def status(self) -> str:
         """One line: the motor, its pulse, its torque against the cut-off, and why it is not
@@ -191,7 +194,7 @@ class JogSession:
                 return True
             if half:
                 self.say(f"not written for {', '.join(half)}: only one limit marked")
-            self.result.write, self.result.reason = True, "write"
+            self.result.reason = "write"
             return False
         elif word == "stop":
             self.say(f"nothing is moving: {self.status()}")
@@ -220,23 +223,21 @@ class JogSession:
         its status is reported when the servo has had time to come to rest."""
         assert self._target_us is not None
         name = self.motor
-        servo = self.backend.calibration.servo_range(name)
-        now = self.backend.last_reading.t_s
         current = self.pulse_us()
         diff = self._target_us - current
-        step = JOG_SPEED_US_S * self.backend.control_period_s
+        if abs(diff) >= 0.5 and name not in self.backend.safety.released:
+            step = JOG_SPEED_US_S * self.backend.control_period_s
+            ask = current + math.copysign(min(abs(diff), step), diff)
+            servo = self.backend.calibration.servo_range(name)
+            self.backend.command({name: servo.us_to_angle(ask)})
+            if abs(self.pulse_us() - ask) < 0.5:
+                return  # on its way
+            # Not applied: the torque cut-off holds a closing finger.
         m = self.profile.motor(name)
-        settle = self.profile.servos[m.servo].inrush_s + SETTLE_MARGIN_S
-        if abs(diff) < 0.5 or name in self.backend.safety.released:
-            self._target_us = None
-            self._report_at = now + settle
-            return
-        ask = current + math.copysign(min(abs(diff), step), diff)
-        self.backend.command({name: servo.us_to_angle(ask)})
-        if abs(self.pulse_us() - ask) >= 0.5:
-            # The guard did not apply it: the torque cut-off holds a closing finger.
-            self._target_us = None
-            self._report_at = now + settle
+        self._target_us = None
+        self._report_at = (
+            self.backend.last_reading.t_s + self.profile.servos[m.servo].inrush_s + SETTLE_MARGIN_S
+        )
 
     def _mark(self, key: str) -> None:
         name = self.motor
@@ -253,8 +254,8 @@ class JogSession:
             )
             return
         marks[key] = us
-        deg = self.profile.motor(name)
-        angle = deg.min_deg if key == "open" else deg.max_deg
+        motor = self.profile.motor(name)
+        angle = motor.min_deg if key == "open" else motor.max_deg
         self.say(f"{name}: {key} limit ({angle:g} deg) at {us:.0f} us")
         if "open" in marks and "closed" in marks:
             self.say(f"{name} done; `next` for the next motor, `write` to save")
@@ -317,8 +318,8 @@ class JogSession:
                     continue  # a move under way: the next line waits for it
                 if self._report_at is not None:
                     if self.backend.last_reading.t_s < self._report_at:
-                        # A move is under way: the next line waits for it, so a mark typed
-                        # (or piped) after it marks where the servo came to rest.
+                        # The servo is coming to rest: the next line waits for it, so a mark
+                        # typed (or piped) after a move marks where the servo stopped.
                         continue
                     self._report_at = None
                     self.say(self.status())
@@ -332,7 +333,6 @@ class JogSession:
                     break
         except KeyboardInterrupt:
             self.result.reason = "interrupted"
-            self.result.write = False
         return self.result
 
 
