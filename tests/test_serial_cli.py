@@ -77,6 +77,27 @@ def test_emulate_in_one_process_grasp_in_another_over_maestro_with_crc(tmp_path:
     assert not link.exists()  # the emulator took its link away
 
 
+def test_an_emulator_interrupted_before_its_thread_starts_still_stops_cleanly(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A SIGTERM that came right after the link appeared, before the serving thread had
+    started, made stop() join an unstarted thread: RuntimeError, a traceback, exit 1 (seen
+    once in CI as the kill test's failure)."""
+    import threading
+
+    def interrupted(self: threading.Thread) -> None:
+        raise KeyboardInterrupt
+
+    emu = Emulator(H2, tmp_path / "hand")
+    with monkeypatch.context() as m:
+        m.setattr(threading.Thread, "start", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            emu.start()
+    assert (tmp_path / "hand").is_symlink()  # the link was made before the interrupt
+    emu.stop()
+    assert not (tmp_path / "hand").exists() and not (tmp_path / "hand").is_symlink()
+
+
 def test_emulate_stopped_by_kill_removes_its_link_and_reports(tmp_path: Path) -> None:
     """`kill` (SIGTERM) on a background emulator ends it as Ctrl-C does: exit 0, its
     summary printed, its link gone (it used to die with the link left behind)."""

@@ -736,7 +736,9 @@ class Emulator:
 
     def stop(self) -> None:
         self._stop.set()
-        if self._thread is not None:
+        # Not started if start() was interrupted between making the thread and starting it
+        # (a SIGTERM right after the link appeared): joining it would raise RuntimeError.
+        if self._thread is not None and self._thread.ident is not None:
             self._thread.join(timeout=5)
         self._unplug()
         if self.hand is not None:
