@@ -160,9 +160,16 @@ def modality_class(name: str) -> Any:
 
 
 def open_backend(
-    name: str, profile: HandProfile, options: BackendOptions | None = None
+    name: str,
+    profile: HandProfile,
+    options: BackendOptions | None = None,
+    *,
+    before_open: Callable[[HandBackend], object] | None = None,
 ) -> HandBackend:
     """Make backend ``name`` for ``profile`` and open it (the caller closes it).
+
+    ``before_open`` checks the made backend before it opens (what it can do: a snapshot);
+    a backend touches nothing until opened, so a refusal there leaves nothing behind.
 
     A third-party backend whose factory or ``open()`` raises anything but a HandctlError (a
     record file it cannot write, a device library's own exception) is one HandctlError naming
@@ -173,6 +180,8 @@ def open_backend(
     factory = backend_factory(name)
     try:
         backend = factory(profile, options or BackendOptions())
+        if before_open is not None:
+            before_open(backend)
         try:
             backend.open()
         except BaseException:

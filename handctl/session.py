@@ -58,6 +58,45 @@ def places_objects(hand: HandBackend) -> bool:
     return hasattr(hand, "load_object") and bool(getattr(hand, "places_objects", True))
 
 
+def snapshot_method(hand: Any) -> Callable[..., object] | None:
+    """``hand``'s optional ``snapshot(path, *, width, height, framing)`` (pixels; framing
+    ``"auto"`` or ``"fixed"``; docs/plugins.md), or None when it has none.
+
+    Checked before a grasp moves anything, so that a plugin backend whose ``snapshot`` takes
+    other arguments is one line naming it, not a traceback after the grasp has run.
+    """
+    shoot = getattr(hand, "snapshot", None)
+    if shoot is None:
+        return None
+    import inspect
+
+    try:
+        inspect.signature(shoot).bind(Path("x.png"), width=800, height=600, framing="fixed")
+    except (TypeError, ValueError) as exc:
+        # ValueError: no signature to read (a C function); TypeError: it does not bind.
+        from handctl.plugins import describe
+
+        raise HandctlError(
+            f"{describe('backend', name=getattr(hand, 'name', '?'))} has a snapshot() that "
+            f"cannot be called as snapshot(path, *, width, height, framing) ({exc}); "
+            "see docs/plugins.md"
+        ) from None
+    return shoot  # type: ignore[no-any-return]
+
+
+def _needs_snapshot(hand: Any) -> Callable[..., object]:
+    """``hand``'s snapshot method; one line naming it when it has none."""
+    shoot = snapshot_method(hand)
+    if shoot is None:
+        from handctl.plugins import describe
+
+        raise HandctlError(
+            f"{describe('backend', name=getattr(hand, 'name', '?'))} cannot take snapshots "
+            "(--snapshot needs a backend with snapshot(), as the simulated hand has)"
+        )
+    return shoot
+
+
 def _check_teachable(hand: HandBackend, obj: ObjectSpec, height_in: float) -> None:
     """One line unless ``hand`` can hang the object and aim the thumb itself."""
     if places_objects(hand) and hasattr(hand, "aim_angle"):
@@ -279,7 +318,13 @@ def grasp(
         GraspPlan.from_targets(profile, targets, source=source, active=active)  # validate early
     # open_backend: a plugin backend that fails to open is one line naming it, and whatever
     # it opened is closed.
-    hand = open_backend(backend, profile, options)
+    # A backend that cannot take the snapshot is refused before it opens (nothing written).
+    hand = open_backend(
+        backend,
+        profile,
+        options,
+        before_open=None if snapshot is None else _needs_snapshot,
+    )
     try:
         # A plugin backend failing mid-grasp is one line naming it (and its distribution);
         # an OSError from handctl's own backends is the link lost; anything else is a bug.
@@ -333,6 +378,7 @@ def grasp_on(
     from handctl.control.runner import run_grasp
 
     check_graspable(profile, obj, height_in)
+    shoot = _needs_snapshot(hand) if snapshot is not None else None
     plan = (
         GraspPlan.from_targets(profile, targets, source=source, active=active)
         if targets is not None
@@ -368,13 +414,6 @@ def grasp_on(
         shake=shake,
         on_tick=rest,
     )
-    if snapshot is not None:
-        shoot = getattr(hand, "snapshot", None)
-        if shoot is None:
-            from handctl.plugins import describe
-
-            raise HandctlError(
-                f"{describe('backend', name=hand.name)} cannot take snapshots (only sim)"
-            )
+    if snapshot is not None and shoot is not None:
         shoot(Path(snapshot), framing=snapshot_framing)
     return result

@@ -227,6 +227,49 @@ def test_a_plugin_backend_failing_mid_grasp_is_one_line_naming_the_backend(site,
     assert not (tmp_path / "t.png").exists()
 
 
+def test_grasp_snapshot_is_served_by_any_backend_with_a_snapshot_method(site, tmp_path):
+    """`grasp --snapshot` was refused for every backend but sim, though a plugin backend's
+    snapshot(path, *, width, height, framing) is documented as serving it: dryrun draws one
+    band per motor, and the index band shows the angle the grasp commanded."""
+    import matplotlib.image
+
+    proc = run("grasp", "--hand", "H1", "--object", "C22", "--height", "2.5",
+               "--backend", "dryrun", "--angles", "I=90", "--hold", "0",
+               "--snapshot", "s.png", cwd=tmp_path, env=_env(site))  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    image = matplotlib.image.imread(tmp_path / "s.png")
+    assert image.shape[:2] == (600, 800)  # the documented default size, px
+    motors = [m.name for m in load_profile("H1").motors]
+    band = 800 // len(motors) + 1
+    index = motors.index("I")
+    grey = float(image[300, index * band + band // 2, 0])
+    assert grey == pytest.approx(90 / 180, abs=0.02)  # I reached its 90 degrees
+    assert float(image[300, motors.index("T") * band + band // 2, 0]) < 0.1  # the thumb stayed
+
+
+@pytest.mark.parametrize(
+    ("backend", "options", "says"),
+    [
+        ("oldsnap", (), "has a snapshot() that cannot be called as snapshot(path, *, width, "
+         "height, framing)"),
+        ("recorder", ("--backend-option", "record=c.csv"), "cannot take snapshots"),
+    ],
+)  # fmt: skip
+def test_grasp_snapshot_on_a_backend_that_cannot_is_one_line_before_it_opens(
+    site, tmp_path, backend, options, says
+):
+    """A snapshot(path) of the wrong shape gave a TypeError traceback after the grasp had
+    run; it, and a backend with no snapshot at all, are one line naming the backend before
+    it opens: no grasp, no trace, not even the recorder's command file."""
+    proc = run("grasp", "--hand", "H1", "--object", "C22", "--height", "2.5",
+               "--backend", backend, *options, "--angles", "I=40", "--hold", "0",
+               "--trace", "t.png", "--snapshot", "s.png", cwd=tmp_path, env=_env(site))  # fmt: skip
+    line = _one_line_error(proc)
+    assert line.startswith(f"handctl: error: backend '{backend}' (from handctl-"), line
+    assert says in line, line
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
 def test_a_modality_failing_mid_session_is_one_line_naming_the_modality(site, tmp_path):
     """The other way round: the modality's poll raising on a plugin backend names the
     modality, not the backend."""

@@ -27,6 +27,20 @@ def test_sim_passes_the_backend_conformance_check(name: str) -> None:
     check_backend(lambda: SimHand(load_profile(name), seed=1))
 
 
+def test_conformance_refuses_a_snapshot_that_cannot_take_the_framing() -> None:
+    """A backend's optional snapshot() is called snapshot(path, *, width, height, framing);
+    one written as snapshot(path) alone broke grasp --snapshot with a traceback. The
+    conformance check a plugin author runs now says so."""
+    from handctl.hardware.conformance import ConformanceError
+
+    class OldSnapshot(SimHand):
+        def snapshot(self, path):  # type: ignore[override]
+            raise AssertionError("never called")
+
+    with pytest.raises(ConformanceError, match=r"snapshot\(\) that cannot be called"):
+        check_backend(lambda: OldSnapshot(load_profile("H1"), seed=1))
+
+
 @pytest.mark.parametrize("name", HANDS)
 def test_exported_urdf_reloads_in_pybullet_with_mimic_tags(name: str, tmp_path) -> None:
     profile = load_profile(name)

@@ -202,8 +202,6 @@ def grasp(
         source = f"taught #{record.id} ({record.object_id} at {record.height_in:g} in)"
     if not math.isfinite(hold) or hold < 0:
         raise HandctlError(f"--hold {hold:g} must be a duration of 0 s or more")
-    if snapshot is not None and backend != "sim":
-        raise HandctlError(f"--snapshot renders the simulated hand; not with --backend {backend}")
     snapshot_path = (
         None if snapshot is None else check_output_path(snapshot, (".png",), what="--snapshot")
     )

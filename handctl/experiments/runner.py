@@ -290,7 +290,7 @@ def _run_on(
     from handctl.control.controllers import make_controller
     from handctl.control.plan import GraspPlan
     from handctl.control.runner import run_grasp
-    from handctl.session import places_objects
+    from handctl.session import places_objects, snapshot_method
     from handctl.units import in_to_m
 
     trial, profile = job.trial, job.profile
@@ -314,6 +314,12 @@ def _run_on(
             except HandctlError as exc:
                 raise BatchStop(f"{exc}; batch runs need a hand that does") from None
             raise BatchStop(f"backend {job.backend} cannot place objects; batch runs need one")
+        try:
+            # A snapshot() of the wrong shape stops the run before any trial moves, not
+            # after each has run.
+            shoot = snapshot_method(world) if job.snapshot else None
+        except HandctlError as exc:
+            raise BatchStop(str(exc)) from None
         hand.load_object(
             obj, in_to_m(trial.height_in), mass_kg=mass, friction=friction, offset_m=cond.offset_m
         )
@@ -330,14 +336,12 @@ def _run_on(
             hold_s=job.hold_s,
             shake=job.shake,
         )
-        if job.snapshot and hasattr(world, "snapshot"):
+        if shoot is not None:
             with tempfile.TemporaryDirectory() as tmp:
                 png = Path(tmp) / "final.png"
                 # One camera for the hand (not zoomed to each grasp), so the report's tiles
                 # of a small sphere and a tall bottle are at one scale.
-                world.snapshot(
-                    png, width=SNAPSHOT_SIZE[0], height=SNAPSHOT_SIZE[1], framing="fixed"
-                )
+                shoot(png, width=SNAPSHOT_SIZE[0], height=SNAPSHOT_SIZE[1], framing="fixed")
                 row["snapshot"] = png.read_bytes()
     except BatchStop:
         raise

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from handctl.errors import CommandError
+from handctl.errors import CommandError, HandctlError
 from handctl.hardware.base import HandBackend, HandReading
 
 
@@ -101,6 +101,14 @@ def check_backend(make: Callable[[], HandBackend], *, steps: int = 10) -> None:
         loads = backend.load_torques_nm()
         if loads is not None and set(loads) != set(profile.motor_names):
             problems.append(f"load_torques_nm(): keys {sorted(loads)} are not the motors")
+
+        # An optional snapshot() must take what grasp --snapshot and batch plans pass it.
+        from handctl.session import snapshot_method
+
+        try:
+            snapshot_method(backend)
+        except HandctlError as exc:
+            problems.append(str(exc))
 
         # reset() returns every motor to open and the clock to zero.
         again = backend.reset()

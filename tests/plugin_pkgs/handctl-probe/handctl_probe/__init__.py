@@ -3,12 +3,14 @@
 ``probe`` asks one motor for an angle (options ``motor``, ``degrees``, ``periods``, declared
 with their types) and, after ``periods`` control periods, says the largest and smallest
 command the hand applied, then quits: a test reads that to check the safety guard clamped
-the request. ``legacy`` declares no options and says back the ones it was given.
+the request. ``legacy`` declares no options and says back the ones it was given. ``dryrun``
+draws its motors' angles as grey bands for ``grasp --snapshot``.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
+from pathlib import Path
 from typing import Any, ClassVar
 
 import typer
@@ -110,6 +112,17 @@ class DryRunHand(HandBackend):
     def _step(self) -> HandReading:
         self._t += self.control_period_s
         return HandReading(self._t, {n: MotorReading(v) for n, v in self._cmd.items()})
+
+    def snapshot(
+        self, path: Path, *, width: int = 800, height: int = 600, framing: str = "auto"
+    ) -> None:
+        """A ``width`` x ``height`` px grey PNG, one band per motor as bright as its angle."""
+        import matplotlib.image
+        import numpy as np
+
+        angles = np.array([self._cmd[m.name] for m in self.profile.motors])
+        bands = np.repeat(np.clip(angles / 180.0, 0.0, 1.0), -(-width // len(angles)))[:width]
+        matplotlib.image.imsave(path, np.tile(bands, (height, 1)), cmap="gray", vmin=0, vmax=1)
 
 
 def make_dryrun(profile: Any, options: Any) -> DryRunHand:
