@@ -81,6 +81,7 @@ def test_parse_rejects_everything_else(text: str) -> None:
     [
         ("grasp X99 at 2", "X99"),
         ("Grasp x99 at 2.5in.", "x99"),  # as typed, its case kept
+        ("grasp X99. at 2", "X99"),  # a full stop after it, as parse() drops ("X99." was None)
         ("grasp C22 at 2.5", "C22"),  # a catalog id too: the caller checks the catalog
         ("grasp X99 at high", None),  # no height: not a grasp command at all
         ("grasp X99", None),

@@ -205,7 +205,8 @@ def typed_object_id(text: str) -> str | None:
     grasp = _grasp_parts(_words(text))
     if grasp is None or len(grasp[0]) != 1:
         return None
-    typed = re.findall(r"[A-Za-z0-9.]+", text)[1]  # the id as typed, its case kept
+    # The id as typed, its case kept, without the full stop _words drops ("grasp X99. at 2").
+    typed = re.findall(r"[A-Za-z0-9.]+", text)[1].rstrip(".")
     return typed if re.fullmatch(r"[A-Za-z]+[0-9]+", typed) else None
 
 
