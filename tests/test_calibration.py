@@ -478,6 +478,40 @@ def test_thresholds_leave_simulated_grasps_out_unless_asked(tmp_path: Path) -> N
     assert "3 simulated grasp(s) left out (--include-simulated takes them)" in shown
 
 
+def test_tuning_the_simulator_keeps_a_real_hands_taught_grasps(tmp_path: Path) -> None:
+    """Every grasp carried the full profile digest, so a change to the simulator's settings
+    alone (solver iterations) orphaned a lab's taught grasps: `calibrate thresholds` and
+    `grasp --pattern taught` saw none, as calibration files had been orphaned before. A
+    physical hand's grasp records the hardware digest and is kept; a simulated one records
+    the full digest and is left behind, since its torques came from the old simulator."""
+    from handctl.learn.taught import nearest_taught
+
+    db = tmp_path / "grasps.db"
+    _taught(db, [("serial", 1.2), ("serial", 1.6), ("sim", 3.0), ("sim", 3.1)])
+    text = builtin_profiles()["H2"].read_text()
+    tuned = tmp_path / "H2.toml"
+    tuned.write_text(text.replace("solver_iterations = 100", "solver_iterations = 40"))
+    h2, sim_tuned = load_profile("H2"), load_profile(tuned)
+    with GraspStore(db, create=False) as store:
+        digests = {r.backend: r.profile_digest for r in store.grasps()}
+    assert digests == {"serial": h2.hardware_digest, "sim": h2.digest}
+    r = run("calibrate", "thresholds", "--hand", str(tuned), "--hand-id", "lab-h2",
+            "--db", str(db), "--include-simulated", "--json", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    index = json.loads(r.stdout)["thresholds"]["I"]
+    assert index["n"] == 2 and index["mean_lbin"] == pytest.approx(1.4, abs=1e-3)
+    # The nearest taught grasp of C22 at 2.0 in is the sim one there (k=2), now stale: the
+    # serial one at 1.5 in is taken instead.
+    assert nearest_taught(h2, catalog()["C22"], 2.0, db=db).backend == "sim"
+    record = nearest_taught(sim_tuned, catalog()["C22"], 2.0, db=db)
+    assert (record.backend, record.height_in) == ("serial", 1.5)
+    # Editing what the hand is (a threshold) still leaves every grasp behind.
+    edited = tmp_path / "H2-edited.toml"
+    edited.write_text(text.replace("threshold_lbin = 1.43", "threshold_lbin = 1.5", 1))
+    with pytest.raises(CalibrationError, match="4 of hand H2 taught on an earlier version"):
+        thresholds_from_store(load_profile(edited), db, include_simulated=True)
+
+
 def test_thresholds_from_only_simulated_grasps_say_so_and_name_the_option(tmp_path: Path) -> None:
     db = tmp_path / "grasps.db"
     _taught(db, [("sim", 1.2), ("sim", 1.5), ("sim", 1.3), ("serial", 1.4)])

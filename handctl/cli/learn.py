@@ -159,7 +159,9 @@ def _load_data(profile: HandProfile, kind: str, db: str | None, out: Output) -> 
     with GraspStore(None if db is None else Path(db), create=False) as store:
         records = store.grasps(hand=profile.name)
         path = str(store.path)
-    other = sum(1 for r in records if r.profile_digest != profile.digest)
+    from handctl.learn.records import of_this_profile
+
+    other = sum(1 for r in records if not of_this_profile(profile, r))
     if other:
         out.note(
             f"{other} of {len(records)} {profile.name} grasps in {path} were taught with "

@@ -30,6 +30,30 @@ def is_simulated(backend: str) -> bool:
     return backend == SIM_BACKEND or backend.endswith(EMULATED_SUFFIX)
 
 
+def recorded_digest(profile: HandProfile, backend: str) -> str:
+    """The profile digest a grasp taught on ``backend`` is stored with.
+
+    A physical hand's grasp (any backend that is not a simulation) records the profile's
+    hardware digest, which leaves the simulator-only settings out: a change to how the
+    simulator steps does not change what the servos and sensors of a real hand measured,
+    so it must not orphan a lab's taught grasps (as it orphaned none of its calibration
+    files). A simulated grasp, or one whose backend is unknown, records the full digest:
+    its angles and torques came from that simulator.
+    """
+    return profile.hardware_digest if backend and not is_simulated(backend) else profile.digest
+
+
+def of_this_profile(profile: HandProfile, record: GraspRecord) -> bool:
+    """Whether ``record`` was taught with this version of ``profile`` (its hand and digest):
+    the full digest, or for a physical hand's grasp the hardware digest
+    (:func:`recorded_digest`)."""
+    if record.hand.lower() != profile.name.lower():
+        return False
+    if record.profile_digest == profile.digest:
+        return True
+    return not is_simulated(record.backend) and record.profile_digest == profile.hardware_digest
+
+
 def role_of(obj: ObjectSpec) -> Role:
     """The object's role in the data set; anything not in the source's split is custom."""
     return obj.role if obj.role in get_args(Role) else "custom"  # type: ignore[return-value]
@@ -85,7 +109,7 @@ class GraspRecord:
         fields.setdefault("role", role_of(obj))
         return cls(
             hand=profile.name,
-            profile_digest=profile.digest,
+            profile_digest=recorded_digest(profile, str(fields.get("backend", ""))),
             object_id=obj.id,
             shape=obj.shape,
             length_m=obj.length_m,

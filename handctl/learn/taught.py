@@ -29,11 +29,13 @@ def distance(profile: HandProfile, record: GraspRecord, obj: ObjectSpec, height_
 def nearest_taught(
     profile: HandProfile, obj: ObjectSpec, height_in: float, *, db: str | Path | None = None
 ) -> GraspRecord:
-    """The stored grasp of this hand (same profile digest) nearest ``obj`` at ``height_in``."""
+    """The stored grasp of this hand (this profile version, as
+    :func:`~handctl.learn.records.of_this_profile` tells) nearest ``obj`` at ``height_in``."""
+    from handctl.learn.records import of_this_profile
     from handctl.learn.store import GraspStore
 
     with GraspStore(db, create=False) as store:
-        records = store.grasps(hand=profile.name, digest=profile.digest)
+        records = [r for r in store.grasps(hand=profile.name) if of_this_profile(profile, r)]
         where = store.path
     if not records:
         raise HandctlError(
