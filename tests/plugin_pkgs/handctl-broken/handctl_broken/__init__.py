@@ -101,31 +101,19 @@ class BadPoll(Modality):
         return [missing["no-such-key"]]
 
 
-class OldSnapshot(HandBackend):
-    """Works, but its snapshot() predates the framing keyword: ``snapshot(path)`` alone."""
+class OldSnapshot(FailsInSession):
+    """Works (it never fails), but its snapshot() predates the framing keyword:
+    ``snapshot(path)`` alone."""
 
     name = "oldsnap"
 
-    def _open(self) -> None:
-        self._t = 0.0
-
-    def _close(self) -> None:
-        pass
-
-    def _reset(self) -> None:
-        self._t = 0.0
-        self._cmd = {m.name: m.rest_deg for m in self.profile.motors}
-
-    def _send(self, commands: Mapping[str, float]) -> None:
-        self._cmd.update(commands)
-
-    def _step(self) -> HandReading:
-        self._t += self.control_period_s
-        return HandReading(self._t, {n: MotorReading(v) for n, v in self._cmd.items()})
+    def __init__(self, profile: Any, options: Any) -> None:
+        super().__init__(profile, options)
+        self.fail_in = "never"
 
     def snapshot(self, path: Any) -> None:
         raise AssertionError("never called: refused before the grasp")
 
 
 def make_old_snapshot(profile: Any, options: Any) -> OldSnapshot:
-    return OldSnapshot(profile)
+    return OldSnapshot(profile, options)
