@@ -852,6 +852,12 @@ def load_profile(name_or_path: str | Path) -> HandProfile:
     """Load a built-in profile by name (``H2``) or any profile file by path."""
     text = str(name_or_path)
     builtins = builtin_profiles()
+    if not text.strip():
+        # Path("") is the working directory: an empty --hand read as "." is a directory.
+        raise ProfileError(
+            f"hand {text!r} is empty; built-in profiles: {', '.join(builtins) or 'none'} "
+            "(or give the path of a profile .toml)"
+        )
     if text in builtins:
         return load_profile_file(builtins[text])
     path = Path(text)

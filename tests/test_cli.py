@@ -191,6 +191,14 @@ BAD_INPUTS = [
     (["teach", "--auto", "--object", "C99"], "'C99'"),
     (["teach", "--object", "C22"], "--auto"),
     (["profile", "show", "H9"], "'H9'"),
+    # Path("") is ".": an empty hand was "cannot read: Is a directory"
+    (["profile", "show", ""], "hand '' is empty; built-in profiles: H1, H2"),
+    (["grasp", "--hand", "", "--object", "C22"], "hand '' is empty"),
+    # --auto stores nothing: a --db (or another session option) was silently ignored
+    (["teach", "--auto", "--object", "C22", "--db", "t.sqlite"],
+     "--db: only for --modality sessions; --auto prints the pattern and stores nothing"),
+    (["teach", "--auto", "--object", "C22", "--periods", "5", "--option", "a=b"],
+     "--option, --periods: only for --modality sessions"),
     (["profile", "validate", "bad.toml"], "bad.toml: bogus: unknown key"),
     (["profile", "validate", "absent.toml"], "absent.toml does not exist"),
 ]  # fmt: skip

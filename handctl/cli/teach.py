@@ -83,7 +83,9 @@ def teach(
     crc: CrcOpt = False,
     db: Annotated[
         str | None,
-        typer.Option("--db", help="Grasp store the session saves to (default: the user's)."),
+        typer.Option(
+            "--db", help="Grasp store the --modality session saves to (default: the user's)."
+        ),
     ] = None,
     model: Annotated[
         str | None,
@@ -160,6 +162,24 @@ def teach(
         names = ", ".join(sorted(available("modality"))) or "none installed"
         raise HandctlError(
             f"choose --auto (the simulated operator) or --modality NAME (installed: {names})"
+        )
+    # These options belong to a --modality session; --auto stores nothing and uses no model,
+    # so taking them would let `teach --auto --db lab.sqlite` look as if it saved the grasp.
+    session_only = [
+        flag
+        for flag, given in (
+            ("--db", db is not None),
+            ("--model", model is not None),
+            ("--option", bool(option)),
+            ("--periods", periods is not None),
+        )
+        if given
+    ]
+    if session_only:
+        raise HandctlError(
+            f"{', '.join(session_only)}: only for --modality sessions; --auto prints the "
+            "pattern and stores nothing (to store taught grasps: handctl dataset generate "
+            "--hand HAND --objects ID --heights H --db FILE)"
         )
     out = Output(json_out)
     profile = load_hand(hand)
