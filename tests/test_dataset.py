@@ -107,6 +107,45 @@ def test_a_pattern_that_did_not_hold_is_reported_not_stored(tmp_path: Path, h2) 
         assert got == "failed: the sim refused"
 
 
+def test_a_grasp_already_stored_is_not_stored_twice(tmp_path: Path, h2) -> None:
+    # generate run again (after an interruption) taught the same grasps and stored every one
+    # a second time: each counted twice in training and in the test scores.
+    pattern = dict.fromkeys(h2.motor_names, 10.0)
+    torques = dict.fromkeys(h2.motor_names, 0.1)
+
+    def held(angle_i: float) -> Future[TeachResult]:
+        future: Future[TeachResult] = Future()
+        pattern_i = {**pattern, "I": angle_i}
+        future.set_result(TeachResult("H2", "C22", 2.5, pattern_i, ["I"], torques, held=True))
+        return future
+
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        first = dataset._store_one(held(40.0), h2, catalog()["C22"], 2.5, store, 0.0, 0)
+        assert isinstance(first, int)
+        again = dataset._store_one(held(40.0), h2, catalog()["C22"], 2.5, store, 0.0, 0)
+        assert again == f"already stored as #{first}" and store.count() == 1
+        # another pattern of the same object and height is another grasp
+        other = dataset._store_one(held(41.0), h2, catalog()["C22"], 2.5, store, 0.0, 0)
+        assert isinstance(other, int) and other != first and store.count() == 2
+
+
+def test_cli_generate_run_again_stores_nothing_twice(tmp_path: Path) -> None:
+    argv = ["dataset", "generate", "--hand", "H2", "--objects", "C22", "--heights", "2.5"]
+    argv += ["--workers", "1", "--db", "g.sqlite", "--json"]
+    first = run(*argv, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    (stored,) = json.loads(first.stdout)["ids"]
+    again = run(*argv, cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    data = json.loads(again.stdout)
+    assert data["count"] == 0 and data["ids"] == []
+    assert data["skipped"] == [
+        {"object": "C22", "height_in": 2.5, "reason": f"already stored as #{stored}"}
+    ]
+    with GraspStore(tmp_path / "g.sqlite", create=False) as store:
+        assert store.count() == 1
+
+
 def test_generate_checks_everything_before_it_simulates(tmp_path: Path, h2) -> None:
     c22 = catalog()["C22"]
     with GraspStore(tmp_path / "g.sqlite") as store:
@@ -318,6 +357,7 @@ def test_cli_generate_list_show_export_import_delete(tmp_path: Path, h2) -> None
         (("--workers", "0"), "--workers 0 must be 1 or more"),
         (("--hand", "H7"), "unknown hand 'H7'"),
         (("--objects", "missing.csv"), "objects file missing.csv does not exist"),
+        (("--objects", ""), "--objects '' is empty; give catalog, FILE.csv or ids like C22,S1"),
     ],
 )
 def test_cli_generate_bad_input_is_one_line_and_writes_nothing(

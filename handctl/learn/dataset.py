@@ -254,6 +254,11 @@ def read_objects_csv(path: str | Path) -> list[ObjectSpec]:
 def resolve_objects(text: str) -> list[ObjectSpec]:
     """``catalog`` (the source's 28 objects), a CSV file, or comma-separated catalog ids."""
     key = text.strip()
+    if not key:
+        # Path("") is the working directory: '' was "objects path . is a directory".
+        raise HandctlError(
+            f"--objects {text!r} is empty; give catalog, FILE.csv or ids like C22,S1"
+        )
     if key.lower() == "catalog":
         return dataset_objects()
     path = Path(key)
@@ -495,4 +500,9 @@ def _store_one(
     if not taught.held:
         return "did not hold"
     record = _record(profile, obj, height_in, taught, jitter_deg=jitter_deg, seed=seed)
+    # The same command run again (after an interruption, say) teaches the same grasps: stored
+    # twice, they would count twice in training and in the test scores.
+    same = store.same_grasp(record)
+    if same is not None:
+        return f"already stored as #{same}"
     return store.add(record)

@@ -631,6 +631,21 @@ class GraspStore:
                 ids.append(self._insert(conn, record))
         return ids
 
+    def same_grasp(self, record: GraspRecord) -> int | None:
+        """The id of a stored grasp equal to ``record`` in every field but ``id``,
+        ``created_at`` and ``backend`` (as :meth:`import_csv` compares), or None.
+
+        A bad field raises HandctlError, as :meth:`add` would.
+        """
+        try:
+            key = _grasp_key(_normalised(record))
+        except _FieldError as exc:
+            raise HandctlError(f"grasp ({record.object_id}): {exc}") from None
+        for stored in self.grasps(hand=record.hand, object_id=record.object_id):
+            if _grasp_key(stored) == key:
+                return stored.id
+        return None
+
     @staticmethod
     def _insert(conn: sqlite3.Connection, r: GraspRecord) -> int:
         cur = conn.execute(
