@@ -200,6 +200,24 @@ def test_empty_small_or_untested_data_sets_are_one_line(tmp_path: Path) -> None:
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    ("content", "reason"),
+    [
+        # a text file read as a legacy pickle said "(174812789)", an empty one "(EOFError)"
+        (b"junk\n", "(not a torch file)"),
+        (b"", "(an empty file)"),
+    ],
+)
+def test_predict_says_why_a_text_or_empty_model_file_is_unreadable(
+    tmp_path: Path, content: bytes, reason: str
+) -> None:
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(content)
+    proc = run("predict", "--model", str(bad), "--object", "C22", "--height", "2.5",
+               cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, f"model file '{bad}' is not a readable handctl model {reason}")
+
+
 def test_predict_refuses_bad_models_and_objects(tmp_path: Path, model: Path) -> None:
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"\x00garbage")

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
+import pickle
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -707,6 +708,10 @@ def load_model(path: str | Path, profile: HandProfile | None = None) -> GraspMod
         # sentence is the reason, and HANDCTL_DEBUG=1 shows the rest.
         first = " ".join(str(exc).split()).split(". ")[0][:120] or type(exc).__name__
         reason = "not a torch file" if first.startswith("Weights only load failed") else first
+        if isinstance(exc, (KeyError, EOFError, pickle.UnpicklingError)):
+            # A text or empty file read as a legacy pickle: KeyError '174812789' (its first
+            # bytes taken as a pickle key) or a bare EOFError says nothing to a user.
+            reason = "not a torch file" if path.stat().st_size else "an empty file"
         raise ModelError(f"{source} is not a readable handctl model ({reason})") from None
     if isinstance(state, dict) and isinstance(state.get("weights"), dict):
         state = dict(state)
