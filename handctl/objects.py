@@ -133,8 +133,16 @@ def catalog() -> dict[str, ObjectSpec]:
     return {spec.id: spec for spec in _load_catalog()}
 
 
-def catalog_object(object_id: str) -> ObjectSpec:
-    """Look up a catalog id, case-insensitively; unknown ids raise ObjectSpecError."""
+CUSTOM_HINT = "give --shape/--mesh with sizes"
+"""How a command line names an object not in the catalog (grasp, teach)."""
+
+
+def catalog_object(object_id: str, *, custom_hint: str = CUSTOM_HINT) -> ObjectSpec:
+    """Look up a catalog id, case-insensitively; unknown ids raise ObjectSpecError.
+
+    ``custom_hint`` ends the message: how the caller's input gives an object of its own
+    (a command without --mesh, a CSV, a plan), so the message names nothing it lacks.
+    """
     objects = catalog()
     by_upper = {k.upper(): v for k, v in objects.items()}
     spec = by_upper.get(object_id.strip().upper())
@@ -143,7 +151,7 @@ def catalog_object(object_id: str) -> ObjectSpec:
         sample = f"{', '.join(ids[:3])}, ..., {', '.join(ids[-3:])}"
         raise ObjectSpecError(
             f"unknown object {object_id!r}; catalog ids include {sample} "
-            "(see `handctl objects list`), or give --shape/--mesh with sizes"
+            f"(see `handctl objects list`), or {custom_hint}"
         )
     return spec
 
@@ -378,6 +386,7 @@ def resolve_object(
     mesh: str | Path | None = None,
     mass: str | float | None = None,
     friction: float | str | None = None,
+    custom_hint: str = CUSTOM_HINT,
 ) -> ObjectSpec:
     """Build the object a command asks for.
 
@@ -386,7 +395,8 @@ def resolve_object(
     ``mesh=``) needs an .obj path, and its sizes default to the mesh's bounding box (D_o the
     larger horizontal extent). Sizes are lengths with units (``"2.9in"``, ``"74mm"``; bare
     numbers are inches); ``mass`` is g or kg (bare number kg). Every bad input raises
-    ObjectSpecError with one line naming the value and what is allowed.
+    ObjectSpecError with one line naming the value and what is allowed; an unknown id's
+    ends with ``custom_hint`` (see :func:`catalog_object`).
     """
     mass_kg = None if mass is None else parse_mass(mass)
     mu = None if friction is None else parse_friction(friction)
@@ -396,7 +406,7 @@ def resolve_object(
                 f"object {object_id!r} comes from the catalog with its own sizes; give either "
                 "--object ID or --shape/--mesh with --diameter/--length, not both"
             )
-        spec = catalog_object(object_id)
+        spec = catalog_object(object_id, custom_hint=custom_hint)
         return _with(spec, mass_kg, mu)
 
     if shape is not None:

@@ -65,6 +65,8 @@ BAD_PLANS = [
     (SMALL_PLAN.replace("[2.5]", "[2.5, 2.5000001]"), "key plan.heights_in[2]: height 2.5000001"),
     (SMALL_PLAN.replace('"event"]', '"fuzzy"]'), "key plan.controllers[2]: unknown controller"),
     (SMALL_PLAN.replace('id = "C22"', 'id = "C999"'), "key object[1].id: unknown object"),
+    # the way to a custom object is the plan's, not a command line's --shape/--mesh
+    (SMALL_PLAN.replace('id = "C22"', 'id = "C999"'), "or add shape = ... (or mesh = ...)"),
     (SMALL_PLAN.replace('hand = "H2"', 'hand = "H7"'), "key plan.hand: unknown hand"),
     (SMALL_PLAN.replace("I = 20", "Q = 20"), "key predictor[1].angles.Q: unknown motor"),
     (SMALL_PLAN.replace("I = 20", "I = 400"), "key predictor[1].angles: angle 400"),

@@ -358,6 +358,8 @@ def test_cli_generate_list_show_export_import_delete(tmp_path: Path, h2) -> None
         (("--hand", "H7"), "unknown hand 'H7'"),
         (("--objects", "missing.csv"), "objects file missing.csv does not exist"),
         (("--objects", ""), "--objects '' is empty; give catalog, FILE.csv or ids like C22,S1"),
+        # dataset generate has no --shape/--mesh to give a custom object with
+        (("--objects", "C99"), "or give a CSV of objects with their sizes"),
     ],
 )
 def test_cli_generate_bad_input_is_one_line_and_writes_nothing(

@@ -235,7 +235,11 @@ def test_predict_refuses_bad_models_and_objects(tmp_path: Path, model: Path) -> 
     rows = tmp_path / "rows.csv"
     rows.write_text("object,height\nC22,2.5\nNOPE,2.5\n")
     proc = run("predict", "--model", str(model), "--csv", str(rows), cwd=tmp_path)
-    one_line_error(proc, "row 3", "unknown object 'NOPE'")
+    one_line_error(proc, "row 3", "unknown object 'NOPE'", "or give shape, diameter and length")
+    # predict has no --mesh: the message once told a user to give one
+    proc = run("predict", "--model", str(model), "--object", "NOPE", "--height", "2.5",
+               cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "unknown object 'NOPE'", "or give --shape with --diameter/--length")
 
 
 def test_torch_stays_out_of_help_and_light_commands(tmp_path: Path) -> None:

@@ -84,6 +84,10 @@ def test_catalog_lookup_is_case_insensitive_and_unknown_ids_say_where_to_look() 
     with pytest.raises(ObjectSpecError) as info:
         resolve_object("C99")
     assert "'C99'" in str(info.value) and "handctl objects list" in str(info.value)
+    assert str(info.value).endswith("or give --shape/--mesh with sizes")  # grasp's, teach's
+    # a caller without those options names its own way to a custom object
+    with pytest.raises(ObjectSpecError, match=r"or give shape columns$"):
+        resolve_object("C99", custom_hint="give shape columns")
 
 
 def test_catalog_object_takes_mass_and_friction() -> None:

@@ -574,7 +574,13 @@ def predict(
     rows = _read_rows(csv_path) if csv_path is not None else None
     if rows is None:
         assert height is not None
-        spec = resolve_object(object_id, shape=shape, diameter=diameter, length=length)
+        spec = resolve_object(
+            object_id,
+            shape=shape,
+            diameter=diameter,
+            length=length,
+            custom_hint="give --shape with --diameter/--length",  # predict has no --mesh
+        )
         requests.append((spec, parse_height(height)))
     else:
         for row_no, row in rows:
@@ -584,6 +590,7 @@ def predict(
                     shape=row.get("shape") or None,
                     diameter=row.get("diameter") or None,
                     length=row.get("length") or None,
+                    custom_hint="give shape, diameter and length columns",
                 )
                 requests.append((spec, parse_height(row["height"])))
             except HandctlError as exc:

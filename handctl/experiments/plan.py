@@ -614,7 +614,9 @@ def _object(i: int, o: ObjectSection, rel: Any, bad: Any) -> ObjectSpec:
                     f"{key}.diameter" if o.diameter is not None else f"{key}.length",
                     "a catalog object has its own sizes; add shape = ... for a custom object",
                 )
-            spec = catalog_object(o.id)
+            spec = catalog_object(
+                o.id, custom_hint="add shape = ... (or mesh = ...) with its sizes"
+            )
             spec = replace(spec, mass_kg=o.mass_kg, friction=o.friction)
             if o.mass is not None:
                 spec = resolve_object(spec.id, mass=o.mass, friction=o.friction)

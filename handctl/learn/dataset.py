@@ -272,7 +272,7 @@ def resolve_objects(text: str) -> list[ObjectSpec]:
     specs = []
     for oid in ids:
         try:
-            specs.append(catalog_object(oid))
+            specs.append(catalog_object(oid, custom_hint="give a CSV of objects with their sizes"))
         except ObjectSpecError as exc:
             raise HandctlError(f"--objects: {exc}") from None
     if len({s.id for s in specs}) != len(specs):
