@@ -668,13 +668,31 @@ def _allowed_keys(loc: tuple[int | str, ...]) -> str:
     return f"{hint}; allowed: {', '.join(keys)}"
 
 
-def _format_validation(path: Path, err: ValidationError) -> str:
+def _entry_name(data: dict[str, Any], table: str, index: int) -> str | None:
+    """The ``name`` of ``data[table][index]`` (a [[motor]] or [[finger]] entry), if it has one."""
+    entries = data.get(table)
+    if isinstance(entries, list) and 0 <= index < len(entries):
+        entry = entries[index]
+        if isinstance(entry, dict) and isinstance(entry.get("name"), str):
+            return entry["name"]
+    return None
+
+
+def _format_validation(path: Path, err: ValidationError, data: dict[str, Any]) -> str:
     # An unknown key first: a typo'd key also leaves its real key missing, and "field
     # required" for the real one would hide the typo.
     errors = sorted(err.errors(), key=lambda e: e["type"] != "extra_forbidden")
     first = errors[0]
-    loc = ".".join(str(p) for p in first["loc"]) or "(top level)"
     msg = first["msg"].removeprefix("Value error, ")
+    parts = [str(p) for p in first["loc"]]
+    loc = ".".join(parts) or "(top level)"
+    if len(parts) >= 2 and parts[0] in ("motor", "finger") and parts[1].isdigit():
+        # "motor.8.finger" counts entries of the merged profile (an extending file's own
+        # [[motor]] entries are not numbered so); the name says which entry it is (not where
+        # the message names it already: "motor I: ...", "motor name 'I=1' ...").
+        name = _entry_name(data, parts[0], int(parts[1]))
+        if name is not None and f"{parts[0]} {name}:" not in msg and repr(name) not in msg:
+            loc += f" ({parts[0]} {name})"
     if first["type"] == "extra_forbidden":
         msg = "unknown key" + _allowed_keys(first["loc"])
     elif first["type"] not in ("missing", "value_error") and not isinstance(
@@ -840,7 +858,7 @@ def load_profile_file(path: Path) -> HandProfile:
     try:
         profile = HandProfile.model_validate(data)
     except ValidationError as exc:
-        raise ProfileError(_format_validation(path, exc)) from None
+        raise ProfileError(_format_validation(path, exc, data)) from None
     too_long = _over_time_limit(profile)
     if too_long is not None:
         raise ProfileError(f"{path}: {too_long}")

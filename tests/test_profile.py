@@ -188,20 +188,20 @@ def test_a_typo_key_is_named_before_the_missing_one_with_a_suggestion(tmp_path: 
     assert message.split(": ", 1)[1].startswith("shedule: unknown key")
     assert "(did you mean 'schedule'?); allowed: name, description," in message
     motor = load_error(write_variant(tmp_path, "threshold_lbin = 1.43", "treshold_lbin = 1.43"))
-    assert "motor.0.treshold_lbin: unknown key (did you mean 'threshold_lbin'?)" in motor
+    assert "motor.0.treshold_lbin (motor I): unknown key (did you mean 'threshold_lbin'?)" in motor
     assert "allowed: name, finger, servo" in motor
 
 
 def test_a_bad_value_is_quoted_in_the_message(tmp_path: Path) -> None:
     message = load_error(write_variant(tmp_path, "threshold_lbin = 1.43", "threshold_lbin = -1.0"))
-    assert "motor.0.threshold_lbin: Input should be greater than 0, got -1.0" in message
+    assert "motor.0.threshold_lbin (motor I): Input should be greater than 0, got -1.0" in message
 
 
 @pytest.mark.parametrize("value", ["inf", "nan", "-inf"])
 def test_infinite_or_nan_numbers_are_refused(tmp_path: Path, value: str) -> None:
     new = MOTOR_I.replace("max_deg = 105.0", f"max_deg = {value}")
     message = load_error(write_variant(tmp_path, MOTOR_I, new))
-    assert "motor.0.max_deg: Input should be a finite number" in message
+    assert "motor.0.max_deg (motor I): Input should be a finite number" in message
 
 
 @pytest.mark.parametrize("physics_hz", ["260.0", "20.0"])
@@ -394,6 +394,18 @@ def test_extends_errors_are_one_line(tmp_path: Path) -> None:
     assert "name 'H2' is its base's (extends 'H2')" in load_error(a)
     a.write_text('extends = "H2"\nname = "A"\n[[motor]]\nname = "I"\nmax_deg = 200.0\n')
     assert "motor.0: motor I: max_deg 200 is outside" in load_error(a)
+    # Entries are counted in the merged profile, not the file: the name says which one.
+    a.write_text('extends = "H2"\nname = "A"\n[[motor]]\nname = "R"\nthreshold_lbin = -1\n')
+    assert "a.toml: motor.2.threshold_lbin (motor R): Input should be greater than 0" in load_error(
+        a
+    )
+    a.write_text(
+        'extends = "H2"\nname = "A"\n[[motor]]\nname = "R"\nmin_deg = 90.0\nmax_deg = 80.0\n'
+    )
+    assert "motor.2 (motor R): max_deg 80.0 must exceed min_deg 90.0" in load_error(a)
+    # a motor name the base lacks (a typo) is a new motor, which has no finger
+    a.write_text('extends = "H2"\nname = "A"\n[[motor]]\nname = "Z"\nmax_deg = 100.0\n')
+    assert "motor.8.finger (motor Z): Field required" in load_error(a)
     from tests.cli import run
 
     r = run("profile", "validate", str(a))
