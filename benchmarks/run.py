@@ -27,10 +27,15 @@ def main() -> int:
     if args.names:
         files = [f for f in files if f.stem.removeprefix("bench_") in args.names]
     results = {}
+    # A benchmark may hand its own functions to worker processes (bench_voice's denoised
+    # conditions, spawned): they pickle by module name, so each module is importable by
+    # name, here and in a spawned child (which is given this sys.path).
+    sys.path.insert(0, str(HERE))
     for path in files:
         spec = importlib.util.spec_from_file_location(path.stem, path)
         assert spec and spec.loader
         module = importlib.util.module_from_spec(spec)
+        sys.modules[path.stem] = module
         spec.loader.exec_module(module)
         t0 = time.perf_counter()
         figures = module.main()
