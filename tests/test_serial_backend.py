@@ -203,3 +203,73 @@ def test_an_unknown_mirrored_motor_is_one_line(tmp_path: Path) -> None:
     with pytest.raises(HandctlError, match="--mirrored 'Q': no such motor; allowed: I, M"):
         Emulator(H2, tmp_path / "hand", mirrored={"Q"})
     assert not (tmp_path / "hand").exists()
+
+
+def test_an_unpowered_current_sensor_stops_the_grasp_before_a_finger_moves(
+    tmp_path: Path,
+) -> None:
+    """An ACS712 with no supply reads about 0 V: -13 A, which no servo draws. Taken as a
+    reading, its motor's torque stays far below the cut-off and its current below stall, so
+    the event controller closed every finger to its limit against the cylinder at full
+    servo force, and the grasp ended with exit code 0. It is refused in one line instead."""
+    from tests.cli import emulated_serial_hand, run
+
+    angles = "I=73.8,M=78.5,R=78.0,P=59.2,T1=138,T2=122,T3=8.2,T4=40"
+    with emulated_serial_hand(
+        tmp_path, "--object", "C22", "--height", "2.5", "--zero-drift", "-2.5"
+    ) as hand_args:
+        r = run(
+            "grasp", "--hand", "H2", "--object", "C22", "--height", "2.5", *hand_args,
+            "--pace", "free", "--angles", angles, "--controller", "event", "--json",
+            cwd=tmp_path,
+        )  # fmt: skip
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert r.stdout == ""  # no grasp was run, so no result
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("handctl: error: "), r.stderr
+    assert "sensor of motor I" in lines[0] and "+-5 A" in lines[0]
+    assert "torque cut-off" in lines[0]
+
+
+def test_a_sensor_unplugged_mid_session_ends_it_as_a_lost_link(tmp_path: Path) -> None:
+    """A sensor whose supply comes loose while the hand runs: the next cycle is an OSError
+    naming the motor (a grasp records it as its error), not a reading the guard trusts."""
+    with Emulator(H2, tmp_path / "hand", line_timing=False) as emu, _hand(emu) as hand:
+        for _ in range(10):
+            hand.step()
+        assert emu.hand is not None
+        # The index's ACS712 loses its 5 V: its output falls to about 0 V.
+        emu.hand.sim.sensors.zero_v[0] = 0.0
+        with pytest.raises(OSError, match=r"sensor of motor I .*reads 0\.\d\d V"):
+            for _ in range(5):
+                hand.step()
+
+
+def test_one_garbled_sensor_reading_is_read_again_not_taken_for_a_dead_sensor(
+    tmp_path: Path,
+) -> None:
+    """A Maestro's replies carry no CRC, so one corrupted byte can make one reading absurd:
+    the cycle reads again, and the session goes on with the good reading."""
+    from dataclasses import replace
+
+    with (
+        Emulator(H2, tmp_path / "hand", protocol="maestro", line_timing=False) as emu,
+        _hand(emu) as hand,
+    ):
+        hand.step()
+        assert hand.driver is not None
+        real = hand.driver.exchange
+        calls: list[int] = []
+
+        def garble_once(pulses):  # the first reply of the cycle says 0 V on the index
+            sample = real(pulses)
+            calls.append(1)
+            if len(calls) == 1:
+                return replace(sample, counts=(0, *sample.counts[1:]))
+            return sample
+
+        hand.driver.exchange = garble_once  # type: ignore[method-assign]
+        reading = hand.step()
+        assert len(calls) == 2  # read again once
+        current = reading.motors["I"].current_a
+        assert current is not None and 0.3 < current < 1.2  # the good reading

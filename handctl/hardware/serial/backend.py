@@ -45,6 +45,15 @@ PROTOCOLS = ("firmware", "maestro")
 BASE_REPLY_TIMEOUT_S = 0.02
 """Time a device may take to answer, on top of the bytes' time on the line (s)."""
 
+SENSOR_PLAUSIBLE_STALLS = 2.0
+"""A sensed current beyond this many times the motor's stall current (its servos' stall
+current times their number), either sign, is no servo's: the sensor is unpowered,
+disconnected or shorted (an ACS712 with no supply reads 0 V, -13.5 A on the 5 A part)."""
+
+SENSOR_FAULT_READS = 3
+"""Readings in a row, within one cycle, that must all be implausible before the hand is
+given up: one garbled reply (a Maestro's replies carry no CRC) is read again instead."""
+
 EMULATOR_REPLY_TIMEOUT_S = 0.25
 """Per attempt, when the device is ``handctl emulate`` (it answered the emulator extension)
 and no ``reply_timeout_ms`` was given (s): its lock-step physics is not a real-time board."""
@@ -60,6 +69,12 @@ def _flag(value: object) -> bool:
             return False
         raise HandctlError(f"backend option value {value!r}: allowed true or false")
     return bool(value)
+
+
+class SensorFault(HandLinkError):
+    """A current sensor reads what no servo can draw: the torque cut-off and stall release
+    of its motor are blind, so the cycle is not used (an ``OSError``, as a lost link: a grasp
+    ends with its ``error`` set)."""
 
 
 class SerialHand(HandBackend):
@@ -117,6 +132,8 @@ class SerialHand(HandBackend):
         self._commands = {m.name: m.rest_deg for m in profile.motors}
         self._servo = [self.calibration.servo_range(n) for n in self.layout.servos]
         self._sensor_model = []
+        self._sensor_limit_a: list[float] = []
+        """Per analog input: the largest current (A, either sign) its motor can draw."""
         for name in self.layout.sensors:
             m = profile.motor(name)
             assert m.sensor is not None
@@ -132,6 +149,8 @@ class SerialHand(HandBackend):
                     lbin_to_nm(cal.torque_lbin_per_a),
                 )
             )
+            stall_a = profile.servos[m.servo].stall_current_a * m.servos
+            self._sensor_limit_a.append(SENSOR_PLAUSIBLE_STALLS * stall_a)
         self._tick = 0
         self._t0 = 0.0
         self._lost = False
@@ -282,6 +301,9 @@ class SerialHand(HandBackend):
         Only a link lost *during* a grasp stays an ``OSError`` (the runner records it)."""
         try:
             return super().reset()
+        except SensorFault as exc:
+            self._lost = True
+            raise HandctlError(str(exc)) from None
         except HandLinkError as exc:
             self._lost = True
             raise HandctlError(f"cannot talk to the hand on {self.port}: {exc}") from None
@@ -350,6 +372,23 @@ class SerialHand(HandBackend):
                 f"the hand on {self.port} tripped its {period_ms}watchdog (no command reached "
                 "it in time: this computer stalled) and its servos went limp"
             )
+        for _ in range(SENSOR_FAULT_READS - 1):
+            if self._implausible_sensor(sample) is None:
+                break
+            # Read again at once (same pulses): a garbled reply passes, a dead sensor stays.
+            try:
+                sample = self.driver.exchange(pulses)
+            except OSError:
+                self._lost = True
+                raise
+            self.last_sample = sample
+        fault = self._implausible_sensor(sample)
+        if fault is not None:
+            # An unpowered or unplugged sensor reads far below any current (0 V), so the
+            # torque cut-off and stall release would never fire and the finger would press
+            # at full stall force: stop rather than drive a motor nothing watches.
+            self._lost = True
+            raise SensorFault(fault)
         self.cycles += 1
         t = self._tick * period
         self._tick += 1
@@ -371,6 +410,28 @@ class SerialHand(HandBackend):
             raise
         self.last_sample = sample
         return sample
+
+    def _implausible_sensor(self, sample: drivers.DeviceSample) -> str | None:
+        """What is wrong with the first sensed current of ``sample`` that no servo of its
+        motor can draw (beyond ``SENSOR_PLAUSIBLE_STALLS`` x its stall current, A); None if
+        every one is plausible."""
+        for name, counts, (lsb, zero, sens, _, _), limit_a in zip(
+            self.layout.sensors,
+            sample.counts,
+            self._sensor_model,
+            self._sensor_limit_a,
+            strict=True,
+        ):
+            amps = (counts * lsb - zero) / sens
+            if not abs(amps) <= limit_a:
+                return (
+                    f"the current sensor of motor {name} on {self.port} reads "
+                    f"{counts * lsb:.2f} V ({amps:+.1f} A), beyond the +-{limit_a:g} A its "
+                    "servo can draw: it is unpowered, unplugged or shorted, and the torque "
+                    "cut-off and stall release cannot see that motor: check its supply, "
+                    "ground and output wires (docs/serial.md, Wiring)"
+                )
+        return None
 
     def _reading(self, t: float, sample: drivers.DeviceSample) -> HandReading:
         sensed: dict[str, tuple[float, float]] = {}
