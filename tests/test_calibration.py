@@ -225,6 +225,20 @@ def test_a_failed_calibration_leaves_no_empty_calibration_folder(tmp_path: Path)
     assert (tmp_path / "calibration" / "lab-h2.json").is_file()
 
 
+def test_thresholds_without_a_store_say_to_teach_the_hand_not_to_generate_one(
+    tmp_path: Path,
+) -> None:
+    """The grasp store's own line said `handctl dataset generate` creates one: simulated
+    grasps, which calibrate thresholds then leaves out. A physical hand's come from
+    teaching it over the serial line."""
+    r = run("calibrate", "thresholds", "--hand-id", "lab-h2", "--db", "none.sqlite", cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "no grasp store at none.sqlite" in r.stderr
+    assert "dataset generate" not in r.stderr
+    assert "handctl teach --modality keyboard --hand H2 --backend serial" in r.stderr
+    assert "--db none.sqlite" in r.stderr
+
+
 def test_calibrate_help_and_a_missing_port() -> None:
     # markdown help ate "<hand-id>" ("file calibration/.json"); --port spoke of --backend
     r = run("calibrate", "current", "--help", env={"COLUMNS": "200"})

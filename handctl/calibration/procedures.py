@@ -390,8 +390,18 @@ def threshold_summary(
     and how many simulated grasps were left out.
     """
     from handctl.learn.records import is_simulated, of_this_profile
-    from handctl.learn.store import GraspStore
+    from handctl.learn.store import GraspStore, default_db_path
 
+    path = Path(db) if db is not None else default_db_path()
+    teach = (
+        f"teach grasps on the hand first: handctl teach --modality keyboard --hand "
+        f"{profile.name} --backend serial --port PORT --object ID --height H"
+        + ("" if db is None else f" --db {path}")
+    )
+    if not path.exists():
+        # GraspStore's own line points at `dataset generate`, whose grasps are the simulated
+        # hand's and are left out here: a physical hand's store comes from teaching it.
+        raise CalibrationError(f"no grasp store at {path}; {teach}")
     with GraspStore(db, create=False) as store:
         # A physical hand's grasps hold the hardware digest: tuning the simulator keeps them.
         version = [r for r in store.grasps(hand=profile.name) if of_this_profile(profile, r)]
@@ -435,7 +445,7 @@ def threshold_summary(
             f"{where}: fewer than {min_grasps} taught grasps with a sensed active motor of hand "
             f"{profile.name} (this profile version"
             + ("" if include_simulated else ", not simulated")
-            + f"); {found}; teach some first, or give the --hand they were taught on"
+            + f"); {found}; {teach}, or give the --hand they were taught on"
         )
     return ThresholdSummary(
         stats=out,

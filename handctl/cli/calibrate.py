@@ -263,16 +263,18 @@ def thresholds(
         bool,
         typer.Option(
             "--include-simulated",
-            help="Take grasps the simulated hand taught (backend sim) too; by default they "
-            "are left out, their torques being the model's, not this hand's.",
+            help="Take grasps the simulated hand or `handctl emulate` taught (backends sim, "
+            "serial-emulated) too; by default they are left out, their torques being the "
+            "model's, not this hand's.",
         ),
     ] = False,
     json_out: JsonOpt = False,
 ) -> None:
     """Per finger: mean and spread of the final torque over taught grasps (Table 5.1).
 
-    Grasps taught on the simulated hand are left out unless --include-simulated; grasps that
-    do not say which backend taught them (stored by an older handctl) are taken, and counted.
+    Grasps taught on the simulated hand or an emulator are left out unless
+    --include-simulated; grasps that do not say which backend taught them (stored by an older
+    handctl) are taken, and counted.
     """
     from handctl.calibration.procedures import threshold_summary
 
