@@ -19,7 +19,7 @@ from handctl.learn.store import GraspStore
 from handctl.objects import catalog
 from handctl.profile import load_profile
 from handctl.session import TeachResult
-from tests.cli import run
+from tests.cli import run, start
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL_OBJECTS = """# two objects: one the hand takes, one 4.2 in wide that H2 must refuse
@@ -144,6 +144,40 @@ def test_cli_generate_run_again_stores_nothing_twice(tmp_path: Path) -> None:
     ]
     with GraspStore(tmp_path / "g.sqlite", create=False) as store:
         assert store.count() == 1
+
+
+@pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
+def test_cli_generate_stopped_says_what_it_kept_and_how_to_go_on(
+    tmp_path: Path, signame: str
+) -> None:
+    # Ctrl-C exited 130 with nothing on stderr; kill (SIGTERM) died on the spot
+    import signal
+    import time
+
+    db = tmp_path / "g.sqlite"
+    argv = ["dataset", "generate", "--hand", "H2", "--objects", "C1,C2,C3,C4"]
+    proc = start(*argv, "--heights", "2.5,1.5", "--workers", "1", "--db", str(db), cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 120
+        while proc.poll() is None and time.monotonic() < deadline:
+            if db.exists():
+                with GraspStore(db, create=False) as store:
+                    if store.count() >= 1:
+                        break
+            time.sleep(0.2)
+        assert proc.poll() is None, "the run finished before it could be stopped"
+        proc.send_signal(getattr(signal, signame))
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + getattr(signal, signame)
+    said = {"SIGINT": "interrupted;", "SIGTERM": "terminated (SIGTERM);"}[signame]
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert said in err and f"the grasps stored so far are in {db}" in err
+    assert "run the same command again to teach the rest" in err
+    with GraspStore(db, create=False) as store:
+        assert 1 <= store.count() < 8
 
 
 def test_generate_checks_everything_before_it_simulates(tmp_path: Path, h2) -> None:

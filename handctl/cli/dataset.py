@@ -13,7 +13,14 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from handctl.cli.common import JsonOpt, check_seed, load_hand
+from handctl.cli.common import (
+    JsonOpt,
+    Terminated,
+    check_seed,
+    load_hand,
+    signal_status,
+    terminate_as_interrupt,
+)
 from handctl.cli.output import Output
 from handctl.errors import HandctlError
 
@@ -325,17 +332,29 @@ def generate(
     untaught = profile.untaught_warning()  # left open in every grasp stored
     if untaught is not None:
         out.warn(untaught)
-    with _open(db, create=True) as store, _progress(out, profile.name) as progress:
-        result = dataset.generate(
-            profile,
-            specs,
-            height_list,
-            store=store,
-            jitter_deg=jitter,
-            seed=seed,
-            workers=workers,
-            progress=progress,
-        )
+    with _open(db, create=True) as store:
+        try:
+            # kill (SIGTERM) stops it as Ctrl-C does: the bar closed, the line below printed.
+            with terminate_as_interrupt(), _progress(out, profile.name) as progress:
+                result = dataset.generate(
+                    profile,
+                    specs,
+                    height_list,
+                    store=store,
+                    jitter_deg=jitter,
+                    seed=seed,
+                    workers=workers,
+                    progress=progress,
+                )
+        except KeyboardInterrupt as exc:
+            # Each grasp was committed as it finished; the exit status alone said nothing
+            # of what was kept or how to go on.
+            how = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+            out.warn(
+                f"{how}; the grasps stored so far are in {store.path}; run the same command "
+                "again to teach the rest (a grasp already stored is not stored twice)"
+            )
+            raise typer.Exit(signal_status(exc)) from None
     data = result.to_json()
 
     def render(console: Console) -> None:
