@@ -212,6 +212,27 @@ def test_calibrate_current_cli_over_the_emulator_and_grasp_uses_the_file(tmp_pat
     assert load_calibration(tmp_path / data["file"], H2).to_json() == cal.to_json()  # untouched
 
 
+def test_calibrate_current_holds_a_mirrored_servo_open_at_its_calibrated_pulse(
+    tmp_path: Path,
+) -> None:
+    """`calibrate current` held the hand "open" through the standard servo map whatever the
+    file said, so a mirrored thumb servo (T3: 2500 us open, 1722 us closed) was sent 500 us:
+    its closed side, past its stop, on a motor with no current sensor and so no cut-off."""
+    r = run("calibrate", "servo", "--hand-id", "mir", "--range", "T3=2500:1722", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    with Emulator(H2, tmp_path / "hand", mirrored=["T3"], line_timing=False) as emu:
+        r = run(
+            "calibrate", "current", "--hand-id", "mir", "--port", str(emu.link),
+            "--samples", "10", cwd=tmp_path,
+        )  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        t3 = H2.motor_names.index("T3")
+        sent = {pulses[t3] for pulses in emu.received}
+    assert sent == {0, 2500}  # off while the zeros are read, then open at its open pulse
+    cal = load_calibration(tmp_path / "calibration" / "mir.json", H2)
+    assert cal.servo["T3"].us_lo == 2500.0 and set(cal.current) == {"I", "M", "R", "P"}
+
+
 def test_a_failed_calibration_leaves_no_empty_calibration_folder(tmp_path: Path) -> None:
     # the default calibration/ folder was once made before the port was even opened
     r = run("calibrate", "current", "--hand-id", "lab-h2", "--port", str(tmp_path / "gone"),

@@ -204,18 +204,29 @@ def current(
 ) -> None:
     """Zero offset (servos unpowered) and no-load current (servos idle) of every sensor."""
     from handctl.calibration.procedures import measure_current, parse_known_currents
-    from handctl.plugins import backend_factory
 
     output = Output(json_out)
     options = _serial_options("current", port, protocol, baud)
     profile = load_hand(hand)
     every_a, motor_a = parse_known_currents(known_current or [], profile)
     cal, path = _open_file(profile, hand_id, out, fresh)
+    from handctl.calibration.model import Calibration
     from handctl.hardware.serial.backend import SerialHand
 
-    backend = backend_factory("serial")(profile, options)
-    if not isinstance(backend, SerialHand):
-        raise HandctlError("calibrate current needs handctl's serial backend")
+    # The hand is held open at the pulses the file's servo maps give (a mirrored servo's
+    # open is its long pulse): the standard map drove a mirrored thumb servo, unsensed and so
+    # with no cut-off, to its closed side and against its stop. The sensors are read raw,
+    # so the backend takes the profile's current model, not an earlier (maybe wrong) one.
+    servo_only = Calibration.blank(profile, hand_id)
+    servo_only.servo.update(cal.servo)
+    assert options.port is not None
+    backend = SerialHand(
+        profile,
+        options.port,
+        protocol=options.protocol or "firmware",
+        baudrate=int(options.baudrate),
+        calibration=servo_only,
+    )
     backend.open()
     try:
         measured = measure_current(
