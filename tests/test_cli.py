@@ -199,6 +199,12 @@ BAD_INPUTS = [
      "--db: only for --modality sessions; --auto prints the pattern and stores nothing"),
     (["teach", "--auto", "--object", "C22", "--periods", "5", "--option", "a=b"],
      "--option, --periods: only for --modality sessions"),
+    # only --pattern taught reads a store: a --db beside another source was ignored
+    (["grasp", "--object", "C22", "--db", "g.sqlite"],
+     "--db 'g.sqlite' is read only by --pattern taught (the nearest stored grasp); the default "
+     "--pattern operator does not use a grasp store"),
+    (["grasp", "--object", "C22", "--angles", "I=40", "--db", "g.sqlite"],
+     "--angles does not use a grasp store"),
     (["profile", "validate", "bad.toml"], "bad.toml: bogus: unknown key"),
     (["profile", "validate", "absent.toml"], "absent.toml does not exist"),
 ]  # fmt: skip

@@ -173,6 +173,15 @@ def grasp(
         raise HandctlError(f"give one source of targets, not {' and '.join(chosen)}")
     if pattern is not None and pattern not in ("taught", "operator"):
         raise HandctlError(f"--pattern {pattern!r}: allowed taught or operator")
+    if db is not None and pattern != "taught":
+        # Only --pattern taught reads a store: a --db beside another source was ignored.
+        used = chosen[0] if chosen else "the default --pattern operator"
+        if pattern == "operator":
+            used = "--pattern operator"
+        raise HandctlError(
+            f"--db {db!r} is read only by --pattern taught (the nearest stored grasp); "
+            f"{used} does not use a grasp store"
+        )
     targets = None
     source = "angles"
     active = None
