@@ -156,6 +156,11 @@ def test_lost_link_mid_grasp_is_one_line_exit_2_and_the_store_is_intact(tmp_path
         (["emulate", "--link", "hand", "--fault", "boom=1"], "unknown --fault 'boom'"),
         (["emulate", "--link", "hand", "--mirrored", "t3,X9"], "--mirrored 'X9': no such motor"),
         (["emulate", "--link", "hand", "--protocol", "can"], "unknown protocol 'can'"),
+        # NaN was a ValueError traceback from the ADC model; 100 V made every sensor rail
+        (["emulate", "--link", "hand", "--zero-drift", "nan", "--duration", "0"],
+         "--zero-drift nan: allowed -2.5..2.5 V"),
+        (["emulate", "--link", "hand", "--zero-drift", "100", "--duration", "0"],
+         "--zero-drift 100: allowed -2.5..2.5 V"),
     ],
 )  # fmt: skip
 def test_bad_serial_input_is_one_line(tmp_path: Path, args: list[str], message: str) -> None:

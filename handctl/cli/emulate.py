@@ -8,6 +8,7 @@ Run it in one terminal, then point any serial command at its link in another::
 
 from __future__ import annotations
 
+import math
 import time
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -38,6 +39,9 @@ if TYPE_CHECKING:
     from handctl.hardware.serial.emulator import Emulator
     from handctl.objects import ObjectSpec
     from handctl.profile import HandProfile
+
+MAX_ZERO_DRIFT_V = 2.5
+"""Largest --zero-drift either way (V): a batch plan's zero_drift_mv bound."""
 
 
 def _motor_list(text: str | None, profile: HandProfile) -> list[str]:
@@ -82,7 +86,8 @@ def emulate(
         typer.Option("--serial-timeout", help="Maestro: its serial timeout setting (0 = off)."),
     ] = "0",
     zero_drift: Annotated[
-        float, typer.Option("--zero-drift", help="Offset of every current sensor's zero (V).")
+        float,
+        typer.Option("--zero-drift", help="Offset of every current sensor's zero (V), -2.5..2.5."),
     ] = 0.0,
     duration: Annotated[
         str | None, typer.Option("--duration", help="Stop after this long (default: Ctrl-C).")
@@ -123,6 +128,13 @@ def emulate(
     timeout_s = parse_duration(serial_timeout, "--serial-timeout")
     if baud <= 0:
         raise HandctlError(f"--baud {baud}: must be a positive bit rate, e.g. 115200")
+    # NaN went into the ADC model and out as a traceback; the bound is a batch plan's
+    # zero_drift_mv, half a 5 V ADC's span (the sensors read 0 V or 5 V beyond it).
+    if not (math.isfinite(zero_drift) and abs(zero_drift) <= MAX_ZERO_DRIFT_V):
+        raise HandctlError(
+            f"--zero-drift {zero_drift:g}: allowed -{MAX_ZERO_DRIFT_V:g}..{MAX_ZERO_DRIFT_V:g} "
+            "V (the offset of every current sensor's zero)"
+        )
     if proto == "firmware" and (crc or timeout_s):
         raise HandctlError(
             "--crc and --serial-timeout are Maestro settings (--protocol maestro); the "
