@@ -6,7 +6,8 @@ one frame, and turns the reply's ADC counts into volts, current and torque with 
 calibration's current model (the same model the simulated hand's sensors use). Commands
 reach :meth:`_send` only through :meth:`HandBackend.command`, so the guard clamps every
 pulse that goes on the wire; the firmware is configured to refuse pulses outside the
-profile's limits as a second line of defence.
+profile's limits as a second line of defence (one range for all servos, from the smallest to
+the largest pulse of any motor's limits: the widest motor's travel, not each finger's).
 
 Time: the backend clock is the control tick (``t_s = k / rate_hz``). With ``pace`` (the
 default) each cycle waits for its wall-clock slot, as a real hand needs; without it cycles
