@@ -16,6 +16,9 @@ palm (the side objects are held on), +z up, towards the index side of the hand. 
 height H, as in the source, is measured from the index metacarpal, positive downwards: an
 object at height H has its lowest point at z = -H.
 
+Values are not converted between types (as in batch plans): ``"1.43"`` is not a number,
+``"yes"`` not a boolean, ``10.0`` not a whole number; an integer does fill a number key.
+
 A profile that loads can run: besides types and ranges, loading refuses (one line naming the
 key, the value and what is allowed) a profile whose schedule and control rates let a grasp or
 a teach run outlast the grasp runner's time limit (``run_grasp``'s ``max_time_s``, 60 s), and
@@ -856,7 +859,12 @@ def load_profile_file(path: Path) -> HandProfile:
     data = _resolve_extends(path)
     data.pop("source_path", None)
     try:
-        profile = HandProfile.model_validate(data)
+        # Strict, from JSON: TOML arrays still fill the tuples (as JSON arrays do), but a
+        # string is not a number nor "yes" a boolean (threshold_lbin = "1.43" and
+        # reopen_faulty = "yes" loaded as 1.43 and True), as a batch plan's values are not
+        # converted either. default=str: a TOML date reads as its text (a number key
+        # refuses it).
+        profile = HandProfile.model_validate_json(json.dumps(data, default=str), strict=True)
     except ValidationError as exc:
         raise ProfileError(_format_validation(path, exc, data)) from None
     too_long = _over_time_limit(profile)

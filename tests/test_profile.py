@@ -197,6 +197,29 @@ def test_a_bad_value_is_quoted_in_the_message(tmp_path: Path) -> None:
     assert "motor.0.threshold_lbin (motor I): Input should be greater than 0, got -1.0" in message
 
 
+@pytest.mark.parametrize(
+    ("old", "new", "message"),
+    [
+        # each loaded, as 1.43, True and (1.0, -8.0, 0.0): pydantic's lax mode converted them
+        ("threshold_lbin = 1.43", 'threshold_lbin = "1.43"',
+         "motor.0.threshold_lbin (motor I): Input should be a valid number, got '1.43'"),
+        ("reopen_faulty = true", 'reopen_faulty = "yes"',
+         "control.reopen_faulty: Input should be a valid boolean, got 'yes'"),
+        ("base_mm = [0.0, -8.0, 0.0]", 'base_mm = ["0", -8.0, 0.0]',
+         "finger.0.base_mm.0 (finger I): Input should be a valid number, got '0'"),
+    ],
+)  # fmt: skip
+def test_values_are_not_converted_between_types(
+    tmp_path: Path, old: str, new: str, message: str
+) -> None:
+    assert message in load_error(write_variant(tmp_path, old, new))
+
+
+def test_an_integer_fills_a_number_key(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, "threshold_lbin = 1.43", "threshold_lbin = 2")
+    assert load_profile(path).motor("I").threshold_lbin == 2.0
+
+
 @pytest.mark.parametrize("value", ["inf", "nan", "-inf"])
 def test_infinite_or_nan_numbers_are_refused(tmp_path: Path, value: str) -> None:
     new = MOTOR_I.replace("max_deg = 105.0", f"max_deg = {value}")
