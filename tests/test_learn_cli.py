@@ -323,6 +323,23 @@ def test_predict_without_hand_names_hand_when_the_models_hand_is_a_profile_file(
     assert got["hand"] == "lab-h1" and list(got["motors"]) == ["T", "I", "M", "R", "P"]
 
 
+def test_grasp_model_takes_the_models_hand_as_predict_does(tmp_path: Path) -> None:
+    """grasp --model of an H1 model without --hand was refused as 'trained for hand H1,
+    not H2' (the default hand), though predict takes the model's hand by itself."""
+    db = _small_store(tmp_path / "s.sqlite", 12, hand="H1")
+    model = tmp_path / "m.pt"
+    proc = run("train", "--hand", "H1", "--db", db, "--iterations", "20", "--out", str(model),
+               cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    args = ("grasp", "--model", str(model), "--object", "C22", "--height", "2.5")
+    proc = run(*args, "--hold", "0", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    assert got["hand"] == "H1" and list(got["motors"]) == ["T", "I", "M", "R", "P"]
+    proc = run(*args, "--hand", "H2", cwd=tmp_path)  # a --hand given is still checked
+    one_line_error(proc, "trained for hand H1, not H2")
+
+
 def test_predict_csv_as_a_spreadsheet_saves_it(tmp_path: Path) -> None:
     """A spreadsheet's CSV (a byte-order mark, ';' between columns and decimal commas, or
     tabs) was refused as having no height column, and a row with a cell more than its

@@ -20,7 +20,6 @@ from handctl.cli.common import (
     DiameterOpt,
     FrictionOpt,
     GuiOpt,
-    HandOpt,
     HeightOpt,
     JsonOpt,
     LengthOpt,
@@ -50,7 +49,14 @@ if TYPE_CHECKING:
 
 
 def grasp(
-    hand: HandOpt = "H2",
+    hand: Annotated[
+        str | None,
+        typer.Option(
+            "--hand",
+            help="Hand profile: a built-in name (H1, H2) or a .toml path. Default: the "
+            "--model's hand if it is built-in, else H2.",
+        ),
+    ] = None,
     backend: Annotated[
         str, typer.Option(help="Hand backend: sim, or any installed (handctl plugins list).")
     ] = "sim",
@@ -139,6 +145,10 @@ def grasp(
     from handctl.plots import check_trace_path, parse_torque_unit
 
     out = Output(json_out)
+    if hand is None:
+        # A model names its hand: an H1 model with the H2 default was refused, though
+        # predict takes the model's hand by itself.
+        hand = "H2" if model is None else _model_hand(model)
     profile = load_hand(hand)
     backend = check_backend(backend)
     options = backend_options(
@@ -347,3 +357,18 @@ def render_result(console: Console, result: GraspResult, profile: HandProfile, u
             f"faulty activation (closed to its limit, touched nothing): "
             f"{', '.join(result.faulty_activations)}"
         )
+
+
+def _model_hand(model_path: str) -> str:
+    """The built-in hand a model file was trained for (reads the file: imports torch)."""
+    from handctl.learn.network import load_model
+    from handctl.profile import builtin_profiles
+
+    model = load_model(model_path)
+    builtins = builtin_profiles()
+    if model.hand not in builtins:
+        raise HandctlError(
+            f"model {model.name} ({model_path!r}) was trained for hand {model.hand}, which is "
+            f"not a built-in profile ({', '.join(builtins)}): give its profile file with --hand"
+        )
+    return model.hand
