@@ -55,6 +55,8 @@ def test_jogging_finds_the_index_stop_and_the_cut_off_holds_it_there(tmp_path: P
     assert rc == 0, err
     held = [line for line in err.splitlines() if "reached the cut-off" in line]
     assert held, err
+    # The cut-off is given with its unit, as the torque is ("(cut-off 6)" had none).
+    assert f"(cut-off {H2.safety.torque_cutoff_lbin:g} lb-in)" in held[0], held[0]
     first = re.match(r"I: (\d+) us, torque ([\d.]+) lb-in", held[0])
     last = re.match(r"I: (\d+) us, torque ([\d.]+) lb-in", held[-1])
     assert first and last, held

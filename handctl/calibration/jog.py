@@ -141,7 +141,7 @@ class JogSession:
         cutoff = self.profile.safety.torque_cutoff_lbin
         line = f"{name}: {self.pulse_us():.0f} us"
         if reading is not None and reading.torque_nm is not None:
-            line += f", torque {nm_to_lbin(reading.torque_nm):.2f} lb-in (cut-off {cutoff:g})"
+            line += f", torque {nm_to_lbin(reading.torque_nm):.2f} lb-in (cut-off {cutoff:g} lb-in)"
         if name in self.backend.safety.released:
             line += (
                 "; RELEASED: it drew stall current (pushing on its stop or on something), so "
@@ -150,7 +150,8 @@ class JogSession:
         elif self._asked_us is not None and abs(self._asked_us - self.pulse_us()) >= 1.0:
             line += (
                 f"; held at {self.pulse_us():.0f} us, not {self._asked_us:.0f}: its torque "
-                "reached the cut-off (the finger presses on its stop or on something)"
+                "reached the cut-off while it moved (the finger presses on its stop or on "
+                "something; at rest it reads less)"
             )
         marks = self.result.marks.get(name, {})
         if marks:
