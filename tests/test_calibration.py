@@ -233,6 +233,19 @@ def test_calibrate_current_holds_a_mirrored_servo_open_at_its_calibrated_pulse(
     assert cal.servo["T3"].us_lo == 2500.0 and set(cal.current) == {"I", "M", "R", "P"}
 
 
+@pytest.mark.parametrize("samples", ["4", "5001", "100000000"])
+def test_calibrate_current_samples_out_of_range_is_one_line_before_the_port(
+    tmp_path: Path, samples: str
+) -> None:
+    """--samples 100000000 was taken (days of readings); 4 was refused only once the port
+    was open. Both are one line naming the allowed range, before any port is touched."""
+    r = run("calibrate", "current", "--hand-id", "lab-h2", "--port", str(tmp_path / "gone"),
+            "--samples", samples, cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert f"--samples {samples} must be within 5..5000" in r.stderr, r.stderr
+    assert "cannot open port" not in r.stderr and not (tmp_path / "calibration").exists()
+
+
 def test_a_failed_calibration_leaves_no_empty_calibration_folder(tmp_path: Path) -> None:
     # the default calibration/ folder was once made before the port was even opened
     r = run("calibrate", "current", "--hand-id", "lab-h2", "--port", str(tmp_path / "gone"),

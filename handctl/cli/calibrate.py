@@ -177,6 +177,12 @@ def _table_render(
     return render
 
 
+MIN_SAMPLES = 5
+"""Readings per state ``calibrate current`` needs at least (its mean and spread)."""
+MAX_SAMPLES = 5000
+"""And at most: 100 s per state at 50 Hz (100 000 000 was days of holding the hand)."""
+
+
 @app.command("current")
 def current(
     hand_id: HandIdOpt,
@@ -184,7 +190,9 @@ def current(
     hand: HandOpt = "H2",
     protocol: ProtocolOpt = "firmware",
     baud: BaudOpt = 115200,
-    samples: Annotated[int, typer.Option(help="Readings averaged per state.")] = 50,
+    samples: Annotated[
+        int, typer.Option(help="Readings averaged per state, 5..5000 (one per control cycle).")
+    ] = 50,
     known_current: Annotated[
         list[str] | None,
         typer.Option(
@@ -206,6 +214,12 @@ def current(
     from handctl.calibration.procedures import measure_current, parse_known_currents
 
     output = Output(json_out)
+    if not MIN_SAMPLES <= samples <= MAX_SAMPLES:
+        # Checked before the port opens; each reading is one control cycle (50 Hz on H2).
+        raise HandctlError(
+            f"--samples {samples} must be within {MIN_SAMPLES}..{MAX_SAMPLES} (readings per "
+            f"state, one per control cycle: {MAX_SAMPLES} is {MAX_SAMPLES // 50} s at 50 Hz)"
+        )
     options = _serial_options("current", port, protocol, baud)
     profile = load_hand(hand)
     every_a, motor_a = parse_known_currents(known_current or [], profile)
