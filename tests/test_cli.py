@@ -330,6 +330,24 @@ def test_grasp_human_table_with_png_trace(tmp_path: Path) -> None:
     assert [p.name for p in tmp_path.iterdir()] == ["trace.png"], "no temp files left"
 
 
+def test_teach_auto_says_whether_the_pattern_held(tmp_path: Path) -> None:
+    # Only --json said "held": false; the table and its --angles line looked the same for a
+    # pattern the object fell out of. C22 at 2.5 in holds, C4 (1.88 in tall) at 3.5 does not.
+    said = {}
+    for where in (("--object", "C22", "--height", "2.5"), ("--object", "C4", "--height", "3.5")):
+        data = json.loads(run("teach", "--auto", *where, "--json", cwd=tmp_path).stdout)
+        proc = run("teach", "--auto", *where, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        text = " ".join(proc.stdout.split())  # rich wraps long lines
+        if data["held"]:
+            assert "HELD firmly in the hold test: a secure-grip pattern" in text
+        else:
+            assert "DID NOT HOLD firmly: the object fell or shifted in the hold test" in text
+            assert "HELD firmly in" not in text
+        said[where[1]] = data["held"]
+    assert said == {"C22": True, "C4": False}, "both outcomes are shown"
+
+
 def test_teach_auto_json(tmp_path: Path) -> None:
     proc = run("teach", "--auto", "--hand", "H2", "--object", "C22", "--height", "2.5", "--json")
     assert proc.returncode == 0, proc.stderr

@@ -257,6 +257,15 @@ def teach(
         console.print(table)
         pairs = ",".join(f"{k}={v:.1f}" for k, v in taught.pattern.items())
         console.print(f"as --angles: '{pairs}'")
+        # Only --json said whether the pattern held: a pattern the object fell out of (or
+        # shifted in) looked as taught as any other, ready to copy into --angles.
+        if taught.held:
+            console.print("HELD firmly in the hold test: a secure-grip pattern")
+        elif taught.held is False:
+            console.print(
+                "DID NOT HOLD firmly: the object fell or shifted in the hold test, so this is "
+                "not a secure-grip pattern (dataset generate does not store it)"
+            )
 
     out.result(data, render)
 
