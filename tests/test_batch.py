@@ -818,6 +818,8 @@ def test_the_docs_list_every_output_key(small_run: dict) -> None:
             "--json",
         ).stdout
     )
+    # the same trials summed the same way as batch run's summary (it lacked firm_rate, errors)
+    assert report["summary"] == data["summary"]
     report_doc = _doc_section("## `batch report --json`")
     keys = {*report, *(k for s in report["summary"].values() for k in s)}
     keys |= {k for per in report["angle_errors"].values() for m in per.values() for k in m}

@@ -765,13 +765,14 @@ def build_report(
 
     write_text_atomic(report, "\n".join(md))
     tick(1.0)
+    from handctl.experiments.runner import summarize
+
+    # batch run --json's summary, key for key: this one lacked firm_rate and errors.
+    summary = summarize(rows)
     return {
         "report": str(report),
         "figures": [str(out_dir / f) for f in figures],
         "trials": len(rows),
-        "summary": {
-            c: _stats([r for r in rows if r["controller"] == c])
-            for c in sorted({r["controller"] for r in rows})
-        },
+        "summary": {c: summary[c] for c in sorted(summary)},
         "angle_errors": errors,
     }
