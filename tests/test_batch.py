@@ -486,6 +486,23 @@ def test_export_csv(small_run: dict) -> None:
     assert bad.returncode == 2 and "does not exist" in bad.stderr
 
 
+def test_empty_paths_are_refused_not_taken_as_the_working_directory(
+    small_run: dict, tmp_path: Path
+) -> None:
+    # Path("") is ".": `batch report R --out ''` wrote report.md and its PNGs into the cwd
+    results = str(small_run["out"])
+    for argv, expected in [
+        (["report", results, "--out", ""], "--out '' is empty; give a directory for report.md"),
+        (["report", "", "--out", "r"], "RESULTS '' is empty; give a results .sqlite file"),
+        (["export", results, "--csv", "--out", ""], "--out '' is empty; give a .csv file"),
+        (["run", ""], "PLAN '' is empty; give a plan .toml file"),
+    ]:
+        proc = cli("batch", *argv, cwd=tmp_path)
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr.count("\n") == 1 and expected in proc.stderr, proc.stderr
+        assert list(tmp_path.iterdir()) == [], "nothing is written"
+
+
 def test_report_builds_its_pngs(small_run: dict) -> None:
     from handctl.experiments.report import build_report
 
@@ -560,6 +577,7 @@ def test_mass_aware_thresholds_scale_with_the_load_and_stay_below_the_cutoff() -
         (["--executor", "dask"], "unknown executor 'dask'"),
         (["--address", "10.0.0.1:6379"], "--address is for --executor ray"),
         (["--limit", "-1"], "--limit -1"),
+        (["--out", ""], "--out '' is empty; give a results .sqlite file"),
     ],
 )
 def test_cli_bad_run_options_are_one_line(tmp_path: Path, args: list[str], expected: str) -> None:

@@ -25,6 +25,15 @@ app = typer.Typer(
 )
 
 
+def _given(text: str, what: str, allowed: str) -> Path:
+    """``text`` as a path, refusing an empty one: Path("") is the working directory, so
+    ``batch report R --out ''`` wrote report.md and its PNGs there, and an empty RESULTS
+    was "results file '.' does not exist"."""
+    if not text.strip():
+        raise HandctlError(f"{what} {text!r} is empty; give {allowed}")
+    return Path(text)
+
+
 class _Phases:
     """One progress bar per phase of a batch run (teaching, training, trials)."""
 
@@ -82,9 +91,9 @@ def run(
     from handctl.experiments.runner import batch_json, default_results_path, run_batch
 
     out = Output(json_out)
-    plan = load_plan(plan_path)
+    plan = load_plan(_given(plan_path, "PLAN", "a plan .toml file"))
     if out_path is not None:
-        results = Path(out_path)
+        results = _given(out_path, "--out", "a results .sqlite file")
     else:
         results = default_results_path(plan.name)
         if results.stem != plan.name:
@@ -175,8 +184,10 @@ def report(
     from handctl.experiments.report import build_report
 
     out = Output(json_out)
+    results = _given(results_path, "RESULTS", "a results .sqlite file")
+    target = _given(out_dir, "--out", "a directory for report.md and its PNGs")
     with out.progress("report") as bar:
-        written = build_report(Path(results_path), Path(out_dir), progress=bar)
+        written = build_report(results, target, progress=bar)
 
     def render(console: Console) -> None:
         console.print(f"wrote {written['report']} with {len(written['figures'])} figure(s)")
@@ -200,8 +211,11 @@ def export(
 
     if not csv_out:
         raise HandctlError("batch export needs a format: --csv")
+    results = _given(results_path, "RESULTS", "a results .sqlite file")
+    if out_path is not None:
+        _given(out_path, "--out", "a .csv file")
     target = None if out_path is None else check_output_path(out_path, (".csv",), what="--out")
-    with ResultStore(Path(results_path), readonly=True) as store:
+    with ResultStore(results, readonly=True) as store:
         text = store.export_csv()
     if target is None:
         typer.echo(text, nl=False)
