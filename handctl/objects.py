@@ -205,6 +205,8 @@ def read_obj(path: str | Path) -> ObjMesh:
     indices are resolved. Raises ObjectSpecError for a missing, unreadable or malformed
     file, or one without any face.
     """
+    if not str(path).strip():  # Path("") is ".": said "mesh '.' is not an .obj file"
+        raise ObjectSpecError(f"mesh {str(path)!r} is empty; give a Wavefront .obj file")
     path = Path(path)
     if path.suffix.lower() != ".obj":
         raise ObjectSpecError(f"mesh {str(path)!r} is not an .obj file; give a Wavefront .obj")
@@ -437,8 +439,8 @@ def resolve_object(
     if shape == "mesh":
         if mesh is None:
             raise ObjectSpecError("shape 'mesh' needs --mesh FILE.obj")
+        obj = read_obj(mesh)  # before Path(): an empty --mesh '' would read as "."
         mesh_path = Path(mesh)
-        obj = read_obj(mesh_path)
         ext = obj.extents
         if obj.is_flat:
             # Sizes cannot help: scaling keeps a zero thickness zero.

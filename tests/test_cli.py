@@ -194,6 +194,10 @@ BAD_INPUTS = [
     # Path("") is ".": an empty hand was "cannot read: Is a directory"
     (["profile", "show", ""], "hand '' is empty; built-in profiles: H1, H2"),
     (["grasp", "--hand", "", "--object", "C22"], "hand '' is empty"),
+    (["grasp", "--mesh", ""], "mesh '' is empty; give a Wavefront .obj"),
+    (["grasp", "--model", "", "--object", "C22"], "model file '' is empty; give a .pt file"),
+    (["dataset", "list", "--db", ""], "grasp store '' is empty; give a .sqlite file (--db)"),
+    (["grasp", "--pattern", "taught", "--db", "", "--object", "C22"], "grasp store '' is empty"),
     # --auto stores nothing: a --db (or another session option) was silently ignored
     (["teach", "--auto", "--object", "C22", "--db", "t.sqlite"],
      "--db: only for --modality sessions; --auto prints the pattern and stores nothing"),

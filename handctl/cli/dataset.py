@@ -50,13 +50,15 @@ ObjectFilter = Annotated[str | None, typer.Option("--object", help="Only grasps 
 def _db_path(db: str | None) -> Path:
     from handctl.learn.store import default_db_path
 
+    if db is not None and not db.strip():  # as GraspStore says it: Path("") is "."
+        raise HandctlError(f"grasp store {db!r} is empty; give a .sqlite file (--db)")
     return default_db_path() if db is None else Path(db)
 
 
 def _open(db: str | None, *, create: bool = False) -> GraspStore:
     from handctl.learn.store import GraspStore
 
-    return GraspStore(None if db is None else Path(db), create=create)
+    return GraspStore(db, create=create)
 
 
 def _backend_text(backend: str) -> str:

@@ -156,7 +156,7 @@ def _load_data(profile: HandProfile, kind: str, db: str | None, out: Output) -> 
     from handctl.learn.features import grasp_arrays
     from handctl.learn.store import GraspStore
 
-    with GraspStore(None if db is None else Path(db), create=False) as store:
+    with GraspStore(db, create=False) as store:
         records = store.grasps(hand=profile.name)
         path = str(store.path)
     from handctl.learn.records import of_this_profile

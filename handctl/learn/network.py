@@ -695,6 +695,10 @@ def load_model(path: str | Path, profile: HandProfile | None = None) -> GraspMod
 
     A missing, corrupt or foreign file raises :class:`ModelError` (one line).
     """
+    if not str(path).strip():  # Path("") is ".": said "model file '.' is a directory"
+        raise ModelError(
+            f"model file {str(path)!r} is empty; give a .pt file (handctl train --out)"
+        )
     path = Path(path)
     source = f"model file {str(path)!r}"
     if not path.exists():

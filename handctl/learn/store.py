@@ -328,6 +328,9 @@ class GraspStore:
         # busy_wait_s: how long a write waits for another process's lock (s); None:
         # $HANDCTL_BUSY_WAIT_S, else BUSY_WAIT_S.
         busy_wait_s = env_busy_wait_s(BUSY_WAIT_S) if busy_wait_s is None else busy_wait_s
+        if isinstance(path, str) and not path.strip():
+            # Path("") is ".": --db '' said "grasp store . is a directory, not a file"
+            raise HandctlError(f"grasp store {path!r} is empty; give a .sqlite file (--db)")
         if path is None:
             path = default_db_path()
             if create:
