@@ -236,10 +236,21 @@ def test_predict_refuses_bad_models_and_objects(tmp_path: Path, model: Path) -> 
     rows.write_text("object,height\nC22,2.5\nNOPE,2.5\n")
     proc = run("predict", "--model", str(model), "--csv", str(rows), cwd=tmp_path)
     one_line_error(proc, "row 3", "unknown object 'NOPE'", "or give shape, diameter and length")
-    # predict has no --mesh: the message once told a user to give one
     proc = run("predict", "--model", str(model), "--object", "NOPE", "--height", "2.5",
                cwd=tmp_path)  # fmt: skip
-    one_line_error(proc, "unknown object 'NOPE'", "or give --shape with --diameter/--length")
+    one_line_error(proc, "unknown object 'NOPE'", "or give --shape/--mesh with sizes")
+    # predict had no --mesh, though grasp --model takes one (and the message above named it)
+    cube = tmp_path / "cube.obj"
+    corners = [(x, y, z) for x in (-0.03, 0.03) for y in (-0.03, 0.03) for z in (-0.03, 0.03)]
+    faces = [(1, 3, 4, 2), (5, 6, 8, 7), (1, 2, 6, 5), (3, 7, 8, 4), (1, 5, 7, 3), (2, 4, 8, 6)]
+    cube.write_text("".join(f"v {x} {y} {z}\n" for x, y, z in corners)
+                    + "".join("f " + " ".join(map(str, f)) + "\n" for f in faces))  # fmt: skip
+    proc = run("predict", "--model", str(model), "--mesh", str(cube), "--height", "2.5",
+               "--json", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    assert got["object"] == "cube" and got["shape"] == "mesh"
+    assert got["inputs"]["G_r"] == pytest.approx(0.06 / 0.0254 / 3.7, abs=1e-3)  # 60 mm / D_h
 
 
 def test_torch_stays_out_of_help_and_light_commands(tmp_path: Path) -> None:

@@ -19,6 +19,7 @@ from handctl.cli.common import (
     DiameterOpt,
     JsonOpt,
     LengthOpt,
+    MeshOpt,
     ObjectOpt,
     ShapeOpt,
     check_seed,
@@ -519,6 +520,7 @@ def predict(
     shape: ShapeOpt = None,
     diameter: DiameterOpt = None,
     length: LengthOpt = None,
+    mesh: MeshOpt = None,
     height: Annotated[
         str | None,
         typer.Option(
@@ -557,13 +559,14 @@ def predict(
 
     out = Output(json_out)
     mode = check_activation(activation)
-    single = any(v is not None for v in (object_id, shape, diameter, length))
+    # --mesh as grasp --model takes it: predict had no way to say what grasp would aim at.
+    single = any(v is not None for v in (object_id, shape, diameter, length, mesh))
     if csv_path is not None and (single or height is not None):
         raise HandctlError("give --csv FILE, or one object with --height, not both")
     if csv_path is None and not single:
         raise HandctlError(
-            "no object given; use --object ID or --shape with --diameter/--length, with "
-            "--height (or --csv FILE for many rows)"
+            "no object given; use --object ID, --shape with --diameter/--length or --mesh "
+            "FILE.obj, with --height (or --csv FILE for many rows)"
         )
     if csv_path is None and height is None:
         raise HandctlError("--height is needed (inches below the index metacarpal, e.g. 2.5)")
@@ -574,13 +577,7 @@ def predict(
     rows = _read_rows(csv_path) if csv_path is not None else None
     if rows is None:
         assert height is not None
-        spec = resolve_object(
-            object_id,
-            shape=shape,
-            diameter=diameter,
-            length=length,
-            custom_hint="give --shape with --diameter/--length",  # predict has no --mesh
-        )
+        spec = resolve_object(object_id, shape=shape, diameter=diameter, length=length, mesh=mesh)
         requests.append((spec, parse_height(height)))
     else:
         for row_no, row in rows:
