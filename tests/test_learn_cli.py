@@ -334,6 +334,19 @@ def test_predict_without_hand_names_hand_when_the_models_hand_is_a_profile_file(
     assert got["hand"] == "lab-h1" and list(got["motors"]) == ["T", "I", "M", "R", "P"]
 
 
+def test_train_on_a_store_of_another_hand_names_the_hands_it_holds(tmp_path: Path) -> None:
+    """It said "0 grasp(s); at least 6 are needed ... generate more", as if the store were
+    empty, when it held 12 grasps of a lab's own hand."""
+    profile = tmp_path / "lab.toml"
+    profile.write_text('extends = "H1"\nname = "lab-h1"\n')
+    db = _small_store(tmp_path / "s.sqlite", 12, hand=profile)
+    for command in ("train", "sweep"):
+        argv = [command, "--hand", "H1", "--db", db, "--iterations", "20"]
+        proc = run(*argv, *(["--out", "m.pt"] if command == "train" else []), cwd=tmp_path)
+        one_line_error(proc, f"{db} holds no grasps of hand H1, only of lab-h1 (12); give --hand")
+    assert not (tmp_path / "m.pt").exists()
+
+
 def test_grasp_model_takes_the_models_hand_as_predict_does(tmp_path: Path) -> None:
     """grasp --model of an H1 model without --hand was refused as 'trained for hand H1,
     not H2' (the default hand), though predict takes the model's hand by itself."""

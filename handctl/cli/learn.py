@@ -160,6 +160,19 @@ def _load_data(profile: HandProfile, kind: str, db: str | None, out: Output) -> 
     with GraspStore(db, create=False) as store:
         records = store.grasps(hand=profile.name)
         path = str(store.path)
+        if not records:
+            # "0 grasps, at least 6 are needed; generate more" read as if the store were
+            # empty, where it may hold another hand's (a lab profile's) grasps.
+            from collections import Counter
+
+            held = Counter(r.hand for r in store.grasps())
+            if held:
+                hands = ", ".join(f"{h} ({n})" for h, n in sorted(held.items()))
+                raise HandctlError(
+                    f"{path} holds no grasps of hand {profile.name}, only of {hands}; give "
+                    "--hand for one of those (the .toml of a hand of your own), or teach "
+                    f"{profile.name}'s with `handctl dataset generate`"
+                )
     from handctl.learn.records import of_this_profile
 
     other = sum(1 for r in records if not of_this_profile(profile, r))
