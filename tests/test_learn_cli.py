@@ -180,7 +180,7 @@ def test_empty_small_or_untested_data_sets_are_one_line(tmp_path: Path) -> None:
     proc = run("train", "--hand", "H2", "--db", small, "--out", str(out), cwd=tmp_path)
     one_line_error(proc, "has 4 grasp(s); at least 6")
     proc = run("train", "--hand", "H1", "--db", small, "--out", str(out), cwd=tmp_path)
-    one_line_error(proc, "has 0 grasp(s)")
+    one_line_error(proc, "holds no grasps of hand H1, only of H2 (4)")
     only_train = _small_store(tmp_path / "train.sqlite", 12)
     proc = run("sweep", "--hand", "H2", "--db", only_train, "--hidden", "2", "--iterations",
                "100", cwd=tmp_path)  # fmt: skip
@@ -332,6 +332,25 @@ def test_predict_without_hand_names_hand_when_the_models_hand_is_a_profile_file(
     assert proc.returncode == 0, proc.stderr
     got = json.loads(proc.stdout)
     assert got["hand"] == "lab-h1" and list(got["motors"]) == ["T", "I", "M", "R", "P"]
+
+
+def test_the_docs_list_every_train_and_sweep_json_key(tmp_path: Path, db: str) -> None:
+    """docs/network.md listed 10 of sweep --json's 17 keys and none of train --json's."""
+    import re
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "network.md").read_text()
+    documented = set(re.findall(r'"(\w+)"', doc))
+    proc = run("train", "--hand", "H2", "--db", db, "--iterations", "10", "--out", "m.pt",
+               "--json", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    trained = json.loads(proc.stdout)
+    keys = {*trained, *trained["metrics"], *trained["metrics"]["test"]}
+    proc = run("sweep", "--hand", "H2", "--db", db, "--hidden", "2", "--iterations", "10",
+               "--json", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    swept = json.loads(proc.stdout)
+    keys |= {*swept, *swept["architectures"][0]}
+    assert sorted(keys - documented) == []
 
 
 def test_train_on_a_store_of_another_hand_names_the_hands_it_holds(tmp_path: Path) -> None:
