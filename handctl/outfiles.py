@@ -53,12 +53,16 @@ def check_output_path(path: str | Path, suffixes: Iterable[str] | None, *, what:
     names the option in messages (``"--trace"``). Raises HandctlError for a wrong suffix, a
     missing or unwritable parent directory or a path that is a directory.
     """
+    allowed = None if suffixes is None else tuple(suffixes)
+    if not str(path).strip():
+        # Path('') is '.', the working directory: say what was given, not "'' is a directory".
+        kind = "a file name" if allowed is None else f"a {' or '.join(allowed)} file name"
+        raise HandctlError(f"{what} {str(path)!r} is empty; give {kind}")
     # A directory first: 'snaps/' is a folder given where a file is wanted, whatever its
     # (missing) suffix says.
     if Path(path).is_dir() or str(path).endswith(os.sep):
         raise HandctlError(f"{what} {str(path)!r} is a directory; give a file name")
     path = Path(path)
-    allowed = None if suffixes is None else tuple(suffixes)
     if allowed is not None and path.suffix.lower() not in allowed:
         raise HandctlError(
             f"{what} {str(path)!r} has suffix {path.suffix or '(none)'!r}; allowed: "

@@ -237,6 +237,10 @@ def test_bad_input_gives_one_line_and_exit_2(workdir: Path, argv: list[str], nee
         (["grasp", "--object", "C22", "--snapshot", "snap.jpg"], "allowed: .png"),
         # a folder where a file is wanted: said so, not "has suffix '(none)'"
         (["grasp", "--object", "C22", "--snapshot", "snaps/"], "'snaps/' is a directory"),
+        # Path('') is '.': an empty output was "'' is a directory"
+        (["grasp", "--object", "C22", "--snapshot", ""], "--snapshot '' is empty; give a .png"),
+        (["grasp", "--object", "C22", "--trace", ""], "--trace '' is empty; give a .png or .csv"),
+        (["profile", "urdf", "H2", "-o", ""], "'' is empty; give a .urdf or .xml file name"),
         (
             ["grasp", "--object", "C22", "--snapshot", "snap.png", "--snapshot-framing", "zoom"],
             "--snapshot-framing 'zoom' is not a framing; allowed: auto, fixed",
