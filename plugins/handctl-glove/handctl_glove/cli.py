@@ -15,7 +15,14 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from handctl.cli.common import HandOpt, JsonOpt, SeedOpt
+from handctl.cli.common import (
+    BackendOptionOpt,
+    HandOpt,
+    JsonOpt,
+    PaceOpt,
+    ProtocolOpt,
+    SeedOpt,
+)
 from handctl.cli.output import Output
 from handctl.errors import HandctlError
 
@@ -630,6 +637,28 @@ def grasp_cmd(
     ] = "event",
     timeout: Annotated[float, typer.Option(help="Wait this long for a steady grasp (s).")] = 20.0,
     baudrate: BaudOpt = 115200,
+    hand_port: Annotated[
+        str | None,
+        typer.Option(
+            "--hand-port",
+            help="The hand's serial port, with --backend serial (a device, the link "
+            "`handctl emulate` made, or a URL); --port is the glove's.",
+        ),
+    ] = None,
+    hand_calibration: Annotated[
+        str | None,
+        typer.Option(
+            "--hand-calibration",
+            help="Calibration of the physical hand (handctl calibrate): a .json file or a "
+            "hand id in ./calibration/; --calibration is the glove's.",
+        ),
+    ] = None,
+    protocol: ProtocolOpt = "firmware",
+    hand_baud: Annotated[
+        int, typer.Option("--hand-baud", help="The hand's serial bit rate (bit/s).")
+    ] = 115200,
+    pace: PaceOpt = "realtime",
+    backend_option: BackendOptionOpt = None,
     seed: SeedOpt = 0,
     json_out: JsonOpt = False,
 ) -> None:
@@ -639,13 +668,35 @@ def grasp_cmd(
     goes to the grasp network (--model), else the nearest taught grasp in the store, else
     the simulated operator, and the hand grasps it with the two-stage controller.
     """
-    from handctl.cli.common import check_backend, check_controller, load_hand
+    from handctl.cli.common import backend_options, check_backend, check_controller, load_hand
     from handctl.objects import check_height, parse_height
     from handctl.units import parse_length
 
     output = Output(json_out)
     profile = load_hand(hand)
     backend = check_backend(backend)
+    # The glove has --port and --calibration of its own, so the hand's are --hand-port and
+    # --hand-calibration: named here, as backend_options would name the hand commands' own.
+    if backend == "serial" and not hand_port:
+        raise HandctlError(
+            "--backend serial needs --hand-port: the hand's device path (/dev/ttyACM0), the "
+            "link `handctl emulate` made, or a URL (--port is the glove's)"
+        )
+    if backend == "sim" and (hand_port is not None or hand_calibration is not None):
+        raise HandctlError(
+            "--hand-port and --hand-calibration are for a real hand (--backend serial)"
+        )
+    hand_options = backend_options(
+        backend,
+        seed=seed,
+        gui=False,
+        port=hand_port,
+        protocol=protocol,
+        baud=hand_baud,
+        calibration=hand_calibration,
+        pace=pace,
+        settings=backend_option,
+    )
     controller = check_controller(controller)
     height_in = parse_height(height)
     # Checked now, not when the object is recognised: else the session starts and ends in
@@ -694,7 +745,7 @@ def grasp_cmd(
             controller=controller,
         )
         result, grasp = _run_session(
-            mod, profile, backend, seed, predictor, model, db, timeout, output
+            mod, profile, backend, hand_options, predictor, model, db, timeout, output
         )
     finally:
         source.close()
@@ -805,16 +856,17 @@ def _run_session(
     mod: Any,
     profile: Any,
     backend: str,
-    seed: int,
+    hand_options: Any,
     predictor: Any,
     model: str | None,
     db: str | None,
     timeout: float,
     output: Output,
 ) -> tuple[dict[str, Any], Any]:
-    """Run the glove modality on an open backend: (the --json result, the GraspResult)."""
+    """Run the glove modality on backend ``backend`` opened with ``hand_options`` (a
+    :class:`~handctl.plugins.BackendOptions`): (the --json result, the GraspResult)."""
     from handctl.modality import ModalityContext, run_modality
-    from handctl.plugins import BackendOptions, open_backend
+    from handctl.plugins import open_backend
 
     predict, targets = _targets_source(predictor, model, db, profile)
     events: list[dict[str, Any]] = []
@@ -824,7 +876,7 @@ def _run_session(
         if kind == "say":
             output.note(f"glove: {data.get('text', '')}")
 
-    hand = open_backend(backend, profile, BackendOptions(seed=seed))
+    hand = open_backend(backend, profile, hand_options)
     try:
         ctx = ModalityContext(
             profile,
