@@ -10,7 +10,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -40,14 +39,13 @@ def heavy_modules_after(*argv: str) -> list[str]:
 
 
 # -- light and fast ----------------------------------------------------------------------------
-def test_help_is_fast_and_lists_the_command_groups() -> None:
-    start = time.perf_counter()
+def test_help_lists_the_command_groups() -> None:
+    # That it is light (no simulator or torch imported) is checked by module, below: speed
+    # itself is for benchmarks, not a wall-clock bound here.
     proc = run("--help")
-    elapsed = time.perf_counter() - start
     assert proc.returncode == 0, proc.stderr
     for word in ("grasp", "teach", "profile", "objects"):
         assert word in proc.stdout
-    assert elapsed < 5.0
 
 
 def test_grasp_help_names_every_controller() -> None:

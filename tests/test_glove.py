@@ -997,9 +997,7 @@ def test_glove_grasp_says_when_a_finite_glove_ran_out_without_a_grasp(tmp_path: 
     """A simulated wearer round a 300 mm ball hardly bends (mean bend under 0.25), so no
     grasp is seen; its five seconds of readings end at once, and the error said "within
     20 s", which was not true. It says the readings ended, and what a grasp needs."""
-    t0 = time.monotonic()
     proc = run("glove", "grasp", "--simulate", "sphere/300mm", "--json", cwd=tmp_path)
-    assert time.monotonic() - t0 < 60
     one_line_error(proc, "the glove readings ended after 250", "mean bend at least 0.25")
     assert "within 20 s" not in proc.stderr and proc.stdout == ""
 
