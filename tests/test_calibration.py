@@ -26,7 +26,7 @@ from handctl.calibration.procedures import (
 )
 from handctl.errors import HandctlError
 from handctl.hardware.serial.backend import SerialHand
-from handctl.hardware.serial.emulator import Emulator
+from handctl.hardware.serial.emulator import Emulator, Faults
 from handctl.learn.records import GraspRecord
 from handctl.learn.store import GraspStore
 from handctl.objects import catalog
@@ -210,6 +210,64 @@ def test_calibrate_current_cli_over_the_emulator_and_grasp_uses_the_file(tmp_pat
             cwd=tmp_path)  # fmt: skip
     assert r.returncode == 2 and "cannot open port" in r.stderr
     assert load_calibration(tmp_path / data["file"], H2).to_json() == cal.to_json()  # untouched
+
+
+def test_calibrate_check_reads_a_wired_hand_without_moving_it(tmp_path: Path) -> None:
+    """`calibrate check`: what answers, and each sensor at rest, with every servo unpowered
+    (the emulator received only zero pulses); a dead sensor (0 V: an unpowered ACS712) and a
+    stuck one are named, exit 1; nothing is written."""
+    with Emulator(H2, tmp_path / "hand", line_timing=False) as emu:
+        r = run("calibrate", "check", "--port", str(emu.link), "--json", cwd=tmp_path)
+        sent = set(emu.received)
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["device"]["kind"] == "emulator" and data["device"]["protocol"] == 1
+    assert data["ok"] is True and data["problems"] == []
+    assert list(data["sensors"]) == ["I", "M", "R", "P"]  # H2's sensed motors, wire order
+    for s in data["sensors"].values():
+        assert s["status"] == "ok" and s["volts"] == pytest.approx(2.5, abs=0.02)
+    assert sent == {(0,) * len(H2.motors)}  # not a single pulse: nothing moved
+    faults = Faults(stuck={"M"})
+    with Emulator(H2, tmp_path / "hand", zero_drift_v=-2.5, faults=faults) as emu:
+        r = run("calibrate", "check", "--port", str(emu.link), "--json", cwd=tmp_path)
+    assert r.returncode == 1, r.stderr
+    data = json.loads(r.stdout)
+    assert data["ok"] is False
+    assert data["sensors"]["I"]["status"] == "dead"
+    assert "unpowered, unplugged or shorted" in data["sensors"]["I"]["problem"]
+    assert data["sensors"]["M"]["status"] in ("dead", "stuck")  # 0 V and stuck: dead first
+    assert len(data["problems"]) == 4
+    # 0.2 V off its zero is about 1.1 A with nothing drawing current; R's input also stuck.
+    with Emulator(H2, tmp_path / "hand", zero_drift_v=0.2, faults=Faults(stuck={"R"})) as emu:
+        r = run("calibrate", "check", "--port", str(emu.link), "--json", cwd=tmp_path)
+    assert r.returncode == 1
+    data = json.loads(r.stdout)
+    statuses = {m: s["status"] for m, s in data["sensors"].items()}
+    assert statuses == {"I": "offset", "M": "offset", "R": "stuck", "P": "offset"}
+    assert data["sensors"]["I"]["amps"] == pytest.approx(0.2 / 0.185, rel=0.1)
+    assert not (tmp_path / "calibration").exists()
+
+
+def test_check_hand_names_a_pad_pressed_at_rest() -> None:
+    """A pad that reads pressed with nothing in the hand (a short) is named by motor and
+    number; one pressed in a minority of readings is not (a bump)."""
+    import itertools
+
+    from handctl.calibration.procedures import check_hand
+    from handctl.hardware.serial.drivers import DeviceSample
+
+    hand = SerialHand(H2, "loop://")  # never opened: its readings are given below
+    # Live sensors at their 2.5 V zero (512 counts, noise of a count); I's first pad is
+    # shorted (bit 0 in every reading), M's first pad (bit 2) bumped in 3 readings of 10.
+    noise = itertools.cycle([(511, 512, 513, 512), (512, 513, 512, 511)])
+    bits = itertools.cycle([0b101, 0b101, 0b101] + [0b001] * 7)
+    hand.relaxed_sample = lambda: DeviceSample(next(noise), next(bits))  # type: ignore[method-assign]
+    sensors, pads = check_hand(hand, samples=10)
+    assert [c.status for c in sensors] == ["ok"] * 4
+    assert pads == [
+        "motor I's pad 1 reads pressed with nothing in the hand (10 of 10 readings): a "
+        "short, or something touching it"
+    ]
 
 
 def test_calibrate_current_holds_a_mirrored_servo_open_at_its_calibrated_pulse(

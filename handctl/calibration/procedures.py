@@ -11,6 +11,9 @@
   (:func:`threshold_summary` also says how many grasps it took and left out).
 * :func:`servo_ranges`: the pulse width at each motor's open and closed limits, from what the
   operator found jogging the servo to them (default: the standard 180 degree map).
+
+Before all three, :func:`check_hand` looks at a newly wired hand without moving it: what
+answers on the port, and whether each current sensor and pad reads as a live, idle one.
 """
 
 from __future__ import annotations
@@ -57,6 +60,91 @@ factor of two (one servo's given for a ganged pair, or a pair's for one servo) i
 SETTLE_MARGIN_S = 0.25
 """Time (s) :func:`settle_s` allows past the slowest servo's travel, for it to come to rest
 inside its deadband."""
+
+
+REST_CURRENT_LIMIT_A = 0.5
+"""Current (A) a sensor may read with every servo unpowered before ``check_hand`` calls its
+zero off: an ACS712's zero is within about 40 mV (0.2 A on the 5 A part) of half its supply,
+so 0.5 A at rest is a wiring or supply fault, or a sensor model that is not the part's."""
+
+
+@dataclass(frozen=True)
+class SensorCheck:
+    """One current sensor at rest (servos unpowered): mean and spread of its ADC volts, the
+    mean current (A) they give through the hand's current model, and ``status``: ``ok``,
+    ``dead`` (beyond what its servos can draw: unpowered, unplugged or shorted), ``stuck``
+    (one ADC value in every reading: a live Hall sensor's noise moves it) or ``offset``
+    (more than :data:`REST_CURRENT_LIMIT_A` with nothing drawing current); ``problem`` says
+    it in a line ('' when ok)."""
+
+    motor: str
+    volts: float
+    sd_v: float
+    amps: float
+    status: str
+    problem: str = ""
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "volts": round(self.volts, 4),
+            "sd_v": round(self.sd_v, 4),
+            "amps": round(self.amps, 3),
+            "status": self.status,
+            "problem": self.problem,
+        }
+
+
+def check_hand(hand: SerialHand, *, samples: int = 25) -> tuple[list[SensorCheck], list[str]]:
+    """Read ``samples`` cycles of a connected hand with every servo unpowered (see
+    :meth:`SerialHand.unpowered`): each current sensor's :class:`SensorCheck`, and one line
+    per fingertip pad that reads pressed in most of them (a short, or something touching it).
+    Moves nothing."""
+    from handctl.hardware.serial.layout import pads_from_bits
+
+    if samples < 5:
+        raise CalibrationError(f"--samples {samples}: at least 5 readings are needed")
+    taken = [hand.relaxed_sample() for _ in range(samples)]
+    checks: list[SensorCheck] = []
+    for j, name in enumerate(hand.layout.sensors):
+        currents = [hand.sensor_currents(s)[j] for s in taken]
+        volts = [c.volts for c in currents]
+        mean_v, sd_v = statistics.fmean(volts), statistics.pstdev(volts)
+        amps = statistics.fmean(c.amps for c in currents)
+        limit = currents[0].limit_a
+        where = f"motor {name}'s current sensor reads {mean_v:.3f} V ({amps:+.2f} A)"
+        if not all(c.plausible for c in currents):
+            status = "dead"
+            problem = (
+                f"{where}, beyond the +-{limit:g} A its servos can draw: it is unpowered, "
+                "unplugged or shorted; check its supply, ground and output wires"
+            )
+        elif len({s.counts[j] for s in taken}) == 1:
+            status = "stuck"
+            problem = (
+                f"{where} in every one of {samples} readings: a live Hall sensor's noise "
+                "moves it, so the ADC input is stuck or not connected to the sensor"
+            )
+        elif abs(amps) > REST_CURRENT_LIMIT_A:
+            status = "offset"
+            problem = (
+                f"{where} with every servo unpowered (more than {REST_CURRENT_LIMIT_A:g} A): "
+                "a servo powered from elsewhere, a wrong sensor model in the profile, or a "
+                "supply far from 5 V"
+            )
+        else:
+            status, problem = "ok", ""
+        checks.append(SensorCheck(name, mean_v, sd_v, amps, status, problem))
+    pressed: Counter[tuple[str, int]] = Counter()
+    for s in taken:
+        for motor, flags in pads_from_bits(hand.layout, s.pad_bits).items():
+            pressed.update((motor, i) for i, on in enumerate(flags) if on)
+    pads = [
+        f"motor {motor}'s pad {i + 1} reads pressed with nothing in the hand "
+        f"({n} of {samples} readings): a short, or something touching it"
+        for (motor, i), n in sorted(pressed.items())
+        if n > samples // 2
+    ]
+    return checks, pads
 
 
 def settle_s(profile: HandProfile) -> float:

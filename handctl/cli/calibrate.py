@@ -1,6 +1,7 @@
 """``handctl calibrate``: measure one physical hand and store it in calibration/<hand-id>.json.
 
-``current`` measures the current sensors over the serial line, ``thresholds`` summarises the
+``check`` looks at a newly wired hand without moving it, ``current`` measures the current
+sensors over the serial line, ``thresholds`` summarises the
 final torques of taught grasps in a grasp store (the source's Table 5.1), ``servo`` records
 each servo's pulse range as typed, ``jog`` finds it by moving the servo (and records it as
 ``servo`` does). Each writes its own section and keeps the others.
@@ -38,8 +39,8 @@ if TYPE_CHECKING:
 
 
 app = typer.Typer(
-    help="Calibrate a physical hand: current sensors, torque thresholds, servo pulse ranges "
-    "(typed, or found by jogging).",
+    help="Calibrate a physical hand: check its wiring, current sensors, torque thresholds, "
+    "servo pulse ranges (typed, or found by jogging).",
     no_args_is_help=True,
 )
 
@@ -177,6 +178,87 @@ def _table_render(
     return render
 
 
+@app.command("check")
+def check(
+    port: PortOpt = None,
+    hand: HandOpt = "H2",
+    protocol: ProtocolOpt = "firmware",
+    baud: BaudOpt = 115200,
+    samples: Annotated[
+        int, typer.Option(help="Readings taken, 5..5000 (one per control cycle).")
+    ] = 25,
+    json_out: JsonOpt = False,
+) -> None:
+    """Before calibrating: what answers on the port, and whether every current sensor and
+    fingertip pad reads as a live, idle one. Every servo stays unpowered; nothing is written.
+    Exit code 1 when a problem is found."""
+    from handctl.calibration.procedures import check_hand
+    from handctl.hardware.serial.backend import SerialHand
+
+    output = Output(json_out)
+    _check_samples(samples)
+    options = _serial_options("check", port, protocol, baud)
+    profile = load_hand(hand)
+    assert options.port is not None
+    backend = SerialHand(
+        profile,
+        options.port,
+        protocol=options.protocol or "firmware",
+        baudrate=int(options.baudrate),
+    )
+    try:
+        with backend.unpowered():
+            device = backend.device()
+            sensors, pads = check_hand(backend, samples=samples)
+    except OSError as exc:
+        raise HandctlError(f"lost the hand on {options.port} during the check: {exc}") from None
+    problems = [c.problem for c in sensors if c.problem] + pads
+    data = {
+        "port": options.port,
+        "protocol": backend.protocol,
+        "hand": profile.name,
+        "device": device,
+        "samples": samples,
+        "sensors": {c.motor: c.to_json() for c in sensors},
+        "problems": problems,
+        "ok": not problems,
+    }
+
+    def render(console: Console) -> None:
+        from rich.table import Table
+
+        what = device["kind"]
+        if device["firmware"] is not None:
+            what = f"{what} {device['firmware']} (protocol {device['protocol']})"
+        console.print(f"{options.port}: {what} answers, configured for hand {profile.name}")
+        table = Table(title=f"sensors at rest ({samples} readings)")
+        for col in ("motor", "volts", "sd V", "amps", "status"):
+            table.add_column(col, justify="left" if col in ("motor", "status") else "right")
+        for c in sensors:
+            table.add_row(c.motor, f"{c.volts:.3f}", f"{c.sd_v:.4f}", f"{c.amps:+.2f}", c.status)
+        console.print(table)
+        for line in problems:
+            console.print(f"[yellow]problem:[/] {line}")
+        console.print(
+            "ok: every sensor and pad reads as a live, idle one" if not problems else
+            f"{len(problems)} problem(s): fix the wiring before `calibrate current`"
+        )  # fmt: skip
+
+    output.result(data, render)
+    if problems:
+        raise typer.Exit(1)  # as a check: a script stops here (bad input stays exit 2)
+
+
+def _check_samples(samples: int) -> None:
+    """``--samples`` within MIN_SAMPLES..MAX_SAMPLES, checked before the port opens."""
+    if not MIN_SAMPLES <= samples <= MAX_SAMPLES:
+        # Each reading is one control cycle (50 Hz on H2).
+        raise HandctlError(
+            f"--samples {samples} must be within {MIN_SAMPLES}..{MAX_SAMPLES} (readings, "
+            f"one per control cycle: {MAX_SAMPLES} is {MAX_SAMPLES // 50} s at 50 Hz)"
+        )
+
+
 MIN_SAMPLES = 5
 """Readings per state ``calibrate current`` needs at least (its mean and spread)."""
 MAX_SAMPLES = 5000
@@ -214,12 +296,7 @@ def current(
     from handctl.calibration.procedures import measure_current, parse_known_currents
 
     output = Output(json_out)
-    if not MIN_SAMPLES <= samples <= MAX_SAMPLES:
-        # Checked before the port opens; each reading is one control cycle (50 Hz on H2).
-        raise HandctlError(
-            f"--samples {samples} must be within {MIN_SAMPLES}..{MAX_SAMPLES} (readings per "
-            f"state, one per control cycle: {MAX_SAMPLES} is {MAX_SAMPLES // 50} s at 50 Hz)"
-        )
+    _check_samples(samples)
     options = _serial_options("current", port, protocol, baud)
     profile = load_hand(hand)
     every_a, motor_a = parse_known_currents(known_current or [], profile)

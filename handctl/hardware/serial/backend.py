@@ -22,9 +22,11 @@ or a device reset raises :class:`~handctl.hardware.serial.transport.HandLinkErro
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
-from collections.abc import Collection, Mapping
+from collections.abc import Collection, Iterator, Mapping
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from handctl.calibration.model import PULSE_LIMITS_US, Calibration
@@ -70,6 +72,22 @@ def _flag(value: object) -> bool:
             return False
         raise HandctlError(f"backend option value {value!r}: allowed true or false")
     return bool(value)
+
+
+@dataclass(frozen=True, slots=True)
+class SensedCurrent:
+    """One current sensor's reading: ``volts`` at the ADC, ``amps`` through the
+    calibration, ``limit_a`` the most its motor's servos can draw (either sign)."""
+
+    motor: str
+    volts: float
+    amps: float
+    limit_a: float
+
+    @property
+    def plausible(self) -> bool:
+        """Within what a servo can draw (NaN is not)."""
+        return abs(self.amps) <= self.limit_a
 
 
 class SensorFault(HandLinkError):
@@ -395,6 +413,31 @@ class SerialHand(HandBackend):
         self._tick += 1
         return self._reading(t, sample)
 
+    @contextlib.contextmanager
+    def unpowered(self) -> Iterator[SerialHand]:
+        """Connected and configured, every servo left unpowered, closed on leaving: to read
+        the sensors and pads of a hand that must not move yet (``calibrate check``, before
+        any calibration says which way its servos turn). Read with :meth:`relaxed_sample`;
+        nothing here powers a servo (the firmware's CONFIGURE turns every pulse off, and a
+        relaxed sample sends none), unlike :meth:`open`, which drives the hand open.
+        One line (HandctlError) if the device does not answer."""
+        try:
+            self._connect()
+            yield self
+        finally:
+            self._close()
+
+    def device(self) -> dict[str, object]:
+        """What answers on the port (connected): ``kind`` ``firmware``, ``maestro`` or
+        ``emulator`` (handctl emulate, either protocol), and for the firmware its
+        ``firmware`` version and ``protocol`` version."""
+        pong = self.driver.pong if self.driver is not None else None
+        return {
+            "kind": "emulator" if self._sim is not None else self.protocol,
+            "firmware": None if pong is None else f"{pong.fw_major}.{pong.fw_minor}",
+            "protocol": None if pong is None else pong.protocol_version,
+        }
+
     def relaxed_sample(self) -> drivers.DeviceSample:
         """One cycle with every servo's pulses off, for calibrating sensor zeros.
 
@@ -412,22 +455,31 @@ class SerialHand(HandBackend):
         self.last_sample = sample
         return sample
 
+    def sensor_currents(self, sample: drivers.DeviceSample) -> list[SensedCurrent]:
+        """Each current sensor's reading in ``sample``, in wire order: the motor, volts at
+        the ADC, the current (A) through this calibration's zero and gain, and the largest
+        current (A, either sign) its motor's servos can draw (``SENSOR_PLAUSIBLE_STALLS``
+        times their stall current)."""
+        return [
+            SensedCurrent(name, counts * lsb, (counts * lsb - zero) / sens, limit_a)
+            for name, counts, (lsb, zero, sens, _, _), limit_a in zip(
+                self.layout.sensors,
+                sample.counts,
+                self._sensor_model,
+                self._sensor_limit_a,
+                strict=True,
+            )
+        ]
+
     def _implausible_sensor(self, sample: drivers.DeviceSample) -> str | None:
         """What is wrong with the first sensed current of ``sample`` that no servo of its
         motor can draw (beyond ``SENSOR_PLAUSIBLE_STALLS`` x its stall current, A); None if
         every one is plausible."""
-        for name, counts, (lsb, zero, sens, _, _), limit_a in zip(
-            self.layout.sensors,
-            sample.counts,
-            self._sensor_model,
-            self._sensor_limit_a,
-            strict=True,
-        ):
-            amps = (counts * lsb - zero) / sens
-            if not abs(amps) <= limit_a:
+        for c in self.sensor_currents(sample):
+            if not c.plausible:
                 return (
-                    f"the current sensor of motor {name} on {self.port} reads "
-                    f"{counts * lsb:.2f} V ({amps:+.1f} A), beyond the +-{limit_a:g} A its "
+                    f"the current sensor of motor {c.motor} on {self.port} reads "
+                    f"{c.volts:.2f} V ({c.amps:+.1f} A), beyond the +-{c.limit_a:g} A its "
                     "servo can draw: it is unpowered, unplugged or shorted, and the torque "
                     "cut-off and stall release cannot see that motor: check its supply, "
                     "ground and output wires (docs/serial.md, Wiring)"

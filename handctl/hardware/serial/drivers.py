@@ -224,6 +224,9 @@ class Driver(ABC):
     place_chunk = 0
     """Argument bytes one extension request may carry (0: placing is not possible)."""
 
+    pong: Pong | None = None
+    """What the firmware said of itself when it connected (None for a Maestro)."""
+
     def _lost(self, what: str) -> HandLinkError:
         ms = round(1000 * self.reply_timeout_s * (self.retries + 1))
         return HandLinkError(f"no reply from the hand on {self.tx.port} to {what} within {ms} ms")
@@ -326,6 +329,7 @@ class FirmwareDriver(Driver):
                 f"the board on {self.tx.port} refused CONFIGURE {cfg} (NAK {ack.payload.hex()})"
             )
         self._connected = True
+        self.pong = pong
         self.watchdog_ms = cfg.watchdog_ms
 
     def exchange(self, pulses_us: Sequence[int]) -> DeviceSample:
