@@ -301,7 +301,11 @@ def generate(
         ),
     ] = "catalog",
     heights: Annotated[
-        str, typer.Option("--heights", help="Heights H in inches, comma-separated.")
+        str,
+        typer.Option(
+            "--heights",
+            help="Heights H, comma-separated: inches (2.5) or with a unit (63.5mm).",
+        ),
     ] = "1,1.5,2.5,3.5",
     jitter_deg: Annotated[
         float,
