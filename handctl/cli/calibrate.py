@@ -34,6 +34,7 @@ if TYPE_CHECKING:
 
     from handctl.calibration.model import Calibration
     from handctl.calibration.procedures import ThresholdSummary
+    from handctl.hardware.serial.backend import SerialHand
     from handctl.plugins import BackendOptions
     from handctl.profile import HandProfile
 
@@ -127,6 +128,21 @@ def _serial_options(command: str, port: str | None, protocol: str, baud: int) ->
     )
 
 
+def _serial_hand(profile: HandProfile, options: BackendOptions, **kw: Any) -> SerialHand:
+    """The (unopened) serial hand ``options`` name (from :func:`_serial_options`); ``kw``
+    (calibration, jog_motors) as :class:`SerialHand` takes them."""
+    from handctl.hardware.serial.backend import SerialHand
+
+    assert options.port is not None
+    return SerialHand(
+        profile,
+        options.port,
+        protocol=options.protocol or "firmware",
+        baudrate=int(options.baudrate),
+        **kw,
+    )
+
+
 def _save(cal: Calibration, path: Path, section: str, values: dict[str, Any]) -> dict[str, Any]:
     """Put ``values`` into the file's ``section`` (the others kept), write it, summarise it."""
     getattr(cal, section).update(values)
@@ -193,19 +209,12 @@ def check(
     fingertip pad reads as a live, idle one. Every servo stays unpowered; nothing is written.
     Exit code 1 when a problem is found."""
     from handctl.calibration.procedures import check_hand
-    from handctl.hardware.serial.backend import SerialHand
 
     output = Output(json_out)
     _check_samples(samples)
     options = _serial_options("check", port, protocol, baud)
     profile = load_hand(hand)
-    assert options.port is not None
-    backend = SerialHand(
-        profile,
-        options.port,
-        protocol=options.protocol or "firmware",
-        baudrate=int(options.baudrate),
-    )
+    backend = _serial_hand(profile, options)
     try:
         with backend.unpowered():
             device = backend.device()
@@ -302,7 +311,6 @@ def current(
     every_a, motor_a = parse_known_currents(known_current or [], profile)
     cal, path = _open_file(profile, hand_id, out, fresh)
     from handctl.calibration.model import Calibration
-    from handctl.hardware.serial.backend import SerialHand
 
     # The hand is held open at the pulses the file's servo maps give (a mirrored servo's
     # open is its long pulse): the standard map drove a mirrored thumb servo, unsensed and so
@@ -310,14 +318,7 @@ def current(
     # so the backend takes the profile's current model, not an earlier (maybe wrong) one.
     servo_only = Calibration.blank(profile, hand_id)
     servo_only.servo.update(cal.servo)
-    assert options.port is not None
-    backend = SerialHand(
-        profile,
-        options.port,
-        protocol=options.protocol or "firmware",
-        baudrate=int(options.baudrate),
-        calibration=servo_only,
-    )
+    backend = _serial_hand(profile, options, calibration=servo_only)
     backend.open()
     try:
         measured = measure_current(
@@ -542,7 +543,6 @@ def jog(
     import sys
 
     from handctl.calibration.jog import JogSession, stdin_lines
-    from handctl.hardware.serial.backend import SerialHand
 
     output = Output(json_out)
     options = _serial_options("jog", port, protocol, baud)
@@ -562,15 +562,7 @@ def jog(
         if name not in motors:
             motors.append(name)
     cal, path = _open_file(profile, hand_id, out, fresh)
-    assert options.port is not None
-    backend = SerialHand(
-        profile,
-        options.port,
-        protocol=options.protocol or "firmware",
-        baudrate=int(options.baudrate),
-        calibration=cal,
-        jog_motors=motors,
-    )
+    backend = _serial_hand(profile, options, calibration=cal, jog_motors=motors)
 
     def say(message: str) -> None:
         output.err.print(message, markup=False)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from collections.abc import Collection, Iterator, Mapping
+from collections.abc import Collection, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -374,12 +374,7 @@ class SerialHand(HandBackend):
         pulses = self.pulses_us()
         if self.wire_log is not None:
             self.wire_log.append(pulses)
-        try:
-            sample = self.driver.exchange(pulses)
-        except OSError:
-            self._lost = True
-            raise
-        self.last_sample = sample
+        sample = self._exchange(pulses)
         if self._tick > 0 and sample.flags & Flag.WATCHDOG:
             # The firmware went unfed for its watchdog period (the host stalled) and let the
             # servos go limp: whatever the hand does now is not what the controller asked,
@@ -395,12 +390,7 @@ class SerialHand(HandBackend):
             if self._implausible_sensor(sample) is None:
                 break
             # Read again at once (same pulses): a garbled reply passes, a dead sensor stays.
-            try:
-                sample = self.driver.exchange(pulses)
-            except OSError:
-                self._lost = True
-                raise
-            self.last_sample = sample
+            sample = self._exchange(pulses)
         fault = self._implausible_sensor(sample)
         if fault is not None:
             # An unpowered or unplugged sensor reads far below any current (0 V), so the
@@ -447,8 +437,14 @@ class SerialHand(HandBackend):
         """
         if self.driver is None:
             raise HandLinkError(f"port {self.port} is not open")
+        return self._exchange([0] * len(self.layout.servos))
+
+    def _exchange(self, pulses: Sequence[int]) -> drivers.DeviceSample:
+        """One write and its reply (kept as :attr:`last_sample`); a failed one marks the
+        link lost, so the next :meth:`reset` reconnects."""
+        assert self.driver is not None
         try:
-            sample = self.driver.exchange([0] * len(self.layout.servos))
+            sample = self.driver.exchange(pulses)
         except OSError:
             self._lost = True
             raise
