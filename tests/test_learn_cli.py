@@ -13,10 +13,11 @@ from pathlib import Path
 
 import pytest
 
+from handctl.errors import HandctlError
 from handctl.learn.records import GraspRecord
 from handctl.learn.store import GraspStore
 from handctl.objects import catalog_object
-from handctl.profile import load_profile
+from handctl.profile import builtin_profiles, load_profile
 from tests.cli import run
 from tests.learn_data import h2_source_store
 
@@ -149,6 +150,42 @@ def _small_store(path: Path, n: int, *, role: str = "train", hand: str | Path = 
                 )
             )
     return str(path)
+
+
+def test_a_model_of_a_real_hands_grasps_survives_tuning_the_simulator(tmp_path: Path) -> None:
+    """A model records the profile digest it was trained for; tuning the simulator
+    (solver_iterations) refused every model, though one learnt from a physical hand's
+    grasps alone does not depend on it. Such a model records the hardware digest, as those
+    grasps do; a model with any simulated grasp keeps the full digest and is refused."""
+    import dataclasses
+
+    from handctl.learn.network import load_model
+
+    h2 = load_profile("H2")
+    text = builtin_profiles()["H2"].read_text()
+    tuned = tmp_path / "H2.toml"
+    tuned.write_text(text.replace("solver_iterations = 100", "solver_iterations = 40"))
+    sim_tuned = load_profile(tuned)
+    for backend, kept in (("serial", True), ("sim", False)):
+        src = _small_store(tmp_path / f"src-{backend}.sqlite", 8)
+        db = tmp_path / f"{backend}.sqlite"
+        with GraspStore(src, create=False) as store, GraspStore(db) as out:
+            for r in store.grasps():
+                # As the serial backend stores a grasp it taught (GraspRecord.of).
+                again = GraspRecord.of(h2, catalog_object(r.object_id), r.height_in, r.angles,
+                                  r.active, backend=backend)  # fmt: skip
+                out.add(dataclasses.replace(again, role=r.role))
+        path = tmp_path / f"{backend}.pt"
+        proc = run("train", "--hand", "H2", "--kind", "Cy", "--hidden", "3", "--iterations",
+                   "200", "--db", str(db), "--out", str(path), cwd=tmp_path)  # fmt: skip
+        assert proc.returncode == 0, proc.stderr
+        digest = h2.hardware_digest if kept else h2.digest
+        assert load_model(path, h2).profile_digest == digest
+        if kept:
+            assert load_model(path, sim_tuned).hand == "H2"
+        else:
+            with pytest.raises(HandctlError, match="another version of profile H2"):
+                load_model(path, sim_tuned)
 
 
 def test_train_says_which_grasps_no_split_uses(tmp_path: Path) -> None:

@@ -150,6 +150,9 @@ class _Data:
     test: GraspArrays
     db: str
     other_digest: int
+    physical: bool = False
+    """Every grasp of the hand in the store was taught on a physical hand (a known backend
+    that is no simulation): a model of them is tied to the profile's hardware digest."""
 
 
 def _load_data(profile: HandProfile, kind: str, db: str | None, out: Output) -> _Data:
@@ -173,9 +176,10 @@ def _load_data(profile: HandProfile, kind: str, db: str | None, out: Output) -> 
                     "--hand for one of those (the .toml of a hand of your own), or teach "
                     f"{profile.name}'s with `handctl dataset generate`"
                 )
-    from handctl.learn.records import of_this_profile
+    from handctl.learn.records import is_simulated, of_this_profile
 
     other = sum(1 for r in records if not of_this_profile(profile, r))
+    physical = all(r.backend and not is_simulated(r.backend) for r in records)
     if other:
         out.note(
             f"{other} of {len(records)} {profile.name} grasps in {path} were taught with "
@@ -192,7 +196,7 @@ def _load_data(profile: HandProfile, kind: str, db: str | None, out: Output) -> 
             "(networks train on role train and are scored on role test; an objects or "
             "import CSV can give an object its role, docs/data.md)"
         )
-    return _Data(data.with_role("train"), data.with_role("test"), path, other)
+    return _Data(data.with_role("train"), data.with_role("test"), path, other, physical)
 
 
 def _check_out(path: str) -> Path:
@@ -256,6 +260,9 @@ def train(
             optimizer=opt,
             test=data.test if len(data.test) else None,
             progress=progress,
+            # Learnt from a physical hand's grasps alone, the model does not depend on the
+            # simulator's settings, as those grasps do not (records.recorded_digest).
+            profile_digest=profile.hardware_digest if data.physical else None,
         )
     network.save_model(model, path)
     metrics = model.metrics

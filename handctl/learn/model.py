@@ -202,7 +202,9 @@ class GraspModel:
                 f"{label} drives motors {', '.join(self.motors)}, but profile "
                 f"{profile.name} has {', '.join(profile.motor_names)}; retrain for this profile"
             )
-        if profile.digest != self.profile_digest:
+        # A model of a physical hand's grasps holds the hardware digest (simulator-only
+        # settings left out); any other the full one.
+        if self.profile_digest not in (profile.digest, profile.hardware_digest):
             raise ModelError(
                 f"{label} was trained for another version of profile "
                 f"{profile.name} (digest {self.profile_digest[:12]}, this profile "

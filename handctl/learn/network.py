@@ -356,6 +356,7 @@ def train_model(
     test: GraspArrays | None = None,
     activation_hidden: int = ACTIVATION_HIDDEN,
     progress: Callable[[float], None] | None = None,
+    profile_digest: str | None = None,
 ) -> GraspModel:
     """Train the regression and the activation head on ``train``; score on ``test``.
 
@@ -364,6 +365,8 @@ def train_model(
     units, logistic outputs, cross-entropy, gradient descent) is trained for the same number
     of updates on the taught ``active`` labels of the closing motors. ``progress`` is called
     with the fraction of both trainings done (the regression is the first half).
+    ``profile_digest`` the model is tied to (default the profile's full digest; a model of
+    a physical hand's grasps alone takes its hardware digest).
     """
     from handctl import __version__
 
@@ -399,7 +402,7 @@ def train_model(
 
     model = GraspModel(
         hand=profile.name,
-        profile_digest=profile.digest,
+        profile_digest=profile.digest if profile_digest is None else profile_digest,
         kind=train.kind,
         hidden=int(hidden),
         iterations=int(iterations),
