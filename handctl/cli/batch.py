@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from handctl.cli.common import JsonOpt, Terminated, signal_status, terminate_as_interrupt
+from handctl.cli.common import JsonOpt, signal_status, stopped_how, terminate_as_interrupt
 from handctl.cli.output import Output
 from handctl.errors import HandctlError
 
@@ -120,7 +120,7 @@ def run(
     except KeyboardInterrupt as exc:
         phases.close()
         # Every finished trial was committed as it finished; say so, and how to go on.
-        how = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+        how = stopped_how(exc)
         out.warn(f"{how}; finished trials are in {results}; run the same command to resume")
         raise typer.Exit(signal_status(exc)) from None
     finally:

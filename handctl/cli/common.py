@@ -328,6 +328,12 @@ class Terminated(KeyboardInterrupt):
     the shell's status for a death by signal can tell the two apart (:func:`signal_status`)."""
 
 
+def stopped_how(exc: KeyboardInterrupt) -> str:
+    """How a long run was stopped, for the line saying what was kept: ``terminated
+    (SIGTERM)`` (:class:`Terminated`) or ``interrupted`` (Ctrl-C)."""
+    return "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+
+
 def signal_status(exc: KeyboardInterrupt) -> int:
     """The shell's exit status for a death by signal N, 128 + N: 143 for SIGTERM
     (:class:`Terminated`), 130 for Ctrl-C (SIGINT); so a job runner or a script that checks

@@ -15,10 +15,10 @@ import typer
 
 from handctl.cli.common import (
     JsonOpt,
-    Terminated,
     check_seed,
     load_hand,
     signal_status,
+    stopped_how,
     terminate_as_interrupt,
 )
 from handctl.cli.output import Output
@@ -355,7 +355,7 @@ def generate(
         except KeyboardInterrupt as exc:
             # Each grasp was committed as it finished; the exit status alone said nothing
             # of what was kept or how to go on.
-            how = "terminated (SIGTERM)" if isinstance(exc, Terminated) else "interrupted"
+            how = stopped_how(exc)
             out.warn(
                 f"{how}; the grasps stored so far are in {store.path}; run the same command "
                 "again to teach the rest (a grasp already stored is not stored twice)"
