@@ -414,6 +414,7 @@ def grasp_on(
         shake=shake,
         on_tick=rest,
     )
-    if snapshot is not None and shoot is not None:
+    if shoot is not None:  # set exactly when a snapshot was asked for
+        assert snapshot is not None
         shoot(Path(snapshot), framing=snapshot_framing)
     return result
