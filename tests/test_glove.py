@@ -1279,3 +1279,26 @@ def test_teach_with_the_glove_modality_names_it_as_every_plugin_message_does(tmp
     named = f"modality 'glove' (from handctl-glove {version('handctl-glove')})"
     assert proc.stderr.startswith(f"handctl: error: {named} needs a glove source"), proc.stderr
     assert "handctl glove grasp" in proc.stderr
+
+
+def test_glove_grasp_finds_a_physical_hands_taught_grasps(tmp_path: Path):
+    """A grasp taught on a physical hand holds the profile's hardware digest (records.
+    recorded_digest); the glove looked for taught grasps by the full digest, found none, and
+    fell back to the simulated operator although nearest_taught would have used them."""
+    from handctl_glove.cli import _targets_source
+
+    from handctl.learn.records import GraspRecord
+    from handctl.learn.store import GraspStore
+    from handctl.objects import catalog_object
+    from handctl.profile import load_profile
+
+    profile = load_profile("H2")
+    pattern = {m.name: m.rest_deg for m in profile.motors}
+    db = tmp_path / "taught.sqlite"
+    with GraspStore(db) as store:
+        store.add(
+            GraspRecord.of(profile, catalog_object("C20"), 2.5, pattern, [], backend="serial")
+        )
+    predict, name = _targets_source(None, None, str(db), profile)
+    assert name == "nearest taught grasp" and predict is not None
+    assert predict(catalog_object("C20"), 2.5)[0] == pytest.approx(pattern)
