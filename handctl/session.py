@@ -58,6 +58,11 @@ def places_objects(hand: HandBackend) -> bool:
     return hasattr(hand, "load_object") and bool(getattr(hand, "places_objects", True))
 
 
+SNAPSHOT_PX = (800, 600)
+"""Width and height (px) of a ``grasp --snapshot``: docs/plugins.md's defaults, passed
+explicitly so that a backend's snapshot() need not default them."""
+
+
 def snapshot_method(hand: Any) -> Callable[..., object] | None:
     """``hand``'s optional ``snapshot(path, *, width, height, framing)`` (pixels; framing
     ``"auto"`` or ``"fixed"``; docs/plugins.md), or None when it has none.
@@ -71,7 +76,8 @@ def snapshot_method(hand: Any) -> Callable[..., object] | None:
     import inspect
 
     try:
-        inspect.signature(shoot).bind(Path("x.png"), width=800, height=600, framing="fixed")
+        width, height = SNAPSHOT_PX
+        inspect.signature(shoot).bind(Path("x.png"), width=width, height=height, framing="fixed")
     except (TypeError, ValueError) as exc:
         # ValueError: no signature to read (a C function); TypeError: it does not bind.
         from handctl.plugins import describe
@@ -416,5 +422,7 @@ def grasp_on(
     )
     if shoot is not None:  # set exactly when a snapshot was asked for
         assert snapshot is not None
-        shoot(Path(snapshot), framing=snapshot_framing)
+        # Every argument the check bound: a snapshot() without defaults is called as checked.
+        width, height = SNAPSHOT_PX
+        shoot(Path(snapshot), width=width, height=height, framing=snapshot_framing)
     return result

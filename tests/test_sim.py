@@ -41,6 +41,29 @@ def test_conformance_refuses_a_snapshot_that_cannot_take_the_framing() -> None:
         check_backend(lambda: OldSnapshot(load_profile("H1"), seed=1))
 
 
+def test_grasp_snapshot_passes_every_argument_the_check_asked_for(tmp_path) -> None:
+    """snapshot_method accepts snapshot(path, *, width, height, framing) with no defaults,
+    but the grasp then called it with path and framing only: a TypeError after the grasp
+    had run. It is called with all four."""
+    from handctl.session import grasp_on
+
+    calls: list[tuple[object, ...]] = []
+
+    class StrictSnapshot(SimHand):
+        def snapshot(self, path, *, width, height, framing):  # type: ignore[override]
+            calls.append((path, width, height, framing))
+
+    profile = load_profile("H1")
+    hand = StrictSnapshot(profile, seed=1)
+    hand.open()
+    try:
+        grasp_on(hand, profile, catalog()["C22"], 2.5, targets={"I": 40.0},
+                 controller="open-loop", hold_s=0.0, snapshot=tmp_path / "s.png")  # fmt: skip
+    finally:
+        hand.close()
+    assert calls == [(tmp_path / "s.png", 800, 600, "auto")]
+
+
 @pytest.mark.parametrize("name", HANDS)
 def test_exported_urdf_reloads_in_pybullet_with_mimic_tags(name: str, tmp_path) -> None:
     profile = load_profile(name)
