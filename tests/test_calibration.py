@@ -340,6 +340,12 @@ def test_calibrate_help_and_a_missing_port() -> None:
     r = run("calibrate", "current", "--hand-id", "lab-h2")
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert r.stderr.startswith("handctl: error: calibrate current needs --port")
+    # An empty --port spoke of a --backend these commands do not have.
+    for command in (("check",), ("current", "--hand-id", "lab-h2")):
+        r = run("calibrate", *command, "--port", "")
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+        assert r.stderr.startswith(f"handctl: error: calibrate {command[0]} needs --port")
+        assert "--backend" not in r.stderr
 
 
 def test_a_mirrored_servo_is_a_range_whose_pulse_falls_and_safety_stays_in_degrees(

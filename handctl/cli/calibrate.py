@@ -111,7 +111,7 @@ def _open_file(
 def _serial_options(command: str, port: str | None, protocol: str, baud: int) -> BackendOptions:
     """The serial hand's options for ``calibrate COMMAND``, checked as every other command
     checks them (one line each); --port is required (calibrate always talks to a real hand)."""
-    if port is None:
+    if not port:  # '' too: backend_options would ask for it as --backend serial's
         raise HandctlError(
             f"calibrate {command} needs --port: a device path (/dev/ttyACM0), the link "
             "`handctl emulate` made, or a URL such as socket://host:port"
