@@ -408,8 +408,10 @@ class SerialHand(HandBackend):
         """Connected and configured, every servo left unpowered, closed on leaving: to read
         the sensors and pads of a hand that must not move yet (``calibrate check``, before
         any calibration says which way its servos turn). Read with :meth:`relaxed_sample`;
-        nothing here powers a servo (the firmware's CONFIGURE turns every pulse off, and a
-        relaxed sample sends none), unlike :meth:`open`, which drives the hand open.
+        nothing here powers a servo, unlike :meth:`open`, which drives the hand open. Nor
+        does connecting stop one: the firmware's CONFIGURE keeps a pulse inside its range
+        (one a board not reset by opening its port was still sending), and a Maestro keeps
+        its startup pulses; the first relaxed sample turns every one off.
         One line (HandctlError) if the device does not answer."""
         try:
             self._connect()
