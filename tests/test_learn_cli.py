@@ -175,6 +175,11 @@ def test_a_model_of_a_real_hands_grasps_survives_tuning_the_simulator(tmp_path: 
                 again = GraspRecord.of(h2, catalog_object(r.object_id), r.height_in, r.angles,
                                   r.active, backend=backend)  # fmt: skip
                 out.add(dataclasses.replace(again, role=r.role))
+            # A simulated sphere's grasp is no cylinder network's data: it must not tie
+            # the Cy model to the simulator (it did, counted among the hand's grasps).
+            sphere = next(iter(store.grasps()))
+            out.add(GraspRecord.of(h2, catalog_object("S2"), 2.5, sphere.angles,
+                                   sphere.active, backend="sim"))  # fmt: skip
         path = tmp_path / f"{backend}.pt"
         proc = run("train", "--hand", "H2", "--kind", "Cy", "--hidden", "3", "--iterations",
                    "200", "--db", str(db), "--out", str(path), cwd=tmp_path)  # fmt: skip

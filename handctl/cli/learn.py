@@ -151,8 +151,9 @@ class _Data:
     db: str
     other_digest: int
     physical: bool = False
-    """Every grasp of the hand in the store was taught on a physical hand (a known backend
-    that is no simulation): a model of them is tied to the profile's hardware digest."""
+    """Every grasp of the hand in the store of a shape this kind takes was taught on a
+    physical hand (a known backend that is no simulation): a model of them is tied to the
+    profile's hardware digest."""
 
 
 def _load_data(profile: HandProfile, kind: str, db: str | None, out: Output) -> _Data:
@@ -176,10 +177,17 @@ def _load_data(profile: HandProfile, kind: str, db: str | None, out: Output) -> 
                     "--hand for one of those (the .toml of a hand of your own), or teach "
                     f"{profile.name}'s with `handctl dataset generate`"
                 )
+    from handctl.learn.features import accepts, check_kind
     from handctl.learn.records import is_simulated, of_this_profile
 
     other = sum(1 for r in records if not of_this_profile(profile, r))
-    physical = all(r.backend and not is_simulated(r.backend) for r in records)
+    # Only the grasps a network of this kind learns from can tie it to the simulator: a
+    # simulated sphere's grasp does not make a cylinder network depend on it.
+    physical = all(
+        r.backend and not is_simulated(r.backend)
+        for r in records
+        if accepts(check_kind(kind), r.shape)
+    )
     if other:
         out.note(
             f"{other} of {len(records)} {profile.name} grasps in {path} were taught with "
