@@ -235,7 +235,7 @@ def test_calibrate_check_reads_a_wired_hand_without_moving_it(tmp_path: Path) ->
     assert data["ok"] is False
     assert data["sensors"]["I"]["status"] == "dead"
     assert "unpowered, unplugged or shorted" in data["sensors"]["I"]["problem"]
-    assert data["sensors"]["M"]["status"] in ("dead", "stuck")  # 0 V and stuck: dead first
+    assert data["sensors"]["M"]["status"] == "dead"  # 0 V and stuck: dead is said first
     assert len(data["problems"]) == 4
     # 0.2 V off its zero is about 1.1 A with nothing drawing current; R's input also stuck.
     with Emulator(H2, tmp_path / "hand", zero_drift_v=0.2, faults=Faults(stuck={"R"})) as emu:

@@ -201,7 +201,7 @@ def check(
     protocol: ProtocolOpt = "firmware",
     baud: BaudOpt = 115200,
     samples: Annotated[
-        int, typer.Option(help="Readings taken, 5..5000 (one per control cycle).")
+        int, typer.Option(help="Readings taken, 5..5000 (as fast as the line answers).")
     ] = 25,
     json_out: JsonOpt = False,
 ) -> None:
@@ -261,10 +261,8 @@ def check(
 def _check_samples(samples: int) -> None:
     """``--samples`` within MIN_SAMPLES..MAX_SAMPLES, checked before the port opens."""
     if not MIN_SAMPLES <= samples <= MAX_SAMPLES:
-        # Each reading is one control cycle (50 Hz on H2).
         raise HandctlError(
-            f"--samples {samples} must be within {MIN_SAMPLES}..{MAX_SAMPLES} (readings, "
-            f"one per control cycle: {MAX_SAMPLES} is {MAX_SAMPLES // 50} s at 50 Hz)"
+            f"--samples {samples} must be within {MIN_SAMPLES}..{MAX_SAMPLES} (readings)"
         )
 
 
