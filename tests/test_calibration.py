@@ -246,6 +246,17 @@ def test_calibrate_check_reads_a_wired_hand_without_moving_it(tmp_path: Path) ->
     assert statuses == {"I": "offset", "M": "offset", "R": "stuck", "P": "offset"}
     assert data["sensors"]["I"]["amps"] == pytest.approx(0.2 / 0.185, rel=0.1)
     assert not (tmp_path / "calibration").exists()
+    # Once `calibrate current` measured that zero, --calibration reads through it: ok.
+    with Emulator(H2, tmp_path / "hand", zero_drift_v=0.2, line_timing=False) as emu:
+        link = str(emu.link)
+        r = run("calibrate", "current", "--hand-id", "drift", "--port", link, "--samples", "10",
+                cwd=tmp_path)  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        r = run("calibrate", "check", "--port", link, "--calibration", "drift", "--json",
+                cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    data = json.loads(r.stdout)
+    assert data["ok"] is True and abs(data["sensors"]["I"]["amps"]) < 0.1
 
 
 def test_check_hand_names_a_pad_pressed_at_rest() -> None:

@@ -18,6 +18,7 @@ import typer
 
 from handctl.cli.common import (
     BaudOpt,
+    CalibrationOpt,
     HandOpt,
     JsonOpt,
     ProtocolOpt,
@@ -203,18 +204,22 @@ def check(
     samples: Annotated[
         int, typer.Option(help="Readings taken, 5..5000 (as fast as the line answers).")
     ] = 25,
+    calibration: CalibrationOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Before calibrating: what answers on the port, and whether every current sensor and
     fingertip pad reads as a live, idle one. Every servo stays unpowered; nothing is written.
-    Exit code 1 when a problem is found."""
+    Exit code 1 when a problem is found. With --calibration, currents are read through its
+    measured zeros and gains (after `calibrate current`), else through the profile's."""
+    from handctl.calibration.model import load_calibration
     from handctl.calibration.procedures import check_hand
 
     output = Output(json_out)
     _check_samples(samples)
     options = _serial_options("check", port, protocol, baud)
     profile = load_hand(hand)
-    backend = _serial_hand(profile, options)
+    cal = None if calibration is None else load_calibration(calibration, profile)
+    backend = _serial_hand(profile, options, calibration=cal)
     try:
         with backend.unpowered():
             device = backend.device()
