@@ -26,7 +26,7 @@ from handctl.calibration.procedures import (
 )
 from handctl.errors import HandctlError
 from handctl.hardware.serial.backend import SerialHand
-from handctl.hardware.serial.emulator import Emulator, Faults
+from handctl.hardware.serial.emulator import Emulator
 from handctl.learn.records import GraspRecord
 from handctl.learn.store import GraspStore
 from handctl.objects import catalog
@@ -214,8 +214,8 @@ def test_calibrate_current_cli_over_the_emulator_and_grasp_uses_the_file(tmp_pat
 
 def test_calibrate_check_reads_a_wired_hand_without_moving_it(tmp_path: Path) -> None:
     """`calibrate check`: what answers, and each sensor at rest, with every servo unpowered
-    (the emulator received only zero pulses); a dead sensor (0 V: an unpowered ACS712) and a
-    stuck one are named, exit 1; nothing is written."""
+    (the emulator received only zero pulses); a dead sensor (0 V: an unpowered ACS712) and
+    one far off its zero are named, exit 1; nothing is written."""
     with Emulator(H2, tmp_path / "hand", line_timing=False) as emu:
         r = run("calibrate", "check", "--port", str(emu.link), "--json", cwd=tmp_path)
         sent = set(emu.received)
@@ -227,23 +227,22 @@ def test_calibrate_check_reads_a_wired_hand_without_moving_it(tmp_path: Path) ->
     for s in data["sensors"].values():
         assert s["status"] == "ok" and s["volts"] == pytest.approx(2.5, abs=0.02)
     assert sent == {(0,) * len(H2.motors)}  # not a single pulse: nothing moved
-    faults = Faults(stuck={"M"})
-    with Emulator(H2, tmp_path / "hand", zero_drift_v=-2.5, faults=faults) as emu:
+    with Emulator(H2, tmp_path / "hand", zero_drift_v=-2.5) as emu:
         r = run("calibrate", "check", "--port", str(emu.link), "--json", cwd=tmp_path)
     assert r.returncode == 1, r.stderr
     data = json.loads(r.stdout)
     assert data["ok"] is False
     assert data["sensors"]["I"]["status"] == "dead"
     assert "unpowered, unplugged or shorted" in data["sensors"]["I"]["problem"]
-    assert data["sensors"]["M"]["status"] == "dead"  # 0 V and stuck: dead is said first
+    assert {s["status"] for s in data["sensors"].values()} == {"dead"}
     assert len(data["problems"]) == 4
-    # 0.2 V off its zero is about 1.1 A with nothing drawing current; R's input also stuck.
-    with Emulator(H2, tmp_path / "hand", zero_drift_v=0.2, faults=Faults(stuck={"R"})) as emu:
+    # 0.2 V off its zero is about 1.1 A with nothing drawing current.
+    with Emulator(H2, tmp_path / "hand", zero_drift_v=0.2) as emu:
         r = run("calibrate", "check", "--port", str(emu.link), "--json", cwd=tmp_path)
     assert r.returncode == 1
     data = json.loads(r.stdout)
     statuses = {m: s["status"] for m, s in data["sensors"].items()}
-    assert statuses == {"I": "offset", "M": "offset", "R": "stuck", "P": "offset"}
+    assert statuses == {"I": "offset", "M": "offset", "R": "offset", "P": "offset"}
     assert data["sensors"]["I"]["amps"] == pytest.approx(0.2 / 0.185, rel=0.1)
     assert not (tmp_path / "calibration").exists()
     # Once `calibrate current` measured that zero, --calibration reads through it: ok.

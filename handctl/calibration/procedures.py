@@ -72,10 +72,13 @@ so 0.5 A at rest is a wiring or supply fault, or a sensor model that is not the 
 class SensorCheck:
     """One current sensor at rest (servos unpowered): mean and spread of its ADC volts, the
     mean current (A) they give through the hand's current model, and ``status``: ``ok``,
-    ``dead`` (beyond what its servos can draw: unpowered, unplugged or shorted), ``stuck``
-    (one ADC value in every reading: a live Hall sensor's noise moves it) or ``offset``
-    (more than :data:`REST_CURRENT_LIMIT_A` with nothing drawing current); ``problem`` says
-    it in a line ('' when ok)."""
+    ``dead`` (beyond what its servos can draw: unpowered, unplugged or shorted) or
+    ``offset`` (more than :data:`REST_CURRENT_LIMIT_A` with nothing drawing current);
+    ``problem`` says it in a line ('' when ok).
+
+    A stuck input is not told from a live one here: the firmware sends the mean of the ADC
+    samples since its last reply, which at rest rounds to the same count every time on a
+    live sensor too. ``calibrate current`` tells them apart, by powering the servos."""
 
     motor: str
     volts: float
@@ -117,12 +120,6 @@ def check_hand(hand: SerialHand, *, samples: int = 25) -> tuple[list[SensorCheck
             problem = (
                 f"{where}, beyond the +-{limit:g} A its servos can draw: it is unpowered, "
                 "unplugged or shorted; check its supply, ground and output wires"
-            )
-        elif len({s.counts[j] for s in taken}) == 1:
-            status = "stuck"
-            problem = (
-                f"{where} in every one of {samples} readings: a live Hall sensor's noise "
-                "moves it, so the ADC input is stuck or not connected to the sensor"
             )
         elif abs(amps) > REST_CURRENT_LIMIT_A:
             status = "offset"
