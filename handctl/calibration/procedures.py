@@ -474,7 +474,7 @@ def threshold_summary(
     ``min_grasps`` for every sensed motor raises CalibrationError saying what the store holds,
     and how many simulated grasps were left out.
     """
-    from handctl.learn.records import is_simulated, of_this_profile
+    from handctl.learn.records import is_simulated
     from handctl.learn.store import GraspStore, default_db_path
 
     path = Path(db) if db is not None else default_db_path()
@@ -489,7 +489,7 @@ def threshold_summary(
         raise CalibrationError(f"no grasp store at {path}; {teach}")
     with GraspStore(db, create=False) as store:
         # A physical hand's grasps hold the hardware digest: tuning the simulator keeps them.
-        version = [r for r in store.grasps(hand=profile.name) if of_this_profile(profile, r)]
+        version = store.grasps_of(profile)
         where = store.path
         # What else is there, for the message when these are too few: a store taught on
         # another hand, or before this profile changed, otherwise looks simply empty.

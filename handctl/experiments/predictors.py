@@ -145,11 +145,8 @@ def _train(
 
     profile = plan.profile
     assert spec.kind and spec.hidden and spec.iterations
-    from handctl.learn.records import of_this_profile
-
     with GraspStore(db, create=False) as store:
-        # This profile version's grasps: a physical hand's hold its hardware digest.
-        records = [r for r in store.grasps(hand=profile.name) if of_this_profile(profile, r)]
+        records = store.grasps_of(profile)  # a physical hand's hold its hardware digest
     data = grasp_arrays(spec.kind, records, profile)
     train, test = data.with_role("train"), data.with_role("test")
     network.check_training_set(train, what=f"{db}: the training set for {spec.name}")

@@ -40,11 +40,14 @@ from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import IO, Any, get_args
+from typing import IO, TYPE_CHECKING, Any, get_args
 
 from handctl.errors import HandctlError
 from handctl.learn.records import GraspRecord, Role, TaughtBy
 from handctl.units import in_to_m, m_to_in
+
+if TYPE_CHECKING:
+    from handctl.profile import HandProfile
 
 SCHEMA_VERSION = 2
 """Version 2 added ``grasps.backend``; version 1 stores are migrated (see above)."""
@@ -736,6 +739,13 @@ class GraspStore:
         case-insensitively; ``digest`` is a profile digest (or a prefix of one)."""
         where, params = _where(hand=hand, digest=digest, object_id=object_id, role=role)
         return [_record(row) for row in self._select(where, params)]
+
+    def grasps_of(self, profile: HandProfile) -> list[GraspRecord]:
+        """The grasps taught with this version of ``profile``, by id: its full digest, or
+        for a physical hand's grasp its hardware digest (:func:`records.of_this_profile`)."""
+        from handctl.learn.records import of_this_profile
+
+        return [r for r in self.grasps(hand=profile.name) if of_this_profile(profile, r)]
 
     def get(self, grasp_id: int) -> GraspRecord:
         """The grasp with row id ``grasp_id``; HandctlError if there is none."""

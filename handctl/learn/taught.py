@@ -31,11 +31,10 @@ def nearest_taught(
 ) -> GraspRecord:
     """The stored grasp of this hand (this profile version, as
     :func:`~handctl.learn.records.of_this_profile` tells) nearest ``obj`` at ``height_in``."""
-    from handctl.learn.records import of_this_profile
     from handctl.learn.store import GraspStore
 
     with GraspStore(db, create=False) as store:
-        records = [r for r in store.grasps(hand=profile.name) if of_this_profile(profile, r)]
+        records = store.grasps_of(profile)
         where = store.path
     if not records:
         raise HandctlError(

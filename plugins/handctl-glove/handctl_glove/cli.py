@@ -833,13 +833,12 @@ def _targets_source(
             return dict(p.angles), list(p.active) if p.active is not None else None
 
         return by_model, f"model {Path(str(model)).name}"
-    from handctl.learn.records import of_this_profile
     from handctl.learn.store import GraspStore
 
     try:
         with GraspStore(db, create=False) as store:
             # As nearest_taught picks them: a physical hand's grasps hold the hardware digest.
-            have = any(of_this_profile(profile, r) for r in store.grasps(hand=profile.name))
+            have = bool(store.grasps_of(profile))
     except HandctlError:
         have = False
     if not have:
