@@ -84,6 +84,15 @@ def test_train_then_predict_round_trip(tmp_path: Path, model: Path) -> None:
                cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0 and "H2-CySp-13-5000" in proc.stdout
 
+    # Without --height, predict aims where grasp does for the same object (2.5 in).
+    proc = run("predict", "--model", str(model), "--object", "C22", "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    default = json.loads(proc.stdout)
+    assert default["height_in"] == 2.5 and default["motors"] == got["motors"]
+    proc = run("predict", "--model", str(model), "--csv", str(rows), "--height", "2.5",
+               cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 2 and "not both" in proc.stderr
+
 
 def test_sweep_json_cv_and_plots(tmp_path: Path, db: str) -> None:
     plots = tmp_path / "plots"

@@ -47,6 +47,10 @@ SeedOpt = Annotated[
 GuiOpt = Annotated[
     bool, typer.Option("--gui", help="Show the PyBullet window (default: headless).")
 ]
+DEFAULT_HEIGHT = "2.5"
+"""Height (in) a command that takes one object assumes when given none: 2.5 in, the taught
+height at which the ring finger joins (shared/reference/README.md), so grasp, teach, predict
+and the glove's grasp aim at the same place for the same object."""
 HeightOpt = Annotated[
     str,
     typer.Option(

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from handctl.cli.common import (
+    DEFAULT_HEIGHT,
     BaudOpt,
     DiameterOpt,
     FrictionOpt,
@@ -149,7 +150,7 @@ def emulate(
         mesh=mesh,
         mass=mass,
         friction=friction,
-        height=height or "2.5",
+        height=height or DEFAULT_HEIGHT,
     )
     spec = height_in = None
     if request is not None:

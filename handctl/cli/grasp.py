@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from handctl.cli.common import (
+    DEFAULT_HEIGHT,
     BackendOptionOpt,
     BaudOpt,
     CalibrationOpt,
@@ -74,7 +75,7 @@ def grasp(
     mesh: MeshOpt = None,
     mass: MassOpt = None,
     friction: FrictionOpt = None,
-    height: HeightOpt = "2.5",
+    height: HeightOpt = DEFAULT_HEIGHT,
     angles: Annotated[
         str | None,
         typer.Option(

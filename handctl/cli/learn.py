@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from handctl.cli.common import (
+    DEFAULT_HEIGHT,
     DiameterOpt,
     JsonOpt,
     LengthOpt,
@@ -553,7 +554,9 @@ def predict(
         str | None,
         typer.Option(
             "--height",
-            help="Object height H below the index metacarpal: inches, or with a unit (63.5mm).",
+            help="Object height H below the index metacarpal: inches, or with a unit (63.5mm). "
+            f"[default: {DEFAULT_HEIGHT}, as grasp; not with --csv, whose rows give theirs]",
+            show_default=False,
         ),
     ] = None,
     csv_path: Annotated[
@@ -594,19 +597,17 @@ def predict(
     if csv_path is None and not single:
         raise HandctlError(
             "no object given; use --object ID, --shape with --diameter/--length or --mesh "
-            "FILE.obj, with --height (or --csv FILE for many rows)"
+            "FILE.obj, and --height (or --csv FILE for many rows)"
         )
-    if csv_path is None and height is None:
-        raise HandctlError("--height is needed (inches below the index metacarpal, e.g. 2.5)")
     from handctl.objects import ObjectSpec, parse_height, resolve_object
 
     # Every object is resolved before torch is imported to read the model.
     requests: list[tuple[ObjectSpec, float]] = []
     rows = _read_rows(csv_path) if csv_path is not None else None
     if rows is None:
-        assert height is not None
         spec = resolve_object(object_id, shape=shape, diameter=diameter, length=length, mesh=mesh)
-        requests.append((spec, parse_height(height)))
+        # Where grasp would aim for the same object: it too defaults to DEFAULT_HEIGHT.
+        requests.append((spec, parse_height(height or DEFAULT_HEIGHT)))
     else:
         for row_no, row in rows:
             try:

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from handctl.cli.common import (
+    DEFAULT_HEIGHT,
     BackendOptionOpt,
     BaudOpt,
     CalibrationOpt,
@@ -111,7 +112,7 @@ def teach(
     mesh: MeshOpt = None,
     mass: MassOpt = None,
     friction: FrictionOpt = None,
-    height: HeightOpt = "2.5",
+    height: HeightOpt = DEFAULT_HEIGHT,
     seed: SeedOpt = 0,
     gui: GuiOpt = False,
     json_out: JsonOpt = False,

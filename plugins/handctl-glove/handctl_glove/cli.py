@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from handctl.cli.common import (
+    DEFAULT_HEIGHT,
     BackendOptionOpt,
     HandOpt,
     JsonOpt,
@@ -624,7 +625,9 @@ def grasp_cmd(
         str | None, typer.Option(help="Grasp network for the targets (handctl train --out).")
     ] = None,
     db: Annotated[str | None, typer.Option("--db", help="Grasp store for taught patterns.")] = None,
-    height: Annotated[str, typer.Option(help="Object height below the index knuckle.")] = "2.5",
+    height: Annotated[
+        str, typer.Option(help="Object height below the index knuckle.")
+    ] = DEFAULT_HEIGHT,
     length: Annotated[
         str | None, typer.Option(help="A recognised cylinder's length (default: the palm span).")
     ] = None,
