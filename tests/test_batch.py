@@ -274,6 +274,14 @@ def small_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
     tmp = tmp_path_factory.mktemp("batch")
     plan_path = _write(tmp, SMALL_PLAN)
     out = tmp / "small.sqlite"
+    # --limit 0 prepares only: the object is taught into the file, no trial runs.
+    prepared = cli(
+        "batch", "run", str(plan_path), "--out", str(out), "--limit", "0", "--json", cwd=tmp
+    )
+    assert prepared.returncode == 0, prepared.stderr
+    with ResultStore(out, create=False) as store:
+        taught_after_prepare = set(store.taught())
+        assert store.done_keys() == set()
     first = cli(
         "batch", "run", str(plan_path), "--out", str(out), "--limit", "2", "--json", cwd=tmp
     )
@@ -289,11 +297,16 @@ def small_run(tmp_path_factory: pytest.TempPathFactory) -> dict:
         "first": json.loads(first.stdout),
         "second": json.loads(second.stdout),
         "keys_after_first": keys_after_first,
+        "prepared": json.loads(prepared.stdout),
+        "taught_after_prepare": taught_after_prepare,
     }
 
 
 def test_interrupted_run_resumes_without_duplicates_or_losses(small_run: dict) -> None:
     first, second = small_run["first"], small_run["second"]
+    prepared = small_run["prepared"]["run"]
+    assert prepared["new_trials"] == 0 and not prepared["complete"]
+    assert small_run["taught_after_prepare"] == {("C22", 2.5)}
     assert first["run"]["trials"] == 4
     assert first["run"]["new_trials"] == 2 and not first["run"]["complete"]
     assert len(small_run["keys_after_first"]) == 2

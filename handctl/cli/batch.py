@@ -131,7 +131,7 @@ def run(
         data = batch_json(batch, store.rows())
 
     def render(console: Console) -> None:
-        _render_summary(console, data)
+        _render_summary(console, data, limit)
 
     out.result(data, render)
 
@@ -140,7 +140,8 @@ def _pct(rate: float | None) -> str:
     return "-" if rate is None else f"{100 * rate:.1f} %"
 
 
-def _render_summary(console: Console, data: dict[str, Any]) -> None:
+def _render_summary(console: Console, data: dict[str, Any], limit: int | None = None) -> None:
+    """The run's summary table; ``limit`` is the run's --limit (None for a report)."""
     from rich.table import Table
 
     r = data["run"]
@@ -167,7 +168,12 @@ def _render_summary(console: Console, data: dict[str, Any]) -> None:
         console.print(table)
     if data["skipped"]:
         console.print(f"{len(data['skipped'])} combination(s) skipped (see --json 'skipped')")
-    if not r["complete"]:
+    if not r["complete"] and limit == 0:
+        # The same command again would prepare again and run nothing.
+        console.print(
+            "[yellow]prepared, no trial run[/] (--limit 0): run without --limit to run them"
+        )
+    elif not r["complete"]:
         console.print("[yellow]not complete[/]: run the same command again to resume")
 
 
