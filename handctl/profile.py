@@ -28,6 +28,7 @@ A profile may extend another, to change a few values of a hand rather than copy 
 
     extends = "H2"          # a built-in name, or a profile .toml relative to this file
     name = "lab-h2"         # required: it is another hand
+    description = "H2 with a stiffer index"   # else H2's is kept
     [schedule]
     start_s = { P = 6.5 }   # tables merge key by key
     [[motor]]
@@ -539,8 +540,17 @@ class HandProfile(_Strict):
         motors ``teach --auto`` leaves open; a sensed motor whose sensor's default
         calibration assumes another servo than it has (its torque reads wrong until
         ``calibrate current``); a threshold on a motor without a current sensor (used only
-        if a backend reports that motor's torque itself, as a smart servo may)."""
+        if a backend reports that motor's torque itself, as a smart servo may); a file that
+        extends another and keeps its description (``profile list`` and ``show`` would call
+        the changed hand by its base's words, "source hand H2")."""
         out = [w] if (w := self.untaught_warning()) is not None else []
+        if self.source_path is not None and self.source_path.is_file():
+            own = _read_toml(self.source_path)
+            if "extends" in own and "description" not in own:
+                out.append(
+                    f"description {self.description!r} is the one of extends "
+                    f'{own["extends"]!r}; give this hand its own (description = "...")'
+                )
         for m in self.motors:
             if m.sensor is None:
                 if m.threshold_lbin is not None:

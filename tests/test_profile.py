@@ -399,6 +399,18 @@ def test_a_profile_can_extend_another_and_change_a_few_values(tmp_path: Path) ->
     r = run("profile", "show", str(child), "--json")
     assert r.returncode == 0, r.stderr
     assert "lab-h2-b" in r.stdout
+    # The description is inherited too; validate says so, and not once one is given.
+    r = run("profile", "validate", str(path), "--json")
+    assert r.returncode == 0, r.stderr
+    assert [w for w in json.loads(r.stdout)["warnings"] if "description" in w] == [
+        f"description {h2.description!r} is the one of extends 'H2'; give this hand its own "
+        '(description = "...")'
+    ]
+    path.write_text('description = "H2 with a stiffer index"\n' + path.read_text())
+    r = run("profile", "validate", str(path), "--json")
+    assert r.returncode == 0, r.stderr
+    assert not [w for w in json.loads(r.stdout)["warnings"] if "description" in w]
+    assert load_profile(path).description == "H2 with a stiffer index"
 
 
 def test_extends_errors_are_one_line(tmp_path: Path) -> None:
@@ -471,7 +483,7 @@ def test_profile_validate_warns_of_what_loads_but_is_likely_a_mistake(tmp_path: 
 
     path = tmp_path / "lab.toml"
     path.write_text(
-        'extends = "H2"\nname = "lab"\n'
+        'extends = "H2"\nname = "lab"\ndescription = "H2 with a DS3218 on the ring"\n'
         "[servos.DS3218]\nstall_torque_lbin = 20.0\nstall_current_a = 2.8\n"
         "no_load_current_a = 0.9\ntorque_lbin_per_a = 7.1\n"
         '[[motor]]\nname = "R"\nservo = "DS3218"\n'
