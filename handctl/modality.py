@@ -126,13 +126,78 @@ SAVE_WAIT_S = 0.25
 save fails with a ``save-failed`` event and the session goes on."""
 
 
+class BackendView:
+    """What a modality sees of the open hand while it runs (``ctx.backend`` in ``start``,
+    ``poll``, ``notify``, ``stop``): its name, control period and readings, read only.
+
+    The host commands the hand itself; a modality given the backend object could reach its
+    safety guard's public settings (``backend.safety.limits``, ``cutoff_nm``) and widen a
+    joint range or lift the torque cut-off for every command after. This view offers no
+    way to the guard or to ``command``: a modality moves the hand by yielding actions.
+    """
+
+    __slots__ = ("__hand",)
+
+    def __init__(self, hand: HandBackend) -> None:
+        object.__setattr__(self, "_BackendView__hand", hand)
+
+    def __setattr__(self, key: str, value: object) -> None:
+        raise AttributeError(f"the hand is read-only to a modality (cannot set {key!r})")
+
+    def __getattr__(self, key: str) -> Any:
+        # Only for names the view does not have: say what it does offer, and why.
+        raise AttributeError(
+            f"a modality reads the hand (name, control_period_s, last_reading, profile, "
+            f"has_object, contacts(), load_torques_nm()) and commands it by yielding "
+            f"actions; it has no {key!r}"
+        )
+
+    @property
+    def name(self) -> str:
+        """The backend class's name (``ctx.backend_name`` is the one it was opened by)."""
+        return self.__hand.name
+
+    @property
+    def control_period_s(self) -> float:
+        """Length of one control period (s)."""
+        return self.__hand.control_period_s
+
+    @property
+    def last_reading(self) -> HandReading:
+        """The newest reading (backend time in s, per motor command, current, torque)."""
+        return self.__hand.last_reading
+
+    @property
+    def profile(self) -> HandProfile:
+        return self.__hand.profile
+
+    @property
+    def has_object(self) -> bool:
+        """True when an object hangs in the hand (the simulated hand's string)."""
+        return self.__hand.has_object
+
+    @property
+    def emulated(self) -> bool:
+        """True for a serial hand that is ``handctl emulate`` (its torques are simulated)."""
+        return bool(getattr(self.__hand, "emulated", False))
+
+    def contacts(self) -> Mapping[str, bool] | None:
+        """Per motor: does its finger touch the object now? None if the backend cannot tell."""
+        return self.__hand.contacts()
+
+    def load_torques_nm(self) -> Mapping[str, float] | None:
+        """Per motor: true load torque at the servo (N*m), if the backend knows it."""
+        return self.__hand.load_torques_nm()
+
+
 @dataclass
 class ModalityContext:
     """What the host gives a modality when it starts.
 
-    ``backend`` is open; read it (``last_reading``, ``profile``), never command it: yield
-    actions. ``store`` is opened on first use. ``emit(kind, data)`` reports an event
-    (the host prints it). ``predict(obj, height_in)`` returns target angles for a grasp
+    ``backend`` is open; while the modality runs it is a read-only :class:`BackendView` of
+    it (``last_reading``, ``profile``), never commanded by the modality: it yields actions.
+    ``store`` is opened on first use. ``emit(kind, data)`` reports an event (the host prints
+    it). ``predict(obj, height_in)`` returns target angles for a grasp
     request without angles (a trained network, or None when no predictor was configured).
     ``backend_name`` is the name ``backend`` was opened by (``open_backend(name, ...)``:
     ``sim``, ``serial``, a plugin's); every grasp saved records it, so the simulated hand's
@@ -141,7 +206,7 @@ class ModalityContext:
     """
 
     profile: HandProfile
-    backend: HandBackend
+    backend: HandBackend | BackendView
     emit: EventSink
     store_path: str | None = None
     object: ObjectSpec | None = None
@@ -348,9 +413,12 @@ def run_modality(
     to the hand (an OSError from handctl's own backends) is one saying so.
     """
     ctx.options = resolve_options(modality, ctx.options)
+    hand = ctx.backend
+    if isinstance(hand, BackendView):
+        raise TypeError("run_modality needs the open backend itself, not a BackendView")
     report = SessionReport()
     pace = modality.realtime if realtime is None else realtime
-    period = ctx.backend.control_period_s
+    period = hand.control_period_s
     host_emit = ctx.emit
 
     def emit(kind: str, data: Mapping[str, Any]) -> None:
@@ -360,11 +428,14 @@ def run_modality(
 
     # Events the host reports (a save's new id, an undo) reach the modality too.
     ctx.emit = emit
+    # The modality reads the hand through a view with no way to its safety guard; the host
+    # commands ``hand`` itself, so a modality that swaps ctx.backend moves nothing either.
+    ctx.backend = BackendView(hand)
     failed = False
     try:
         with _blame_modality(modality):
             modality.start(ctx)
-        reading = ctx.backend.last_reading
+        reading = hand.last_reading
         next_t = time.monotonic()
         while max_periods is None or report.periods < max_periods:
             quit_now = False
@@ -384,19 +455,19 @@ def run_modality(
                     if isinstance(action, Quit):
                         quit_now = True
                         break
-                    targets = _targets(action, ctx)
+                    targets = _targets(action, ctx, hand)
                 if targets is not None:
                     pending.update(targets)
                     continue
-                with _blame_backend(ctx):
-                    _flush(pending, ctx, report)  # keep order: moves before a save or a grasp
-                    _carry_out(action, ctx, report)
-            with _blame_backend(ctx):
-                _flush(pending, ctx, report)
+                with _blame_backend(ctx, hand):
+                    _flush(pending, hand, report)  # keep order: moves before a save or a grasp
+                    _carry_out(action, ctx, hand, report)
+            with _blame_backend(ctx, hand):
+                _flush(pending, hand, report)
             if quit_now:
                 break
-            with _blame_backend(ctx):
-                reading = ctx.backend.step()
+            with _blame_backend(ctx, hand):
+                reading = hand.step()
             report.periods += 1
             if pace:
                 next_t += period
@@ -418,6 +489,8 @@ def run_modality(
             # attribute never set) must not hide that failure, which is the one to report.
             if not failed:
                 raise
+        finally:
+            ctx.backend = hand
     return report
 
 
@@ -437,20 +510,22 @@ def _blame_modality(modality: Modality) -> Iterator[None]:
         ) from exc
 
 
-def _blame_backend(ctx: ModalityContext) -> contextlib.AbstractContextManager[None]:
+def _blame_backend(
+    ctx: ModalityContext, hand: HandBackend
+) -> contextlib.AbstractContextManager[None]:
     """Within (the host sending, stepping, grasping): a plugin backend's exception names the
     backend (see :func:`handctl.plugins.backend_failures`)."""
     from handctl.plugins import backend_failures
 
-    name = ctx.backend_name or getattr(ctx.backend, "name", "")
-    return backend_failures(name, ctx.backend, "during the session")
+    name = ctx.backend_name or getattr(hand, "name", "")
+    return backend_failures(name, hand, "during the session")
 
 
 ACTIONS = (MotorCommand, OpenHand, Stop, GraspRequest, SaveGrasp, UndoSave, Say, Quit)
 _END = object()  # the end of a poll's actions (None would pass for one yielded by mistake)
 
 
-def _targets(action: Action, ctx: ModalityContext) -> dict[str, float] | None:
+def _targets(action: Action, ctx: ModalityContext, hand: HandBackend) -> dict[str, float] | None:
     """The motor targets (servo deg) a motor action asks for; None for other actions."""
     profile = ctx.profile
     if not isinstance(action, ACTIONS):
@@ -474,26 +549,28 @@ def _targets(action: Action, ctx: ModalityContext) -> dict[str, float] | None:
         return {m.name: m.rest_deg for m in profile.motors}
     if isinstance(action, Stop):
         # Asking each motor for the angle it has reached clears what was still ramping.
-        return {n: r.command_deg for n, r in ctx.backend.last_reading.motors.items()}
+        return {n: r.command_deg for n, r in hand.last_reading.motors.items()}
     return None
 
 
-def _flush(pending: dict[str, float], ctx: ModalityContext, report: SessionReport) -> None:
+def _flush(pending: dict[str, float], hand: HandBackend, report: SessionReport) -> None:
     if pending:
-        ctx.backend.command(dict(pending))
+        hand.command(dict(pending))
         report.commands += 1
         pending.clear()
 
 
-def _carry_out(action: Action, ctx: ModalityContext, report: SessionReport) -> None:
-    targets = _targets(action, ctx)
+def _carry_out(
+    action: Action, ctx: ModalityContext, hand: HandBackend, report: SessionReport
+) -> None:
+    targets = _targets(action, ctx, hand)
     if targets is not None:
-        _flush(targets, ctx, report)
+        _flush(targets, hand, report)
     elif isinstance(action, GraspRequest):
-        report.grasps.append(_grasp(action, ctx))
+        report.grasps.append(_grasp(action, ctx, hand))
     elif isinstance(action, SaveGrasp):
         try:
-            report.saved.append(_save(action, ctx))
+            report.saved.append(_save(action, ctx, hand))
         except HandctlError as exc:
             # The session outlives a save the store refused (locked by another process, the
             # object stored with other sizes): the pose is still on the hand, and the person
@@ -521,7 +598,7 @@ def _object(spec: str | ObjectSpec) -> ObjectSpec:
     return spec if isinstance(spec, ObjectSpec) else resolve_object(spec)
 
 
-def _grasp(action: GraspRequest, ctx: ModalityContext) -> GraspResult:
+def _grasp(action: GraspRequest, ctx: ModalityContext, hand: HandBackend) -> GraspResult:
     from handctl.session import grasp_on
 
     obj = _object(action.object)
@@ -534,7 +611,7 @@ def _grasp(action: GraspRequest, ctx: ModalityContext) -> GraspResult:
         angles, active = ctx.predict(obj, action.height_in)
     ctx.emit("grasp-start", {"object": obj.id, "height_in": action.height_in})
     result = grasp_on(
-        ctx.backend,
+        hand,
         ctx.profile,
         obj,
         action.height_in,
@@ -559,11 +636,11 @@ def _object_id(spec: str | ObjectSpec) -> str:
     return spec if isinstance(spec, str) else spec.id
 
 
-def _save(action: SaveGrasp, ctx: ModalityContext) -> int:
+def _save(action: SaveGrasp, ctx: ModalityContext, hand: HandBackend) -> int:
     from handctl.learn.records import GraspRecord
 
     profile = ctx.profile
-    reading = ctx.backend.last_reading
+    reading = hand.last_reading
     obj = _object(action.object)
     angles = (
         dict(action.angles)

@@ -23,6 +23,7 @@ third-party package never stops the CLI.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -150,8 +151,70 @@ def available(kind: str) -> dict[str, Any]:
 
 
 def backend_factory(name: str) -> BackendFactory:
-    """The factory of backend ``name``; HandctlError naming the allowed ones otherwise."""
-    return _lookup("backend", name)
+    """The factory of backend ``name``; HandctlError naming the allowed ones otherwise.
+
+    What it makes is checked before anyone can open it (:func:`check_guarded`): a plugin
+    backend that would let commands reach its motors around the profile's safety guard is
+    one HandctlError naming it, whoever asked for it (``open_backend``, a batch run).
+    """
+    factory = _lookup("backend", name)
+    key = name.strip().lower()
+
+    @functools.wraps(factory)
+    def guarded(profile: HandProfile, options: BackendOptions) -> HandBackend:
+        backend = factory(profile, options)
+        check_guarded(key, backend, profile)
+        return backend
+
+    return guarded
+
+
+# Where HandBackend runs the safety guard: a plugin class overriding one of these would send
+# commands (or ramp, or skip the stall watch) without it.
+GUARDED_METHODS = ("command", "step")
+
+
+def check_guarded(name: str, backend: object, profile: HandProfile) -> None:
+    """Refuse (HandctlError naming backend ``name``) a made backend whose commands could
+    reach a motor around the safety guard of ``profile``, the hand the host asked for: not a
+    :class:`~handctl.hardware.base.HandBackend`; a plugin class overriding ``command`` or
+    ``step`` (where the guard runs); or a guard other than the profile's own (a backend made
+    on another profile, with wider joint ranges or a higher torque cut-off, with calibrate
+    jog's wider ranges, or a replaced ``safety``). handctl's own classes may refine these
+    methods (the serial hand's ``open`` and ``reset`` report a silent board), and ``calibrate
+    jog`` makes its serial hand directly, not through a factory."""
+    from handctl.hardware.base import HandBackend
+    from handctl.hardware.safety import SafetyGuard
+    from handctl.units import lbin_to_nm
+
+    label = describe("backend", name=name)
+    if not isinstance(backend, HandBackend):
+        raise HandctlError(
+            f"{label}: its factory returned {type(backend).__name__}, not a "
+            "handctl.hardware.base.HandBackend (see docs/plugins.md)"
+        )
+    plugin_modules = _plugin_modules(backend)
+    for method in GUARDED_METHODS:
+        owner = next(c for c in type(backend).__mro__ if method in vars(c))
+        if owner.__module__ in plugin_modules:
+            raise HandctlError(
+                f"{label} overrides HandBackend.{method}(), where the safety guard runs: "
+                "implement _send and _step instead (docs/plugins.md, 'The safety guarantee')"
+            )
+    guard = getattr(backend, "safety", None)
+    limits = {m.name: (m.min_deg, m.max_deg) for m in profile.motors}
+    if (
+        type(guard) is not SafetyGuard
+        or guard.profile != profile
+        or guard.limits != limits
+        or guard.cutoff_nm != lbin_to_nm(profile.safety.torque_cutoff_lbin)
+        or backend.profile != profile
+    ):
+        raise HandctlError(
+            f"{label} does not guard its motors with hand {profile.name}'s safety limits "
+            "(it was made on another profile, or changed its safety guard): pass the "
+            "factory's profile to HandBackend.__init__ unchanged (docs/plugins.md)"
+        )
 
 
 def modality_class(name: str) -> Any:
@@ -178,24 +241,27 @@ def open_backend(
     handctl's own backends keep their tracebacks: an exception there is handctl's bug.
     """
     factory = backend_factory(name)
+    key = name.strip().lower()
     try:
         backend = factory(profile, options or BackendOptions())
         if before_open is not None:
             before_open(backend)
         try:
             backend.open()
+            # open() runs the plugin's _open: a guard it changed there is refused too.
+            check_guarded(key, backend, profile)
         except BaseException:
             backend.close()  # whatever the backend opened before failing (safe if nothing)
             raise
     except HandctlError:
         raise
     except Exception as exc:
-        info = next(p for p in discover("backend") if p.obj is factory)
+        info = next(p for p in discover("backend") if p.name == key)
         if _canonical(info.distribution) == HOST_DISTRIBUTION:
             raise
         # Named as a failure mid-session names it (backend_failures), by the one helper.
         raise HandctlError(
-            f"{describe('backend', factory)} failed to open: {one_line(exc)}"
+            f"{describe('backend', name=key)} failed to open: {one_line(exc)}"
         ) from exc
     return backend
 
