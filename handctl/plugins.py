@@ -113,14 +113,22 @@ def discover(kind: str) -> list[PluginInfo]:
     if kind in _cache:
         return _cache[kind]
     found: dict[str, PluginInfo] = {}
-    for ep in metadata.entry_points(group=GROUPS[kind]):
+
+    def host_first(ep: metadata.EntryPoint) -> bool:
+        # handctl's own entry points first: a third party's `sim` must not take the name of
+        # the simulated hand (sys.path order decided which came first, and a broken one left
+        # no `sim` at all); it is the one reported as the duplicate.
+        return ep.dist is None or _canonical(ep.dist.name) != HOST_DISTRIBUTION
+
+    for ep in sorted(metadata.entry_points(group=GROUPS[kind]), key=host_first):
         dist = ep.dist.name if ep.dist is not None else "?"
         version = ep.dist.version if ep.dist is not None else "?"
         if not autoload_enabled() and _canonical(dist) != HOST_DISTRIBUTION:
             continue
         info = PluginInfo(ep.name, kind, dist, version, ep.value)
         if ep.name in found:
-            # Two distributions claim one name: keep the first, report the second.
+            # Two distributions claim one name: keep the first (handctl's own, else the
+            # first on sys.path), report the second.
             info.status = f"name {ep.name!r} already taken by {found[ep.name].distribution}"
             found[f"{ep.name} ({dist})"] = info
             continue

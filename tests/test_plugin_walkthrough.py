@@ -47,6 +47,7 @@ overrides = "handctl_walk:make_overrides"
 widened = "handctl_walk:make_widened"
 jogged = "handctl_walk:make_jogged"
 junk = "handctl_walk:make_junk"
+sim = "handctl_walk:make_kinematic"
 """
 
 MODULE = '''\
@@ -310,3 +311,12 @@ def test_a_batch_trial_makes_its_backend_through_the_same_check(site, tmp_path):
         cwd=tmp_path, timeout=120,
     )  # fmt: skip
     assert "overrides HandBackend.command()" in res.stdout, res.stderr
+
+
+def test_a_third_party_backend_named_sim_does_not_take_the_simulated_hand(site, tmp_path):
+    res = run("plugins", "list", "--json", cwd=tmp_path, env=_env(site))
+    rows = [r for r in json.loads(res.stdout) if r["name"] == "sim"]
+    assert [(r["distribution"], r["status"]) for r in rows] == [
+        ("handctl", "ok"),
+        ("handctl-walk", "name 'sim' already taken by handctl"),
+    ]
