@@ -25,7 +25,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from importlib import metadata
 from typing import TYPE_CHECKING, Any
@@ -361,10 +361,23 @@ def _lookup(kind: str, name: str) -> Any:
 
 def _check_kind(kind: str, obj: Any) -> None:
     if kind == "modality":
-        from handctl.modality import Modality
+        from handctl.modality import Modality, ModalityOption
 
         if not (isinstance(obj, type) and issubclass(obj, Modality)):
             raise TypeError(f"{obj!r} is not a handctl.modality.Modality subclass")
+        # Caught here, each was a traceback when the modality ran (or was shown), not a status.
+        missing = sorted(getattr(obj, "__abstractmethods__", ()))
+        if missing:
+            raise TypeError(f"{obj.__name__} does not implement {', '.join(missing)}")
+        specs = obj.option_specs
+        if specs is not None:
+            if not isinstance(specs, Mapping):
+                raise TypeError(f"{obj.__name__}.option_specs is not a dict of ModalityOption")
+            for key, spec in specs.items():
+                if not (isinstance(key, str) and isinstance(spec, ModalityOption)):
+                    raise TypeError(
+                        f"{obj.__name__}.option_specs[{key!r}] is {spec!r}, not a ModalityOption"
+                    )
     elif not callable(obj):
         raise TypeError(f"{obj!r} is not callable (a backend factory)")
 

@@ -40,6 +40,9 @@ requires-python = ">=3.11"
 
 [project.entry-points."handctl.modalities"]
 walkmove = "handctl_walk:WalkMove"
+nopoll = "handctl_walk:NoPoll"
+badspec = "handctl_walk:BadSpec"
+strcmds = "handctl_walk:StrCommands"
 
 [project.entry-points."handctl.backends"]
 kinematic = "handctl_walk:make_kinematic"
@@ -320,3 +323,29 @@ def test_a_third_party_backend_named_sim_does_not_take_the_simulated_hand(site, 
         ("handctl", "ok"),
         ("handctl-walk", "name 'sim' already taken by handctl"),
     ]
+
+
+# -- broken plugins are listed, not tracebacks ------------------------------------------------
+def test_a_commands_that_returns_no_typer_leaves_the_cli_working(site, tmp_path):
+    res = run("plugins", "list", "--json", cwd=tmp_path, env=_env(site))
+    assert res.returncode == 0, res.stderr
+    rows = {r["name"]: r["status"] for r in json.loads(res.stdout)}
+    assert rows["strcmds"] == "commands(): TypeError: returned str, not a typer.Typer or None"
+    assert rows["walkmove"] == "ok"
+
+
+@pytest.mark.parametrize(
+    ("modality", "status"),
+    [
+        ("nopoll", "TypeError: NoPoll does not implement poll"),
+        ("badspec", "TypeError: BadSpec.option_specs['speed'] is 'fast', not a ModalityOption"),
+    ],
+)
+def test_a_modality_of_the_wrong_shape_is_listed_broken(site, tmp_path, modality, status):
+    res = run("plugins", "list", "--json", cwd=tmp_path, env=_env(site))
+    rows = {r["name"]: r["status"] for r in json.loads(res.stdout)}
+    assert rows[modality] == status
+    line = _one_line_error(
+        run("teach", "--modality", modality, "--hand", "H2", cwd=tmp_path, env=_env(site))
+    )
+    assert f"modality {modality!r} (from handctl-walk 0.2.0) is installed but broken" in line

@@ -68,6 +68,9 @@ def _mount_modalities() -> None:
         name, cls = info.name, info.obj
         try:
             sub = cls.commands()
+            if sub is not None and not isinstance(sub, typer.Typer):
+                # Mounted, it was an AttributeError traceback from every handctl command.
+                raise TypeError(f"returned {type(sub).__name__}, not a typer.Typer or None")
         except Exception as exc:  # a plugin's bug must not stop the CLI; plugins list shows it
             mark_broken("modality", name, exc, "commands()")
             continue
