@@ -356,7 +356,9 @@ def _lookup(kind: str, name: str) -> Any:
             f"{describe(kind, name=key)} is installed but broken ({info.status}); "
             f"working: {allowed}"
         )
-    raise HandctlError(f"unknown {kind} {name!r}; allowed: {allowed}")
+    # An installed plugin is "unknown" with autoload off: say why, or it looks uninstalled.
+    why = "" if autoload_enabled() else f" ({AUTOLOAD_ENV} is set: only handctl's own plugins load)"
+    raise HandctlError(f"unknown {kind} {name!r}; allowed: {allowed}{why}")
 
 
 def _check_kind(kind: str, obj: Any) -> None:

@@ -349,3 +349,12 @@ def test_a_modality_of_the_wrong_shape_is_listed_broken(site, tmp_path, modality
         run("teach", "--modality", modality, "--hand", "H2", cwd=tmp_path, env=_env(site))
     )
     assert f"modality {modality!r} (from handctl-walk 0.2.0) is installed but broken" in line
+
+
+def test_with_autoload_off_an_installed_plugin_is_unknown_and_says_why(site, tmp_path):
+    env = _env(site, HANDCTL_DISABLE_PLUGIN_AUTOLOAD="1")
+    line = _one_line_error(
+        run("teach", "--modality", "walkmove", "--hand", "H2", cwd=tmp_path, env=env)
+    )
+    assert "unknown modality 'walkmove'" in line
+    assert "HANDCTL_DISABLE_PLUGIN_AUTOLOAD is set" in line
