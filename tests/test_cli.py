@@ -209,6 +209,12 @@ BAD_INPUTS = [
      "--angles does not use a grasp store"),
     (["profile", "validate", "bad.toml"], "bad.toml: bogus: unknown key"),
     (["profile", "validate", "absent.toml"], "absent.toml does not exist"),
+    # serial line settings given to the simulated hand were silently ignored
+    (["grasp", "--object", "C22", "--protocol", "maestro", "--pace", "free"],
+     "--protocol maestro, --pace free: serial line settings, for a real hand (--backend "
+     "serial); the simulated hand has no serial line"),
+    (["grasp", "--object", "C22", "--baud", "9600"], "--baud 9600: serial line settings"),
+    (["teach", "--auto", "--object", "C22", "--pace", "free"], "--pace free: serial line"),
 ]  # fmt: skip
 
 

@@ -1085,6 +1085,10 @@ def test_glove_grasp_drives_a_serial_hand_on_its_own_port(tmp_path: Path):
         run(*base, "--backend", "serial", "--hand-port", "x", "--hand-baud", "0", cwd=tmp_path),
         "--hand-baud 0: must be a positive bit rate",
     )
+    one_line_error(
+        run(*base, "--hand-baud", "9600", cwd=tmp_path),
+        "--hand-baud 9600: serial line settings, for a real hand (--backend serial)",
+    )
     with Emulator(load_profile("H2"), tmp_path / "hand", line_timing=False) as emu:
         proc = run(*base, "--backend", "serial", "--hand-port", str(emu.link),
                    "--pace", "free", "--json", cwd=tmp_path)  # fmt: skip

@@ -296,7 +296,7 @@ def test_voice_run_at_a_terminal_says_what_it_wants_and_what_it_did(tmp_path: Pa
     import pexpect
 
     child = pexpect.spawn(
-        _handctl()[0], [*_handctl()[1:], "voice", "run", "--hand", "H2", "--pace", "free"],
+        _handctl()[0], [*_handctl()[1:], "voice", "run", "--hand", "H2"],
         env={**os.environ, "HANDCTL_DATA_DIR": str(tmp_path / "data")},
         cwd=str(tmp_path), encoding="utf-8", dimensions=(30, 120), timeout=60,
     )  # fmt: skip
@@ -333,7 +333,7 @@ def test_voice_run_stdin_confirmation_and_not_understood(tmp_path: Path) -> None
 
 
 def test_voice_run_stdin_from_a_windows_file_logs_the_commands_as_typed(tmp_path: Path) -> None:
-    done = _voice_run_stdin(tmp_path, "\ufeffClose hand.\r\n\tstop\r\n", "--pace", "free")
+    done = _voice_run_stdin(tmp_path, "\ufeffClose hand.\r\n\tstop\r\n")
     assert done.returncode == 0, done.stderr
     rows = json.loads(done.stdout)["commands"]
     logged = [(r["input"], r["command"]) for r in rows]

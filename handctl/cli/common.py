@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import math
 import signal
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -139,6 +139,10 @@ BackendOptionOpt = Annotated[
 ]
 
 
+SERIAL_DEFAULTS: dict[str, Any] = {"protocol": "firmware", "baud": 115200, "pace": "realtime"}
+"""The serial line options' defaults (--protocol, --baud, --pace), the same in every command."""
+
+
 def backend_options(
     backend: str,
     *,
@@ -151,9 +155,11 @@ def backend_options(
     pace: str,
     crc: bool = False,
     settings: list[str] | None = None,
+    names: Mapping[str, str] | None = None,
 ) -> BackendOptions:
     """The :class:`~handctl.plugins.BackendOptions` for the hand options a user gave, with
-    the ``--backend-option`` KEY=VALUEs (``settings``) on top in ``extra``."""
+    the ``--backend-option`` KEY=VALUEs (``settings``) on top in ``extra``. ``names`` gives
+    a command's own option name for ``baud`` (glove grasp: ``--hand-baud``), for messages."""
     from handctl.plugins import BackendOptions
 
     # Parsed first, so a malformed --backend-option is the error a user sees.
@@ -164,8 +170,9 @@ def backend_options(
     proto = protocol.strip().lower()
     if proto not in ("firmware", "maestro"):
         raise HandctlError(f"--protocol {protocol!r}: allowed firmware or maestro")
+    baud_name = (names or {}).get("baud", "--baud")
     if baud <= 0:
-        raise HandctlError(f"--baud {baud}: must be a positive bit rate, e.g. 115200")
+        raise HandctlError(f"{baud_name} {baud}: must be a positive bit rate, e.g. 115200")
     if crc and proto != "maestro":
         # Silently ignored, a user would think the line checked with CRC-7 as they asked.
         raise HandctlError(
@@ -179,6 +186,23 @@ def backend_options(
         )
     if backend == "sim" and (port is not None or calibration is not None):
         raise HandctlError("--port and --calibration are for a real hand (--backend serial)")
+    if backend == "sim":
+        # The simulated hand has no serial line: a user who asked for the Maestro protocol
+        # or another bit rate there would believe the grasp had tried them.
+        given = [
+            f"{name} {value}"
+            for name, value, default in (
+                ("--protocol", proto, SERIAL_DEFAULTS["protocol"]),
+                (baud_name, baud, SERIAL_DEFAULTS["baud"]),
+                ("--pace", key, SERIAL_DEFAULTS["pace"]),
+            )
+            if value != default
+        ]
+        if given:
+            raise HandctlError(
+                f"{', '.join(given)}: serial line settings, for a real hand (--backend "
+                "serial); the simulated hand has no serial line"
+            )
     return BackendOptions(
         seed=seed,
         gui=gui,

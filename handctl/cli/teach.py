@@ -197,21 +197,23 @@ def teach(
     )
 
     backend = check_backend(backend)
-    hand_options = None
-    if backend != "sim" or port is not None or calibration is not None:
-        # Only a user who names another hand leaves the default path (the simulated hand).
-        hand_options = backend_options(
-            backend,
-            settings=backend_option,
-            seed=seed,
-            gui=gui,
-            port=port,
-            protocol=protocol,
-            baud=baud,
-            calibration=calibration,
-            pace=pace,
-            crc=crc,
-        )
+    # Checked whatever the backend (serial settings given to the simulated hand are refused),
+    # but only a user who names another hand leaves the default path (the simulated hand).
+    checked = backend_options(
+        backend,
+        settings=backend_option,
+        seed=seed,
+        gui=gui,
+        port=port,
+        protocol=protocol,
+        baud=baud,
+        calibration=calibration,
+        pace=pace,
+        crc=crc,
+    )
+    hand_options = (
+        checked if backend != "sim" or port is not None or calibration is not None else None
+    )
 
     from handctl import session  # imports the simulator: only once the inputs are good
 

@@ -689,9 +689,6 @@ def grasp_cmd(
         raise HandctlError(
             "--hand-port and --hand-calibration are for a real hand (--backend serial)"
         )
-    if hand_baud <= 0:
-        # Named here: backend_options would call it --baud, which is no option of this command.
-        raise HandctlError(f"--hand-baud {hand_baud}: must be a positive bit rate, e.g. 115200")
     hand_options = backend_options(
         backend,
         seed=seed,
@@ -702,6 +699,7 @@ def grasp_cmd(
         calibration=hand_calibration,
         pace=pace,
         settings=backend_option,
+        names={"baud": "--hand-baud"},  # --baud is no option of this command
     )
     controller = check_controller(controller)
     height_in = parse_height(height)
