@@ -131,9 +131,10 @@ class BackendView:
     ``poll``, ``notify``, ``stop``): its name, control period and readings, read only.
 
     The host commands the hand itself; a modality given the backend object could reach its
-    safety guard's public settings (``backend.safety.limits``, ``cutoff_nm``) and widen a
-    joint range or lift the torque cut-off for every command after. This view offers no
-    way to the guard or to ``command``: a modality moves the hand by yielding actions.
+    safety guard (``backend.safety``) and replace it with one of wider ranges or no torque
+    cut-off for every command after (the guard's own limits are read only). This view
+    offers no way to the guard or to ``command``: a modality moves the hand by yielding
+    actions.
     """
 
     __slots__ = ("__hand",)

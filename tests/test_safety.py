@@ -56,6 +56,21 @@ def test_commands_are_clamped_to_the_motor_limits(profile: HandProfile) -> None:
     assert g.clamped  # every changed command is recorded
 
 
+def test_the_limits_and_cut_off_cannot_be_changed_once_made(profile: HandProfile) -> None:
+    """Code holding a guard (a plugin backend's) could widen a range for every command
+    after by writing to it; they are fixed when the guard is made."""
+    g = guard(profile)
+    with pytest.raises(TypeError):
+        g.limits["I"] = (0.0, 500.0)  # type: ignore[index]
+    with pytest.raises(AttributeError):
+        g.cutoff_nm = float("inf")  # type: ignore[misc]
+    periods = (reading(profile, 0.02 * k) for k in range(100))
+    for _ in range(20):
+        assert g.filter({"I": 500.0}, next(periods))["I"] <= profile.motor("I").max_deg
+    assert g.limits["I"] == (profile.motor("I").min_deg, profile.motor("I").max_deg)
+    assert g.cutoff_nm == pytest.approx(lbin_to_nm(profile.safety.torque_cutoff_lbin))
+
+
 def test_a_command_moves_at_most_one_step_per_period(profile: HandProfile) -> None:
     g = guard(profile)
     step = profile.safety.max_step_deg

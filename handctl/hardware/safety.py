@@ -25,6 +25,7 @@ from __future__ import annotations
 import statistics
 from collections import deque
 from collections.abc import Mapping
+from types import MappingProxyType
 from typing import TYPE_CHECKING
 
 from handctl.errors import CommandError
@@ -41,6 +42,16 @@ class SafetyGuard:
     STALL_FRACTION = 0.9
     """Current above this fraction of the servo's stall current counts as stalling."""
 
+    @property
+    def limits(self) -> Mapping[str, tuple[float, float]]:
+        """Per motor the angle range commands are clamped to (servo degrees); read only."""
+        return self._limits
+
+    @property
+    def cutoff_nm(self) -> float:
+        """The torque cut-off (N*m at the servo): the profile's ``torque_cutoff_lbin``."""
+        return self._cutoff_nm
+
     def __init__(
         self,
         profile: HandProfile,
@@ -53,14 +64,14 @@ class SafetyGuard:
         pulses go, with the step limit, torque cut-off and stall release all still on. The
         limits are fixed here, when the backend is made: no command can widen them."""
         self.profile = profile
-        self.limits: dict[str, tuple[float, float]] = {
-            m.name: (m.min_deg, m.max_deg) for m in profile.motors
-        }
-        """Per motor the angle range commands are clamped to (servo degrees)."""
+        limits = {m.name: (m.min_deg, m.max_deg) for m in profile.motors}
         for name, (a, b) in (jog_limits_deg or {}).items():
             m = profile.motor(name)
-            self.limits[m.name] = (min(a, b, m.min_deg), max(a, b, m.max_deg))
-        self.cutoff_nm = lbin_to_nm(profile.safety.torque_cutoff_lbin)
+            limits[m.name] = (min(a, b, m.min_deg), max(a, b, m.max_deg))
+        # Read-only from here on: code holding the guard (a plugin backend's, say) that set
+        # ``limits["I"] = (0, 500)`` would widen a joint range for every command after.
+        self._limits: Mapping[str, tuple[float, float]] = MappingProxyType(limits)
+        self._cutoff_nm = lbin_to_nm(profile.safety.torque_cutoff_lbin)
         self.released: set[str] = set()
         self.clamped: list[tuple[float, str, float, float]] = []
         """(time, motor, asked, applied) for every command the guard changed."""
