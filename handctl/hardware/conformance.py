@@ -47,9 +47,17 @@ def _reading_problems(backend: HandBackend, reading: HandReading, where: str) ->
 
 def check_backend(make: Callable[[], HandBackend], *, steps: int = 10) -> None:
     """Open a backend built by ``make()``, exercise its contract, close it; raise on breaks."""
+    from handctl.plugins import check_guarded
+
     problems: list[str] = []
     backend = make()
     profile = backend.profile
+    # What the host refuses when it opens a backend (a class overriding command or step,
+    # where the guard runs; a guard other than its profile's): told here, while writing it.
+    try:
+        check_guarded(getattr(backend, "name", type(backend).__name__), backend, profile)
+    except HandctlError as exc:
+        problems.append(str(exc))
     try:
         backend.open()
         first = backend.reset()
