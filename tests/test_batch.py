@@ -773,6 +773,20 @@ def test_a_plan_name_with_a_slash_gives_a_results_file_in_the_cwd(tmp_path: Path
         assert store.count() == 1 and store.meta()["plan"] == "runs/a b"
 
 
+def test_an_out_with_another_suffix_names_every_suffix_a_results_file_takes(
+    tmp_path: Path,
+) -> None:
+    """--out r.txt was refused as 'a results file ends in .sqlite (or .db)', which left out
+    .sqlite3, a suffix run_batch takes (docs/batch.md lists all three)."""
+    plan = _write(tmp_path, ONE_TRIAL_PLAN)
+    proc = cli("batch", "run", str(plan), "--out", "r.txt", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        "handctl: error: --out 'r.txt': a results file ends in .sqlite, .sqlite3 or .db"
+    ]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.toml"]
+
+
 def test_more_workers_than_trials_start_only_as_many_as_the_trials(tmp_path: Path) -> None:
     """--workers 6 on a one-trial plan started six worker processes (or asked Ray for six
     CPUs) for one trial."""

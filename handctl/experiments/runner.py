@@ -36,6 +36,8 @@ from handctl.objects import ObjectSpec
 from handctl.profile import HandProfile
 
 EXECUTORS = ("process", "ray")
+RESULTS_SUFFIXES = (".sqlite", ".sqlite3", ".db")
+"""What a results file (``batch run --out``) may end in, any case."""
 TRACE_EVERY = 5
 """Keep every 5th control tick of a trial's trace (10 Hz at the 50 Hz servo frame): enough
 for the report's torque and angle plots, a fifth of the size."""
@@ -622,8 +624,12 @@ def run_batch(
     if address and executor.strip().lower() != "ray":
         raise HandctlError("--address is for --executor ray; the process pool is local")
     path = Path(results)
-    if path.suffix.lower() not in (".sqlite", ".db", ".sqlite3"):
-        raise HandctlError(f"--out {str(path)!r}: a results file ends in .sqlite (or .db)")
+    if path.suffix.lower() not in RESULTS_SUFFIXES:
+        # Name every suffix taken: the message said ".sqlite (or .db)" and left out .sqlite3.
+        raise HandctlError(
+            f"--out {str(path)!r}: a results file ends in "
+            f"{', '.join(RESULTS_SUFFIXES[:-1])} or {RESULTS_SUFFIXES[-1]}"
+        )
     if not path.resolve().parent.is_dir():
         raise HandctlError(f"--out {str(path)!r}: directory {str(path.parent)!r} does not exist")
     notes: list[str] = []
