@@ -50,6 +50,7 @@ overrides = "handctl_walk:make_overrides"
 widened = "handctl_walk:make_widened"
 jogged = "handctl_walk:make_jogged"
 junk = "handctl_walk:make_junk"
+sensorless = "handctl_walk:make_sensorless"
 sim = "handctl_walk:make_kinematic"
 """
 
@@ -106,7 +107,7 @@ class StrCommands(Modality):
 
 
 class Kinematic(HandBackend):
-    """Every command reached at once; no sensors."""
+    """Every command reached at once; nothing loads a finger (idle current, no torque)."""
 
     name = "kinematic"
 
@@ -125,7 +126,20 @@ class Kinematic(HandBackend):
 
     def _step(self):
         self.t += self.control_period_s
-        return HandReading(self.t, {n: MotorReading(d) for n, d in self.angles.items()})
+        return HandReading(self.t, {m.name: self._read(m) for m in self.profile.motors})
+
+    def _read(self, m):
+        idle = self.profile.current_calibration(m.name)
+        if idle is None:
+            return MotorReading(self.angles[m.name])
+        return MotorReading(self.angles[m.name], current_a=idle.no_load_current_a, torque_nm=0.0)
+
+
+class Sensorless(Kinematic):
+    """Reads no sensor at all, on a profile whose motors have current sensors."""
+
+    def _read(self, m):
+        return MotorReading(self.angles[m.name])
 
 
 class Overrides(Kinematic):
@@ -157,6 +171,10 @@ def make_jogged(profile, options):
 
 def make_junk(profile, options):
     return object()
+
+
+def make_sensorless(profile, options):
+    return Sensorless(profile)
 '''
 
 
@@ -278,6 +296,17 @@ def test_a_backend_plugin_is_clamped_to_the_profile(site, tmp_path):
     assert res.returncode == 0, res.stderr
     (said,) = [e for e in json.loads(res.stdout)["events"] if e["event"] == "say"]
     assert said["I"] == load_profile("H2").motor("I").max_deg
+
+
+def test_a_backend_that_reads_no_torque_closes_no_sensed_motor(site, tmp_path):
+    """Leaving a sensed motor's torque out switched the cut-off off without a word (the
+    walkthrough's open hole): the index would squeeze at full force on a real hand."""
+    line = _one_line_error(_teach(site, tmp_path, "sensorless"))
+    assert line == (
+        "handctl: error: motor I has current sensor 'acs712' in profile H2, but its reading "
+        "has no torque: the torque cut-off cannot act, so it is not closed; a backend reports "
+        "current_a and torque_nm for every sensed motor (docs/plugins.md)"
+    )
 
 
 @pytest.mark.parametrize(

@@ -235,6 +235,7 @@ def test_grasp_snapshot_is_served_by_any_backend_with_a_snapshot_method(site, tm
 
     proc = run("grasp", "--hand", "H1", "--object", "C22", "--height", "2.5",
                "--backend", "dryrun", "--angles", "I=90", "--hold", "0",
+               "--controller", "open-loop",  # the event one reopens a finger touching nothing
                "--snapshot", "s.png", cwd=tmp_path, env=_env(site))  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     image = matplotlib.image.imread(tmp_path / "s.png")

@@ -145,6 +145,16 @@ class SafetyGuard:
             refused = False
             if value > last:
                 torque = self._torque(name, reading)
+                if torque is None and motor.sensor is not None:
+                    # A backend that leaves a sensed motor's torque out (a plugin that reads
+                    # no sensors) would switch the cut-off off without a word: a finger
+                    # closing on a hand would squeeze at full servo force. Refused instead.
+                    raise CommandError(
+                        f"motor {name} has current sensor {motor.sensor!r} in profile "
+                        f"{self.profile.name}, but its reading has no torque: the torque "
+                        "cut-off cannot act, so it is not closed; a backend reports "
+                        "current_a and torque_nm for every sensed motor (docs/plugins.md)"
+                    )
                 if torque is not None and torque >= self.cutoff_nm:
                     value = last
                     since = self._held_since.setdefault(name, reading.t_s)

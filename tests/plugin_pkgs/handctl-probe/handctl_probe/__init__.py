@@ -91,7 +91,9 @@ class Legacy(Modality):
 
 
 class DryRunHand(HandBackend):
-    """A hand with no hardware: every command is taken as reached, no sensors."""
+    """A hand with no hardware: every command is taken as reached, and nothing loads a
+    finger, so a sensed motor reads its servos' no-load current and no torque (the guard
+    closes no sensed motor whose torque a backend leaves out)."""
 
     name = "dryrun"
 
@@ -111,7 +113,17 @@ class DryRunHand(HandBackend):
 
     def _step(self) -> HandReading:
         self._t += self.control_period_s
-        return HandReading(self._t, {n: MotorReading(v) for n, v in self._cmd.items()})
+        motors = {}
+        for m in self.profile.motors:
+            idle = self.profile.current_calibration(m.name)
+            motors[m.name] = (
+                MotorReading(self._cmd[m.name])
+                if idle is None
+                else MotorReading(
+                    self._cmd[m.name], current_a=idle.no_load_current_a, torque_nm=0.0
+                )
+            )
+        return HandReading(self._t, motors)
 
     def snapshot(
         self, path: Path, *, width: int = 800, height: int = 600, framing: str = "auto"
