@@ -71,6 +71,20 @@ def test_the_limits_and_cut_off_cannot_be_changed_once_made(profile: HandProfile
     assert g.cutoff_nm == pytest.approx(lbin_to_nm(profile.safety.torque_cutoff_lbin))
 
 
+def test_a_sensed_motor_without_a_torque_reading_is_not_closed(profile: HandProfile) -> None:
+    """With no torque the cut-off cannot act: closing is refused, opening is not, and an
+    unsensed motor closes as before."""
+    g = guard(profile)
+    blind = HandReading(0.0, {m.name: MotorReading(m.rest_deg) for m in profile.motors})
+    sensed = next(m for m in profile.motors if m.sensor is not None)
+    with pytest.raises(CommandError, match=f"motor {sensed.name} has current sensor"):
+        g.filter({sensed.name: sensed.rest_deg + 10.0}, blind)
+    assert g.filter({sensed.name: sensed.rest_deg}, blind)[sensed.name] == sensed.rest_deg
+    unsensed = [m for m in profile.motors if m.sensor is None]
+    for m in unsensed:
+        assert g.filter({m.name: m.rest_deg + 3.0}, blind)[m.name] == m.rest_deg + 3.0
+
+
 def test_a_command_moves_at_most_one_step_per_period(profile: HandProfile) -> None:
     g = guard(profile)
     step = profile.safety.max_step_deg
