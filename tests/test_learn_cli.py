@@ -281,8 +281,9 @@ def test_predict_refuses_bad_models_and_objects(tmp_path: Path, model: Path) -> 
     proc = run("predict", "--model", str(model), "--shape", "cylinder", "--diameter", "4.2in",
                "--length", "5in", "--height", "2.5", cwd=tmp_path)  # fmt: skip
     one_line_error(proc, "exceeds H2's largest graspable")
-    proc = run("predict", "--model", str(model), "--object", "C22", cwd=tmp_path)
-    one_line_error(proc, "--height")
+    proc = run("predict", "--model", str(model), "--object", "C22", "--height", "9",
+               cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "height 9.00 in")
     rows = tmp_path / "rows.csv"
     rows.write_text("object,height\nC22,2.5\nNOPE,2.5\n")
     proc = run("predict", "--model", str(model), "--csv", str(rows), cwd=tmp_path)
