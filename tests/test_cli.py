@@ -218,6 +218,34 @@ BAD_INPUTS = [
 ]  # fmt: skip
 
 
+USAGE_ERRORS = [
+    # (argv, the whole line): the parser's own errors were a boxed block of five lines
+    (["grasp", "--bogus"],
+     "handctl: error: No such option: --bogus (Possible options: --baud, --gui) (see "
+     "'handctl grasp --help')"),
+    (["grasp", "--seed", "abc"],
+     "handctl: error: Invalid value for '--seed': Input should be a valid integer, unable to "
+     "parse string as an integer (see 'handctl grasp --help')"),
+    (["nosuch"], "handctl: error: No such command 'nosuch'. (see 'handctl --help')"),
+    (["profile", "show"],
+     "handctl: error: Missing argument 'name_or_path'. (see 'handctl profile show --help')"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("argv", "line"), USAGE_ERRORS, ids=[" ".join(a) for a, _ in USAGE_ERRORS])
+def test_a_usage_error_is_one_line_and_exit_2(workdir: Path, argv: list[str], line: str) -> None:
+    proc = run(*argv, cwd=workdir)
+    assert (proc.returncode, proc.stderr, proc.stdout) == (2, line + "\n", "")
+
+
+def test_help_version_and_a_bare_command_keep_their_exit_codes(workdir: Path) -> None:
+    assert run("--version", cwd=workdir).returncode == 0
+    helped = run("grasp", "--help", cwd=workdir)
+    assert helped.returncode == 0 and "--object" in helped.stdout
+    bare = run(cwd=workdir)  # no command: the help, and exit 2 as typer gives it
+    assert bare.returncode == 2 and "grasp" in bare.stdout + bare.stderr
+
+
 @pytest.mark.parametrize(("argv", "needle"), BAD_INPUTS, ids=[" ".join(a) for a, _ in BAD_INPUTS])
 def test_bad_input_gives_one_line_and_exit_2(workdir: Path, argv: list[str], needle: str) -> None:
     before = sorted(p.name for p in workdir.iterdir())

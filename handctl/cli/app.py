@@ -3,7 +3,8 @@
 Commands are thin: they parse and check their inputs, call one library function and print
 through :class:`~handctl.cli.output.Output`. A :class:`~handctl.errors.HandctlError` becomes
 one line ``handctl: error: <message>`` on stderr and exit code 2 (a traceback only with
-``HANDCTL_DEBUG=1``); usage errors keep typer's own message and exit code 2. Heavy modules
+``HANDCTL_DEBUG=1``), and so does a usage error (an unknown option, a value of the wrong
+type), with the command's ``--help`` named. Heavy modules
 (pybullet, matplotlib, torch) are imported inside the commands that need them.
 """
 
@@ -137,15 +138,53 @@ def _root(
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """Console entry point: run the app, mapping HandctlError to one line and exit 2."""
+    """Console entry point: run the app, mapping HandctlError and the parser's usage errors
+    (an unknown option, ``--seed abc``, a missing argument) to one line and exit 2."""
+    debug = os.environ.get("HANDCTL_DEBUG") == "1"
     try:
-        app(args=None if argv is None else list(argv), prog_name="handctl")
+        # Not standalone: typer would print a usage error as a boxed block of five lines;
+        # here it is one line like every other bad input. typer.Exit comes back as a code.
+        status = app(
+            args=None if argv is None else list(argv), prog_name="handctl", standalone_mode=False
+        )
     except HandctlError as exc:
-        if os.environ.get("HANDCTL_DEBUG") == "1":
+        if debug:
             raise
-        message = " ".join(str(exc).split())  # one line, whatever the message held
-        sys.stderr.write(f"handctl: error: {message}\n")
+        sys.stderr.write(f"handctl: error: {_one_line(str(exc))}\n")
         sys.exit(exc.exit_code)
+    except typer.Abort:
+        sys.stderr.write("Aborted!\n")  # a prompt ended by Ctrl-C or Ctrl-D, as typer says
+        sys.exit(1)
+    except _USAGE_ERRORS as exc:
+        if debug:
+            raise
+        ctx = getattr(exc, "ctx", None)
+        if type(exc).__name__ != "NoArgsIsHelpError":  # that one has printed the help
+            message = _one_line(getattr(exc, "format_message", exc.__str__)())
+            if ctx is not None:  # a usage error: where to read what is allowed
+                message += f" (see '{ctx.command_path} --help')"
+            sys.stderr.write(f"handctl: error: {message}\n")
+        sys.exit(getattr(exc, "exit_code", 2))
+    sys.exit(status if isinstance(status, int) else 0)
+
+
+def _one_line(text: str) -> str:
+    """``text`` on one line, whatever it held."""
+    return " ".join(text.split())
+
+
+def _usage_errors() -> tuple[type[Exception], ...]:
+    """The parser's error classes: typer's own (it carries a copy of click since 0.24,
+    under its public TyperException) and click's, for a typer that uses click itself."""
+    import click
+
+    found: tuple[type[Exception], ...] = (click.ClickException,)
+    if isinstance(getattr(typer, "TyperException", None), type):
+        found += (typer.TyperException,)
+    return found
+
+
+_USAGE_ERRORS = _usage_errors()
 
 
 if __name__ == "__main__":
