@@ -46,6 +46,10 @@ least-cost rule, the test set decoded once with it (the quiet and noisy conditio
 processes). ``python benchmarks/bench_voice.py --only denoise`` runs just that part and its
 unadapted baseline (the baseline's decodes come from the cache).
 
+Own voice in the room through the enhancement, also in the same run: the ``own_voice_room_*``
+protocol with ``voice adapt --denoise`` transforms and ``--denoise --mllr`` decodes
+(``--only own-denoise`` runs just that part and the unadapted baseline).
+
 Aim: 0 false commands with at least 90 % first-try recognition.
 """
 
@@ -209,35 +213,29 @@ OWN_VOICE_RENDITIONS = (2, 3)
 pitches); the first two renditions (the two speeds), never adapted on, are then the tries."""
 
 
-def own_voice(
-    ids: Sequence[str],
-    synth: C.Synthesizer,
-    commands: Sequence[Any],
+def _own_voice_run(
+    test: bool,
     workdir: Path,
+    prefix: str,
     *,
-    in_the_room: bool = False,
-    readings: Sequence[int] = OWN_VOICE_RENDITIONS,
-    bias_only: bool = False,
-    prefix: str | None = None,
-) -> tuple[dict[str, Any], list[E.Condition]]:
-    """Every speaker adapts the recogniser to their own voice, as docs/voice.md tells a user
-    to: a transform fitted on their own reading of every command (renditions 2 and 3,
-    quiet), then their tries are renditions 0 and 1 (at most two attempts), quiet and noisy.
-    ``in_the_room``: the transform is fitted on the same readings quiet and with the noisy
-    condition's background as well (recorded where the hand is used, in quiet and in noise;
-    the noise of a reading is not that of any try, see evaluate.condition_files).
-    ``readings`` (a subset of the two) adapts on less speech; ``bias_only`` fits shifts only
-    (``voice adapt --bias-only``).
-    The threshold and confirm threshold are chosen on the development speakers doing the
-    same, then the test speakers are decoded once: (figures, test conditions)."""
+    in_the_room: bool,
+    readings: Sequence[int],
+    bias_only: bool,
+    denoise: bool,
+) -> list[E.Condition]:
+    """Every speaker of the development (``test`` False) or test set fits a transform on
+    their own ``readings`` and decodes their tries with it (see :func:`own_voice`); module
+    level so that :func:`own_voice` can run the two sets in two processes."""
     from handctl_voice.adapt import Sample, fit_mllr
 
-    if prefix is None:
-        prefix = "own_voice_room_" if in_the_room else "own_voice_"
-    if not set(readings) <= set(OWN_VOICE_RENDITIONS):
-        raise ValueError(f"readings {readings} must be among {OWN_VOICE_RENDITIONS}")
+    ids = list(catalog())
+    synth = C.Synthesizer()
+    commands = C.command_set(ids, HEIGHTS_IN, N_GRASPS, seed=1)
+    speakers, oog = (
+        (C.TEST_SPEAKERS, C.TEST_OUT_OF_GRAMMAR) if test else (C.DEV_SPEAKERS, C.DEV_OUT_OF_GRAMMAR)
+    )
 
-    def recorded(sp: C.Speaker, speakers: Sequence[C.Speaker], oog: Sequence[str]) -> list[Any]:
+    def recorded(sp: C.Speaker) -> list[Any]:
         samples = [
             Sample(synth.speech(u.text, sp, C.RENDITIONS[r]), u.text)
             for u in C.utterances([sp], commands, ())
@@ -258,34 +256,76 @@ def own_voice(
             ]
         return samples
 
-    def run(speakers: Sequence[C.Speaker], oog: Sequence[str]) -> list[E.Condition]:
-        merged = [E.Condition("quiet"), E.Condition("noisy")]
-        for sp in speakers:
-            samples = recorded(sp, speakers, oog)
-            fit = fit_mllr(
-                samples, workdir / f"{prefix}{sp.name}.mllr", object_ids=ids, mult=not bias_only
+    merged = [E.Condition("quiet"), E.Condition("noisy")]
+    for sp in speakers:
+        fit = fit_mllr(
+            recorded(sp),
+            workdir / f"{prefix}{sp.name}.mllr",
+            object_ids=ids,
+            mult=not bias_only,
+            denoise=denoise,
+        )
+        rec = Recognizer(ids, mllr=fit.path, denoise=denoise)
+        for cond in merged:
+            part = E.run_condition(
+                cond.name,
+                rec,
+                synth,
+                speakers,
+                commands,
+                oog,
+                noisy=cond.name == "noisy",
+                cache=True,
+                only=lambda u, sp=sp: u.speaker == sp,
+                first_renditions=min(OWN_VOICE_RENDITIONS),
             )
-            rec = Recognizer(ids, mllr=fit.path)
-            for cond in merged:
-                part = E.run_condition(
-                    cond.name,
-                    rec,
-                    synth,
-                    speakers,
-                    commands,
-                    oog,
-                    noisy=cond.name == "noisy",
-                    cache=True,
-                    only=lambda u, sp=sp: u.speaker == sp,
-                    first_renditions=min(OWN_VOICE_RENDITIONS),
-                )
-                cond.attempts += part.attempts
-        return merged
+            cond.attempts += part.attempts
+    return merged
 
-    dev = run(C.DEV_SPEAKERS, C.DEV_OUT_OF_GRAMMAR)
+
+def own_voice(
+    workdir: Path,
+    *,
+    in_the_room: bool = False,
+    readings: Sequence[int] = OWN_VOICE_RENDITIONS,
+    bias_only: bool = False,
+    denoise: bool = False,
+    prefix: str | None = None,
+) -> tuple[dict[str, Any], list[E.Condition]]:
+    """Every speaker adapts the recogniser to their own voice, as docs/voice.md tells a user
+    to: a transform fitted on their own reading of every command (renditions 2 and 3,
+    quiet), then their tries are renditions 0 and 1 (at most two attempts), quiet and noisy.
+    ``in_the_room``: the transform is fitted on the same readings quiet and with the noisy
+    condition's background as well (recorded where the hand is used, in quiet and in noise;
+    the noise of a reading is not that of any try, see evaluate.condition_files).
+    ``readings`` (a subset of the two) adapts on less speech; ``bias_only`` fits shifts only
+    (``voice adapt --bias-only``); ``denoise`` fits the transform to the enhanced readings
+    (``voice adapt --denoise``) and decodes with ``--denoise --mllr``, the development and
+    test sets side by side in two processes (DeepFilterNet takes longer than the decodes).
+    The threshold and confirm threshold are chosen on the development speakers doing the
+    same, then the test speakers are decoded once: (figures, test conditions)."""
+    if prefix is None:
+        prefix = "own_voice_room_" if in_the_room else "own_voice_"
+    if not set(readings) <= set(OWN_VOICE_RENDITIONS):
+        raise ValueError(f"readings {readings} must be among {OWN_VOICE_RENDITIONS}")
+    options: dict[str, Any] = dict(
+        in_the_room=in_the_room, readings=tuple(readings), bias_only=bias_only, denoise=denoise
+    )
+    if denoise:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
+            jobs = [
+                pool.submit(_own_voice_run, test, workdir, prefix, **options)
+                for test in (False, True)
+            ]
+            dev, tests = (j.result() for j in jobs)
+    else:
+        dev = _own_voice_run(False, workdir, prefix, **options)
+        tests = _own_voice_run(True, workdir, prefix, **options)
     threshold = E.choose_threshold(dev)
     confirm_threshold = E.choose_confirm_threshold(dev, threshold)
-    tests = run(C.TEST_SPEAKERS, C.TEST_OUT_OF_GRAMMAR)
     figures: dict[str, Any] = {
         f"{prefix}threshold_chosen_on_dev": round(threshold, 4),
         f"{prefix}confirm_threshold_chosen_on_dev": round(confirm_threshold, 4),
@@ -294,7 +334,7 @@ def own_voice(
         **_confirm(f"{prefix}confirm_", tests, threshold, confirm_threshold),
     }
     # What a user who adapts gets without --threshold: the shipped adapted thresholds.
-    shipped = default_thresholds(adapted=True)
+    shipped = default_thresholds(adapted=True, denoised=denoise)
     figures[f"{prefix}thresholds_shipped"] = shipped
     if (round(threshold, 4), round(confirm_threshold, 4)) != shipped:
         figures.update(_figures(f"{prefix}shipped_", tests, shipped[0]))
@@ -384,6 +424,14 @@ def main(only: str | None = None) -> dict[str, Any]:
         figures.update(_confirm("confirm_", tests, DEFAULT_THRESHOLD, CONFIRM_THRESHOLD))
         figures.update(denoised(dev))
         return figures
+    if only == "own-denoise":
+        with tempfile.TemporaryDirectory(prefix="handctl-bench-own-") as tmp:
+            figures.update(
+                own_voice(
+                    Path(tmp), in_the_room=True, denoise=True, prefix="own_voice_room_denoise_"
+                )[0]
+            )
+        return figures
     figures.update(_by_kind("shipped_threshold_", tests, DEFAULT_THRESHOLD))
     # With --confirm (what a user who confirms gets): the rules at the shipped threshold, and
     # doubtful moving commands asked about from a confidence chosen on the development set.
@@ -424,22 +472,28 @@ def main(only: str | None = None) -> dict[str, Any]:
         _confirm("own_voice_baseline_confirm_", first_two, DEFAULT_THRESHOLD, CONFIRM_THRESHOLD)
     )
     with tempfile.TemporaryDirectory(prefix="handctl-bench-own-") as tmp:
-        own_figures, own_tests = own_voice(ids, synth, commands, Path(tmp))
+        own_figures, own_tests = own_voice(Path(tmp))
         figures.update(own_figures)
         runs["own"] = ([], own_tests)
-        room_figures, room_tests = own_voice(ids, synth, commands, Path(tmp), in_the_room=True)
+        room_figures, room_tests = own_voice(Path(tmp), in_the_room=True)
         figures.update(room_figures)
         runs["own_room"] = ([], room_tests)
         # Less speech: one reading of every command (about 20 s), a full transform and the
         # shift-only one `voice adapt --bias-only` fits for little speech.
         for bias_only in (False, True):
             name = "own_voice_one_reading_" + ("bias_" if bias_only else "")
-            part, part_tests = own_voice(
-                ids, synth, commands, Path(tmp), readings=(2,), bias_only=bias_only, prefix=name
-            )
+            part, part_tests = own_voice(Path(tmp), readings=(2,), bias_only=bias_only, prefix=name)
             figures.update(part)
             runs[name] = ([], part_tests)
     figures.update(denoised(dev))
+    # Own voice in the room through the enhancement: `voice adapt --denoise` on the readings
+    # quiet and noisy, then `--denoise --mllr` (the next thing docs/voice.md names for noise).
+    with tempfile.TemporaryDirectory(prefix="handctl-bench-own-") as tmp:
+        room_denoise, room_denoise_tests = own_voice(
+            Path(tmp), in_the_room=True, denoise=True, prefix="own_voice_room_denoise_"
+        )
+        figures.update(room_denoise)
+        runs["own_room_denoise"] = ([], room_denoise_tests)
     dump = os.environ.get("HANDCTL_VOICE_BENCH_DUMP")
     if dump:  # every attempt, for looking into the figures (not needed for them)
         import pickle
@@ -454,7 +508,7 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     parser.add_argument(
         "--only",
-        choices=["denoise"],
+        choices=["denoise", "own-denoise"],
         help="run only this part (and the unadapted baseline it is compared with)",
     )
     for key, value in main(parser.parse_args().only).items():

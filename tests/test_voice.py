@@ -22,6 +22,7 @@ from handctl_voice.grammar import VoiceCommand, jsgf, parse, spoken, typed_objec
 from handctl_voice.recognizer import (
     ADAPTED_CONFIRM_THRESHOLD,
     ADAPTED_THRESHOLD,
+    CONFIRM_THRESHOLD,
     DEFAULT_THRESHOLD,
     Recognizer,
     read_wav,
@@ -849,6 +850,19 @@ def test_voice_recognize_with_mllr(
     done = run("voice", "recognize", str(clean), "--mllr", str(path), "--json", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout)[0]["command"] == "open hand"
+
+
+def test_each_front_end_has_the_thresholds_chosen_for_it() -> None:
+    """--mllr with --denoise took the adapted thresholds (the pair was unmeasured); each of
+    the four recognisers now has its own pair, chosen on the development speakers."""
+    from handctl_voice.recognizer import default_thresholds
+
+    pairs = {(a, d): default_thresholds(a, d) for a in (False, True) for d in (False, True)}
+    assert len(set(pairs.values())) == 4
+    assert pairs[False, False] == (DEFAULT_THRESHOLD, CONFIRM_THRESHOLD)
+    assert pairs[True, False] == (ADAPTED_THRESHOLD, ADAPTED_CONFIRM_THRESHOLD)
+    for rule, confirm in pairs.values():
+        assert 0.0 < rule < 1.0 and 0.0 < confirm < 1.0
 
 
 def test_an_adapted_recognizer_takes_the_adapted_thresholds_unless_given_one(

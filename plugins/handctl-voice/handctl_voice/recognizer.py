@@ -103,10 +103,21 @@ DENOISE_CONFIRM_THRESHOLD = 0.5824
 (0.582361)."""
 
 
+ADAPTED_DENOISE_THRESHOLD = 0.9204
+"""The rejection threshold with both ``--mllr`` and ``--denoise`` when none is given, chosen
+as docs/voice.md tells a user in a loud room to adapt: each of the 12 development speakers
+fitted a transform (``voice adapt --denoise``) on their own reading of every command, quiet
+and with the room's noise, then tried new renditions through the denoiser; least cost over
+them (benchmarks/bench_voice.py, ``--only own-denoise``; run of 2026-12-15)."""
+ADAPTED_DENOISE_CONFIRM_THRESHOLD = 0.6374
+""":data:`CONFIRM_THRESHOLD` with ``--mllr`` and ``--denoise``, chosen in the same run."""
+
+
 def default_thresholds(adapted: bool, denoised: bool = False) -> tuple[float, float]:
     """(rejection threshold, confirm threshold) a recogniser uses when none is given:
-    ``adapted`` when it decodes with an MLLR transform, ``denoised`` with ``--denoise``
-    (an adapted one keeps the adapted thresholds: the two together were not measured)."""
+    ``adapted`` when it decodes with an MLLR transform, ``denoised`` with ``--denoise``."""
+    if adapted and denoised:
+        return ADAPTED_DENOISE_THRESHOLD, ADAPTED_DENOISE_CONFIRM_THRESHOLD
     if adapted:
         return ADAPTED_THRESHOLD, ADAPTED_CONFIRM_THRESHOLD
     if denoised:
