@@ -177,6 +177,8 @@ BAD_INPUTS = [
     (["grasp", "--object", "C22", "--mass", "3lb"], "'3lb'"),
     (["grasp", "--object", "C22", "--friction", "-0.5"], "'-0.5'"),
     (["grasp", "--object", "C22", "--hold", "-1"], "--hold -1"),
+    (["grasp", "--object", "C22", "--hold", "0", "--shake"],
+     "--shake is part of the hold test; give --hold above 0 s with it"),
     # numpy refuses negative seeds: refused up front, before a store or file is opened
     (["grasp", "--object", "C22", "--seed", "-1"], "--seed -1 must be an integer of 0 or more"),
     (["teach", "--auto", "--object", "C22", "--seed", "-1"], "--seed -1"),

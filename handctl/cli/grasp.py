@@ -222,6 +222,9 @@ def grasp(
         source = f"taught #{record.id} ({record.object_id} at {record.height_in:g} in)"
     if not math.isfinite(hold) or hold < 0:
         raise HandctlError(f"--hold {hold:g} must be a duration of 0 s or more")
+    if shake and hold == 0:
+        # The shake is part of the hold test: with none, --shake did nothing, without a word.
+        raise HandctlError("--shake is part of the hold test; give --hold above 0 s with it")
     snapshot_path = (
         None if snapshot is None else check_output_path(snapshot, (".png",), what="--snapshot")
     )
