@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 
 from handctl.errors import HandctlError
-from handctl.hardware.base import HandBackend, HandReading, MotorReading
+from handctl.hardware.base import HandReading
 from handctl.modality import Action, Modality, ModalityContext, MotorCommand, Quit, run_modality
 from handctl.profile import load_profile
 from tests.cli import run
@@ -394,40 +394,11 @@ def test_check_backend_tells_an_author_what_the_host_would_refuse():
     forwards what it gets) and was only refused once installed and opened by the host."""
     from handctl.hardware.conformance import ConformanceError, check_backend
 
-    class Mine(HandBackend):
-        name = "mine"
-
-        def _open(self):
-            self.t = 0.0
-            self.angles = {m.name: m.rest_deg for m in self.profile.motors}
-
-        def _close(self):
-            pass
-
-        def _reset(self):
-            self._open()
-
-        def _send(self, commands):
-            self.angles.update(commands)
-
-        def _step(self):
-            self.t += self.control_period_s
-            # A sensed motor reads its idle current and no load (the cut-off can act).
-            return HandReading(
-                self.t,
-                {
-                    m.name: MotorReading(self.angles[m.name])
-                    if m.sensor is None
-                    else MotorReading(self.angles[m.name], current_a=0.7, torque_nm=0.0)
-                    for m in self.profile.motors
-                },
-            )
-
-    class Logged(Mine):
+    class Logged(FakeHand):
         def command(self, targets):
             return super().command(targets)  # logs, then the guard: still an override
 
     profile = load_profile("H2")
-    check_backend(lambda: Mine(profile))  # the plain one keeps to the contract
+    check_backend(lambda: FakeHand(profile))  # the plain one keeps to the contract
     with pytest.raises(ConformanceError, match=r"overrides HandBackend\.command\(\)"):
         check_backend(lambda: Logged(profile))
