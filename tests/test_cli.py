@@ -226,8 +226,11 @@ USAGE_ERRORS = [
      "handctl: error: No such option: --bogus (Possible options: --baud, --gui) (see "
      "'handctl grasp --help')"),
     (["grasp", "--seed", "abc"],
-     "handctl: error: Invalid value for '--seed': Input should be a valid integer, unable to "
-     "parse string as an integer (see 'handctl grasp --help')"),
+     "handctl: error: Invalid value 'abc' for '--seed': Input should be a valid integer, "
+     "unable to parse string as an integer (see 'handctl grasp --help')"),
+    (["dataset", "show", "x1"],
+     "handctl: error: Invalid value 'x1' for 'grasp_id': Input should be a valid integer, "
+     "unable to parse string as an integer (see 'handctl dataset show --help')"),
     (["nosuch"], "handctl: error: No such command 'nosuch'. (see 'handctl --help')"),
     (["profile", "show"],
      "handctl: error: Missing argument 'name_or_path'. (see 'handctl profile show --help')"),

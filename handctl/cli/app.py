@@ -161,6 +161,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         ctx = getattr(exc, "ctx", None)
         if type(exc).__name__ != "NoArgsIsHelpError":  # that one has printed the help
             message = _one_line(getattr(exc, "format_message", exc.__str__)())
+            given = _bad_value(exc)
+            if given is not None:  # name the bad value, as every other bad input's line does
+                named = message.replace("Invalid value for ", f"Invalid value {given!r} for ", 1)
+                message = named if named != message else f"{message} (given {given!r})"
             if ctx is not None:  # a usage error: where to read what is allowed
                 message += f" (see '{ctx.command_path} --help')"
             sys.stderr.write(f"handctl: error: {message}\n")
@@ -171,6 +175,21 @@ def main(argv: Sequence[str] | None = None) -> None:
 def _one_line(text: str) -> str:
     """``text`` on one line, whatever it held."""
     return " ".join(text.split())
+
+
+def _bad_value(exc: BaseException) -> object | None:
+    """The value a parameter refused, when the parser kept it: typer converts through
+    pydantic, whose ValidationError (the refusal's cause) records each input."""
+    errors = getattr(exc.__cause__, "errors", None)
+    if not callable(errors):
+        return None
+    try:
+        found = errors()
+    except Exception:  # another cause with an errors attribute: no value to name
+        return None
+    if isinstance(found, list) and found and isinstance(found[0], dict):
+        return found[0].get("input")
+    return None
 
 
 def _usage_errors() -> tuple[type[Exception], ...]:
