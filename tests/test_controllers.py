@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 
 import pytest
 
@@ -556,3 +557,60 @@ def test_result_is_plain_data(profile: HandProfile) -> None:
     assert dataclasses.asdict(result.motors["I"])["stopped_by"] == "torque"
     times = [e.t for e in result.events]
     assert times == sorted(times)
+
+
+# -- review: event logic edge cases -------------------------------------------------------
+def _pure_run(
+    profile: HandProfile,
+    controller: Controller,
+    start: dict[str, float],
+    load_lbin: dict[str, tuple[float, float]],
+    *,
+    seconds: float = 30.0,
+) -> list[dict[str, float]]:
+    """Drive ``controller`` with hand-made readings, no backend: each motor's command is what
+    the controller last sent (from ``start``, deg); a sensed motor's torque is
+    ``stiffness * (command - contact)`` lb-in past its ``load_lbin[name] = (contact_deg,
+    stiffness)``, else 0. Returns the commands after every tick."""
+    cmd = {m.name: start.get(m.name, m.rest_deg) for m in profile.motors}
+
+    def reading(t: float) -> HandReading:
+        motors: dict[str, MotorReading] = {}
+        for m in profile.motors:
+            c = cmd[m.name]
+            if m.sensor is None:
+                motors[m.name] = MotorReading(c)
+                continue
+            contact, stiffness = load_lbin.get(m.name, (math.inf, 0.0))
+            torque = lbin_to_nm(stiffness * max(0.0, c - contact))
+            motors[m.name] = MotorReading(c, 0.7, torque)
+        return HandReading(t, motors)
+
+    period = 1.0 / profile.control.rate_hz
+    controller.reset(reading(0.0))
+    history = []
+    for k in range(1, round(seconds / period)):
+        cmd.update(controller.update(reading(k * period)))
+        history.append(dict(cmd))
+        if controller.done:
+            break
+    return history
+
+
+def test_event_opens_a_loaded_finger_its_plan_opens(profile: HandProfile) -> None:
+    """The overgrasp stop is for a finger closing into its object. A finger the grasp starts
+    with pressed on something (closed at 80 deg, 3 lb-in past contact at 60) and planned to
+    open to 40 deg must open: it was stopped by torque at 80 on the tick its cubic began."""
+    plan = GraspPlan.from_targets(profile, {"I": 40.0})
+    ctl = EventBasedController(profile, plan)
+    history = _pure_run(profile, ctl, {"I": 80.0}, {"I": (60.0, 0.15)})
+    start = profile.schedule.start_s["I"]
+    period = 1.0 / profile.control.rate_hz
+    # Stage 1 follows the opening cubic down to its target...
+    at_end = history[round((start + profile.schedule.t_f_s) / period)]
+    assert at_end["I"] == pytest.approx(40.0)
+    kinds = [e.kind for e in ctl.events if e.motor == "I"]
+    assert kinds[:2] == ["start", "target"]
+    # ...then stage 2 closes it onto the object again, stopping at its threshold.
+    assert ctl.outcomes()["I"]["stopped_by"] == "torque"
+    assert 60.0 < history[-1]["I"] < 80.0

@@ -531,7 +531,10 @@ class _ScheduledController(Controller):
                 self._start_moving(st, t)
                 self._event(t, st.name, "start", f"{st.open_deg:g} -> {st.target_deg:g} deg")
         if st.phase is _Phase.CUBIC:
-            if self.two_stage and confirmed:
+            # The overgrasp stop is for a finger closing into its object: one whose cubic
+            # opens (it starts pressed on something) must be let go, not frozen where it
+            # presses.
+            if self.two_stage and confirmed and st.target_deg >= st.open_deg - _EPS_DEG:
                 self._stop_by_torque(st, mr, t)
             elif t + _EPS_T >= cubic.end_s:
                 st.cmd = st.target_deg
@@ -595,9 +598,10 @@ class OpenLoopController(_ScheduledController):
 class EventBasedController(_ScheduledController):
     """The source's two-stage event-based grasp controller (its Figure 5.4).
 
-    Stage 1 (kinematic): the open-loop cubics, but a sensed motor whose torque is confirmed
-    at its threshold (see :class:`TorqueDetector`) stops where it is (``stopped_by="torque"``,
-    event ``threshold``): the finger already presses the object, going on would overgrasp.
+    Stage 1 (kinematic): the open-loop cubics, but a sensed motor closing along its cubic
+    whose torque is confirmed at its threshold (see :class:`TorqueDetector`) stops where it
+    is (``stopped_by="torque"``, event ``threshold``): the finger already presses the object,
+    going on would overgrasp. A cubic that opens a finger is followed whatever its torque.
     Readings in the first ``control.inrush_ignore_s`` after a motor starts moving are skipped.
 
     Stage 2 (torque; event ``stage`` for motor ``*`` once every cubic has ended): every active
