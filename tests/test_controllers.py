@@ -614,3 +614,64 @@ def test_event_opens_a_loaded_finger_its_plan_opens(profile: HandProfile) -> Non
     # ...then stage 2 closes it onto the object again, stopping at its threshold.
     assert ctl.outcomes()["I"]["stopped_by"] == "torque"
     assert 60.0 < history[-1]["I"] < 80.0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "a finger that gripped and then lost its object is flagged a faulty activation (the "
+        "network's false activation) when its regrip closes to the limit; changing the flag "
+        "changes the faulty counts of docs/RESULTS.md"
+    ),
+)
+def test_a_finger_that_lost_its_object_is_not_a_faulty_activation(profile: HandProfile) -> None:
+    """The index grips the object in stage 1 (torque past its threshold), then the object
+    leaves it; its regrip finds nothing and closes to the limit. It was rightly active: an
+    undergrasp at the end, not the network activating a finger that meets nothing."""
+    plan = GraspPlan.from_targets(profile, {**THUMB[profile.name], "I": 80.0})
+    hand = FakeHand(profile, contact_deg={"I": 60.0}, noise_lbin=0.1)
+    hand.open()
+
+    def remove(_: float) -> None:
+        if hand.t >= plan.stage1_end_s - 0.5:
+            hand.contact_deg["I"] = None
+
+    ctl = EventBasedController(profile, plan)
+    result = run_grasp(hand, ctl, plan, object_name="x", height_in=2.5, on_tick=remove)
+    threshold = profile.motor("I").threshold_nm
+    assert threshold is not None
+    index = result.motors["I"]
+    assert events(result, "threshold", "I") and events(result, "regrip", "I")
+    assert (index.peak_torque_nm or 0.0) >= threshold  # it did grip
+    assert not index.faulty_activation
+    assert result.faulty_activations == []
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "event-mass caps its tared thresholds at 80 % of the safety cut-off, but the guard "
+        "cuts on the untared torque: with a sensor zero drift the cut-off holds a gripping "
+        "finger below its threshold, stage 2 marches the command to max_deg and the finger is "
+        "called a faulty activation and opened; capping by the bias changes the mass rows of "
+        "docs/RESULTS.md"
+    ),
+)
+def test_event_mass_grips_a_heavy_object_on_a_drifted_sensor() -> None:
+    """+50 mV ACS712 zero drift (1.43 lb-in of apparent torque) and a 0.9 kg object: each
+    finger presses the object at the safety layer's 6 lb-in cut-off, so it grips; it must be
+    stopped there, not reopened as if it had met nothing."""
+    profile = load_profile("H2")
+    sensor = profile.sensors["acs712"]
+    drifted = {**profile.sensors, "acs712": sensor.model_copy(update={"zero_v": 2.55})}
+    hand_profile = profile.model_copy(update={"sensors": drifted})
+    plan = GraspPlan.from_targets(hand_profile, {"T1": 130.0, "I": 50.0, "M": 50.0})
+    hand = FakeHand(hand_profile, contact_deg={"I": 60.0, "M": 60.0}, noise_lbin=0.05)
+    hand.open()
+    ctl = make_controller("event-mass", hand_profile, plan, mass_kg=0.9)
+    result = run_grasp(hand, ctl, plan, object_name="x", height_in=2.5)
+    assert result.error is None
+    for name in ("I", "M"):
+        assert not result.motors[name].faulty_activation, name
+        assert result.motors[name].final_deg > 60.0, name  # still on the object
+    assert result.success
