@@ -21,8 +21,12 @@ Values are not converted between types (as in batch plans): ``"1.43"`` is not a 
 
 A profile that loads can run: besides types and ranges, loading refuses (one line naming the
 key, the value and what is allowed) a profile whose schedule and control rates let a grasp or
-a teach run outlast the grasp runner's time limit (``run_grasp``'s ``max_time_s``, 60 s), and
-motor limits outside a hobby servo's 0..180 degrees.
+a teach run outlast the grasp runner's time limit (``run_grasp``'s ``max_time_s``, 60 s),
+motor limits outside a hobby servo's 0..180 degrees, and a sensed motor the safety layer
+could not protect: a sensor calibration whose gain is far from the part's datasheet, whose
+ADC range ends below a stall, or which reads a stalled servo below ``torque_cutoff_lbin``
+(so a cut-off above what the servos can exert is refused: it would never act;
+:meth:`HandProfile.sensing_blind_spot`).
 
 A profile may extend another, to change a few values of a hand rather than copy it::
 
@@ -49,7 +53,7 @@ import os
 import tomllib
 from functools import cached_property
 from pathlib import Path
-from typing import Annotated, Any, get_args, get_origin
+from typing import Annotated, Any, Protocol, get_args, get_origin
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
@@ -62,6 +66,31 @@ NonNegative = Annotated[float, Field(ge=0)]
 
 SERVO_TRAVEL_DEG = (0.0, 180.0)
 """Where a hobby position servo can be commanded (servo degrees): a motor's limits lie inside."""
+
+STALL_FRACTION = 0.9
+"""A sensed motor whose current reads above this fraction of its servos' stall current is
+stalling: the safety layer's stall release counts from then."""
+
+SENSOR_GAIN_RATIO = (0.7, 1.4)
+"""A current calibration's sensitivity (V/A) must be within these factors of its sensor's
+datasheet ``sensitivity_v_per_a``: what ``calibrate current --known-current`` accepts when it
+fits one, and what a profile's or calibration file's calibration must keep to. A gain off by
+more reads every current that far off, and with it the torque the cut-off and the stall
+release act on."""
+
+
+class CurrentGains(Protocol):
+    """How a current reading becomes torque: a profile's :class:`CurrentCalibration` or a
+    calibration file's measured ``CurrentCal`` (volts, V/A, A, lb-in/A)."""
+
+    @property
+    def zero_v(self) -> float: ...
+    @property
+    def sensitivity_v_per_a(self) -> float: ...
+    @property
+    def no_load_current_a(self) -> float: ...
+    @property
+    def torque_lbin_per_a(self) -> float: ...
 
 
 class _Strict(BaseModel):
@@ -451,6 +480,12 @@ class HandProfile(_Strict):
                 raise ValueError(f"motor {m.name}: servo {m.servo!r} not in [servos]")
             if m.sensor is not None and m.sensor not in self.sensors:
                 raise ValueError(f"motor {m.name}: sensor {m.sensor!r} not in [sensors]")
+            if m.sensor is not None:
+                cal = self.current_calibration(m.name)
+                assert cal is not None  # a sensed motor
+                blind = self.sensing_blind_spot(m.name, cal)
+                if blind is not None:
+                    raise ValueError(f"motor {m.name}: sensor {m.sensor}'s calibration: {blind}")
             # A torque the motor cannot reach: the safety layer stops it at the cut-off, and
             # its servos stall below their stall torque, so the controller would close it to
             # its limit every time and report a faulty activation.
@@ -590,6 +625,53 @@ class HandProfile(_Strict):
         if m.servos == 1:
             return cal
         return cal.model_copy(update={"no_load_current_a": cal.no_load_current_a * m.servos})
+
+    def sensing_blind_spot(self, name: str, cal: CurrentGains) -> str | None:
+        """Why, with current calibration ``cal``, the torque cut-off or the stall release
+        could never act on sensed motor ``name``; None when both can.
+
+        The safety layer sees a motor only through this calibration: it reads the sensor's
+        volts as amps (``(v - zero_v) / sensitivity_v_per_a``, the stall release compares
+        those with :data:`STALL_FRACTION` of the servos' stall current) and amps as torque
+        (``(amps - no_load_current_a) * torque_lbin_per_a``, the cut-off compares that with
+        ``safety.torque_cutoff_lbin``). A calibration whose gain is far from the datasheet's,
+        whose ADC range ends below a stall, or which reads a stalled servo below the cut-off
+        leaves a finger squeezing at full servo force with nothing to stop it.
+        """
+        m = self.motor(name)
+        assert m.sensor is not None
+        part = self.sensors[m.sensor]
+        ratio = cal.sensitivity_v_per_a / part.sensitivity_v_per_a
+        lo, hi = SENSOR_GAIN_RATIO
+        if not lo <= ratio <= hi:
+            return (
+                f"sensitivity_v_per_a {cal.sensitivity_v_per_a:g} is {ratio:.3g} times the "
+                f"{part.model}'s {part.sensitivity_v_per_a:g} V/A; allowed {lo:g} to {hi:g} "
+                "times (it would read every current, and the torque cut-off and stall "
+                "release with it, that far off)"
+            )
+        stall_a = self.servos[m.servo].stall_current_a * m.servos
+        detect_a = STALL_FRACTION * stall_a
+        top_a = (part.adc_vref_v - cal.zero_v) / cal.sensitivity_v_per_a
+        if top_a < detect_a:
+            return (
+                f"zero_v {cal.zero_v:g} reads at most {top_a:.2f} A at the ADC's "
+                f"{part.adc_vref_v:g} V, below the {detect_a:.3g} A that marks a stall of its "
+                f"servo{'s' if m.servos > 1 else ''}, so the stall release could never act; "
+                f"allowed zero_v up to {part.adc_vref_v - detect_a * cal.sensitivity_v_per_a:.3g} V"
+            )
+        cutoff = self.safety.torque_cutoff_lbin
+        stalled_lbin = (min(top_a, stall_a) - cal.no_load_current_a) * cal.torque_lbin_per_a
+        if stalled_lbin < cutoff:
+            return (
+                f"no_load_current_a {cal.no_load_current_a:g} and torque_lbin_per_a "
+                f"{cal.torque_lbin_per_a:g} read its servo{'s' if m.servos > 1 else ''} at "
+                f"stall ({min(top_a, stall_a):.3g} A) as {stalled_lbin:.3g} lb-in, below "
+                f"safety.torque_cutoff_lbin {cutoff:g}, so the cut-off could never act; "
+                "allowed: (stall current - no_load_current_a) x torque_lbin_per_a at least "
+                "the cut-off"
+            )
+        return None
 
     @property
     def D_h_m(self) -> float:

@@ -368,6 +368,13 @@ def load_calibration(name_or_path: str | Path, profile: HandProfile) -> Calibrat
                 f"{', '.join(sensed) or 'none'} (remove the entry, or give the motor a "
                 "sensor in the profile and calibrate again with --fresh)"
             )
+    for motor, gains in cal.current.items():
+        # The safety layer sees the motor only through this calibration: a hand-edited gain
+        # or zero (18.5 for 0.185 V/A) read a stalled finger as idle, and neither the torque
+        # cut-off nor the stall release ever acted on it.
+        blind = profile.sensing_blind_spot(motor, gains)
+        if blind is not None:
+            raise CalibrationError(f"{where}: current.{motor}: {blind}")
     for motor, servo in cal.servo.items():
         m = profile.motor(motor)
         for deg in (m.min_deg, m.max_deg):

@@ -36,7 +36,7 @@ from handctl.calibration.model import (
     ThresholdStat,
     in_pulse_limits,
 )
-from handctl.profile import HandProfile
+from handctl.profile import SENSOR_GAIN_RATIO, HandProfile
 from handctl.units import decimal_comma_hint, nm_to_lbin
 
 if TYPE_CHECKING:
@@ -49,7 +49,7 @@ sends whole microseconds, a Maestro quarter-microseconds, which 0.01 us holds ex
 short enough to read and edit in the file (the standard map's 1666.6666666666667 us at 105
 deg is written 1666.67)."""
 
-GAIN_FIT_RATIO = (0.7, 1.4)
+GAIN_FIT_RATIO = SENSOR_GAIN_RATIO
 """A fitted sensor gain (``--known-current``) must be within these factors of the profile's
 sensor datasheet gain. A Hall part keeps its datasheet gain to a few percent (the ACS712 5 A
 part 180..190 mV/A, ratiometric to a 5 V +-5 % supply), so this leaves room for an idle
@@ -326,6 +326,9 @@ def measure_current(
             no_load_current_a=round((idle_v - zero_v) / sens, 4),
             torque_lbin_per_a=base.calibration.torque_lbin_per_a,
         )
+        # What load_calibration refuses is not written: a file every command then refused.
+        if (blind := profile.sensing_blind_spot(name, out[name])) is not None:
+            raise CalibrationError(f"motor {name}: measured {blind}; nothing written")
         datasheet_a[name] = (idle_v - zero_v) / base.sensitivity_v_per_a
     _check_unloaded(profile, out, datasheet_a, warn)
     return out

@@ -29,6 +29,7 @@ from types import MappingProxyType
 from typing import TYPE_CHECKING
 
 from handctl.errors import CommandError
+from handctl.profile import STALL_FRACTION
 from handctl.units import lbin_to_nm
 
 if TYPE_CHECKING:
@@ -39,8 +40,10 @@ if TYPE_CHECKING:
 class SafetyGuard:
     """Clamps commands to a profile's limits and watches for stalls."""
 
-    STALL_FRACTION = 0.9
-    """Current above this fraction of the servo's stall current counts as stalling."""
+    STALL_FRACTION = STALL_FRACTION
+    """Current above this fraction of the servo's stall current counts as stalling (the
+    profile's :data:`~handctl.profile.STALL_FRACTION`, which calibrations are checked
+    against: one that cannot read it is refused at load)."""
 
     @property
     def limits(self) -> Mapping[str, tuple[float, float]]:

@@ -1,0 +1,112 @@
+"""What a user can write that switches the safety layer off without a word, and is refused.
+
+The guard (``handctl/hardware/safety.py``) sees a sensed motor only through its current
+calibration: volts to amps for the stall release, amps to torque for the cut-off. A profile
+or calibration file whose gains make a stalled finger read as idle loaded, and the finger
+then closed to its limit at full servo force on the simulated and the serial hand alike.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from handctl.calibration.model import Calibration, CurrentCal, load_calibration
+from handctl.profile import load_profile
+from tests.cli import run
+
+H2 = load_profile("H2")
+
+BLIND_PROFILES = {
+    # A sensitivity typed x100: every current reads a hundredth, a stall reads 0.02 A.
+    "sensitivity": (
+        "[sensors.acs712.calibration]\nsensitivity_v_per_a = 18.5\n",
+        "sensitivity_v_per_a 18.5 is 100 times the ACS712ELCTR-05B's 0.185 V/A; "
+        "allowed 0.7 to 1.4 times",
+    ),
+    # A torque constant typed /100: a stalled servo reads 0.1 lb-in, never the cut-off.
+    "torque constant": (
+        "[sensors.acs712.calibration]\ntorque_lbin_per_a = 0.053\n",
+        "read its servo at stall (2.5 A) as 0.0954 lb-in, below safety.torque_cutoff_lbin 6",
+    ),
+    # A zero near the supply: the ADC tops out at 0.54 A, below a stall's 2.25 A.
+    "zero": (
+        "[sensors.acs712.calibration]\nzero_v = 4.9\n",
+        "zero_v 4.9 reads at most 0.54 A at the ADC's 5 V, below the 2.25 A",
+    ),
+    # A cut-off above what an MG996R can exert (9.5 lb-in): a limit that never limits.
+    "cut-off": (
+        "[safety]\ntorque_cutoff_lbin = 50.0\n",
+        "as 9.54 lb-in, below safety.torque_cutoff_lbin 50, so the cut-off could never act",
+    ),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BLIND_PROFILES))
+def test_a_profile_whose_sensing_cannot_see_a_stall_is_refused(tmp_path: Path, case: str) -> None:
+    table, expected = BLIND_PROFILES[case]
+    path = tmp_path / "blind.toml"
+    path.write_text(f'extends = "H2"\nname = "blind"\ndescription = "{case}"\n{table}')
+    r = run("profile", "validate", str(path))
+    assert r.returncode == 2, r.stdout
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith("handctl: error: "), lines[0]
+    assert "motor I: sensor acs712's calibration: " in lines[0], lines[0]
+    assert expected in lines[0], lines[0]
+
+
+def test_a_cut_off_the_servos_can_reach_is_the_profiles_own_choice(tmp_path: Path) -> None:
+    # 9 lb-in is high (H2's is 6), but a stalled MG996R reads 9.54: the cut-off still acts.
+    path = tmp_path / "firm.toml"
+    path.write_text(
+        'extends = "H2"\nname = "firm"\ndescription = "a firm H2"\n'
+        "[safety]\ntorque_cutoff_lbin = 9.0\n"
+    )
+    r = run("profile", "validate", str(path))
+    assert r.returncode == 0, r.stderr
+    assert load_profile(path).safety.torque_cutoff_lbin == 9.0
+
+
+def _calibration_file(tmp_path: Path, motor: str, cal: CurrentCal) -> Path:
+    c = Calibration.blank(H2, "blind")
+    c.current[motor] = cal
+    return c.save(tmp_path / "blind.json")
+
+
+BLIND_CALIBRATIONS = {
+    "sensitivity": (CurrentCal(2.5, 18.5, 0.7, 5.3), "sensitivity_v_per_a 18.5 is 100 times"),
+    "torque constant": (CurrentCal(2.5, 0.185, 0.7, 0.053), "as 0.0954 lb-in, below"),
+    "no-load": (CurrentCal(2.5, 0.185, 2.4, 5.3), "no_load_current_a 2.4 and"),
+    "zero": (CurrentCal(4.9, 0.185, 0.7, 5.3), "zero_v 4.9 reads at most 0.54 A"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BLIND_CALIBRATIONS))
+def test_a_calibration_file_that_blinds_the_guard_is_refused_at_load(
+    tmp_path: Path, case: str
+) -> None:
+    cal, expected = BLIND_CALIBRATIONS[case]
+    path = _calibration_file(tmp_path, "M", cal)
+    # Refused before the port is opened: the grasp never starts on a hand it cannot protect.
+    r = run(
+        "grasp", "--hand", "H2", "--object", "C22", "--height", "2.5",
+        "--backend", "serial", "--port", str(tmp_path / "no-such-port"),
+        "--calibration", str(path), "--angles", "M=105", "--controller", "open-loop",
+    )  # fmt: skip
+    assert r.returncode == 2, r.stdout
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith(f"handctl: error: {path}: current.M: "), lines[0]
+    assert expected in lines[0], lines[0]
+    assert "no-such-port" not in lines[0]
+
+
+def test_a_measured_calibration_off_the_datasheet_still_loads(tmp_path: Path) -> None:
+    # What calibrate current writes for a real part: its gain a few percent off, zero drifted.
+    path = _calibration_file(tmp_path, "I", CurrentCal(2.46, 0.2, 0.74, 5.3))
+    assert load_calibration(path, H2).current["I"].sensitivity_v_per_a == 0.2
+    data = json.loads(path.read_text())
+    assert data["current"]["I"]["zero_v"] == 2.46
