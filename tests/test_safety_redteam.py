@@ -9,12 +9,17 @@ then closed to its limit at full servo force on the simulated and the serial han
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
 
 from handctl.calibration.model import Calibration, CurrentCal, load_calibration
+from handctl.errors import CommandError
+from handctl.hardware.base import HandReading, MotorReading
+from handctl.hardware.safety import SafetyGuard
 from handctl.profile import load_profile
+from handctl.units import lbin_to_nm
 from tests.cli import run
 
 H2 = load_profile("H2")
@@ -110,3 +115,22 @@ def test_a_measured_calibration_off_the_datasheet_still_loads(tmp_path: Path) ->
     assert load_calibration(path, H2).current["I"].sensitivity_v_per_a == 0.2
     data = json.loads(path.read_text())
     assert data["current"]["I"]["zero_v"] == 2.46
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_a_reading_with_a_non_finite_torque_is_not_closed(bad: float) -> None:
+    # NaN compares false with the cut-off and the stall current: a backend that reported it
+    # (a sensor read divided by zero) let a sensed finger close as if unloaded.
+    g = SafetyGuard(H2)
+    g.reset()
+    motors = {
+        m.name: MotorReading(m.rest_deg, bad, bad) if m.sensor else MotorReading(m.rest_deg)
+        for m in H2.motors
+    }
+    with pytest.raises(CommandError, match=r"motor I: its reading has no finite torque"):
+        g.filter({"I": 20.0}, HandReading(0.0, motors))
+    assert g.commands["I"] == H2.motor("I").rest_deg
+    # An unsensed motor closes as before.
+    t1 = H2.motor("T1").rest_deg + 10.0
+    assert g.filter({"T1": t1}, HandReading(0.02, motors)) == {"T1": t1}
+    assert g.cutoff_nm == pytest.approx(lbin_to_nm(6.0))

@@ -17,11 +17,17 @@ motor. It enforces, per motor:
   noisy torque dipped, squeezing harder each time. A controller that keeps asking
   (stage 2) is let on again once the torque has fallen;
 * stall protection: a sensed motor drawing stall-level current for longer than
-  ``safety.stall_release_s`` is released to its open angle and held there until reset.
+  ``safety.stall_release_s`` is released to its open angle and held there until reset;
+* a sensed motor whose reading has no torque, or a non-finite one (NaN compares false with
+  the cut-off), is not closed: neither the cut-off nor the median could act on it.
+
+What the guard cannot check is whether a reading is true: the current calibration that
+makes it is checked when it loads (``HandProfile.sensing_blind_spot``).
 """
 
 from __future__ import annotations
 
+import math
 import statistics
 from collections import deque
 from collections.abc import Mapping
@@ -148,6 +154,15 @@ class SafetyGuard:
             refused = False
             if value > last:
                 torque = self._torque(name, reading)
+                mr = reading.motors.get(name)
+                if mr is not None and mr.torque_nm is not None and not math.isfinite(mr.torque_nm):
+                    # NaN compares false with the cut-off (and a NaN current with the stall
+                    # current): a finger whose sensor read NaN would close as if unloaded.
+                    raise CommandError(
+                        f"motor {name}: its reading has no finite torque ({mr.torque_nm!r} "
+                        "N*m): the torque cut-off cannot act, so it is not closed; a backend "
+                        "reports finite current_a and torque_nm for every sensed motor"
+                    )
                 if torque is None and motor.sensor is not None:
                     # A backend that leaves a sensed motor's torque out (a plugin that reads
                     # no sensors) would switch the cut-off off without a word: a finger
@@ -190,7 +205,9 @@ class SafetyGuard:
         newly: set[str] = set()
         self._observed_t = reading.t_s
         for name, mr in reading.motors.items():
-            if mr.torque_nm is not None:
+            # A non-finite torque is kept out of the median (it would make it meaningless);
+            # closing on such a reading is refused in _apply.
+            if mr.torque_nm is not None and math.isfinite(mr.torque_nm):
                 self._torques.setdefault(name, deque(maxlen=3)).append(mr.torque_nm)
             if mr.current_a is None or name in self.released:
                 continue
