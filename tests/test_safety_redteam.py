@@ -134,3 +134,19 @@ def test_a_reading_with_a_non_finite_torque_is_not_closed(bad: float) -> None:
     t1 = H2.motor("T1").rest_deg + 10.0
     assert g.filter({"T1": t1}, HandReading(0.02, motors)) == {"T1": t1}
     assert g.cutoff_nm == pytest.approx(lbin_to_nm(6.0))
+
+
+@pytest.mark.parametrize("value", ["nan", "abc", "-3"])
+def test_a_sim_zero_drift_that_is_not_a_drift_is_one_line(value: str) -> None:
+    # nan went into every torque reading (the cut-off compares false with it), abc was a
+    # ValueError traceback, and -3 V put every sensor below the ADC's 0 V.
+    r = run(
+        "grasp", "--hand", "H2", "--object", "C22", "--height", "2.5",
+        "--angles", "I=105", "--backend-option", f"zero_drift_v={value}",
+    )  # fmt: skip
+    assert r.returncode == 2, r.stdout
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert lines == [
+        f"handctl: error: backend option zero_drift_v={value}: allowed a number of volts, "
+        "-2.5..2.5 (the offset of every current sensor's zero)"
+    ], r.stderr
