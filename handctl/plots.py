@@ -95,9 +95,10 @@ def _motor_title(name: str, outcome: MotorOutcome | None) -> str:
         return name
     if not outcome.active:
         return f"{name}: inactive"
-    return f"{name}: stopped by {outcome.stopped_by}" + (
-        ", undergrasp" if outcome.undergrasp else ""
-    )
+    how = ", undergrasp" if outcome.undergrasp else ""
+    if outcome.faulty_activation:
+        how = ", faulty activation"
+    return f"{name}: stopped by {outcome.stopped_by}{how}"
 
 
 def plot_trace(

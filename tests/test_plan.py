@@ -10,12 +10,6 @@ from handctl.control.runner import run_grasp
 from handctl.profile import HandProfile, load_profile
 from tests.fakes import FakeHand
 
-FAULTY_REASON = (
-    "MotorOutcome.undergrasp counts a reopened faulty activation as an undergrasp too, "
-    "against docs/RESULTS.md; the one-line fix (and not self.faulty_activation) also needs "
-    "tests/test_plots.py's 'I: stopped by limit, undergrasp' title updated, outside control/"
-)
-
 
 @pytest.fixture(scope="module", params=["H1", "H2"])
 def profile(request: pytest.FixtureRequest) -> HandProfile:
@@ -43,12 +37,7 @@ def outcome(*, active: bool, contact: bool | None, faulty: bool) -> MotorOutcome
         (False, False, False, False),  # inactive: not expected to touch
         (True, None, False, False),  # the backend cannot tell contact
         pytest.param(
-            True,
-            False,
-            True,
-            False,
-            marks=pytest.mark.xfail(strict=True, reason=FAULTY_REASON),
-            id="faulty-activation",
+            True, False, True, False, id="faulty-activation"
         ),  # closed to its limit on nothing: a faulty activation
     ],
 )
@@ -60,7 +49,6 @@ def test_undergrasp_is_an_active_finger_without_contact_but_not_a_faulty_activat
     assert motor.to_json()["undergrasp"] is undergrasp
 
 
-@pytest.mark.xfail(strict=True, reason=FAULTY_REASON)
 def test_a_reopened_faulty_finger_is_reported_once(profile: HandProfile) -> None:
     """docs/RESULTS.md: a finger closed to its limit on nothing and opened again is a faulty
     activation, "counted as that and not also as an undergrasp", in ``--json`` too."""

@@ -53,7 +53,7 @@ def test_the_panels_say_how_each_motor_ended_and_keep_their_legend_off_the_data(
     fig = trace_figure(faulty, h2, torque_unit="lbin")
     fig.canvas.draw()
     titles = [ax.get_title() for ax in fig.axes]
-    assert "I: stopped by limit, undergrasp" in titles and "M: stopped by torque" in titles
+    assert "I: stopped by limit, faulty activation" in titles and "M: stopped by torque" in titles
     assert "R: inactive" in titles and "P: inactive" in titles
     assert "H2 event grasp of C22 at H = 2.5 in" in fig.get_suptitle()
     inside = [ax for ax in fig.axes if ax.get_legend() is not None]

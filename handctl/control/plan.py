@@ -128,8 +128,10 @@ class MotorOutcome:
 
     @property
     def undergrasp(self) -> bool:
-        """An active motor whose finger touches nothing at the end."""
-        return bool(self.active and self.contact is False)
+        """An active motor whose finger touches nothing at the end, having stopped short: a
+        faulty activation (closed to its limit on nothing, opened again) is reported as that
+        and not also as an undergrasp (docs/RESULTS.md)."""
+        return bool(self.active and self.contact is False and not self.faulty_activation)
 
     def to_json(self) -> dict[str, Any]:
         def r(x: float | None, nd: int = 4) -> float | None:

@@ -371,9 +371,8 @@ def _run_on(
     data = result.to_json()
     hold = result.hold
     # A faulty activation (the finger closed to its limit on nothing, and was opened again)
-    # is counted as that, not also as an undergrasp: the finger did not stop short.
-    faulty = set(result.faulty_activations)
-    under = [n for n in result.undergrasps if n not in faulty]
+    # is counted as that, not also as an undergrasp (MotorOutcome.undergrasp says so).
+    under = result.undergrasps
     row.update(
         success=result.success,
         firm=result.firm,
