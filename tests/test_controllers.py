@@ -616,14 +616,6 @@ def test_event_opens_a_loaded_finger_its_plan_opens(profile: HandProfile) -> Non
     assert 60.0 < history[-1]["I"] < 80.0
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "a finger that gripped and then lost its object is flagged a faulty activation (the "
-        "network's false activation) when its regrip closes to the limit; changing the flag "
-        "changes the faulty counts of docs/RESULTS.md"
-    ),
-)
 def test_a_finger_that_lost_its_object_is_not_a_faulty_activation(profile: HandProfile) -> None:
     """The index grips the object in stage 1 (torque past its threshold), then the object
     leaves it; its regrip finds nothing and closes to the limit. It was rightly active: an
@@ -645,6 +637,7 @@ def test_a_finger_that_lost_its_object_is_not_a_faulty_activation(profile: HandP
     assert (index.peak_torque_nm or 0.0) >= threshold  # it did grip
     assert not index.faulty_activation
     assert result.faulty_activations == []
+    assert index.undergrasp and "I" in result.undergrasps  # active, touching nothing
 
 
 @pytest.mark.xfail(

@@ -608,7 +608,8 @@ class EventBasedController(_ScheduledController):
     sensed motor that reached its target below threshold closes by ``control.stage2_step_deg``
     per tick until its torque is confirmed at the threshold (``torque``) or its command
     reaches ``max_deg`` and stays there a few ticks without torque (``limit``, event
-    ``limit``, ``faulty_activation``: the network activated a finger that meets nothing).
+    ``limit``, ``faulty_activation``: the network activated a finger that meets nothing; a
+    finger that gripped and lost its object before is not flagged, see ``regrip``).
     With ``control.reopen_faulty`` such a motor is commanded back to its open angle (event
     ``reopen``) so it neither pushes the object nor blocks the others.
 
@@ -693,9 +694,13 @@ class EventBasedController(_ScheduledController):
         if st.limit_ticks < control.filter_samples + control.confirm_samples:
             return
         st.stopped_by = "limit"
-        st.faulty = True
+        # A finger that gripped (stopped at its threshold) and closed again after losing the
+        # object was rightly active: an undergrasp at the end, not a faulty activation (the
+        # network activating a finger that meets nothing). Either way it is reopened.
+        st.faulty = st.regrips == 0
         self._last_change_t = t
-        self._event(t, st.name, "limit", f"{st.cmd:g} deg without reaching its threshold")
+        lost = ", after losing its grip" if st.regrips else ""
+        self._event(t, st.name, "limit", f"{st.cmd:g} deg without reaching its threshold{lost}")
         if control.reopen_faulty:
             _begin_reopen(st, t)
             self._event(t, st.name, "reopen", f"{st.open_deg:g} deg")
