@@ -570,6 +570,32 @@ class HandProfile(_Strict):
             f"teach_torque_lbin (the torque to close {it} to) in the profile to teach {it}"
         )
 
+    def _idle_safety_warnings(self) -> list[str]:
+        """Safety settings that load but never act: a stall release slower than the longest
+        grasp the runner allows, a step limit wider than every motor's range."""
+        import inspect
+
+        from handctl.control.runner import run_grasp
+
+        out = []
+        # The runner's own default, as _over_time_limit reads it.
+        limit_s = float(inspect.signature(run_grasp).parameters["max_time_s"].default)
+        release = self.safety.stall_release_s
+        if release >= limit_s:
+            out.append(
+                f"safety: stall_release_s {release:g} is at least the {limit_s:g} s a grasp "
+                "may last: a stalled servo would stay powered for the whole grasp (H1 and H2 "
+                "use 0.25 s)"
+            )
+        widest = max(m.max_deg - m.min_deg for m in self.motors)
+        step = self.safety.max_step_deg
+        if step >= widest:
+            out.append(
+                f"safety: max_step_deg {step:g} is at least the widest motor range "
+                f"({widest:g} deg): one command can swing any motor end to end (H1 and H2 use 30)"
+            )
+        return out
+
     def warnings(self) -> list[str]:
         """What loads but is likely a mistake in a profile (``profile validate`` says it):
         motors ``teach --auto`` leaves open; a sensed motor whose sensor's default
@@ -577,8 +603,11 @@ class HandProfile(_Strict):
         ``calibrate current``); a threshold on a motor without a current sensor (used only
         if a backend reports that motor's torque itself, as a smart servo may); a file that
         extends another and keeps its description (``profile list`` and ``show`` would call
-        the changed hand by its base's words, "source hand H2")."""
+        the changed hand by its base's words, "source hand H2"); a safety table whose stall
+        release or step limit can never act (a user's own choice, so not refused: the torque
+        cut-off, which they back up, is checked at load)."""
         out = [w] if (w := self.untaught_warning()) is not None else []
+        out += self._idle_safety_warnings()
         if self.source_path is not None and self.source_path.is_file():
             own = _read_toml(self.source_path)
             if "extends" in own and "description" not in own:

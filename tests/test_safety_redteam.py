@@ -150,3 +150,24 @@ def test_a_sim_zero_drift_that_is_not_a_drift_is_one_line(value: str) -> None:
         f"handctl: error: backend option zero_drift_v={value}: allowed a number of volts, "
         "-2.5..2.5 (the offset of every current sensor's zero)"
     ], r.stderr
+
+
+def test_a_safety_table_whose_stall_release_and_step_limit_never_act_is_warned_of(
+    tmp_path: Path,
+) -> None:
+    # The user's own choice (loads, runs), but a slip of 25 for 0.25 s would leave a
+    # stalled servo powered for the whole grasp: profile validate says so.
+    path = tmp_path / "lax.toml"
+    path.write_text(
+        'extends = "H2"\nname = "lax"\ndescription = "lax safety"\n'
+        "[safety]\nstall_release_s = 60.0\nmax_step_deg = 180.0\n"
+    )
+    r = run("profile", "validate", str(path), "--json")
+    assert r.returncode == 0, r.stderr
+    warnings = json.loads(r.stdout)["warnings"]
+    assert warnings == [
+        "safety: stall_release_s 60 is at least the 60 s a grasp may last: a stalled servo "
+        "would stay powered for the whole grasp (H1 and H2 use 0.25 s)",
+        "safety: max_step_deg 180 is at least the widest motor range (105 deg): one command "
+        "can swing any motor end to end (H1 and H2 use 30)",
+    ], warnings
