@@ -382,7 +382,11 @@ def grasp_on(
     """
     from handctl.control.controllers import make_controller
     from handctl.control.runner import run_grasp
+    from handctl.plugins import check_guarded
 
+    # A script may hand over any open backend: one guarded by another profile (a calibrate
+    # jog hand, a hand made from a widened copy) would grasp with limits not ``profile``'s.
+    check_guarded(getattr(hand, "name", type(hand).__name__), hand, profile)
     check_graspable(profile, obj, height_in)
     shoot = _needs_snapshot(hand) if snapshot is not None else None
     plan = (

@@ -171,3 +171,22 @@ def test_a_safety_table_whose_stall_release_and_step_limit_never_act_is_warned_o
         "safety: max_step_deg 180 is at least the widest motor range (105 deg): one command "
         "can swing any motor end to end (H1 and H2 use 30)",
     ], warnings
+
+
+def test_grasp_on_refuses_a_hand_guarded_by_another_profile() -> None:
+    """A script's grasp_on(hand, profile, ...) took any open hand: one made from a copy of
+    the profile with a wider index range grasped under that guard, not the profile's."""
+    from handctl.errors import HandctlError
+    from handctl.objects import resolve_object
+    from handctl.session import grasp_on
+    from tests.fakes import FakeHand
+
+    h2 = load_profile("H2")
+    motors = [m.model_copy(update={"max_deg": 170.0}) if m.name == "I" else m for m in h2.motors]
+    hand = FakeHand(h2.model_copy(update={"motors": motors}))
+    hand.open()
+    try:
+        with pytest.raises(HandctlError, match="does not guard its motors with hand H2's"):
+            grasp_on(hand, h2, resolve_object("C22"), 2.5, targets={"I": 60.0}, controller="event")
+    finally:
+        hand.close()
