@@ -640,16 +640,6 @@ def test_a_finger_that_lost_its_object_is_not_a_faulty_activation(profile: HandP
     assert index.undergrasp and "I" in result.undergrasps  # active, touching nothing
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason=(
-        "event-mass caps its tared thresholds at 80 % of the safety cut-off, but the guard "
-        "cuts on the untared torque: with a sensor zero drift the cut-off holds a gripping "
-        "finger below its threshold, stage 2 marches the command to max_deg and the finger is "
-        "called a faulty activation and opened; capping by the bias changes the mass rows of "
-        "docs/RESULTS.md"
-    ),
-)
 def test_event_mass_grips_a_heavy_object_on_a_drifted_sensor() -> None:
     """+50 mV ACS712 zero drift (1.43 lb-in of apparent torque) and a 0.9 kg object: each
     finger presses the object at the safety layer's 6 lb-in cut-off, so it grips; it must be

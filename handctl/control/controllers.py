@@ -257,6 +257,7 @@ class _MotorState:
         "detector",
         "dirty",
         "faulty",
+        "held_ticks",
         "limit_ticks",
         "max_deg",
         "move_t",
@@ -297,6 +298,8 @@ class _MotorState:
         self.faulty = False
         self.active = False
         self.limit_ticks = 0
+        self.held_ticks = 0
+        """Stage-2 ticks in a row the safety layer has held the finger short of its command."""
         self.regrips = 0
         """How many times the finger closed again after losing its grip."""
         self.dirty = False
@@ -560,7 +563,11 @@ class _ScheduledController(Controller):
     def _goes_to_stage2(self, st: _MotorState) -> bool:
         return st.detector is not None and st.active
 
-    def _stop_by_torque(self, st: _MotorState, mr: MotorReading, t: float) -> None:
+    def _stop_by_torque(
+        self, st: _MotorState, mr: MotorReading, t: float, *, held: bool = False
+    ) -> None:
+        """Stop ``st`` where it is (``torque``): its threshold confirmed, or (``held``) the
+        safety layer holding it at the torque cut-off."""
         # Freeze where the servo was last told to be: its torque was measured heading there.
         st.cmd = float(mr.command_deg)
         st.dirty = True
@@ -570,6 +577,8 @@ class _ScheduledController(Controller):
         det = st.detector
         filtered = det.filtered_nm if det is not None else None
         detail = f"{st.cmd:.1f} deg" + ("" if filtered is None else f", {filtered:.4f} N*m")
+        if held:
+            detail += ", held at the safety cut-off below its threshold"
         self._event(t, st.name, "threshold", detail)
 
     def _begin_stage2(self, t: float) -> None:
@@ -684,13 +693,26 @@ class EventBasedController(_ScheduledController):
         if confirmed:
             self._stop_by_torque(st, mr, t)
             return
+        control = self.profile.control
+        # The safety layer holds a finger short of its command only at the torque cut-off
+        # (stage 2 asks one stage2_step_deg per tick, far inside the step limit, so the
+        # command it applied is the one asked a tick before): the finger presses the object there
+        # although its (tared, or raised) threshold was not confirmed, as with a drifted
+        # sensor's zero under event-mass. Marching the command on would end at max_deg and
+        # call a gripping finger faulty and open it; held for twice the confirmation window
+        # (the detector confirms first whenever the torque passes its threshold), it is a grip.
+        if st.cmd - float(mr.command_deg) > control.stage2_step_deg + _EPS_DEG:
+            st.held_ticks += 1
+            if st.held_ticks >= 2 * (control.filter_samples + control.confirm_samples):
+                self._stop_by_torque(st, mr, t, held=True)
+            return
+        st.held_ticks = 0
         if st.cmd < st.max_deg - _EPS_DEG:
             st.cmd = min(st.cmd + self.profile.control.stage2_step_deg, st.max_deg)
             return
         # At the limit: give the servo time to get there and the filter time to see a late
         # contact before calling the finger empty.
         st.limit_ticks += 1
-        control = self.profile.control
         if st.limit_ticks < control.filter_samples + control.confirm_samples:
             return
         st.stopped_by = "limit"
