@@ -615,8 +615,10 @@ class EventBasedController(_ScheduledController):
 
     Stage 2 (torque; event ``stage`` for motor ``*`` once every cubic has ended): every active
     sensed motor that reached its target below threshold closes by ``control.stage2_step_deg``
-    per tick until its torque is confirmed at the threshold (``torque``) or its command
-    reaches ``max_deg`` and stays there a few ticks without torque (``limit``, event
+    per tick until its torque is confirmed at the threshold (``torque``), the safety layer
+    holds it at the torque cut-off short of its command (also ``torque``: it presses the
+    object, though a raised or tared threshold could not confirm), or its command reaches
+    ``max_deg`` and stays there a few ticks without torque (``limit``, event
     ``limit``, ``faulty_activation``: the network activated a finger that meets nothing; a
     finger that gripped and lost its object before is not flagged, see ``regrip``).
     With ``control.reopen_faulty`` such a motor is commanded back to its open angle (event
