@@ -39,8 +39,8 @@ from handctl.profile import STALL_FRACTION
 from handctl.units import lbin_to_nm
 
 if TYPE_CHECKING:
-    from handctl.hardware.base import HandReading
-    from handctl.profile import HandProfile
+    from handctl.hardware.base import HandReading, MotorReading
+    from handctl.profile import HandProfile, Motor
 
 
 class SafetyGuard:
@@ -154,25 +154,7 @@ class SafetyGuard:
             refused = False
             if value > last:
                 torque = self._torque(name, reading)
-                mr = reading.motors.get(name)
-                if mr is not None and mr.torque_nm is not None and not math.isfinite(mr.torque_nm):
-                    # NaN compares false with the cut-off (and a NaN current with the stall
-                    # current): a finger whose sensor read NaN would close as if unloaded.
-                    raise CommandError(
-                        f"motor {name}: its reading has no finite torque ({mr.torque_nm!r} "
-                        "N*m): the torque cut-off cannot act, so it is not closed; a backend "
-                        "reports finite current_a and torque_nm for every sensed motor"
-                    )
-                if torque is None and motor.sensor is not None:
-                    # A backend that leaves a sensed motor's torque out (a plugin that reads
-                    # no sensors) would switch the cut-off off without a word: a finger
-                    # closing on a hand would squeeze at full servo force. Refused instead.
-                    raise CommandError(
-                        f"motor {name} has current sensor {motor.sensor!r} in profile "
-                        f"{self.profile.name}, but its reading has no torque: the torque "
-                        "cut-off cannot act, so it is not closed; a backend reports "
-                        "current_a and torque_nm for every sensed motor (docs/plugins.md)"
-                    )
+                self._check_readable(motor, reading.motors.get(name), torque)
                 if torque is not None and torque >= self.cutoff_nm:
                     value = last
                     since = self._held_since.setdefault(name, reading.t_s)
@@ -190,6 +172,27 @@ class SafetyGuard:
             applied[name] = value
             self._commands[name] = value
         return applied
+
+    def _check_readable(self, motor: Motor, mr: MotorReading | None, torque: float | None) -> None:
+        """CommandError unless the cut-off can act on closing ``motor``: a reading torque
+        that is NaN or infinite (NaN compares false with the cut-off, and a NaN current with
+        the stall current: the finger would close as if unloaded), or a sensed motor whose
+        reading has none (a backend leaving it out, a plugin that reads no sensors, would
+        switch the cut-off off without a word: the finger would squeeze at full force)."""
+        name = motor.name
+        if mr is not None and mr.torque_nm is not None and not math.isfinite(mr.torque_nm):
+            raise CommandError(
+                f"motor {name}: its reading has no finite torque ({mr.torque_nm!r} "
+                "N*m): the torque cut-off cannot act, so it is not closed; a backend "
+                "reports finite current_a and torque_nm for every sensed motor"
+            )
+        if torque is None and motor.sensor is not None:
+            raise CommandError(
+                f"motor {name} has current sensor {motor.sensor!r} in profile "
+                f"{self.profile.name}, but its reading has no torque: the torque "
+                "cut-off cannot act, so it is not closed; a backend reports "
+                "current_a and torque_nm for every sensed motor (docs/plugins.md)"
+            )
 
     def ramp(self, reading: HandReading) -> dict[str, float]:
         """Next step toward commands the step limit held back; empty when none are pending.
