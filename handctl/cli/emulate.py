@@ -33,6 +33,7 @@ from handctl.cli.common import (
 )
 from handctl.cli.output import Output
 from handctl.errors import HandctlError
+from handctl.hardware.sim import MAX_ZERO_DRIFT_V
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -40,9 +41,6 @@ if TYPE_CHECKING:
     from handctl.hardware.serial.emulator import Emulator
     from handctl.objects import ObjectSpec
     from handctl.profile import HandProfile
-
-MAX_ZERO_DRIFT_V = 2.5
-"""Largest --zero-drift either way (V): a batch plan's zero_drift_mv bound."""
 
 
 def _motor_list(text: str | None, profile: HandProfile) -> list[str]:

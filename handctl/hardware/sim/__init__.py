@@ -8,7 +8,8 @@ from typing import TYPE_CHECKING
 from handctl.errors import HandctlError
 
 MAX_ZERO_DRIFT_V = 2.5
-"""Largest ``zero_drift_v`` either way (V), as ``handctl emulate --zero-drift`` takes."""
+"""Largest ``zero_drift_v`` either way (V): half a 5 V ADC's span. ``handctl emulate
+--zero-drift`` takes the same, and a batch plan's ``zero_drift_mv`` (in mV)."""
 
 if TYPE_CHECKING:
     from handctl.hardware.sim.backend import SimHand
