@@ -402,3 +402,17 @@ def test_check_backend_tells_an_author_what_the_host_would_refuse():
     check_backend(lambda: FakeHand(profile))  # the plain one keeps to the contract
     with pytest.raises(ConformanceError, match=r"overrides HandBackend\.command\(\)"):
         check_backend(lambda: Logged(profile))
+
+
+def test_check_backend_reports_a_reading_that_leaves_a_motor_out():
+    from handctl.hardware.base import HandReading
+    from handctl.hardware.conformance import ConformanceError, check_backend
+
+    class Forgetful(FakeHand):
+        def _step(self):
+            r = super()._step()
+            return HandReading(r.t_s, {k: v for k, v in r.motors.items() if k != "T4"})
+
+    profile = load_profile("H2")
+    with pytest.raises(ConformanceError, match=r"no reading of motor\(s\) T4"):
+        check_backend(lambda: Forgetful(profile))

@@ -9,7 +9,7 @@ import pytest
 from handctl.control.controllers import Controller
 from handctl.control.plan import GraspPlan
 from handctl.control.runner import run_grasp
-from handctl.errors import CommandError
+from handctl.errors import CommandError, HandctlError
 from handctl.hardware.base import HandReading, MotorReading
 from handctl.hardware.safety import SafetyGuard
 from handctl.profile import HandProfile, load_profile
@@ -318,3 +318,46 @@ def test_a_sensed_gang_of_two_servos_is_released_at_its_own_stall_current(
         released |= g.observe(reading(ganged, t, current_a=2 * one_stall_a))
         t += period
     assert "I" in released
+
+
+class _Dropping(FakeHand):
+    """A backend whose readings leave out ``drop`` (or add ``extra``) from ``after`` on."""
+
+    def __init__(
+        self, profile: HandProfile, drop: str | None, extra: str | None, after: int
+    ) -> None:
+        super().__init__(profile, contact_deg={"I": 40.0})
+        self.drop, self.extra, self.after = drop, extra, after
+        self.steps = self.incomplete = 0
+
+    def _step(self) -> HandReading:
+        r = super()._step()
+        self.steps += 1
+        if self.steps <= self.after:
+            return r
+        self.incomplete += 1
+        motors = {k: v for k, v in r.motors.items() if k != self.drop}
+        if self.extra is not None:
+            motors[self.extra] = MotorReading(0.0)
+        return HandReading(r.t_s, motors, r.released)
+
+
+@pytest.mark.parametrize("after", [0, 5])
+def test_a_reading_without_every_motor_is_one_error_naming_it(
+    profile: HandProfile, after: int
+) -> None:
+    """A backend leaving a motor out used to hold stage 1 until the 60 s limit ("controller
+    did not finish"); now the reading it gives, at open or mid-grasp, is refused at once."""
+    drop = profile.motor_names[-1]
+    hand = _Dropping(profile, drop, None, after)
+    with pytest.raises(HandctlError, match=rf"no reading of motor\(s\) {drop} \(profile"):
+        hand.open()
+        run_grasp(hand, _Jog({"I": 30.0}, 1.0), GraspPlan.from_targets(profile, {}),
+                  object_name="x", height_in=1.0)  # fmt: skip
+    assert hand.incomplete == 1  # refused on the first incomplete reading
+
+
+def test_a_reading_of_a_motor_the_profile_lacks_is_refused(profile: HandProfile) -> None:
+    hand = _Dropping(profile, None, "X9", 0)
+    with pytest.raises(HandctlError, match=r"readings of motor\(s\) X9 not in the profile"):
+        hand.open()

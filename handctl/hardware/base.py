@@ -18,6 +18,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import TracebackType
 
+from handctl.errors import HandctlError
 from handctl.hardware.safety import SafetyGuard
 from handctl.profile import HandProfile
 
@@ -67,6 +68,7 @@ class HandBackend(ABC):
         """``jog_limits_deg``: only for ``handctl calibrate jog`` (see :class:`SafetyGuard`)."""
         self.profile = profile
         self.safety = SafetyGuard(profile, jog_limits_deg)
+        self._motor_names = frozenset(profile.motor_names)
         self._last: HandReading | None = None
         self._opened = False
 
@@ -102,7 +104,7 @@ class HandBackend(ABC):
         self._reset()
         rest = {m.name: m.rest_deg for m in self.profile.motors}
         self._send(rest)
-        self._last = self._step()
+        self._last = self._checked(self._step())
         return self._last
 
     # -- the control cycle ---------------------------------------------------------------
@@ -131,7 +133,7 @@ class HandBackend(ABC):
         pending = self.safety.ramp(self.last_reading)
         if pending:
             self._send(pending)
-        reading = self._step()
+        reading = self._checked(self._step())
         released = self.safety.observe(reading)
         if released:
             self._send({name: self.profile.motor(name).rest_deg for name in released})
@@ -139,6 +141,30 @@ class HandBackend(ABC):
             reading = HandReading(reading.t_s, reading.motors, frozenset(self.safety.released))
         self._last = reading
         return reading
+
+    def _checked(self, reading: HandReading) -> HandReading:
+        """``reading``, if it has every motor of the profile and no other; else one
+        HandctlError naming what is missing or unknown.
+
+        A controller waits for readings of every motor it drives: one left out (a plugin's
+        ``_step`` that skips a motor) held stage 1 until the runner's time limit, 60 s, and
+        ended in "did not finish", which names the controller instead of the backend.
+        """
+        got = reading.motors.keys()
+        if got == self._motor_names:
+            return reading
+        missing = [n for n in self.profile.motor_names if n not in got]
+        unknown = sorted(str(n) for n in got if n not in self._motor_names)
+        what = []
+        if missing:
+            what.append(f"no reading of motor(s) {', '.join(missing)}")
+        if unknown:
+            what.append(f"readings of motor(s) {', '.join(unknown)} not in the profile")
+        raise HandctlError(
+            f"backend {self.name!r} gave {' and '.join(what)} (profile {self.profile.name} "
+            f"has {', '.join(self.profile.motor_names)}): a backend's _step reads every "
+            "motor of its profile, by the profile's names"
+        )
 
     # -- optional capabilities (ground truth a simulator has and real hardware lacks) ------
     def contacts(self) -> Mapping[str, bool] | None:

@@ -122,6 +122,10 @@ def check_backend(make: Callable[[], HandBackend], *, steps: int = 10) -> None:
         again = backend.reset()
         if again.t_s > 2 * backend.control_period_s + 1e-9:
             problems.append(f"reset(): clock not restarted ({again.t_s} s)")
+    except HandctlError as exc:
+        # HandBackend refuses a reading that leaves a motor out (or names one the profile
+        # lacks) as it is read: the first such break ends the check, and is reported.
+        problems.append(str(exc))
     finally:
         backend.close()
         backend.close()  # closing twice must be harmless
