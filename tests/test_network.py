@@ -234,6 +234,20 @@ def test_kinds_take_their_shapes_and_inputs(h2) -> None:
         grasp_arrays("cyl", recs, h2)
 
 
+def test_grasps_of_the_hand_named_in_another_case_are_learnt_from(h2) -> None:
+    """The store selects a hand's grasps case-insensitively (a CSV imported with hand 'h2'
+    lists, exports and counts as H2's); grasp_arrays dropped them without a word, so train
+    used fewer grasps than `dataset list --hand H2` showed."""
+    import dataclasses
+
+    recs = [_record("C22", 2.5, h2), _record("S1", 1.5, h2), _record("C9", 1.0, h2)]
+    lower = [dataclasses.replace(r, hand="h2") for r in recs]
+    upper, mixed = grasp_arrays("CySp", recs, h2), grasp_arrays("CySp", lower, h2)
+    assert len(mixed) == len(upper) == 3
+    np.testing.assert_array_equal(mixed.x, upper.x)
+    assert len(grasp_arrays("CySp", [dataclasses.replace(recs[0], hand="H1")], h2)) == 0
+
+
 def test_too_small_training_set_is_refused(h2) -> None:
     data = grasp_arrays("CySp", [_record("C22", 2.5, h2)] * 5, h2)
     with pytest.raises(HandctlError, match=r"has 5 grasp.*at least 6"):

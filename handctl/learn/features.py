@@ -144,8 +144,9 @@ def _canonical_key(rec: GraspRecord, motors: Sequence[str]) -> tuple[Any, ...]:
 def grasp_arrays(kind: str, records: Sequence[GraspRecord], profile: HandProfile) -> GraspArrays:
     """The records a network of ``kind`` learns from, as arrays.
 
-    Records of another hand, or of a shape the kind does not take, are left out. A record
-    that lacks an angle for one of the profile's motors raises HandctlError naming it.
+    Records of another hand (names compared case-insensitively), or of a shape the kind
+    does not take, are left out. A record that lacks an angle for one of the profile's
+    motors raises HandctlError naming it.
 
     Rows come in a canonical order (object, height, angles), not the store's: the store
     keeps grasps in the order parallel teaching finished them, and floating-point sums over
@@ -162,7 +163,10 @@ def grasp_arrays(kind: str, records: Sequence[GraspRecord], profile: HandProfile
     roles: list[str] = []
     heights: list[float] = []
     for rec in records:
-        if rec.hand != profile.name or not accepts(kind, rec.shape):
+        # Hand names match case-insensitively, as the store selects them and
+        # records.of_this_profile compares them: a CSV imported with hand 'h2' is H2's, and
+        # was dropped here without a word after the store had handed it over.
+        if rec.hand.lower() != profile.name.lower() or not accepts(kind, rec.shape):
             continue
         missing = [m for m in motors if m not in rec.angles]
         if missing:
