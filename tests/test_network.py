@@ -359,7 +359,9 @@ class _Foreign:
     "content, message",
     [
         (b"not a model at all\n", "not a readable handctl model"),
-        ("truncated", "not a readable handctl model"),
+        # cut short, torch said "[Errno 22] Invalid argument", as if the path were wrong
+        ("truncated", "not a readable handctl model (truncated or damaged torch file)"),
+        ("truncated-tail", "not a readable handctl model (truncated or damaged torch file)"),
         ("foreign-dict", "not a handctl grasp network file"),
         ("foreign-object", "not a readable handctl model"),
         ("bad-shape", "damaged handctl model: W1"),
@@ -372,6 +374,11 @@ class _Foreign:
         ("no-ab1", "damaged handctl model (no field 'weights.ab1')"),
         ("nan-b2", "damaged handctl model: non-finite values in b2"),
         ("no-meta", "damaged handctl model (no field 'meta')"),
+        # a bfloat16 tensor (numpy has none) was a TypeError traceback
+        ("bf16-W1", "damaged handctl model: W1 is (2, 2), expected (3, 13)"),
+        # a complex one loaded, its imaginary part dropped with only a numpy warning
+        ("complex-W2", "damaged handctl model (field 'weights.W2': complex numbers"),
+        ("inverted-scaling", "damaged handctl model: scaling minima above maxima"),
     ],
 )
 def test_corrupt_or_foreign_model_file_is_one_line(
@@ -383,6 +390,9 @@ def test_corrupt_or_foreign_model_file_is_one_line(
     elif content == "truncated":
         good = nw.save_model(h2_model, tmp_path / "good.pt").read_bytes()
         path.write_bytes(good[: len(good) // 2])
+    elif content == "truncated-tail":
+        good = nw.save_model(h2_model, tmp_path / "good.pt").read_bytes()
+        path.write_bytes(good[:-10])
     elif content == "foreign-dict":
         torch.save({"state_dict": {"w": torch.zeros(3)}}, path)
     elif content == "foreign-object":
@@ -407,6 +417,13 @@ def test_corrupt_or_foreign_model_file_is_one_line(
             del weights["ab1"]
         elif content == "nan-b2":
             weights["b2"][0] = float("nan")
+        elif content == "bf16-W1":
+            weights["W1"] = torch.zeros(2, 2, dtype=torch.bfloat16)
+        elif content == "complex-W2":
+            weights["W2"] = weights["W2"].to(torch.complex128)
+        elif content == "inverted-scaling":
+            scaling = meta["scaling"]
+            scaling["x_min"], scaling["x_max"] = scaling["x_max"], scaling["x_min"]
         else:
             del state["meta"]
         torch.save(state, path)

@@ -298,7 +298,7 @@ class GraspModel:
             inputs=read("inputs", names),
             motors=read("motors", names),
             scaling=read("scaling", Scaling.from_json),
-            weights={k: read(k, lambda w: np.asarray(w, np.float64), weights) for k in _ALL_KEYS},
+            weights={k: read(k, _real_array, weights) for k in _ALL_KEYS},
             activation_motors=read("activation_motors", names),
             activation_hidden=read("activation_hidden", int),
             activation_iterations=read("activation_iterations", int),
@@ -347,6 +347,14 @@ class GraspModel:
         scaled = (self.scaling.x_min, self.scaling.x_max, self.scaling.y_min, self.scaling.y_max)
         if [len(v) for v in scaled] != [n_in, n_in, m, m]:
             problems.append("scaling does not match inputs and motors")
+        elif any(
+            lo > hi
+            for los, his in ((scaled[0], scaled[1]), (scaled[2], scaled[3]))
+            for lo, hi in zip(los, his, strict=True)
+        ):
+            # Scaling.fit gives min <= max; the other way round predicted mirrored angles
+            # and warned 'L_r 2.17 not in 99..0.501' for any object.
+            problems.append("scaling minima above maxima")
         bad_values = [k for k, w in self.weights.items() if not np.isfinite(w).all()]
         if not all(math.isfinite(v) for part in scaled for v in part):
             bad_values.append("scaling")
@@ -357,3 +365,12 @@ class GraspModel:
 
 
 _ALL_KEYS = REGRESSION_KEYS + ACTIVATION_KEYS
+
+
+def _real_array(value: Any) -> np.ndarray:
+    """``value`` as a float64 array; complex numbers are refused (numpy's cast dropped the
+    imaginary part with only a warning, and the model loaded)."""
+    arr = np.asarray(value)
+    if np.iscomplexobj(arr):
+        raise TypeError("complex numbers, not real ones")
+    return np.asarray(arr, np.float64)

@@ -23,6 +23,7 @@ training rows and its own scaling.
 from __future__ import annotations
 
 import datetime as _dt
+import errno
 import math
 import pickle
 from collections.abc import Callable, Sequence
@@ -719,13 +720,24 @@ def load_model(path: str | Path, profile: HandProfile | None = None) -> GraspMod
             # A text or empty file read as a legacy pickle: KeyError '174812789' (its first
             # bytes taken as a pickle key) or a bare EOFError says nothing to a user.
             reason = "not a torch file" if path.stat().st_size else "an empty file"
+        elif (isinstance(exc, OSError) and exc.errno == errno.EINVAL) or (
+            "central directory" in first
+        ):
+            # A torch file cut short (a copy or download that stopped) fails seeking in its
+            # zip index: "[Errno 22] Invalid argument" read as if the path were wrong.
+            reason = "truncated or damaged torch file"
         raise ModelError(f"{source} is not a readable handctl model ({reason})") from None
     if isinstance(state, dict) and isinstance(state.get("weights"), dict):
         state = dict(state)
-        state["weights"] = {
-            k: v.detach().cpu().numpy() if isinstance(v, torch.Tensor) else v
-            for k, v in state["weights"].items()
-        }
+        weights = {}
+        for k, v in state["weights"].items():
+            if isinstance(v, torch.Tensor):
+                # numpy has no bfloat16: .numpy() of one raised a TypeError traceback. A
+                # complex tensor stays complex, for GraspModel.from_state to refuse by name.
+                v = v.detach().cpu()
+                v = (v if v.is_complex() else v.to(torch.float64)).numpy()
+            weights[k] = v
+        state["weights"] = weights
     model = GraspModel.from_state(state, source=source)
     if profile is not None:
         model.check_profile(profile, source=f"model {model.name} ({str(path)!r})")
