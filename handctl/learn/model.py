@@ -352,8 +352,9 @@ class GraspModel:
             for los, his in ((scaled[0], scaled[1]), (scaled[2], scaled[3]))
             for lo, hi in zip(los, his, strict=True)
         ):
-            # Scaling.fit gives min <= max; the other way round predicted mirrored angles
-            # and warned 'L_r 2.17 not in 99..0.501' for any object.
+            # Scaling.fit gives min <= max; the other way round, a negative span was taken
+            # as a constant column's unit span (angles off by the whole scale) and every
+            # object warned as outside training ('L_r 2.17 not in 99..0.501').
             problems.append("scaling minima above maxima")
         bad_values = [k for k, w in self.weights.items() if not np.isfinite(w).all()]
         if not all(math.isfinite(v) for part in scaled for v in part):
