@@ -121,6 +121,19 @@ def test_sweep_json_cv_and_plots(tmp_path: Path, db: str) -> None:
     assert "H2-CySp-" in proc.stdout and "cv" not in proc.stdout.lower().split("sweep")[0]
 
 
+def test_a_refused_sweep_makes_no_plots_directory(tmp_path: Path, db: str) -> None:
+    """--plots made its directory before the store was read: a sweep refused for its data
+    (here: no grasps of H1) left an empty directory behind."""
+    plots = tmp_path / "figures"
+    proc = run("sweep", "--hand", "H1", "--db", db, "--hidden", "2", "--iterations", "100",
+               "--plots", str(plots), cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "holds no grasps of hand H1")
+    assert not plots.exists()
+    proc = run("sweep", "--hand", "H2", "--db", db, "--hidden", "2", "--iterations", "100",
+               "--plots", str(tmp_path / "no" / "such"), cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "does not exist")
+
+
 @pytest.mark.parametrize(
     "option, value, words",
     [

@@ -410,6 +410,7 @@ def sweep(
     if plot_dir is not None:
         from handctl.learn import plots as plots_mod
 
+        plot_dir.mkdir(exist_ok=True)
         stem = f"{profile.name}-{kind}"
         written.append(
             str(
@@ -526,6 +527,9 @@ def _best_motor_errors(result: SweepResult, best: dict[str, Any]) -> dict[str, A
 
 
 def _check_plot_dir(text: str) -> Path:
+    """The --plots directory, checked but not made: it is made when the figures are written
+    (made here, before the store was read, a sweep refused for its data or stopped with
+    Ctrl-C left an empty directory behind)."""
     import os
 
     path = Path(text)
@@ -534,8 +538,11 @@ def _check_plot_dir(text: str) -> Path:
     if not path.exists():
         if not path.parent.is_dir():
             raise HandctlError(f"--plots {text!r}: directory {str(path.parent)!r} does not exist")
-        path.mkdir()
-    if not os.access(path, os.W_OK):
+        if not os.access(path.parent, os.W_OK | os.X_OK):
+            raise HandctlError(
+                f"--plots {text!r} cannot be made: {str(path.parent)!r} is not writable"
+            )
+    elif not os.access(path, os.W_OK):
         raise HandctlError(f"--plots {text!r} is not writable")
     return path
 
