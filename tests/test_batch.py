@@ -70,6 +70,16 @@ BAD_PLANS = [
     (SMALL_PLAN.replace('hand = "H2"', 'hand = "H7"'), "key plan.hand: unknown hand"),
     (SMALL_PLAN.replace("I = 20", "Q = 20"), "key predictor[1].angles.Q: unknown motor"),
     (SMALL_PLAN.replace("I = 20", "I = 400"), "key predictor[1].angles: angle 400"),
+    # TOML keys are case-sensitive, motor names not: the last of the two was kept silently.
+    (
+        SMALL_PLAN.replace("I = 20", "I = 20, i = 30"),
+        "key predictor[1].angles.i: motor I is given twice (as 'I' and 'i'); give it once",
+    ),
+    # mass_kg = 50 was refused, mass = "50kg" taken.
+    (
+        SMALL_PLAN.replace('id = "C22"', 'id = "C22"\nmass = "50kg"'),
+        "key object[1].mass: mass '50kg' is 50 kg; allowed: 0 < kg <= 20",
+    ),
     (SMALL_PLAN.replace('model = "oracle"', 'model = "nets/missing.pt"'), "predictor[2].model"),
     (
         SMALL_PLAN.replace('model = "oracle"', 'kind = "CySp"\nhidden = 5'),
@@ -370,6 +380,53 @@ def test_a_plan_edited_under_its_name_is_refused_not_resumed(
     same = cli("batch", "run", str(small_run["plan"]), "--out", str(out), "--json", cwd=tmp_path)
     assert same.returncode == 0, same.stderr
     assert json.loads(same.stdout)["run"]["resumed"] == 4
+
+
+CAN = '\n[[object]]\nid = "can"\nshape = "cylinder"\ndiameter = "50mm"\nlength = "120mm"\n'
+
+
+def test_a_pattern_taught_for_an_edited_object_is_refused_not_used(tmp_path: Path) -> None:
+    """The oracle's targets come from the pattern taught into the results file for each
+    object x height; an object edited under its id (here 50 mm -> 80 mm) whose trials were
+    not stored yet ran on the pattern taught for the old one, without a word."""
+    out = tmp_path / "small.sqlite"
+    plan = _write(tmp_path, SMALL_PLAN + CAN)
+    first = cli("batch", "run", str(plan), "--out", str(out), "--limit", "0", cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    with ResultStore(out, create=False) as store:
+        before = store.taught()
+    assert set(before) == {("C22", 2.5), ("can", 2.5)}
+    edited = _write(tmp_path, SMALL_PLAN + CAN.replace("50mm", "80mm"), "edited.toml")
+    proc = cli("batch", "run", str(edited), "--out", str(out), "--limit", "0", cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip() == (
+        f"handctl: error: results file {str(out)!r} holds the pattern taught for can at 2.5 "
+        "in with other settings (object.diameter_m 0.05 -> 0.08): the plan changed since; "
+        "give another --out for the changed plan"
+    )
+    with ResultStore(out, create=False) as store:
+        assert store.taught() == before and store.count() == 0
+    # The plan as it was still resumes into the file.
+    same = cli("batch", "run", str(plan), "--out", str(out), "--limit", "0", cwd=tmp_path)
+    assert same.returncode == 0, same.stderr
+
+
+def test_an_edited_plan_is_refused_before_its_new_objects_are_taught_into_the_file(
+    small_run: dict, tmp_path: Path
+) -> None:
+    """A plan edited under its name (another hold) with an object added taught that object
+    into the results file, then was refused for the stored trials: written, and refused."""
+    import shutil
+
+    out = tmp_path / "small.sqlite"
+    shutil.copy(small_run["out"], out)
+    plan = _write(tmp_path, SMALL_PLAN.replace("hold_s = 0.5", "hold_s = 1.0") + CAN)
+    proc = cli("batch", "run", str(plan), "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert "run with other settings (hold_s 0.5 -> 1.0)" in proc.stderr
+    with ResultStore(out, create=False) as store:
+        assert set(store.taught()) == {("C22", 2.5)}
+        assert store.count() == 4
 
 
 def _wait_for_a_stored_trial(proc: subprocess.Popen[str], out: Path) -> None:
@@ -1060,11 +1117,16 @@ OLD_FILE_OPENER = OPENER.replace("for n in range(40):", "for n in range(20):")
 
 def _old_results_file(path: Path) -> sqlite3.Connection:
     """A results file as handctl wrote it before trials kept their CPU time and settings
-    (the ``cpu_s`` and ``settings`` columns); the open connection, to add rows with."""
+    (the ``cpu_s`` and ``settings`` columns) and taught patterns theirs; the open
+    connection, to add rows with."""
     from handctl.experiments import results
 
-    old_schema = results._SCHEMA.replace("    cpu_s REAL,\n", "").replace(
-        "    created_at TEXT NOT NULL,\n    settings TEXT\n", "    created_at TEXT NOT NULL\n"
+    old_schema = (
+        results._SCHEMA.replace("    cpu_s REAL,\n", "")
+        .replace(
+            "    created_at TEXT NOT NULL,\n    settings TEXT\n", "    created_at TEXT NOT NULL\n"
+        )
+        .replace("    settings TEXT,\n    PRIMARY KEY", "    PRIMARY KEY")
     )
     assert "cpu_s" not in old_schema and "settings" not in old_schema
     conn = sqlite3.connect(path)
@@ -1084,8 +1146,9 @@ def test_processes_opening_one_old_results_file_at_once_all_migrate_it(tmp_path:
     for n in range(20):
         conn = sqlite3.connect(tmp_path / f"{n}.sqlite")
         columns = {r[1] for r in conn.execute("PRAGMA table_info(trials)")}
+        taught_columns = {r[1] for r in conn.execute("PRAGMA table_info(taught)")}
         conn.close()
-        assert {"cpu_s", "settings"} <= columns
+        assert {"cpu_s", "settings"} <= columns and "settings" in taught_columns
 
 
 def test_a_report_of_a_results_file_from_before_trials_kept_settings(tmp_path: Path) -> None:
@@ -1104,6 +1167,7 @@ def test_a_report_of_a_results_file_from_before_trials_kept_settings(tmp_path: P
         "0, 0, '', 0, 0, '', '{\"I\": 40.0}', '{\"I\": 41.0}', 'I', '{}', 5.0, 6.0, "
         "'2026-01-01T00:00:00Z')"
     )
+    conn.execute("INSERT INTO taught VALUES ('C22', 2.5, '{\"I\": 40.0}', 'I', 1)")
     conn.commit()
     conn.close()
     proc = cli("batch", "report", str(out), "--out", str(tmp_path / "rep"), cwd=tmp_path)
@@ -1112,3 +1176,4 @@ def test_a_report_of_a_results_file_from_before_trials_kept_settings(tmp_path: P
     assert "oracle" in (tmp_path / "rep" / "report.md").read_text()
     with ResultStore(out, readonly=True) as store:
         assert store.settings() == {"C22|2.5|oracle|event|nominal|0": None}
+        assert store.taught_settings() == {("C22", 2.5): None}

@@ -70,6 +70,7 @@ CREATE TABLE IF NOT EXISTS taught (
     pattern TEXT NOT NULL,
     active TEXT NOT NULL,
     held INTEGER NOT NULL,
+    settings TEXT,
     PRIMARY KEY (object, height_in)
 );
 """
@@ -158,18 +159,24 @@ class ResultStore:
                         if statement.strip():
                             conn.execute(statement)
             columns = self._trial_columns()
-            # Files from before trials kept their CPU time, then their settings. Added under
-            # the write lock, the columns read again there: two processes opening one old
-            # file at once both added them, and the second failed ('duplicate column name').
+            taught_columns = self._columns_of("taught")
+            # Files from before trials kept their CPU time, then their settings, and before
+            # taught patterns kept what they were taught with. Added under the write lock,
+            # the columns read again there: two processes opening one old file at once both
+            # added them, and the second failed ('duplicate column name').
             added = {"cpu_s": "REAL", "settings": "TEXT"}
-            if not readonly and not set(added) <= columns:
+            if not readonly and (not set(added) <= columns or "settings" not in taught_columns):
                 with self._tx() as conn:
                     columns = self._trial_columns()
                     for name, sql_type in added.items():
                         if name not in columns:
                             conn.execute(f"ALTER TABLE trials ADD COLUMN {name} {sql_type}")
+                    if "settings" not in self._columns_of("taught"):
+                        conn.execute("ALTER TABLE taught ADD COLUMN settings TEXT")
                 columns = self._trial_columns()
+                taught_columns = self._columns_of("taught")
             self._columns = columns
+            self._taught_columns = taught_columns
             version = self.meta().get("schema_version")
         except sqlite3.DatabaseError as exc:
             self._close_failed_open()
@@ -254,7 +261,10 @@ class ResultStore:
         return conn
 
     def _trial_columns(self) -> set[str]:
-        return {r[1] for r in self._conn.execute("PRAGMA table_info(trials)")}
+        return self._columns_of("trials")
+
+    def _columns_of(self, table: str) -> set[str]:
+        return {r[1] for r in self._conn.execute(f"PRAGMA table_info({table})")}
 
     def _tables(self) -> set[str]:
         return {
@@ -475,6 +485,16 @@ class ResultStore:
             }
         return out
 
+    def taught_settings(self) -> dict[tuple[str, float], dict[str, Any] | None]:
+        """Per stored (object id, height in inches), what its pattern was taught with (what
+        :func:`handctl.experiments.runner.teach_settings` gave); None for patterns stored
+        before results files kept it (a file opened read-only is not migrated: NULL)."""
+        column = "settings" if "settings" in self._taught_columns else "NULL AS settings"
+        return {
+            (obj, float(h)): None if raw is None else json.loads(raw)
+            for obj, h, raw in self._conn.execute(f"SELECT object, height_in, {column} FROM taught")
+        }
+
     def add_taught(
         self,
         obj: str,
@@ -482,12 +502,23 @@ class ResultStore:
         pattern: Mapping[str, float],
         active: Iterable[str],
         held: bool,
+        settings: Mapping[str, Any] | None = None,
     ) -> None:
+        """Store the simulated operator's pattern for ``obj`` at ``height_in`` (inches),
+        with ``settings``, what it was taught with (compared when a run resumes)."""
+        shown = None if settings is None else json.dumps(dict(settings), sort_keys=True)
         with self._tx() as conn:
             conn.execute(
-                "INSERT OR IGNORE INTO taught (object, height_in, pattern, active, held) "
-                "VALUES (?, ?, ?, ?, ?)",
-                (obj, float(height_in), json.dumps(dict(pattern)), ";".join(active), int(held)),
+                "INSERT OR IGNORE INTO taught (object, height_in, pattern, active, held, "
+                "settings) VALUES (?, ?, ?, ?, ?, ?)",
+                (
+                    obj,
+                    float(height_in),
+                    json.dumps(dict(pattern)),
+                    ";".join(active),
+                    int(held),
+                    shown,
+                ),
             )
 
     # -- export ----------------------------------------------------------------------------

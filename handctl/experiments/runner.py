@@ -126,14 +126,7 @@ def trial_settings(job: TrialJob) -> dict[str, Any]:
         "seed": trial.seed,
         "targets": {k: round(v, 3) for k, v in (trial.targets or {}).items()},
         "active": sorted(trial.active or ()),
-        "object": {
-            "shape": obj.shape,
-            "diameter_m": round(obj.diameter_m, 9),
-            "length_m": round(obj.length_m, 9),
-            "mass_kg": obj.mass_kg,
-            "friction": obj.friction,
-            "mesh": None if obj.mesh_path is None else Path(obj.mesh_path).name,
-        },
+        "object": _object_settings(obj),
         "condition": trial.condition.model_dump(exclude={"name"}),
         "hold_s": job.hold_s,
         "shake": job.shake,
@@ -142,6 +135,45 @@ def trial_settings(job: TrialJob) -> dict[str, Any]:
             k: v for k, v in job.backend_options.items() if k not in ("port", "calibration_path")
         },
     }
+
+
+def _object_settings(obj: ObjectSpec) -> dict[str, Any]:
+    """An object as trial and teaching settings store it: sizes (m), mass (kg), friction,
+    the mesh file's name."""
+    return {
+        "shape": obj.shape,
+        "diameter_m": round(obj.diameter_m, 9),
+        "length_m": round(obj.length_m, 9),
+        "mass_kg": obj.mass_kg,
+        "friction": obj.friction,
+        "mesh": None if obj.mesh_path is None else Path(obj.mesh_path).name,
+    }
+
+
+def teach_settings(job: TeachJob) -> dict[str, Any]:
+    """What the simulated operator's pattern for one object x height depends on besides the
+    hand (the results file's profile digest): the object and the seed (:func:`run_teach`)."""
+    return {"object": _object_settings(job.object), "seed": job.seed}
+
+
+def check_taught_settings(store: ResultStore, jobs: Iterable[TeachJob]) -> None:
+    """Refuse, in one line, a results file whose taught pattern for an object x height of
+    the plan was taught with other settings than the plan now gives (the plan was edited
+    but kept its name): the oracle's targets and the report's reference would be the old
+    object's."""
+    stored = store.taught_settings()
+    for job in jobs:
+        old = stored.get((job.object.id, float(job.height_in)))
+        if old is None:
+            continue  # not taught yet, or taught before results files kept its settings
+        new = json.loads(json.dumps(teach_settings(job), sort_keys=True))
+        if old != new:
+            raise HandctlError(
+                f"results file {str(store.path)!r} holds the pattern taught for "
+                f"{job.object.id} at {job.height_in:g} in with other settings "
+                f"({_changed(old, new)}): the plan changed since; give another --out for the "
+                "changed plan"
+            )
 
 
 def _changed(old: dict[str, Any], new: dict[str, Any]) -> str:
@@ -678,16 +710,53 @@ def run_batch(
             predictors=prepared.info,
             notes=notes,
         )
-        taught = store.taught()
         pairs = sorted({(tr.object.id, tr.height_in): tr.object for tr in trials}.items())
-        todo = [
-            TeachJob(profile, obj, h, plan.seed)
-            for (oid, h), obj in pairs
-            if (oid, h) not in taught
-        ]
+        teach_jobs = [TeachJob(profile, obj, h, plan.seed) for (_oid, h), obj in pairs]
+        taught = store.taught()
+        todo = [j for j in teach_jobs if (j.object.id, j.height_in) not in taught]
+        specs = {s.name: s for s in plan.predictors}
+        cache_targets: dict[tuple[str, str, float], tuple[dict[str, float], tuple[str, ...]]]
+        cache_targets = {}
+
+        def fill(tr: Trial) -> Trial:
+            """``tr`` with its predictor's stage-1 targets (from ``taught`` for the oracle)."""
+            k = (tr.predictor, tr.object.id, tr.height_in)
+            if k not in cache_targets:
+                cache_targets[k] = targets_for(
+                    prepared, plan, specs[tr.predictor], tr.object, tr.height_in, taught
+                )
+            angles, active = cache_targets[k]
+            return replace(tr, targets=angles, active=active)
+
+        def job_of(tr: Trial) -> TrialJob:
+            return TrialJob(
+                profile,
+                plan.backend,
+                tr,
+                plan.hold_s,
+                plan.shake,
+                plan.snapshots,
+                plan.backend_options,
+            )
+
         # No more workers than jobs to run at once (objects to teach, then trials): a worker
         # with nothing to do still costs a Python start-up and its imports, or a Ray CPU.
         stored_now = store.done_keys()
+        # The stored trials of an edited plan are refused before its new objects are taught
+        # into the file (they were, and then the run was refused). A stored trial's pair was
+        # taught before it ran; every trial is checked again once all are taught, below.
+        check_stored_settings(
+            store,
+            (
+                job_of(fill(tr))
+                for tr in trials
+                if tr.key in stored_now and (tr.object.id, tr.height_in) in taught
+            ),
+        )
+        # Also before anything is written: a pattern taught for what the plan's object was
+        # (other sizes, mass, friction or seed) was the oracle's targets, and the report's
+        # reference, for what it has become, unchecked where none of its trials was stored.
+        check_taught_settings(store, teach_jobs)
         to_run = sum(tr.key not in stored_now for tr in trials)
         to_run = to_run if limit is None else min(to_run, limit)
         needed = max(1, len(todo), to_run)
@@ -712,40 +781,20 @@ def run_batch(
                         f"teaching {job.object.id} at {job.height_in:g} in: {reason}"
                     )
                 store.add_taught(
-                    job.object.id, job.height_in, got["pattern"], got["active"], got["held"]
+                    job.object.id,
+                    job.height_in,
+                    got["pattern"],
+                    got["active"],
+                    got["held"],
+                    teach_settings(job),
                 )
                 done += 1
                 if progress is not None:
                     progress("teaching the objects", done, len(pairs))
-            taught = store.taught()
+            taught.update(store.taught())
             phases["teach_s"] = time.perf_counter() - t
 
-            specs = {s.name: s for s in plan.predictors}
-            cache_targets: dict[
-                tuple[str, str, float], tuple[dict[str, float], tuple[str, ...]]
-            ] = {}
-            filled = []
-            for tr in trials:
-                k = (tr.predictor, tr.object.id, tr.height_in)
-                if k not in cache_targets:
-                    cache_targets[k] = targets_for(
-                        prepared, plan, specs[tr.predictor], tr.object, tr.height_in, taught
-                    )
-                angles, active = cache_targets[k]
-                filled.append(replace(tr, targets=angles, active=active))
-            run.trials = trials = filled
-
-            def job_of(tr: Trial) -> TrialJob:
-                return TrialJob(
-                    profile,
-                    plan.backend,
-                    tr,
-                    plan.hold_s,
-                    plan.shake,
-                    plan.snapshots,
-                    plan.backend_options,
-                )
-
+            run.trials = trials = [fill(tr) for tr in trials]
             check_stored_settings(store, (job_of(tr) for tr in trials))
             stored = store.done_keys()
             missing = [tr for tr in trials if tr.key not in stored]
