@@ -37,6 +37,10 @@ KEY_SEPARATOR = "|"
 the names that are parts of it, so that no two trials have one key."""
 
 
+MAX_MASS_KG = 20.0
+"""The heaviest object or condition mass a plan takes (kg), as ``mass_kg`` or ``mass``."""
+
+
 class PlanError(HandctlError):
     """A plan file is missing, malformed or inconsistent (one line naming file and key)."""
 
@@ -101,7 +105,7 @@ class ObjectSection(_Strict):
     mesh: str | None = None
     diameter: float | str | None = None
     length: float | str | None = None
-    mass_kg: Annotated[Number, Field(gt=0, le=20)] | None = None
+    mass_kg: Annotated[Number, Field(gt=0, le=MAX_MASS_KG)] | None = None
     mass: str | None = None
     friction: Annotated[Number, Field(gt=0, le=5)] | None = None
 
@@ -114,7 +118,7 @@ class ConditionSection(_Strict):
     """Object placement offset (mm): a number shifts it along the palm's x axis (across the
     fingers), a list is (x, y, z) in the hand frame."""
     friction_scale: Annotated[Number, Field(gt=0, le=10)] = 1.0
-    mass_kg: Annotated[Number, Field(gt=0, le=20)] | None = None
+    mass_kg: Annotated[Number, Field(gt=0, le=MAX_MASS_KG)] | None = None
     zero_drift_mv: Annotated[Number, Field(ge=-2500, le=2500)] = 0.0
     """ACS712 zero offset (mV) on every current sensor: an uncalibrated drift."""
     noise_scale: Annotated[Number, Field(ge=0, le=100)] = 1.0
@@ -534,6 +538,14 @@ def _predictor(
                     f"{key}.angles.{name}",
                     f"unknown motor; {profile.name} has {', '.join(profile.motor_names)}",
                 )
+            if motor in angles:
+                # TOML keys are case-sensitive, motor names are not: `I = 20, i = 30` kept
+                # the last one given and dropped the other without a word.
+                first = next(n for n in s.angles if n.lower() == name.lower())
+                raise bad(
+                    f"{key}.angles.{name}",
+                    f"motor {motor} is given twice (as {first!r} and {name!r}); give it once",
+                )
             angles[motor] = float(value)
         try:
             GraspPlan.from_targets(profile, angles)
@@ -630,6 +642,12 @@ def _object(i: int, o: ObjectSection, rel: Any, bad: Any) -> ObjectSpec:
                 friction=o.friction,
             )
             spec = replace(spec, id=o.id)
+        if o.mass is not None and spec.mass_kg is not None and spec.mass_kg > MAX_MASS_KG:
+            # mass_kg = 50 was refused, mass = "50kg" taken.
+            raise bad(
+                f"{key}.mass",
+                f"mass {o.mass!r} is {spec.mass_kg:g} kg; allowed: 0 < kg <= {MAX_MASS_KG:g}",
+            )
     except PlanError:
         raise
     except ObjectSpecError as exc:
