@@ -174,6 +174,32 @@ def _small_store(path: Path, n: int, *, role: str = "train", hand: str | Path = 
     return str(path)
 
 
+def test_grasps_imported_again_with_the_hand_in_another_case_are_not_trained_on_twice(
+    tmp_path: Path,
+) -> None:
+    """The store lists and trains on a hand's grasps whatever the case of its name, but an
+    import compared the name exactly: an export edited to hand 'h2' imported every grasp a
+    second time, and train counted each twice (12 grasps trained as 24)."""
+    import dataclasses
+
+    db = _small_store(tmp_path / "s.sqlite", 12)
+    exported = tmp_path / "grasps.csv"
+    with GraspStore(Path(db)) as store:
+        store.export_csv(exported)
+    text = exported.read_text().replace(",H2,", ",h2,")
+    assert text.count(",h2,") == 12
+    (tmp_path / "lower.csv").write_text(text)
+    with GraspStore(Path(db)) as store:
+        assert store.import_csv(tmp_path / "lower.csv") == 0
+        first = store.grasps()[0]
+        assert store.same_grasp(dataclasses.replace(first, hand="h2", id=None)) == first.id
+    out = tmp_path / "m.pt"
+    proc = run("train", "--hand", "H2", "--db", db, "--iterations", "50", "--out", str(out),
+               "--json", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["n_train"] == 12
+
+
 def test_a_model_of_a_real_hands_grasps_survives_tuning_the_simulator(tmp_path: Path) -> None:
     """A model records the profile digest it was trained for; tuning the simulator
     (solver_iterations) refused every model, though one learnt from a physical hand's

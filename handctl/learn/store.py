@@ -887,11 +887,15 @@ class GraspStore:
 
 def _grasp_key(record: GraspRecord) -> str:
     """What makes two grasps the same grasp: every field but the id, the time stored and the
-    backend (compared by :meth:`GraspStore.import_csv`, where an unknown one matches any)."""
+    backend (compared by :meth:`GraspStore.import_csv`, where an unknown one matches any),
+    the hand's name in any case."""
     data = record.to_json()
     data.pop("id", None)
     data.pop("created_at", None)
     data.pop("backend", None)
+    # The store selects a hand case-insensitively and a network learns from it so: the same
+    # grasps imported again with hand 'h2' were stored a second time and trained on twice.
+    data["hand"] = str(data["hand"]).lower()
     return json.dumps(data, sort_keys=True)
 
 
