@@ -60,8 +60,9 @@ DEFAULT_OPTIMIZER: Optimizer = "adam"
 
 DEFAULT_OPTIMIZERS: dict[str, Optimizer] = {"Cy": "adam", "CySp": "adam", "Sp": "gd"}
 """Per kind, what the sweeps of docs/network.md showed better: Adam on the cylinder and the
-combined data sets (about 0.4 deg lower cross-validated AD than gradient descent), gradient
-descent on the 19 sphere grasps, where Adam overfits within a few hundred iterations."""
+combined data sets (chosen on the data set of 2026-12-14, where its cross-validated AD was
+0.2 to 0.4 deg lower; on today's it leads on Cy and ties on CySp), gradient descent on the
+sphere grasps (15 to 19), where Adam overfits within a few hundred iterations."""
 
 ACTIVATION_OPTIMIZER: Optimizer = "gd"
 """The activation head trains by gradient descent whatever the regression uses: fewer false
