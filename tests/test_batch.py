@@ -590,6 +590,27 @@ def test_report_builds_its_pngs(small_run: dict) -> None:
     assert written["angle_errors"]["short"]["I"]["under_mean_deg"] > 30
 
 
+def test_the_report_leaves_out_the_oracle_whatever_the_plan_names_it(tmp_path: Path) -> None:
+    """The report left the predictor *named* "oracle" out of its angle errors: an oracle
+    named otherwise was a predictor that never erred (a panel of zeros, its row of 0.0), and
+    a predictor named "oracle" that was not one had its errors dropped."""
+    text = (
+        SMALL_PLAN.replace('["open-loop", "event"]', '["open-loop"]')
+        .replace('name = "oracle"', 'name = "operator"')
+        .replace('name = "short"', 'name = "oracle"')
+        .replace("seed = 3", "seed = 3\nsnapshots = false")
+    )
+    plan = _write(tmp_path, text)
+    out = tmp_path / "r.sqlite"
+    proc = cli("batch", "run", str(plan), "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    report = cli("batch", "report", str(out), "--out", str(tmp_path / "rep"), "--json")
+    assert report.returncode == 0, report.stderr
+    errors = json.loads(report.stdout)["angle_errors"]
+    # "oracle" here is the short scripted angles, well under the taught index angle.
+    assert set(errors) == {"oracle"} and errors["oracle"]["I"]["under_mean_deg"] > 30
+
+
 def test_batch_snapshots_are_taken_with_the_fixed_camera_and_reported_at_one_scale(
     small_run: dict,
 ) -> None:

@@ -13,6 +13,7 @@ Angles in servo degrees, torques in N*m (lb-in in the trace plots' second axis l
 from __future__ import annotations
 
 import io
+import json
 from collections import defaultdict
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -683,7 +684,18 @@ def build_report(
     tick(0.4)
 
     errors = angle_errors(rows, taught, motors)
-    errors.pop("oracle", None)  # the oracle's targets are the taught pattern itself
+    # The oracle's targets are the taught pattern itself. Results files name its predictor
+    # (whatever the plan called it); those from before, only by the name "oracle".
+    from handctl.experiments.runner import PREDICTOR_SOURCES_KEY
+
+    sources = meta.get(PREDICTOR_SOURCES_KEY)
+    oracles = (
+        {"oracle"}
+        if sources is None
+        else {name for name, source in json.loads(sources).items() if source == "oracle"}
+    )
+    for name in oracles:
+        errors.pop(name, None)
     if errors:
         plot_angle_errors(errors, motors, out_dir / "angle_errors.png", subject=subject)
         figures.append("angle_errors.png")

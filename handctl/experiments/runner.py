@@ -42,6 +42,9 @@ TRACE_EVERY = 5
 """Keep every 5th control tick of a trial's trace (10 Hz at the 50 Hz servo frame): enough
 for the report's torque and angle plots, a fifth of the size."""
 SNAPSHOT_SIZE = (320, 240)
+PREDICTOR_SOURCES_KEY = "predictor_sources"
+"""The results file's meta key: JSON, per predictor name its source (``oracle``, ``train``,
+``model``, ``taught``, ``angles``), over every run into the file."""
 
 Progress = Callable[[str, int, int], None]
 """Called with (phase, done, total)."""
@@ -757,6 +760,12 @@ def run_batch(
         # (other sizes, mass, friction or seed) was the oracle's targets, and the report's
         # reference, for what it has become, unchecked where none of its trials was stored.
         check_taught_settings(store, teach_jobs)
+        # Which predictors are the oracle, for the report: the plan names it freely, and
+        # the report left out the predictor *named* "oracle" from its angle errors, so an
+        # oracle named otherwise was reported as a predictor with no error at all.
+        sources = json.loads(store.meta().get(PREDICTOR_SOURCES_KEY) or "{}")
+        sources.update({s.name: s.source for s in plan.predictors})
+        store.set_meta({PREDICTOR_SOURCES_KEY: json.dumps(sources, sort_keys=True)})
         to_run = sum(tr.key not in stored_now for tr in trials)
         to_run = to_run if limit is None else min(to_run, limit)
         needed = max(1, len(todo), to_run)
