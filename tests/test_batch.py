@@ -590,6 +590,34 @@ def test_report_builds_its_pngs(small_run: dict) -> None:
     assert written["angle_errors"]["short"]["I"]["under_mean_deg"] > 30
 
 
+def test_a_report_says_how_many_trials_ended_in_an_error_and_why(
+    small_run: dict, tmp_path: Path
+) -> None:
+    """Errored trials count as not held; the report said nothing of them, so a results file
+    whose trials could not run read as grasps that all failed."""
+    import shutil
+
+    from handctl.experiments.report import build_report
+
+    out = tmp_path / "small.sqlite"
+    shutil.copy(small_run["out"], out)
+    conn = sqlite3.connect(out)
+    conn.execute(
+        "UPDATE trials SET success = 0, firm = 0, error = 'the port did not answer' "
+        "WHERE controller = 'event'"
+    )
+    conn.commit()
+    conn.close()
+    written = build_report(out, tmp_path / "rep")
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "2 of 4 trials ended in an error (the `error` column of" in text
+    assert "- 2 x the port did not answer\n" in text
+    assert written["summary"]["event"]["errors"] == 2
+    # A file without errors says nothing of them.
+    build_report(small_run["out"], tmp_path / "clean")
+    assert "ended in an error" not in (tmp_path / "clean" / "report.md").read_text()
+
+
 def test_the_report_leaves_out_the_oracle_whatever_the_plan_names_it(tmp_path: Path) -> None:
     """The report left the predictor *named* "oracle" out of its angle errors: an oracle
     named otherwise was a predictor that never erred (a panel of zeros, its row of 0.0), and

@@ -640,6 +640,22 @@ def build_report(
         "controller can correct.",
     ]
     md.append("")
+    errored = [r for r in rows if r["error"]]
+    if errored:
+        # Said, not only counted: a trial that could not run, or ran without its hold test,
+        # is in the tables as not held with no undergrasp, which a file of failed trials made
+        # read as grasps that all dropped cleanly.
+        from collections import Counter
+
+        reasons = Counter(" ".join(str(r["error"]).split()) for r in errored).most_common()
+        md += [
+            f"{len(errored)} of {len(rows)} trials ended in an error (the `error` column of",
+            "`batch export`); they count below as not held:",
+            "",
+            *(f"- {n} x {reason}" for reason, n in reasons[:5]),
+            *([f"- and {len(reasons) - 5} other reason(s)"] if len(reasons) > 5 else []),
+            "",
+        ]
     conditions = sorted({r["condition"] for r in rows})
     if len(conditions) > 1:
         md.append(
