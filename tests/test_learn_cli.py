@@ -200,6 +200,40 @@ def test_grasps_imported_again_with_the_hand_in_another_case_are_not_trained_on_
     assert json.loads(proc.stdout)["n_train"] == 12
 
 
+def test_a_test_object_under_another_case_of_its_id_cannot_join_the_training_set(
+    tmp_path: Path,
+) -> None:
+    """Object ids match in any case everywhere but the store's objects table: C22's grasps
+    imported as 'c22' with role train were a new object, so the held-out C22 was trained on
+    (and a leave-one-object-out fold left it in)."""
+    import dataclasses
+
+    db = _small_store(tmp_path / "s.sqlite", 12)
+    h2 = load_profile("H2")
+    c22 = GraspRecord.of(h2, catalog_object("C22"), 2.5, {m.name: m.rest_deg for m in h2.motors},
+                         [], role="test")  # fmt: skip
+    with GraspStore(Path(db)) as store:
+        store.add(c22)
+        exported = tmp_path / "c22.csv"
+        store.export_csv(exported, object_id="C22")
+    text = exported.read_text().replace(",C22,", ",c22,").replace(",test,", ",train,")
+    (tmp_path / "renamed.csv").write_text(text)
+    proc = run("dataset", "import", "--db", db, "--csv", str(tmp_path / "renamed.csv"),
+               cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "object c22", "id spelled 'c22' (stored: 'C22'")
+    with GraspStore(Path(db)) as store:
+        assert len(store.grasps()) == 13
+        with pytest.raises(HandctlError, match="id spelled 'c22'"):
+            store.add(dataclasses.replace(c22, object_id="c22", height_in=1.5))
+        # two spellings in one file are refused as well, before anything is written
+        both = exported.read_text().splitlines()
+        rows = [both[0], both[1].replace("C22", "U9"), both[1].replace("C22", "u9")]
+        (tmp_path / "both.csv").write_text("\n".join(rows) + "\n")
+        with pytest.raises(HandctlError, match="row 3: object u9 differs from row 2"):
+            store.import_csv(tmp_path / "both.csv")
+        assert len(store.grasps()) == 13
+
+
 def test_a_model_of_a_real_hands_grasps_survives_tuning_the_simulator(tmp_path: Path) -> None:
     """A model records the profile digest it was trained for; tuning the simulator
     (solver_iterations) refused every model, though one learnt from a physical hand's

@@ -172,6 +172,10 @@ class _ObjectRow:
 
     def differs_from(self, other: _ObjectRow) -> str | None:
         """The first field on which two descriptions of one object id disagree, as a phrase."""
+        if self.id != other.id:
+            # One id in another case is the same object to every lookup (grasps(object_id=),
+            # the catalog), so a second spelling is refused, not stored as a second object.
+            return f"id spelled {other.id!r} (stored: {self.id!r}; ids match in any case)"
         if self.shape != other.shape:
             return f"shape {other.shape!r} (stored: {self.shape!r})"
         for key in ("length_m", "diameter_m"):
@@ -561,7 +565,8 @@ class GraspStore:
     # -- objects ---------------------------------------------------------------------------
     def _stored_object(self, object_id: str) -> _ObjectRow | None:
         row = self._db.execute(
-            "SELECT id, shape, length_m, diameter_m, mass_kg, role FROM objects WHERE id = ?",
+            "SELECT id, shape, length_m, diameter_m, mass_kg, role FROM objects "
+            "WHERE id = ? COLLATE NOCASE",
             (object_id,),
         ).fetchone()
         return None if row is None else _ObjectRow(*row)
@@ -844,7 +849,7 @@ class GraspStore:
         objects: dict[str, tuple[int, _ObjectRow]] = {}
         for row_no, record in records:
             obj = _object_row(record)
-            seen = objects.get(obj.id)
+            seen = objects.get(obj.id.lower())
             if seen is not None:
                 differs = seen[1].differs_from(obj)
                 if differs is not None:
@@ -853,7 +858,7 @@ class GraspStore:
                         f"{differs.replace('stored', f'row {seen[0]}')}; nothing imported"
                     )
                 continue
-            objects[obj.id] = (row_no, obj)
+            objects[obj.id.lower()] = (row_no, obj)
         self._migrate()  # a store opened with create=False is written to as well
         with self._write() as conn:
             for row_no, obj in objects.values():
