@@ -454,6 +454,23 @@ def test_predictions_are_clamped_open_when_inactive_and_batched_alike(h2, h2_mod
     assert margin.source == "H2-CySp-13-5000"
 
 
+def test_a_training_object_at_its_own_sizes_is_not_outside_training(h2, h2_model) -> None:
+    """The store rounds lengths to 1e-9 m, so an object given at its own sizes (a custom
+    one, the thinnest of the training set) differed from its training rows by a few 1e-9
+    of G_r, and the predictor warned it lay outside the range it set."""
+    from handctl.learn.store import LENGTH_DIGITS
+
+    pred = Predictor(h2_model, h2)
+    sc = h2_model.scaling
+    rounding = 0.5 * 10**-LENGTH_DIGITS / h2.D_h_m  # the most the store moves G_r
+    at_min = (sc.x_min[0], sc.x_min[1] - rounding, sc.x_min[2])
+    at_max = (sc.x_max[0] + 0.5 * 10**-LENGTH_DIGITS / h2.L_h_m, sc.x_max[1], sc.x_max[2])
+    assert pred.outside_training(at_min) == {} and pred.outside_training(at_max) == {}
+    # a tenth of a millimetre thinner is outside
+    beyond = (sc.x_min[0], sc.x_min[1] - 1e-4 / h2.D_h_m, sc.x_min[2])
+    assert pred.outside_training(beyond) == {"G_r": (sc.x_min[1], sc.x_max[1])}
+
+
 def test_predictor_refuses_objects_outside_the_hand(h2, h2_model) -> None:
     pred = Predictor(h2_model, h2)
     wide = resolve_object(shape="cylinder", diameter="4.2in", length="5in")

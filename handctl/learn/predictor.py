@@ -133,7 +133,12 @@ class Predictor:
         sc = self.model.scaling
         out = {}
         for name, v, lo, hi in zip(self.model.inputs, x, sc.x_min, sc.x_max, strict=True):
-            slack = 1e-9 * max(1.0, abs(lo), abs(hi))  # the inputs of a training row itself
+            # The inputs of a training object itself: the store rounds lengths to 1e-9 m
+            # (store.LENGTH_DIGITS), so an object given at its own sizes differs from its
+            # training rows by up to 5e-9 of L_r or G_r (a 1e-9 slack called the thinnest
+            # training object 'D_o_in 0.988 not in 0.988..3.5'). 1e-6 is still a fraction
+            # of a micrometre.
+            slack = 1e-6 * max(1.0, abs(lo), abs(hi))
             if v < lo - slack or v > hi + slack:
                 out[name] = (lo, hi)
         return out
