@@ -371,6 +371,14 @@ class Modality(ABC):
     def poll(self, reading: HandReading) -> Iterable[Action]:
         """Actions for this control period (may be empty); never blocks."""
 
+    def interrupt(self, reading: HandReading) -> bool:
+        """While the host runs a grasp this modality asked for (:class:`GraspRequest`), called
+        after every control tick with the newest reading: True stops the grasp there (every
+        motor holds where it has got to, no hold test; the result's ``error`` says it was
+        stopped). :meth:`poll` is not called during a grasp, so this is how a person's
+        "stop" reaches one. Must not block. The default never interrupts."""
+        return False
+
     def notify(self, kind: str, data: Mapping[str, Any]) -> None:  # noqa: B027  # optional
         """Called for every event the host reports while this modality runs (``saved`` with
         the new grasp's id, ``undo``, ``grasp`` results, ...), so a UI can show them."""
@@ -462,7 +470,7 @@ def run_modality(
                     continue
                 with _blame_backend(ctx, hand):
                     _flush(pending, hand, report)  # keep order: moves before a save or a grasp
-                    _carry_out(action, ctx, hand, report)
+                    _carry_out(action, ctx, hand, report, modality)
             with _blame_backend(ctx, hand):
                 _flush(pending, hand, report)
             if quit_now:
@@ -562,13 +570,17 @@ def _flush(pending: dict[str, float], hand: HandBackend, report: SessionReport) 
 
 
 def _carry_out(
-    action: Action, ctx: ModalityContext, hand: HandBackend, report: SessionReport
+    action: Action,
+    ctx: ModalityContext,
+    hand: HandBackend,
+    report: SessionReport,
+    modality: Modality,
 ) -> None:
     targets = _targets(action, ctx, hand)
     if targets is not None:
         _flush(targets, hand, report)
     elif isinstance(action, GraspRequest):
-        report.grasps.append(_grasp(action, ctx, hand))
+        report.grasps.append(_grasp(action, ctx, hand, modality))
     elif isinstance(action, SaveGrasp):
         try:
             report.saved.append(_save(action, ctx, hand))
@@ -599,8 +611,15 @@ def _object(spec: str | ObjectSpec) -> ObjectSpec:
     return spec if isinstance(spec, ObjectSpec) else resolve_object(spec)
 
 
-def _grasp(action: GraspRequest, ctx: ModalityContext, hand: HandBackend) -> GraspResult:
+def _grasp(
+    action: GraspRequest, ctx: ModalityContext, hand: HandBackend, modality: Modality
+) -> GraspResult:
     from handctl.session import grasp_on
+
+    def stop_requested(reading: HandReading) -> bool:
+        # The modality's code, run inside the grasp: its exception names the modality.
+        with _blame_modality(modality):
+            return bool(modality.interrupt(reading))
 
     obj = _object(action.object)
     angles, active = (
@@ -620,6 +639,7 @@ def _grasp(action: GraspRequest, ctx: ModalityContext, hand: HandBackend) -> Gra
         controller=action.controller,
         source=action.source,
         active=active,
+        stop_requested=stop_requested,
     )
     ctx.emit(
         "grasp",
@@ -628,6 +648,7 @@ def _grasp(action: GraspRequest, ctx: ModalityContext, hand: HandBackend) -> Gra
             "height_in": action.height_in,
             "success": result.success,
             "undergrasps": result.undergrasps,
+            "error": result.error,  # "stopped at ..." for one interrupt() stopped
         },
     )
     return result

@@ -20,7 +20,7 @@ from handctl.profile import HandProfile
 from handctl.units import in_to_m
 
 if TYPE_CHECKING:  # pybullet stays out of the import path until a grasp runs
-    from handctl.hardware.base import HandBackend
+    from handctl.hardware.base import HandBackend, HandReading
     from handctl.hardware.sim.backend import SimHand
     from handctl.plugins import BackendOptions
 
@@ -373,12 +373,14 @@ def grasp_on(
     progress: Callable[[float], None] | None = None,
     source: str = "angles",
     active: Iterable[str] | None = None,
+    stop_requested: Callable[[HandReading], bool] | None = None,
 ) -> GraspResult:
     """:func:`grasp` on a backend that is already open (a modality's session, a batch worker).
 
     A backend that can place objects (the simulated hand's ``load_object``) gets ``obj`` hung
     at ``height_in``; on real hardware the operator has placed it, and the hold test runs only
-    if the backend can release the object.
+    if the backend can release the object. ``stop_requested``: see
+    :func:`handctl.control.runner.run_grasp` (asked during the grasp, not while teaching).
     """
     from handctl.control.controllers import make_controller
     from handctl.control.runner import run_grasp
@@ -423,6 +425,7 @@ def grasp_on(
         hold_s=hold_s,
         shake=shake,
         on_tick=rest,
+        stop_requested=stop_requested,
     )
     if shoot is not None:  # set exactly when a snapshot was asked for
         assert snapshot is not None

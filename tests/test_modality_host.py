@@ -12,6 +12,7 @@ from handctl.hardware.base import HandReading
 from handctl.learn.store import GraspStore
 from handctl.modality import (
     Action,
+    GraspRequest,
     Modality,
     ModalityContext,
     ModalityOption,
@@ -371,3 +372,51 @@ def test_a_stop_that_fails_after_a_failed_start_does_not_hide_the_start_failure(
     with FakeHand(profile) as hand, pytest.raises(HandctlError) as err:
         run_modality(BadStop([]), _ctx(None, profile, hand, []))
     assert str(err.value).startswith("modality 'script' failed: AttributeError: ")
+
+
+class Interrupting(Script):
+    """Asks for one grasp, then says "stop" ``after`` control ticks into it (or raises)."""
+
+    def __init__(self, after: int, angles: dict[str, float], fail: bool = False) -> None:
+        super().__init__([[GraspRequest("C22", 2.5, angles=angles)]])
+        self.after, self.fail, self.ticks = after, fail, 0
+
+    def interrupt(self, reading: HandReading) -> bool:
+        self.ticks += 1
+        if self.fail:
+            raise RuntimeError("microphone unplugged")
+        return self.ticks >= self.after
+
+
+def test_interrupt_stops_a_grasp_the_modality_asked_for_where_it_is():
+    profile = load_profile("H1")
+    angles = {m.name: m.max_deg for m in profile.motors}
+    with FakeHand(profile, contact_deg={"I": 60.0}) as hand:
+        mod = Interrupting(10, angles)
+        report = run_modality(mod, _ctx(None, profile, hand, []), max_periods=50)
+        (result,) = report.grasps
+        assert mod.ticks == 10  # asked once per tick until it said stop
+        assert result.error is not None and result.error.startswith("stopped at")
+        assert result.hold is None and not result.success
+        held = {n: r.command_deg for n, r in hand.last_reading.motors.items()}
+        # Part-way: the thumb began to close, the rest of the way was not carried out.
+        assert any(held[m.name] > m.rest_deg for m in profile.motors)
+        assert all(held[m.name] < m.max_deg for m in profile.motors)
+        for _ in range(20):  # and it stays there: nothing left ramping
+            hand.step()
+        assert {n: r.command_deg for n, r in hand.last_reading.motors.items()} == held
+
+        # The default interrupt() never stops one: the same grasp runs to its end.
+        report = run_modality(
+            Script([[GraspRequest("C22", 2.5, angles=angles)]]),
+            _ctx(None, profile, hand, []),
+            max_periods=50,
+        )
+        assert report.grasps[0].error is None
+
+
+def test_an_interrupt_that_raises_ends_the_session_naming_the_modality():
+    profile = load_profile("H1")
+    failed = r"modality 'script'.* failed: .*microphone unplugged"
+    with FakeHand(profile) as hand, pytest.raises(HandctlError, match=failed):
+        run_modality(Interrupting(1, {"I": 40.0}, fail=True), _ctx(None, profile, hand, []))

@@ -391,6 +391,56 @@ def _run_heard(items: list, **options) -> tuple[list[dict], dict[str, float]]:
     return modality.log, final
 
 
+def _session(items: list, **options):
+    """Like :func:`_run_heard`, returning (the log, the session report, the profile)."""
+    from handctl_voice import VoiceCommands
+
+    from handctl.modality import ModalityContext, run_modality
+    from handctl.plugins import BackendOptions, open_backend
+
+    profile = load_profile("H2")
+    modality = VoiceCommands()
+    hand = open_backend("sim", profile, BackendOptions(seed=0))
+    try:
+        ctx = ModalityContext(
+            profile=profile,
+            backend=hand,
+            emit=lambda kind, data: None,
+            options={"source": lambda: iter(items), **options},
+        )
+        report = run_modality(modality, ctx, realtime=False)
+    finally:
+        hand.close()
+    return modality.log, report, profile
+
+
+def test_a_live_stop_stops_a_grasp_under_way_and_a_scripted_one_waits() -> None:
+    """The host runs a grasp to its end without polling the modality: "stop" said into the
+    microphone during one used to wait until the fingers had closed and the hold test had
+    run. Live, it now stops the grasp where it is; scripted (text, WAV files), each command
+    still waits for the last to be done."""
+    from handctl_voice import Heard
+
+    grasp, stop = VoiceCommand("grasp", "C22", 2.5), VoiceCommand("stop")
+    items = [Heard("mic #1", grasp, "grasp c twenty two at two point five", 0.9, grasp),
+             Heard("mic #2", stop, "stop", 0.95, stop)]  # fmt: skip
+
+    log, report, profile = _session(items, scripted=False)
+    assert [e["action"] for e in log] == ["grasp C22 at 2.5", "stop"]
+    (result,) = report.grasps
+    assert result.error is not None and result.error.startswith("stopped at")
+    assert result.hold is None and not result.success
+    assert [e.kind for e in result.events][-1] == "stop"
+    step = profile.safety.max_step_deg
+    for m in profile.motors:  # stopped within the first periods: no finger has closed
+        assert abs(result.motors[m.name].final_deg - m.rest_deg) <= 2 * step, m.name
+
+    log, report, _ = _session(items, scripted=True)
+    assert [e["action"] for e in log] == ["grasp C22 at 2.5", "stop"]
+    (result,) = report.grasps
+    assert result.error is None and result.success  # C22 held; "stop" came after
+
+
 def test_confirm_asks_about_a_doubtful_move_but_never_acts_on_a_doubtful_answer() -> None:
     from handctl_voice import Heard
 

@@ -30,6 +30,7 @@ EventKind = Literal[
     "drop",  # the object left the hand during the hold test
     "stall",  # the safety layer released a stalled motor
     "done",  # the controller finished
+    "stop",  # the grasp was stopped before the controller finished (motor is "*")
 ]
 
 ACTIVE_MARGIN_DEG = 2.0

@@ -85,6 +85,7 @@ def run_grasp(
     shake: bool = False,
     max_time_s: float = 60.0,
     on_tick: Callable[[float], None] | None = None,
+    stop_requested: Callable[[HandReading], bool] | None = None,
 ) -> GraspResult:
     """Grasp with ``controller`` on an opened ``backend``, then run the hold test.
 
@@ -109,6 +110,12 @@ def run_grasp(
 
     A backend that loses its connection (``OSError``, which pyserial's errors are) ends the
     grasp early with ``error`` set rather than raising.
+
+    ``stop_requested`` (a modality's :meth:`~handctl.modality.Modality.interrupt`, a person
+    saying "stop") is asked after every control tick of the controller with the newest
+    reading; True ends the grasp there: every motor holds the angle it has reached (what
+    the safety guard was still ramping is cancelled, as the ``Stop`` action does), the hold
+    test does not run and ``error`` says the grasp was stopped.
     """
     profile = backend.profile
     names = profile.motor_names
@@ -165,7 +172,13 @@ def run_grasp(
             truth = backend.load_torques_nm()
             filters.push(reading)
             record(reading, truth)
-        if not controller.done:
+            if stop_requested is not None and stop_requested(reading):
+                # Asking each motor for the angle it has reached clears what was ramping.
+                backend.command({n: r.command_deg for n, r in reading.motors.items()})
+                error = f"stopped at {reading.t_s - t0:.2f} s, before the controller finished"
+                event(reading.t_s - t0, "*", "stop", "stop requested")
+                break
+        if error is None and not controller.done:
             error = f"controller {controller.name} did not finish within {max_time_s:g} s"
     except OSError as exc:
         error = f"lost the hand during the grasp: {exc}"

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import queue
 import threading
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -86,6 +87,8 @@ class VoiceCommands(Modality):
     def __init__(self) -> None:
         super().__init__()
         self._queue: queue.Queue[Heard | BaseException | None] = queue.Queue()
+        # What a live session heard during a grasp, other than "stop": handled after it.
+        self._backlog: deque[Heard | BaseException | None] = deque()
         self._thread: threading.Thread | None = None
         self._pending: VoiceCommand | None = None
         self._source_done = False
@@ -144,7 +147,11 @@ class VoiceCommands(Modality):
                 # busy that decoding a WAV file crawled (minutes for one "yes"). It still
                 # polls the hand every IDLE_WAIT_S, so the backend's guard keeps running.
                 item = (
-                    self._queue.get(timeout=IDLE_WAIT_S) if scripted else self._queue.get_nowait()
+                    self._backlog.popleft()
+                    if self._backlog
+                    else self._queue.get(timeout=IDLE_WAIT_S)
+                    if scripted
+                    else self._queue.get_nowait()
                 )
             except queue.Empty:
                 return []
@@ -165,6 +172,25 @@ class VoiceCommands(Modality):
         if not self._moving:
             return [Quit()]
         return []
+
+    def interrupt(self, reading: HandReading) -> bool:
+        """A live session's "stop" (the rules' own, not a doubtful one) stops a grasp under
+        way; what else is heard meanwhile waits for the grasp's end, in order. A scripted
+        session (text, WAV files) never interrupts: its next command waits for the hand to
+        have done the last, grasps included, as :meth:`poll` holds it back."""
+        assert self.ctx is not None
+        if bool(self.ctx.options.get("scripted", True)):
+            return False
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return False
+            if isinstance(item, Heard) and item.command is not None and item.command.kind == "stop":
+                self._handle(item)  # logged as heard, drops a command awaiting its "yes"
+                self.ctx.emit("heard", dict(self.log[-1]))
+                return True
+            self._backlog.append(item)
 
     def _settled(self, reading: HandReading) -> bool:
         """True once the motors' commands have not changed for 0.3 s (the guard's ramp is
