@@ -295,6 +295,18 @@ def test_train_says_which_grasps_no_split_uses(tmp_path: Path) -> None:
     assert "3 CySp grasp(s)" in note and "have role custom and are not used" in note, note
 
 
+def test_train_json_keeps_its_test_metrics_key_without_test_grasps(tmp_path: Path) -> None:
+    """docs/network.md gives train --json's metrics as {"train", "test"}; a store without
+    test grasps left "test" out, so a script reading it failed with a KeyError."""
+    db = _small_store(tmp_path / "s.sqlite", 12)
+    proc = run("train", "--hand", "H2", "--db", db, "--iterations", "20", "--out",
+               str(tmp_path / "m.pt"), "--json", cwd=tmp_path)  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    assert got["n_test"] == 0 and got["metrics"]["test"] is None
+    assert got["metrics"]["train"]["n"] == 12
+
+
 def test_empty_small_or_untested_data_sets_are_one_line(tmp_path: Path) -> None:
     out = tmp_path / "m.pt"
     proc = run("train", "--hand", "H2", "--db", str(tmp_path / "none.sqlite"), "--out", str(out),

@@ -290,7 +290,8 @@ def train(
         "n_test": len(data.test),
         "training_sha256": model.training_sha256,
         "db": data.db,
-        "metrics": _round(metrics),
+        # "test" is null without test grasps, not left out: the keys stay the same.
+        "metrics": _round({"train": metrics.get("train"), "test": metrics.get("test")}),
     }
 
     def render(console: Console) -> None:
