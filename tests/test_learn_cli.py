@@ -121,6 +121,18 @@ def test_sweep_json_cv_and_plots(tmp_path: Path, db: str) -> None:
     assert "H2-CySp-" in proc.stdout and "cv" not in proc.stdout.lower().split("sweep")[0]
 
 
+def test_a_sweep_too_large_for_memory_is_one_line(tmp_path: Path, db: str) -> None:
+    """--iterations 1-1000000:1 is allowed by the parser, and ended in numpy's traceback
+    'Unable to allocate 93.0 GiB' (a smaller one in the kernel's OOM kill)."""
+    proc = run("sweep", "--hand", "H2", "--db", db, "--hidden", "1-15", "--iterations",
+               "1-1000000:1", "--plots", str(tmp_path / "p"), cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "1000000 iteration checkpoint(s)", "GiB", "larger STEP")
+    assert not (tmp_path / "p").exists()
+    proc = run("sweep", "--hand", "H2", "--db", db, "--hidden", "1-256", "--iterations",
+               "200-5000:200", "--cv", cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "x 29 fold(s)", "leave out --cv")
+
+
 def test_a_refused_sweep_makes_no_plots_directory(tmp_path: Path, db: str) -> None:
     """--plots made its directory before the store was read: a sweep refused for its data
     (here: no grasps of H1) left an empty directory behind."""

@@ -391,6 +391,7 @@ def sweep(
 
     opt = network.check_optimizer(optimizer or network.default_optimizer(kind))
     network.check_sweep_data(data.train, data.test, db=data.db)
+    network.check_sweep_size(data.train, data.test, hidden=sizes, checkpoints=checkpoints, cv=cv)
     with out.progress(f"sweeping {len(sizes) * len(checkpoints)} architectures") as progress:
         result = network.sweep(
             data.train,

@@ -522,6 +522,46 @@ class SweepResult:
     n_train: int = 0
 
 
+MAX_SWEEP_BYTES = 2 * 2**30
+"""Memory a sweep may take: more is refused in one line before training. An allowed but
+huge request (``--iterations 1-1000000:1``: 93 GiB of recorded outputs) ended in numpy's
+allocation traceback, or, a little smaller, in the kernel's OOM kill of a shared machine.
+The source's sweep with ``--cv`` needs about 0.15 GiB."""
+
+
+def sweep_bytes(
+    n_rows: int, n_folds: int, hidden: Sequence[int], n_checkpoints: int, n_out: int
+) -> int:
+    """Memory a sweep holds at once (bytes): its outputs at every checkpoint in double, twice
+    (scaled and in degrees), and the trainer's three float32 activation tensors."""
+    n_arch, h_max = len(hidden), max(hidden)
+    outputs = n_checkpoints * n_folds * n_arch * n_rows * n_out * 8
+    trainer = 3 * n_folds * n_arch * n_rows * (h_max + 1) * 4
+    return 2 * outputs + trainer
+
+
+def check_sweep_size(
+    train: GraspArrays,
+    test: GraspArrays,
+    *,
+    hidden: Sequence[int],
+    checkpoints: Sequence[int],
+    cv: bool,
+) -> None:
+    """Refuse, in one line, a sweep that would need more than MAX_SWEEP_BYTES."""
+    n_rows = len(train) + len(test)
+    n_folds = 1 + (len(set(train.objects) | set(test.objects)) if cv else 0)
+    need = sweep_bytes(n_rows, n_folds, hidden, len(set(checkpoints)), len(train.motors))
+    if need > MAX_SWEEP_BYTES:
+        raise HandctlError(
+            f"a sweep of {len(hidden)} hidden size(s) x {len(set(checkpoints))} iteration "
+            f"checkpoint(s) x {n_folds} fold(s) on {n_rows} grasps needs about "
+            f"{need / 2**30:.3g} GiB of memory, more than the {MAX_SWEEP_BYTES / 2**30:g} GiB "
+            "a sweep may take; give fewer --iterations checkpoints (a larger STEP) or --hidden "
+            "sizes" + (", or leave out --cv" if cv else "")
+        )
+
+
 def check_sweep_data(train: GraspArrays, test: GraspArrays, *, db: str | None = None) -> None:
     """Refuse, in one line, a sweep with too few training grasps or no test grasps; ``db``
     names the store they came from (the user's --db or the default one) in the message."""
@@ -559,6 +599,7 @@ def sweep(
 
     t0 = time.perf_counter()
     check_sweep_data(train, test)
+    check_sweep_size(train, test, hidden=hidden, checkpoints=checkpoints, cv=cv)
     opt = check_optimizer(optimizer or default_optimizer(train.kind))
     iterations = max(checkpoints)
     spans = mt.motor_spans(profile)
