@@ -429,6 +429,32 @@ def test_an_edited_plan_is_refused_before_its_new_objects_are_taught_into_the_fi
         assert store.count() == 4
 
 
+def test_trials_a_plan_no_longer_has_are_counted_and_warned_of(
+    small_run: dict, tmp_path: Path
+) -> None:
+    """A plan edited under its name to leave a predictor out resumed without a word; its
+    summary left the old trials out while `batch report` kept reporting them."""
+    import shutil
+
+    out = tmp_path / "small.sqlite"
+    shutil.copy(small_run["out"], out)
+    start = SMALL_PLAN.index("[[predictor]]")
+    end = SMALL_PLAN.index("[[predictor]]", start + 1)
+    plan = _write(tmp_path, SMALL_PLAN[:start] + SMALL_PLAN[end:])
+    proc = cli("batch", "run", str(plan), "--out", str(out), "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    run = json.loads(proc.stdout)["run"]
+    assert run["not_in_plan"] == 2 and run["resumed"] == 2 and run["new_trials"] == 0
+    assert (
+        f"handctl: warning: 2 trial(s) stored in {out} are not in the plan now (e.g. "
+        "'C22|2.5|short|event|nominal|0'): this summary leaves them out, batch report and "
+        "export include them; give another --out for an edited plan"
+    ) in " ".join(proc.stderr.split())
+    with ResultStore(out, create=False) as store:
+        assert store.count() == 4  # kept
+    assert small_run["second"]["run"]["not_in_plan"] == 0
+
+
 def _wait_for_a_stored_trial(proc: subprocess.Popen[str], out: Path) -> None:
     """Wait (up to 120 s) until the ``batch run`` in ``proc`` has stored a trial in ``out``,
     or has ended; read-only, so the run's own writes are not disturbed."""

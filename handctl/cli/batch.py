@@ -127,6 +127,18 @@ def run(
         phases.close()
     for note in batch.notes:
         out.note(note)  # what the run changed from what was asked (one worker per port)
+    if batch.not_in_plan:
+        from rich.markup import escape
+
+        # A plan edited under its name (a height, predictor or condition renamed or left
+        # out) resumed without a word, and `batch report` mixed the old trials with the new.
+        out.warn(
+            escape(
+                f"{len(batch.not_in_plan)} trial(s) stored in {results} are not in the plan "
+                f"now (e.g. {batch.not_in_plan[0]!r}): this summary leaves them out, batch "
+                "report and export include them; give another --out for an edited plan"
+            )
+        )
     with ResultStore(results, readonly=True) as store:
         data = batch_json(batch, store.rows())
 

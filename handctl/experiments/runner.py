@@ -587,6 +587,10 @@ class BatchRun:
     phases: dict[str, float] = field(default_factory=dict)
     predictors: dict[str, dict[str, Any]] = field(default_factory=dict)
     stopped_early: bool = False
+    not_in_plan: list[str] = field(default_factory=list)
+    """Keys of trials stored in the results file that the plan no longer has (it was edited
+    under its name: a trial set changed): left out of this run's summary, but reported and
+    exported with the file."""
     notes: list[str] = field(default_factory=list)
     """What the run changed from what was asked, one line each (e.g. one worker per port)."""
 
@@ -808,6 +812,8 @@ def run_batch(
             stored = store.done_keys()
             missing = [tr for tr in trials if tr.key not in stored]
             run.resumed = len(trials) - len(missing)
+            planned = {tr.key for tr in trials}
+            run.not_in_plan = sorted(k for k in stored if k not in planned)
             if limit is not None and limit < len(missing):
                 missing = missing[:limit]
                 run.stopped_early = True
@@ -930,6 +936,7 @@ def batch_json(run: BatchRun, rows: list[dict[str, Any]]) -> dict[str, Any]:
             "executor": run.executor,
             "backend": run.plan.backend,
             "notes": list(run.notes),
+            "not_in_plan": len(run.not_in_plan),
             "seconds": round(run.seconds, 2),
             "phases": run.phases,
             "trials_per_s": None
