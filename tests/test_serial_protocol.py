@@ -102,6 +102,18 @@ def test_decoder_drops_a_frame_not_completed_within_50_ms() -> None:
     assert dec.feed(frame, now_s=0.3) == [Frame(MsgType.PING, 3)]
 
 
+def test_a_frame_that_begins_in_the_chunk_ending_another_is_timed_from_its_own_first_byte() -> None:
+    """The 50 ms run from a frame's own first byte (the firmware's rx_start_ms). The decoder
+    kept the start of a frame that spanned two reads for the frame begun in the read that
+    completed it, so that one, 15 ms old, was dropped as stale."""
+    first, second = encode_frame(MsgType.PING, 1), encode_frame(MsgType.PING, 2)
+    dec = FrameDecoder()
+    assert dec.feed(first[:3], now_s=0.0) == []
+    assert dec.feed(first[3:] + second[:3], now_s=0.045) == [Frame(MsgType.PING, 1)]
+    assert dec.feed(second[3:], now_s=0.060) == [Frame(MsgType.PING, 2)]
+    assert dec.timeouts == 0
+
+
 frames_st = st.lists(
     st.tuples(st.integers(0, 255), st.integers(0, 255), st.binary(max_size=64)),
     min_size=1,

@@ -165,6 +165,9 @@ class FrameDecoder:
             out.append(Frame(body[0], body[1], body[3:]))
             self.frames += 1
             del buf[:total]
+            # Whatever follows began in this chunk, not with the frame just taken: it is
+            # timed from now (below), as the firmware times each frame from its own first byte.
+            self._started = None
         if self._buf:
             if self._started is None and now_s is not None:
                 self._started = now_s
