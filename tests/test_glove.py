@@ -494,6 +494,30 @@ def test_errors_name_the_line_in_the_file_and_csv_errors_are_one_line(tmp_path: 
         GloveSamples.read_csv(path)
 
 
+def test_an_unclosed_quote_in_the_last_column_is_refused_not_read_as_one_row(tmp_path: Path):
+    """A quote opened in a row's last column swallowed every row after it into that value:
+    the row still had as many fields as the header, so three rows read as one, silently
+    (or, in a v_* column, as a "not a finite number" about decimal commas). A multi-line
+    value whose quote is closed is still read."""
+    head = "v_thumb,v_index,v_middle,v_ring,v_pinky,object"
+    path = tmp_path / "q.csv"
+    path.write_text(f'{head}\n1,1,1,1,1,C20\n1,1,1,1,1,"C21\n1,1,1,1,1,C22\n1,1,1,1,1,C1\n')
+    with pytest.raises(HandctlError, match=r"line 3: a quote \(\"\) opened there is never closed"):
+        GloveSamples.read_csv(path)
+    path.write_text(f'{head[:-7]}\n1,1,1,1,"1\n1,1,1,1,1\n')
+    with pytest.raises(HandctlError, match=r"line 2: a quote \(\"\) opened there is never closed"):
+        GloveSamples.read_csv(path)
+    path.write_text(f'{head}\n1,1,1,1,1,"C2\n1"\n1,1,1,1,1,C22\n')
+    assert GloveSamples.read_csv(path).object == ["C2\n1", "C22"]
+    path.write_text(f'{head}\n1,1,1,1,1,C20\n1,1,1,1,1,"C2\n1"')  # no final line end
+    assert GloveSamples.read_csv(path).object == ["C20", "C2\n1"]
+    out = tmp_path / "out.csv"
+    path.write_text(f'{head}\n1,1,1,1,1,C20\n1,1,1,1,1,"C21\n1,1,1,1,1,C22\n')
+    proc = run("glove", "record", "--csv", str(path), "--pose", "open", "--out", str(out))
+    one_line_error(proc, "line 3", "never closed")
+    assert not out.exists()
+
+
 def test_training_grasps_with_and_without_calibration_are_refused_not_mixed(tmp_path: Path):
     """One uncalibrated grasp among calibrated ones silently turned every grasp into raw
     volts (accuracy about 80 % instead of 93 %); now it is one line."""

@@ -367,6 +367,8 @@ class GloveSamples:
                     "columns; other text with commas must be quoted)"
                 )
             rows.append((line, fields))
+        if rows:
+            _check_last_row_quotes(text, delimiter, *rows[-1], where=f"{label} line {rows[-1][0]}")
         if not rows:
             raise HandctlError(f"{label} has no rows")
         n = len(rows)
@@ -466,6 +468,31 @@ def read_csv_text(path: str | Path) -> str:
             'Save it as "CSV UTF-8" or "Unicode text" (UTF-16, which has one)'
         )
     return _universal_newlines(text)
+
+
+def _check_last_row_quotes(
+    text: str, delimiter: str, line: int, fields: list[str], *, where: str
+) -> None:
+    """Refuse a quote opened in the file's last row (from ``line``, 1-based) that is never
+    closed. csv's lenient reader returns everything from that quote to the end of the file
+    as one value: opened in the row's last column, the row keeps the header's field count,
+    so every row after it vanished into that value without a word. Only a row spanning
+    lines can hide others; its text is read again strictly, which fails at the end of the
+    data exactly when the quote is still open there."""
+    if not any("\n" in f for f in fields):
+        return
+    tail = "\n".join(text.split("\n")[line - 1 :])
+    try:
+        for _ in csv.reader(io.StringIO(tail), delimiter=delimiter, strict=True):
+            pass
+    except csv.Error as exc:
+        if "end of data" not in str(exc):
+            return  # strictness about something else ('"1"2'): read leniently, as before
+        lines = _universal_newlines(text).rstrip("\n").count("\n") + 1
+        raise HandctlError(
+            f'{where}: a quote (") opened there is never closed; the rest of the file '
+            f"(to line {lines}) was read as one value"
+        ) from None
 
 
 def _universal_newlines(text: str) -> str:
