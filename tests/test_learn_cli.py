@@ -532,6 +532,15 @@ def test_grasp_model_takes_the_models_hand_as_predict_does(tmp_path: Path) -> No
     one_line_error(proc, "trained for hand H1, not H2")
 
 
+def test_predict_csv_row_without_its_height_is_one_line(tmp_path: Path, model: Path) -> None:
+    """A row shorter than the header (no height cell) was a KeyError traceback."""
+    for name, text in (("short", "object,height\nC22\n"), ("blank", "object,height\nC22,\n")):
+        rows = tmp_path / f"{name}.csv"
+        rows.write_text(text)
+        proc = run("predict", "--model", str(model), "--csv", str(rows), cwd=tmp_path)
+        one_line_error(proc, f"{name}.csv row 2: no height")
+
+
 def test_predict_csv_as_a_spreadsheet_saves_it(tmp_path: Path) -> None:
     """A spreadsheet's CSV (a byte-order mark, ';' between columns and decimal commas, or
     tabs) was refused as having no height column, and a row with a cell more than its

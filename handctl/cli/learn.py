@@ -627,7 +627,14 @@ def predict(
                     length=row.get("length") or None,
                     custom_hint="give shape, diameter and length columns",
                 )
-                requests.append((spec, parse_height(row["height"])))
+                # A row shorter than the header has no height cell at all: row["height"]
+                # was a KeyError traceback.
+                height_cell = row.get("height", "")
+                if not height_cell.strip():
+                    raise HandctlError(
+                        "no height (the height column is empty or missing in this row)"
+                    )
+                requests.append((spec, parse_height(height_cell)))
             except HandctlError as exc:
                 raise HandctlError(f"{csv_path} row {row_no}: {exc}") from None
 
