@@ -201,6 +201,22 @@ def test_frames_round_trip_and_each_kind_of_bad_frame_is_counted():
     assert stats.junk_bytes >= 5  # 'noise', and the rest of the over-long line
 
 
+def test_a_checksum_that_is_not_two_hex_digits_is_a_checksum_fault():
+    """'*' with no digits after it, or with characters that are not hex, was counted "not
+    ascii", which sends a user after the baud rate instead of the sketch's checksum."""
+    from handctl_glove.protocol import checksum
+
+    body = b"G,1,1.000,2.000,3.000,4.000,4.000"
+    for text in (b"", b"ZZ", b"5", b"5G", b"123"):
+        parser = FrameParser()
+        assert parser.feed(b"$" + body + b"*" + text + b"\r\n") == [], text
+        assert parser.stats.bad == {"checksum": 1}, text
+    parser = FrameParser()  # lower-case hex is hex
+    assert len(parser.feed(b"$" + body + b"*" + f"{checksum(body):02x}".encode() + b"\r\n")) == 1
+    parser.feed(b"$" + body + b"*\xe9\xe9\r\n")
+    assert parser.stats.bad == {"not ascii": 1}
+
+
 @pytest.mark.parametrize("end", [b"\r\n", b"\n", b"\r", b"\n\r"], ids=["crlf", "lf", "cr", "lfcr"])
 def test_every_line_end_a_board_may_send_ends_a_frame(end: bytes):
     """A board ending its lines with '\\r' alone had every frame run on into the next '$':

@@ -25,6 +25,7 @@ MAX_LINE = 96
 """Longest frame accepted (bytes); a real one is about 45."""
 MAX_VOLTS = 10.0
 SEQ_MOD = 65536
+HEX_DIGITS = frozenset("0123456789abcdefABCDEF")
 
 
 @dataclass(frozen=True)
@@ -133,11 +134,17 @@ class FrameParser:
             return None
         try:
             text = body.decode("ascii")
-            cs = int(cs_text.decode("ascii"), 16)
-        except (UnicodeDecodeError, ValueError):
+            cs_str = cs_text.decode("ascii")
+        except UnicodeDecodeError:
             self._bad("not ascii")
             return None
-        if len(cs_text) != 2 or cs != checksum(body):
+        # A '*' with no digits after it, or not hex ones, is a checksum fault: counted "not
+        # ascii" it pointed at the baud rate, not at the sketch's checksum.
+        if (
+            len(cs_str) != 2
+            or not all(c in HEX_DIGITS for c in cs_str)
+            or int(cs_str, 16) != checksum(body)
+        ):
             self._bad("checksum")
             return None
         fields = text.split(",")
