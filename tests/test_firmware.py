@@ -498,6 +498,85 @@ def test_any_single_bit_flip_is_rejected(build: str, pulses: list[int], pos: int
     assert c.rx_errors >= 1
 
 
+def _comparable(f: Frame) -> tuple[int, int, bytes]:
+    """A reply as both ends must agree on it: a SENSORS payload's clock and counts come
+    from different sensors (the core's test samples, the emulator's physics), so only its
+    length and flags count."""
+    if f.kind == SENSORS:
+        return f.kind, f.seq, bytes([len(f.payload), f.payload[4]])
+    return f.kind, f.seq, f.payload
+
+
+def test_the_emulator_answers_the_same_bytes_as_the_firmware(build: str) -> None:
+    """docs/serial-protocol.md: the emulator answers the firmware protocol exactly as the
+    firmware does. The same byte stream, on the same clock, goes to fw_core.c and to the
+    emulator's device; every reply must match. It did not: the emulator answered PING,
+    READ_SENSORS and GET_STATUS carrying a payload (the firmware NAKs them, reason 1),
+    GET_STATUS cleared the watchdog flag that only SENSORS clears, and a device reset kept
+    the STATUS counters (the firmware starts them at 0)."""
+    from handctl.hardware.serial.emulator import EmulatedHand, FirmwareDevice
+    from handctl.hardware.serial.protocol import FrameDecoder
+    from handctl.profile import load_profile
+
+    hand = EmulatedHand(load_profile("H2"))  # 8 motors: the firmware's default servo count
+    try:
+        core = Core(reset_flags=0x01)
+        dev = FirmwareDevice(hand, extensions=False)
+        assert core.take() == decode(dev.boot_message())
+
+        def emulated(replies: list[bytes]) -> list[Frame]:
+            dec = FrameDecoder()
+            return [Frame(f.type, f.seq, f.payload) for r in replies for f in dec.feed(r)]
+
+        def same(data: bytes, at_ms: int) -> list[Frame]:
+            got = core.send(data, at_ms=at_ms)
+            want = emulated(dev.handle(data, at_ms / 1000))
+            assert [_comparable(f) for f in want] == [_comparable(f) for f in got], data.hex()
+            return got
+
+        def poll(at_ms: int) -> None:
+            alarm = dev.watchdog(at_ms / 1000)
+            assert decode(alarm) == core.poll(at_ms)
+
+        t = 10
+        script = [
+            frame(PING, 1, b"\x00"),
+            frame(READ_SENSORS, 2, b"\x00"),
+            frame(GET_STATUS, 3, b"\x00\x00"),
+            frame(0x06, 4),
+            frame(0x60, 5, b"\x00"),  # the emulator extension, refused as by a real board
+            configure(6, n_analog=4, pulse_min=600, pulse_max=2400),
+            configure(7, n_analog=9),
+            configure(8, n_analog=4)[:-3] + configure(8, n_analog=4)[-2:],  # 10 of 11 bytes
+            targets(9, [1500] * 8),
+            targets(10, [1500] * 7),
+            targets(11, [1000, 2401, 1000, 599, 0, 1000, 1000, 1000]),
+            targets(12, [1500] * 8)[:11] + targets(13, [1400] * 8),
+            frame(GET_STATUS, 14),
+        ]
+        for data in script:
+            same(data, t)
+            t += 5
+        # the watchdog: FAULT 1 once; STATUS shows the trip and leaves the flag to SENSORS
+        poll(t + 499)
+        poll(t + 500)
+        (st1,) = same(frame(GET_STATUS, 15), t + 510)
+        assert status(st1)["flags"] & FLAG_WATCHDOG
+        (s,) = same(frame(READ_SENSORS, 16), t + 520)
+        assert sensors(s, 4).flags & FLAG_WATCHDOG
+        (st2,) = same(frame(GET_STATUS, 17), t + 530)
+        assert not status(st2)["flags"] & FLAG_WATCHDOG
+        # a reset: FAULT 2, the defaults again and the counters from 0
+        core.lib.fw_init(core.state, 0x01)
+        dev.power_on()
+        assert core.take() == decode(dev.boot_message())
+        (st3,) = same(frame(GET_STATUS, 18), t + 600)
+        assert status(st3)["rx_frames"] == 1 and status(st3)["rx_errors"] == 0
+        same(targets(19, [1500] * 8), t + 610)
+    finally:
+        hand.close()
+
+
 # --- the built image in simavr ------------------------------------------------------------
 
 

@@ -402,13 +402,14 @@ class FirmwareDevice:
         self.hand = hand
         self.extensions = extensions
         """False: NAK the emulator extension as an unknown type, as the real firmware does."""
-        self.decoder = FrameDecoder()
         self.power_on()
+
+    def power_on(self) -> None:
+        # A reset starts everything again, as fw_init does: counters, a half-received frame.
+        self.decoder = FrameDecoder()
         self.rx_frames = 0
         self.rx_errors = 0
         self.watchdog_trips = 0
-
-    def power_on(self) -> None:
         self.config = Configure()
         self.configured = False
         self.pulses = [0] * self.config.n_servos
@@ -440,9 +441,12 @@ class FirmwareDevice:
             MsgType.FAULT, 0, bytes((FaultCode.WATCHDOG, self.config.watchdog_action))
         )
 
-    def _flags(self) -> int:
+    def _flags(self, *, sensors: bool = False) -> int:
+        """The flags byte; the watchdog bit reads "since the last SENSORS", so only a
+        SENSORS reply (``sensors``) clears it, not a STATUS."""
         flags = self.flags_pending
-        self.flags_pending = 0
+        if sensors:
+            self.flags_pending = 0
         if all(p == 0 for p in self.pulses):
             flags |= Flag.RELAXED
         if self.configured:
@@ -453,7 +457,7 @@ class FirmwareDevice:
         n = self.config.n_analog
         counts = (list(self.hand.counts) + [0] * n)[:n]
         ms = round(1000 * self.hand.device_s)
-        payload = Sensors(ms, self._flags(), tuple(counts), self.hand.pad_bits).encode()
+        payload = Sensors(ms, self._flags(sensors=True), tuple(counts), self.hand.pad_bits).encode()
         return encode_frame(MsgType.SENSORS, seq, payload)
 
     def handle(self, data: bytes, now: float) -> list[bytes]:
@@ -471,7 +475,9 @@ class FirmwareDevice:
                 self.rx_errors += 1  # a refused frame counts as an error (STATUS)
                 return encode_frame(MsgType.NAK, f.seq, bytes((f.type, reason)))
 
-            if f.type == MsgType.PING:
+            if f.type in (MsgType.PING, MsgType.READ_SENSORS, MsgType.GET_STATUS) and f.payload:
+                replies.append(nak(NakReason.BAD_LENGTH))  # these carry no payload
+            elif f.type == MsgType.PING:
                 replies.append(encode_frame(MsgType.PONG, f.seq, Pong().encode()))
             elif f.type == MsgType.SET_TARGETS:
                 n = self.config.n_servos
