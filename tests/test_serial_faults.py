@@ -257,6 +257,29 @@ def test_maestro_serial_timeout_turns_the_servos_off_and_the_host_says_so(
         assert hand.driver.error_bits_seen & MaestroError.SERIAL_TIMEOUT
 
 
+def test_a_maestro_left_idle_past_its_serial_timeout_before_a_reset_goes_on(
+    tmp_path: Path,
+) -> None:
+    """As the firmware's watchdog: a timeout that covers only the idle time before a reset
+    (between grasps, say) harms nothing, since the reset powers the hand again. The Maestro
+    keeps the timeout bit until Get Errors, so the reset's first cycle read it and the
+    next command failed with "cannot talk to the hand ... timed out on serial input"."""
+    with (
+        Emulator(
+            H2, tmp_path / "hand", protocol="maestro", serial_timeout_s=0.3, line_timing=False
+        ) as emu,
+        _hand(emu) as hand,
+    ):
+        _close(hand, {"I": 30.0}, 5)
+        time.sleep(0.5)  # past the 0.3 s serial timeout: the Maestro turned the servos off
+        assert hand.reset().motors["I"].command_deg == H2.motor("I").rest_deg
+        assert hand.driver.error_bits_seen & MaestroError.SERIAL_TIMEOUT
+        _close(hand, {"I": 30.0}, 5)
+        assert hand.last_reading.motors["I"].command_deg == 30.0
+        assert emu.received[-1] == hand.pulses_us()  # the servos are driven again
+        assert not emu.hand.relaxed & {"I"}
+
+
 def test_a_link_error_says_what_failed_once() -> None:
     """A hand unplugged mid-session: the pty's other end closed. pyserial's own message
     reads "write failed: [Errno 5] ..."; ours said "write failed: write failed: ..."."""

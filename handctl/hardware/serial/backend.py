@@ -377,9 +377,15 @@ class SerialHand(HandBackend):
         sample = self._exchange(pulses)
         if self._tick > 0 and sample.flags & Flag.WATCHDOG:
             # The firmware went unfed for its watchdog period (the host stalled) and let the
-            # servos go limp: whatever the hand does now is not what the controller asked,
-            # so the grasp must end as an error rather than be scored. A trip in the first
-            # cycle after reset only covers the idle time before it and harms nothing.
+            # servos go limp, or a Maestro's serial timeout turned them off: whatever the hand
+            # does now is not what the controller asked, so the grasp must end as an error
+            # rather than be scored. A trip in the first cycle after reset only covers the
+            # idle time before it and harms nothing: the reset drives the servos again.
+            if self.protocol == "maestro":
+                raise HandLinkError(
+                    f"the Maestro on {self.port} timed out on serial input and turned its "
+                    "servos off"
+                )
             ms = self.driver.watchdog_ms
             period_ms = f"{ms} ms " if ms else ""
             raise HandLinkError(

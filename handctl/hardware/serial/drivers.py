@@ -446,11 +446,6 @@ class MaestroDriver(Driver):
             values = [mp.decode_u16(reply[i : i + 2]) for i in range(0, len(reply), 2)]
             errors = values.pop()
             self.error_bits_seen |= errors
-            if errors & mp.MaestroError.SERIAL_TIMEOUT:
-                raise HandLinkError(
-                    f"the Maestro on {self.tx.port} timed out on serial input and turned its "
-                    "servos off"
-                )
             if errors & (mp.MaestroError.SERIAL_CRC | mp.MaestroError.SERIAL_PROTOCOL):
                 self.rejected += 1  # it dropped a corrupted command of ours
             if any(v > mp.INPUT_MAX for v in values):
@@ -460,7 +455,11 @@ class MaestroDriver(Driver):
             counts = tuple(values[: len(self.sensor_ch)])
             pads = values[len(self.sensor_ch) :]
             bits = sum(1 << k for k, v in enumerate(pads) if v >= mp.INPUT_MAX // 2)
-            return DeviceSample(counts, bits)
+            # The serial timeout turned the servos off: the firmware's watchdog flag, for the
+            # backend to judge (a timeout that covers only the idle time before a reset is
+            # harmless; the bit stays set until this Get Errors, however long ago it fired).
+            timed_out = errors & mp.MaestroError.SERIAL_TIMEOUT
+            return DeviceSample(counts, bits, flags=Flag.WATCHDOG if timed_out else 0)
         raise self._lost("Set Multiple Targets")
 
     def sim(self, sub: int, args: bytes = b"") -> bytes | None:
