@@ -1313,6 +1313,13 @@ def test_evaluate_and_grasp_with_simulated_from_a_csv(tmp_path: Path):
         run("glove", "evaluate", "--data", str(volts_only), "--with-simulated", cwd=tmp_path),
         "calibrated",
     )
+    # Only calibration poses, no grasp: what is missing is grasps, not a calibration.
+    poses = tmp_path / "poses.csv"
+    poses.write_text("pose,v_thumb,v_index,v_middle,v_ring,v_pinky\nopen,1.1,1.2,1.3,1.4,1.5\n")
+    one_line_error(
+        run("glove", "evaluate", "--data", str(poses), "--with-simulated", cwd=tmp_path),
+        "no labelled training grasps",
+    )
 
 
 def test_teach_with_the_glove_modality_names_it_as_every_plugin_message_does(tmp_path):

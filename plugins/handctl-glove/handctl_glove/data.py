@@ -704,6 +704,14 @@ def with_prior(own: GloveSamples, prior: GloveSamples) -> GloveSamples:
     other sets stay as they are, so they still test. Both must be calibrated, since the
     prior is in bend fractions.
     """
+    # First: a file with no labelled grasps at all (only open and closed rows) was told
+    # it lacked a calibration, since an empty selection is not "calibrated".
+    mine = own.select([s == "train" for s in own.set]).labelled_grasps()
+    if not len(mine):
+        raise HandctlError(
+            "the recordings have no labelled training grasps (set=train, with shape) to add "
+            "the simulated set to"
+        )
     # Only the grasps need a calibration: open and closed rows kept in the same file (to
     # calibrate from with `calibrate --csv`) carry none, and are not trained on.
     if not own.labelled_grasps().calibrated:
@@ -712,12 +720,6 @@ def with_prior(own: GloveSamples, prior: GloveSamples) -> GloveSamples:
             "open_* and closed_* columns: record with --calibration)"
         )
     base = prior.labelled_grasps()
-    mine = own.select([s == "train" for s in own.set]).labelled_grasps()
-    if not len(mine):
-        raise HandctlError(
-            "the recordings have no labelled training grasps (set=train, with shape) to add "
-            "the simulated set to"
-        )
     repeat = max(1, round(len(base) / len(mine)))
     parts = [replace(base, set=["train"] * len(base))]
     parts += [mine] * repeat
