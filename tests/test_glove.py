@@ -562,6 +562,10 @@ def test_a_hand_edited_calibration_file_is_refused_in_one_line_or_read(tmp_path:
         ({"closed_v": [99999, 3.3, 3.0, 2.8, 2.9]}, ["me.json", "thumb", "0..10 V"]),
         ({"closed_v": list(cal.open_v)}, ["me.json", "thumb", "less than 0.05 V"]),
         ({"version": 2}, ["me.json", "version 2", "version 1"]),
+        # A string is not a number, though float() reads "1.9"; true is not version 1.
+        ({"open_v": ["1.9", 1.8, 1.6, 1.5, 1.5]}, ["me.json", "open_v", "5 volts", '"1.9"']),
+        ({"closed_v": [10**400, 3.3, 3.0, 2.8, 2.9]}, ["me.json", "closed_v", "5 volts"]),
+        ({"version": True}, ["me.json", "version True", "version 1"]),
     ]
     for edit, words in refused:
         with pytest.raises(HandctlError) as err:

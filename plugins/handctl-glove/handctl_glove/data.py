@@ -138,7 +138,8 @@ class GloveCalibration:
             raise HandctlError(f"{label} is not JSON ({exc.msg}, line {exc.lineno})") from None
         if not isinstance(data, dict) or data.get("format") != CALIBRATION_FORMAT:
             raise HandctlError(f"{label} is not a glove calibration (format {CALIBRATION_FORMAT})")
-        if data.get("version", 1) != 1:
+        version = data.get("version", 1)
+        if isinstance(version, bool) or version != 1:
             raise HandctlError(
                 f"{label} is version {data.get('version')!r}; this handctl reads version 1"
             )
@@ -147,17 +148,21 @@ class GloveCalibration:
         volts: dict[str, tuple[float, ...]] = {}
         for key in ("open_v", "closed_v"):
             values = data.get(key)
-            # A bool is an int to Python; true as 1 V is a slip, not a voltage.
-            if not isinstance(values, list) or any(isinstance(v, bool) for v in values):
+            # A bool is an int to Python; true as 1 V is a slip, not a voltage. A string is
+            # no number either, though float() reads "1.9" (and refused "3,3").
+            if not isinstance(values, list) or any(
+                isinstance(v, bool) or not isinstance(v, int | float) for v in values
+            ):
                 raise HandctlError(
                     f"{label}: {key} must be a list of {len(FINGERS)} volts; got "
                     f"{json.dumps(values)[:80]}"
                 )
             try:
                 volts[key] = tuple(float(v) for v in values)
-            except (TypeError, ValueError):
+            except OverflowError:  # an integer of 400 digits is JSON, and no float
                 raise HandctlError(
-                    f"{label}: {key} must be a list of {len(FINGERS)} volts; got {values!r}"
+                    f"{label}: {key} must be a list of {len(FINGERS)} volts; got "
+                    f"{json.dumps(values)[:80]}"
                 ) from None
             if len(values) != len(FINGERS):
                 raise HandctlError(
