@@ -72,6 +72,7 @@ GLOBAL_EVENTS = {
     "stage": ("0.45", "stage 2 (torque) begins"),
     "release": ("tab:orange", "string released"),
     "drop": ("tab:red", "object dropped"),
+    "stop": ("black", "stopped (a modality's interrupt)"),
 }
 
 
