@@ -702,6 +702,22 @@ def test_record_says_when_the_source_ran_out_before_the_samples_asked_for(tmp_pa
     assert len(GloveSamples.read_csv(out)) == 150
 
 
+def test_record_refuses_a_shape_that_contradicts_the_object(tmp_path: Path):
+    """--object S2 --shape cylinder wrote S2, a sphere, as a cylinder with S2's sizes:
+    training data labelled against itself, silently. The same shape is fine."""
+    out = tmp_path / "r.csv"
+    args = ("glove", "record", "--simulate", "S2", "--object", "S2", "--samples", "3")
+    one_line_error(
+        run(*args, "--shape", "cylinder", "--out", str(out), cwd=tmp_path),
+        "--shape 'cylinder'",
+        "S2 is a sphere",
+    )
+    assert not out.exists()
+    proc = run(*args, "--shape", "Sphere", "--out", str(out), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert GloveSamples.read_csv(out).shape == ["sphere"] * 3
+
+
 def test_calibrate_and_record_round_trip_over_the_emulated_port(tmp_path: Path):
     rec = tmp_path / "poses.csv"
     # The open and closed hand recorded as rows, then calibrated from that file...

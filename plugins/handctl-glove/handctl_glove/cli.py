@@ -494,6 +494,12 @@ def record_cmd(
     if shape is not None:
         if shape.lower() not in SHAPES:
             raise HandctlError(f"--shape {shape!r}; allowed: {', '.join(SHAPES)}")
+        if label_shape and shape.lower() != label_shape:
+            # Else the object's id and sizes were written under the other class's label.
+            raise HandctlError(
+                f"--shape {shape!r} contradicts --object: {label_obj} is a {label_shape}; "
+                "give one of them"
+            )
         label_shape = shape.lower()
     if diameter is not None:
         from handctl.units import parse_length
