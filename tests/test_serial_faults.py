@@ -280,6 +280,34 @@ def test_a_maestro_left_idle_past_its_serial_timeout_before_a_reset_goes_on(
         assert not emu.hand.relaxed & {"I"}
 
 
+def test_a_silent_line_is_given_up_at_the_deadline_not_a_port_timeout_later() -> None:
+    """A read waited for the port's own read timeout (20 ms) even when the reply deadline was
+    nearer, so each of a cycle's three attempts ran up to 20 ms over: a silent board was found
+    after 122 ms at 115200 baud, while the message said "within 77 ms" and serial.md promises
+    a lost link within 100 ms."""
+    import os
+    import tty
+
+    from handctl.hardware.serial.transport import Transport
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    t = Transport(os.ttyname(slave), read_timeout_s=0.5)  # a port timeout far past the deadline
+    t.open()
+    try:
+        start = time.monotonic()
+        deadline = start + 0.01
+        while time.monotonic() < deadline:
+            assert t.read_some(deadline) == b""
+        assert time.monotonic() - start < 0.25
+        os.write(master, b"\x01\x02")  # bytes already there are still read at once
+        assert t.read_some(time.monotonic() + 0.001) in (b"\x01", b"\x01\x02")
+    finally:
+        t.close()
+        os.close(master)
+        os.close(slave)
+
+
 def test_a_link_error_says_what_failed_once() -> None:
     """A hand unplugged mid-session: the pty's other end closed. pyserial's own message
     reads "write failed: [Errno 5] ..."; ours said "write failed: write failed: ..."."""

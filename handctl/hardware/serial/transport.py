@@ -83,10 +83,21 @@ class Transport:
         Returns as soon as at least one byte is there, with everything already waiting.
         """
         ser = self._port()
-        if time.monotonic() >= deadline:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0:
             return b""
         try:
-            data = ser.read(max(1, ser.in_waiting))
+            waiting = ser.in_waiting
+            if waiting or remaining >= self.read_timeout_s:
+                data = ser.read(max(1, waiting))
+            else:
+                # The port's read timeout would wait past the deadline (each of a cycle's
+                # three attempts ran up to 20 ms over): wait only for what is left of it.
+                ser.timeout = remaining
+                try:
+                    data = ser.read(1)
+                finally:
+                    ser.timeout = self.read_timeout_s
         except (serial.SerialException, OSError) as exc:
             raise HandLinkError(f"port {self.port}: {_failed('read', exc)}") from None
         self.bytes_in += len(data)
