@@ -849,6 +849,24 @@ def test_record_reads_a_board_that_ends_its_lines_with_cr_alone(tmp_path: Path):
     )
 
 
+def test_record_times_out_on_a_silent_glove_not_on_a_long_recording(tmp_path: Path):
+    """--timeout ran from the start of the recording: 120 readings at 50 Hz (2.4 s) with
+    --timeout 1 failed, wrote nothing, and said "nothing arrived on the port" after 50
+    good frames. Now it is the longest silence; a glove that stops says it did."""
+    link = tmp_path / "glove0"
+    out = tmp_path / "r.csv"
+    args = ("glove", "record", "--port", str(link), "--object", "C20", "--timeout", "1")
+    with GloveEmulator(link, SimulatedGlove("C20=4", seed=0), rate_hz=50.0):
+        proc = run(*args, "--samples", "120", "--out", str(out), "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["recorded"] == 120 and len(GloveSamples.read_csv(out)) == 120
+    out.unlink()
+    with GloveEmulator(link, SimulatedGlove("C20=1", seed=0), rate_hz=50.0):
+        proc = run(*args, "--samples", "500", "--out", str(out), cwd=tmp_path)
+    one_line_error(proc, "of 500 glove readings, then none for 1 s", "good frames arrived, then")
+    assert not out.exists()
+
+
 def test_calibrate_on_a_port_measures_each_pose_after_its_prompt_not_before(tmp_path: Path):
     """While a prompt waits for Enter the port buffers every frame (a pty tens of seconds
     of them); calibrate dropped one read's 4 KB and averaged the rest, the pose before,

@@ -454,7 +454,9 @@ def record_cmd(
     set_name: Annotated[str, typer.Option("--set", help="Split: train, test1, ...")] = "train",
     wearer: Annotated[str, typer.Option(help="Who wears the glove (a name or id).")] = "",
     samples: Annotated[int, typer.Option(help="Readings to record.")] = 50,
-    timeout: Annotated[float, typer.Option(help="Give up on a port after (s).")] = 30.0,
+    timeout: Annotated[
+        float, typer.Option(help="Give up on a port after this long without a reading (s).")
+    ] = 30.0,
     calibration: CalOpt = None,
     append: Annotated[
         bool, typer.Option("--append", help="Add to --out instead of replacing.")
@@ -552,6 +554,7 @@ def record_cmd(
     # (row of the last reading of a read, when that read returned (s)): the glove's pace.
     arrivals: list[tuple[int, float]] = []
     t0 = time.monotonic()
+    last = 0.0  # when a reading last arrived (s from t0)
     try:
         with output.progress(f"recording {samples} glove readings") as progress:
             while len(rows) < samples:
@@ -565,15 +568,19 @@ def record_cmd(
                 rows.extend(got)
                 if got:
                     arrivals.append((len(rows) - 1, now))
+                    last = now
                 if progress:
                     progress(len(rows) / samples)
                 if not got:
                     if source.finished:
                         break
-                    if now > timeout:
+                    # Silence, not the whole recording: timed from the start, any recording
+                    # longer than --timeout (1500 readings at 50 Hz, 30 s) failed, and
+                    # wrote nothing.
+                    if now - last > timeout:
                         raise HandctlError(
-                            f"only {len(rows)} of {samples} glove readings in {timeout:g} s; "
-                            + _what_arrived(source)
+                            f"only {len(rows)} of {samples} glove readings, then none for "
+                            f"{timeout:g} s; " + _what_arrived(source)
                         )
                     time.sleep(0.005)
         stats = source.stats()

@@ -136,6 +136,12 @@ class SerialGloveSource(GloveSource):
         board's frame format rather than at the glove being silent."""
         st = self.parser.stats
         if not (st.bad_frames or st.junk_bytes):
+            if st.frames:
+                # Good frames came, then stopped: "nothing arrived" was not true.
+                return (
+                    f"{st.frames} good frames arrived, then nothing more; did the glove stop "
+                    "sending, or its cable come loose?"
+                )
             return "nothing arrived on the port; is the glove sending? (check --port, --baudrate)"
         reasons = ", ".join(f"{k} {v}" for k, v in sorted(st.bad.items()))
         return (
