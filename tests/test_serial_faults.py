@@ -199,6 +199,35 @@ def test_the_firmware_watchdog_relaxes_the_servos_when_the_host_goes_quiet(
         assert emu.device.watchdog_trips == 2
 
 
+def test_a_watchdog_trip_is_seen_when_the_reply_that_flagged_it_was_lost(
+    tmp_path: Path,
+) -> None:
+    """The trip's flag rides on one SENSORS reply only (it reads "since the last SENSORS").
+    When that reply was garbled on the line, the resent cycle's reply came without it and
+    the grasp went on as if the servos had never gone limp; the FAULT 1 the firmware sent
+    when it tripped had been read and recorded, and nothing looked at it."""
+    with _emu(tmp_path, "firmware") as emu, _hand(emu) as hand:
+        _close(hand, {"I": 30.0}, 5)
+        device = emu.device
+        handle = device.handle
+        lost: list[bytes] = []
+
+        def lose_the_first_reply_after_a_trip(data: bytes, now: float) -> list[bytes]:
+            replies = handle(data, now)
+            if device.watchdog_trips and not lost and replies:
+                lost.extend(replies)  # garbled on the way: the host never gets it
+                return []
+            return replies
+
+        device.handle = lose_the_first_reply_after_a_trip  # type: ignore[method-assign]
+        time.sleep(0.7)  # past the default 500 ms watchdog
+        with pytest.raises(HandLinkError, match="tripped its 500 ms watchdog"):
+            hand.step()
+        assert lost and hand.driver.lost_cycles == 1  # the flagged reply never came
+        assert not hand.last_sample.flags & Flag.WATCHDOG  # the one that came has no flag
+        assert (FaultCode.WATCHDOG, 1) in hand.driver.faults
+
+
 def test_a_host_stall_mid_grasp_ends_the_grasp_as_an_error_not_a_verdict(
     tmp_path: Path,
 ) -> None:

@@ -34,7 +34,7 @@ from handctl.errors import HandctlError
 from handctl.hardware.base import HandBackend, HandReading, MotorReading
 from handctl.hardware.serial import drivers
 from handctl.hardware.serial.layout import pads_from_bits, wire_layout
-from handctl.hardware.serial.protocol import Flag
+from handctl.hardware.serial.protocol import FaultCode, Flag
 from handctl.hardware.serial.transport import HandLinkError, Transport
 from handctl.profile import HandProfile
 from handctl.units import lbin_to_nm
@@ -173,6 +173,8 @@ class SerialHand(HandBackend):
         self._tick = 0
         self._t0 = 0.0
         self._lost = False
+        self._faults_read = 0
+        """How many of the driver's recorded FAULTs :meth:`_step` has looked at."""
         self._sim: drivers.SimInfo | None = None
         self._kinematics: SimHand | None = None
         self.ground_truth = False
@@ -249,6 +251,7 @@ class SerialHand(HandBackend):
                 self.driver = drivers.MaestroDriver(
                     self.transport, self.layout, self.reply_timeout_s, crc=self.maestro_crc
                 )
+            self._faults_read = 0  # a new driver's list
             if self.connect_timeout_s is not None:
                 self.driver.connect_timeout_s = self.connect_timeout_s
             self.driver.connect(self.pulse_range_us())
@@ -375,7 +378,15 @@ class SerialHand(HandBackend):
         if self.wire_log is not None:
             self.wire_log.append(pulses)
         sample = self._exchange(pulses)
-        if self._tick > 0 and sample.flags & Flag.WATCHDOG:
+        # The flag rides on one SENSORS reply only; if that one was lost on the line, the
+        # resent cycle's reply has none, but the FAULT 1 sent at the trip was read (during
+        # this cycle or a query since the last) and is there to see.
+        faults = self.driver.faults[self._faults_read :]
+        self._faults_read = len(self.driver.faults)
+        tripped = sample.flags & Flag.WATCHDOG or any(
+            code == FaultCode.WATCHDOG for code, _ in faults
+        )
+        if self._tick > 0 and tripped:
             # The firmware went unfed for its watchdog period (the host stalled) and let the
             # servos go limp, or a Maestro's serial timeout turned them off: whatever the hand
             # does now is not what the controller asked, so the grasp must end as an error
