@@ -611,6 +611,19 @@ def test_evaluate_json_has_the_stable_keys(tmp_path: Path):
     )
 
 
+def test_the_plot_draws_the_grasps_trained_on_not_pose_rows_with_a_shape(tmp_path: Path):
+    """The plot took every training row with a shape as a training grasp, so an open-hand
+    row labelled sphere (hand-edited) without a calibration, which training skips, made
+    `evaluate --plot` fail after the evaluation ("calibrate this glove first")."""
+    samples = _small_set()
+    pose = samples.select([i == 0 for i in range(len(samples))])
+    pose.pose[0] = "open"
+    pose.open_v[:] = pose.closed_v[:] = np.nan
+    png = tmp_path / "g.png"
+    evaluate(GloveSamples.concat([samples, pose]), plot=png)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_evaluate_says_why_a_diameter_error_is_partial_or_missing(tmp_path: Path):
     """Training spheres all of one diameter taught the regressor a constant, and its error
     went into diameter_error_pct unremarked; no diameters at all gave NaN (a table of

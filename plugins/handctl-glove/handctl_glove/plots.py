@@ -47,7 +47,9 @@ def write_evaluation_plot(
     unit = "bend fraction" if recognizer.calibrated else "V"
     fig, (left, right) = plt.subplots(1, 2, figsize=(12, 5.6), dpi=110, layout="constrained")
     colours = {"cylinder": "tab:blue", "sphere": "tab:orange"}
-    rows = train.select([s in SHAPES for s in train.shape])
+    # The rows the classifiers trained on (pose grasp): an open or closed row that carries
+    # a shape is not one, and without a calibration its bend could not be drawn.
+    rows = train.labelled_grasps()
     x, y = _axes(recognizer.features(rows))
     for shape in SHAPES:
         m = np.array([s == shape for s in rows.shape])
