@@ -10,15 +10,17 @@ It is geometry, not a fit to any classifier:
   joint flexion ranges are typical active ranges (MCP 90, PIP 105, DIP 80 degrees; thumb
   MCP 55, IP 80). Fingers sit side by side across the palm, ``spacing_mm`` apart.
 * **Grasp** (the source's *Method 4*: fingers kept parallel, no abduction, palm against the
-  object). In each digit's plane the object is a circle: a cylinder lying across the palm
-  gives every finger the same circle of radius r; a sphere gives a finger at lateral offset
-  y from its centre the slice of radius sqrt(r^2 - y^2) around the same centre, so the outer
-  fingers reach further round a smaller circle, and a finger beyond the sphere (or past a
-  short cylinder's end) touches nothing. The digit curls joint by joint, proximal first:
-  each joint turns, with the rest of the digit straight, until some distal phalanx meets
-  the circle (inflated by the finger's half thickness), or the joint reaches its range.
-  A digit that touches nothing curls to the wearer's relaxed-fist fraction. Then the
-  wearer squeezes a few degrees past contact (soft tissue gives).
+  object). A digit is a tube of radius t (its half depth) round its bone axis, and in each
+  digit's plane the axis may not enter a circle: the object inflated by t. A cylinder lying
+  across the palm gives every finger its length reaches the circle of radius r + t; a
+  sphere gives a finger at lateral offset y from its centre the slice of the inflated
+  sphere, radius sqrt((r + t)^2 - y^2), about the same centre, so the outer fingers reach
+  further round a smaller circle, and only a finger more than r + t from the ball (or past
+  a short cylinder's end) touches nothing. The digit closes knuckle first (MCP turns, the
+  rest straight, until the digit meets the circle or the joint its range), then the
+  middle and tip joints together (DIP at :data:`DIP_PER_PIP` of PIP) until a distal
+  phalanx meets it too. A digit that touches nothing curls to the wearer's relaxed-fist
+  fraction. Then the wearer squeezes a few degrees past contact (soft tissue gives).
 * **Sensor.** A resistive flex strip over the back of the digit: its resistance rises with
   the total bend it spans, R = R_flat * (1 + s * bend / 90 deg) (Spectra Symbol 2.2 in
   strip: R_flat 25 kOhm +/- 30 %), read through a divider to ``r_fixed_ohm`` at ``vcc_v``:
