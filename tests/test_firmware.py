@@ -512,8 +512,9 @@ def test_the_emulator_answers_the_same_bytes_as_the_firmware(build: str) -> None
     firmware does. The same byte stream, on the same clock, goes to fw_core.c and to the
     emulator's device; every reply must match. It did not: the emulator answered PING,
     READ_SENSORS and GET_STATUS carrying a payload (the firmware NAKs them, reason 1),
-    GET_STATUS cleared the watchdog flag that only SENSORS clears, and a device reset kept
-    the STATUS counters (the firmware starts them at 0)."""
+    GET_STATUS cleared the watchdog flag that only SENSORS clears, a device reset kept the
+    STATUS counters (the firmware starts them at 0), and a frame found inside a timed-out
+    one was answered only when the next bytes came (the firmware's poll finds it)."""
     from handctl.hardware.serial.emulator import EmulatedHand, FirmwareDevice
     from handctl.hardware.serial.protocol import FrameDecoder
     from handctl.profile import load_profile
@@ -557,6 +558,11 @@ def test_the_emulator_answers_the_same_bytes_as_the_firmware(build: str) -> None
         for data in script:
             same(data, t)
             t += 5
+        # a header claiming 16 bytes swallows a PING: found at the 50 ms timeout, unasked
+        same(targets(20, [1600] * 8)[:5] + frame(PING, 21), t)
+        poll(t + 50)
+        poll(t + 51)
+        t += 60
         # the watchdog: FAULT 1 once; STATUS shows the trip and leaves the flag to SENSORS
         poll(t + 499)
         poll(t + 500)

@@ -427,9 +427,15 @@ class FirmwareDevice:
         return encode_frame(MsgType.FAULT, 0, bytes((FaultCode.RESET, 0x01)))
 
     def watchdog(self, now: float) -> bytes:
+        """Time passing with no byte received (the firmware's ``fw_poll``): what it sends.
+
+        First the frame timeout: a partial frame older than 50 ms is dropped and the bytes
+        after its first are parsed again, so a frame that began inside it is answered now,
+        not when the next bytes arrive. Then the watchdog (FAULT 1, once per trip)."""
+        found = b"".join(self.handle(b"", now)) if self.decoder.pending else b""
         wd = self.config.watchdog_ms
         if not wd or not self.armed or self.tripped or now - self.last_valid < wd / 1000:
-            return b""
+            return found
         self.tripped = True
         self.watchdog_trips += 1
         self.flags_pending |= Flag.WATCHDOG
@@ -437,7 +443,7 @@ class FirmwareDevice:
         if self.config.watchdog_action == 1:
             self.pulses = [0] * self.config.n_servos
             self.hand.relax_all()
-        return encode_frame(
+        return found + encode_frame(
             MsgType.FAULT, 0, bytes((FaultCode.WATCHDOG, self.config.watchdog_action))
         )
 

@@ -123,6 +123,11 @@ class FrameDecoder:
         """Frames dropped for any reason (the firmware's ``rx_errors``)."""
         return self.bad_crc + self.bad_length + self.timeouts
 
+    @property
+    def pending(self) -> bool:
+        """True while bytes of a frame not yet complete are held (the timeout may drop them)."""
+        return bool(self._buf)
+
     def clear(self) -> None:
         """Forget any partial frame (after a reconnect); counters are kept."""
         self._buf.clear()
