@@ -115,6 +115,19 @@ def test_device_reset_mid_session_is_reported_not_ignored(tmp_path: Path) -> Non
         _close(hand, {"I": 20.0}, 3)
 
 
+def test_a_reset_whose_fault_2_was_lost_is_told_by_the_configured_flag(tmp_path: Path) -> None:
+    """A board that reset unseen (its FAULT 2 garbled on the line) answers with its defaults:
+    8 analog inputs and no *configured* flag. The reply's count of inputs was checked first,
+    and H2's 4 sensors never match the default 8, so the cycle was retried as garbled and the
+    grasp ended with "no reply ... within 77 ms", not with the reset it was."""
+    with _emu(tmp_path, "firmware") as emu, _hand(emu) as hand:
+        _close(hand, {"I": 40.0}, 3)
+        emu.device.power_on()  # a reset between cycles, its FAULT 2 never reaching the host
+        with pytest.raises(HandLinkError, match="lost its configuration"):
+            hand.step()
+        assert hand.driver.lost_cycles == 0  # not taken for a line fault
+
+
 # Maestro replies carry no CRC, so a corrupted reply byte cannot be told from a reading: only
 # dropped bytes (a short reply) are detectable there; the firmware's CRC catches both.
 @pytest.mark.parametrize(

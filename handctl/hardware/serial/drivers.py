@@ -349,14 +349,16 @@ class FirmwareDriver(Driver):
             except PayloadError:
                 self.rejected += 1
                 continue
-            if len(s.counts) != len(self.layout.sensors):
-                self.rejected += 1
-                continue
             if not s.flags & Flag.CONFIGURED:
+                # Before the count of inputs: a board that reset answers with its default 8,
+                # which would pass for a garbled reply and end as "no reply".
                 raise HandLinkError(
                     f"the hand on {self.tx.port} lost its configuration (it reset); its "
                     "servos went limp"
                 )
+            if len(s.counts) != len(self.layout.sensors):
+                self.rejected += 1
+                continue
             return DeviceSample(s.counts, s.pad_bits, s.device_ms, s.flags)
         raise self._lost("SET_TARGETS")
 
