@@ -126,6 +126,16 @@ def test_a_reset_whose_fault_2_was_lost_is_told_by_the_configured_flag(tmp_path:
         with pytest.raises(HandLinkError, match="lost its configuration"):
             hand.step()
         assert hand.driver.lost_cycles == 0  # not taken for a line fault
+    # H1's 5 servos: the reset board (8 by default) refuses 5 pulses as a bad length
+    h1 = load_profile("H1")
+    with (
+        Emulator(h1, tmp_path / "h1", line_timing=False) as emu,
+        SerialHand(h1, str(emu.link), pace=False, reply_timeout_s=0.25) as hand,
+    ):
+        _close(hand, {"I": 40.0}, 3)
+        emu.device.power_on()
+        with pytest.raises(HandLinkError, match="lost its configuration"):
+            hand.step()
 
 
 # Maestro replies carry no CRC, so a corrupted reply byte cannot be told from a reading: only

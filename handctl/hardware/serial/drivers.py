@@ -29,6 +29,7 @@ from handctl.hardware.serial.protocol import (
     Frame,
     FrameDecoder,
     MsgType,
+    NakReason,
     PayloadError,
     Pong,
     Sensors,
@@ -343,6 +344,13 @@ class FirmwareDriver(Driver):
                 self.lost_cycles += 1
                 continue
             if frame.type == MsgType.NAK:
+                if frame.payload[1:2] == bytes((NakReason.BAD_LENGTH,)):
+                    # The count of pulses is the one CONFIGURE set: a board that takes
+                    # another count has lost that configuration (it reset, FAULT 2 unseen).
+                    raise HandLinkError(
+                        f"the hand on {self.tx.port} lost its configuration (it reset; it "
+                        f"refused {len(pulses_us)} pulses); its servos went limp"
+                    )
                 raise HandLinkError(f"the hand refused SET_TARGETS (NAK {frame.payload.hex()})")
             try:
                 s = Sensors.decode(frame.payload)
