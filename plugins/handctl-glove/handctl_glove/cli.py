@@ -71,6 +71,14 @@ DataOpt = Annotated[
         "Default: the simulated data set.",
     ),
 ]
+GraspDataOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--data",
+        help="Glove CSV to learn from (every labelled grasp, whatever its set: a grasp "
+        "tests nothing). Default: the simulated data set.",
+    ),
+]
 WithSimOpt = Annotated[
     bool,
     typer.Option(
@@ -631,7 +639,7 @@ def grasp_cmd(
             help="A simulated wearer holds this object: a catalog id (S2) or sphere/70mm.",
         ),
     ] = None,
-    data: DataOpt = None,
+    data: GraspDataOpt = None,
     with_simulated: WithSimOpt = False,
     calibration: CalOpt = None,
     model: Annotated[
