@@ -1355,6 +1355,13 @@ def test_evaluate_and_grasp_with_simulated_from_a_csv(tmp_path: Path):
     assert grasp.returncode == 0, grasp.stderr
     assert json.loads(grasp.stdout)["recognised"]["shape"] in ("sphere", "cylinder")
     one_line_error(run("glove", "evaluate", "--with-simulated", cwd=tmp_path), "--data")
+    # --scale sizes the simulated set only: with --data it was ignored without a word.
+    for extra in ((), ("--with-simulated",)):
+        one_line_error(
+            run("glove", "evaluate", "--data", str(mine), "--scale", "4", *extra, cwd=tmp_path),
+            "--scale 4",
+            "not used",
+        )
     volts_only = tmp_path / "volts.csv"
     volts_only.write_text(
         "shape,diameter_mm,set,v_thumb,v_index,v_middle,v_ring,v_pinky\n"

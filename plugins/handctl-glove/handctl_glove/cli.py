@@ -137,6 +137,12 @@ def _load_data(
             "--with-simulated adds the simulated data set to your recordings; give them with "
             "--data (without --data the simulated set is used alone)"
         )
+    if data is not None and scale != 1.0:
+        # Ignored without a word, it read as if the figures were of a larger set.
+        raise HandctlError(
+            f"--scale {scale:g} sizes the simulated data set; with --data (your recordings, "
+            "and --with-simulated's set at the source's sizes) it is not used: leave it out"
+        )
     if data is not None:
         from handctl_glove.data import GloveSamples, generate, with_prior
 
