@@ -103,6 +103,10 @@ BAD_PLANS = [
         "key predictor[2].seed: Input should be less than or equal to 18446744073709551614",
     ),
     (SMALL_PLAN.replace('name = "oracle"', 'name = "short"'), "predictor[2].name"),
+    # Names of spaces passed min_length (the plan "  " wrote batch.sqlite).
+    (SMALL_PLAN.replace('name = "small"', 'name = "   "'), "key plan.name: must not be blank"),
+    (SMALL_PLAN.replace('name = "oracle"', 'name = " "'), "key predictor[2].name: must not be"),
+    (SMALL_PLAN.replace('id = "C22"', 'id = "  "'), "key object[1].id: must not be blank"),
     (
         SMALL_PLAN + '\n[[object]]\nid = "cup"\nshape = "mesh"\nmesh = "meshes/none.obj"\n',
         "key object[2].mesh",

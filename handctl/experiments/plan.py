@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from handctl.errors import HandctlError, ObjectSpecError
 from handctl.learn import MAX_SEED
@@ -55,11 +55,23 @@ class _Strict(BaseModel):
 Number = Annotated[float, Field(allow_inf_nan=False)]
 
 
+def _not_blank(value: str) -> str:
+    # A name of spaces passed min_length: the plan "  " wrote batch.sqlite, a predictor " "
+    # was a report's column with no heading.
+    if not value.strip():
+        raise ValueError("must not be blank (spaces only)")
+    return value
+
+
+Name = Annotated[str, Field(min_length=1), AfterValidator(_not_blank)]
+"""A name or id a plan gives: at least one character that is not a space."""
+
+
 class PlanSection(_Strict):
     """The ``[plan]`` table."""
 
-    name: Annotated[str, Field(min_length=1)]
-    hand: Annotated[str, Field(min_length=1)]
+    name: Name
+    hand: Name
     backend: str = "sim"
     heights_in: Annotated[list[float | str], Field(min_length=1)]
     controllers: Annotated[list[str], Field(min_length=1)]
@@ -79,7 +91,7 @@ class PlanSection(_Strict):
 class PredictorSection(_Strict):
     """One ``[[predictor]]``: a model file, a network to train first, ``taught`` or ``oracle``."""
 
-    name: Annotated[str, Field(min_length=1)]
+    name: Name
     model: str | None = None
     kind: str | None = None
     hidden: Annotated[int, Field(ge=1, le=256)] | None = None
@@ -100,7 +112,7 @@ class PredictorSection(_Strict):
 class ObjectSection(_Strict):
     """One ``[[object]]``: a catalog id, or a shape with sizes (or a mesh)."""
 
-    id: Annotated[str, Field(min_length=1)]
+    id: Name
     shape: str | None = None
     mesh: str | None = None
     diameter: float | str | None = None
@@ -113,7 +125,7 @@ class ObjectSection(_Strict):
 class ConditionSection(_Strict):
     """One ``[[condition]]``: a perturbation applied to every trial (robustness plans)."""
 
-    name: Annotated[str, Field(min_length=1)]
+    name: Name
     offset_mm: Number | Annotated[list[Number], Field(min_length=3, max_length=3)] = 0.0
     """Object placement offset (mm): a number shifts it along the palm's x axis (across the
     fingers), a list is (x, y, z) in the hand frame."""
@@ -248,7 +260,7 @@ def _validation_line(path: Path, err: ValidationError) -> str:
     loc = tuple(p for p in first["loc"] if not (isinstance(p, str) and p.startswith("function")))
     # pydantic names union branches (int, str, ...) in the location; they are not keys.
     loc = tuple(p for p in loc if p not in ("float", "str", "int", "list[float]"))
-    msg = first["msg"]
+    msg = first["msg"].removeprefix("Value error, ")  # a validator's own words, as profiles'
     if first["type"] == "extra_forbidden":
         import difflib
 
