@@ -967,3 +967,16 @@ def test_an_unknown_motor_in_an_option_names_the_option() -> None:
     with pytest.raises(CalibrationError) as err:
         parse_ranges(["Z=600:1800"], H2)
     assert str(err.value).startswith("--range 'Z=600:1800': unknown motor 'Z'")
+
+
+def test_an_empty_calibration_name_is_refused_not_read_as_none() -> None:
+    """``--calibration ""`` (an unset shell variable, say) drove the serial hand on the
+    profile's defaults without a word: the standard servo map sends a mirrored servo the
+    wrong way. It is refused in one line, as any other name that finds no file."""
+    from handctl.plugins import BackendOptions
+
+    options = BackendOptions(port="/nonexistent", protocol="firmware", calibration="")
+    with pytest.raises(CalibrationError, match=r"hand id ''"):
+        SerialHand.from_options(H2, options)
+    # No calibration at all is still the profile's defaults.
+    assert SerialHand.from_options(H2, BackendOptions(port="/nonexistent")).calibration.servo == {}

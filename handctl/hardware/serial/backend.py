@@ -197,8 +197,10 @@ class SerialHand(HandBackend):
                 "`handctl emulate` made, or a URL such as socket://host:port"
             )
         extra = dict(options.extra)
+        # "" too is a name to load (and refuse): read as none, `--calibration "$CAL"` with
+        # CAL unset drove the hand on the standard servo map, a mirrored servo the wrong way.
         calibration = (
-            load_calibration(options.calibration, profile) if options.calibration else None
+            None if options.calibration is None else load_calibration(options.calibration, profile)
         )
         timeout_ms = extra.get("reply_timeout_ms")
         return cls(
