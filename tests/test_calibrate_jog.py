@@ -153,6 +153,11 @@ def test_stop_typed_during_a_move_holds_the_servo_where_it_got_to(tmp_path: Path
     assert m, err
     assert 600 < float(m.group(1)) < 2200
     assert "I: 2400 us" not in err
+    # Its status after says where it is, not that the cut-off held it short of 2400 us:
+    # the operator stopped it, on a free finger (said as the cut-off, it looks like a stop).
+    after = err[m.end() :].lstrip().splitlines()[0]
+    assert after.startswith(f"I: {m.group(1)} us, torque "), err
+    assert "cut-off while it moved" not in after and "held at" not in after, after
 
 
 def test_bad_options_are_one_line() -> None:

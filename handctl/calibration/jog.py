@@ -314,6 +314,9 @@ class JogSession:
                         # command has got to (a finger straining, a move asked too far).
                         pending.remove(stops[0])
                         self._target_us = None
+                        # Where it stopped is now what was asked: the status after it said
+                        # "held ... its torque reached the cut-off" of a free finger.
+                        self._asked_us = None
                         self._report_at = self.backend.last_reading.t_s
                         self.say(f"stopped at {self.pulse_us():.0f} us")
                     continue  # a move under way: the next line waits for it
