@@ -493,6 +493,10 @@ def test_a_stale_calibration_says_the_way_forward_and_following_it_works(tmp_pat
         (lambda d: d["current"]["M"].update(offset=1), r"current\.M: unknown key 'offset'"),
         (lambda d: d["servo"].update(i=d["servo"].pop("I")), r"lab-h2\.json: servo\.i: unknown"),
         (lambda d: d.update(schema=True), r"schema True"),
+        # A misspelt section was read as empty: its servo maps the standard map's (a
+        # mirrored servo turned the wrong way), its gains the profile's, without a word.
+        (lambda d: d.update(servos=d.pop("servo")), r"lab-h2\.json: unknown key 'servos'"),
+        (lambda d: d.update(Current=d.pop("current")), r"unknown key 'Current' \(keys: schema"),
     ],
 )
 def test_a_hand_edited_calibration_is_refused_in_one_line_naming_the_file_and_key(

@@ -48,6 +48,19 @@ travel, the firmware's default pulse range and what a Maestro set up for 180 deg
 takes (it clamps others without a word). Past them a hobby servo pushes on its own stop."""
 
 
+FILE_KEYS = (
+    "schema",
+    "hand_id",
+    "profile",
+    "profile_digest",
+    "created_at",
+    "servo",
+    "current",
+    "thresholds",
+)
+"""The keys a calibration file may have (:meth:`Calibration.to_json` writes them all)."""
+
+
 class CalibrationError(HandctlError):
     """A calibration file is missing, malformed, stale or for another hand."""
 
@@ -336,6 +349,12 @@ def load_calibration(name_or_path: str | Path, profile: HandProfile) -> Calibrat
         raise CalibrationError(
             f"{where}: calibration schema {data['schema']!r}; this handctl reads schema "
             f"{SCHEMA_VERSION}"
+        )
+    # A misspelt section ("servos") was read as an empty one: every servo on the standard
+    # map (a mirrored servo turned the wrong way) and every sensor on the profile's gains.
+    if unknown := [k for k in data if k not in FILE_KEYS]:
+        raise CalibrationError(
+            f"{where}: unknown key {unknown[0]!r} (keys: {', '.join(FILE_KEYS)})"
         )
     for key in ("hand_id", "profile", "profile_digest"):
         if not isinstance(data.get(key), str):
