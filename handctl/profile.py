@@ -39,7 +39,8 @@ A profile may extend another, to change a few values of a hand rather than copy 
     name = "I"              # [[finger]] and [[motor]] entries merge by name (new names
     threshold_lbin = 1.6    # are appended); any other value replaces the base's
 
-The base may itself extend another; a cycle is refused. A key cannot be removed, and the
+One file lists a name once per table (a second entry would merge over the first). The base
+may itself extend another; a cycle is refused. A key cannot be removed, and the
 digest is that of the merged profile. A base's ``[urdf] path`` stays relative to the base.
 """
 
@@ -144,6 +145,18 @@ class CurrentSensorModel(_Strict):
     adc_vref_v: Positive = 5.0
     calibration: CurrentCalibration = Field(default_factory=lambda: CurrentCalibration())
 
+    @model_validator(mode="after")
+    def _zero_inside_adc(self) -> CurrentSensorModel:
+        # The part's output at 0 A is what the simulated hand produces: below 0 V every
+        # reading clipped to 0 counts (the cut-off and the stall release never acted), at or
+        # above the reference every reading was full scale (a stall at rest).
+        if not 0.0 <= self.zero_v < self.adc_vref_v:
+            raise ValueError(
+                f"zero_v {self.zero_v:g} V is outside the ADC's range; allowed 0 <= zero_v < "
+                f"adc_vref_v {self.adc_vref_v:g} V (an ACS712 on 5 V rests at 2.5 V)"
+            )
+        return self
+
 
 class CurrentCalibration(_Strict):
     """ADC volts to motor torque: tau = k_tau * ((v - zero_v) / sensitivity - no_load_a).
@@ -199,6 +212,12 @@ class Link(_Strict):
     def _limits(self) -> Link:
         if self.upper_deg <= self.lower_deg:
             raise ValueError(f"upper_deg {self.upper_deg} must exceed lower_deg {self.lower_deg}")
+        # A zero axis loads in PyBullet as a joint that turns about nothing.
+        if not any(self.axis):
+            raise ValueError(
+                f"joint {self.joint}: axis ({', '.join(f'{v:g}' for v in self.axis)}) has no "
+                "direction; give the joint's turning axis, such as [0.0, 0.0, 1.0]"
+            )
         return self
 
 
@@ -261,6 +280,13 @@ class DirectDrive(_Strict):
     def _lengths(self) -> DirectDrive:
         if len(self.ratios) != len(self.joints):
             raise ValueError(f"ratios needs one value per joint ({len(self.joints)})")
+        # A zero ratio never moves its joint, and the servo's torque on it (stall / ratio)
+        # is infinite: the simulator held such a joint with a million N*m.
+        if any(r == 0 for r in self.ratios):
+            raise ValueError(
+                f"ratios {self.ratios}: a ratio must not be 0 (joint degrees per servo "
+                "degree; negative turns the joint the other way)"
+            )
         return self
 
 
@@ -513,6 +539,18 @@ class HandProfile(_Strict):
                 missing = [j for j in m.joints if j not in joints]
                 if missing:
                     raise ValueError(f"motor {m.name}: joints {missing} not in the fingers")
+                # A finger's motors share its contacts and the operator aims a motor's
+                # finger: a motor naming another finger than its joints' took that one's.
+                own = {lk.joint for f in self.fingers if f.name == m.finger for lk in f.links}
+                if not own.intersection(m.joints):
+                    on = sorted(
+                        {f.name for f in self.fingers for lk in f.links if lk.joint in m.joints}
+                    )
+                    raise ValueError(
+                        f"motor {m.name}: none of its joints {m.joints} is on its finger "
+                        f"{m.finger!r} (they are on {', '.join(on)}); allowed: the finger "
+                        "whose links hold its joints"
+                    )
             clash = used.intersection(m.joints)
             if clash:
                 raise ValueError(f"motor {m.name}: joints {sorted(clash)} driven twice")
@@ -954,7 +992,11 @@ def _resolve_extends(path: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]
     if "name" not in data:
         raise ProfileError(f"{path}: extends {ref!r} needs a name of its own (name = ...)")
     base = _resolve_extends(base_file, (*chain, resolved))
-    if data["name"] == base.get("name"):
+    # In any case: grasp stores and networks match hand names case-insensitively.
+    if (
+        isinstance(data["name"], str)
+        and data["name"].casefold() == str(base.get("name")).casefold()
+    ):
         raise ProfileError(
             f"{path}: name {data['name']!r} is its base's (extends {ref!r}); a changed hand "
             "needs a name of its own"
@@ -966,6 +1008,23 @@ def _resolve_extends(path: Path, chain: tuple[Path, ...] = ()) -> dict[str, Any]
         if not target.is_absolute():
             rel = os.path.relpath(base_file.parent.resolve() / target, path.parent.resolve())
             base = {**base, "urdf": {**urdf, "path": rel}}
+    for table in ("motor", "finger"):
+        # Entries merge onto the base's by name, each onto the base's own entry: a second
+        # entry of one name silently replaced the first's values.
+        entries = data.get(table)
+        given: list[object] = (
+            [e.get("name") for e in entries if isinstance(e, dict)]
+            if isinstance(entries, list)
+            else []
+        )
+        twice = next(
+            (n for i, n in enumerate(given) if isinstance(n, str) and n in given[:i]), None
+        )
+        if twice is not None:
+            raise ProfileError(
+                f"{path}: [[{table}]] name {twice!r} is listed twice; allowed: one entry per "
+                f"{table}, holding every value to change"
+            )
     merged = _merge(base, data)
     assert isinstance(merged, dict)
     return merged

@@ -502,3 +502,75 @@ def test_profile_validate_warns_of_what_loads_but_is_likely_a_mistake(tmp_path: 
     assert [ln for ln in r.stderr.splitlines() if ln.strip()] != []  # said on the terminal too
     built_in = run("profile", "validate", "H2", "--json")
     assert json.loads(built_in.stdout)["warnings"] == []
+
+
+def test_an_extending_file_listing_one_motor_twice_is_refused(tmp_path: Path) -> None:
+    # Both entries merged onto H2's motor I, the second over the first's: the file loaded
+    # with threshold 2.0 and no word of the 1.0 above it (a file of its own is refused).
+    a = tmp_path / "a.toml"
+    a.write_text(
+        'extends = "H2"\nname = "A"\n[[motor]]\nname = "I"\nthreshold_lbin = 1.0\n'
+        '[[motor]]\nname = "I"\nthreshold_lbin = 2.0\n'
+    )
+    message = load_error(a)
+    assert "[[motor]] name 'I' is listed twice" in message
+    a.write_text(
+        'extends = "H2"\nname = "A"\n[[finger]]\nname = "P"\nbase_mm = [0.0, 0.0, -60.0]\n'
+        '[[finger]]\nname = "P"\nbase_mm = [0.0, 0.0, -70.0]\n'
+    )
+    assert "[[finger]] name 'P' is listed twice" in load_error(a)
+
+
+def test_an_extending_file_named_as_its_base_in_another_case_is_refused(tmp_path: Path) -> None:
+    # Grasp stores and networks match hand names in any case: 'h2' would pass for H2.
+    a = tmp_path / "a.toml"
+    a.write_text('extends = "H2"\nname = "h2"\n')
+    assert "name 'h2' is its base's (extends 'H2')" in load_error(a)
+
+
+def test_a_joint_axis_of_zero_length_is_refused(tmp_path: Path) -> None:
+    path = write_variant(
+        tmp_path,
+        '{ joint = "T2", axis = [0.0, 1.0, 0.0],',
+        '{ joint = "T2", axis = [0.0, 0.0, 0.0],',
+    )
+    message = load_error(path)
+    assert "finger.4.links.1 (finger T): joint T2: axis (0, 0, 0) has no direction" in message
+
+
+def test_a_direct_drive_ratio_of_zero_is_refused(tmp_path: Path) -> None:
+    # joint = ratio * (servo - zero_deg): a zero ratio never moves the joint, and the
+    # simulator held it with stall torque / ratio (a million N*m).
+    path = write_variant(
+        tmp_path,
+        'direct = { joints = ["T3"], ratios = [1.0]',
+        'direct = { joints = ["T3"], ratios = [0.0]',
+    )
+    message = load_error(path)
+    assert "motor.6.direct (motor T3): ratios [0.0]: a ratio must not be 0" in message
+
+
+def test_a_motor_whose_joints_are_on_another_finger_is_refused(tmp_path: Path) -> None:
+    # Contacts are shared among a finger's motors and the operator aims a motor's finger:
+    # motor I named finger M, so M's contacts counted as I's.
+    path = write_variant(tmp_path, MOTOR_I, MOTOR_I.replace('finger = "I"', 'finger = "M"'))
+    message = load_error(path)
+    assert "motor I: none of its joints ['I1', 'I2', 'I3'] is on its finger 'M'" in message
+
+
+@pytest.mark.parametrize("zero_v", ["-2.0", "5.0", "12.0"])
+def test_a_current_sensor_resting_outside_its_adc_range_is_refused(
+    tmp_path: Path, zero_v: str
+) -> None:
+    # The part's output at 0 A (what the simulated hand produces): below 0 V every reading
+    # clipped to 0 counts, so the simulated cut-off never acted; above vref every reading
+    # was a stall.
+    text = H2_TEXT.replace(
+        "sensitivity_v_per_a = 0.185\nzero_v = 2.5",
+        f"sensitivity_v_per_a = 0.185\nzero_v = {zero_v}",
+    )
+    assert text != H2_TEXT
+    path = tmp_path / "variant.toml"
+    path.write_text(text)
+    message = load_error(path)
+    assert f"sensors.acs712: zero_v {float(zero_v):g} V is outside the ADC's range" in message
