@@ -574,3 +574,36 @@ def test_a_current_sensor_resting_outside_its_adc_range_is_refused(
     path.write_text(text)
     message = load_error(path)
     assert f"sensors.acs712: zero_v {float(zero_v):g} V is outside the ADC's range" in message
+
+
+def test_urdf_of_a_hand_named_with_a_double_hyphen_is_well_formed(tmp_path: Path) -> None:
+    # The name went into an XML comment as written, and '--' may not appear in one: the
+    # export was not XML (profile urdf --json ended in a ParseError traceback).
+    import xml.etree.ElementTree as ET
+
+    from handctl.hardware.sim.urdf import build_urdf
+    from tests.cli import run
+
+    path = tmp_path / "mine.toml"
+    path.write_text('extends = "H2"\nname = "H2--stiff-"\ndescription = "d"\n')
+    root = ET.fromstring(build_urdf(load_profile(path)))
+    assert root.get("name") == "H2--stiff-" and len(root.findall("joint")) == 16
+    r = run("profile", "urdf", str(path), "--json")
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["joints"] == 16
+
+
+def test_profile_urdf_json_of_an_external_urdf_that_is_not_xml_is_one_line(
+    tmp_path: Path,
+) -> None:
+    from tests.cli import run
+
+    (tmp_path / "hand.urdf").write_text("<robot name='x'><link name='palm'></robot>\n")
+    path = tmp_path / "ext.toml"
+    path.write_text(
+        'name = "ext"\n[schedule]\nstart_s = { A = 0.0 }\n[urdf]\npath = "hand.urdf"\n'
+        '[[motor]]\nname = "A"\nfinger = "A"\ndirect = { joints = ["A1"], ratios = [1.0] }\n'
+    )
+    r = run("profile", "urdf", str(path), "--json")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert r.stderr.count("\n") == 1 and "hand.urdf" in r.stderr and "not well-formed" in r.stderr

@@ -226,7 +226,15 @@ def urdf(
     if not json_out:
         Output(False).note(escape(f"wrote {output} (URDF of {profile.name})"))
         return
-    root = ET.fromstring(text)
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError as exc:
+        # Only a profile's own [urdf] file can be malformed: handctl writes well-formed XML.
+        from handctl.errors import ProfileError
+        from handctl.hardware.sim.urdf import urdf_path
+
+        where = urdf_path(profile) if profile.urdf is not None else f"URDF of {profile.name}"
+        raise ProfileError(f"{where}: not well-formed XML: {exc}") from None
     data = {
         "hand": profile.name,
         "output": output,
