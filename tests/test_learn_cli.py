@@ -605,6 +605,17 @@ def test_predict_and_grasp_say_when_the_model_extrapolates(tmp_path: Path) -> No
                 "0", "--json", cwd=tmp_path)  # fmt: skip
     assert grasp.returncode == 0, grasp.stderr
     assert "H_in 5 not in 1..3.5" in " ".join(grasp.stderr.split())
+    # A modality session's grasps (teach --model, glove grasp --model) were not warned of.
+    from handctl.learn.predictor import Predictor
+    from handctl.objects import resolve_object
+
+    warned: list[str] = []
+    predict = Predictor.load(model, load_profile("H2")).for_modality(warned.append)
+    angles, _ = predict(resolve_object("C1"), 2.5)
+    assert warned == [] and set(angles) == set(load_profile("H2").motor_names)
+    predict(resolve_object("C1"), 5.0)
+    assert len(warned) == 1 and "C1 at 5 in lies outside" in warned[0], warned
+    assert "H_in 5 not in 1..3.5" in warned[0]
 
 
 def test_train_shows_progress_and_ctrl_c_keeps_the_old_model(tmp_path: Path) -> None:

@@ -205,15 +205,11 @@ def grasp(
         predictor = Predictor.load(model, profile)
         prediction = predictor.predict(request.spec, request.height_in)
         targets, source, active = dict(prediction.angles), prediction.source, prediction.active
-        outside = predictor.outside_training(prediction.inputs)
-        if outside:
-            from handctl.learn.predictor import describe_outside
-
-            out.warn(
-                f"{request.spec.id} at {request.height_in:g} in lies outside the inputs "
-                f"{prediction.source} was trained on, where it extrapolates: "
-                + describe_outside(prediction.inputs, outside, predictor.model.inputs)
-            )
+        note = predictor.extrapolation_note(
+            prediction, f"{request.spec.id} at {request.height_in:g} in"
+        )
+        if note is not None:
+            out.warn(note)
     elif pattern == "taught":
         from handctl.learn.taught import nearest_taught
 

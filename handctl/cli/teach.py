@@ -12,6 +12,7 @@ import contextlib
 import json
 import os
 import sys
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
@@ -324,7 +325,6 @@ def _teach_with_modality(
     request = optional_request(profile, **object_args, height=height)
     if request is None:
         _refuse_sizes_without_object(cli)
-    predict = _predictor(model, profile) if model is not None else None
     if db is not None:
         _check_store(db)
 
@@ -336,6 +336,12 @@ def _teach_with_modality(
         events.append(event)
         if not held:
             _print_event(out, event)
+
+    predict = (
+        _predictor(model, profile, lambda text: emit("warning", {"message": text}))
+        if model is not None
+        else None
+    )
 
     hand_backend = open_backend(backend, profile, hand_options)
     ctx = ModalityContext(
@@ -455,16 +461,10 @@ def _place_object(hand_backend: Any, request: ObjectRequest | None) -> None:
         )
 
 
-def _predictor(model: str, profile: HandProfile) -> Any:
+def _predictor(model: str, profile: HandProfile, warn: Callable[[str], None]) -> Any:
     from handctl.learn.predictor import Predictor  # torch, only when a model is given
 
-    predictor = Predictor.load(model, profile)
-
-    def predict(obj: Any, height_in: float) -> tuple[dict[str, float], list[str] | None]:
-        p = predictor.predict(obj, height_in)
-        return dict(p.angles), list(p.active) if p.active is not None else None
-
-    return predict
+    return Predictor.load(model, profile).for_modality(warn)
 
 
 def _check_store(db: str) -> None:

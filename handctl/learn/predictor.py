@@ -17,7 +17,7 @@ docs/network.md).
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -142,6 +142,34 @@ class Predictor:
             if v < lo - slack or v > hi + slack:
                 out[name] = (lo, hi)
         return out
+
+    def extrapolation_note(self, prediction: Prediction, what: str) -> str | None:
+        """One line when ``prediction``'s inputs lie outside the training range (``what``
+        names the grasp: ``C22 at 2.5 in``), else None: what every command warns with."""
+        outside = self.outside_training(prediction.inputs)
+        if not outside:
+            return None
+        return (
+            f"{what} lies outside the inputs {prediction.source} was trained on, where it "
+            "extrapolates: " + describe_outside(prediction.inputs, outside, self.model.inputs)
+        )
+
+    def for_modality(
+        self, warn: Callable[[str], None] | None = None
+    ) -> Callable[[ObjectSpec, float], tuple[dict[str, float], list[str] | None]]:
+        """A :class:`~handctl.modality.ModalityContext` ``predict`` function (the angles and
+        active motors for an object at a height, inches), calling ``warn`` with
+        :meth:`extrapolation_note`'s line when the object lies outside the training range,
+        as ``handctl grasp --model`` warns (a session's grasps were not warned of)."""
+
+        def predict(obj: ObjectSpec, height_in: float) -> tuple[dict[str, float], list[str] | None]:
+            p = self.predict(obj, height_in)
+            note = self.extrapolation_note(p, f"{obj.id} at {height_in:g} in")
+            if note is not None and warn is not None:
+                warn(note)
+            return dict(p.angles), list(p.active) if p.active is not None else None
+
+        return predict
 
     # -- prediction ----------------------------------------------------------------------
     def predict(self, obj: ObjectSpec, height_in: float) -> Prediction:

@@ -28,6 +28,8 @@ from handctl.cli.output import Output
 from handctl.errors import HandctlError
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from rich.console import Console
 
     from handctl_glove.classify import GloveRecognizer
@@ -851,16 +853,17 @@ def _calibration(source: GloveSource) -> GloveCalibration | None:
 
 
 def _targets_source(
-    predictor: Any, model: str | None, db: str | None, profile: Any
+    predictor: Any,
+    model: str | None,
+    db: str | None,
+    profile: Any,
+    *,
+    warn: Callable[[str], None] | None = None,
 ) -> tuple[Any, str]:
-    """The ModalityContext.predict function and its name: network, taught, or operator."""
+    """The ModalityContext.predict function and its name: network, taught, or operator.
+    ``warn`` gets the network's line for an object outside its training range."""
     if predictor is not None:
-
-        def by_model(obj: Any, height_in: float) -> tuple[dict[str, float], list[str] | None]:
-            p = predictor.predict(obj, height_in)
-            return dict(p.angles), list(p.active) if p.active is not None else None
-
-        return by_model, f"model {Path(str(model)).name}"
+        return predictor.for_modality(warn), f"model {Path(str(model)).name}"
     from handctl.learn.store import GraspStore
 
     try:
@@ -900,7 +903,7 @@ def _run_session(
     from handctl.modality import ModalityContext, run_modality
     from handctl.plugins import open_backend
 
-    predict, targets = _targets_source(predictor, model, db, profile)
+    predict, targets = _targets_source(predictor, model, db, profile, warn=output.warn)
     events: list[dict[str, Any]] = []
 
     def emit(kind: str, data: Any) -> None:
