@@ -984,3 +984,18 @@ def test_an_empty_calibration_name_is_refused_not_read_as_none() -> None:
         SerialHand.from_options(H2, options)
     # No calibration at all is still the profile's defaults.
     assert SerialHand.from_options(H2, BackendOptions(port="/nonexistent")).calibration.servo == {}
+
+
+def test_a_range_whose_pulses_are_almost_one_is_one_line_not_a_traceback(tmp_path: Path) -> None:
+    """``--range I=600:600.001`` passed as two pulses and rounded to one (600.0 twice) in the
+    map, a ValueError traceback; ``I=600:601`` wrote a map whose every degree is 0.01 us.
+    A range is at least as wide as two jog marks may be (20 us), as `calibrate jog` takes."""
+    for spec in ("I=600:600.001", "I=600:601", "T3=2500:2490.5"):
+        r = run("calibrate", "servo", "--hand-id", "lab-h2", "--range", spec, cwd=tmp_path)
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+        assert f"--range {spec!r}" in r.stderr and "at least 20 us apart" in r.stderr, r.stderr
+    assert not (tmp_path / "calibration").exists()
+    assert parse_ranges(["I=600:620", "T3=2500:2480"], H2) == {
+        "I": (600.0, 620.0),
+        "T3": (2500.0, 2480.0),
+    }

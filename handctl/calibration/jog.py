@@ -27,7 +27,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, TextIO
 
-from handctl.calibration.model import PULSE_LIMITS_US, CalibrationError
+from handctl.calibration.model import MIN_SPAN_US, PULSE_LIMITS_US, CalibrationError
 from handctl.units import nm_to_lbin
 
 if TYPE_CHECKING:
@@ -42,10 +42,6 @@ JOG_SPEED_US_S = 300.0
 servo, a fifth of an MG996R's speed): slowly enough that the torque cut-off, checked every
 control period, holds a finger within a period's step (6 us) of where its torque reaches
 the cut-off."""
-
-MIN_SPAN_US = 20.0
-"""Open and closed marks closer than this (us) are refused: a finger's range is hundreds of
-microseconds, and a map through two near points would send any angle far off."""
 
 HELP = (
     "jog: +/- (one step), +N/-N (N us), N (go to N us); mark: open (this pulse is the "

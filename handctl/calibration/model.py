@@ -61,6 +61,12 @@ FILE_KEYS = (
 """The keys a calibration file may have (:meth:`Calibration.to_json` writes them all)."""
 
 
+MIN_SPAN_US = 20.0
+"""Pulses (us) at a motor's two limits closer than this are refused (``calibrate servo
+--range``, ``calibrate jog`` marks): a finger's range is hundreds of microseconds, and a map
+through two near points would send any angle far off."""
+
+
 class CalibrationError(HandctlError):
     """A calibration file is missing, malformed, stale or for another hand."""
 

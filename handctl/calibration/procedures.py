@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from handctl.calibration.model import (
+    MIN_SPAN_US,
     PULSE_LIMITS_US,
     CalibrationError,
     CurrentCal,
@@ -562,6 +563,13 @@ def parse_ranges(specs: list[str], profile: HandProfile) -> dict[str, tuple[floa
             raise CalibrationError(
                 f"--range {spec!r}: give MOTOR=US_AT_MIN:US_AT_MAX, e.g. I=600:2400 "
                 f"(pulse widths in us, {PULSE_LIMITS_US[0]:g}..{PULSE_LIMITS_US[1]:g}, different)"
+            )
+        if abs(hi - lo) < MIN_SPAN_US:
+            # Two pulses a rounding apart made one point twice (a ValueError traceback),
+            # and a few us apart a map that sends any angle far off.
+            raise CalibrationError(
+                f"--range {spec!r}: the pulses at the motor's min and max angles must be at "
+                f"least {MIN_SPAN_US:g} us apart (a finger's travel is hundreds of us)"
             )
         for pulse in (lo, hi):
             if not in_pulse_limits(pulse):

@@ -450,7 +450,8 @@ def servo(
         list[str] | None,
         typer.Option(
             "--range",
-            help="MOTOR=US_AT_MIN:US_AT_MAX: the pulse widths (us, 500..2500) that put the "
+            help="MOTOR=US_AT_MIN:US_AT_MAX: the pulse widths (us, 500..2500, 20 or more apart) "
+            "that put the "
             "motor at its profile min and max angles, found by jogging it (repeatable); the "
             "larger first for a servo mounted mirrored. Others: the "
             "range an earlier run recorded, or the standard 180 degree map.",
