@@ -1256,3 +1256,31 @@ def test_a_report_of_a_results_file_from_before_trials_kept_settings(tmp_path: P
     with ResultStore(out, readonly=True) as store:
         assert store.settings() == {"C22|2.5|oracle|event|nominal|0": None}
         assert store.taught_settings() == {("C22", 2.5): None}
+
+
+def test_a_trained_predictors_cache_follows_the_stores_test_grasps(
+    tmp_path: Path, tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    """A network a plan trains is cached by its training grasps; the file keeps the test AD
+    it was scored with, so a store whose test grasps changed reported the old one."""
+    import shutil
+
+    from handctl.experiments.predictors import prepare
+    from handctl.learn.store import GraspStore
+    from tests.learn_data import h2_source_store
+
+    db = tmp_path / "grasps.sqlite"
+    shutil.copyfile(h2_source_store(tmp_path_factory), db)  # a copy: it is changed below
+    plan_text = SMALL_PLAN.replace(
+        'model = "oracle"', f'kind = "CySp"\nhidden = 4\niterations = 30\ndb = "{db}"'
+    )
+    plan = load_plan(_write(tmp_path, plan_text))
+    first = prepare(plan, tmp_path / "cache", workers=1).info["oracle"]
+    again = prepare(plan, tmp_path / "cache", workers=1).info["oracle"]
+    assert (first["cached"], again["cached"]) == (False, True)
+    assert again["test_ad_deg"] == first["test_ad_deg"]
+    with GraspStore(db) as store:
+        assert store.delete(object_id="S6", role="test") > 0  # a test object, not trained on
+    changed = prepare(plan, tmp_path / "cache", workers=1).info["oracle"]
+    assert not changed["cached"] and changed["n_train"] == first["n_train"]
+    assert changed["test_ad_deg"] != pytest.approx(first["test_ad_deg"])

@@ -152,9 +152,12 @@ def _train(
     network.check_training_set(train, what=f"{db}: the training set for {spec.name}")
     opt = network.check_optimizer(spec.optimizer or network.default_optimizer(spec.kind))
     sha = dataset_sha256(train)
+    # The test grasps too: the model file keeps the test AD it was scored with, which a
+    # store whose test grasps changed (the training ones unchanged) reported stale.
+    test_sha = dataset_sha256(test)[:8] if len(test) else "none"
     model_path = cache_dir / (
         f"model-{profile.name}-{profile.digest[:12]}-{spec.kind}-{spec.hidden}-"
-        f"{spec.iterations}-{opt}-s{spec.seed}-{sha[:12]}.pt"
+        f"{spec.iterations}-{opt}-s{spec.seed}-{sha[:12]}-t{test_sha}.pt"
     )
     cached = model_path.is_file()
     if cached:
