@@ -551,6 +551,8 @@ class HandProfile(_Strict):
                         f"{m.finger!r} (they are on {', '.join(on)}); allowed: the finger "
                         "whose links hold its joints"
                     )
+                if m.direct is not None:
+                    self._check_direct_range(m, m.direct)
             clash = used.intersection(m.joints)
             if clash:
                 raise ValueError(f"motor {m.name}: joints {sorted(clash)} driven twice")
@@ -562,6 +564,27 @@ class HandProfile(_Strict):
         if missing_start:
             raise ValueError(f"schedule.start_s misses motors {missing_start}")
         return self
+
+    def _check_direct_range(self, m: Motor, drive: DirectDrive) -> None:
+        """Refuse a direct drive whose servo range turns a joint past the joint's limits.
+
+        A rigid drive cannot turn a joint further than its stop: the servo would stall
+        against it at full current, and the thumbs' servos have no sensor the safety layer
+        could release them by. Degrees; a hair of slack for limits typed in another unit.
+        """
+        links = {lk.joint: lk for f in self.fingers for lk in f.links}
+        for joint, ratio in zip(drive.joints, drive.ratios, strict=True):
+            ends = sorted(ratio * (a - drive.zero_deg) for a in (m.min_deg, m.max_deg))
+            link = links[joint]
+            slack = 1e-6 * max(1.0, link.upper_deg - link.lower_deg)
+            if ends[0] < link.lower_deg - slack or ends[1] > link.upper_deg + slack:
+                raise ValueError(
+                    f"motor {m.name}: servo {m.min_deg:g}..{m.max_deg:g} deg turns joint "
+                    f"{joint} over {ends[0]:g}..{ends[1]:g} deg (ratio {ratio:g}, zero_deg "
+                    f"{drive.zero_deg:g}), past its limits {link.lower_deg:g}..{link.upper_deg:g}"
+                    " deg; allowed: min_deg, max_deg, zero_deg and ratios that keep the joint "
+                    "inside lower_deg..upper_deg (joint = ratio x (servo - zero_deg))"
+                )
 
     # -- convenience -------------------------------------------------------------------
     @cached_property

@@ -607,3 +607,28 @@ def test_profile_urdf_json_of_an_external_urdf_that_is_not_xml_is_one_line(
     r = run("profile", "urdf", str(path), "--json")
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.count("\n") == 1 and "hand.urdf" in r.stderr and "not well-formed" in r.stderr
+
+
+def test_a_direct_drive_whose_servo_range_passes_its_joint_limits_is_refused(
+    tmp_path: Path,
+) -> None:
+    # joint = ratio * (servo - zero_deg): H2's T3 servo 0..70 turns its joint 0..70, inside
+    # the link's 0..70. Servo 0..120 drove the joint 50 degrees into its stop, where an
+    # unsensed thumb servo stalls at full current with nothing to release it.
+    path = write_variant(
+        tmp_path,
+        'name = "T3"\nfinger = "T"\nmin_deg = 0.0\nmax_deg = 70.0',
+        'name = "T3"\nfinger = "T"\nmin_deg = 0.0\nmax_deg = 120.0',
+    )
+    message = load_error(path)
+    assert (
+        "motor T3: servo 0..120 deg turns joint T3 over 0..120 deg (ratio 1, zero_deg 0), "
+        "past its limits 0..70 deg" in message
+    )
+    # A reversed ratio maps the range the other way round.
+    path = write_variant(
+        tmp_path,
+        'direct = { joints = ["T4"], ratios = [1.0], zero_deg = 0.0, kp = 0.6 }',
+        'direct = { joints = ["T4"], ratios = [-1.0], zero_deg = 60.0, kp = 0.6 }',
+    )
+    assert load_profile(path).motor("T4").direct.ratios == [-1.0]  # type: ignore[union-attr]
