@@ -202,3 +202,40 @@ def test_jog_lines_parse_as_steps_or_gotos() -> None:
             continue
         with pytest.raises(CalibrationError):
             parse_step(bad, 10)
+
+
+def test_a_closed_stdin_is_one_line_before_the_port_opens(tmp_path: Path) -> None:
+    """With stdin closed (``<&-``, a service) Python has no sys.stdin: the reader thread's
+    AttributeError was a traceback, then "session ended (end of input)", exit 0."""
+    import os
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "handctl", "calibrate", "jog", "--hand-id", "lab-h2",
+         "--port", "/nonexistent", "--motor", "I"],
+        capture_output=True, text=True, cwd=tmp_path, env=_env(tmp_path, None), timeout=120,
+        preexec_fn=lambda: os.close(0),
+    )  # fmt: skip
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert "stdin is closed" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+
+
+def test_input_that_fails_mid_session_ends_it_saying_why(tmp_path: Path) -> None:
+    """A terminal that hangs up mid-session (EIO on read) killed the reader thread in a
+    traceback; the session now ends as at the end of input, with the reason, nothing kept."""
+    from handctl.calibration.jog import JogSession
+
+    def lines():
+        yield "+10\n"
+        yield "closed\n"
+        raise OSError(5, "Input/output error")
+
+    said: list[str] = []
+    with Emulator(H2, tmp_path / "hand") as emu:
+        hand = SerialHand(H2, str(emu.link), pace=False, jog_motors=["I"])
+        hand.open()
+        try:
+            result = JogSession(hand, ["I"], step_us=10.0, say=said.append).run(lines())
+        finally:
+            hand.close()
+    assert result.reason == "cannot read the input: [Errno 5] Input/output error", said
+    assert not result.write and result.marks == {"I": {"closed": 510.0}}

@@ -58,7 +58,8 @@ class JogResult:
 
     marks: dict[str, dict[str, float]] = field(default_factory=dict)
     reason: str = ""
-    """How it ended: "write", "quit", "end of input" or "interrupted"."""
+    """How it ended: "write", "quit", "end of input", "cannot read the input: WHY" or
+    "interrupted"."""
 
     @property
     def write(self) -> bool:
@@ -272,11 +273,16 @@ class JogSession:
         """Step the hand every control period, acting on each line as it arrives, until a
         line ends the session or ``lines`` does. Ctrl-C ends it writing nothing."""
         inbox: queue.Queue[str | None] = queue.Queue()
+        failed: list[str] = []
 
         def reader() -> None:
             try:
                 for line in lines:
                     inbox.put(line)
+            except (OSError, ValueError) as exc:
+                # A terminal hung up (EIO), a stream closed under it: the session ends as
+                # at the end of the input, saying why, not in a thread's traceback.
+                failed.append(str(exc) or type(exc).__name__)
             finally:
                 inbox.put(None)
 
@@ -327,7 +333,9 @@ class JogSession:
                     continue
                 line = pending.popleft()
                 if line is None:
-                    self.result.reason = "end of input"
+                    self.result.reason = (
+                        f"cannot read the input: {failed[0]}" if failed else "end of input"
+                    )
                     break
                 if not self.handle(line):
                     break

@@ -565,6 +565,13 @@ def jog(
             )
         if name not in motors:
             motors.append(name)
+    if sys.stdin is None:
+        # Closed (`<&-`, a service): the session's reader thread died on it in a traceback
+        # and the session ended as if the script had, after the hand was opened.
+        raise HandctlError(
+            "calibrate jog reads its lines from stdin, and stdin is closed: run it at a "
+            "terminal, or pipe the lines to it"
+        )
     cal, path = _open_file(profile, hand_id, out, fresh)
     backend = _serial_hand(profile, options, calibration=cal, jog_motors=motors)
 
