@@ -273,3 +273,21 @@ def test_one_garbled_sensor_reading_is_read_again_not_taken_for_a_dead_sensor(
         assert len(calls) == 2  # read again once
         current = reading.motors["I"].current_a
         assert current is not None and 0.3 < current < 1.2  # the good reading
+
+
+def test_the_firmwares_pulse_range_is_not_widened_by_rounding_noise() -> None:
+    """int(1929.9999...) is 1929: a map whose end pulses carry floating-point noise gave
+    the firmware a range a microsecond wider at each end than any pulse the host sends."""
+
+    class Noisy:
+        def __init__(self, lo_us: float, hi_us: float) -> None:
+            self.lo_us, self.hi_us = lo_us, hi_us
+
+        def angle_to_us(self, deg: float) -> float:
+            return self.lo_us if deg <= 0 else self.hi_us
+
+    hand = SerialHand(H2, "loop://")  # not opened: only the range is computed
+    hand._servo = [Noisy(1930 - 1e-9, 2100 + 1e-9) for _ in hand.layout.servos]
+    assert hand.pulse_range_us() == (1930, 2100)
+    hand._servo = [Noisy(1930.4, 2099.6) for _ in hand.layout.servos]
+    assert hand.pulse_range_us() == (1930, 2100)  # still outward for a real fraction

@@ -240,7 +240,9 @@ class SerialHand(HandBackend):
         for name, servo in zip(self.layout.servos, self._servo, strict=True):
             lo, hi = self.safety.limits[name]  # the profile's, or a jog's (see __init__)
             pulses += [servo.angle_to_us(lo), servo.angle_to_us(hi)]
-        return int(min(pulses)), math.ceil(max(pulses))
+        # The pulses go out rounded (pulses_us); floating-point noise in the map (1929.9999...
+        # for 1930) must not widen the firmware's range by a microsecond each way.
+        return math.floor(min(pulses) + 1e-6), math.ceil(max(pulses) - 1e-6)
 
     def _connect(self) -> None:
         self.transport.open()
