@@ -633,7 +633,8 @@ class HandProfile(_Strict):
 
     def _idle_safety_warnings(self) -> list[str]:
         """Safety settings that load but never act: a stall release slower than the longest
-        grasp the runner allows, a step limit wider than every motor's range."""
+        grasp the runner allows, a step limit wider than every motor's range; and a step
+        limit so narrow that it slows the schedule itself."""
         import inspect
 
         from handctl.control.runner import run_grasp
@@ -655,6 +656,21 @@ class HandProfile(_Strict):
                 f"safety: max_step_deg {step:g} is at least the widest motor range "
                 f"({widest:g} deg): one command can swing any motor end to end (H1 and H2 use 30)"
             )
+        # The cubic theta0 + 3 d t^2/t_f^2 - 2 d t^3/t_f^3 moves fastest mid-way, at
+        # 1.5 d / t_f deg/s: a step limit below what it (or stage 2) asks per period makes
+        # the safety layer trail every close, so motors reach their targets after the
+        # schedule says (the thumb no longer first) and the grasp's time bound no longer holds.
+        period = 1.0 / self.control.rate_hz
+        cubic = 1.5 * widest / self.schedule.t_f_s * period
+        asked = max(cubic, self.control.stage2_step_deg)
+        if step < asked:
+            out.append(
+                f"safety: max_step_deg {step:g} is below the {asked:.3g} deg per period the "
+                f"controllers ask (the cubic over {widest:g} deg in t_f_s "
+                f"{self.schedule.t_f_s:g} at rate_hz {self.control.rate_hz:g}: {cubic:.3g}; "
+                f"control.stage2_step_deg {self.control.stage2_step_deg:g}): every close "
+                "trails its schedule (H1 and H2 use 30)"
+            )
         return out
 
     def warnings(self) -> list[str]:
@@ -665,8 +681,9 @@ class HandProfile(_Strict):
         if a backend reports that motor's torque itself, as a smart servo may); a file that
         extends another and keeps its description (``profile list`` and ``show`` would call
         the changed hand by its base's words, "source hand H2"); a safety table whose stall
-        release or step limit can never act (a user's own choice, so not refused: the torque
-        cut-off, which they back up, is checked at load)."""
+        release or step limit can never act, or a step limit below what the schedule asks per
+        period (a user's own choice, so not refused: the torque cut-off, which they back up,
+        is checked at load)."""
         out = [w] if (w := self.untaught_warning()) is not None else []
         out += self._idle_safety_warnings()
         if self.source_path is not None and self.source_path.is_file():

@@ -632,3 +632,23 @@ def test_a_direct_drive_whose_servo_range_passes_its_joint_limits_is_refused(
         'direct = { joints = ["T4"], ratios = [-1.0], zero_deg = 60.0, kp = 0.6 }',
     )
     assert load_profile(path).motor("T4").direct.ratios == [-1.0]  # type: ignore[union-attr]
+
+
+def test_profile_validate_warns_of_a_step_limit_below_what_the_schedule_asks(
+    tmp_path: Path,
+) -> None:
+    # H2's cubic closes a finger's 105-degree range in 5 s, 0.63 deg per 20 ms period at
+    # its fastest: a 0.1-degree step limit made every close trail its schedule unsaid.
+    path = tmp_path / "gentle.toml"
+    path.write_text(
+        'extends = "H2"\nname = "gentle"\ndescription = "d"\n[safety]\nmax_step_deg = 0.1\n'
+    )
+    assert load_profile(path).warnings() == [
+        "safety: max_step_deg 0.1 is below the 0.63 deg per period the controllers ask (the "
+        "cubic over 105 deg in t_f_s 5 at rate_hz 50: 0.63; control.stage2_step_deg 0.5): "
+        "every close trails its schedule (H1 and H2 use 30)"
+    ]
+    path.write_text(
+        'extends = "H2"\nname = "gentle"\ndescription = "d"\n[safety]\nmax_step_deg = 0.7\n'
+    )
+    assert load_profile(path).warnings() == []
