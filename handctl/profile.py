@@ -345,6 +345,13 @@ class Motor(_Strict):
             raise ValueError(f"open_deg {self.open_deg} outside [{self.min_deg}, {self.max_deg}]")
         if self.sensor is not None and self.threshold_lbin is None:
             raise ValueError("a sensed motor needs threshold_lbin")
+        # The simulated operator aims by setting the joints a direct drive fixes; a tendon
+        # finger's shape depends on its springs, and teach --auto refused it every time.
+        if self.teach_aim and self.direct is None:
+            raise ValueError(
+                f"motor {self.name}: teach_aim needs a direct drive ([motor.direct], an "
+                "abduction joint such as H2's T2); a tendon motor cannot be aimed"
+            )
         return self
 
     @property
@@ -500,6 +507,13 @@ class HandProfile(_Strict):
         fingers = set(finger_names)
         if self.urdf is None and not self.fingers:
             raise ValueError("a profile needs [[fingers]] geometry or a [urdf] source")
+        aimed = [m.name for m in self.motors if m.teach_aim]
+        if aimed and self.urdf is not None:
+            # The operator aims on the profile's [[finger]] links; a [urdf] hand has none.
+            raise ValueError(
+                f"motors {aimed}: teach_aim needs the profile's [[finger]] geometry, and a "
+                "[urdf] hand has none; give them teach_torque_lbin instead"
+            )
         used: set[str] = set()
         for m in self.motors:
             if m.servo not in self.servos:

@@ -652,3 +652,20 @@ def test_profile_validate_warns_of_a_step_limit_below_what_the_schedule_asks(
         'extends = "H2"\nname = "gentle"\ndescription = "d"\n[safety]\nmax_step_deg = 0.7\n'
     )
     assert load_profile(path).warnings() == []
+
+
+def test_teach_aim_on_a_motor_the_operator_cannot_aim_is_refused(tmp_path: Path) -> None:
+    # The simulated operator aims a directly driven joint on the profile's own finger
+    # geometry: H1's tendon thumb with teach_aim loaded, and every teach --auto then
+    # failed with "only a directly driven joint can be aimed".
+    path = tmp_path / "aim.toml"
+    path.write_text('extends = "H1"\nname = "aim"\n[[motor]]\nname = "T"\nteach_aim = true\n')
+    message = load_error(path)
+    assert "motor.0: motor T: teach_aim needs a direct drive" in message
+    # A [urdf] hand has no [[finger]] links to aim on ("its finger has no geometry to aim").
+    path.write_text(
+        'name = "ext"\n[schedule]\nstart_s = { A = 0.0 }\n[urdf]\npath = "hand.urdf"\n'
+        '[[motor]]\nname = "A"\nfinger = "A"\nteach_aim = true\n'
+        'direct = { joints = ["A1"], ratios = [1.0] }\n'
+    )
+    assert "motors ['A']: teach_aim needs the profile's [[finger]] geometry" in load_error(path)
