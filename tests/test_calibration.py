@@ -999,3 +999,38 @@ def test_a_range_whose_pulses_are_almost_one_is_one_line_not_a_traceback(tmp_pat
         "I": (600.0, 620.0),
         "T3": (2500.0, 2480.0),
     }
+
+
+def test_fresh_does_not_drop_the_mirrored_maps_that_hold_the_hand_open(tmp_path: Path) -> None:
+    """`calibrate current --fresh` (what a stale file's message says to run) started from a
+    blank calibration and held the hand "open" through the standard map: a mirrored index
+    was driven to its closed stop and stalled there (2.5 A, written up as a blind spot), a
+    mirrored thumb, unsensed, pushed on its stop unseen; `jog --fresh` opened the hand the
+    same way. Both are refused, before the port opens, while the file holds falling maps:
+    the servo ranges come first (`calibrate servo --fresh`, which moves nothing)."""
+    r = run("calibrate", "servo", "--hand-id", "mir", "--range", "T3=2500:1722",
+            "--range", "I=2450:1300", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    path = tmp_path / "calibration" / "mir.json"
+    before = path.read_text()
+    for command in ("current", "jog"):
+        r = run("calibrate", command, "--hand-id", "mir", "--port", str(tmp_path / "gone"),
+                "--fresh", cwd=tmp_path)  # fmt: skip
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+        assert "mirrored" in r.stderr and "I, T3" in r.stderr, r.stderr
+        assert "calibrate servo --hand-id mir --fresh" in r.stderr, r.stderr
+        assert "cannot open port" not in r.stderr
+    # A stale file too (the case --fresh is for): its maps are read as they are.
+    data = json.loads(before)
+    data["profile_digest"] = "0" * 64
+    path.write_text(json.dumps(data))
+    r = run("calibrate", "current", "--hand-id", "mir", "--port", str(tmp_path / "gone"),
+            "--fresh", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2 and "mirrored" in r.stderr, r.stderr
+    # Recording the ranges afresh (nothing moves) is the way on; then --fresh is not needed.
+    r = run("calibrate", "servo", "--hand-id", "mir", "--fresh", "--range", "T3=2500:1722",
+            cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    r = run("calibrate", "current", "--hand-id", "mir", "--port", str(tmp_path / "gone"),
+            cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2 and "cannot open port" in r.stderr, r.stderr

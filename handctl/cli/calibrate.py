@@ -71,9 +71,13 @@ FreshOpt = Annotated[
 
 
 def _open_file(
-    profile: HandProfile, hand_id: str, out: str | None, fresh: bool
+    profile: HandProfile, hand_id: str, out: str | None, fresh: bool, *, moves: str | None = None
 ) -> tuple[Calibration, Path]:
-    """The calibration to update and where it goes; refuses a stale or foreign one."""
+    """The calibration to update and where it goes; refuses a stale or foreign one.
+
+    ``moves``: the command, when it drives the servos (``current``, ``jog``): it opens the
+    hand through the calibration's servo maps, so ``--fresh`` over a file with mirrored maps
+    is refused (see :func:`_refuse_dropping_mirrored`)."""
 
     from handctl.calibration.model import (
         DIR_ENV,
@@ -98,6 +102,8 @@ def _open_file(
     else:
         path = Path(out)
         check_output_path(path, (".json",), what="--out")
+    if fresh and moves is not None and path.is_file():
+        _refuse_dropping_mirrored(path, hand_id, out, moves)
     if path.exists() and not fresh:
         cal = load_calibration(path, profile)  # stale/foreign -> one line (use --fresh)
         if cal.hand_id != hand_id:
@@ -107,6 +113,37 @@ def _open_file(
     else:
         cal = Calibration.blank(profile, hand_id)
     return cal, path
+
+
+def _refuse_dropping_mirrored(path: Path, hand_id: str, out: str | None, command: str) -> None:
+    """HandctlError if the file ``--fresh`` would start over holds falling (mirrored) servo
+    maps: ``calibrate COMMAND`` opens the hand through its calibration's maps, and a blank
+    one's standard map drives a mirrored servo closed, past its stop (an unsensed thumb with
+    no cut-off to stop it). Read as it is, stale or not (the case --fresh is for)."""
+    import json
+
+    try:
+        servo = json.loads(path.read_text(encoding="utf-8")).get("servo")
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError):
+        return  # nothing to read in it: no map is known
+    falling = {
+        name: (m["us_lo"], m["us_hi"])
+        for name, m in (servo.items() if isinstance(servo, dict) else ())
+        if isinstance(m, dict)
+        and all(isinstance(m.get(k), int | float) for k in ("us_lo", "us_hi"))
+        and m["us_hi"] < m["us_lo"]
+    }
+    if not falling:
+        return
+    where = "" if out is None else f" --out {out}"
+    ranges = " ".join(f"--range {n}={lo:g}:{hi:g}" for n, (lo, hi) in falling.items())
+    raise HandctlError(
+        f"{path} maps {', '.join(falling)} as mirrored servos (falling pulse ranges), which "
+        f"--fresh would drop: calibrate {command} opens the hand through the maps, and the "
+        "standard one drives a mirrored servo closed, past its stop; record the ranges "
+        f"afresh first (it moves nothing): handctl calibrate servo --hand-id {hand_id}"
+        f"{where} --fresh {ranges}, then calibrate {command} without --fresh"
+    )
 
 
 def _serial_options(command: str, port: str | None, protocol: str, baud: int) -> BackendOptions:
@@ -312,7 +349,7 @@ def current(
     options = _serial_options("current", port, protocol, baud)
     profile = load_hand(hand)
     every_a, motor_a = parse_known_currents(known_current or [], profile)
-    cal, path = _open_file(profile, hand_id, out, fresh)
+    cal, path = _open_file(profile, hand_id, out, fresh, moves="current")
     from handctl.calibration.model import Calibration
 
     # The hand is held open at the pulses the file's servo maps give (a mirrored servo's
@@ -572,7 +609,7 @@ def jog(
             "calibrate jog reads its lines from stdin, and stdin is closed: run it at a "
             "terminal, or pipe the lines to it"
         )
-    cal, path = _open_file(profile, hand_id, out, fresh)
+    cal, path = _open_file(profile, hand_id, out, fresh, moves="jog")
     backend = _serial_hand(profile, options, calibration=cal, jog_motors=motors)
 
     def say(message: str) -> None:
