@@ -431,3 +431,18 @@ def test_an_obj_with_a_byte_order_mark_before_data_is_refused(tmp_path: Path) ->
     mesh = read_obj(path)
     assert len(mesh.vertices) == 8 and len(mesh.faces) == 6
     assert mesh.extents == pytest.approx((0.06, 0.06, 0.06))
+
+
+def test_an_objects_csv_naming_a_catalog_object_in_another_case_is_that_object(
+    tmp_path: Path,
+) -> None:
+    # docs/data.md: ids match in any case, "c22 is C22", and a catalog id with the catalog's
+    # sizes keeps its role. 'c22' with C22's sizes was a custom object named 'c22', which
+    # a grasp store holding C22 then refused ("id spelled 'c22'").
+    from handctl.learn.dataset import read_objects_csv
+
+    path = tmp_path / "objects.csv"
+    path.write_text("id,shape,length_in,diameter_in\nc22,cylinder,4.00,2.13\ns1,sphere,,3.0\n")
+    c22, s1 = read_objects_csv(path)
+    assert (c22.id, c22.role) == ("C22", "test")
+    assert (s1.id, s1.role) == ("s1", "custom")  # other sizes: another object

@@ -178,7 +178,8 @@ def read_objects_csv(path: str | Path) -> list[ObjectSpec]:
     if len(set(header)) != len(header):
         raise HandctlError(f"{path} row {head_no}: a column appears twice")
     col = {name: i for i, name in enumerate(header)}
-    known = catalog()
+    # By upper case: ids match in any case (docs/data.md, "c22 is C22").
+    known = {spec.id.upper(): spec for spec in catalog().values()}
     specs: list[ObjectSpec] = []
     seen: dict[str, int] = {}
     for row_no, cells in numbered[1:]:
@@ -225,14 +226,18 @@ def read_objects_csv(path: str | Path) -> list[ObjectSpec]:
         if role and role not in ROLES:
             raise bad("role", f"{cell('role')!r} is not one of {', '.join(ROLES)}")
         length_m, diameter_m = in_to_m(length_in), in_to_m(diameter_in)
+        twin = known.get(oid.upper())
+        same = (
+            twin is not None
+            and twin.shape == shape
+            and math.isclose(twin.length_m, length_m, rel_tol=1e-6)
+            and math.isclose(twin.diameter_m, diameter_m, rel_tol=1e-6)
+        )
+        if same and twin is not None:
+            # The catalog's object: its spelling, so a store holding it takes this one too
+            # (a second spelling of a stored id is refused there).
+            oid = twin.id
         if not role:
-            twin = known.get(oid)
-            same = (
-                twin is not None
-                and twin.shape == shape
-                and math.isclose(twin.length_m, length_m, rel_tol=1e-6)
-                and math.isclose(twin.diameter_m, diameter_m, rel_tol=1e-6)
-            )
             role = twin.role if same and twin is not None else "custom"
         role_value: Role = role  # type: ignore[assignment]
         specs.append(
