@@ -1034,3 +1034,20 @@ def test_fresh_does_not_drop_the_mirrored_maps_that_hold_the_hand_open(tmp_path:
     r = run("calibrate", "current", "--hand-id", "mir", "--port", str(tmp_path / "gone"),
             cwd=tmp_path)  # fmt: skip
     assert r.returncode == 2 and "cannot open port" in r.stderr, r.stderr
+
+
+def test_a_finger_stalled_while_open_is_said_to_push_not_to_be_a_blind_spot(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A finger held hard against something (or a servo driven to its stop) drew near its
+    stall current while "open": that was refused as a calibration whose cut-off "could never
+    act" (its no-load current that high), not as the finger pushing on something, which it is."""
+    args = ["calibrate", "current", "--hand-id", "lab-h2", "--samples", "10"]
+    with Emulator(H2, tmp_path / "hand") as emu:
+        _pushing(emu, {"M": 1.75}, monkeypatch)
+        r = run(*args, "--port", str(emu.link), cwd=tmp_path)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    message = " ".join(r.stderr.split())
+    assert message.startswith("handctl: error: motor M: draws 2.4"), message
+    assert "pushing on something" in message and "nothing written" in message
+    assert not (tmp_path / "calibration").exists()

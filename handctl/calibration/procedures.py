@@ -327,11 +327,15 @@ def measure_current(
             no_load_current_a=round((idle_v - zero_v) / sens, 4),
             torque_lbin_per_a=base.calibration.torque_lbin_per_a,
         )
-        # What load_calibration refuses is not written: a file every command then refused.
-        if (blind := profile.sensing_blind_spot(name, out[name])) is not None:
-            raise CalibrationError(f"motor {name}: measured {blind}; nothing written")
         datasheet_a[name] = (idle_v - zero_v) / base.sensitivity_v_per_a
+    # A load first: a finger pushing hard on something (a servo driven to its stop) reads a
+    # no-load current near stall, which the blind-spot check below calls a cut-off that
+    # could never act, when what is wrong is the finger, not the sensor.
     _check_unloaded(profile, out, datasheet_a, warn)
+    for name, gains in out.items():
+        # What load_calibration refuses is not written: a file every command then refused.
+        if (blind := profile.sensing_blind_spot(name, gains)) is not None:
+            raise CalibrationError(f"motor {name}: measured {blind}; nothing written")
     return out
 
 
