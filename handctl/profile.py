@@ -517,9 +517,15 @@ class HandProfile(_Strict):
         used: set[str] = set()
         for m in self.motors:
             if m.servo not in self.servos:
-                raise ValueError(f"motor {m.name}: servo {m.servo!r} not in [servos]")
+                raise ValueError(
+                    f"motor {m.name}: servo {m.servo!r} not in [servos]; allowed: "
+                    f"{', '.join(self.servos) or 'none (add a [servos.NAME] table)'}"
+                )
             if m.sensor is not None and m.sensor not in self.sensors:
-                raise ValueError(f"motor {m.name}: sensor {m.sensor!r} not in [sensors]")
+                raise ValueError(
+                    f"motor {m.name}: sensor {m.sensor!r} not in [sensors]; allowed: "
+                    f"{', '.join(self.sensors) or 'none (add a [sensors.NAME] table)'}"
+                )
             if m.sensor is not None:
                 cal = self.current_calibration(m.name)
                 assert cal is not None  # a sensed motor
@@ -552,7 +558,12 @@ class HandProfile(_Strict):
                     )
                 missing = [j for j in m.joints if j not in joints]
                 if missing:
-                    raise ValueError(f"motor {m.name}: joints {missing} not in the fingers")
+                    # The motor's own finger's joints: what it most likely meant.
+                    has = [lk.joint for f in self.fingers if f.name == m.finger for lk in f.links]
+                    raise ValueError(
+                        f"motor {m.name}: joints {missing} not in the fingers; finger "
+                        f"{m.finger} has {', '.join(has)}"
+                    )
                 # A finger's motors share its contacts and the operator aims a motor's
                 # finger: a motor naming another finger than its joints' took that one's.
                 own = {lk.joint for f in self.fingers if f.name == m.finger for lk in f.links}

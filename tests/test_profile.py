@@ -138,19 +138,19 @@ def test_motor_with_neither_tendon_nor_direct(tmp_path: Path) -> None:
 def test_unknown_servo(tmp_path: Path) -> None:
     new = MOTOR_I.replace('finger = "I"\n', 'finger = "I"\nservo = "SG90"\n')
     message = load_error(write_variant(tmp_path, MOTOR_I, new))
-    assert "motor I: servo 'SG90' not in [servos]" in message
+    assert "motor I: servo 'SG90' not in [servos]; allowed: MG996R" in message
 
 
 def test_unknown_sensor(tmp_path: Path) -> None:
     new = MOTOR_I.replace('sensor = "acs712"', 'sensor = "hall9"')
     message = load_error(write_variant(tmp_path, MOTOR_I, new))
-    assert "motor I: sensor 'hall9' not in [sensors]" in message
+    assert "motor I: sensor 'hall9' not in [sensors]; allowed: acs712" in message
 
 
 def test_unknown_joint_and_joint_driven_twice(tmp_path: Path) -> None:
     index, middle = 'joints = ["I1", "I2", "I3"]', 'joints = ["M1", "M2", "M3"]'
     message = load_error(write_variant(tmp_path, index, index.replace("I3", "I9")))
-    assert "motor I: joints ['I9'] not in the fingers" in message
+    assert "motor I: joints ['I9'] not in the fingers; finger I has I1, I2, I3" in message
     message = load_error(write_variant(tmp_path, middle, middle.replace("M1", "I1")))
     assert "motor M: joints ['I1'] driven twice" in message
 
