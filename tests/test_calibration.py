@@ -1051,3 +1051,32 @@ def test_a_finger_stalled_while_open_is_said_to_push_not_to_be_a_blind_spot(
     assert message.startswith("handctl: error: motor M: draws 2.4"), message
     assert "pushing on something" in message and "nothing written" in message
     assert not (tmp_path / "calibration").exists()
+
+
+def test_calibrating_over_a_file_with_the_full_digest_ties_it_to_the_hardware_one(
+    tmp_path: Path,
+) -> None:
+    """A file from before the hardware digest holds the full one, and kept it when calibrated
+    over, so tuning the simulator later made it stale after all. Written again, it holds the
+    hardware digest; a second process that read it before then still merges with it."""
+    text = builtin_profiles()["H2"].read_text()
+    tuned = tmp_path / "H2.toml"
+    tuned.write_text(text.replace("solver_iterations = 100", "solver_iterations = 40"))
+    path = _full().save(tmp_path / "lab-h2.json")
+    old = json.loads(path.read_text())
+    old["profile_digest"] = H2.digest
+    path.write_text(json.dumps(old))
+    first, second = load_calibration(path, H2), load_calibration(path, H2)
+    r = run("calibrate", "servo", "--hand-id", "lab-h2", "--out", str(path),
+            "--range", "M=550:1700", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert json.loads(path.read_text())["profile_digest"] == H2.hardware_digest
+    assert load_calibration(path, load_profile(tuned)).servo["M"].us_lo == 550.0
+    # Processes that read the file with its full digest: their sections are merged, not
+    # refused as a file "replaced by another process".
+    first.thresholds["R"] = ThresholdStat(1.0, 0.2, 5)
+    first.save(path)
+    second.current["I"] = CurrentCal(2.5, 0.185, 0.7, 5.3)
+    second.save(path)
+    cal = load_calibration(path, load_profile(tuned))
+    assert cal.servo["M"].us_lo == 550.0 and cal.thresholds["R"].n == 5 and "I" in cal.current

@@ -162,6 +162,9 @@ class Calibration:
     :meth:`save` tells this run's changes from another process's by."""
     _started_ns: int = field(default_factory=time.time_ns, init=False, repr=False, compare=False)
     """When this calibration was made (ns since the epoch, as file times)."""
+    _read_digest: str | None = field(default=None, init=False, repr=False, compare=False)
+    """The ``profile_digest`` the file held when read, where :func:`load_calibration` moved
+    it to the hardware digest (a file from before that digest holds the full one)."""
 
     @classmethod
     def blank(cls, profile: HandProfile, hand_id: str) -> Calibration:
@@ -231,8 +234,13 @@ class Calibration:
         except (OSError, UnicodeDecodeError, json.JSONDecodeError):
             data = None
         again = "nothing written; run this command again (it starts from that file)"
-        if not isinstance(data, dict) or any(
-            data.get(k) != getattr(self, k) for k in ("hand_id", "profile", "profile_digest")
+        # The file's digest may still be the full one this calibration read (load_calibration
+        # moved it to the hardware digest), or the hardware one another process wrote since.
+        digests = {self.profile_digest, self._read_digest}
+        if (
+            not isinstance(data, dict)
+            or any(data.get(k) != getattr(self, k) for k in ("hand_id", "profile"))
+            or data.get("profile_digest") not in digests
         ):
             raise CalibrationError(
                 f"{where} was replaced by another process while this calibration ran; {again}"
@@ -375,6 +383,12 @@ def load_calibration(name_or_path: str | Path, profile: HandProfile) -> Calibrat
         created_at=str(data.get("created_at", "")),
     )
     cal.check_for(profile, where)
+    if cal.profile_digest != profile.hardware_digest:
+        # The full digest of a file from before the hardware digest existed (check_for took
+        # it): written again, the file holds the hardware one, or it stayed tied to the
+        # simulator's settings for good and tuning them made it stale after all.
+        cal._read_digest = cal.profile_digest
+        cal.profile_digest = profile.hardware_digest
     for key in ("servo", "current", "thresholds"):
         for motor in getattr(cal, key):
             if motor not in profile.motor_names:
