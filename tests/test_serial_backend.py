@@ -291,3 +291,18 @@ def test_the_firmwares_pulse_range_is_not_widened_by_rounding_noise() -> None:
     assert hand.pulse_range_us() == (1930, 2100)
     hand._servo = [Noisy(1930.4, 2099.6) for _ in hand.layout.servos]
     assert hand.pulse_range_us() == (1930, 2100)  # still outward for a real fraction
+
+
+@pytest.mark.parametrize("bad", ["abc", "-5", "0", "nan", "inf", "1e9", True])
+def test_a_reply_timeout_that_is_no_deadline_is_one_line(bad: object) -> None:
+    """`--backend-option reply_timeout_ms=abc` was a ValueError traceback; 0 and -5 a lost
+    link at the first cycle ("no reply ... within -15 ms"); nan, inf and 1e9 were taken, so
+    a hand that stopped answering was never found lost (inf: never)."""
+    options = BackendOptions(port="/nonexistent", extra={"reply_timeout_ms": bad})
+    with pytest.raises(HandctlError, match=r"reply_timeout_ms .*: allowed .*ms"):
+        SerialHand.from_options(H2, options)
+    for good in ("30", 250, 2.5, "10000"):
+        ok = SerialHand.from_options(
+            H2, BackendOptions(port="/x", extra={"reply_timeout_ms": good})
+        )
+        assert ok.reply_timeout_s == pytest.approx(float(good) / 1000)

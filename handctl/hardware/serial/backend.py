@@ -62,6 +62,29 @@ EMULATOR_REPLY_TIMEOUT_S = 0.25
 and no ``reply_timeout_ms`` was given (s): its lock-step physics is not a real-time board."""
 
 
+MAX_REPLY_TIMEOUT_MS = 10_000.0
+"""The longest per-attempt reply deadline ``reply_timeout_ms`` may set (ms): beyond it a hand
+that stopped answering is not found lost for minutes (the default is about 27 ms)."""
+
+
+def _reply_timeout_s(value: object) -> float:
+    """``reply_timeout_ms`` from ``--backend-option`` (a string) or a plan (a number), in
+    seconds; one line unless it is a deadline: a finite number of ms above 0, at most
+    :data:`MAX_REPLY_TIMEOUT_MS` (0 or less lost the link at the first cycle; inf never)."""
+    ms = math.nan
+    if isinstance(value, str):
+        with contextlib.suppress(ValueError):
+            ms = float(value.strip())
+    elif isinstance(value, int | float) and not isinstance(value, bool):
+        ms = float(value)
+    if not (math.isfinite(ms) and 0 < ms <= MAX_REPLY_TIMEOUT_MS):
+        raise HandctlError(
+            f"backend option reply_timeout_ms {value!r}: allowed a number of ms above 0, up "
+            f"to {MAX_REPLY_TIMEOUT_MS:g} (the time the hand may take to answer each cycle)"
+        )
+    return ms / 1000
+
+
 def _flag(value: object) -> bool:
     """A setting from ``--backend-option`` (a string) or a plan (a bool) as a bool."""
     if isinstance(value, str):
@@ -210,7 +233,7 @@ class SerialHand(HandBackend):
             baudrate=int(options.baudrate),
             calibration=calibration,
             pace=_flag(extra.get("pace", True)),
-            reply_timeout_s=None if timeout_ms is None else float(timeout_ms) / 1000,
+            reply_timeout_s=None if timeout_ms is None else _reply_timeout_s(timeout_ms),
             maestro_crc=_flag(extra.get("crc", False)),
         )
 
