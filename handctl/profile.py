@@ -238,6 +238,19 @@ class Palm(_Strict):
     center_mm: Vec3 = (-45.0, -10.0, -35.0)
     mass_g: Positive = 200.0
 
+    @model_validator(mode="after")
+    def _face_at_zero(self) -> Palm:
+        # Objects hang scene.palm_gap_mm out from y = 0: a face beyond it put every object
+        # inside the palm ("too large for this hand"), one behind it widened every gap.
+        face = self.center_mm[1] + self.size_mm[1] / 2
+        if abs(face) > 1e-6:
+            raise ValueError(
+                f"its palmar face is at y = {face:g} mm (center_mm y {self.center_mm[1]:g} + "
+                f"half of size_mm y {self.size_mm[1]:g}); allowed: y = 0, the hand frame's "
+                f"palm plane (center_mm y = {-self.size_mm[1] / 2:g})"
+            )
+        return self
+
 
 class TendonDrive(_Strict):
     """A servo horn pulling one tendon over the pulleys of several joints in series.

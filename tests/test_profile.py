@@ -669,3 +669,17 @@ def test_teach_aim_on_a_motor_the_operator_cannot_aim_is_refused(tmp_path: Path)
         'direct = { joints = ["A1"], ratios = [1.0] }\n'
     )
     assert "motors ['A']: teach_aim needs the profile's [[finger]] geometry" in load_error(path)
+
+
+def test_a_palm_whose_palmar_face_is_not_at_y_zero_is_refused(tmp_path: Path) -> None:
+    # Objects are hung palm_gap_mm out from y = 0, the palmar face: a palm centred at
+    # y = 0 (its face 10 mm out) loaded, and every object was then "too large for this
+    # hand to be placed in it".
+    path = write_variant(
+        tmp_path, "center_mm = [-47.5, -10.0, -38.0]", "center_mm = [-47.5, 0.0, -38.0]"
+    )
+    message = load_error(path)
+    assert (
+        "palm: its palmar face is at y = 10 mm (center_mm y 0 + half of size_mm y 20); "
+        "allowed: y = 0, the hand frame's palm plane (center_mm y = -10)" in message
+    )
