@@ -597,7 +597,10 @@ class HandProfile(_Strict):
             used.update(m.joints)
         unknown = set(self.schedule.start_s) - set(names)
         if unknown:
-            raise ValueError(f"schedule.start_s names unknown motors {sorted(unknown)}")
+            raise ValueError(
+                f"schedule.start_s names unknown motors {sorted(unknown)}; motors: "
+                f"{', '.join(names)} (names match in their case)"
+            )
         missing_start = [n for n in names if n not in self.schedule.start_s]
         if missing_start:
             raise ValueError(f"schedule.start_s misses motors {missing_start}")

@@ -90,7 +90,7 @@ def test_missing_schedule_entry(tmp_path: Path) -> None:
 def test_unknown_motor_in_schedule(tmp_path: Path) -> None:
     path = write_variant(tmp_path, "P = 7.0 }", "P = 7.0, X9 = 1.0 }")
     message = load_error(path)
-    assert "unknown motors" in message and "X9" in message
+    assert "schedule.start_s names unknown motors ['X9']; motors: I, M, R, P, T1" in message
 
 
 def test_bad_motor_limits(tmp_path: Path) -> None:
