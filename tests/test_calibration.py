@@ -912,13 +912,32 @@ def test_calibrate_current_warns_of_a_finger_far_above_its_fellows(
         assert json.loads(r.stdout)["current"]["M"]["no_load_current_a"] == pytest.approx(
             0.55, abs=0.05
         )
+
     # A gain fitted from one known current gives every motor that no-load current, and put
-    # a finger's load (0.15 A here, inside the gain check) in its gain: still seen.
+    # a finger's load (0.15 A here, inside the gain check) in its gain, where it read every
+    # current of M 18 % low (cut-off and stall release late): seen, and refused.
+    def files() -> dict[Path, bytes]:
+        return {p: p.read_bytes() for p in tmp_path.rglob("*.json")}
+
+    before = files()
+    assert before  # the first run's file
     with Emulator(H2, tmp_path / "hand") as emu:
         _pushing(emu, {"M": 0.15}, monkeypatch)
         r = run(*args, "--port", str(emu.link), "--known-current", "0.7", cwd=tmp_path)
+        assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+        refusal = " ".join(r.stderr.split())
+        assert refusal.startswith("handctl: error: motor M: idles at 0.8"), refusal
+        assert "would go into its gain" in refusal and "nothing written" in refusal
+        assert files() == before
+    # Servos idling at 0.55 A and M at 0.7: with the one known current refused; with M's own
+    # measured current (M=A), the user's word for M is taken.
+    with Emulator(H2, tmp_path / "hand") as emu:
+        _pushing(emu, {"I": -0.15, "R": -0.15, "P": -0.15}, monkeypatch)
+        known = [*args, "--port", str(emu.link), "--known-current", "0.55"]
+        r = run(*known, cwd=tmp_path)
+        assert r.returncode == 2 and "would go into its gain" in r.stderr, r.stderr
+        r = run(*known, "--known-current", "M=0.7", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    assert r.stderr.startswith("handctl: warning: motor M: idles at 0.8"), r.stderr
     assert json.loads(r.stdout)["current"]["M"]["no_load_current_a"] == 0.7
 
 

@@ -23,7 +23,7 @@ import math
 import re
 import statistics
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -272,6 +272,7 @@ def measure_current(
         powered.append(hand.last_sample.counts)
     out: dict[str, CurrentCal] = {}
     datasheet_a: dict[str, float] = {}  # each idle current read at the datasheet gain
+    shared_fit: set[str] = set()  # gains fitted from the one --known-current of every servo
     for j, name in enumerate(names):
         # A live Hall sensor's noise (ACS712: about 21 mV peak to peak, several ADC steps)
         # moves its readings, and powering the servos moves them further; one value in every
@@ -295,6 +296,7 @@ def measure_current(
         elif known_current_a is not None:
             # A gang's servos each draw their idle current through the one sensor.
             known = known_current_a * motor.servos
+            shared_fit.add(name)
             given = f"--known-current {known_current_a:g} A"
             if motor.servos > 1:
                 given += f" per servo ({known:g} A for its {motor.servos} ganged servos)"
@@ -331,7 +333,7 @@ def measure_current(
     # A load first: a finger pushing hard on something (a servo driven to its stop) reads a
     # no-load current near stall, which the blind-spot check below calls a cut-off that
     # could never act, when what is wrong is the finger, not the sensor.
-    _check_unloaded(profile, out, datasheet_a, warn)
+    _check_unloaded(profile, out, datasheet_a, warn, shared_fit)
     for name, gains in out.items():
         # What load_calibration refuses is not written: a file every command then refused.
         if (blind := profile.sensing_blind_spot(name, gains)) is not None:
@@ -366,9 +368,11 @@ def _check_unloaded(
     measured: Mapping[str, CurrentCal],
     datasheet_a: Mapping[str, float],
     warn: Callable[[str], None] | None,
+    shared_fit: Collection[str] = (),
 ) -> None:
     """Refuse a no-load current that a finger pushing on something (or a servo still moving)
-    explains better than an idle servo; warn of one far above its fellows'.
+    explains better than an idle servo; warn of one far above its fellows' (refuse it, for
+    a motor in ``shared_fit``, whose gain was fitted from the one known current).
 
     A hobby servo reports no position, so whether a finger is really open and free cannot be
     read; what can is the current: an idle servo draws its no-load current, and a load adds
@@ -382,6 +386,10 @@ def _check_unloaded(
       idle a little differently and the reading may be true. These are ``datasheet_a``, the
       idle currents read at the datasheet gain (A): a gain fitted from one known current
       gives every motor that current as its no-load, and puts a finger's load in its gain.
+      There the load is not recorded as measured but hidden: every current that motor
+      reads comes out low in proportion (a finger pushing 0.6 A over a 1.7 A idle made it
+      read 26 % low, a true stall at 2.5 A as 1.84 A, under the 2.25 A of the stall
+      release), so the cut-off and the stall release would act late or never; refused.
     """
     for name, c in measured.items():
         m = profile.motor(name)
@@ -398,8 +406,6 @@ def _check_unloaded(
                 "everything and run again (if it idles so high unloaded, correct "
                 f"[servos.{m.servo}] no_load_current_a in the profile); nothing written"
             )
-    if warn is None:
-        return
     per_servo = {n: a / profile.motor(n).servos for n, a in datasheet_a.items()}
     for name, idle in per_servo.items():
         m = profile.motor(name)
@@ -412,12 +418,25 @@ def _check_unloaded(
         excess = (idle - fellows) * m.servos
         if excess > idle_margin_a(profile, name):
             kt = profile.servos[m.servo].torque_lbin_per_a
-            warn(
+            seen = (
                 f"motor {name}: idles at {idle:.3f} A per servo, {excess:.3f} A above the "
                 f"other {m.servo} motors' {fellows:.3f} A (a load of about "
-                f"{excess * kt:.2g} lb-in): if its finger was touching something, run again "
-                "with the hand clear; recorded as measured"
+                f"{excess * kt:.2g} lb-in)"
             )
+            if name in shared_fit:
+                low = 100 * (1 - fellows / idle)
+                raise CalibrationError(
+                    f"{seen}, at the datasheet gain: fitted to --known-current, that load "
+                    f"would go into its gain and every current it reads come out about "
+                    f"{low:.0f} % low, so its cut-off and stall release acted late; open the "
+                    f"hand clear of everything and run again, or give {name}=A with the "
+                    "current measured through its sensor; nothing written"
+                )
+            if warn is not None:
+                warn(
+                    f"{seen}: if its finger was touching something, run again with the hand "
+                    "clear; recorded as measured"
+                )
 
 
 @dataclass(frozen=True)
