@@ -25,7 +25,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from importlib import metadata
 from typing import TYPE_CHECKING, Any
@@ -59,6 +59,19 @@ class BackendOptions:
     baudrate: int = 115200
     calibration: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+def refuse_unknown_options(backend: str, given: Iterable[str], takes: Iterable[str]) -> None:
+    """One line naming the first of the ``given`` ``--backend-option`` keys that
+    ``backend`` does not take (``takes``): a misspelt one (``reply_timout_ms``) did nothing,
+    without a word."""
+    allowed = tuple(takes)
+    unknown = sorted(k for k in given if k not in allowed)
+    if unknown:
+        raise HandctlError(
+            f"backend option {unknown[0]!r}: backend {backend!r} does not take it; allowed: "
+            + (", ".join(allowed) or "none")
+        )
 
 
 BackendFactory = Callable[["HandProfile", BackendOptions], "HandBackend"]

@@ -152,6 +152,29 @@ def test_a_sim_zero_drift_that_is_not_a_drift_is_one_line(value: str) -> None:
     ], r.stderr
 
 
+@pytest.mark.parametrize(
+    ("backend", "option", "allowed"),
+    [
+        (("--backend", "sim"), "zero_drift=0.05", "zero_drift_v"),
+        (("--backend", "serial", "--port", "loop://"), "reply_timout_ms=80",
+         "pace, crc, reply_timeout_ms"),
+    ],
+)  # fmt: skip
+def test_a_misspelt_backend_option_is_refused_not_ignored(
+    backend: tuple[str, ...], option: str, allowed: str
+) -> None:
+    # zero_drift=0.05 ran the robustness case undrifted, reply_timout_ms the default
+    # deadline, both without a word: a user believed the grasp had the setting.
+    r = run("grasp", "--hand", "H2", "--object", "C22", "--angles", "I=40", *backend,
+            "--backend-option", option)  # fmt: skip
+    assert r.returncode == 2, r.stdout
+    key = option.split("=")[0]
+    assert [ln for ln in r.stderr.splitlines() if ln.strip()] == [
+        f"handctl: error: backend option {key!r}: backend {backend[1]!r} does not take it; "
+        f"allowed: {allowed}"
+    ], r.stderr
+
+
 def test_a_safety_table_whose_stall_release_and_step_limit_never_act_is_warned_of(
     tmp_path: Path,
 ) -> None:

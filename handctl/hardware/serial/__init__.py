@@ -18,6 +18,12 @@ if TYPE_CHECKING:
     from handctl.profile import HandProfile
 
 
+OPTION_KEYS = ("pace", "crc", "reply_timeout_ms")
+"""What ``--backend-option`` (``BackendOptions.extra``) may set on a serial hand: ``pace``
+(true: one cycle per control period of wall time), ``crc`` (the Maestro's CRC-7) and
+``reply_timeout_ms`` (how long a reply may take, ms)."""
+
+
 def make_backend(profile: HandProfile, options: BackendOptions) -> SerialHand:
     """The ``serial`` entry point of ``handctl.backends``: an unopened serial hand.
 

@@ -212,6 +212,8 @@ class SerialHand(HandBackend):
 
     @classmethod
     def from_options(cls, profile: HandProfile, options: BackendOptions) -> SerialHand:
+        """A serial hand for the host's options; ``extra`` takes
+        :data:`handctl.hardware.serial.OPTION_KEYS`."""
         from handctl.calibration.model import load_calibration
 
         if not options.port:

@@ -17,6 +17,10 @@ if TYPE_CHECKING:
     from handctl.profile import HandProfile
 
 
+OPTION_KEYS = ("zero_drift_v",)
+"""The ``--backend-option`` keys the simulated hand takes (``BackendOptions.extra``)."""
+
+
 def make_backend(profile: HandProfile, options: BackendOptions) -> SimHand:
     """The ``sim`` entry point of ``handctl.backends``: an unopened simulated hand.
 
