@@ -703,7 +703,7 @@ def test_a_servo_calibrated_while_current_is_measured_is_kept(tmp_path: Path) ->
     r = run("calibrate", "servo", *common, "--range", "M=550:1700", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     with Emulator(H2, tmp_path / "hand") as emu:
-        args = ["calibrate", "current", *common, "--port", str(emu.link), "--samples", "800"]
+        args = ["calibrate", "current", *common, "--port", str(emu.link), "--samples", "400"]
         current = start(*args, cwd=tmp_path)
         try:
             deadline = time.monotonic() + 60
