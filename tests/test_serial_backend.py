@@ -306,3 +306,24 @@ def test_a_reply_timeout_that_is_no_deadline_is_one_line(bad: object) -> None:
             H2, BackendOptions(port="/x", extra={"reply_timeout_ms": good})
         )
         assert ok.reply_timeout_s == pytest.approx(float(good) / 1000)
+
+
+def test_a_link_lost_in_an_emulator_request_is_reconnected_at_the_next_reset(
+    tmp_path: Path,
+) -> None:
+    """A link lost outside the control cycle (the hold test asking where the object is) was
+    not marked lost: the next reset wrote to the dead port and failed once, "cannot talk to
+    the hand", before the one after reconnected."""
+    link = tmp_path / "hand"
+    with Emulator(H2, link) as emu:
+        hand = SerialHand(H2, str(emu.link), pace=False, **SLACK)
+        hand.open()
+        hand.load_object(catalog()["C22"], 0.0635)
+        hand.reset()
+    try:
+        with pytest.raises(OSError):
+            hand.object_displacement_mm()  # the emulator (the board) is gone
+        with Emulator(H2, link):  # plugged in again
+            assert hand.reset().t_s == pytest.approx(0.0, abs=0.05)  # at the first reset
+    finally:
+        hand.close()

@@ -566,6 +566,17 @@ class SerialHand(HandBackend):
         no placement)."""
         return self._sim is not None and bool(self.driver and self.driver.place_chunk)
 
+    @contextlib.contextmanager
+    def _on_link(self) -> Iterator[None]:
+        """Around a request to the emulator outside the control cycle (placing, releasing,
+        the object's displacement, contacts, loads): a link lost there is marked lost as
+        one in the cycle is, so the next :meth:`reset` reconnects (it failed once first)."""
+        try:
+            yield
+        except OSError:
+            self._lost = True
+            raise
+
     def load_object(
         self,
         spec: ObjectSpec,
@@ -599,7 +610,8 @@ class SerialHand(HandBackend):
             friction,
             tuple(float(v) for v in offset_m),  # type: ignore[arg-type]
         )
-        info = drivers.sim_place(self.driver, placement)
+        with self._on_link():
+            info = drivers.sim_place(self.driver, placement)
         if info is None:
             raise HandLinkError(f"the emulator on {self.port} did not answer a placement")
         self._sim = info
@@ -612,7 +624,9 @@ class SerialHand(HandBackend):
         if not self.ground_truth or self._sim is None or self.driver is None:
             return None
         names = list(self.profile.motor_names)
-        return dict(zip(names, drivers.sim_loads(self.driver, len(names)), strict=True))
+        with self._on_link():
+            loads = drivers.sim_loads(self.driver, len(names))
+        return dict(zip(names, loads, strict=True))
 
     def aim_angle(self, motor: str, z_m: float) -> float:
         """The angle (servo deg) of ``motor`` that puts its fingertip nearest height ``z_m``
@@ -630,20 +644,24 @@ class SerialHand(HandBackend):
         if not self.has_object:
             raise HandctlError(f"the hand on {self.port} cannot release an object")
         assert self.driver is not None
-        if drivers.sim_info(self.driver, drivers.SIM_RELEASE) is None:
+        with self._on_link():
+            info = drivers.sim_info(self.driver, drivers.SIM_RELEASE)
+        if info is None:
             raise HandLinkError("the emulator did not answer the release request")
 
     def object_displacement_mm(self) -> float:
         if not self.has_object:
             raise HandctlError(f"the hand on {self.port} does not track an object")
         assert self.driver is not None
-        return drivers.sim_object(self.driver).displacement_mm
+        with self._on_link():
+            return drivers.sim_object(self.driver).displacement_mm
 
     def contacts(self) -> Mapping[str, bool] | None:
         if not self.has_object or self.driver is None:
             return None
         try:
-            bits = drivers.sim_object(self.driver).contact_bits
+            with self._on_link():
+                bits = drivers.sim_object(self.driver).contact_bits
         except OSError:
             return None
         return {name: bool(bits >> i & 1) for i, name in enumerate(self.layout.servos)}
