@@ -1284,3 +1284,21 @@ def test_a_trained_predictors_cache_follows_the_stores_test_grasps(
     changed = prepare(plan, tmp_path / "cache", workers=1).info["oracle"]
     assert not changed["cached"] and changed["n_train"] == first["n_train"]
     assert changed["test_ad_deg"] != pytest.approx(first["test_ad_deg"])
+
+
+def test_angle_errors_count_an_object_stored_only_under_a_later_condition() -> None:
+    """The targets do not depend on the condition, but only rows of the first stored row's
+    condition were counted: in a partial run, an object x height stored only under another
+    condition was left out of the errors."""
+    from handctl.experiments.report import angle_errors
+
+    def row(obj: str, cond: str, target: float) -> dict:
+        return {"predictor": "net", "object": obj, "height_in": 2.5, "condition": cond,
+                "targets": {"I": target}}  # fmt: skip
+
+    taught = {(o, 2.5): {"pattern": {"I": 50.0}} for o in ("C22", "S1")}
+    rows = [row("C22", "nominal", 60.0), row("S1", "heavy", 40.0), row("C22", "heavy", 60.0)]
+    errors = angle_errors(rows, taught, ["I"])["net"]["I"]
+    assert errors["n"] == 2  # C22 once, S1 from its only (later-condition) row
+    assert errors["over_mean_deg"] == pytest.approx(5.0)
+    assert errors["under_mean_deg"] == pytest.approx(5.0)

@@ -162,14 +162,17 @@ def angle_errors(
 ) -> dict[str, dict[str, Any]]:
     """Per predictor and motor: mean overgrasp (target above the taught angle) and mean
     undergrasp (below), in servo degrees, over each object x height once (the targets do not
-    depend on the controller)."""
+    depend on the controller nor on the condition: the first stored row of each is taken).
+    """
     out: dict[str, dict[str, Any]] = {}
     seen: set[tuple[str, str, float]] = set()
     acc: dict[str, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     for r in rows:
         k = (r["predictor"], r["object"], r["height_in"])
         ref = taught.get((r["object"], r["height_in"]))
-        if k in seen or ref is None or r["condition"] != rows[0]["condition"]:
+        # Not only the first row's condition: an object x height whose trials under that
+        # condition were not stored yet (a partial run) was left out of the errors.
+        if k in seen or ref is None:
             continue
         seen.add(k)
         for m in motors:
