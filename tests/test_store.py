@@ -673,3 +673,46 @@ def test_missing_store_is_an_error_only_when_asked(tmp_path: Path) -> None:
         GraspStore(tmp_path)
     with pytest.raises(HandctlError, match="does not exist"):
         GraspStore(tmp_path / "no" / "g.sqlite")
+
+
+def test_reimporting_a_spreadsheet_saved_export_stores_nothing_twice(tmp_path: Path) -> None:
+    """A spreadsheet keeps 15 significant digits (0.09863491690389115 is saved as
+    0.0986349169038912, -0.0 as 0): an export opened, edited and saved there, imported back
+    over its own store, stored every grasp a second time, so training counted each twice."""
+    db = tmp_path / "g.sqlite"
+    with GraspStore(db) as store:
+        store.add_many(
+            [
+                replace(
+                    record(i),
+                    torques_nm={m: 0.09863491690389115 / (k + 3) for k, m in enumerate(H2_MOTORS)},
+                    angles={m: 78.25 + k / 7 for k, m in enumerate(H2_MOTORS)},
+                    hand="H2",
+                    profile_digest=DIGEST_H2,
+                    active=H2_MOTORS[:2],
+                )
+                for i in range(4)
+            ]
+        )
+        first = store.get(1)
+        store.add(replace(first, id=None, height_in=3.0, angles={**first.angles, "I": -0.0}))
+        store.export_csv(tmp_path / "out.csv")
+    rows = list(csv.reader((tmp_path / "out.csv").open(newline="", encoding="utf-8")))
+
+    def as_saved(cell: str) -> str:
+        try:
+            return f"{float(cell):.15G}"
+        except ValueError:
+            return cell
+
+    saved = [rows[0]] + [
+        [c if rows[0][i] in ("id", "profile_digest") else as_saved(c) for i, c in enumerate(r)]
+        for r in rows[1:]
+    ]
+    assert saved[1] != rows[1]  # the spreadsheet did change digits
+    saved[2][rows[0].index("angle_I_deg")] = "90.5"  # an edited angle is a grasp of its own
+    with (tmp_path / "saved.csv").open("w", newline="", encoding="utf-8") as fh:
+        csv.writer(fh, lineterminator="\r\n").writerows(saved)
+    with GraspStore(db) as store:
+        assert store.import_csv(tmp_path / "saved.csv") == 1
+        assert store.count() == 6

@@ -890,10 +890,25 @@ class GraspStore:
         return added
 
 
+KEY_DIGITS = 12
+"""Significant digits to which :func:`_grasp_key` compares numbers (angles, torques, height,
+mass, sizes). A spreadsheet keeps 15 (0.09863491690389115 N*m is saved as 0.0986349169038912),
+so an export opened and saved in one is still the same grasps; 12 digits is a billionth of a
+degree on any servo angle, far below anything taught."""
+
+
+def _key_number(value: Any) -> Any:
+    """A number as :func:`_grasp_key` compares it: to :data:`KEY_DIGITS` significant digits,
+    -0.0 as 0.0 (a spreadsheet saves both as 0); None (an unsensed torque, no mass) as is."""
+    if value is None:
+        return None
+    return float(f"{float(value):.{KEY_DIGITS}g}") + 0.0
+
+
 def _grasp_key(record: GraspRecord) -> str:
     """What makes two grasps the same grasp: every field but the id, the time stored and the
     backend (compared by :meth:`GraspStore.import_csv`, where an unknown one matches any),
-    the hand's name in any case."""
+    the hand's name in any case, numbers to :data:`KEY_DIGITS` significant digits."""
     data = record.to_json()
     data.pop("id", None)
     data.pop("created_at", None)
@@ -901,6 +916,12 @@ def _grasp_key(record: GraspRecord) -> str:
     # The store selects a hand case-insensitively and a network learns from it so: the same
     # grasps imported again with hand 'h2' were stored a second time and trained on twice.
     data["hand"] = str(data["hand"]).lower()
+    # An export saved by a spreadsheet (15 significant digits) and imported back over its
+    # store was stored a second time: exact floats told its grasps apart from their own.
+    for name in ("length_m", "diameter_m", "mass_kg", "height_in"):
+        data[name] = _key_number(data[name])
+    for name in ("angles", "torques_nm"):
+        data[name] = {m: _key_number(v) for m, v in data[name].items()}
     return json.dumps(data, sort_keys=True)
 
 
