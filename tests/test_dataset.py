@@ -129,6 +129,49 @@ def test_a_grasp_already_stored_is_not_stored_twice(tmp_path: Path, h2) -> None:
         assert isinstance(other, int) and other != first and store.count() == 2
 
 
+def test_two_runs_storing_one_grasp_at_once_store_it_once(tmp_path: Path, h2) -> None:
+    # Two generate runs on one store looked for an equal grasp and then stored theirs in two
+    # transactions: both could look before either stored, and the grasp was stored twice.
+    import threading
+
+    pattern = {**dict.fromkeys(h2.motor_names, 10.0), "I": 40.0}
+    torques = dict.fromkeys(h2.motor_names, 0.1)
+
+    def held() -> Future[TeachResult]:
+        future: Future[TeachResult] = Future()
+        future.set_result(TeachResult("H2", "C22", 2.5, pattern, ["I"], torques, held=True))
+        return future
+
+    db = tmp_path / "g.sqlite"
+    outcomes: dict[str, int | str] = {}
+
+    def other_run() -> None:
+        with GraspStore(db, busy_wait_s=30) as other:
+            outcomes["other"] = dataset._store_one(held(), h2, catalog()["C22"], 2.5, other, 0.0, 0)
+
+    with GraspStore(db) as store:
+        look = store.grasps
+        thread = threading.Thread(target=other_run)
+
+        def look_then_let_the_other_run_store(**filters: object) -> list[GraspRecord]:
+            found = look(**filters)  # type: ignore[arg-type]
+            if thread.ident is None:  # not started yet: only the first look
+                thread.start()  # the other run stores the same grasp right after this look
+                thread.join(timeout=1.0)
+            return found
+
+        store.grasps = look_then_let_the_other_run_store  # type: ignore[method-assign]
+        outcomes["this"] = dataset._store_one(held(), h2, catalog()["C22"], 2.5, store, 0.0, 0)
+    thread.join(timeout=60)
+    with GraspStore(db, create=False) as store:
+        assert store.count() == 1
+        (stored,) = store.grasps()
+    assert sorted(map(str, outcomes.values())) == [
+        str(stored.id),
+        f"already stored as #{stored.id}",
+    ]
+
+
 def test_cli_generate_run_again_stores_nothing_twice(tmp_path: Path) -> None:
     argv = ["dataset", "generate", "--hand", "H2", "--objects", "C22", "--heights", "2.5"]
     argv += ["--workers", "1", "--db", "g.sqlite", "--json"]

@@ -505,9 +505,9 @@ def _store_one(
     if not taught.held:
         return "did not hold"
     record = _record(profile, obj, height_in, taught, jitter_deg=jitter_deg, seed=seed)
-    # The same command run again (after an interruption, say) teaches the same grasps: stored
-    # twice, they would count twice in training and in the test scores.
-    same = store.same_grasp(record)
-    if same is not None:
-        return f"already stored as #{same}"
-    return store.add(record)
+    # The same command run again (after an interruption, say), or run twice at once on one
+    # store, teaches the same grasps: stored twice, they would count twice in training and
+    # in the test scores. add_new looks and stores in one transaction, so that two runs
+    # finishing one grasp together cannot both look before either stores.
+    gid, stored = store.add_new(record)
+    return gid if stored else f"already stored as #{gid}"

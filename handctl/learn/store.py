@@ -648,11 +648,36 @@ class GraspStore:
 
         A bad field raises HandctlError, as :meth:`add` would.
         """
+        return self._stored_same(self._checked(record))
+
+    def add_new(self, record: GraspRecord) -> tuple[int, bool]:
+        """Store ``record`` unless a grasp equal to it (as :meth:`same_grasp` compares) is
+        stored: ``(its new id, True)``, or ``(the stored grasp's id, False)``.
+
+        The look and the write are one transaction, so two processes storing one grasp at
+        once (two ``dataset generate`` runs on one store) store it once. A bad field raises
+        HandctlError, as :meth:`add` would.
+        """
+        checked = self._checked(record)
+        self._migrate()  # a store opened with create=False is written to as well
+        with self._write() as conn:
+            same = self._stored_same(checked)
+            if same is not None:
+                return same, False
+            self._put_object(conn, _object_row(checked))
+            return self._insert(conn, checked), True
+
+    @staticmethod
+    def _checked(record: GraspRecord) -> GraspRecord:
         try:
-            key = _grasp_key(_normalised(record))
+            return _normalised(record)
         except _FieldError as exc:
             raise HandctlError(f"grasp ({record.object_id}): {exc}") from None
-        for stored in self.grasps(hand=record.hand, object_id=record.object_id):
+
+    def _stored_same(self, checked: GraspRecord) -> int | None:
+        """The id of a stored grasp equal to the normalised ``checked``, or None."""
+        key = _grasp_key(checked)
+        for stored in self.grasps(hand=checked.hand, object_id=checked.object_id):
             if _grasp_key(stored) == key:
                 return stored.id
         return None
