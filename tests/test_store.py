@@ -716,3 +716,17 @@ def test_reimporting_a_spreadsheet_saved_export_stores_nothing_twice(tmp_path: P
     with GraspStore(db) as store:
         assert store.import_csv(tmp_path / "saved.csv") == 1
         assert store.count() == 6
+
+
+def test_an_exported_csv_has_the_permissions_a_plain_write_gives(tmp_path: Path) -> None:
+    # The export went through mkstemp, so the CSV was 0600: a colleague (or the lab's shared
+    # folder) could not read it, unlike every other file handctl writes.
+    umask = os.umask(0o022)
+    try:
+        with GraspStore(tmp_path / "g.sqlite") as store:
+            store.add(record(0))
+            store.export_csv(tmp_path / "out.csv")
+    finally:
+        os.umask(umask)
+    assert (tmp_path / "out.csv").stat().st_mode & 0o777 == 0o644
+    assert [p.name for p in tmp_path.iterdir() if "out.csv" in p.name] == ["out.csv"]

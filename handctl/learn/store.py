@@ -35,7 +35,6 @@ import os
 import re
 import sqlite3
 import sys
-import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from datetime import UTC, datetime
@@ -846,15 +845,12 @@ class GraspStore:
             raise HandctlError(f"CSV path {target} is a directory; give a file name")
         if not target.parent.is_dir():
             raise HandctlError(f"cannot write {target}: directory {target.parent} does not exist")
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
-        try:
-            with os.fdopen(fd, "w", newline="", encoding="utf-8") as fh:
-                _write_csv(fh, records)
-            os.replace(tmp, target)
-        except BaseException:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise
+        from handctl.outfiles import atomic_write
+
+        # atomic_write, not a bare mkstemp: that left the CSV 0600 (unreadable to anyone
+        # else), and a full disk was a traceback instead of one line naming the file.
+        with atomic_write(target) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
+            _write_csv(fh, records)
         return len(records)
 
     def import_csv(self, path: str | Path) -> int:
