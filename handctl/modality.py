@@ -597,9 +597,17 @@ def _carry_out(
         if not report.saved:
             ctx.emit("undo", {"deleted": None, "message": "nothing saved in this session"})
         else:
-            gid = report.saved.pop()
-            ctx.store.delete(ids=[gid])
-            ctx.emit("undo", {"deleted": gid})
+            gid = report.saved[-1]
+            try:
+                ctx.store.delete(ids=[gid])
+            except HandctlError as exc:
+                # As a refused save: another process holding the store's lock ended the
+                # session, and the grasp still stored was dropped from its saves (the next
+                # undo skipped it). It stays the one to undo; the event says why not now.
+                ctx.emit("undo-failed", {"id": gid, "reason": str(exc)})
+            else:
+                report.saved.pop()
+                ctx.emit("undo", {"deleted": gid})
     elif isinstance(action, Say):
         report.said.append(action.text)
         ctx.emit("say", {"text": action.text, **dict(action.data)})

@@ -896,3 +896,35 @@ def test_a_save_the_store_refused_is_tried_again_on_the_same_pose() -> None:
         state.notify("saved", {"id": 7, "object": "C22", "height_in": 2.5})
         assert state.handle("save", hand.last_reading) == []
         assert state.message == "already saved (no change since grasp #7)"
+
+
+def test_undo_with_the_store_locked_by_another_process_says_so_and_the_session_goes_on(
+    tmp_path,
+):
+    """An undo the store refuses (another process holding its write lock past the 0.25 s a
+    save waits) ended the whole session with an error, and the grasp it had not deleted was
+    dropped from the session's saves; now the screen says so, u tries again, and only the
+    undo that deleted it takes it off the list."""
+    import sqlite3
+
+    db = tmp_path / "taught.sqlite"
+    child = _session_after_one_save(tmp_path, db)
+    try:
+        locker = sqlite3.connect(db, isolation_level=None)
+        locker.execute("BEGIN EXCLUSIVE")
+        try:
+            child.send("u")
+            child.expect(r"not undone: grasp store")
+        finally:
+            locker.execute("ROLLBACK")
+            locker.close()
+        child.send("u")
+        child.expect(r"deleted grasp #1")
+        child.send("q")
+        child.expect(pexpect.EOF)
+    finally:
+        child.close(force=True)
+    assert child.exitstatus == 0, child.before
+    assert "saved 0 grasp(s)" in child.before, child.before
+    with GraspStore(db) as store:
+        assert store.grasps() == []

@@ -298,6 +298,8 @@ class TeachState:
                 if self._last_saved is not None and self._last_saved[0] == gid:
                     self._last_saved = None  # saving the same pose again stores it again
                 self.message = f"deleted grasp #{gid}"
+        elif kind == "undo-failed":
+            self.message = f"not undone: {data.get('reason', '')}; u to try again"
         elif kind == "save-failed":
             self._saving = None
             self.message = f"not saved: {data.get('reason', '')}; s to try again"
