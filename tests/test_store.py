@@ -730,3 +730,15 @@ def test_an_exported_csv_has_the_permissions_a_plain_write_gives(tmp_path: Path)
         os.umask(umask)
     assert (tmp_path / "out.csv").stat().st_mode & 0o777 == 0o644
     assert [p.name for p in tmp_path.iterdir() if "out.csv" in p.name] == ["out.csv"]
+
+
+@pytest.mark.parametrize("empty", [{"digest": ""}, {"hand": " "}, {"object_id": ""}])
+def test_delete_refuses_an_empty_filter(tmp_path: Path, empty: dict[str, str]) -> None:
+    # delete(digest='') matched every digest (its first 0 characters) and deleted every
+    # grasp, past the refusal of a delete without a filter.
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        store.add_many([record(i) for i in range(5)])
+        (name,) = empty
+        with pytest.raises(HandctlError, match=rf"delete filter {name} .* is empty"):
+            store.delete(**empty)  # type: ignore[arg-type]
+        assert store.count() == 5

@@ -715,13 +715,20 @@ class GraspStore:
     ) -> int:
         """Delete grasps by id, or by filters (not both); the number deleted.
 
-        Refuses (HandctlError) to delete with neither ids nor a filter, and, given ids, to
-        delete any of them unless all exist. Objects left without grasps are removed too.
+        Refuses (HandctlError) to delete with neither ids nor a filter, with an empty filter,
+        and, given ids, to delete any of them unless all exist. Objects left without grasps
+        are removed too.
         """
         id_list = None if ids is None else [int(i) for i in ids]
         if not id_list:
             id_list = None
         filters = {"hand": hand, "digest": digest, "object_id": object_id, "role": role}
+        for name, value in filters.items():
+            # An empty digest is a prefix of every digest: delete(digest='') deleted all.
+            if value is not None and not value.strip():
+                raise HandctlError(
+                    f"delete filter {name} {value!r} is empty; give a value, or leave it out"
+                )
         has_filter = any(v is not None for v in filters.values())
         if id_list is not None and has_filter:
             raise HandctlError("delete grasps by id or by filters (hand, object), not both")
