@@ -915,6 +915,8 @@ def test_undo_with_the_store_locked_by_another_process_says_so_and_the_session_g
         try:
             child.send("u")
             child.expect(r"not undone: grasp store")
+            child.expect(r"is busy")  # wrapped onto the lines below when the path is long
+            child.expect(r"u to try again")
         finally:
             locker.execute("ROLLBACK")
             locker.close()
@@ -928,3 +930,26 @@ def test_undo_with_the_store_locked_by_another_process_says_so_and_the_session_g
     assert "saved 0 grasp(s)" in child.before, child.before
     with GraspStore(db) as store:
         assert store.grasps() == []
+
+
+def test_a_message_longer_than_the_terminal_is_wrapped_not_cut() -> None:
+    """A store's refusal names the file and the process holding it: cut at the terminal's
+    width, the screen lost why the save failed and the "s to try again" after it."""
+    profile = load_profile("H2")
+    with FakeHand(profile) as hand:
+        state = TeachState(profile)
+        state.tick(hand.last_reading)
+        rows = state.view(hand.last_reading)
+    reason = (
+        "grasp store /a/rather/long/path/to/the/lab/taught-grasps.sqlite is busy: process "
+        "4242 (sqlite3 taught-grasps.sqlite) has held its write lock for over 0.25 s"
+    )
+    message = f"not saved: {reason}; s to try again"
+    for width, height in ((80, None), (80, 12), (60, 14)):
+        lines, at = layout("t", rows, 1, [], [], message, width=width, height=height)
+        assert all(len(line) <= width for line in lines), lines
+        assert height is None or len(lines) <= height, lines
+        assert lines[at].startswith(" >  2 M ")
+        text = " ".join(line.strip() for line in lines)
+        assert "is busy" in text and text.count("s to try again") == 1, lines
+        assert any("q quit" in line for line in lines), lines

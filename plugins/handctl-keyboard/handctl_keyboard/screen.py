@@ -13,6 +13,7 @@ import re
 import signal
 import sys
 import termios
+import textwrap
 import threading
 import time
 import warnings
@@ -96,10 +97,13 @@ def layout(
     table = [_header(narrow, name_w, finger_w)] + [
         _row(i, r, i == selected, narrow, name_w, finger_w) for i, r in enumerate(rows)
     ]
+    # Wrapped, not cut at the width: a store's refusal names its file and the process
+    # holding it, and the screen lost why a save failed and the "s to try again" after it.
+    said = _wrap_message(message, width)
     status = [
         f"moving: {', '.join(moving) if moving else '-'}",
         f"saved this session: {', '.join(f'#{g}' for g in saved) if saved else '-'}",
-        f"> {message}",
+        *said,
     ]
     keys = _wrap("keys:", help_items(), width)
     lines = [title, "", *table, "", *status, "", *keys]
@@ -108,7 +112,9 @@ def layout(
     # Too short: drop the blank lines and the moving/saved lines, shorten the key help,
     # then show a window of motor rows that holds the selected one.
     keys = _wrap("keys:", SHORT_HELP, width) if len(keys) > 1 else keys
-    fixed = [status[-1], *keys]
+    # The message keeps room for the title, the header and the selected motor's row.
+    said = said[: max(1, height - len(keys) - 3)]
+    fixed = [*said, *keys]
     room = height - len(fixed) - 2  # title and header
     if room < 1:
         # Not even one motor row with a title: the selected row and the message first.
@@ -168,6 +174,20 @@ def _row(
         f"{moving_mark}  "
         f"{f'{r.min_deg:g}..{r.max_deg:g}':<10} "
         f"{torque_cell(r.torque_nm, r.threshold_nm):<27} {contact_cell(r)}"
+    )
+
+
+def _wrap_message(message: str, width: int) -> list[str]:
+    """The message line ``> message``, wrapped at spaces to ``width`` columns (the lines
+    after the first indented two)."""
+    if not message:
+        return ["> "]
+    return textwrap.wrap(
+        message,
+        width=max(3, width),
+        initial_indent="> ",
+        subsequent_indent="  ",
+        break_on_hyphens=False,  # a path stays whole where it fits
     )
 
 
