@@ -29,14 +29,18 @@ def read_user_text(
     error: type[HandctlError] = HandctlError,
     encoding: str | None = "utf-8-sig",
     undecodable: str = "not UTF-8 text",
+    newline: str | None = None,
 ) -> str:
     """The text of a file the user named, or one line saying why it cannot be read.
 
     ``file_label`` and ``dir_label`` start the messages (``"CSV file x.csv"``), ``expected``
     ends the directory one (``"a file"``); ``error`` is the HandctlError subclass raised.
+    ``newline`` is :func:`open`'s (``""``: line endings kept as written, as the csv module
+    wants them, so a line break inside a quoted cell is read back as it was).
     """
     try:
-        return path.read_text(encoding=encoding)
+        with path.open(encoding=encoding, newline=newline) as fh:
+            return fh.read()
     except FileNotFoundError:
         raise error(f"{file_label} does not exist") from None
     except IsADirectoryError:

@@ -742,3 +742,17 @@ def test_delete_refuses_an_empty_filter(tmp_path: Path, empty: dict[str, str]) -
         with pytest.raises(HandctlError, match=rf"delete filter {name} .* is empty"):
             store.delete(**empty)  # type: ignore[arg-type]
         assert store.count() == 5
+
+
+def test_a_notes_line_breaks_survive_the_csv_round_trip(tmp_path: Path) -> None:
+    # The CSV was read with newlines translated, so a note's '\r\n' (typed on Windows, or a
+    # plugin's transcript) came back as '\n': not the grasp exported, and imported again over
+    # its own store it was stored a second time.
+    notes = ["line 1\r\nline 2", "old mac\rline", "unix\nline"]
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        store.add_many([replace(record(i), note=n) for i, n in enumerate(notes)])
+        store.export_csv(tmp_path / "out.csv")
+        assert store.import_csv(tmp_path / "out.csv") == 0
+    with GraspStore(tmp_path / "copy.sqlite") as copy:
+        copy.import_csv(tmp_path / "out.csv")
+        assert [r.note for r in copy.grasps()] == notes

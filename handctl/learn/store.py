@@ -1035,11 +1035,15 @@ def _write_csv(fh: IO[str], records: Sequence[GraspRecord]) -> None:
     for r in records:
         motors.extend(m for m in r.angles if m not in motors)
     writer = csv.writer(fh, lineterminator="\n")
+    # The csv module quotes a cell holding a character of the line terminator, so a note's
+    # lone '\r' went out unquoted and was read back as a line end (the row cut in two); a
+    # row with one is written with every cell quoted.
+    quoted = csv.writer(fh, lineterminator="\n", quoting=csv.QUOTE_ALL)
     angle_cols = [f"angle_{m}_deg" for m in motors]
     torque_cols = [f"torque_{m}_nm" for m in motors]
     writer.writerow([*CSV_FIXED, *angle_cols, *torque_cols, "active"])
     for r in records:
-        writer.writerow(
+        (quoted if "\r" in r.note else writer).writerow(
             [
                 r.id,
                 r.hand,
@@ -1110,7 +1114,11 @@ def read_csv(path: str | Path) -> list[tuple[int, GraspRecord]]:
 
     path = Path(path)
     text = read_user_text(
-        path, file_label=f"CSV file {path}", dir_label=f"CSV path {path}", expected="a file"
+        path,
+        file_label=f"CSV file {path}",
+        dir_label=f"CSV path {path}",
+        expected="a file",
+        newline="",  # a note's '\r\n' or '\r' inside quotes is the note's, not a line end
     )
     from handctl.learn import csvtext
 
