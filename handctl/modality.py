@@ -695,6 +695,11 @@ def _save(action: SaveGrasp, ctx: ModalityContext, hand: HandBackend) -> int:
         angles,
         active,
         torques_nm=torques,
+        # The mass the session hangs (the object's, else the scene's default), as dataset
+        # generate records it: a store keeps one mass per object id, and a taught save with
+        # none was refused in a store of generated grasps of the same object (and after it,
+        # they were).
+        mass_kg=profile.scene.mass_kg(obj.mass_kg),
         taught_by=action.taught_by or ctx.options.get("taught_by", "operator"),
         note=action.note,
         backend=ctx.taught_on,

@@ -953,3 +953,29 @@ def test_a_message_longer_than_the_terminal_is_wrapped_not_cut() -> None:
         text = " ".join(line.strip() for line in lines)
         assert "is busy" in text and text.count("s to try again") == 1, lines
         assert any("q quit" in line for line in lines), lines
+
+
+def test_a_taught_grasp_saves_into_a_store_of_generated_grasps_of_that_object(tmp_path):
+    """``dataset generate`` stores C22 with the mass the simulation hung (the scene's
+    default); a taught save recorded no mass, so every save of C22 into such a store was
+    refused ("already stored with other data: mass none kg"), and a store taught first
+    refused generated grasps the same way. It records the mass the session hangs."""
+    from handctl.learn.dataset import _mass_kg
+    from handctl.learn.records import GraspRecord
+
+    profile = load_profile("H1")
+    obj = _c22()
+    db = tmp_path / "g.sqlite"
+    with GraspStore(db) as store:
+        rest = {m.name: m.rest_deg for m in profile.motors}
+        generated = GraspRecord.of(
+            profile, obj, 2.5, rest, (), taught_by="auto", mass_kg=_mass_kg(profile, obj)
+        )
+        store.add(generated)
+    with FakeHand(profile) as hand:
+        script = {0: ["select:2", "jog+5"], 5: ["save"]}
+        keys = _session(hand, script, 10, store_path=str(db), object=obj, height_in=2.5)
+    assert keys.state is not None and keys.state.saved == [2], keys.state.message
+    with GraspStore(db) as store:
+        taught = store.get(2)
+    assert taught.mass_kg == pytest.approx(profile.scene.mass_kg(obj.mass_kg))

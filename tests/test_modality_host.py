@@ -143,8 +143,10 @@ def test_a_taught_grasp_goes_into_a_store_that_holds_generated_grasps_of_the_obj
     profile = load_profile("H1")
     with GraspStore(tmp_path / "grasps.sqlite") as store:
         angles = {m.name: m.rest_deg for m in profile.motors}
-        store.add(GraspRecord.of(profile, catalog_object("C22"), 1.5, angles, ["T", "I"],
-                                 role="test", taught_by="auto"))  # fmt: skip
+        c22 = catalog_object("C22")
+        mass_kg = profile.scene.mass_kg(c22.mass_kg)  # the mass hung, as dataset generate stores
+        store.add(GraspRecord.of(profile, c22, 1.5, angles, ["T", "I"], role="test",
+                                 taught_by="auto", mass_kg=mass_kg))  # fmt: skip
     with FakeHand(profile, contact_deg={"I": 40.0}) as hand:
         events: list = []
         ctx = _ctx(tmp_path, profile, hand, events)
