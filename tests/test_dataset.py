@@ -570,3 +570,38 @@ def test_cli_import_reads_column_names_in_any_case_and_with_spaces(tmp_path: Pat
     # The motors keep their case (profiles tell them apart by it); only the affixes' goes.
     assert r.angles == {"I": 40.0, "M": 55.5} and r.torques_nm == {"I": 0.1, "M": None}
     assert r.hand == "H2" and r.object_id == "MUG" and r.height_in == 2.5
+
+
+def test_cli_delete_by_filter_deletes_the_grasps_it_asked_about(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # delete --hand counted the grasps, asked, then deleted by the filter again: a grasp
+    # another process (a generate run) stored while the question waited was deleted unasked.
+    from dataclasses import replace
+
+    import typer
+
+    from handctl.cli import dataset as cli
+
+    db = tmp_path / "g.sqlite"
+    base = GraspRecord(
+        hand="H2", profile_digest="ab" * 32, object_id="C9", shape="cylinder", length_m=0.1,
+        diameter_m=0.05, height_in=2.5, angles={"I": 10.0, "M": 20.0}, active=("I",),
+    )  # fmt: skip
+    with GraspStore(db) as store:
+        store.add_many([base, replace(base, height_in=1.5)])
+    asked: list[str] = []
+
+    def confirm(text: str, **_: object) -> bool:
+        asked.append(text)
+        with GraspStore(db) as other:  # stored while the question waits
+            other.add(replace(base, height_in=3.5))
+        return True
+
+    monkeypatch.setattr(typer, "confirm", confirm)
+    monkeypatch.setattr(sys.stdin, "isatty", lambda: True)
+    cli.delete(grasp_ids=None, hand="H2", object_id=None, db=str(db), yes=False, json_out=True)
+    assert asked and asked[0].startswith("delete 2 grasps of H2")
+    assert json.loads(capsys.readouterr().out)["deleted"] == 2
+    with GraspStore(db, create=False) as store:
+        assert [r.height_in for r in store.grasps()] == [3.5]

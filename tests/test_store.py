@@ -756,3 +756,16 @@ def test_a_notes_line_breaks_survive_the_csv_round_trip(tmp_path: Path) -> None:
     with GraspStore(tmp_path / "copy.sqlite") as copy:
         copy.import_csv(tmp_path / "out.csv")
         assert [r.note for r in copy.grasps()] == notes
+
+
+def test_delete_by_ids_takes_more_ids_than_sqlite_takes_parameters(tmp_path: Path) -> None:
+    # dataset delete --hand deletes the ids it asked about, every grasp of a hand: one
+    # statement with more ids than SQLite's parameter limit failed with a traceback.
+    with GraspStore(tmp_path / "g.sqlite") as store:
+        ids = store.add_many([replace(record(0), height_in=1 + i / 1000) for i in range(1300)])
+        assert store._conn is not None
+        store._conn.setlimit(sqlite3.SQLITE_LIMIT_VARIABLE_NUMBER, 999)  # as before 3.32
+        with pytest.raises(HandctlError, match=r"no grasp 9999 in .*; nothing deleted"):
+            store.delete([*ids, 9999])
+        assert store.count() == 1300
+        assert store.delete(ids) == 1300 and store.count() == 0

@@ -262,7 +262,10 @@ def delete(
             n = len(set(grasp_ids))
             what = f"grasp{'s' if n > 1 else ''} {', '.join(map(str, grasp_ids))}"
         else:
-            n = store.count(hand=hand, object_id=object_id)
+            # The ids counted here are the ones deleted: deleting by the filter again after
+            # the question also took grasps another process stored while it waited.
+            targets = [r.id for r in store.grasps(hand=hand, object_id=object_id)]
+            n = len(targets)
             what = (
                 f"{n} grasps"
                 + (f" of {hand}" if hand else "")
@@ -275,10 +278,8 @@ def delete(
             if not typer.confirm(f"delete {what} from {store.path}?", err=True):
                 raise typer.Exit(1)
         if n:
-            deleted = (
-                store.delete(grasp_ids)
-                if grasp_ids
-                else store.delete(hand=hand, object_id=object_id)
+            deleted = store.delete(
+                grasp_ids if grasp_ids else [i for i in targets if i is not None]
             )
         path = store.path
     Output(json_out).result(

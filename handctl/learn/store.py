@@ -65,6 +65,8 @@ LENGTH_DIGITS = 9
 """Stored lengths are rounded to 1e-9 m: far below any measurement, and it makes the inches
 written to a CSV read back as exactly the stored metres."""
 
+_ID_CHUNK = 500
+"""Grasp ids per statement when deleting by id (SQLite bounds a statement's parameters)."""
 _DIGEST_RE = re.compile(r"^[0-9a-f]{64}$")
 _BACKEND_RE = re.compile(r"^[a-z0-9][a-z0-9._+-]{0,63}$")
 """A backend name as stored: an entry-point name as ``handctl.plugins`` looks it up
@@ -739,28 +741,35 @@ class GraspStore:
             )
         with self._write() as conn:
             if id_list is not None:
-                placeholders = ",".join("?" * len(id_list))
-                found = {
-                    r[0]
-                    for r in conn.execute(
-                        f"SELECT id FROM grasps WHERE id IN ({placeholders})", id_list
-                    )
-                }
-                missing = [i for i in id_list if i not in found]
+                # In chunks: SQLite takes a bounded number of parameters in one statement
+                # (32766; 999 before 3.32), and dataset delete --hand passes every grasp
+                # of a hand it asked about.
+                unique = sorted(set(id_list))
+                chunks = [unique[i : i + _ID_CHUNK] for i in range(0, len(unique), _ID_CHUNK)]
+                found: set[int] = set()
+                for chunk in chunks:
+                    marks = ",".join("?" * len(chunk))
+                    rows = conn.execute(f"SELECT id FROM grasps WHERE id IN ({marks})", chunk)
+                    found.update(r[0] for r in rows)
+                missing = list(dict.fromkeys(i for i in id_list if i not in found))
                 if missing:
                     raise HandctlError(
                         f"no grasp {', '.join(map(str, missing))} in {self.path}; nothing deleted"
                     )
-                cur = conn.execute(f"DELETE FROM grasps WHERE id IN ({placeholders})", id_list)
+                deleted = 0
+                for chunk in chunks:
+                    marks = ",".join("?" * len(chunk))
+                    sql = f"DELETE FROM grasps WHERE id IN ({marks})"
+                    deleted += conn.execute(sql, chunk).rowcount
             else:
                 where, params = _where(**filters)
-                cur = conn.execute(
+                deleted = conn.execute(
                     f"DELETE FROM grasps WHERE id IN (SELECT g.id FROM grasps g "
                     f"JOIN objects o ON o.id = g.object_id {where})",
                     params,
-                )
+                ).rowcount
             conn.execute("DELETE FROM objects WHERE id NOT IN (SELECT object_id FROM grasps)")
-            return cur.rowcount
+            return deleted
 
     # -- reading ---------------------------------------------------------------------------
     def grasps(
