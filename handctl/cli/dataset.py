@@ -67,20 +67,6 @@ def _backend_text(backend: str) -> str:
     return backend or "unknown"
 
 
-def _summary(r: GraspRecord) -> dict:
-    return {
-        "id": r.id,
-        "hand": r.hand,
-        "object": r.object_id,
-        "shape": r.shape,
-        "role": r.role,
-        "height_in": r.height_in,
-        "active": list(r.active),
-        "taught_by": r.taught_by,
-        "created_at": r.created_at,
-    }
-
-
 @app.command("list")
 def list_grasps(
     hand: HandFilter = None,
