@@ -420,6 +420,9 @@ def test_cli_generate_list_show_export_import_delete(tmp_path: Path, h2) -> None
 
     proc = run("dataset", "delete", "--db", db2, cwd=tmp_path)
     assert proc.returncode == 2 and "refusing to delete every grasp" in proc.stderr
+    # A blank filter (an unset shell variable) said "deleted 0 grasps" as if done.
+    proc = run("dataset", "delete", "--hand", " ", "--db", db2, "--yes", cwd=tmp_path)
+    assert proc.returncode == 2 and "--hand ' ': give a hand name" in proc.stderr, proc.stderr
     proc = run("dataset", "delete", "--hand", "H2", "--db", db2, cwd=tmp_path)
     assert proc.returncode == 2 and "--yes" in proc.stderr  # stdin is not a terminal
     proc = run("dataset", "delete", "--hand", "H2", "--db", db2, "--yes", "--json", cwd=tmp_path)

@@ -241,6 +241,10 @@ def delete(
         raise HandctlError(
             "refusing to delete every grasp: give grasp ids, or --hand H (and --object O)"
         )
+    for flag, value, what in (("--hand", hand, "a hand name"), ("--object", object_id, "an id")):
+        if value is not None and not value.strip():
+            # An unset shell variable (--hand "$HAND"): "deleted 0" read as if done.
+            raise HandctlError(f"{flag} {value!r}: give {what}, or leave {flag} out")
     with _open(db) as store:
         if grasp_ids:
             for gid in grasp_ids:
