@@ -366,9 +366,10 @@ def test_voice_run_confirm_refuses_a_grasp_the_hand_cannot_take_before_asking(
     assert [e["action"] for e in log] == ["not understood"]
 
 
-def _run_heard(items: list, **options) -> tuple[list[dict], dict[str, float]]:
+def _session(items: list, **options):
     """Run the voice modality on the simulated H2 with ``items`` (Heard) as its input, as
-    ``voice run`` does: (its log, the final motor commands)."""
+    ``voice run`` does (scripted unless ``scripted=False``): (its log, the session report,
+    the final motor commands)."""
     from handctl_voice import VoiceCommands
 
     from handctl.modality import ModalityContext, run_modality
@@ -384,34 +385,17 @@ def _run_heard(items: list, **options) -> tuple[list[dict], dict[str, float]]:
             emit=lambda kind, data: None,
             options={"source": lambda: iter(items), "scripted": True, **options},
         )
-        run_modality(modality, ctx, realtime=False)
+        report = run_modality(modality, ctx, realtime=False)
         final = {n: r.command_deg for n, r in hand.last_reading.motors.items()}
     finally:
         hand.close()
-    return modality.log, final
+    return modality.log, report, final
 
 
-def _session(items: list, **options):
-    """Like :func:`_run_heard`, returning (the log, the session report, the profile)."""
-    from handctl_voice import VoiceCommands
-
-    from handctl.modality import ModalityContext, run_modality
-    from handctl.plugins import BackendOptions, open_backend
-
-    profile = load_profile("H2")
-    modality = VoiceCommands()
-    hand = open_backend("sim", profile, BackendOptions(seed=0))
-    try:
-        ctx = ModalityContext(
-            profile=profile,
-            backend=hand,
-            emit=lambda kind, data: None,
-            options={"source": lambda: iter(items), **options},
-        )
-        report = run_modality(modality, ctx, realtime=False)
-    finally:
-        hand.close()
-    return modality.log, report, profile
+def _run_heard(items: list, **options) -> tuple[list[dict], dict[str, float]]:
+    """:func:`_session`'s log and final motor commands."""
+    log, _, final = _session(items, **options)
+    return log, final
 
 
 def test_a_live_stop_stops_a_grasp_under_way_and_a_scripted_one_waits() -> None:
@@ -425,7 +409,8 @@ def test_a_live_stop_stops_a_grasp_under_way_and_a_scripted_one_waits() -> None:
     items = [Heard("mic #1", grasp, "grasp c twenty two at two point five", 0.9, grasp),
              Heard("mic #2", stop, "stop", 0.95, stop)]  # fmt: skip
 
-    log, report, profile = _session(items, scripted=False)
+    profile = load_profile("H2")
+    log, report, _ = _session(items, scripted=False)
     assert [e["action"] for e in log] == ["grasp C22 at 2.5", "stop"]
     (result,) = report.grasps
     assert result.error is not None and result.error.startswith("stopped at")
@@ -435,7 +420,7 @@ def test_a_live_stop_stops_a_grasp_under_way_and_a_scripted_one_waits() -> None:
     for m in profile.motors:  # stopped within the first periods: no finger has closed
         assert abs(result.motors[m.name].final_deg - m.rest_deg) <= 2 * step, m.name
 
-    log, report, _ = _session(items, scripted=True)
+    log, report, _ = _session(items)
     assert [e["action"] for e in log] == ["grasp C22 at 2.5", "stop"]
     (result,) = report.grasps
     assert result.error is None and result.success  # C22 held; "stop" came after
