@@ -202,6 +202,27 @@ def test_killed_with_sigterm_the_session_gives_the_terminal_back(tmp_path, signu
         assert store.count() == 1
 
 
+def test_ctrl_backslash_ends_the_session_through_its_clean_up(tmp_path):
+    """Ctrl-\\ (SIGQUIT, which cbreak mode still sends) killed the process outright: the
+    shell was left in the alternate screen, in cbreak mode with no cursor, and the summary of
+    what was saved was never shown. It ends as SIGTERM does, with a killed status (131)."""
+    db = tmp_path / "taught.sqlite"
+    child = _session_after_one_save(tmp_path, db)
+    try:
+        child.send("\x1c")  # Ctrl-\\
+        child.expect(pexpect.EOF, timeout=30)
+        lflag = termios.tcgetattr(child.child_fd)[3]
+    finally:
+        child.close(force=True)
+    assert child.exitstatus == 128 + signal.SIGQUIT, (child.exitstatus, child.signalstatus)
+    assert "\x1b[?1049l" in child.before and "\x1b[?25h" in child.before
+    shown = re.sub(r"\x1b\[[0-9;?]*[A-Za-z]", "", child.before.split("\x1b[?1049l")[-1])
+    assert "H2 keyboard session on sim: interrupted, saved 1 grasp(s): #1" in shown, shown
+    assert lflag & termios.ICANON and lflag & termios.ECHO
+    with GraspStore(db) as store:
+        assert store.count() == 1
+
+
 def test_closing_the_terminal_ends_the_session_through_its_clean_up(tmp_path):
     """The terminal window closed (the pty's master side gone, so SIGHUP and every write
     failing): the session unwinds (the hand is closed) and exits 129, not killed by the

@@ -362,9 +362,9 @@ def _teach_with_modality(
     except KeyboardInterrupt:
         report = None  # Ctrl-C ends the session; what it saved is saved
     except SystemExit as exc:
-        # SIGTERM or SIGHUP: a full-screen modality leaves by SystemExit(128 + signal) once
-        # the terminal is put back; the summary of what it saved is still printed, then the
-        # killed process's status.
+        # SIGTERM, SIGHUP or SIGQUIT (Ctrl-\ typed): a full-screen modality leaves by
+        # SystemExit(128 + signal) once the terminal is put back; the summary of what it
+        # saved is still printed, then the killed process's status.
         report, killed = None, exc
     except HandctlError as exc:
         if not _saved_ids(events):

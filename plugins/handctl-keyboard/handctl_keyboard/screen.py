@@ -426,9 +426,17 @@ ttimeoutlen do the same. A sequence split right after its ESC (a slow link) came
 person does not mind (q quits at once) and room for such a gap."""
 
 EXIT_SIGNALS = tuple(
-    s for s in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)) if s
+    s
+    for s in (
+        getattr(signal, "SIGTERM", None),
+        getattr(signal, "SIGHUP", None),
+        # Ctrl-\ (cbreak mode still sends it): its default killed the process in full
+        # screen, cbreak and with no cursor, without the summary of what was saved.
+        getattr(signal, "SIGQUIT", None),
+    )
+    if s
 )
-"""Signals that end a session by unwinding it (kill, the terminal closed)."""
+"""Signals that end a session by unwinding it (kill, the terminal closed, Ctrl-\\)."""
 
 
 def _exit_on_signal(signum: int, frame: object) -> None:
