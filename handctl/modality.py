@@ -698,8 +698,9 @@ def _save(action: SaveGrasp, ctx: ModalityContext, hand: HandBackend) -> int:
         # The mass the session hangs (the object's, else the scene's default), as dataset
         # generate records it: a store keeps one mass per object id, and a taught save with
         # none was refused in a store of generated grasps of the same object (and after it,
-        # they were).
-        mass_kg=profile.scene.mass_kg(obj.mass_kg),
+        # they were). A hand that holds no hung object (a real one) holds what the operator
+        # put in it: only the object's own mass is known; the scene's would be made up.
+        mass_kg=profile.scene.mass_kg(obj.mass_kg) if hand.has_object else obj.mass_kg,
         taught_by=action.taught_by or ctx.options.get("taught_by", "operator"),
         note=action.note,
         backend=ctx.taught_on,

@@ -157,6 +157,20 @@ def test_a_taught_grasp_goes_into_a_store_that_holds_generated_grasps_of_the_obj
             (1.5, "test"),
             (2.5, "test"),
         ]
+        assert store.grasps(object_id="C22")[1].mass_kg == mass_kg
+
+
+def test_a_save_on_a_hand_holding_no_hung_object_records_no_made_up_mass(tmp_path):
+    # A real hand holds what the operator put in it: the scene's default mass (what the
+    # simulation would hang) is not that object's, so only the object's own is recorded.
+    profile = load_profile("H1")
+    with FakeHand(profile, with_object=False) as hand:
+        ctx = _ctx(tmp_path, profile, hand, [])
+        run_modality(Script([[SaveGrasp("C22", 2.5)]]), ctx)
+        ctx.close()
+    with GraspStore(tmp_path / "grasps.sqlite") as store:
+        (saved,) = store.grasps(object_id="C22")
+    assert saved.mass_kg is None
 
 
 def test_a_save_the_store_refuses_is_reported_and_the_session_goes_on(tmp_path):
