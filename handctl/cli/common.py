@@ -10,7 +10,7 @@ from __future__ import annotations
 import contextlib
 import math
 import signal
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -139,25 +139,6 @@ BackendOptionOpt = Annotated[
 ]
 
 
-def _sim_keys() -> tuple[str, ...]:
-    from handctl.hardware.sim import OPTION_KEYS
-
-    return OPTION_KEYS
-
-
-def _serial_keys() -> tuple[str, ...]:
-    from handctl.hardware.serial import OPTION_KEYS
-
-    return OPTION_KEYS
-
-
-BUILTIN_OPTION_KEYS: dict[str, Callable[[], tuple[str, ...]]] = {
-    "sim": _sim_keys,
-    "serial": _serial_keys,
-}
-"""The ``--backend-option`` keys of handctl's own backends, read when needed."""
-
-
 SERIAL_DEFAULTS: dict[str, Any] = {"protocol": "firmware", "baud": 115200, "pace": "realtime"}
 """The serial line options' defaults (--protocol, --baud, --pace), the same in every command."""
 
@@ -183,12 +164,14 @@ def backend_options(
 
     # Parsed first, so a malformed --backend-option is the error a user sees.
     extra = parse_key_values(settings or [], "--backend-option")
-    if backend in BUILTIN_OPTION_KEYS:
+    if backend in ("sim", "serial"):
         # handctl's own backends say which keys they take; a plugin's (which may hand its
         # options on to the simulated hand, as the guide's recorder does) checks its own.
+        from handctl.hardware import serial, sim
         from handctl.plugins import refuse_unknown_options
 
-        refuse_unknown_options(backend, extra, BUILTIN_OPTION_KEYS[backend]())
+        takes = sim.OPTION_KEYS if backend == "sim" else serial.OPTION_KEYS
+        refuse_unknown_options(backend, extra, takes)
     key = pace.strip().lower()
     if key not in ("realtime", "free"):
         raise HandctlError(f"--pace {pace!r}: allowed realtime or free")
