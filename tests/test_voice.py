@@ -51,6 +51,15 @@ IDS = list(catalog())
         ("grasp c22 at 2.5in", VoiceCommand("grasp", "C22", 2.5)),
         ("grasp C22 at 50.8mm", VoiceCommand("grasp", "C22", pytest.approx(2.0))),
         ("grasp C22 at 6.35 cm", VoiceCommand("grasp", "C22", pytest.approx(2.5))),
+        # sentence punctuation, quotes and hyphens between words, as people type them
+        ("Close, hand!", VoiceCommand("close")),
+        ("\u201cstop\u201d", VoiceCommand("stop")),
+        ("grasp c twenty-two at two point five", VoiceCommand("grasp", "C22", 2.5)),
+        ("grasp C22 at .5", VoiceCommand("grasp", "C22", 0.5)),
+        # a sign is kept, so that the hand refuses the height (the minus was dropped: 2)
+        ("grasp C22 at -2", VoiceCommand("grasp", "C22", -2.0)),
+        ("grasp C22 at -50.8mm", VoiceCommand("grasp", "C22", pytest.approx(-2.0))),
+        ("grasp C22 at +2", VoiceCommand("grasp", "C22", 2.0)),
     ],
 )
 def test_parse_understands_commands(text: str, expected: VoiceCommand) -> None:
@@ -74,6 +83,26 @@ def test_parse_understands_commands(text: str, expected: VoiceCommand) -> None:
     ],
 )
 def test_parse_rejects_everything_else(text: str) -> None:
+    assert parse(text, IDS) is None
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "grasp C22 at 0,5",  # a decimal comma: it was 5 inches
+        "grasp C22 at 2,5",  # ... and 25
+        "grasp C22 at 2 5",  # two numbers were joined: 25
+        "grasp C22 at 2.5 2",  # 2.52
+        "grasp C22 at 1/2",  # 12
+        "grasp C22 at 2-3",  # 23
+        "grasp C22 at 1_0",  # Python's float() takes digit separators: 10
+        "grasp C22 at 2\u00bd",  # the fraction sign was dropped: 2
+        "grasp C22 at 2 3mm",  # 23 mm
+    ],
+)
+def test_a_typed_height_that_is_not_one_number_is_never_another_height(text: str) -> None:
+    """Characters the parser did not know were dropped and what was left was joined, so a
+    height typed in a form it does not take became another height the hand could grasp."""
     assert parse(text, IDS) is None
 
 
@@ -221,6 +250,23 @@ def test_a_typed_grasp_of_an_object_not_in_the_catalog_says_so(tmp_path: Path) -
     assert data["grasps"] == [] and data["final_angles_deg"] == pytest.approx(
         {m.name: m.rest_deg for m in load_profile("H2").motors}
     )  # nothing moved
+
+
+def test_a_typed_height_below_the_hand_or_with_a_decimal_comma_moves_nothing(
+    tmp_path: Path,
+) -> None:
+    """`grasp C22 at -2` grasped at 2 inches (the minus was dropped) and `at 0,5` at 5:
+    the first is refused by the hand's height check, the second is not understood."""
+    args = ["--text", "grasp C22 at -2", "--text", "grasp C22 at 0,5"]
+    done = run("voice", "run", "--hand", "H2", *args, "--json", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    data = json.loads(done.stdout)
+    actions = [e["action"] for e in data["commands"]]
+    assert actions[0].startswith("refused: height -2") and "outside H2's range" in actions[0]
+    assert actions[1] == "not understood"
+    assert data["grasps"] == [] and data["final_angles_deg"] == pytest.approx(
+        {m.name: m.rest_deg for m in load_profile("H2").motors}
+    )
 
 
 def test_voice_run_text_moves_the_simulated_hand(tmp_path: Path) -> None:

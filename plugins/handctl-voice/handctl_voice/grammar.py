@@ -202,18 +202,44 @@ def typed_object_id(text: str) -> str | None:
     grammar's words, which spell numbers out and never hold a digit, so its words never
     give an id here.
     """
-    grasp = _grasp_parts(_words(text))
+    tokens = _tokens(text)
+    grasp = _grasp_parts([t.lower() for t in tokens])
     if grasp is None or len(grasp[0]) != 1:
         return None
-    # The id as typed, its case kept, without the full stop _words drops ("grasp X99. at 2").
-    typed = re.findall(r"[A-Za-z0-9.]+", text)[1].rstrip(".")
+    typed = tokens[1]  # the id as typed, its case kept
     return typed if re.fullmatch(r"[A-Za-z]+[0-9]+", typed) else None
 
 
+_LEADING = "\"'([{<\u201c\u2018\u00ab"
+"""Stripped from the start of a typed word: quotes and brackets. Not a sign or a point,
+which are part of a number ("-2", ".5")."""
+_TRAILING = "\"'.,;:!?)]}>\u201d\u2019\u00bb"
+"""Stripped from the end of a typed word: sentence punctuation, quotes and brackets (an
+inch mark, 2.5\", goes too: a bare number is inches)."""
+_JOINED = re.compile(r"(?<=[^\W\d_])[-,](?=[^\W\d_])")
+"""A hyphen or comma between two letters, which separates words ("twenty-two",
+"close,hand"); between digits it is part of what was typed ("2,5" is not 25)."""
+
+
+def _tokens(text: str) -> list[str]:
+    """``text`` as typed words, their case kept: split at white space, hyphens and commas
+    between letters, punctuation stripped from either end of each.
+
+    Nothing inside a word is dropped: "0,5", "1/2" or "2-3" stay one word, which then is no
+    number, rather than becoming "05", "12", "23" (the height the hand was sent).
+    """
+    words = []
+    for raw in text.split():
+        for part in _JOINED.split(raw):
+            word = part.lstrip(_LEADING).rstrip(_TRAILING)
+            if word:
+                words.append(word)
+    return words
+
+
 def _words(text: str) -> list[str]:
-    """``text`` as lower-case words (commas and full stops dropped)."""
-    words = re.findall(r"[a-z0-9.]+", text.lower().replace(",", " "))
-    return [w.rstrip(".") for w in words if w.rstrip(".")]
+    """``text`` as lower-case words (see :func:`_tokens`)."""
+    return [t.lower() for t in _tokens(text)]
 
 
 def _grasp_parts(words: list[str]) -> tuple[list[str], float] | None:
@@ -245,24 +271,32 @@ def _parse_id(words: list[str], ids: dict[str, str]) -> str | None:
     return ids.get("".join(letters).upper() + str(number))
 
 
+_NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
+_TYPED_HEIGHT = re.compile(rf"({_NUMBER})([a-z]*)")
+"""A typed height: one number (its sign kept), then a unit or nothing."""
+
+
 def _parse_height(words: list[str]) -> float | None:
-    if len(words) == 1:  # typed: "2.5"
-        try:
-            value = float(words[0])
-        except ValueError:
-            value = None
-        if value is not None:
-            return value if value == value else None
-    if words and len(words) <= 2 and words[0][:1].isdigit():
-        # Typed with a unit, as every other handctl command takes a length: "2.5in", "64mm",
-        # "6.4 cm" (they were "not understood"). Speech never gives digits.
+    typed = (
+        _TYPED_HEIGHT.fullmatch(words[0])
+        if len(words) == 1
+        else _TYPED_HEIGHT.fullmatch("".join(words))
+        if len(words) == 2 and re.fullmatch(_NUMBER, words[0]) and words[1].isalpha()
+        else None
+    )
+    if typed is not None:
+        # Typed: "2.5", or with a unit as every other handctl command takes a length ("2.5in",
+        # "64mm", "6.4 cm"; a bare number is inches). Speech never gives digits. The sign and
+        # a zero are kept so that the hand's height check refuses them ("-2" was read as 2).
         from handctl.errors import HandctlError
         from handctl.units import m_to_in, parse_length
 
+        number, unit = typed.groups()
         try:
-            return m_to_in(parse_length("".join(words), what="height"))
-        except HandctlError:
+            per_unit_in = m_to_in(parse_length(f"1{unit}", what="height"))
+        except HandctlError:  # an unknown unit
             return None
+        return float(number) * per_unit_in
     if not words or words[0] not in _UNITS[:10]:
         return None
     whole = float(_UNITS.index(words[0]))
