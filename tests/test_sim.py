@@ -291,6 +291,37 @@ def test_a_motor_map_naming_a_joint_the_urdf_lacks_is_refused(tmp_path) -> None:
     assert profile.name == "H1-urdf"
 
 
+def _connected_clients() -> int:
+    return sum(pb.isConnected(physicsClientId=i) for i in range(64))
+
+
+def test_a_hand_that_fails_to_open_leaves_no_simulator_or_urdf_behind(
+    tmp_path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A refused motor map (or any failure inside open) left its PyBullet client connected
+    and its generated URDF in the temporary folder: open() raised, so close() had nothing
+    to close, and a batch worker kept the dead simulator for the rest of its life."""
+    import tempfile
+
+    from handctl.errors import ProfileError
+
+    _external_h1(tmp_path)
+    bad = tmp_path / "H1-urdf.toml"
+    bad.write_text(
+        bad.read_text().replace('joints = ["I1", "I2", "I3"]', 'joints = ["I1", "I2", "X9"]')
+    )
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
+    before = _connected_clients()
+    hand = SimHand(load_profile(bad))
+    with pytest.raises(ProfileError, match="X9"):
+        hand.open()
+    assert _connected_clients() == before
+    assert list(scratch.iterdir()) == []
+    hand.close()  # still safe
+
+
 @pytest.mark.parametrize("name", HANDS)
 def test_exported_urdf_moves_in_another_urdf_tool_from_one_value_per_motor(
     name: str, tmp_path

@@ -105,7 +105,6 @@ class SimHand(HandBackend):
 
     # ------------------------------------------------------------------ set-up
     def _open(self) -> None:
-        p = self.profile
         if self.gui and sys.platform.startswith("linux"):
             if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
                 # PyBullet's GUI would print its thread start-up and exit the whole process.
@@ -118,6 +117,18 @@ class SimHand(HandBackend):
             raise HandctlError(
                 "cannot start the PyBullet simulator (is a display available for --gui?)"
             )
+        try:
+            self._build_world()
+        except BaseException:
+            # open() raised, so close() would find nothing opened: a refused motor map left
+            # its simulator connected and its URDF in the temporary folder (a batch worker
+            # kept them for the rest of its run).
+            self._close()
+            raise
+
+    def _build_world(self) -> None:
+        """Load the hand into the connected client and save its rest state."""
+        p = self.profile
         c = self.client
         self.dt = 1.0 / p.control.physics_hz
         self.substeps = max(1, round(p.control.physics_hz / p.control.rate_hz))
