@@ -670,6 +670,22 @@ def _write_wav(path: Path, samples: np.ndarray, rate: int, channels: int = 1) ->
         w.writeframes(np.ascontiguousarray(samples, dtype="<i2").tobytes())
 
 
+def test_file_names_and_typed_text_with_brackets_are_shown_as_they_are(tmp_path: Path) -> None:
+    """Square brackets are rich's markup: a WAV named "[bold]b.wav" was listed as "b.wav",
+    and a closing tag ("x[/y].wav", a line "close hand [/b]") ended the command with a
+    MarkupError after the session had run, its table never shown."""
+    (tmp_path / "x[").mkdir()
+    for name in ("[bold]b.wav", "x[/y].wav"):
+        _write_wav(tmp_path / name, np.zeros(8000, dtype=np.int16), 16000)
+    done = run("voice", "recognize", "[bold]b.wav", "x[/y].wav", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "[bold]b.wav" in done.stdout and "x[/y].wav" in done.stdout
+    done = run("voice", "run", "--text", "close hand [/b]", "--text", "[red]stop", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "close hand [/b]" in done.stdout and "[red]stop" in done.stdout
+    assert "close hand [/b]: not understood" in done.stderr  # the line said as it happens
+
+
 def test_voice_recognize_json_and_resampling(tmp_path: Path, synth: C.Synthesizer) -> None:
     speaker = C.DEV_SPEAKERS[0]
     clean = synth.speech("close hand", speaker, C.RENDITIONS[0])

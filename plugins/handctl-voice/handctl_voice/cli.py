@@ -140,8 +140,12 @@ def recognize(
         table.add_column("command")
         table.add_column("confidence", justify="right")
         for row in results:
+            # File names and what was typed are shown as they are, never read as rich's
+            # markup ("[bold]b.wav" was listed as "b.wav"; "x[/y].wav" raised MarkupError).
             table.add_row(
-                row["file"], row["command"] or "[dim]not understood[/]", f"{row['confidence']:.3f}"
+                escape(row["file"]),
+                escape(row["command"]) if row["command"] else "[dim]not understood[/]",
+                f"{row['confidence']:.3f}",
             )
         console.print(table)
 
@@ -292,7 +296,8 @@ def run(
                         action += ": yes or no?"
                     out.note(f"[bold]{escape(data['input'])}[/]: {escape(action)}")
                 elif kind != "say":
-                    out.note(f"[bold]{kind}[/]: {data.get('text', '') or dict(data)}")
+                    said = data.get("text", "") or dict(data)
+                    out.note(f"[bold]{kind}[/]: {escape(str(said))}")
 
             ctx = ModalityContext(
                 profile=profile,
@@ -334,10 +339,10 @@ def run(
             table.add_column(col)
         for row in modality.log:
             table.add_row(
-                row["input"],
-                row["command"] or "-",
+                escape(row["input"]),  # as typed or named, never markup ("close hand [/b]")
+                escape(row["command"] or "-"),
                 f"{row['confidence']:.3f}",
-                row["action"],
+                escape(row["action"]),
             )
         console.print(table)
         console.print("final angles: " + ", ".join(f"{n}={v:g}" for n, v in final.items()))
@@ -378,8 +383,8 @@ def _warn_if_long(out: Output, path: Path, samples: Any) -> None:
     seconds = len(samples) / SAMPLE_RATE_HZ
     if seconds > LONG_AUDIO_S:
         out.warn(
-            f"WAV file {str(path)!r} is {seconds:.0f} s long, decoded whole as one command "
-            "(slow); give one command per file"
+            f"WAV file {escape(repr(str(path)))} is {seconds:.0f} s long, decoded whole as one "
+            "command (slow); give one command per file"
         )
 
 
@@ -503,11 +508,11 @@ def adapt(
         )
     data = result.to_json()
     for f in result.unaligned:
-        output.warn(f"left out {f}: it does not fit its transcript (wrong file or text?)")
+        output.warn(f"left out {escape(f)}: it does not fit its transcript (wrong file or text?)")
 
     def render(console: Console) -> None:
         console.print(
-            f"wrote {data['out']}: MLLR transform from {data['utterances']} recordings "
+            f"wrote {escape(data['out'])}: MLLR transform from {data['utterances']} recordings "
             f"({data['speech_s']:g} s of speech); alignment score per frame "
             f"{data['score_before_per_frame']:g} -> {data['score_after_per_frame']:g}"
         )
