@@ -361,3 +361,65 @@ def test_a_reading_of_a_motor_the_profile_lacks_is_refused(profile: HandProfile)
     hand = _Dropping(profile, None, "X9", 0)
     with pytest.raises(HandctlError, match=r"readings of motor\(s\) X9 not in the profile"):
         hand.open()
+
+
+def test_a_refused_command_changes_nothing(profile: HandProfile) -> None:
+    """A command refused part way (its second motor unknown, or not closable) applied
+    nothing: the guard used to keep the first motor's new angle as applied although the
+    backend was never sent it, so the step limit and the cut-off then judged the next
+    command from an angle the motor was not at (one closing at the cut-off passed as an
+    opening)."""
+    g = guard(profile)
+    rest = profile.motor("I").rest_deg
+    with pytest.raises(CommandError, match="unknown motor"):
+        g.filter({"I": rest + 25.0, "X9": 1.0}, reading(profile))
+    assert g.commands["I"] == rest
+    blind = next(m for m in profile.motors if m.sensor is not None and m.name != "I")
+    no_torque = reading(profile, 0.02)
+    motors = dict(no_torque.motors)
+    motors[blind.name] = MotorReading(blind.rest_deg)
+    with pytest.raises(CommandError, match=f"motor {blind.name} has current sensor"):
+        g.filter({"I": rest + 25.0, blind.name: blind.rest_deg + 5.0},
+                 HandReading(0.02, motors))  # fmt: skip
+    assert g.commands["I"] == rest
+    assert not g.clamped
+    # At the cut-off, I closes no further from where it really is.
+    hot = reading(profile, 0.04, torque_lbin=profile.safety.torque_cutoff_lbin + 1.0)
+    assert g.filter({"I": rest + 20.0}, hot)["I"] == rest
+
+
+def test_a_hold_at_the_cut_off_ends_when_the_motor_is_commanded_open(
+    profile: HandProfile,
+) -> None:
+    """A motor the cut-off held (and then refused) and that was commanded open again starts
+    afresh: a later close held only through a start's inrush goes on afterwards. The time
+    the first hold began was kept, so the later close was refused at once, as if it had
+    been pressing all along."""
+    g = guard(profile)
+    cutoff = profile.safety.torque_cutoff_lbin
+    period = 1.0 / profile.control.rate_hz
+    g.filter({"I": 20.0}, reading(profile))
+    t = 0.0
+    while t < g.inrush_s + 3 * period:  # pressing on something past an inrush: refused
+        t += period
+        hot = reading(profile, t, torque_lbin=cutoff + 1.0)
+        g.observe(hot)
+        g.filter({"I": 25.0}, hot)
+        g.ramp(hot)
+    assert g.commands["I"] == 20.0
+    t += period
+    assert g.filter({"I": 10.0}, reading(profile, t, torque_lbin=cutoff + 1.0))["I"] == 10.0
+    for _ in range(3):  # it lets go
+        t += period
+        g.observe(reading(profile, t))
+    for _ in range(2):  # a start's inrush: two hot readings move the median
+        t += period
+        spike = reading(profile, t, torque_lbin=cutoff + 2.0)
+        g.observe(spike)
+    assert g.filter({"I": 15.0}, spike)["I"] == 10.0  # held by the spike...
+    for _ in range(3):
+        t += period
+        calm = reading(profile, t, torque_lbin=0.5)
+        g.observe(calm)
+        g.ramp(calm)
+    assert g.commands["I"] == 15.0  # ...and let on after it

@@ -131,7 +131,15 @@ class SafetyGuard:
         return statistics.median(history) if history else mr.torque_nm
 
     def _apply(self, targets: Mapping[str, float], reading: HandReading) -> dict[str, float]:
+        # All or nothing: what a command changes is gathered first and kept only once every
+        # motor of it has passed. A CommandError for its second motor (unknown, NaN, not
+        # closable) used to leave the first one's angle recorded as applied though it was
+        # never sent: the step limit and the cut-off then judged the next command from where
+        # the motor was not (a close at the cut-off passed for an opening).
         applied: dict[str, float] = {}
+        requested: dict[str, float | None] = {}
+        held: dict[str, float | None] = {}
+        clamped: list[tuple[float, str, float, float]] = []
         if reading.t_s != self._period_t:
             self._period_t = reading.t_s
             self._period_base = {}
@@ -152,25 +160,32 @@ class SafetyGuard:
             if name in self.released:
                 value = motor.rest_deg
             refused = False
+            # A hold lasts while the motor is asked to close on: a command that does not
+            # close it ends it, so a later close held only by a start's inrush is not
+            # refused as if the motor had been pressing since the first hold.
+            held[name] = None
             if value > last:
                 torque = self._torque(name, reading)
                 self._check_readable(motor, reading.motors.get(name), torque)
                 if torque is not None and torque >= self.cutoff_nm:
                     value = last
-                    since = self._held_since.setdefault(name, reading.t_s)
+                    since = self._held_since.get(name, reading.t_s)
+                    held[name] = since
                     # Held past a start's inrush (which two readings can carry, enough to
                     # move the median), the torque is a real load: the command is refused.
                     refused = reading.t_s - since > self.inrush_s
-                else:
-                    self._held_since.pop(name, None)
             if goal != asked_f:
-                self.clamped.append((reading.t_s, name, asked_f, goal))
-            if value != goal and not refused:
-                self._requested[name] = goal
-            else:
-                self._requested.pop(name, None)
+                clamped.append((reading.t_s, name, asked_f, goal))
+            requested[name] = goal if value != goal and not refused else None
             applied[name] = value
-            self._commands[name] = value
+        self._commands.update(applied)
+        for store, changes in ((self._requested, requested), (self._held_since, held)):
+            for name, v in changes.items():
+                if v is None:
+                    store.pop(name, None)
+                else:
+                    store[name] = v
+        self.clamped.extend(clamped)
         return applied
 
     def _check_readable(self, motor: Motor, mr: MotorReading | None, torque: float | None) -> None:
