@@ -133,6 +133,32 @@ def test_every_catalog_grasp_round_trips_through_its_spoken_form() -> None:
     assert "u c (one | two)" in grammar and "c (one | two | three" in grammar
 
 
+def test_a_catalog_id_the_grammar_cannot_say_is_named_not_dropped(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """An object added to the catalog whose id speech cannot name (a number past 59, no
+    number, two ids said alike) was left out of the grammar without a word, and "C05",
+    said "c five", was in the grammar but parsed as C5, so never understood."""
+    from handctl_voice import cli
+    from handctl_voice.grammar import unspeakable_ids
+
+    ids = ["C05", "C60", "MUG", "S7", "s07", "UC1"]
+    c05 = VoiceCommand("grasp", "C05", 2.0)
+    assert spoken(c05) == "grasp c five at two inches" and parse(spoken(c05), ids) == c05
+    assert unspeakable_ids(ids) == ["C60", "MUG", "S7", "s07"]
+    assert "s (seven)" not in jsgf(ids) and "c (five)" in jsgf(ids)
+    assert unspeakable_ids(IDS) == []  # the shipped catalog: every id can be said
+    # voice recognize (and run with --wav or --mic) says which, once, and goes on.
+    wav = tmp_path / "quiet.wav"
+    _write_wav(wav, np.zeros(8000, dtype=np.int16), 16000)
+    monkeypatch.setattr(cli, "_catalog_ids", lambda: ids)
+    cli.recognize([wav], threshold=None, mllr=None, denoise=False, json_out=True)
+    out, err = capsys.readouterr()
+    assert json.loads(out)[0]["command"] is None
+    (line,) = err.strip().splitlines()
+    assert line.startswith("handctl: warning: catalog objects C60, MUG, S7, s07 cannot be said")
+
+
 # -- recognition on a generated corpus -------------------------------------------------------
 @pytest.fixture(scope="module")
 def recognizer() -> Recognizer:

@@ -97,6 +97,20 @@ def _catalog_ids() -> list[str]:
     return list(catalog())
 
 
+def _warn_unspeakable(out: Output, ids: list[str]) -> None:
+    """Warn (one line) about catalog objects speech cannot name: the grammar leaves them out
+    (an object added to the catalog as "C60" or "MUG" was dropped without a word)."""
+    from handctl_voice.grammar import MAX_SPOKEN_NUMBER, unspeakable_ids
+
+    left_out = unspeakable_ids(ids)
+    if left_out:
+        out.warn(
+            f"catalog objects {escape(', '.join(left_out))} cannot be said, so speech never "
+            f"names them: an id is said as its letters then a number 0..{MAX_SPOKEN_NUMBER}, "
+            "unlike any other id's; type them (voice run --text or standard input)"
+        )
+
+
 @app.command("recognize")
 def recognize(
     files: Annotated[list[Path], typer.Argument(help="WAV files (PCM; any rate, mono or not).")],
@@ -115,7 +129,9 @@ def recognize(
     audio = [read_wav(f) for f in files]  # every file checked before the model loads
     for f, samples in zip(files, audio, strict=True):
         _warn_if_long(out, f, samples)
-    rec = Recognizer(_catalog_ids(), threshold=threshold, mllr=mllr, denoise=denoise)
+    ids = _catalog_ids()
+    _warn_unspeakable(out, ids)
+    rec = Recognizer(ids, threshold=threshold, mllr=mllr, denoise=denoise)
     results: list[dict[str, Any]] = []
     # The bar moves with the audio decoded, not the files: one long file is most of the work.
     total = float(sum(len(a) for a in audio))
@@ -238,6 +254,8 @@ def run(
         pace=pace,
     )
     ids = _catalog_ids()
+    if wav or mic:
+        _warn_unspeakable(out, ids)
     sizes: list[int] = []
     if wav:
         from handctl_voice.recognizer import read_wav

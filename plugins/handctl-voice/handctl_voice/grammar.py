@@ -120,9 +120,29 @@ def spoken(command: VoiceCommand) -> str:
     return command.text
 
 
+def _said_as(object_id: str) -> tuple[str, int] | None:
+    """What speech names ``object_id`` by: its letters (upper case) and its number ("C05"
+    and "C5" are both "c five"); None when it cannot be said (not letters + 0..59)."""
+    m = _ID.match(object_id)
+    if m is None or not m.group(2).isascii() or int(m.group(2)) > MAX_SPOKEN_NUMBER:
+        return None
+    return m.group(1).upper(), int(m.group(2))
+
+
 def speakable_ids(object_ids: Iterable[str]) -> list[str]:
-    """The ids a grammar can cover (letters + a number up to 59), in the order given."""
-    return [i for i in object_ids if (m := _ID.match(i)) and int(m.group(2)) <= 59]
+    """The ids a grammar can cover, in the order given: letters + a number up to 59, said
+    unlike any other id (of "S7" and "S07", both "s seven", neither)."""
+    ids = list(object_ids)
+    said = [_said_as(i) for i in ids]
+    return [i for i, k in zip(ids, said, strict=True) if k is not None and said.count(k) == 1]
+
+
+def unspeakable_ids(object_ids: Iterable[str]) -> list[str]:
+    """The ids of ``object_ids`` the grammar leaves out (see :func:`speakable_ids`): speech
+    cannot name them, typed text still can."""
+    ids = list(object_ids)
+    speakable = set(speakable_ids(ids))
+    return [i for i in ids if i not in speakable]
 
 
 def jsgf(object_ids: Sequence[str]) -> str:
@@ -133,9 +153,9 @@ def jsgf(object_ids: Sequence[str]) -> str:
     """
     by_prefix: dict[str, list[int]] = {}
     for oid in speakable_ids(object_ids):
-        m = _ID.match(oid)
-        assert m is not None
-        by_prefix.setdefault(m.group(1).lower(), []).append(int(m.group(2)))
+        said = _said_as(oid)
+        assert said is not None
+        by_prefix.setdefault(said[0].lower(), []).append(said[1])
     objects = " | ".join(
         f"{' '.join(prefix)} ({' | '.join(number_words(n) for n in sorted(set(nums)))})"
         for prefix, nums in sorted(by_prefix.items())
@@ -175,6 +195,7 @@ def parse(text: str, object_ids: Iterable[str]) -> VoiceCommand | None:
     script types ("grasp C22 at 2.5", "Close hand."). Object ids must be in ``object_ids``
     (case-insensitive); anything else, extra words included, is not understood.
     """
+    object_ids = list(object_ids)
     ids = {i.upper(): i for i in object_ids}
     words = _words(text)
     if not words:
@@ -186,7 +207,7 @@ def parse(text: str, object_ids: Iterable[str]) -> VoiceCommand | None:
     grasp = _grasp_parts(words)
     if grasp is None:
         return None
-    oid = _parse_id(grasp[0], ids)
+    oid = _parse_id(grasp[0], ids, object_ids)
     if oid is None:
         return None
     return VoiceCommand("grasp", oid, grasp[1])
@@ -257,7 +278,9 @@ def _grasp_parts(words: list[str]) -> tuple[list[str], float] | None:
     return words[1:at], height
 
 
-def _parse_id(words: list[str], ids: dict[str, str]) -> str | None:
+def _parse_id(words: list[str], ids: dict[str, str], object_ids: list[str]) -> str | None:
+    """The catalog id ``words`` name: typed as one word ("C22", looked up in ``ids``, upper
+    case -> id), or spoken ("c twenty two", the id said so among ``object_ids``)."""
     if len(words) == 1:  # typed: "C22"
         return ids.get(words[0].upper())
     letters = []
@@ -268,7 +291,10 @@ def _parse_id(words: list[str], ids: dict[str, str]) -> str | None:
     number = _WORD_NUMBERS.get(" ".join(words[i:]))
     if not letters or number is None:
         return None
-    return ids.get("".join(letters).upper() + str(number))
+    # By what each id is said, not by rebuilding an id: "c five" is C05 in a catalog that
+    # numbers so (it was looked up as C5, not there, so never understood).
+    said = ("".join(letters).upper(), number)
+    return next((i for i in speakable_ids(object_ids) if _said_as(i) == said), None)
 
 
 _NUMBER = r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?"
