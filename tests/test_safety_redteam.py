@@ -213,3 +213,25 @@ def test_grasp_on_refuses_a_hand_guarded_by_another_profile() -> None:
             grasp_on(hand, h2, resolve_object("C22"), 2.5, targets={"I": 60.0}, controller="event")
     finally:
         hand.close()
+
+
+@pytest.mark.parametrize("current", [None, math.nan, math.inf])
+def test_a_reading_with_torque_but_no_finite_current_is_not_closed(
+    current: float | None,
+) -> None:
+    """The stall release reads the current: a sensed motor reported with a torque but no
+    current (None, or NaN, which compares false with the stall current) was closed as
+    usual, and its stall was never seen however long it pressed."""
+    g = SafetyGuard(H2)
+    g.reset()
+    motors = {
+        m.name: MotorReading(m.rest_deg, current, 0.0) if m.sensor else MotorReading(m.rest_deg)
+        for m in H2.motors
+    }
+    with pytest.raises(CommandError, match=r"motor I: its reading has no finite current"):
+        g.filter({"I": 20.0}, HandReading(0.0, motors))
+    assert g.commands["I"] == H2.motor("I").rest_deg
+    # Opening it, and closing an unsensed motor, go on as before.
+    assert g.filter({"I": H2.motor("I").rest_deg}, HandReading(0.02, motors))
+    t1 = H2.motor("T1").rest_deg + 10.0
+    assert g.filter({"T1": t1}, HandReading(0.04, motors)) == {"T1": t1}

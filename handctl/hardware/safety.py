@@ -19,7 +19,8 @@ motor. It enforces, per motor:
 * stall protection: a sensed motor drawing stall-level current for longer than
   ``safety.stall_release_s`` is released to its open angle and held there until reset;
 * a sensed motor whose reading has no torque, or a non-finite one (NaN compares false with
-  the cut-off), is not closed: neither the cut-off nor the median could act on it.
+  the cut-off), is not closed: neither the cut-off nor the median could act on it; nor is
+  one whose reading has no finite current, which the stall release could not act on.
 
 What the guard cannot check is whether a reading is true: the current calibration that
 makes it is checked when it loads (``HandProfile.sensing_blind_spot``).
@@ -189,11 +190,12 @@ class SafetyGuard:
         return applied
 
     def _check_readable(self, motor: Motor, mr: MotorReading | None, torque: float | None) -> None:
-        """CommandError unless the cut-off can act on closing ``motor``: a reading torque
-        that is NaN or infinite (NaN compares false with the cut-off, and a NaN current with
-        the stall current: the finger would close as if unloaded), or a sensed motor whose
-        reading has none (a backend leaving it out, a plugin that reads no sensors, would
-        switch the cut-off off without a word: the finger would squeeze at full force)."""
+        """CommandError unless the cut-off and the stall release can act on closing
+        ``motor``: a reading torque that is NaN or infinite (NaN compares false with the
+        cut-off: the finger would close as if unloaded), a sensed motor whose reading has
+        none (a backend leaving it out, a plugin that reads no sensors, would switch the
+        cut-off off without a word: the finger would squeeze at full force), or one whose
+        reading has no finite current (the stall release would never see it stall)."""
         name = motor.name
         if mr is not None and mr.torque_nm is not None and not math.isfinite(mr.torque_nm):
             raise CommandError(
@@ -206,6 +208,15 @@ class SafetyGuard:
                 f"motor {name} has current sensor {motor.sensor!r} in profile "
                 f"{self.profile.name}, but its reading has no torque: the torque "
                 "cut-off cannot act, so it is not closed; a backend reports "
+                "current_a and torque_nm for every sensed motor (docs/plugins.md)"
+            )
+        current = None if mr is None else mr.current_a
+        if motor.sensor is not None and (current is None or not math.isfinite(current)):
+            # The stall release reads the current (observe): with None, or a NaN that
+            # compares false with the stall current, it could never release this motor.
+            raise CommandError(
+                f"motor {name}: its reading has no finite current ({current!r} A): the "
+                "stall release cannot act, so it is not closed; a backend reports finite "
                 "current_a and torque_nm for every sensed motor (docs/plugins.md)"
             )
 
