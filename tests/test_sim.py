@@ -204,6 +204,32 @@ def test_same_seed_same_trial_and_reset_restores(h2: SimHand) -> None:
     assert ja == jb
 
 
+def test_placing_objects_again_and_again_builds_each_shape_once() -> None:
+    """Every load_object built new collision and visual shapes, and PyBullet frees neither
+    with the body ("Don't remove collision shape: it is used"): an emulator serving a long
+    serial batch grew by about half a megabyte per placement of a catalog fruit mesh (and
+    spent 40 ms reloading it). The same object reuses its shapes, and hangs the same."""
+    hand = SimHand(load_profile("H2"), seed=4)
+    hand.open()
+    try:
+
+        def next_shape_id() -> int:
+            return pb.createCollisionShape(pb.GEOM_SPHERE, radius=0.01, physicsClientId=hand.client)
+
+        before = next_shape_id()
+        settled = []
+        for oid in ("UO1", "C22") * 4:
+            hand.reset()
+            hand.load_object(catalog()[oid], in_to_m(2.5))
+            _run(hand, {}, 0.1)
+            settled.append(hand._object_pos().tolist())
+        # The probe took one id; the two objects one shape each, however often placed.
+        assert next_shape_id() - before == 1 + 2
+        assert settled[0::2] == [settled[0]] * 4 and settled[1::2] == [settled[1]] * 4
+    finally:
+        hand.close()
+
+
 def test_mesh_object_is_scaled_to_the_requested_size(h2: SimHand) -> None:
     apple = catalog()["UO1"]
     big = ObjectSpec(

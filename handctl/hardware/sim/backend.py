@@ -22,6 +22,7 @@ Bullet is deterministic for the same calls; trials restore a saved state instead
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -102,6 +103,9 @@ class SimHand(HandBackend):
         self._grip_local = np.zeros(3)
         self._urdf_file: str | None = None
         self._reach: np.ndarray | None = None  # see _hand_reach
+        self._shapes: dict[tuple[object, ...], tuple[int, int, float]] = {}
+        """(collision shape, visual shape, half depth (m)) per object geometry: see
+        :meth:`_object_shapes`. PyBullet's shape ids are the client's, so this goes with it."""
 
     # ------------------------------------------------------------------ set-up
     def _open(self) -> None:
@@ -310,6 +314,7 @@ class SimHand(HandBackend):
         self._d_sent = np.full(len(self.d_joints), np.nan)
 
     def _close(self) -> None:
+        self._shapes.clear()
         if self.client >= 0:
             pb.disconnect(physicsClientId=self.client)
             self.client = -1
@@ -366,6 +371,72 @@ class SimHand(HandBackend):
         if self._object is not None:
             pb.removeBody(self._object, physicsClientId=c)
             self._object = None
+        half_l = spec.length_m / 2
+        col, vis, half_depth = self._object_shapes(spec)
+        x = sc.object_x_mm / 1000 + offset_m[0]
+        y = sc.palm_gap_mm / 1000 + half_depth + offset_m[1]
+        z = -height_m + half_l + offset_m[2]
+        self._object = pb.createMultiBody(mass, col, vis, basePosition=[x, y, z], physicsClientId=c)
+        overlap = pb.getClosestPoints(self.hand, self._object, 0.0, physicsClientId=c)
+        deepest = min((cp[8] for cp in overlap), default=0.0)
+        if deepest < -OVERLAP_TOLERANCE_M:
+            pb.removeBody(self._object, physicsClientId=c)
+            self._object = None
+            raise HandctlError(
+                f"object {spec.id} would start {-deepest * 1000:.0f} mm inside the open hand "
+                f"{self.profile.name}; it is too large for this hand to be placed in it"
+            )
+        pb.changeDynamics(
+            self._object,
+            -1,
+            lateralFriction=mu,
+            rollingFriction=1e-4,
+            spinningFriction=1e-3,
+            linearDamping=0.5,
+            angularDamping=0.5,
+            physicsClientId=c,
+        )
+        # The string: a point constraint at the top of the object. Its anchor follows the
+        # object sideways every control period, so it bears the weight but no lateral push.
+        top = [x, y, z + half_l]
+        if self._string is not None:
+            pb.removeConstraint(self._string, physicsClientId=c)
+            self._string = None
+        if mass > 0:
+            self._string = pb.createConstraint(
+                self._object,
+                -1,
+                -1,
+                -1,
+                pb.JOINT_POINT2POINT,
+                [0, 0, 0],
+                [0, 0, half_l],
+                top,
+                physicsClientId=c,
+            )
+        self._string_z = top[2]
+        self._placed = placed
+        self._released_pos = None
+
+    def _object_shapes(self, spec: ObjectSpec) -> tuple[int, int, float]:
+        """The collision and visual shapes of ``spec`` and how far it reaches from its centre
+        toward the palm (m), built once per geometry and client.
+
+        PyBullet frees no shape with its body (removeCollisionShape refuses one a removed
+        body used), so building them per placement grew a long-lived hand (the serial
+        emulator's, placing every trial's object) by about 0.5 MB per fruit mesh placed.
+        Bodies built on one shape collide exactly as bodies built on copies of it do.
+        """
+        mesh_stamp: tuple[object, ...] = ()
+        if spec.shape == "mesh" and spec.mesh_path is not None:
+            # A mesh file edited between placements is read again.
+            with contextlib.suppress(OSError):
+                st = Path(spec.mesh_path).stat()
+                mesh_stamp = (st.st_mtime_ns, st.st_size)
+        key = (spec.shape, spec.diameter_m, spec.length_m, str(spec.mesh_path), *mesh_stamp)
+        if key in self._shapes:
+            return self._shapes[key]
+        c = self.client
         r = spec.diameter_m / 2
         half_l = spec.length_m / 2
         half_depth = r  # how far the object reaches from its centre toward the palm (m)
@@ -421,50 +492,8 @@ class SimHand(HandBackend):
             raise HandctlError(f"object {spec.id}: unknown shape {spec.shape!r}")
         if col < 0:
             raise HandctlError(f"object {spec.id}: PyBullet could not build its collision shape")
-        x = sc.object_x_mm / 1000 + offset_m[0]
-        y = sc.palm_gap_mm / 1000 + half_depth + offset_m[1]
-        z = -height_m + half_l + offset_m[2]
-        self._object = pb.createMultiBody(mass, col, vis, basePosition=[x, y, z], physicsClientId=c)
-        overlap = pb.getClosestPoints(self.hand, self._object, 0.0, physicsClientId=c)
-        deepest = min((cp[8] for cp in overlap), default=0.0)
-        if deepest < -OVERLAP_TOLERANCE_M:
-            pb.removeBody(self._object, physicsClientId=c)
-            self._object = None
-            raise HandctlError(
-                f"object {spec.id} would start {-deepest * 1000:.0f} mm inside the open hand "
-                f"{self.profile.name}; it is too large for this hand to be placed in it"
-            )
-        pb.changeDynamics(
-            self._object,
-            -1,
-            lateralFriction=mu,
-            rollingFriction=1e-4,
-            spinningFriction=1e-3,
-            linearDamping=0.5,
-            angularDamping=0.5,
-            physicsClientId=c,
-        )
-        # The string: a point constraint at the top of the object. Its anchor follows the
-        # object sideways every control period, so it bears the weight but no lateral push.
-        top = [x, y, z + half_l]
-        if self._string is not None:
-            pb.removeConstraint(self._string, physicsClientId=c)
-            self._string = None
-        if mass > 0:
-            self._string = pb.createConstraint(
-                self._object,
-                -1,
-                -1,
-                -1,
-                pb.JOINT_POINT2POINT,
-                [0, 0, 0],
-                [0, 0, half_l],
-                top,
-                physicsClientId=c,
-            )
-        self._string_z = top[2]
-        self._placed = placed
-        self._released_pos = None
+        self._shapes[key] = (col, vis, half_depth)
+        return col, vis, half_depth
 
     @property
     def has_object(self) -> bool:
