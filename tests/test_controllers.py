@@ -356,6 +356,22 @@ def test_detector_confirms_a_sustained_rise_and_keeps_the_peak() -> None:
     assert hits.index(True) <= 5 + 2 + 3 + 2
 
 
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_detector_skips_a_sample_that_is_not_a_number(bad: float) -> None:
+    """A non-finite sample (a plugin backend's sensor read divided by zero) is no torque:
+    NaN in the window made the filtered torque NaN, and the peak NaN for the rest of the
+    grasp when it came in the first window (NaN never compares greater); three infinite
+    ones confirmed the threshold."""
+    det = detector()
+    assert not any(feed(det, [0.1, bad, 0.1, 0.2, 0.1, 0.1]))
+    assert det.peak_nm == pytest.approx(lbin_to_nm(4 / 30))
+    assert det.filtered_nm == pytest.approx(lbin_to_nm(0.4 / 3))
+    assert not any(feed(det, [bad] * 8))
+    # Skipped, not counted either way: a confirmation goes on across it.
+    det = detector()
+    assert feed(det, [0.1] * 3 + [2.0, 2.0, 2.0, 2.0, bad, 2.0, 2.0])[-1]
+
+
 # -- auto teach -------------------------------------------------------------------------
 def teach(
     profile: HandProfile, contacts: dict[str, float | None], **fake: object

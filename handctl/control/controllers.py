@@ -131,7 +131,11 @@ class TorqueDetector:
         return self._count >= self.confirm_samples
 
     def push(self, torque_nm: float) -> bool:
-        """Feed one raw sample (N*m); True once the threshold is confirmed."""
+        """Feed one raw sample (N*m); True once the threshold is confirmed. A non-finite
+        sample is skipped, not counted either way (NaN in the window made the filtered
+        torque and the peak NaN, and infinite samples confirmed the threshold)."""
+        if not math.isfinite(torque_nm):
+            return self._count >= self.confirm_samples
         window = self._window
         if self._grace:
             self._grace -= 1
