@@ -1055,6 +1055,31 @@ def test_voice_adapt_bad_input_is_one_line_and_writes_nothing(
     assert [p.name for p in tmp_path.iterdir() if "mllr" in p.name] == []
 
 
+@pytest.mark.parametrize(
+    ("out", "needle"),
+    [
+        ("ok.wav", "--out 'ok.wav' is the recording 'ok.wav'"),
+        ("./me.tsv", "--out './me.tsv' is the list file 'me.tsv'"),
+    ],
+)
+def test_voice_adapt_never_writes_its_transform_over_one_of_its_inputs(
+    tmp_path: Path, out: str, needle: str
+) -> None:
+    """`--out` naming a recording or the list file would have replaced it with the
+    transform (the user's recording lost); refused first, in one line, both left as they
+    were."""
+    noise = np.random.default_rng(0).normal(0, 2000, 16000).astype(np.int16)
+    _write_wav(tmp_path / "ok.wav", noise, 16000)
+    (tmp_path / "me.tsv").write_text("ok.wav\tclose hand\n")
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    done = run("voice", "adapt", "--list", "me.tsv", "--out", out, cwd=tmp_path)
+    assert done.returncode == 2, done.stdout + done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("handctl: error: "), done.stderr
+    assert needle in lines[0]
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
 FAKE_SOUNDDEVICE = {
     "no sounddevice": "raise ModuleNotFoundError(\"No module named 'sounddevice'\")\n",
     "no PortAudio": 'raise OSError("PortAudio library not found")\n',

@@ -27,6 +27,7 @@ model"), run with the tools of Debian's ``sphinxtrain``, ``sphinxbase-utils`` an
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
@@ -221,6 +222,21 @@ def resolve_output(out: str | Path) -> Path:
     return check_output_path(target, None, what="--out")
 
 
+def check_not_an_input(target: Path, out: str | Path, inputs: Sequence[tuple[str, Path]]) -> None:
+    """AdaptError unless the transform file ``target`` (what ``--out`` ``out`` names) is none
+    of ``inputs`` (what each is, its path): written there, it would replace a recording or
+    the list file with the transform."""
+    if not target.exists():
+        return
+    for what, path in inputs:
+        with contextlib.suppress(OSError):
+            if os.path.samefile(target, path):
+                raise AdaptError(
+                    f"--out {str(out)!r} is the {what} {str(path)!r}; the transform would "
+                    "replace it: give another file (e.g. me.mllr)"
+                )
+
+
 def mixture_weights_from_sendump(sendump: Path, out: Path) -> tuple[int, int, int]:
     """Write sphinxtrain's ``mixture_weights`` (float32, senones x streams x densities) from
     pocketsphinx's 8-bit ``sendump``; returns the three sizes.
@@ -348,6 +364,7 @@ def fit_mllr(
     if not samples:
         raise AdaptError("no recordings given; give --wav with --text, or --list")
     target = resolve_output(out)
+    check_not_an_input(target, out, [("recording", s.wav) for s in samples])
     texts = [_words(s) for s in samples]
     audio = [read_wav(s.wav) for s in samples]  # AudioError, one line
     if denoise:

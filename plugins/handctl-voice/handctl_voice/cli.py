@@ -502,7 +502,14 @@ def adapt(
     Read every command three times (docs/voice.md); then give the transform to `voice
     recognize --mllr` or `voice run --mllr`. Needs CMU's tools (make sysdeps).
     """
-    from handctl_voice.adapt import AdaptError, Sample, fit_mllr, read_list
+    from handctl_voice.adapt import (
+        AdaptError,
+        Sample,
+        check_not_an_input,
+        fit_mllr,
+        read_list,
+        resolve_output,
+    )
 
     output = Output(json_out)
     wavs, texts = list(wav or []), list(text or [])
@@ -512,6 +519,7 @@ def adapt(
         )
     samples = [Sample(w, t) for w, t in zip(wavs, texts, strict=True)]
     if list_file is not None:
+        check_not_an_input(resolve_output(out), out, [("list file", list_file)])
         samples += read_list(list_file)
     if not samples:
         raise AdaptError("no recordings given; give --wav with --text, or --list")
