@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import wave
 from pathlib import Path
@@ -1139,6 +1140,22 @@ def test_bad_mllr_is_one_line(
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("handctl: error: "), done.stderr
     assert needle in lines[0]
+
+
+def test_mllr_given_as_the_folder_adapt_wrote_into_names_the_file_in_it(tmp_path: Path) -> None:
+    """`voice adapt --out adapt/` writes adapt/mllr_matrix (docs/voice.md); `--mllr adapt/`
+    said only that it is a directory."""
+    from handctl_voice.recognizer import MllrError, read_mllr
+
+    (tmp_path / "adapt").mkdir()
+    with pytest.raises(MllrError, match=r"is a directory, not a file$"):
+        read_mllr(tmp_path / "adapt")
+    (tmp_path / "adapt" / "mllr_matrix").write_text("1\n3\n13\n")
+    inside = repr(str(tmp_path / "adapt" / "mllr_matrix"))
+    with pytest.raises(
+        MllrError, match=re.escape(f"is a directory; give the transform in it, {inside}")
+    ):
+        read_mllr(tmp_path / "adapt")
 
 
 def test_missing_cmu_tools_are_named(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:

@@ -157,6 +157,11 @@ def read_mllr(path: str | Path) -> bytes:
             f"MLLR file {str(p)!r} does not exist (make one with `handctl voice adapt`)"
         )
     if p.is_dir():
+        inside = p / "mllr_matrix"
+        if inside.is_file():  # what `voice adapt --out FOLDER/` writes
+            raise MllrError(
+                f"MLLR file {str(p)!r} is a directory; give the transform in it, {str(inside)!r}"
+            )
         raise MllrError(f"MLLR file {str(p)!r} is a directory, not a file")
     try:
         data = p.read_bytes()
