@@ -436,6 +436,41 @@ def test_a_sensed_finger_on_ganged_servos_reads_its_own_load(tmp_path) -> None:
     assert cal.no_load_current_a == pytest.approx(2 * 0.7)
 
 
+def test_a_servo_driving_coupled_joints_pushes_with_no_more_than_its_stall_torque(
+    tmp_path,
+) -> None:
+    """Each joint of a direct drive got a position motor capped at the servo's whole stall
+    torque (over its ratio), so a servo driving two coupled joints pressed on an object with
+    up to twice its stall torque (1.23 times here), which no MG996R does."""
+    (tmp_path / "coupled.toml").write_text(
+        'extends = "H1"\nname = "coupled"\n[schedule]\nstart_s = { W = 0.0 }\n'
+        '[[finger]]\nname = "W"\nbase_mm = [-95.0, 0.0, 60.0]\nlinks = [\n'
+        '  { joint = "W1", upper_deg = 90.0, length_mm = 30.0 },\n'
+        '  { joint = "W2", upper_deg = 90.0, length_mm = 30.0 },\n]\n'
+        '[[motor]]\nname = "W"\nfinger = "W"\nmin_deg = 0.0\nmax_deg = 90.0\n'
+        "teach_torque_lbin = 2.0\n"
+        'direct = { joints = ["W1", "W2"], ratios = [1.0, 1.0], zero_deg = 0.0 }\n'
+    )
+    profile = load_profile(tmp_path / "coupled.toml")
+    stall = profile.servos[profile.motor("W").servo].stall_torque_nm
+    hand = SimHand(profile)
+    hand.open()
+    try:
+        hand.reset()
+        # A fixed post (mass 0) beside the distal phalanx, at the finger's height (z 60 mm).
+        post = ObjectSpec("post", "cylinder", length_m=0.03, diameter_m=0.012)
+        sc = profile.scene
+        at = (-0.055 - sc.object_x_mm / 1000, 0.035 - sc.palm_gap_mm / 1000 - 0.006, 0.0)
+        hand.load_object(post, height_m=-0.045, mass_kg=0.0, offset_m=at)
+        for k in range(100):
+            hand.command({"W": min(90.0, 3.0 * k)})
+            hand.step()
+        assert hand.contacts()["W"]
+        assert hand.load_torques_nm()["W"] <= stall * 1.01
+    finally:
+        hand.close()
+
+
 @pytest.mark.parametrize("object_id", ["S2", "C1"])
 def test_a_10_g_object_stays_firmly_in_a_taught_grasp(object_id: str) -> None:
     """A light object is held as firmly as a heavy one: with the contact solver stopped at

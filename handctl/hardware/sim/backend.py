@@ -287,13 +287,19 @@ class SimHand(HandBackend):
             dd = motors[i].direct
             assert dd is not None
             stall = self.profile.servos[motors[i].servo].stall_torque_nm * motors[i].servos
+            # The horn carries sum(ratio_j * tau_j) (N*m). Each coupled joint's motor had the
+            # whole stall torque (over its ratio), so a servo driving n joints pushed with up
+            # to n times its stall; each now gets an equal share, so together they never
+            # exceed it (a lone blocked joint of a pair gets half: an honest lower bound
+            # rather than a grip the servo cannot make). One joint: stall / |ratio|, as before.
+            share = stall / len(dd.joints)
             for j, ra in zip(dd.joints, dd.ratios, strict=True):
                 dj.append(self.joint_index[j])
                 dm.append(i)
                 ratio.append(ra)
                 zero.append(dd.zero_deg)
                 gain.append(dd.kp)
-                force.append(stall / max(abs(ra), 1e-6))
+                force.append(share / max(abs(ra), 1e-6))
         self.d_joints = dj
         self.d_motor = np.array(dm, dtype=int)
         self.d_ratio = np.array(ratio)
