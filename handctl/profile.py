@@ -72,6 +72,10 @@ STALL_FRACTION = 0.9
 """A sensed motor whose current reads above this fraction of its servos' stall current is
 stalling: the safety layer's stall release counts from then."""
 
+STALL_CURRENT_TOLERANCE = 0.1
+"""How far (fraction) a servo's stall_current_a may be from what its torque line draws at its
+stall torque before ``profile validate`` warns (H1 and H2: 0.3 %)."""
+
 SENSOR_GAIN_RATIO = (0.7, 1.4)
 """A current calibration's sensitivity (V/A) must be within these factors of its sensor's
 datasheet ``sensitivity_v_per_a``: what ``calibrate current --known-current`` accepts when it
@@ -724,7 +728,8 @@ class HandProfile(_Strict):
         the changed hand by its base's words, "source hand H2"); a safety table whose stall
         release or step limit can never act, or a step limit below what the schedule asks per
         period (a user's own choice, so not refused: the torque cut-off, which they back up,
-        is checked at load)."""
+        is checked at load); a servo whose stall current its own torque line does not draw
+        (:meth:`_stall_current_warnings`)."""
         out = [w] if (w := self.untaught_warning()) is not None else []
         out += self._idle_safety_warnings()
         if self.source_path is not None and self.source_path.is_file():
@@ -755,6 +760,42 @@ class HandProfile(_Strict):
                     f"{cal.torque_lbin_per_a / servo.torque_lbin_per_a:.0%} of the load until "
                     "`handctl calibrate current` (or give the sensor a matching calibration)"
                 )
+        out += self._stall_current_warnings()
+        return out
+
+    def _stall_current_warnings(self) -> list[str]:
+        """Servos of sensed motors whose ``stall_current_a`` disagrees with their torque line.
+
+        The simulated servo (and the emulator's) draws ``no_load + load / torque_lbin_per_a``
+        with the load capped at its stall torque; it never reads ``stall_current_a``, which
+        only the safety layer's stall release does (at :data:`STALL_FRACTION` of it). Above
+        the torque line's top the release never acts in simulation; well below it, it
+        releases a servo far short of stalling."""
+        out = []
+        used = sorted({m.servo for m in self.motors if m.sensor is not None})
+        for name in used:
+            servo = self.servos[name]
+            top_a = servo.no_load_current_a + servo.stall_torque_lbin / servo.torque_lbin_per_a
+            rated = servo.stall_current_a
+            if abs(top_a - rated) <= STALL_CURRENT_TOLERANCE * rated:
+                continue
+            mark = STALL_FRACTION * rated
+            if mark >= top_a:
+                effect = "never acts there"
+            else:
+                at_lbin = (mark - servo.no_load_current_a) * servo.torque_lbin_per_a
+                effect = (
+                    f"acts at {max(at_lbin, 0.0):.3g} lb-in, "
+                    f"{max(at_lbin, 0.0) / servo.stall_torque_lbin:.0%} of the stall torque"
+                )
+            out.append(
+                f"servo {name}: stall_current_a {rated:g} A, but its torque line draws "
+                f"{top_a:.3g} A at its stall torque (no_load_current_a "
+                f"{servo.no_load_current_a:g} + stall_torque_lbin {servo.stall_torque_lbin:g} "
+                f"/ torque_lbin_per_a {servo.torque_lbin_per_a:g}), as the simulated hand "
+                f"does: the stall release, at {STALL_FRACTION:.0%} of stall_current_a "
+                f"({mark:.3g} A), {effect}; make the three agree"
+            )
         return out
 
     def current_calibration(self, name: str) -> CurrentCalibration | None:

@@ -484,7 +484,9 @@ def test_profile_validate_warns_of_what_loads_but_is_likely_a_mistake(tmp_path: 
     path = tmp_path / "lab.toml"
     path.write_text(
         'extends = "H2"\nname = "lab"\ndescription = "H2 with a DS3218 on the ring"\n'
-        "[servos.DS3218]\nstall_torque_lbin = 20.0\nstall_current_a = 2.8\n"
+        # Its stall current on its own torque line (0.9 + 20 / 7.1 A): else the servo's
+        # numbers disagree, a warning of their own (the test below).
+        "[servos.DS3218]\nstall_torque_lbin = 20.0\nstall_current_a = 3.7\n"
         "no_load_current_a = 0.9\ntorque_lbin_per_a = 7.1\n"
         '[[motor]]\nname = "R"\nservo = "DS3218"\n'
         '[[motor]]\nname = "T1"\nthreshold_lbin = 1.0\n'
@@ -652,6 +654,46 @@ def test_profile_validate_warns_of_a_step_limit_below_what_the_schedule_asks(
         'extends = "H2"\nname = "gentle"\ndescription = "d"\n[safety]\nmax_step_deg = 0.7\n'
     )
     assert load_profile(path).warnings() == []
+
+
+def test_profile_validate_warns_of_a_stall_current_its_servos_torque_line_never_draws(
+    tmp_path: Path,
+) -> None:
+    """The simulated servo draws no_load + load / torque_lbin_per_a, capped at its stall
+    torque, and never reads stall_current_a; the safety layer marks a stall at 90 % of
+    stall_current_a. A servo given 3 A (its torque line tops out at 2.49 A) was never released
+    in simulation, and one given 2 A was released at 61 % of its stall torque, unsaid."""
+    from handctl.hardware.sim.servo import ServoBank
+
+    path = tmp_path / "servo.toml"
+    path.write_text(
+        'extends = "H2"\nname = "servo"\ndescription = "d"\n'
+        "[servos.MG996R]\nstall_current_a = 3.0\n"
+    )
+    profile = load_profile(path)
+    # What the simulated servo draws at and above its stall torque: below the stall mark.
+    bank = ServoBank(profile)
+    index = profile.motor_names.index("I")
+    top_a = bank.current_a(bank.stall_nm * 2)[index]
+    assert top_a < 0.9 * 3.0
+    assert profile.warnings() == [
+        "servo MG996R: stall_current_a 3 A, but its torque line draws 2.49 A at its stall "
+        "torque (no_load_current_a 0.7 + stall_torque_lbin 9.5 / torque_lbin_per_a 5.3), as "
+        "the simulated hand does: the stall release, at 90% of stall_current_a (2.7 A), "
+        "never acts there; make the three agree"
+    ]
+    path.write_text(
+        'extends = "H2"\nname = "servo"\ndescription = "d"\n'
+        "[servos.MG996R]\nstall_current_a = 2.0\n"
+    )
+    assert load_profile(path).warnings() == [
+        "servo MG996R: stall_current_a 2 A, but its torque line draws 2.49 A at its stall "
+        "torque (no_load_current_a 0.7 + stall_torque_lbin 9.5 / torque_lbin_per_a 5.3), as "
+        "the simulated hand does: the stall release, at 90% of stall_current_a (1.8 A), "
+        "acts at 5.83 lb-in, 61% of the stall torque; make the three agree"
+    ]
+    for name in ("H1", "H2"):
+        assert load_profile(name).warnings() == []
 
 
 def test_teach_aim_on_a_motor_the_operator_cannot_aim_is_refused(tmp_path: Path) -> None:
