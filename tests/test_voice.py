@@ -1033,6 +1033,11 @@ def test_an_adapted_recognizer_takes_the_adapted_thresholds_unless_given_one(
             "grasp C22 at 2.5 -> grasp c twenty two at two point five')",
         ),
         (["--wav", "ok.wav", "--text", "grasp C22 at 2.5 inches"], "two point five inches')"),
+        # ... unless the grammar cannot say it: the generic example (it was a ValueError)
+        (["--wav", "ok.wav", "--text", "grasp C22 at 12"], "out: 'grasp c twenty two at two point"),
+        (["--wav", "ok.wav", "--text", "grasp C22 at -2"], "'-2', 'c22' are not in the"),
+        # (2.55 is not said "two point six")
+        (["--wav", "ok.wav", "--text", "grasp C22 at 2.55"], "out: 'grasp c twenty two at two"),
         # A spreadsheet's TSV (trailing tab per empty column), CRLF and a BOM are read.
         (["--list", "sheet.tsv"], "too little to adapt to"),
         (["--list", "tabs.tsv"], "line 2: 'ok.wav\\tclose\\thand' is not WAV<TAB>transcript"),

@@ -201,7 +201,16 @@ def _spelled_example(samples: Sequence[Sample], texts: Sequence[list[str]], rec:
         if all(rec.decoder.lookup_word(w) is not None for w in words):
             continue
         command = parse(sample.text, rec.object_ids)
-        if command is not None and command.kind == "grasp":
+        height = command.height_in if command is not None else None
+        # Only a grasp the grammar can say as typed: a height past 9.9 in, below 0 or finer
+        # than a tenth has no spoken form (it raised ValueError here, or was rounded).
+        if (
+            command is not None
+            and command.kind == "grasp"
+            and height is not None
+            and 0 <= height < 10
+            and math.isclose(height * 10, round(height * 10), abs_tol=1e-9)
+        ):
             # "inches" only if it was typed: the transcript must be what was said.
             said = spoken(command)
             if "inch" not in sample.text.lower():
