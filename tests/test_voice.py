@@ -1086,6 +1086,25 @@ def test_voice_adapt_never_writes_its_transform_over_one_of_its_inputs(
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before
 
 
+def test_adapt_spells_out_a_typed_transcript_only_when_the_grammar_can_say_it() -> None:
+    """The hint for a transcript typed with digits spelled its command out; an object the
+    grammar cannot name (a catalog's C60) raised ValueError from it instead."""
+    from types import SimpleNamespace
+
+    from handctl_voice.adapt import Sample, _spelled_example
+
+    rec = SimpleNamespace(
+        object_ids=["C22", "C60"],
+        decoder=SimpleNamespace(lookup_word=lambda w: None if any(c.isdigit() for c in w) else w),
+    )
+
+    def hint(text: str) -> str:
+        return _spelled_example([Sample(Path("a.wav"), text)], [text.lower().split()], rec)
+
+    assert hint("grasp C22 at 2") == "grasp C22 at 2 -> grasp c twenty two at two"
+    assert hint("grasp C60 at 2") == "grasp c twenty two at two point five"
+
+
 FAKE_SOUNDDEVICE = {
     "no sounddevice": "raise ModuleNotFoundError(\"No module named 'sounddevice'\")\n",
     "no PortAudio": 'raise OSError("PortAudio library not found")\n',

@@ -211,8 +211,11 @@ def _spelled_example(samples: Sequence[Sample], texts: Sequence[list[str]], rec:
             and 0 <= height < 10
             and math.isclose(height * 10, round(height * 10), abs_tol=1e-9)
         ):
+            try:
+                said = spoken(command)
+            except ValueError:  # an object id the grammar cannot say (C60, MUG)
+                break
             # "inches" only if it was typed: the transcript must be what was said.
-            said = spoken(command)
             if "inch" not in sample.text.lower():
                 said = said.removesuffix(" inches")
             return f"{sample.text.strip()} -> {said}"
