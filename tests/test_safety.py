@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import pytest
@@ -423,3 +424,39 @@ def test_a_hold_at_the_cut_off_ends_when_the_motor_is_commanded_open(
         g.observe(calm)
         g.ramp(calm)
     assert g.commands["I"] == 15.0  # ...and let on after it
+
+
+class _BadClock(FakeHand):
+    """A backend whose clock, from its second step, stands still, runs back or is NaN."""
+
+    def __init__(self, profile: HandProfile, mode: str) -> None:
+        super().__init__(profile, with_object=False)
+        self.mode = mode
+        self.calls = 0
+
+    def _step(self) -> HandReading:
+        r = super()._step()
+        self.calls += 1
+        if self.calls <= 2:  # the reset's reading, then one good step
+            self.good_t = r.t_s
+            return r
+        t = {"still": self.good_t, "back": self.good_t - 0.01, "nan": math.nan}[self.mode]
+        return HandReading(t, r.motors, r.released)
+
+
+@pytest.mark.parametrize("mode", ["still", "back", "nan"])
+def test_a_backend_clock_that_does_not_advance_is_one_error(
+    profile: HandProfile, mode: str
+) -> None:
+    """The stall release, the cut-off's inrush allowance and the step limit's periods all
+    run on the reading's clock: a plugin backend whose _step left it standing (or NaN)
+    never released a stalled motor, and run_grasp looped for ever (its 60 s limit is on
+    that clock too)."""
+    hand = _BadClock(profile, mode)
+    hand.open()
+    good = hand.step()
+    with pytest.raises(HandctlError, match=r"backend 'fake' gave a reading at .* s after one"):
+        hand.step()
+    # A reset restarts the clock: its first reading may be earlier than the last.
+    hand.calls = 0
+    assert hand.reset().t_s < good.t_s

@@ -13,6 +13,7 @@ Time comes from the backend (simulated or wall-clock), never from ``sleep`` in a
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -130,10 +131,11 @@ class HandBackend(ABC):
 
     def step(self) -> HandReading:
         """Advance one control period and read every sensor."""
-        pending = self.safety.ramp(self.last_reading)
+        previous = self.last_reading
+        pending = self.safety.ramp(previous)
         if pending:
             self._send(pending)
-        reading = self._checked(self._step())
+        reading = self._checked(self._step(), after_s=previous.t_s)
         released = self.safety.observe(reading)
         if released:
             self._send({name: self.profile.motor(name).rest_deg for name in released})
@@ -142,14 +144,25 @@ class HandBackend(ABC):
         self._last = reading
         return reading
 
-    def _checked(self, reading: HandReading) -> HandReading:
-        """``reading``, if it has every motor of the profile and no other; else one
-        HandctlError naming what is missing or unknown.
+    def _checked(self, reading: HandReading, *, after_s: float | None = None) -> HandReading:
+        """``reading``, if it has every motor of the profile and no other, and a finite
+        clock later than ``after_s`` (the previous reading's, s; None after a reset, which
+        restarts the clock); else one HandctlError naming what is wrong.
 
         A controller waits for readings of every motor it drives: one left out (a plugin's
         ``_step`` that skips a motor) held stage 1 until the runner's time limit, 60 s, and
         ended in "did not finish", which names the controller instead of the backend.
         """
+        t = reading.t_s
+        if not math.isfinite(t) or (after_s is not None and not t > after_s):
+            # The stall release, the cut-off's inrush allowance, the step limit's periods and
+            # the runner's time limit all run on this clock: standing still (or NaN) it
+            # released no stalled motor, and a grasp never ended.
+            after = "" if after_s is None else f" after one at {after_s!r} s"
+            raise HandctlError(
+                f"backend {self.name!r} gave a reading at {t!r} s{after}: a backend's _step "
+                "advances its clock (s since reset, finite) by one control period each call"
+            )
         got = reading.motors.keys()
         if got == self._motor_names:
             return reading
