@@ -816,6 +816,17 @@ def test_read_wav_skips_extra_chunks_and_reads_a_file_cut_short(tmp_path: Path) 
     assert np.array_equal(read_wav(cut), read_wav(plain)[: (1001 - 44) // 2])
 
 
+def test_read_wav_takes_a_file_whose_name_is_not_utf8(tmp_path: Path) -> None:
+    """A name in another encoding (Latin-1 "\xe9", from an old archive or a Windows share)
+    was refused as "not a sound file ('utf-8' codec can't encode character ...)"."""
+    x = (np.sin(np.arange(4000) / 5.0) * 3000).astype(np.int16)
+    plain = tmp_path / "plain.wav"
+    _write_wav(plain, x, 16000)
+    latin1 = tmp_path / os.fsdecode(b"caf\xe9.wav")
+    latin1.write_bytes(plain.read_bytes())
+    assert np.array_equal(read_wav(latin1), read_wav(plain))
+
+
 @pytest.mark.parametrize(
     ("make", "needle"),
     [

@@ -22,6 +22,7 @@ benchmark's test voices do not include (see docs/voice.md); ``threshold=`` overr
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -238,12 +239,15 @@ def read_wav(path: str | Path) -> np.ndarray:
 
     if empty:
         raise unusable("it is empty")
+    # The name as the file system holds it: soundfile encodes a str as strict UTF-8, so a
+    # name in another encoding ("caf\xe9.wav" in Latin-1) was "not a sound file".
+    name: str | bytes = str(p) if os.name == "nt" else os.fsencode(p)
     try:
-        info = sf.info(str(p))
+        info = sf.info(name)
         # A corrupt rate would be resampled as given: 3 Hz makes 100 kB of audio gigabytes.
         if not MIN_RATE_HZ <= info.samplerate <= MAX_RATE_HZ:
             raise unusable(f"its header says {info.samplerate} Hz")
-        data, rate_hz = sf.read(str(p), dtype="float64", always_2d=True)
+        data, rate_hz = sf.read(name, dtype="float64", always_2d=True)
     except sf.LibsndfileError as exc:
         raise unusable(" ".join(str(exc.error_string).split()).rstrip(".")) from None
     except (RuntimeError, ValueError) as exc:  # soundfile's own checks of odd headers
