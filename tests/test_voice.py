@@ -283,14 +283,23 @@ def test_a_typed_height_below_the_hand_or_with_a_decimal_comma_moves_nothing(
     tmp_path: Path,
 ) -> None:
     """`grasp C22 at -2` grasped at 2 inches (the minus was dropped) and `at 0,5` at 5:
-    the first is refused by the hand's height check, the second is not understood."""
-    args = ["--text", "grasp C22 at -2", "--text", "grasp C22 at 0,5"]
+    the first is refused by the hand's height check; the second, and any other typed height
+    that is no length, is refused naming it and what a height may be (as handctl's other
+    commands do), since "not understood; please repeat" would have it typed again."""
+    texts = ["grasp C22 at -2", "grasp C22 at 0,5", "grasp X99 at 1/2 in", "grasp C22 at high"]
+    args = [a for t in texts for a in ("--text", t)]
     done = run("voice", "run", "--hand", "H2", *args, "--json", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     data = json.loads(done.stdout)
     actions = [e["action"] for e in data["commands"]]
     assert actions[0].startswith("refused: height -2") and "outside H2's range" in actions[0]
-    assert actions[1] == "not understood"
+    assert actions[1] == (
+        "refused: height '0,5' is not a length; use a number with a unit: in, mm, cm, m (a "
+        "bare number is inches), e.g. 2.9in or 74mm; write the decimal point as '.' ('0.5')"
+    )
+    assert actions[2].startswith("refused: height '1/2' is not a length; use a number")
+    assert actions[3] == "not understood"  # words, not a number typed wrong
+    assert [e["command"] for e in data["commands"]][1:] == [None] * 3
     assert data["grasps"] == [] and data["final_angles_deg"] == pytest.approx(
         {m.name: m.rest_deg for m in load_profile("H2").motors}
     )

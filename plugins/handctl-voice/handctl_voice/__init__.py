@@ -306,12 +306,15 @@ class VoiceCommands(Modality):
 
 
 def _missing_object(words: str) -> str | None:
-    """Why typed ``words`` name no grasp when they type an object id the catalog lacks
-    ("grasp X99 at 2"), or None (not such a command; spoken words never are one, see
-    :func:`handctl_voice.grammar.typed_object_id`)."""
+    """Why typed ``words`` name no grasp when they type a height that is no length ("grasp
+    C22 at 2,5") or an object id the catalog lacks ("grasp X99 at 2"), or None (not such a
+    command; spoken words never are one, see :func:`handctl_voice.grammar.typed_object_id`)."""
     from handctl.objects import catalog
-    from handctl_voice.grammar import typed_object_id
+    from handctl_voice.grammar import typed_height_problem, typed_object_id
 
+    bad_height = typed_height_problem(words)
+    if bad_height is not None:
+        return bad_height
     typed = typed_object_id(words)
     if typed is None or typed.upper() in {i.upper() for i in catalog()}:
         return None

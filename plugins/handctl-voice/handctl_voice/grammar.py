@@ -231,6 +231,32 @@ def typed_object_id(text: str) -> str | None:
     return typed if re.fullmatch(r"[A-Za-z]+[0-9]+", typed) else None
 
 
+def typed_height_problem(text: str) -> str | None:
+    """Why the height of a typed ``grasp <id> at <height>`` is no height, as handctl's
+    other commands say it of a length ("height '2,5' is not a length; ...; write the
+    decimal point as '.'"), or None: not such a command, or its height parses.
+
+    Only a height typed as a number (starting with a digit, a sign or a point) is judged,
+    so that speech, which spells numbers out, and words ("at high") stay "not understood".
+    """
+    words = _words(text)
+    if not words or words[0] != "grasp" or "at" not in words:
+        return None
+    rest = words[words.index("at") + 1 :]
+    if rest and rest[-1] in ("inch", "inches", "in"):
+        rest = rest[:-1]
+    if not rest or not re.match(r"[-+.\d]", rest[0]) or _parse_height(rest) is not None:
+        return None
+    from handctl.errors import HandctlError
+    from handctl.units import parse_length
+
+    try:
+        parse_length(" ".join(rest), what="height")
+    except HandctlError as exc:
+        return str(exc)
+    return None
+
+
 _LEADING = "\"'([{<\u201c\u2018\u00ab"
 """Stripped from the start of a typed word: quotes and brackets. Not a sign or a point,
 which are part of a number ("-2", ".5")."""
