@@ -38,6 +38,11 @@ Vec3 = tuple[float, float, float]
 FLAT_RATIO = 1e-6
 """A mesh whose thickness is below this fraction of its largest spread has no volume."""
 
+MAX_MASS_KG = 20.0
+"""Heaviest object mass (kg) anything takes: a command's --mass, a plan's ``mass`` or
+``mass_kg``. A bare --mass 80 is 80 kg (an 80 g ball typed without its unit), which the hand
+simply dropped; a plan refused it while the command line hung it."""
+
 MAX_SIZE_M = 1.0
 """Largest object extent (m). The source's longest object is 9.5 in; past a metre a size is a
 typo or a unit slip (a bare 120 is 120 in; an OBJ drawn in mm reads 1000 times too large),
@@ -315,7 +320,7 @@ def parse_mass(text: str | float | int) -> float:
     """Parse a mass such as ``"80g"``, ``"0.08kg"`` or ``0.08`` and return kilograms.
 
     A bare number is kilograms (SI, as inside handctl). Raises ObjectSpecError naming the
-    value unless it is a positive finite mass in g or kg.
+    value unless it is a positive finite mass in g or kg, at most :data:`MAX_MASS_KG`.
     """
     if isinstance(text, int | float):
         value, unit = float(text), ""
@@ -333,7 +338,13 @@ def parse_mass(text: str | float | int) -> float:
             )
     if not math.isfinite(value) or value <= 0:
         raise ObjectSpecError(f"mass {text!r} must be a positive mass (g or kg)")
-    return value * _MASS_UNITS_KG[unit]
+    kg = value * _MASS_UNITS_KG[unit]
+    if kg > MAX_MASS_KG:
+        raise ObjectSpecError(
+            f"mass {text!r} is {kg:g} kg; allowed: 0 < kg <= {MAX_MASS_KG:g} (a bare number "
+            "is kg; e.g. 80g)"
+        )
+    return kg
 
 
 def parse_friction(value: float | str) -> float:

@@ -129,6 +129,25 @@ def test_a_decimal_comma_is_refused_saying_to_write_a_point(parse, text: str) ->
     assert repr(text) in str(info.value) and "decimal point" in str(info.value)
 
 
+def test_a_mass_heavier_than_a_plan_takes_is_refused_on_the_command_line_too() -> None:
+    """A bare --mass 80 is 80 kg: a plan refuses anything over 20 kg, but grasp, teach and
+    emulate hung an 80 kg object (or a 100 t one) in the hand, which then simply fell."""
+    from tests.cli import run
+
+    for text in ("80", "20001g", 1e5):
+        with pytest.raises(ObjectSpecError) as info:
+            parse_mass(text)
+        assert str(info.value).startswith(f"mass {text!r} is ")
+        assert "allowed: 0 < kg <= 20" in str(info.value)
+    assert parse_mass("20kg") == 20.0
+    assert parse_mass("20000g") == pytest.approx(20.0)
+    r = run("grasp", "--hand", "H2", "--object", "C22", "--height", "2.5", "--mass", "80")
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert [ln for ln in r.stderr.splitlines() if ln.strip()] == [
+        "handctl: error: mass '80' is 80 kg; allowed: 0 < kg <= 20 (a bare number is kg; e.g. 80g)"
+    ]
+
+
 def test_masses_heights_and_typed_units() -> None:
     assert parse_mass("80g") == pytest.approx(0.08)
     assert parse_mass("0.08kg") == pytest.approx(0.08)

@@ -25,7 +25,13 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationErr
 
 from handctl.errors import HandctlError, ObjectSpecError
 from handctl.learn import MAX_SEED
-from handctl.objects import ObjectSpec, catalog_object, parse_height, resolve_object
+from handctl.objects import (
+    MAX_MASS_KG,  # the heaviest object or condition mass a plan takes, as on the command line
+    ObjectSpec,
+    catalog_object,
+    parse_height,
+    resolve_object,
+)
 from handctl.profile import HandProfile
 
 PLAN_SECTIONS = ("plan", "backend", "predictor", "object", "condition")
@@ -35,10 +41,6 @@ operator's own taught pattern for that very object and height."""
 KEY_SEPARATOR = "|"
 """Joins the parts of a trial key (:func:`handctl.experiments.trials.trial_key`); refused in
 the names that are parts of it, so that no two trials have one key."""
-
-
-MAX_MASS_KG = 20.0
-"""The heaviest object or condition mass a plan takes (kg), as ``mass_kg`` or ``mass``."""
 
 
 class PlanError(HandctlError):
