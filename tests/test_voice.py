@@ -54,6 +54,7 @@ IDS = list(catalog())
         ("grasp C22 at 6.35 cm", VoiceCommand("grasp", "C22", pytest.approx(2.5))),
         # sentence punctuation, quotes and hyphens between words, as people type them
         ("Close, hand!", VoiceCommand("close")),
+        ("grasp C22,at 2.5", VoiceCommand("grasp", "C22", 2.5)),  # no space after a comma
         ("\u201cstop\u201d", VoiceCommand("stop")),
         ("grasp c twenty-two at two point five", VoiceCommand("grasp", "C22", 2.5)),
         ("grasp C22 at .5", VoiceCommand("grasp", "C22", 0.5)),

@@ -263,9 +263,10 @@ which are part of a number ("-2", ".5")."""
 _TRAILING = "\"'.,;:!?)]}>\u201d\u2019\u00bb"
 """Stripped from the end of a typed word: sentence punctuation, quotes and brackets (an
 inch mark, 2.5\", goes too: a bare number is inches)."""
-_JOINED = re.compile(r"(?<=[^\W\d_])[-,](?=[^\W\d_])")
-"""A hyphen or comma between two letters, which separates words ("twenty-two",
-"close,hand"); between digits it is part of what was typed ("2,5" is not 25)."""
+_JOINED = re.compile(r"(?<=[^\W\d_])-(?=[^\W\d_])|(?<!\d),|,(?!\d)")
+"""A hyphen between two letters ("twenty-two") or a comma not between two digits
+("close,hand", "C22,at"), which separate words; otherwise they are part of what was typed
+("2,5" is not 25, "-2" not 2)."""
 
 
 def _tokens(text: str) -> list[str]:
