@@ -291,7 +291,11 @@ class DirectDrive(_Strict):
     ratios: list[float]
     zero_deg: float = 0.0
     kp: Positive = 0.6
-    """Position-loop stiffness of the servo acting on the joint, N*m per rad."""
+    """Position gain of the simulated joint's motor (PyBullet's ``positionGain``,
+    dimensionless, not N*m per rad as this once said): the fraction of the position error it
+    asks to remove per physics step, within its stall-torque cap. The simulated hand caps it
+    at 1 (more overshoots every step), so H2's T1 ``kp = 2.0`` acts as 1.0. Only the
+    simulator reads it."""
 
     @model_validator(mode="after")
     def _lengths(self) -> DirectDrive:

@@ -304,6 +304,8 @@ class SimHand(HandBackend):
         self.d_motor = np.array(dm, dtype=int)
         self.d_ratio = np.array(ratio)
         self.d_zero = np.array(zero)
+        # Bullet's position gain is the fraction of the error removed per step: above 1 the
+        # motor overshoots every step, so a profile's larger kp (H2's T1: 2.0) acts as 1.
         self.d_gain = [min(g, 1.0) for g in gain]
         self.d_force = force
         self.all_joints = self.t_joints + self.d_joints
