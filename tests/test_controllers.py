@@ -13,6 +13,7 @@ from handctl.control.controllers import (
     AutoTeachController,
     Controller,
     EventBasedController,
+    MassAwareController,
     OpenLoopController,
     TorqueDetector,
     make_controller,
@@ -312,6 +313,26 @@ def test_event_thresholds_can_be_overridden(profile: HandProfile) -> None:
     assert 69.0 <= result.motors["I"].final_deg <= 70.0 + 7.0
     with pytest.raises(CommandError, match="unknown motor"):
         EventBasedController(profile, plan, thresholds_nm={"X": 1.0})
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.1, math.nan, math.inf])
+def test_a_threshold_override_that_is_no_torque_is_refused(
+    profile: HandProfile, bad: float
+) -> None:
+    """An override of 0 or below confirmed on idle noise, a NaN one never (every active
+    finger closed to its limit and was called faulty); the profile refuses both, the
+    overrides were taken as given. Unknown motors were dropped without a word by the
+    mass-aware controller and the simulated operator."""
+    plan = GraspPlan.from_targets(profile, {"I": 45.0})
+    for make in (
+        lambda th: EventBasedController(profile, plan, thresholds_nm=th),
+        lambda th: MassAwareController(profile, plan, thresholds_nm=th, mass_kg=0.2),
+        lambda th: AutoTeachController(profile, thresholds_nm=th),
+    ):
+        with pytest.raises(CommandError, match=r"threshold .* for motor I: allowed a positive"):
+            make({"I": bad})
+        with pytest.raises(CommandError, match="unknown motor"):
+            make({"X": 0.1})
 
 
 def test_plan_for_another_hand_is_refused() -> None:

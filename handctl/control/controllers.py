@@ -175,6 +175,27 @@ def _detector_for(profile: HandProfile, motor: Motor, threshold_nm: float) -> To
     )
 
 
+def _checked_thresholds(
+    profile: HandProfile, thresholds_nm: Mapping[str, float] | None
+) -> dict[str, float]:
+    """``thresholds_nm`` (N*m per motor) as a dict, once every name is a motor of
+    ``profile`` and every value a positive finite torque; else one CommandError naming it.
+
+    The profile refuses a threshold of 0 or below (idle noise would confirm it at once) and a
+    NaN one (it never confirms: every active finger closed to its limit, called faulty);
+    an override must not bring them back."""
+    out: dict[str, float] = {}
+    for name, value in (thresholds_nm or {}).items():
+        profile.motor(name)  # unknown motor -> CommandError naming the allowed ones
+        torque = float(value)
+        if not (math.isfinite(torque) and torque > 0):
+            raise CommandError(
+                f"threshold {torque!r} N*m for motor {name}: allowed a positive finite torque"
+            )
+        out[name] = torque
+    return out
+
+
 REGRIP_FRACTION = 0.5
 """A finger stopped by torque whose filtered torque later falls below this fraction of its
 threshold has lost its grip (see :class:`EventBasedController`). Far below the threshold so
@@ -383,12 +404,9 @@ class _ScheduledController(Controller):
         super().__init__()
         if plan.hand != profile.name:
             raise CommandError(f"grasp plan is for hand {plan.hand}, not {profile.name}")
-        if thresholds_nm:
-            for name in thresholds_nm:
-                profile.motor(name)  # unknown motor -> CommandError naming the allowed ones
         self.profile = profile
         self.plan = plan
-        self.thresholds_nm = dict(thresholds_nm or {})
+        self.thresholds_nm = _checked_thresholds(profile, thresholds_nm)
         """Per-motor threshold overrides (N*m), e.g. from a calibration; else the profile's."""
         self._states: list[_MotorState] = []
         self._t0 = 0.0
@@ -795,9 +813,10 @@ def mass_thresholds_nm(
     below the base. One rule for the controller and for whatever draws its thresholds."""
     factor = mass_scale(profile, mass_kg)
     cap = MASS_THRESHOLD_CAP * lbin_to_nm(profile.safety.torque_cutoff_lbin)
+    given = _checked_thresholds(profile, thresholds_nm)
     scaled: dict[str, float] = {}
     for m in profile.motors:
-        base = (thresholds_nm or {}).get(m.name, m.threshold_nm)
+        base = given.get(m.name, m.threshold_nm)
         if base is not None:
             scaled[m.name] = max(base, min(base * factor, cap))
     return scaled
@@ -875,7 +894,7 @@ class AutoTeachController(Controller):
         self.profile = profile
         self.step_deg = float(step_deg)
         self.confirm_samples = max(1, int(confirm_samples))
-        self.thresholds_nm = dict(thresholds_nm or {})
+        self.thresholds_nm = _checked_thresholds(profile, thresholds_nm)
         index = {m.name: i for i, m in enumerate(profile.motors)}
         self.order: list[str] = sorted(index, key=lambda n: (profile.schedule.start_s[n], index[n]))
         """Motor names in the order they are taught."""
