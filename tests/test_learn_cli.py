@@ -146,6 +146,17 @@ def test_a_refused_sweep_makes_no_plots_directory(tmp_path: Path, db: str) -> No
     one_line_error(proc, "does not exist")
 
 
+@pytest.mark.parametrize("blank", ["", " "])
+def test_a_blank_plots_directory_is_refused(tmp_path: Path, db: str, blank: str) -> None:
+    """--plots '' (an unset shell variable) is Path('.'): the figures were written into the
+    working directory without a word (and --plots ' ' made a directory named ' ')."""
+    proc = run("sweep", "--hand", "H2", "--db", db, "--hidden", "2", "--iterations", "100",
+               "--plots", blank, cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, f"--plots {blank!r} is empty", "give a directory")
+    assert not list(tmp_path.glob("*.png"))
+    assert not (tmp_path / " ").exists()
+
+
 @pytest.mark.parametrize(
     "option, value, words",
     [
@@ -348,6 +359,19 @@ def test_empty_small_or_untested_data_sets_are_one_line(tmp_path: Path) -> None:
     assert not out.exists()
 
 
+@pytest.mark.parametrize("command", ["train", "sweep"])
+def test_a_blank_optimizer_is_refused_not_the_default(
+    tmp_path: Path, db: str, command: str
+) -> None:
+    """--optimizer '' was taken as no --optimizer: the kind's default trained, without a word."""
+    out = tmp_path / "m.pt"
+    extra = ["--out", str(out)] if command == "train" else []
+    proc = run(command, "--hand", "H2", "--db", db, "--hidden", "2", "--iterations", "100",
+               "--optimizer", "", *extra, cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, "unknown optimizer ''", "gd, adam")
+    assert not out.exists()
+
+
 @pytest.mark.parametrize(
     ("content", "reason"),
     [
@@ -400,6 +424,17 @@ def test_predict_refuses_bad_models_and_objects(tmp_path: Path, model: Path) -> 
     got = json.loads(proc.stdout)
     assert got["object"] == "cube" and got["shape"] == "mesh"
     assert got["inputs"]["G_r"] == pytest.approx(0.06 / 0.0254 / 3.7, abs=1e-3)  # 60 mm / D_h
+
+
+def test_predict_refuses_a_blank_height_or_csv(tmp_path: Path) -> None:
+    """--height '' predicted at the default 2.5 in (grasp refuses it), and --csv '' said
+    "--csv '' is a directory": Path('') is the working directory. Both are checked before
+    the model is read, so no model is needed here."""
+    model = str(tmp_path / "none.pt")
+    proc = run("predict", "--model", model, "--object", "C22", "--height", "", cwd=tmp_path)
+    one_line_error(proc, "height '' is not a length")
+    proc = run("predict", "--model", model, "--csv", "", cwd=tmp_path)
+    one_line_error(proc, "--csv '' is empty", "CSV file")
 
 
 def test_torch_stays_out_of_help_and_light_commands(tmp_path: Path) -> None:

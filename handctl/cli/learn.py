@@ -254,7 +254,9 @@ def train(
 
     from handctl.learn import network
 
-    opt = network.check_optimizer(optimizer or network.default_optimizer(kind))
+    opt = network.check_optimizer(
+        network.default_optimizer(kind) if optimizer is None else optimizer
+    )
     network.check_training_set(data.train, what=f"{data.db}: the training set (role train)")
     from handctl.learn.model import model_name
 
@@ -389,7 +391,9 @@ def sweep(
 
     from handctl.learn import network
 
-    opt = network.check_optimizer(optimizer or network.default_optimizer(kind))
+    opt = network.check_optimizer(
+        network.default_optimizer(kind) if optimizer is None else optimizer
+    )
     network.check_sweep_data(data.train, data.test, db=data.db)
     network.check_sweep_size(data.train, data.test, hidden=sizes, checkpoints=checkpoints, cv=cv)
     with out.progress(f"sweeping {len(sizes) * len(checkpoints)} architectures") as progress:
@@ -534,6 +538,9 @@ def _check_plot_dir(text: str) -> Path:
     Ctrl-C left an empty directory behind)."""
     import os
 
+    if not text.strip():
+        # Path('') is '.': an unset shell variable put the figures in the working directory.
+        raise HandctlError(f"--plots {text!r} is empty; give a directory for the PNG figures")
     path = Path(text)
     if path.exists() and not path.is_dir():
         raise HandctlError(f"--plots {text!r} is a file; give a directory")
@@ -616,7 +623,8 @@ def predict(
     if rows is None:
         spec = resolve_object(object_id, shape=shape, diameter=diameter, length=length, mesh=mesh)
         # Where grasp would aim for the same object: it too defaults to DEFAULT_HEIGHT.
-        requests.append((spec, parse_height(height or DEFAULT_HEIGHT)))
+        # None only is the default: --height '' is a bad height, as grasp says.
+        requests.append((spec, parse_height(DEFAULT_HEIGHT if height is None else height)))
     else:
         for row_no, row in rows:
             try:
@@ -736,6 +744,8 @@ def _read_rows(path: str) -> list[tuple[int, dict[str, str]]]:
     from handctl.learn import csvtext
     from handctl.outfiles import read_user_text
 
+    if not path.strip():  # Path('') is '.': it said "--csv '' is a directory"
+        raise HandctlError(f"--csv {path!r} is empty; give a CSV file of rows to predict")
     text = read_user_text(
         Path(path), file_label=f"--csv {path!r}", dir_label=f"--csv {path!r}", expected="a file"
     )
