@@ -509,6 +509,43 @@ def test_cli_export_to_a_bad_path_is_one_line_and_writes_nothing(
     assert list(tmp_path.iterdir()) == []  # no store made, no CSV
 
 
+BLANK_OR_HUGE = [
+    # A blank filter (an unset shell variable) listed or exported nothing, exit 0, as if
+    # the store held no such grasp; delete refused it already (3ed61a8).
+    (("list", "--hand", ""), "--hand '': give a hand name, or leave --hand out"),
+    (("list", "--object", " "), "--object ' ': give an id, or leave --object out"),
+    (("export", "--csv", "-", "--hand", ""), "--hand '': give a hand name"),
+    # Path('') is '.': "CSV path . is a directory, not a file"
+    (("import", "--csv", ""), "--csv '' is empty; give a CSV file"),
+    # Past SQLite's 64-bit integers: an OverflowError traceback
+    (("show", "99999999999999999999"), "no grasp 99999999999999999999 in "),
+    (("delete", "99999999999999999999", "--yes"), "no grasp 99999999999999999999 in "),
+]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"), BLANK_OR_HUGE, ids=[" ".join(a) for a, _ in BLANK_OR_HUGE]
+)
+def test_cli_store_commands_refuse_blank_filters_and_ids_past_sqlite(
+    tmp_path: Path, argv: tuple[str, ...], message: str
+) -> None:
+    db = tmp_path / "g.sqlite"
+    with GraspStore(db) as store:
+        store.add(
+            GraspRecord(
+                hand="H2", profile_digest="a" * 64, object_id="MUG", shape="cylinder",
+                length_m=0.1, diameter_m=0.07, height_in=2.5, angles={"I": 40.0}, active=("I",),
+            )
+        )  # fmt: skip
+    before = db.read_bytes()
+    proc = run("dataset", *argv, "--db", str(db), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("handctl: error: "), proc.stderr
+    assert message in lines[0]
+    assert proc.stdout == "" and db.read_bytes() == before
+
+
 HEAVY = ("pybullet", "torch", "matplotlib")
 
 

@@ -61,6 +61,14 @@ def _open(db: str | None, *, create: bool = False) -> GraspStore:
     return GraspStore(db, create=create)
 
 
+def _check_filters(hand: str | None, object_id: str | None) -> None:
+    """Refuse a blank --hand or --object (an unset shell variable, --hand "$HAND"): it
+    matches no grasp, so list, export and delete said 0 as if the store held none."""
+    for flag, value, what in (("--hand", hand, "a hand name"), ("--object", object_id, "an id")):
+        if value is not None and not value.strip():
+            raise HandctlError(f"{flag} {value!r}: give {what}, or leave {flag} out")
+
+
 def _backend_text(backend: str) -> str:
     """A grasp's backend as the text output shows it: stores from before grasps recorded it
     hold '' (``--json`` prints that as it is)."""
@@ -87,6 +95,7 @@ def list_grasps(
     # Roles are a fixed set: a misspelt one would otherwise list nothing, as if none matched.
     if role is not None and role not in ROLES:
         raise HandctlError(f"unknown --role {role!r}; allowed: {', '.join(ROLES)}")
+    _check_filters(hand, object_id)
     out = Output(json_out)
     path = _db_path(db)
     if not path.exists():
@@ -182,6 +191,7 @@ def export(
     from handctl.outfiles import check_output_path
 
     out = Output(False)
+    _check_filters(hand, object_id)
     if csv_path != "-":  # checked before the store is opened: a typo costs nothing
         check_output_path(csv_path, (".csv",), what="--csv")
     with _open(db) as store:
@@ -201,6 +211,8 @@ def import_(
     """Add the grasps of a CSV; every row is checked first, and one bad row imports nothing."""
     from handctl.learn.store import read_csv
 
+    if not csv_path.strip():  # Path('') is '.': it said "CSV path . is a directory"
+        raise HandctlError(f"--csv {csv_path!r} is empty; give a CSV file to import")
     rows = read_csv(csv_path)  # a bad file is reported before the store is created
     out = Output(json_out)
     with _open(db, create=True) as store:
@@ -241,10 +253,7 @@ def delete(
         raise HandctlError(
             "refusing to delete every grasp: give grasp ids, or --hand H (and --object O)"
         )
-    for flag, value, what in (("--hand", hand, "a hand name"), ("--object", object_id, "an id")):
-        if value is not None and not value.strip():
-            # An unset shell variable (--hand "$HAND"): "deleted 0" read as if done.
-            raise HandctlError(f"{flag} {value!r}: give {what}, or leave {flag} out")
+    _check_filters(hand, object_id)
     with _open(db) as store:
         if grasp_ids:
             for gid in grasp_ids:

@@ -794,6 +794,9 @@ class GraspStore:
 
     def get(self, grasp_id: int) -> GraspRecord:
         """The grasp with row id ``grasp_id``; HandctlError if there is none."""
+        if not -(2**63) <= int(grasp_id) < 2**63:
+            # Past SQLite's 64-bit row ids: sqlite3's OverflowError was a traceback.
+            raise HandctlError(f"no grasp {grasp_id} in {self.path}")
         rows = self._select("WHERE g.id = ?", [int(grasp_id)])
         if not rows:
             raise HandctlError(f"no grasp {grasp_id} in {self.path}")
