@@ -390,6 +390,23 @@ def test_a_snapshot_leaves_the_users_other_files_alone(h2: SimHand, tmp_path) ->
     assert sorted(p.name for p in tmp_path.iterdir()) == ["snap.png", "snap.tmp.png"]
 
 
+def test_a_snapshot_leaves_the_callers_matplotlib_backend_alone(h2: SimHand, tmp_path) -> None:
+    """snapshot() called matplotlib.use("Agg"), which switched the pyplot backend of the
+    script or notebook that called it (its plt.show() then drew nothing); writing a PNG
+    needs no backend."""
+    import matplotlib
+
+    before = matplotlib.get_backend()
+    try:
+        matplotlib.use("svg")
+        h2.reset()
+        h2.snapshot(tmp_path / "a.png", width=80, height=60)
+        assert matplotlib.get_backend() == "svg"
+        assert (tmp_path / "a.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    finally:
+        matplotlib.use(before)
+
+
 @pytest.mark.parametrize("object_id", ["C17", "S3"])
 def test_a_snapshot_frames_the_whole_hand_and_object(h2: SimHand, tmp_path, object_id: str) -> None:
     """A fixed camera cut off a long bottle (C17, 9.5 in) and left a small sphere a third of

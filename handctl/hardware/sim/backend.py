@@ -948,9 +948,8 @@ class SimHand(HandBackend):
         Returns the framing and the scale (mm per pixel at the hand's centre), which the PNG
         also carries as text chunks (:mod:`handctl.hardware.sim.snapshot`).
         """
-        import matplotlib
-
-        matplotlib.use("Agg")
+        # No matplotlib.use("Agg"): imsave writes a PNG through PIL with no backend, and
+        # switching it changed the pyplot backend of the script or notebook calling this.
         import matplotlib.image as mpimg
 
         framing = parse_framing(framing, what="framing")
