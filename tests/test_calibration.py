@@ -192,6 +192,16 @@ def test_calibrate_servo_cli_writes_the_file_and_keeps_other_sections(tmp_path: 
     assert r.returncode == 2 and r.stderr.startswith("handctl: error: hand id")
 
 
+def test_calibrate_out_empty_is_named_as_given(tmp_path: Path) -> None:
+    """--out '' was read as Path('') and refused as "--out '.' is a directory", a value the
+    user never typed (an unset shell variable)."""
+    r = run("calibrate", "servo", "--hand-id", "lab-h2", "--range", "M=550:1700", "--out", "",
+            cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 2 and r.stdout == "", r.stdout
+    assert r.stderr == "handctl: error: --out '' is empty; give a .json file name\n"
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_calibrate_current_cli_over_the_emulator_and_grasp_uses_the_file(tmp_path: Path) -> None:
     with Emulator(H2, tmp_path / "hand", zero_drift_v=0.04) as emu:
         r = run(

@@ -100,8 +100,8 @@ def _open_file(
         if folder.exists():
             check_output_path(path, (".json",), what="calibration file")
     else:
-        path = Path(out)
-        check_output_path(path, (".json",), what="--out")
+        # The text as typed: Path('') is '.', refused as "--out '.' is a directory".
+        path = check_output_path(out, (".json",), what="--out")
     if fresh and moves is not None and path.is_file():
         _refuse_dropping_mirrored(path, hand_id, out, moves)
     if path.exists() and not fresh:
