@@ -14,6 +14,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -534,6 +535,25 @@ def test_an_unclosed_quote_in_the_last_column_is_refused_not_read_as_one_row(tmp
     assert not out.exists()
 
 
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ("glove", "evaluate", "--data", ""),
+        ("glove", "record", "--csv", "", "--pose", "open", "--out", "out.csv"),
+        ("glove", "grasp", "--csv", ""),
+    ],
+)
+def test_an_empty_glove_csv_name_is_said_to_be_empty(tmp_path: Path, argv: tuple[str, ...]):
+    """--data '' (an unset shell variable) read Path(''), the working directory: "glove CSV ''
+    is a directory, not a CSV"; and --csv '' was "give exactly one glove source (got none)"."""
+    one_line_error(run(*argv, cwd=tmp_path), "glove CSV '' is empty; give a glove .csv file")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_glove_grasp_simulate_empty_is_named_not_taken_as_no_source(tmp_path: Path):
+    one_line_error(run("glove", "grasp", "--simulate", "", cwd=tmp_path), "--simulate '' is empty")
+
+
 def test_training_grasps_with_and_without_calibration_are_refused_not_mixed(tmp_path: Path):
     """One uncalibrated grasp among calibrated ones silently turned every grasp into raw
     volts (accuracy about 80 % instead of 93 %); now it is one line."""
@@ -622,6 +642,31 @@ def test_the_plot_draws_the_grasps_trained_on_not_pose_rows_with_a_shape(tmp_pat
     png = tmp_path / "g.png"
     evaluate(GloveSamples.concat([samples, pose]), plot=png)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_score_at_chance_is_drawn_as_a_bar_not_left_out(tmp_path: Path, monkeypatch):
+    """The accuracy axis began at 50 % (or the lowest score): a classifier at chance (50 %,
+    one of two grasps right) had a bar of no height there, which read as a score missing."""
+    import copy
+
+    import matplotlib.pyplot as plt
+    from handctl_glove import plots
+
+    drawn: dict[str, Any] = {}
+    real = plots.write_evaluation_plot
+
+    def at_chance(path, recognizer, train, tests, result):  # type: ignore[no-untyped-def]
+        result = copy.deepcopy(result)
+        result["svm"]["accuracy"][0] = 50.0
+        real(path, recognizer, train, tests, result)
+
+    monkeypatch.setattr(plots, "write_evaluation_plot", at_chance)
+    monkeypatch.setattr(plt, "close", lambda fig: drawn.setdefault("fig", fig))
+    evaluate(_small_set(), plot=tmp_path / "g.png")
+    scores = drawn["fig"].axes[1]
+    lowest = min(bar.get_height() for bar in scores.patches)
+    assert lowest == 50.0
+    assert scores.get_ylim()[0] <= lowest - 5  # the bar stands 5 points or more above the axis
 
 
 def test_evaluate_says_why_a_diameter_error_is_partial_or_missing(tmp_path: Path):

@@ -97,7 +97,10 @@ CalOpt = Annotated[
 
 # -- helpers ---------------------------------------------------------------------------------
 def _one_source(port: str | None, csv: str | None, simulate: str | None) -> str:
-    given = [n for n, v in (("--port", port), ("--csv", csv), ("--simulate", simulate)) if v]
+    # An empty value is a source given badly (its reader says so), not one left out: --csv
+    # '' was "got none", as if no --csv had been typed.
+    sources = (("--port", port), ("--csv", csv), ("--simulate", simulate))
+    given = [n for n, v in sources if v is not None]
     if len(given) != 1:
         what = "none" if not given else " and ".join(given)
         raise HandctlError(
@@ -738,6 +741,11 @@ def grasp_cmd(
     length_m = parse_length(length, what="--length") if length is not None else None
     _check_positive(timeout, "--timeout", "seconds")
     kind = _one_source(port, csv, simulate)
+    if simulate is not None and not simulate.strip():
+        raise HandctlError(
+            f"--simulate {simulate!r} is empty; give a catalog id (S2) or a shape with its "
+            "diameter (sphere/70mm)"
+        )
     predictor = None
     if model is not None:
         from handctl.learn.predictor import Predictor

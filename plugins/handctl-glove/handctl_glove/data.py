@@ -446,6 +446,8 @@ def read_csv_text(path: str | Path) -> str:
     without its mark; the glove CSV tests hold this reader to all three.
     """
     label = f"glove CSV {str(path)!r}"
+    if not str(path).strip():  # Path('') is '.': it said "is a directory, not a CSV"
+        raise HandctlError(f"{label} is empty; give a glove .csv file")
     try:
         data = Path(path).read_bytes()
     except FileNotFoundError:

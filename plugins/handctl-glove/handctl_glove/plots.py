@@ -99,7 +99,9 @@ def write_evaluation_plot(
                  zorder=3, label="source's SVM")  # fmt: skip
     right.set_xticks(pos, [f"{s['name']}\n(n = {s['n']})" for s in result["sets"]])
     right.set_xlabel("test set (grasps)")
-    right.set_ylim(min(50.0, *(min(a) for a in series.values())), 101)
+    # 5 points under 50 % (or the lowest score): a score at the axis's floor, such as chance
+    # (50 %), had a bar of no height, which read as a score missing.
+    right.set_ylim(min(50.0, *(min(a) for a in series.values())) - 5.0, 101)
     right.set_ylabel("accuracy (%)")
     right.set_title("sphere vs cylinder, per test set")
     # Beside the panel: in it, it covered the third test set's bars.
