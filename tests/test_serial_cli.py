@@ -156,6 +156,14 @@ def test_lost_link_mid_grasp_is_one_line_exit_2_and_the_store_is_intact(tmp_path
         (["emulate", "--link", "hand", "--fault", "boom=1"], "unknown --fault 'boom'"),
         (["emulate", "--link", "hand", "--mirrored", "t3,X9"], "--mirrored 'X9': no such motor"),
         (["emulate", "--link", "hand", "--protocol", "can"], "unknown protocol 'can'"),
+        # Path('') is '.': "--link '.' exists and is not a link; remove it"
+        (["emulate", "--link", ""], "--link '' is empty; give a path for the link"),
+        # an empty --height hung the object at the default 2.5 in, an empty --mirrored
+        # mirrored nothing: both as if not given
+        (["emulate", "--link", "hand", "--object", "C22", "--height", "", "--duration", "0"],
+         "height '' is not a length"),
+        (["emulate", "--link", "hand", "--mirrored", " ", "--duration", "0"],
+         "--mirrored ' ' names no motor"),
         # NaN was a ValueError traceback from the ADC model; 100 V made every sensor rail
         (["emulate", "--link", "hand", "--zero-drift", "nan", "--duration", "0"],
          "--zero-drift nan: allowed -2.5..2.5 V"),

@@ -48,6 +48,11 @@ def _motor_list(text: str | None, profile: HandProfile) -> list[str]:
     stays as typed, for the emulator's one-line refusal."""
     names = {n.upper(): n for n in profile.motor_names}
     given = [m.strip() for m in (text or "").split(",") if m.strip()]
+    if text is not None and not given:
+        # An unset shell variable (--mirrored "$MIRRORED") mirrored nothing, without a word.
+        raise HandctlError(
+            f"--mirrored {text!r} names no motor; give motors such as T3,T4, or leave it out"
+        )
     return [names.get(m.upper(), m) for m in given]
 
 
@@ -120,6 +125,8 @@ def emulate(
     from handctl.hardware.serial.emulator import Emulator, parse_duration, parse_faults
 
     out = Output(json_out)
+    if not link.strip():  # Path('') is '.': it said "'.' exists and is not a link; remove it"
+        raise HandctlError(f"--link {link!r} is empty; give a path for the link (/tmp/hand)")
     profile = load_hand(hand)
     proto = protocol.strip().lower()
     faults = parse_faults(fault or [], profile)
@@ -148,7 +155,7 @@ def emulate(
         mesh=mesh,
         mass=mass,
         friction=friction,
-        height=height or DEFAULT_HEIGHT,
+        height=DEFAULT_HEIGHT if height is None else height,  # '' is a bad height
     )
     spec = height_in = None
     if request is not None:
