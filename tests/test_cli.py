@@ -283,6 +283,11 @@ def test_bad_input_gives_one_line_and_exit_2(workdir: Path, argv: list[str], nee
             "--snapshot-framing 'zoom' is not a framing; allowed: auto, fixed",
         ),
         (["grasp", "--object", "C22", "--snapshot-framing", "fixed"], "needs --snapshot"),
+        # the trace was written over the snapshot, and both were said to be written
+        (
+            ["grasp", "--object", "C22", "--snapshot", "out.png", "--trace", "./out.png"],
+            "--snapshot and --trace name one file 'out.png'; give each its own",
+        ),
         # an empty value is not taken as the default
         (
             ["grasp", "--object", "C22", "--snapshot", "snap.png", "--snapshot-framing", ""],

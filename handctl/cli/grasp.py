@@ -231,6 +231,15 @@ def grasp(
     if snapshot_framing is not None and snapshot is None:
         raise HandctlError(f"--snapshot-framing {snapshot_framing} needs --snapshot FILE.png")
     trace_path = None if trace is None else check_trace_path(trace)
+    if (
+        snapshot_path is not None
+        and trace_path is not None
+        and snapshot_path.resolve() == trace_path.resolve()
+    ):
+        # The trace was written over the snapshot, and both were said to be written.
+        raise HandctlError(
+            f"--snapshot and --trace name one file {str(snapshot_path)!r}; give each its own"
+        )
 
     spec = request.spec
     if spec.shape == "mesh" and spec.mesh_path is not None and (diameter is None or length is None):
