@@ -203,6 +203,14 @@ BAD_INPUTS = [
      "--db: only for --modality sessions; --auto prints the pattern and stores nothing"),
     (["teach", "--auto", "--object", "C22", "--periods", "5", "--option", "a=b"],
      "--option, --periods: only for --modality sessions"),
+    # the session's store was made before its --model was read: a bad model left it behind
+    (["teach", "--modality", "keyboard", "--object", "C22", "--db", "t.sqlite", "--model",
+      "missing.pt"], "model file 'missing.pt' does not exist"),
+    # ... and before the hand was opened: a hand that would not open left it behind too
+    (["teach", "--modality", "keyboard", "--object", "C22", "--db", "t.sqlite", "--backend",
+      "serial", "--port", "/nonexistent/tty"], "cannot open port '/nonexistent/tty'"),
+    (["teach", "--modality", "keyboard", "--object", "C22", "--db", "nodir/t.sqlite"],
+     "directory 'nodir' does not exist"),
     # only --pattern taught reads a store: a --db beside another source was ignored
     (["grasp", "--object", "C22", "--db", "g.sqlite"],
      "--db 'g.sqlite' is read only by --pattern taught (the nearest stored grasp); the default "

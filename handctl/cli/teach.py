@@ -325,8 +325,6 @@ def _teach_with_modality(
     request = optional_request(profile, **object_args, height=height)
     if request is None:
         _refuse_sizes_without_object(cli)
-    if db is not None:
-        _check_store(db)
 
     events: list[dict[str, Any]] = []
     held = cls.owns_terminal  # a full-screen modality: print its events after the session
@@ -342,6 +340,9 @@ def _teach_with_modality(
         if model is not None
         else None
     )
+    # After the model is read: a bad --model left a new, empty store behind.
+    if db is not None:
+        _check_store(db)
 
     hand_backend = open_backend(backend, profile, hand_options)
     ctx = ModalityContext(
@@ -468,10 +469,19 @@ def _predictor(model: str, profile: HandProfile, warn: Callable[[str], None]) ->
 
 
 def _check_store(db: str) -> None:
-    """Open (creating) the grasp store now, so a bad --db fails before the hand opens."""
-    from handctl.learn.store import GraspStore
+    """Check --db before the hand opens (opening a serial hand resets it): an existing store
+    is opened, so a file that is no store fails now; a new one is not made here but where the
+    session saves its first grasp, so a session that never starts (the hand would not open)
+    leaves no empty store behind, only its directory is checked."""
+    from pathlib import Path
 
-    GraspStore(db).close()
+    from handctl.learn.store import GraspStore
+    from handctl.outfiles import check_output_path
+
+    if not db.strip() or Path(db).exists():
+        GraspStore(db).close()  # '' and a folder or non-store are refused in its words
+    else:
+        check_output_path(db, None, what="--db")
 
 
 def _print_event(out: Output, event: dict[str, Any]) -> None:
