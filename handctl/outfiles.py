@@ -73,6 +73,9 @@ def check_output_path(path: str | Path, suffixes: Iterable[str] | None, *, what:
             f"{', '.join(allowed)}"
         )
     parent = path.parent
+    if parent.exists() and not parent.is_dir():
+        # "does not exist" was wrong: it does, as a file (a store, a model) named as a folder.
+        raise HandctlError(f"{what} {str(path)!r}: {str(parent)!r} is a file, not a directory")
     if not parent.is_dir():
         raise HandctlError(f"{what} {str(path)!r}: directory {str(parent)!r} does not exist")
     if not os.access(parent, os.W_OK):

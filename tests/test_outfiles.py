@@ -42,3 +42,15 @@ def test_an_oserror_outside_the_hardware_is_not_the_hand_lost() -> None:
     kept = pytest.raises(OSError, match="unrelated")
     with kept, backend_failures("sim", object(), "during the grasp"):  # type: ignore[arg-type]
         raise OSError("unrelated")
+
+
+def test_an_output_under_a_file_says_the_file_is_no_directory(tmp_path: Path) -> None:
+    """--trace g.sqlite/trace.png, the parent a file: it said "directory 'g.sqlite' does not
+    exist", though it does, as a file."""
+    from handctl.outfiles import check_output_path
+
+    (tmp_path / "g.sqlite").write_bytes(b"")
+    where = tmp_path / "g.sqlite" / "trace.png"
+    with pytest.raises(HandctlError) as refused:
+        check_output_path(where, (".png",), what="--trace")
+    assert str(refused.value) == f"--trace '{where}': '{where.parent}' is a file, not a directory"
