@@ -1181,7 +1181,7 @@ def load_profile_file(path: Path) -> HandProfile:
 
 
 def load_profile(name_or_path: str | Path) -> HandProfile:
-    """Load a built-in profile by name (``H2``) or any profile file by path."""
+    """Load a built-in profile by name (``H2``, in any case) or any profile file by path."""
     text = str(name_or_path)
     builtins = builtin_profiles()
     if not text.strip():
@@ -1195,6 +1195,11 @@ def load_profile(name_or_path: str | Path) -> HandProfile:
     path = Path(text)
     if path.suffix == ".toml" or path.exists() or "/" in text:
         return load_profile_file(path)
+    # In any case, as stores and networks match hand names (and --object takes ids): 'h2'
+    # was "unknown hand". A file of that name (above) is still read as the file.
+    folded = {name.lower(): name for name in builtins}
+    if text.strip().lower() in folded:
+        return load_profile_file(builtins[folded[text.strip().lower()]])
     raise ProfileError(
         f"unknown hand {text!r}; built-in profiles: {', '.join(builtins) or 'none'} "
         "(or give the path of a profile .toml)"

@@ -174,6 +174,16 @@ def test_unknown_name_lists_the_builtins() -> None:
     assert "unknown hand 'H9'" in str(info.value) and "H1, H2" in str(info.value)
 
 
+def test_a_built_in_name_is_taken_in_any_case(tmp_path: Path, monkeypatch) -> None:
+    """--hand h2 was "unknown hand 'h2'", though object ids, motors, controllers and plugin
+    names are taken in any case, and stores and networks match hand names in any case. A
+    file of that name in the working directory is still read as the file."""
+    assert load_profile("h2") == load_profile("H2") and load_profile("h1").name == "H1"
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "h2").write_text('extends = "H2"\nname = "lab-h2"\n')
+    assert load_profile("h2").name == "lab-h2"
+
+
 def test_load_profile_file_reports_unreadable_content(tmp_path: Path) -> None:
     path = tmp_path / "binary.toml"
     path.write_bytes(b"\xff\xfe\x00name")
