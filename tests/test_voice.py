@@ -826,6 +826,48 @@ def test_read_wav_skips_extra_chunks_and_reads_a_file_cut_short(tmp_path: Path) 
     assert np.array_equal(read_wav(cut), read_wav(plain)[: (1001 - 44) // 2])
 
 
+def _feed_fifo(path: Path, data: bytes, times: int = 1) -> None:
+    """Make ``path`` a named pipe and write ``data`` into it ``times`` times, one reader
+    each, from a thread (as ``<(sox ...)`` or ``arecord`` would feed it)."""
+    import threading
+
+    os.mkfifo(path)
+
+    def feed() -> None:
+        for _ in range(times):
+            with path.open("wb") as f:
+                f.write(data)
+
+    threading.Thread(target=feed, daemon=True).start()
+
+
+def test_a_wav_from_a_pipe_is_read_once(tmp_path: Path) -> None:
+    """`voice recognize <(sox ...)` said a valid WAV was "not a sound file (Format not
+    recognised)": read_wav took its first byte to see whether it was empty, then libsndfile
+    opened the pipe again; and `voice run --wav` read every file twice (checked, then
+    decoded), so from a pipe the second read waited for ever."""
+    x = (np.sin(np.arange(4000) / 5.0) * 3000).astype(np.int16)
+    plain = tmp_path / "plain.wav"
+    _write_wav(plain, x, 16000)
+    _feed_fifo(tmp_path / "pipe.wav", plain.read_bytes())
+    import threading
+
+    got: list[np.ndarray] = []  # a reader that opens the pipe twice waits for ever: a thread
+    reader = threading.Thread(target=lambda: got.append(read_wav(tmp_path / "pipe.wav")))
+    reader.daemon = True
+    reader.start()
+    reader.join(timeout=30)
+    assert got and np.array_equal(got[0], read_wav(plain))
+    _feed_fifo(tmp_path / "run.wav", plain.read_bytes())
+    done = subprocess.run(
+        [*_handctl(), "voice", "run", "--wav", "run.wav", "--json"],
+        capture_output=True, text=True, cwd=tmp_path, timeout=120,
+        env={**os.environ, "HANDCTL_DATA_DIR": str(tmp_path / "data")},
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert [c["input"] for c in json.loads(done.stdout)["commands"]] == ["run.wav"]
+
+
 def test_read_wav_takes_a_file_whose_name_is_not_utf8(tmp_path: Path) -> None:
     """A name in another encoding (Latin-1 "\xe9", from an old archive or a Windows share)
     was refused as "not a sound file ('utf-8' codec can't encode character ...)"."""

@@ -256,15 +256,16 @@ def run(
     ids = _catalog_ids()
     if wav or mic:
         _warn_unspeakable(out, ids)
-    sizes: list[int] = []
+    audio: list[Any] = []
     if wav:
         from handctl_voice.recognizer import read_wav
 
         for f in wav:
-            # a bad file fails in one line before the hand is opened
+            # A bad file fails in one line before the hand is opened. What is read is what is
+            # decoded: read again at its turn, a file from a pipe (`<(sox ...)`) was gone.
             samples = read_wav(f)
             _warn_if_long(out, f, samples)
-            sizes.append(len(samples))
+            audio.append(samples)
         source = None  # made with the progress bar it moves, below
     elif mic:
         source = _mic_source(ids, threshold, mllr, denoise)
@@ -295,11 +296,11 @@ def run(
     hand_io = open_backend(backend_name, profile, options)
     # WAV files are decoded (a second or so each) as the session reaches them: a bar on
     # stderr shows how far it is (none with --json, for typed lines or a microphone).
-    bar = out.progress(f"decoding {len(sizes)} WAV files") if wav else contextlib.nullcontext(None)
+    bar = out.progress(f"decoding {len(audio)} WAV files") if wav else contextlib.nullcontext(None)
     try:
         with bar as progress:
             if wav:
-                source = _wav_source(wav, sizes, ids, threshold, mllr, denoise, progress)
+                source = _wav_source(wav, audio, ids, threshold, mllr, denoise, progress)
             events: list[dict[str, Any]] = []
 
             def emit(kind: str, data: Any) -> None:
@@ -422,28 +423,29 @@ def _text_source(lines: Any, ids: list[str]) -> Any:
 
 def _wav_source(
     files: list[Path],
-    sizes: list[int],
+    audio: list[Any],
     ids: list[str],
     threshold: float | None,
     mllr: Path | None,
     denoise: bool,
     progress: Callable[[float], None] | None = None,
 ) -> Any:
-    """The session's source of what was heard in ``files`` (``sizes``: their lengths in
-    samples), moving ``progress`` (0..1) by the audio decoded, as ``voice recognize``."""
+    """The session's source of what was heard in ``files`` (``audio``: their samples as
+    :func:`~handctl_voice.recognizer.read_wav` gives them), moving ``progress`` (0..1) by
+    the audio decoded, as ``voice recognize``."""
     from handctl_voice import Heard
     from handctl_voice.worker import RecognizerProcess
 
-    total = float(sum(sizes)) or 1.0
+    total = float(sum(len(a) for a in audio)) or 1.0
 
     def gen() -> Iterator[Heard]:
         # Decoded in a child process: in this one, each decode would hold the GIL long
         # enough to stall the control loop (handctl_voice.worker).
         with RecognizerProcess(ids, threshold=threshold, mllr=mllr, denoise=denoise) as rec:
             done = 0
-            for f, size in zip(files, sizes, strict=True):
-                r = rec.recognize_file(f)
-                done += size
+            for f, samples in zip(files, audio, strict=True):
+                r = rec.recognize(samples)
+                done += len(samples)
                 if progress is not None:
                     progress(done / total)
                 yield Heard(str(f), r.command, r.text, r.confidence, r.candidate)

@@ -21,8 +21,8 @@ benchmark's test voices do not include (see docs/voice.md); ``threshold=`` overr
 
 from __future__ import annotations
 
+import io
 import math
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -229,25 +229,25 @@ def read_wav(path: str | Path) -> np.ndarray:
     if p.is_dir():
         raise AudioError(f"WAV file {str(p)!r} is a directory, not a file")
     try:
-        with p.open("rb") as f:
-            empty = not f.read(1)
+        # Read once, then parsed from memory: a pipe (`<(sox ...)`, a FIFO) can be read only
+        # once, and opening the file again for libsndfile found it empty ("not a sound
+        # file"). Opened by Python, a name in another encoding than UTF-8 ("caf\xe9.wav" in
+        # Latin-1) is read too, which soundfile, encoding a name as strict UTF-8, refused.
+        raw = p.read_bytes()
     except OSError as exc:
         raise AudioError(f"WAV file {str(p)!r} cannot be read: {exc.strerror}") from None
 
     def unusable(why: str) -> AudioError:
         return AudioError(f"WAV file {str(p)!r} is not a sound file ({why}); {WAV_ALLOWED}")
 
-    if empty:
+    if not raw:
         raise unusable("it is empty")
-    # The name as the file system holds it: soundfile encodes a str as strict UTF-8, so a
-    # name in another encoding ("caf\xe9.wav" in Latin-1) was "not a sound file".
-    name: str | bytes = str(p) if os.name == "nt" else os.fsencode(p)
     try:
-        info = sf.info(name)
+        info = sf.info(io.BytesIO(raw))
         # A corrupt rate would be resampled as given: 3 Hz makes 100 kB of audio gigabytes.
         if not MIN_RATE_HZ <= info.samplerate <= MAX_RATE_HZ:
             raise unusable(f"its header says {info.samplerate} Hz")
-        data, rate_hz = sf.read(name, dtype="float64", always_2d=True)
+        data, rate_hz = sf.read(io.BytesIO(raw), dtype="float64", always_2d=True)
     except sf.LibsndfileError as exc:
         raise unusable(" ".join(str(exc.error_string).split()).rstrip(".")) from None
     except (RuntimeError, ValueError) as exc:  # soundfile's own checks of odd headers
