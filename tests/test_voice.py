@@ -1245,6 +1245,18 @@ def test_mllr_given_as_the_folder_adapt_wrote_into_names_the_file_in_it(tmp_path
         read_mllr(tmp_path / "adapt")
 
 
+def test_mllr_file_whose_name_is_not_utf8_is_read(tmp_path: Path) -> None:
+    """pocketsphinx takes the transform's name as UTF-8: a Latin-1 name ended `voice
+    recognize --mllr` with "UnicodeEncodeError". Its content is what is judged now (this one
+    is cut short, so it cannot be used: one line)."""
+    from handctl_voice.recognizer import MllrError
+
+    bad = tmp_path / os.fsdecode(b"m\xe9.mllr")
+    bad.write_text("1\n3\n13\n1 2 3\n")
+    with pytest.raises(MllrError, match="cannot be used with pocketsphinx's en-us model"):
+        Recognizer(IDS, mllr=bad)
+
+
 def test_missing_cmu_tools_are_named(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     from handctl_voice import adapt as A
 

@@ -334,11 +334,25 @@ class Recognizer:
         # with another transform saved under the same name.
         self._mllr_digest = ""
         extra: dict[str, Any] = {}
+        copy: Path | None = None
         if self.mllr is not None:
             import hashlib
 
-            self._mllr_digest = hashlib.sha1(read_mllr(self.mllr)).hexdigest()
+            data = read_mllr(self.mllr)
+            self._mllr_digest = hashlib.sha1(data).hexdigest()
             extra["mllr"] = str(self.mllr)
+            try:
+                str(self.mllr).encode()
+            except UnicodeEncodeError:
+                # pocketsphinx takes file names as UTF-8 and raised on a name in another
+                # encoding (Latin-1 "m\xe9.mllr"): it loads the same bytes from a copy.
+                import tempfile
+
+                fd, name = tempfile.mkstemp(prefix="handctl-mllr-")
+                with open(fd, "wb") as f:
+                    f.write(data)
+                copy = Path(name)
+                extra["mllr"] = name
         try:
             self.decoder: Decoder = Decoder(
                 hmm=str(model_dir()),
@@ -368,6 +382,9 @@ class Recognizer:
                 f"MLLR file {str(self.mllr)!r} cannot be used with pocketsphinx's en-us "
                 "model (not a transform of its features; make one with `handctl voice adapt`)"
             ) from None
+        finally:
+            if copy is not None:
+                copy.unlink(missing_ok=True)  # read by the decoder as it loaded
         missing = [
             w for w in sorted(grammar_words(self.object_ids)) if self.decoder.lookup_word(w) is None
         ]
