@@ -19,8 +19,10 @@ speech against :func:`jsgf`.
 from __future__ import annotations
 
 import re
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 MOVE_ANGLES_DEG = {"close": 120.0, "half": 60.0, "open": 0.0}
 """Servo degrees of "<word> hand" (the source's values); "open hand" sends each motor to its
@@ -132,9 +134,15 @@ def _said_as(object_id: str) -> tuple[str, int] | None:
 def speakable_ids(object_ids: Iterable[str]) -> list[str]:
     """The ids a grammar can cover, in the order given: letters + a number up to 59, said
     unlike any other id (of "S7" and "S07", both "s seven", neither)."""
-    ids = list(object_ids)
-    said = [_said_as(i) for i in ids]
-    return [i for i, k in zip(ids, said, strict=True) if k is not None and said.count(k) == 1]
+    return list(_speakable(tuple(object_ids)))
+
+
+@lru_cache(maxsize=8)
+def _speakable(ids: tuple[str, ...]) -> tuple[str, ...]:
+    # Cached: every spoken grasp parsed looks its id up among these (the benchmark parses
+    # tens of thousands of decodes against the same catalog).
+    said = Counter(_said_as(i) for i in ids)
+    return tuple(i for i in ids if (k := _said_as(i)) is not None and said[k] == 1)
 
 
 def unspeakable_ids(object_ids: Iterable[str]) -> list[str]:
