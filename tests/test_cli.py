@@ -177,6 +177,8 @@ BAD_INPUTS = [
     (["grasp", "--object", "C22", "--mass", "3lb"], "'3lb'"),
     (["grasp", "--object", "C22", "--friction", "-0.5"], "'-0.5'"),
     (["grasp", "--object", "C22", "--hold", "-1"], "--hold -1"),
+    # no upper bound: a held object's hold test ran for as long as asked (a million seconds)
+    (["grasp", "--object", "C22", "--hold", "1e6"], "--hold 1e+06 s: allowed 0 to 60 s"),
     (["grasp", "--object", "C22", "--hold", "0", "--shake"],
      "--shake is part of the hold test; give --hold above 0 s with it"),
     # numpy refuses negative seeds: refused up front, before a store or file is opened

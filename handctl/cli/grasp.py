@@ -49,6 +49,10 @@ if TYPE_CHECKING:
     from handctl.profile import HandProfile
 
 
+MAX_HOLD_S = 60.0
+"""Longest hold test (s) ``--hold`` takes: as a batch plan's ``hold_s`` (docs/batch.md)."""
+
+
 def grasp(
     hand: Annotated[
         str | None,
@@ -108,7 +112,7 @@ def grasp(
     seed: SeedOpt = 0,
     hold: Annotated[
         float,
-        typer.Option(help="Hold test after release (s); 0: none (the grasp is not scored)."),
+        typer.Option(help="Hold test after release (s), 0..60; 0: none (the grasp is not scored)."),
     ] = 2.0,
     shake: Annotated[
         bool, typer.Option("--shake", help="Also shake: gravity from several directions.")
@@ -218,6 +222,10 @@ def grasp(
         source = f"taught #{record.id} ({record.object_id} at {record.height_in:g} in)"
     if not math.isfinite(hold) or hold < 0:
         raise HandctlError(f"--hold {hold:g} must be a duration of 0 s or more")
+    if hold > MAX_HOLD_S:
+        # The hold test runs as long as asked while the object stays: --hold 1e6 (or a
+        # duration typed in ms) simulated for days without a word.
+        raise HandctlError(f"--hold {hold:g} s: allowed 0 to {MAX_HOLD_S:g} s")
     if shake and hold == 0:
         # The shake is part of the hold test: with none, --shake did nothing, without a word.
         raise HandctlError("--shake is part of the hold test; give --hold above 0 s with it")
