@@ -434,6 +434,11 @@ def test_cli_generate_list_show_export_import_delete(tmp_path: Path, h2) -> None
     [
         (("--heights", "1,x"), "--heights entry 'x' is not a height"),
         (("--jitter-deg", "-0.5"), "--jitter-deg -0.5 must be"),
+        # past a batch plan's 30: every active motor thrown to a random limit, stored as taught
+        (
+            ("--jitter-deg", "1000"),
+            "--jitter-deg 1000.0 must be a standard deviation in degrees, 0 to 30",
+        ),
         (("--workers", "0"), "--workers 0 must be 1 or more"),
         (("--hand", "H7"), "unknown hand 'H7'"),
         (("--objects", "missing.csv"), "objects file missing.csv does not exist"),

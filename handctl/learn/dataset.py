@@ -285,12 +285,18 @@ def resolve_objects(text: str) -> list[ObjectSpec]:
     return specs
 
 
+MAX_JITTER_DEG = 30.0
+"""Largest operator jitter (servo degrees, sd), as a batch plan's ``jitter_deg``: beyond it
+every jittered motor lands at one of its limits, no operator's variation."""
+
+
 def check_jitter(jitter_deg: float) -> float:
-    """The operator jitter (servo degrees, standard deviation): finite and not negative."""
+    """The operator jitter (servo degrees, standard deviation): 0..MAX_JITTER_DEG."""
     value = float(jitter_deg)
-    if not math.isfinite(value) or value < 0:
+    if not math.isfinite(value) or not 0 <= value <= MAX_JITTER_DEG:
         raise HandctlError(
-            f"--jitter-deg {jitter_deg!r} must be a standard deviation in degrees, 0 or more"
+            f"--jitter-deg {jitter_deg!r} must be a standard deviation in degrees, 0 to "
+            f"{MAX_JITTER_DEG:g}"
         )
     return value
 
