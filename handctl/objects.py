@@ -43,6 +43,10 @@ MAX_MASS_KG = 20.0
 ``mass_kg``. A bare --mass 80 is 80 kg (an 80 g ball typed without its unit), which the hand
 simply dropped; a plan refused it while the command line hung it."""
 
+MAX_FRICTION = 5.0
+"""Largest friction coefficient anything takes, as a plan's ``friction``: --friction 1e9 (or
+80, a percentage) went into the simulation as given."""
+
 MAX_SIZE_M = 1.0
 """Largest object extent (m). The source's longest object is 9.5 in; past a metre a size is a
 typo or a unit slip (a bare 120 is 120 in; an OBJ drawn in mm reads 1000 times too large),
@@ -348,7 +352,7 @@ def parse_mass(text: str | float | int) -> float:
 
 
 def parse_friction(value: float | str) -> float:
-    """A Coulomb friction coefficient: positive and finite (typically 0.3 to 1.5)."""
+    """A Coulomb friction coefficient: 0 < mu <= MAX_FRICTION (typically 0.3 to 1.5)."""
     try:
         mu = float(value)
     except (TypeError, ValueError):
@@ -357,6 +361,11 @@ def parse_friction(value: float | str) -> float:
         hint = decimal_comma_hint(value) if isinstance(value, str) else ""
         raise ObjectSpecError(
             f"friction {value!r} must be a positive coefficient, typically 0.3 to 1.5{hint}"
+        )
+    if mu > MAX_FRICTION:
+        raise ObjectSpecError(
+            f"friction {value!r} must be a positive coefficient up to {MAX_FRICTION:g}, "
+            "typically 0.3 to 1.5"
         )
     return mu
 

@@ -148,6 +148,18 @@ def test_a_mass_heavier_than_a_plan_takes_is_refused_on_the_command_line_too() -
     ]
 
 
+def test_a_friction_above_what_a_plan_takes_is_refused_on_the_command_line_too() -> None:
+    """A plan refuses a friction coefficient over 5; --friction 1e9 (or 80, a percentage)
+    was taken by grasp, teach and emulate."""
+    for text in ("1e9", "80", 5.01):
+        with pytest.raises(ObjectSpecError) as info:
+            parse_friction(text)
+        assert str(info.value) == (
+            f"friction {text!r} must be a positive coefficient up to 5, typically 0.3 to 1.5"
+        )
+    assert parse_friction("5") == 5.0 and parse_friction(0.6) == 0.6
+
+
 def test_masses_heights_and_typed_units() -> None:
     assert parse_mass("80g") == pytest.approx(0.08)
     assert parse_mass("0.08kg") == pytest.approx(0.08)
