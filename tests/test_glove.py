@@ -550,6 +550,26 @@ def test_an_empty_glove_csv_name_is_said_to_be_empty(tmp_path: Path, argv: tuple
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        # Path('') is '.': "--link '.' exists and is not a link; choose a new path"
+        (("emulate", "--link", ""), "--link '' is empty; give a path for the link"),
+        # --csv '' emulated the simulated wearer instead, without a word
+        (("emulate", "--link", "gl", "--csv", ""), "glove CSV '' is empty"),
+        # --calibration '' recorded uncalibrated readings, without a word
+        (
+            ("record", "--simulate", "S2", "--object", "S2", "--calibration", "", "--out", "r.csv"),
+            "calibration file '' is empty",
+        ),
+    ],
+)
+def test_glove_emulate_and_record_refuse_an_empty_value(tmp_path: Path, args, message: str):
+    extra = ("--duration", "0.1") if args[0] == "emulate" else ()
+    one_line_error(run("glove", *args, *extra, cwd=tmp_path), message)
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_glove_grasp_simulate_empty_is_named_not_taken_as_no_source(tmp_path: Path):
     one_line_error(run("glove", "grasp", "--simulate", "", cwd=tmp_path), "--simulate '' is empty")
 

@@ -310,10 +310,13 @@ def emulate_cmd(
     from handctl_glove.emulator import GloveEmulator
     from handctl_glove.sources import CsvGloveSource, SimulatedGlove
 
+    if not link.strip():  # Path('') is '.': "'.' exists and is not a link"
+        raise HandctlError(f"--link {link!r} is empty; give a path for the link (/tmp/glove0)")
     if duration is not None:
         _check_positive(duration, "--duration", "seconds")
+    # None only means no CSV: --csv '' emulated the simulated wearer instead, without a word.
     source: GloveSource = (
-        CsvGloveSource(csv) if csv else SimulatedGlove(simulate, seed=seed, loop=loop)
+        CsvGloveSource(csv) if csv is not None else SimulatedGlove(simulate, seed=seed, loop=loop)
     )
     emu = GloveEmulator(link, source, rate_hz=rate, bad_fraction=bad_frames, seed=seed)
     out = Output(False)
@@ -530,7 +533,8 @@ def record_cmd(
         from handctl.units import parse_length
 
         l_mm = parse_length(length, what="--length") * 1e3
-    cal = GloveCalibration.load(calibration) if calibration else None
+    # None only means no calibration: --calibration '' recorded uncalibrated, without a word.
+    cal = GloveCalibration.load(calibration) if calibration is not None else None
     existing = None
     if append and path.exists():
         from handctl_glove.data import COLUMNS, csv_layout

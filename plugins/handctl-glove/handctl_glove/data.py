@@ -129,6 +129,8 @@ class GloveCalibration:
         from handctl.outfiles import read_user_text
 
         label = f"calibration file {str(path)!r}"
+        if not str(path).strip():  # Path('') is '.': "is a directory"
+            raise HandctlError(f"{label} is empty; give the file `handctl glove calibrate` wrote")
         text = read_user_text(
             Path(path), file_label=label, dir_label=label, expected="a calibration file"
         )
