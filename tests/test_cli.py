@@ -324,6 +324,39 @@ def test_a_long_note_stays_one_line_when_stderr_is_captured(tmp_path: Path) -> N
     assert proc.stderr == f"no grasp store at {db} yet\n"
 
 
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["objects", "list", "--json"],
+        ["objects", "list"],
+        ["profile", "list"],  # a small result: it failed only when Python flushed at exit
+        ["profile", "urdf", "H2"],
+        ["dataset", "export", "--csv", "-", "--db", "g.sqlite"],
+    ],
+)
+def test_a_result_standard_output_cannot_take_is_one_line(tmp_path: Path, argv: list[str]) -> None:
+    """`handctl objects list > result.json` on a full disk (here /dev/full) ended in an
+    OSError traceback from the write, or with a small result "Exception ignored" and exit
+    status 120 when Python flushed standard output at exit."""
+    from handctl.learn.store import GraspStore
+
+    GraspStore(tmp_path / "g.sqlite").close()
+    with open("/dev/full", "w") as full:  # Linux's device whose every write is ENOSPC
+        proc = subprocess.run(
+            [sys.executable, "-m", "handctl", *argv],
+            stdout=full,
+            stderr=subprocess.PIPE,
+            text=True,
+            cwd=tmp_path,
+            env={k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"},
+            timeout=120,
+        )
+    assert (proc.returncode, proc.stderr) == (
+        2,
+        "handctl: error: cannot write the result to standard output: No space left on device\n",
+    ), proc.stderr
+
+
 def test_json_mode_errors_keep_stdout_empty(tmp_path: Path) -> None:
     proc = run("grasp", "--object", "C99", "--json", cwd=tmp_path)
     assert proc.returncode == 2 and proc.stdout == ""

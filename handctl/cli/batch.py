@@ -236,6 +236,9 @@ def export(
     with ResultStore(results, readonly=True) as store:
         text = store.export_csv()
     if target is None:
-        typer.echo(text, nl=False)
+        from handctl.cli.output import writing_stdout
+
+        with writing_stdout():
+            typer.echo(text, nl=False)
     else:
         write_text_atomic(target, text)

@@ -194,7 +194,12 @@ def export(
     _check_filters(hand, object_id)
     if csv_path != "-":  # checked before the store is opened: a typo costs nothing
         check_output_path(csv_path, (".csv",), what="--csv")
-    with _open(db) as store:
+    import contextlib
+
+    from handctl.cli.output import writing_stdout
+
+    to_stdout = writing_stdout() if csv_path == "-" else contextlib.nullcontext()
+    with _open(db) as store, to_stdout:
         n = store.export_csv(csv_path, hand=hand, object_id=object_id)
     if csv_path != "-":
         out.note(f"exported {n} grasps to {csv_path}")

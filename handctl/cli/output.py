@@ -18,6 +18,8 @@ from typing import Any
 
 from rich.console import Console
 
+from handctl.errors import HandctlError
+
 Render = Callable[[Console], None]
 ProgressCallback = Callable[[float], None]
 
@@ -38,6 +40,34 @@ def dumps(data: Any) -> str:
     return json.dumps(_clean(data), indent=2, ensure_ascii=False, allow_nan=False)
 
 
+@contextlib.contextmanager
+def writing_stdout() -> Iterator[None]:
+    """Within: what is written to standard output, flushed at the end. A standard output
+    that refuses it (``> result.json`` on a full disk) is one HandctlError instead of an
+    OSError traceback; a small result left in the buffer failed only at exit, as "Exception
+    ignored" and exit status 120. A reader that went away (``| head``) is left to Python."""
+    try:
+        yield
+        sys.stdout.flush()
+    except BrokenPipeError:
+        raise
+    except OSError as exc:
+        _drop_stdout()
+        raise HandctlError(
+            f"cannot write the result to standard output: {exc.strerror or exc}"
+        ) from exc
+
+
+def _drop_stdout() -> None:
+    """Point standard output at the null device, so that what is still buffered for the
+    output that failed does not fail again (and print a second report) when Python flushes
+    it at exit."""
+    with contextlib.suppress(OSError, ValueError):
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, sys.stdout.fileno())
+        os.close(null)
+
+
 class Output:
     """Human (rich) or machine (``--json``) output for one command invocation."""
 
@@ -54,12 +84,16 @@ class Output:
             self.err.soft_wrap = True
 
     def result(self, data: dict[str, Any] | list[Any], render: Render) -> None:
-        """Print the command's result: ``data`` as JSON, or ``render(console)`` for people."""
-        if self.json_mode:
-            sys.stdout.write(dumps(data) + "\n")
-            sys.stdout.flush()
-        else:
-            render(self.console)
+        """Print the command's result: ``data`` as JSON, or ``render(console)`` for people.
+
+        A standard output that refuses it (``> result.json`` on a full disk) is one
+        HandctlError; a reader that went away (``| head``) is left to Python's own handling.
+        """
+        with writing_stdout():
+            if self.json_mode:
+                sys.stdout.write(dumps(data) + "\n")
+            else:
+                render(self.console)
 
     def note(self, message: str) -> None:
         """A message for the person at the terminal (stderr; markup allowed)."""

@@ -219,7 +219,10 @@ def urdf(
     text = build_urdf(profile, export=True)
     text = text if text.endswith("\n") else text + "\n"
     if output is None and not json_out:
-        sys.stdout.write(text)
+        from handctl.cli.output import writing_stdout
+
+        with writing_stdout():
+            sys.stdout.write(text)
         return
     if output is not None:
         write_text_atomic(output, text)
