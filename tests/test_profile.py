@@ -619,6 +619,11 @@ def test_profile_urdf_json_of_an_external_urdf_that_is_not_xml_is_one_line(
     r = run("profile", "urdf", str(path), "--json")
     assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
     assert r.stderr.count("\n") == 1 and "hand.urdf" in r.stderr and "not well-formed" in r.stderr
+    # With --output too: the file was written, then the error said the URDF was no XML.
+    out = tmp_path / "out.urdf"
+    r = run("profile", "urdf", str(path), "--json", "--output", str(out))
+    assert r.returncode == 2 and "not well-formed" in r.stderr, r.stderr
+    assert not out.exists()
 
 
 def test_a_direct_drive_whose_servo_range_passes_its_joint_limits_is_refused(

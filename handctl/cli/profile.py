@@ -224,20 +224,23 @@ def urdf(
         with writing_stdout():
             sys.stdout.write(text)
         return
+    root = None
+    if json_out:
+        # Read before --output is written: the file was written, then refused as no XML.
+        try:
+            root = ET.fromstring(text)
+        except ET.ParseError as exc:
+            # Only a profile's own [urdf] file can be malformed: handctl writes well-formed XML.
+            from handctl.errors import ProfileError
+            from handctl.hardware.sim.urdf import urdf_path
+
+            where = urdf_path(profile) if profile.urdf is not None else f"URDF of {profile.name}"
+            raise ProfileError(f"{where}: not well-formed XML: {exc}") from None
     if output is not None:
         write_text_atomic(output, text)
-    if not json_out:
+    if root is None:
         Output(False).note(escape(f"wrote {output} (URDF of {profile.name})"))
         return
-    try:
-        root = ET.fromstring(text)
-    except ET.ParseError as exc:
-        # Only a profile's own [urdf] file can be malformed: handctl writes well-formed XML.
-        from handctl.errors import ProfileError
-        from handctl.hardware.sim.urdf import urdf_path
-
-        where = urdf_path(profile) if profile.urdf is not None else f"URDF of {profile.name}"
-        raise ProfileError(f"{where}: not well-formed XML: {exc}") from None
     data = {
         "hand": profile.name,
         "output": output,
