@@ -10,6 +10,8 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from tests.forkrun import run_handctl
+
 
 def _env(cwd: Path | None, env: dict[str, str] | None) -> dict[str, str]:
     full_env = {k: v for k, v in os.environ.items() if k != "HANDCTL_DEBUG"}
@@ -22,19 +24,13 @@ def _env(cwd: Path | None, env: dict[str, str] | None) -> dict[str, str]:
 def run(
     *args: str, cwd: Path | None = None, env: dict[str, str] | None = None
 ) -> subprocess.CompletedProcess[str]:
-    """``python -m handctl ARGS`` in a fresh interpreter, output captured as text.
+    """``python -m handctl ARGS`` in a process of its own, output captured as text (a fork
+    of a warm interpreter, see :mod:`tests.forkrun`).
 
     HANDCTL_DEBUG is cleared (errors must be one line), and with a ``cwd`` the default grasp
     store lives under it, never in the user's own data directory.
     """
-    return subprocess.run(
-        [sys.executable, "-m", "handctl", *args],
-        capture_output=True,
-        text=True,
-        cwd=cwd,
-        env=_env(cwd, env),
-        timeout=300,
-    )
+    return run_handctl(list(args), cwd=cwd, env=_env(cwd, env), timeout=300)
 
 
 def start(
