@@ -70,7 +70,9 @@ class GraspRequest:
     """Run a whole grasp: ``object`` (catalog id or an ObjectSpec) at ``height_in`` inches.
 
     ``angles`` None asks the context's predictor (see :attr:`ModalityContext.predict`);
-    ``controller`` is "event" (two-stage) or "open-loop".
+    ``controller`` is "event" (two-stage) or "open-loop". ``active`` names the motors
+    expected to touch (``()``: none); None takes those whose target lies past open by the
+    plan's margin (a predictor's own choice when ``angles`` is None).
     """
 
     object: str | ObjectSpec
@@ -631,7 +633,7 @@ def _grasp(
 
     obj = _object(action.object)
     angles, active = (
-        (dict(action.angles), list(action.active) if action.active else None)
+        (dict(action.angles), None if action.active is None else list(action.active))
         if action.angles is not None
         else (None, None)
     )

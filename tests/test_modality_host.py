@@ -436,3 +436,22 @@ def test_an_interrupt_that_raises_ends_the_session_naming_the_modality():
     failed = r"modality 'script'.* failed: .*microphone unplugged"
     with FakeHand(profile) as hand, pytest.raises(HandctlError, match=failed):
         run_modality(Interrupting(1, {"I": 40.0}, fail=True), _ctx(None, profile, hand, []))
+
+
+def test_a_grasp_request_naming_no_active_finger_is_not_given_the_default_ones():
+    """``active=()`` (the plugin expects no finger to touch) was taken as None, the default
+    chosen by each target's margin past open, so the torque stage closed those fingers."""
+    profile = load_profile("H1")
+    angles = {m.name: m.rest_deg + 40.0 for m in profile.motors}
+    results = {}
+    for active in (None, (), ("I",)):
+        with FakeHand(profile) as hand:
+            report = run_modality(
+                Script([[GraspRequest("C22", 2.5, angles=angles, active=active)]]),
+                _ctx(None, profile, hand, []),
+                max_periods=50,
+            )
+        results[active] = sorted(report.grasps[0].plan.active)
+    assert results[None] == sorted(profile.motor_names)  # every target is past the margin
+    assert results[()] == []
+    assert results[("I",)] == ["I"]
