@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import os
 import sqlite3
+import stat
 import tempfile
 import time
 from collections.abc import Iterable, Iterator
@@ -90,6 +91,11 @@ def atomic_write(path: str | Path) -> Iterator[Path]:
     On any error the temporary file is removed and ``path`` is left as it was. A write the
     system refuses (disk full, the folder made read-only meanwhile) is one HandctlError
     naming the file: it is the machine, not the hand or a bug.
+
+    A file that is replaced keeps its permission bits (a user's 0600 file stays private); a
+    new one gets those a plain open() gives under the umask. The new content is fsynced
+    before the rename and the folder after it, so a power cut leaves the old file or the
+    new one under ``path``, never an empty one.
     """
     path = Path(path)
     try:
@@ -100,10 +106,14 @@ def atomic_write(path: str | Path) -> Iterator[Path]:
     tmp = Path(tmp_name)
     try:
         yield tmp
-        # mkstemp makes the file 0600; give it the permissions a plain open() would have.
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
+        os.chmod(tmp, _mode_for(path))
+        # Without this the rename can reach the disk before the data does (ext4, xfs).
+        # Opened by name: the caller may have written through a file object of its own.
+        fd = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
         os.replace(tmp, path)
     except OSError as exc:
         tmp.unlink(missing_ok=True)
@@ -111,6 +121,36 @@ def atomic_write(path: str | Path) -> Iterator[Path]:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+    _fsync_dir(path.parent)
+
+
+def _mode_for(path: Path) -> int:
+    """Permission bits for the file that will replace ``path``: the existing file's, or, for
+    a new file, what a plain open() gives (mkstemp's own 0600 would hide it from others)."""
+    try:
+        return stat.S_IMODE(os.stat(path).st_mode)
+    except FileNotFoundError:
+        umask = os.umask(0)
+        os.umask(umask)
+        return 0o666 & ~umask
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename in ``folder`` durable, where the system lets a directory be fsynced.
+
+    Best effort: some systems and file systems refuse to open or fsync a directory, and the
+    file is already in place by then, so a refusal is no reason to fail the write.
+    """
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def write_text_atomic(path: str | Path, text: str) -> None:

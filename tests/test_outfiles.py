@@ -54,3 +54,50 @@ def test_an_output_under_a_file_says_the_file_is_no_directory(tmp_path: Path) ->
     with pytest.raises(HandctlError) as refused:
         check_output_path(where, (".png",), what="--trace")
     assert str(refused.value) == f"--trace '{where}': '{where.parent}' is a file, not a directory"
+
+
+def test_replacing_a_file_keeps_its_permissions(tmp_path: Path) -> None:
+    """Replacing a user's 0600 file gave it the umask's 0644: anyone could read what the
+    user had made private. An existing file keeps its mode; a new one gets a plain open()'s."""
+    import os
+
+    kept, new = tmp_path / "private.csv", tmp_path / "new.csv"
+    kept.write_text("old")
+    kept.chmod(0o600)
+    umask = os.umask(0o022)
+    try:
+        for out in (kept, new):
+            with atomic_write(out) as tmp:
+                tmp.write_text("new")
+    finally:
+        os.umask(umask)
+    assert kept.read_text() == "new"
+    assert kept.stat().st_mode & 0o777 == 0o600
+    assert new.stat().st_mode & 0o777 == 0o644
+
+
+def test_the_file_is_on_disk_before_it_takes_the_name(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Nothing was fsynced before the rename, so a power cut could leave an empty file
+    under the final name: the temporary file is synced before os.replace, its folder after."""
+    import os
+    import stat
+
+    events: list[str] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd: int) -> None:
+        events.append("fsync dir" if stat.S_ISDIR(os.fstat(fd).st_mode) else "fsync file")
+        real_fsync(fd)
+
+    def replace(src: str | Path, dst: str | Path) -> None:
+        events.append("replace")
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    monkeypatch.setattr(os, "replace", replace)
+    with atomic_write(tmp_path / "x.csv") as tmp:
+        tmp.write_text("rows")
+    assert events == ["fsync file", "replace", "fsync dir"]
+    assert (tmp_path / "x.csv").read_text() == "rows"
