@@ -348,6 +348,11 @@ def test_objects_csv_reads_sizes_roles_and_masses(tmp_path: Path) -> None:
             "id,shape,length_in,diameter_in,mass_kg\nA,cylinder,3,2,heavy\n",
             r"row 2, column mass_kg: 'heavy'",
         ),
+        (
+            # --mass and batch plans refuse over MAX_MASS_KG; the CSV took any mass.
+            "id,shape,length_in,diameter_in,mass_kg\nA,cylinder,3,2,80\n",
+            r"row 2, column mass_kg: '80' is 80 kg; allowed: 0 < kg <= 20$",
+        ),
         ("id,shape,length_in,diameter_in\nA,box,1,1\na,box,1,1\n", r"row 3, column id: .*again"),
         ("id,shape,length_in,diameter_in\nA,box,1\n", r"row 2: 3 cells, the header has 4"),
         ("id,shape,length_in,diameter_in\n", "no objects"),

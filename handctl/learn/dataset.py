@@ -31,7 +31,14 @@ from typing import TYPE_CHECKING, Any
 
 from handctl.errors import HandctlError, ObjectSpecError
 from handctl.learn.records import SIM_BACKEND, GraspRecord, Role, role_of
-from handctl.objects import ObjectSpec, catalog, catalog_object, check_graspable, parse_height
+from handctl.objects import (
+    MAX_MASS_KG,
+    ObjectSpec,
+    catalog,
+    catalog_object,
+    check_graspable,
+    parse_height,
+)
 from handctl.units import in_to_m
 
 if TYPE_CHECKING:
@@ -222,6 +229,12 @@ def read_objects_csv(path: str | Path) -> list[ObjectSpec]:
         if shape == "sphere" and not math.isclose(length_in, diameter_in, rel_tol=1e-6):
             raise bad("length_in", f"a sphere's length is its diameter ({diameter_in:g} in)")
         mass_kg = number("mass_kg", "kg") if cell("mass_kg") else None
+        if mass_kg is not None and mass_kg > MAX_MASS_KG:
+            # The bound --mass and batch plans hold an object to (handctl.objects).
+            raise bad(
+                "mass_kg",
+                f"{cell('mass_kg')!r} is {mass_kg:g} kg; allowed: 0 < kg <= {MAX_MASS_KG:g}",
+            )
         role: str = cell("role").lower()
         if role and role not in ROLES:
             raise bad("role", f"{cell('role')!r} is not one of {', '.join(ROLES)}")
