@@ -494,6 +494,24 @@ def test_cli_list_refuses_an_unknown_role(tmp_path: Path) -> None:
     assert proc.stdout == "" and not (tmp_path / "data").exists()
 
 
+def test_cli_list_takes_a_role_in_any_case(tmp_path: Path) -> None:
+    # --role Train was refused ('unknown --role'), while hands, object ids and motors are
+    # taken in any case.
+    from dataclasses import replace
+
+    db = tmp_path / "g.sqlite"
+    base = GraspRecord(
+        hand="H2", profile_digest="ab" * 32, object_id="C9", shape="cylinder", length_m=0.1,
+        diameter_m=0.05, height_in=2.5, angles={"I": 10.0}, active=("I",), role="train",
+    )  # fmt: skip
+    with GraspStore(db) as store:
+        store.add_many([base, replace(base, object_id="S1", role="test")])
+    proc = run("dataset", "list", "--role", "Train", "--db", str(db), "--json", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    listed = json.loads(proc.stdout)["grasps"]
+    assert [(g["object"], g["role"]) for g in listed] == [("C9", "train")]
+
+
 def test_cli_list_without_a_store_is_empty_and_creates_nothing(tmp_path: Path) -> None:
     proc = run("dataset", "list", "--json", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr

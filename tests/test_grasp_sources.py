@@ -90,6 +90,23 @@ def test_pattern_taught_with_an_empty_store_says_how_to_fill_it(tmp_path: Path) 
     assert len(proc.stderr.strip().splitlines()) == 1
 
 
+def test_pattern_is_taken_in_any_case(tmp_path: Path) -> None:
+    """--pattern Taught was refused ('allowed taught or operator'), while hands, objects
+    and motors are taken in any case; the canonical name is the one reported."""
+    empty = tmp_path / "empty.sqlite"
+    GraspStore(empty).close()
+    taught = _cli(
+        "grasp", "--object", "C22", "--pattern", "Taught", "--db", str(empty), cwd=tmp_path
+    )
+    assert taught.returncode == 2
+    assert "handctl dataset generate --hand H2" in taught.stderr  # it read the store
+    operator = _cli(
+        "grasp", "--object", "C22", "--pattern", "OPERATOR", "--db", "g.sqlite", cwd=tmp_path
+    )
+    assert operator.returncode == 2
+    assert "; --pattern operator does not use a grasp store" in operator.stderr
+
+
 def test_grasp_model_drives_stage_1_from_the_network(
     tmp_path_factory: pytest.TempPathFactory, tmp_path: Path
 ) -> None:

@@ -93,8 +93,11 @@ def list_grasps(
     from handctl.learn.store import ROLES
 
     # Roles are a fixed set: a misspelt one would otherwise list nothing, as if none matched.
-    if role is not None and role not in ROLES:
-        raise HandctlError(f"unknown --role {role!r}; allowed: {', '.join(ROLES)}")
+    if role is not None:
+        # Any case, as hand names and object ids are; the store holds roles in lower case.
+        if role.strip().lower() not in ROLES:
+            raise HandctlError(f"unknown --role {role!r}; allowed: {', '.join(ROLES)}")
+        role = role.strip().lower()
     _check_filters(hand, object_id)
     out = Output(json_out)
     path = _db_path(db)

@@ -186,8 +186,11 @@ def grasp(
     ]
     if len(chosen) > 1:
         raise HandctlError(f"give one source of targets, not {' and '.join(chosen)}")
-    if pattern is not None and pattern not in ("taught", "operator"):
-        raise HandctlError(f"--pattern {pattern!r}: allowed taught or operator")
+    if pattern is not None:
+        # Any case, as hand names, object ids and motors are; the lower-case name from here.
+        if pattern.strip().lower() not in ("taught", "operator"):
+            raise HandctlError(f"--pattern {pattern!r}: allowed taught or operator")
+        pattern = pattern.strip().lower()
     if db is not None and pattern != "taught":
         # Only --pattern taught reads a store: a --db beside another source was ignored.
         used = chosen[0] if chosen else "the default --pattern operator"
