@@ -767,6 +767,37 @@ def test_bad_input_is_one_line(tmp_path: Path, args: list[str], needle: str) -> 
 
 
 @pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        # Path('') is '.': each was "WAV file '.' is a directory, not a file" (or "list
+        # file", "MLLR file"), a value the user never typed (an unset shell variable).
+        (["recognize", ""], "WAV file '' is empty; give a sound file to recognise"),
+        (["recognize", "--mllr", "", "x.wav"], "--mllr '' is empty; give the transform"),
+        (["run", "--wav", ""], "--wav '' is empty; give a sound file to recognise"),
+        (["adapt", "--out", "a.mat", "--list", ""], "--list '' is empty; give a file of"),
+        (["adapt", "--out", "a.mat", "--wav", "", "--text", "stop"], "--wav '' is empty"),
+        # --text '' ran a session and said ": not understood", exit 0
+        (["run", "--text", ""], "--text '' is empty; give a command"),
+        (["run", "--text", "stop", "--text", " "], "--text ' ' is empty; give a command"),
+    ],
+)
+def test_an_empty_value_is_refused_as_given(tmp_path: Path, args: list[str], message: str) -> None:
+    done = run("voice", *args, cwd=tmp_path)
+    assert done.returncode == 2, done.stdout + done.stderr
+    assert done.stdout == ""
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"handctl: error: {message}"), done.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_blank_line_on_standard_input_is_still_skipped(tmp_path: Path) -> None:
+    """Unlike an empty --text, a blank line typed or piped between commands is no command."""
+    done = _voice_run_stdin(tmp_path, "\nstop\n  \n")
+    assert done.returncode == 0, done.stderr
+    assert [c["input"] for c in json.loads(done.stdout)["commands"]] == ["stop"]
+
+
+@pytest.mark.parametrize(
     "sox_args",
     [
         ["-b", "24"],

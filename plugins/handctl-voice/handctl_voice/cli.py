@@ -57,7 +57,7 @@ ThresholdOpt = Annotated[
 
 
 MllrOpt = Annotated[
-    Path | None,
+    str | None,
     typer.Option(
         "--mllr",
         help="MLLR transform made by `handctl voice adapt` (default: the unadapted model).",
@@ -73,6 +73,26 @@ DenoiseOpt = Annotated[
         "(measured better in 10 dB noise, worse in quiet; docs/voice.md).",
     ),
 ]
+
+
+WAV_GIVE = "a sound file to recognise"
+"""What an empty WAV file name is refused for wanting."""
+
+
+def _given(text: str, what: str, allowed: str) -> Path:
+    """``text`` as a path, refusing an empty one: Path("") is the working directory, so
+    ``voice recognize ''`` (an unset shell variable) said "WAV file '.' is a directory", a
+    value the user never typed."""
+    if not text.strip():
+        raise HandctlError(f"{what} {text!r} is empty; give {allowed}")
+    return Path(text)
+
+
+def _mllr_path(text: str | None) -> Path | None:
+    """The --mllr file named, refused in one line when empty (None: not given)."""
+    if text is None:
+        return None
+    return _given(text, "--mllr", "the transform file `handctl voice adapt` wrote")
 
 
 def _check_threshold(value: float | None) -> float | None:
@@ -113,7 +133,7 @@ def _warn_unspeakable(out: Output, ids: list[str]) -> None:
 
 @app.command("recognize")
 def recognize(
-    files: Annotated[list[Path], typer.Argument(help="WAV files (PCM; any rate, mono or not).")],
+    files: Annotated[list[str], typer.Argument(help="WAV files (PCM; any rate, mono or not).")],
     threshold: ThresholdOpt = None,
     mllr: MllrOpt = None,
     denoise: DenoiseOpt = False,
@@ -124,20 +144,22 @@ def recognize(
 
     out = Output(json_out)
     threshold = _check_threshold(threshold)
-    if mllr is not None:
-        read_mllr(mllr)
-    audio = [read_wav(f) for f in files]  # every file checked before the model loads
-    for f, samples in zip(files, audio, strict=True):
+    mllr_path = _mllr_path(mllr)
+    if mllr_path is not None:
+        read_mllr(mllr_path)
+    paths = [_given(f, "WAV file", WAV_GIVE) for f in files]
+    audio = [read_wav(f) for f in paths]  # every file checked before the model loads
+    for f, samples in zip(paths, audio, strict=True):
         _warn_if_long(out, f, samples)
     ids = _catalog_ids()
     _warn_unspeakable(out, ids)
-    rec = Recognizer(ids, threshold=threshold, mllr=mllr, denoise=denoise)
+    rec = Recognizer(ids, threshold=threshold, mllr=mllr_path, denoise=denoise)
     results: list[dict[str, Any]] = []
     # The bar moves with the audio decoded, not the files: one long file is most of the work.
     total = float(sum(len(a) for a in audio))
     with out.progress("recognising") as progress:
         done = 0
-        for f, samples in zip(files, audio, strict=True):
+        for f, samples in zip(paths, audio, strict=True):
             r = rec.recognize(samples, _share(progress, done / total, len(samples) / total))
             done += len(samples)
             results.append(
@@ -184,7 +206,7 @@ def run(
         typer.Option("--text", help="A command as text (repeatable), e.g. 'close hand'."),
     ] = None,
     wav: Annotated[
-        list[Path] | None, typer.Option("--wav", help="A WAV file to recognise (repeatable).")
+        list[str] | None, typer.Option("--wav", help="A WAV file to recognise (repeatable).")
     ] = None,
     mic: Annotated[
         bool, typer.Option("--mic", help="Listen to the default microphone (extra 'mic').")
@@ -225,12 +247,19 @@ def run(
     chosen = [n for n, v in (("--text", text), ("--wav", wav), ("--mic", mic)) if v]
     if len(chosen) > 1:
         raise HandctlError(f"give one input, not {' and '.join(chosen)}")
-    if mllr is not None:
+    for t in text or []:
+        if not t.strip():
+            # It ran a session that said ": not understood", exit 0. A blank line on standard
+            # input is still skipped: there it is a gap between commands, not a command.
+            raise HandctlError(f"--text {t!r} is empty; give a command, e.g. 'close hand'")
+    wav_paths = [_given(f, "--wav", WAV_GIVE) for f in wav or []]
+    mllr_path = _mllr_path(mllr)
+    if mllr_path is not None:
         from handctl_voice.recognizer import MllrError, read_mllr
 
         if not (wav or mic):
             raise MllrError("--mllr adapts speech recognition; give it with --wav or --mic")
-        read_mllr(mllr)  # a bad file fails in one line before the hand is opened
+        read_mllr(mllr_path)  # a bad file fails in one line before the hand is opened
     if denoise:
         if not (wav or mic):
             raise HandctlError("--denoise cleans up speech; give it with --wav or --mic")
@@ -260,7 +289,7 @@ def run(
     if wav:
         from handctl_voice.recognizer import read_wav
 
-        for f in wav:
+        for f in wav_paths:
             # A bad file fails in one line before the hand is opened. What is read is what is
             # decoded: read again at its turn, a file from a pipe (`<(sox ...)`) was gone.
             samples = read_wav(f)
@@ -268,7 +297,7 @@ def run(
             audio.append(samples)
         source = None  # made with the progress bar it moves, below
     elif mic:
-        source = _mic_source(ids, threshold, mllr, denoise)
+        source = _mic_source(ids, threshold, mllr_path, denoise)
     elif text:
         lines = list(text)
         source = _text_source(lambda: iter(lines), ids)
@@ -287,8 +316,12 @@ def run(
     applied = {
         "threshold": None
         if not (wav or mic)
-        else (default_thresholds(mllr is not None, denoise)[0] if threshold is None else threshold),
-        "confirm_threshold": _confirm_threshold(confirm_threshold, mllr is not None, denoise)
+        else (
+            default_thresholds(mllr_path is not None, denoise)[0]
+            if threshold is None
+            else threshold
+        ),
+        "confirm_threshold": _confirm_threshold(confirm_threshold, mllr_path is not None, denoise)
         if confirm
         else None,
     }
@@ -300,7 +333,7 @@ def run(
     try:
         with bar as progress:
             if wav:
-                source = _wav_source(wav, audio, ids, threshold, mllr, denoise, progress)
+                source = _wav_source(wav_paths, audio, ids, threshold, mllr_path, denoise, progress)
             events: list[dict[str, Any]] = []
 
             def emit(kind: str, data: Any) -> None:
@@ -468,7 +501,7 @@ def adapt(
         ),
     ],
     wav: Annotated[
-        list[Path] | None,
+        list[str] | None,
         typer.Option("--wav", help="A recording (repeatable; each with its --text, in order)."),
     ] = None,
     text: Annotated[
@@ -476,7 +509,7 @@ def adapt(
         typer.Option("--text", help="What was said in the --wav of the same place, as spoken."),
     ] = None,
     list_file: Annotated[
-        Path | None,
+        str | None,
         typer.Option(
             "--list", help="A file of lines: WAV file, a tab, transcript (relative paths: to it)."
         ),
@@ -519,10 +552,13 @@ def adapt(
         raise AdaptError(
             f"{len(wavs)} --wav but {len(texts)} --text; give each recording its transcript"
         )
-    samples = [Sample(w, t) for w, t in zip(wavs, texts, strict=True)]
+    samples = [
+        Sample(_given(w, "--wav", "a recording"), t) for w, t in zip(wavs, texts, strict=True)
+    ]
     if list_file is not None:
-        check_not_an_input(resolve_output(out), out, [("list file", list_file)])
-        samples += read_list(list_file)
+        list_path = _given(list_file, "--list", "a file of WAV<TAB>transcript lines")
+        check_not_an_input(resolve_output(out), out, [("list file", list_path)])
+        samples += read_list(list_path)
     if not samples:
         raise AdaptError("no recordings given; give --wav with --text, or --list")
     with output.progress("adapting") as progress:
