@@ -139,6 +139,26 @@ def test_objects_list_json_normalises_against_the_hand() -> None:
     assert objects["UO1"]["shape"] == "mesh"
 
 
+def test_the_docs_list_every_objects_and_profile_json_key() -> None:
+    """objects list --json, profile list --json and profile show --json keys were documented
+    nowhere; docs/simulation.md's section on them names each (the profile's own tables,
+    dimensions to urdf, keep the file's key names and are not listed key by key)."""
+    import re
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "simulation.md").read_text()
+    section = doc.split("## Command output: `objects list` and `profile`", 1)[1]
+    documented = set(re.findall(r'"(\w+)"', section.split("\n## ", 1)[0]))
+    objects = json.loads(run("objects", "list", "--json").stdout)
+    profiles = json.loads(run("profile", "list", "--json").stdout)
+    shown = json.loads(run("profile", "show", "H2", "--json").stdout)
+    keys = {*objects, *objects["objects"][0], *profiles, *profiles["profiles"][0], *shown}
+    keys |= {*shown["motors"][0], *shown["schedule"]}
+    for motor in shown["motors"]:  # H2 has both drives: tendon fingers, a direct thumb
+        keys |= set(motor["drive"])
+    assert {"ratios", "t_f_s"} <= keys
+    assert sorted(keys - documented) == []
+
+
 # -- bad input: one line, exit 2, no traceback, nothing written ----------------------------------
 BAD_PROFILE = "bogus = 1\n" + load_profile("H2").source_path.read_text()  # one unknown key
 OUTPUTS = ("--trace", "out.png", "--snapshot", "snap.png")
