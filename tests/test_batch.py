@@ -938,6 +938,29 @@ def test_more_workers_than_trials_start_only_as_many_as_the_trials(tmp_path: Pat
     assert proc.stderr.count("1 worker(s), not 6") == 1
 
 
+def test_one_trial_is_counted_as_one_trial_not_trials(tmp_path: Path) -> None:
+    """The run's summary and the report said "1 of 1 trials stored", "1 trials from" and
+    "1 of 1 trials ended in an error"."""
+    plan = _write(tmp_path, ONE_TRIAL_PLAN)
+    out = tmp_path / "r.sqlite"
+    proc = cli("batch", "run", str(plan), "--out", str(out), "--workers", "1", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "1 of 1 trial stored (1 new, 0 resumed) in " in proc.stdout
+    assert "1 process worker ->" in proc.stdout
+    conn = sqlite3.connect(out)
+    conn.execute("UPDATE trials SET success = 0, firm = 0, error = 'the port did not answer'")
+    conn.commit()
+    conn.close()
+    proc = cli("batch", "report", str(out), "--out", "rep", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "\n1 trial from `r.sqlite`." in text
+    assert "1 of 1 trial ended in an error (the `error` column of" in text
+    assert "1 of 1 trials" not in text and "1 trials" not in proc.stdout
+    figures = len(list((tmp_path / "rep").glob("*.png")))
+    assert f" with {figures} figure{'' if figures == 1 else 's'}\n" in proc.stdout
+
+
 # -- docs/batch.md lists every key -----------------------------------------------------------
 BATCH_DOC = Path(__file__).resolve().parent.parent / "docs" / "batch.md"
 

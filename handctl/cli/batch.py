@@ -156,11 +156,14 @@ def _render_summary(console: Console, data: dict[str, Any], limit: int | None = 
     """The run's summary table; ``limit`` is the run's --limit (None for a report)."""
     from rich.table import Table
 
+    from handctl.experiments.report import counted
+
     r = data["run"]
     console.print(
-        f"[bold]{data['plan']}[/] on {data['hand']}: {r['stored']} of {r['trials']} trials "
-        f"stored ({r['new_trials']} new, {r['resumed']} resumed) in {r['seconds']:g} s, "
-        f"{r['workers']} {r['executor']} worker(s) -> {data['results']}"
+        f"[bold]{data['plan']}[/] on {data['hand']}: {r['stored']} of "
+        f"{counted(r['trials'], 'trial')} stored ({r['new_trials']} new, {r['resumed']} "
+        f"resumed) in {r['seconds']:g} s, {r['workers']} {r['executor']} "
+        f"worker{'' if r['workers'] == 1 else 's'} -> {data['results']}"
     )
     for cond, summary in data["by_condition"].items():
         table = Table(title=f"condition {cond}", title_justify="left")
@@ -179,7 +182,9 @@ def _render_summary(console: Console, data: dict[str, Any], limit: int | None = 
             )
         console.print(table)
     if data["skipped"]:
-        console.print(f"{len(data['skipped'])} combination(s) skipped (see --json 'skipped')")
+        console.print(
+            f"{counted(len(data['skipped']), 'combination')} skipped (see --json 'skipped')"
+        )
     if not r["complete"] and limit == 0:
         # The same command again would prepare again and run nothing.
         console.print(
@@ -208,7 +213,11 @@ def report(
         written = build_report(results, target, progress=bar)
 
     def render(console: Console) -> None:
-        console.print(f"wrote {written['report']} with {len(written['figures'])} figure(s)")
+        from handctl.experiments.report import counted
+
+        console.print(
+            f"wrote {written['report']} with {counted(len(written['figures']), 'figure')}"
+        )
 
     out.result(written, render)
 

@@ -31,6 +31,12 @@ OVER_COLOUR = "#c0392b"
 UNDER_COLOUR = "#2471a3"
 
 
+def counted(n: int, noun: str) -> str:
+    """``n`` and ``noun``, plural (an ``s`` added) unless ``n`` is 1: "1 trial", "2 trials"
+    (the report and the run's summary said "1 trials")."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
+
+
 def _group(
     rows: Iterable[dict[str, Any]], *keys: str
 ) -> dict[tuple[Any, ...], list[dict[str, Any]]]:
@@ -635,7 +641,8 @@ def build_report(
     subject = f"{hand}, plan {meta.get('plan', '?')}"
     md = [f"# Batch report: {meta.get('plan', '?')} on {hand}", ""]
     md += [
-        f"{len(rows)} trials from `{results.name}`. Success (held) = the source's test: after the",
+        f"{counted(len(rows), 'trial')} from `{results.name}`. Success (held) = the source's "
+        "test: after the",
         "string is released the object is still in the hand, at rest, when the hold ends; firm =",
         "held without ever moving more than the hold's tolerance (10 mm). Undergrasp = a motor",
         "planned active whose finger touches nothing at the end of the grasp; in brackets those",
@@ -652,11 +659,13 @@ def build_report(
 
         reasons = Counter(" ".join(str(r["error"]).split()) for r in errored).most_common()
         md += [
-            f"{len(errored)} of {len(rows)} trials ended in an error (the `error` column of",
+            # "1 of 1 trial", "1 of 2 trials": the noun goes with the number next to it.
+            f"{len(errored)} of {counted(len(rows), 'trial')} ended in an error (the `error` "
+            "column of",
             "`batch export`); they count below as not held:",
             "",
             *(f"- {n} x {reason}" for reason, n in reasons[:5]),
-            *([f"- and {len(reasons) - 5} other reason(s)"] if len(reasons) > 5 else []),
+            *([f"- and {counted(len(reasons) - 5, 'other reason')}"] if len(reasons) > 5 else []),
             "",
         ]
     conditions = sorted({r["condition"] for r in rows})
