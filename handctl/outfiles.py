@@ -73,15 +73,24 @@ def check_output_path(path: str | Path, suffixes: Iterable[str] | None, *, what:
             f"{what} {str(path)!r} has suffix {path.suffix or '(none)'!r}; allowed: "
             f"{', '.join(allowed)}"
         )
-    parent = path.parent
-    if parent.exists() and not parent.is_dir():
-        # "does not exist" was wrong: it does, as a file (a store, a model) named as a folder.
-        raise HandctlError(f"{what} {str(path)!r}: {str(parent)!r} is a file, not a directory")
-    if not parent.is_dir():
-        raise HandctlError(f"{what} {str(path)!r}: directory {str(parent)!r} does not exist")
+    parent = check_parent_dir(path, what=what)
     if not os.access(parent, os.W_OK):
         raise HandctlError(f"{what} {str(path)!r}: directory {str(parent)!r} is not writable")
     return path
+
+
+def check_parent_dir(path: str | Path, *, what: str) -> Path:
+    """The directory ``path`` (a file or a folder to be made) would go in; HandctlError
+    naming ``path`` as given when that directory does not exist or is a file. ``what``
+    names the option in messages (``"--out"``). Writability is the caller's to check."""
+    shown = str(path)
+    parent = Path(path).parent
+    if parent.exists() and not parent.is_dir():
+        # "does not exist" was wrong: it does, as a file (a store, a model) named as a folder.
+        raise HandctlError(f"{what} {shown!r}: {str(parent)!r} is a file, not a directory")
+    if not parent.is_dir():
+        raise HandctlError(f"{what} {shown!r}: directory {str(parent)!r} does not exist")
+    return parent
 
 
 @contextlib.contextmanager

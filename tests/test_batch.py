@@ -738,6 +738,22 @@ def test_cli_bad_run_options_are_one_line(tmp_path: Path, args: list[str], expec
     assert not out.exists()
 
 
+def test_an_output_under_a_file_says_it_is_a_file(small_run: dict, tmp_path: Path) -> None:
+    """batch run --out x.toml/r.sqlite (and batch report --out x.toml/rep), the parent a
+    file: it said "directory 'x.toml' does not exist", though it does, as a file."""
+    plan = _write(tmp_path, SMALL_PLAN)
+    for argv in (
+        ["run", str(plan), "--out", str(plan / "r.sqlite")],
+        ["report", str(small_run["out"]), "--out", str(plan / "rep")],
+    ):
+        proc = cli("batch", *argv, cwd=tmp_path)
+        assert proc.returncode == 2, proc.stderr
+        assert proc.stderr == (
+            f"handctl: error: --out {argv[-1]!r}: {str(plan)!r} is a file, not a directory\n"
+        )
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["plan.toml"]
+
+
 @pytest.mark.parametrize("signame", ["SIGINT", "SIGTERM"])
 def test_ctrl_c_keeps_finished_trials_and_the_next_run_resumes(
     tmp_path: Path, signame: str

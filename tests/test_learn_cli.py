@@ -146,6 +146,16 @@ def test_a_refused_sweep_makes_no_plots_directory(tmp_path: Path, db: str) -> No
     one_line_error(proc, "does not exist")
 
 
+def test_a_plots_directory_under_a_file_says_it_is_a_file(tmp_path: Path, db: str) -> None:
+    """--plots m.pt/figures, m.pt a file: it said "directory 'm.pt' does not exist", though it
+    does, as a file (as outfiles.check_output_path says for a file's output)."""
+    (tmp_path / "m.pt").write_bytes(b"")
+    plots = str(tmp_path / "m.pt" / "figures")
+    proc = run("sweep", "--hand", "H2", "--db", db, "--hidden", "2", "--iterations", "100",
+               "--plots", plots, cwd=tmp_path)  # fmt: skip
+    one_line_error(proc, f"--plots {plots!r}: {str(tmp_path / 'm.pt')!r} is a file, not a dir")
+
+
 @pytest.mark.parametrize("blank", ["", " "])
 def test_a_blank_plots_directory_is_refused(tmp_path: Path, db: str, blank: str) -> None:
     """--plots '' (an unset shell variable) is Path('.'): the figures were written into the

@@ -545,8 +545,9 @@ def _check_plot_dir(text: str) -> Path:
     if path.exists() and not path.is_dir():
         raise HandctlError(f"--plots {text!r} is a file; give a directory")
     if not path.exists():
-        if not path.parent.is_dir():
-            raise HandctlError(f"--plots {text!r}: directory {str(path.parent)!r} does not exist")
+        from handctl.outfiles import check_parent_dir
+
+        check_parent_dir(text, what="--plots")  # missing, or a file ("m.pt/figures")
         if not os.access(path.parent, os.W_OK | os.X_OK):
             raise HandctlError(
                 f"--plots {text!r} cannot be made: {str(path.parent)!r} is not writable"

@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 
 from handctl.errors import HandctlError
 from handctl.experiments.results import ResultStore
+from handctl.outfiles import check_parent_dir
 
 if TYPE_CHECKING:
     from handctl.profile import HandProfile
@@ -560,10 +561,7 @@ def build_report(
 
     if out_dir.exists() and not out_dir.is_dir():
         raise HandctlError(f"--out {str(out_dir)!r} is a file; give a directory for the report")
-    if not out_dir.parent.resolve().is_dir():
-        raise HandctlError(
-            f"--out {str(out_dir)!r}: directory {str(out_dir.parent)!r} does not exist"
-        )
+    check_parent_dir(out_dir, what="--out")  # missing, or a file ("r.sqlite/report")
     import os
 
     # Before any figure is drawn: a directory that cannot be written ended in mkdir's or

@@ -33,6 +33,7 @@ from handctl.experiments.plan import BatchPlan
 from handctl.experiments.results import ResultStore
 from handctl.experiments.trials import Skip, Trial, expand, object_class
 from handctl.objects import ObjectSpec
+from handctl.outfiles import check_parent_dir
 from handctl.profile import HandProfile
 
 EXECUTORS = ("process", "ray")
@@ -668,8 +669,7 @@ def run_batch(
             f"--out {str(path)!r}: a results file ends in "
             f"{', '.join(RESULTS_SUFFIXES[:-1])} or {RESULTS_SUFFIXES[-1]}"
         )
-    if not path.resolve().parent.is_dir():
-        raise HandctlError(f"--out {str(path)!r}: directory {str(path.parent)!r} does not exist")
+    check_parent_dir(path, what="--out")  # missing, or a file ("r.toml/x.sqlite")
     notes: list[str] = []
     port = plan.backend_options.get("port")
     if port:
