@@ -555,6 +555,7 @@ def test_an_empty_glove_csv_name_is_said_to_be_empty(tmp_path: Path, argv: tuple
     [
         # Path('') is '.': "--link '.' exists and is not a link; choose a new path"
         (("emulate", "--link", ""), "--link '' is empty; give a path for the link"),
+        (("emulate", "--link", "/dev/null/gl"), "'/dev/null' is a file, not a directory"),
         # --csv '' emulated the simulated wearer instead, without a word
         (("emulate", "--link", "gl", "--csv", ""), "glove CSV '' is empty"),
         # --calibration '' recorded uncalibrated readings, without a word

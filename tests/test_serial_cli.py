@@ -152,7 +152,10 @@ def test_lost_link_mid_grasp_is_one_line_exit_2_and_the_store_is_intact(tmp_path
         # teach takes --crc too (a Maestro with CRC on could not be taught on)
         (["teach", "--auto", "--backend", "serial", "--port", "x", "--crc", "--object", "C22"],
          "--crc is a Maestro setting (--protocol maestro)"),
-        (["emulate", "--link", "/nonexistent/dir/hand"], "directory does not exist"),
+        (["emulate", "--link", "/nonexistent/dir/hand"],
+         "directory '/nonexistent/dir' does not exist"),
+        # a file named as the link's folder was said not to exist
+        (["emulate", "--link", "/dev/null/hand"], "'/dev/null' is a file, not a directory"),
         (["emulate", "--link", "hand", "--fault", "boom=1"], "unknown --fault 'boom'"),
         (["emulate", "--link", "hand", "--mirrored", "t3,X9"], "--mirrored 'X9': no such motor"),
         (["emulate", "--link", "hand", "--protocol", "can"], "unknown protocol 'can'"),

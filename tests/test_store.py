@@ -769,3 +769,18 @@ def test_delete_by_ids_takes_more_ids_than_sqlite_takes_parameters(tmp_path: Pat
             store.delete([*ids, 9999])
         assert store.count() == 1300
         assert store.delete(ids) == 1300 and store.count() == 0
+
+
+def test_a_store_or_export_under_a_file_says_it_is_a_file(tmp_path: Path) -> None:
+    """A store or CSV path whose folder is a file (a store named as a folder) was said to be
+    in a directory that "does not exist", though it does, as a file."""
+    taken = tmp_path / "grasps.sqlite"
+    taken.write_text("")
+    with pytest.raises(HandctlError, match=r"grasps.sqlite' is a file, not a directory"):
+        GraspStore(taken / "new.sqlite")
+    with GraspStore(tmp_path / "s.sqlite") as store:
+        store.add(record(0))
+        with pytest.raises(HandctlError, match=r"grasps.sqlite' is a file, not a directory"):
+            store.export_csv(taken / "out.csv")
+        with pytest.raises(HandctlError, match=r"directory '.*no' does not exist"):
+            store.export_csv(tmp_path / "no" / "out.csv")

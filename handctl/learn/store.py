@@ -357,11 +357,9 @@ class GraspStore:
                     f"no grasp store at {self.path}; `handctl dataset generate` or "
                     "`handctl dataset import` creates one"
                 )
-            if not self.path.parent.is_dir():
-                raise HandctlError(
-                    f"cannot create grasp store {self.path}: directory {self.path.parent} "
-                    "does not exist"
-                )
+            from handctl.outfiles import check_parent_dir
+
+            check_parent_dir(self.path, what="cannot create grasp store")
         self._read_only = False
         """Opened read-only, where SQLite cannot write (read-only media, another user's
         folder): the read commands work, a write is one line."""
@@ -862,9 +860,9 @@ class GraspStore:
         target = Path(path_or_file)
         if target.is_dir():
             raise HandctlError(f"CSV path {target} is a directory; give a file name")
-        if not target.parent.is_dir():
-            raise HandctlError(f"cannot write {target}: directory {target.parent} does not exist")
-        from handctl.outfiles import atomic_write
+        from handctl.outfiles import atomic_write, check_parent_dir
+
+        check_parent_dir(target, what="cannot write")
 
         # atomic_write, not a bare mkstemp: that left the CSV 0600 (unreadable to anyone
         # else), and a full disk was a traceback instead of one line naming the file.

@@ -682,8 +682,9 @@ class Emulator:
         self.link = Path(link)
         if self.link.exists() and not self.link.is_symlink():
             raise HandctlError(f"--link {str(self.link)!r} exists and is not a link; remove it")
-        if not self.link.parent.is_dir():
-            raise HandctlError(f"--link {str(self.link)!r}: directory does not exist")
+        from handctl.outfiles import check_parent_dir
+
+        check_parent_dir(self.link, what="--link")
         if self.link.is_symlink() and self.link.exists():
             # A link to a pty that is open belongs to a running emulator (one killed outright
             # leaves a link to a pty that is gone, which is replaced): taking it over would

@@ -66,10 +66,9 @@ class GloveEmulator:
             raise HandctlError(
                 f"--link {str(self.link)!r} exists and is not a link; choose a new path"
             )
-        if not self.link.parent.is_dir():
-            raise HandctlError(
-                f"--link {str(self.link)!r}: directory {str(self.link.parent)!r} does not exist"
-            )
+        from handctl.outfiles import check_parent_dir
+
+        check_parent_dir(self.link, what="--link")
         self.source = source
         self.rate_hz = rate_hz
         self.bad_fraction = bad_fraction
