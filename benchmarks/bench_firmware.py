@@ -73,6 +73,19 @@ def _replies(rx: list[tuple[int, int]], after_us: float) -> list[tuple[int, int,
     return out
 
 
+def _sustained_hz(replies: list[tuple[int, int, int]]) -> float:
+    """Replies per second (Hz) over ``replies`` as :func:`_replies` gives them (times in us).
+
+    Measured from the first byte of the first reply to the first byte of the last, so the
+    span holds exactly ``len(replies) - 1`` reply periods; to the last one's last byte it
+    would also hold one reply's own length, and a firmware that kept up with every request
+    would read as about 0.5 % slower than offered over 200 requests.
+    """
+    if len(replies) < 2:
+        return 0.0
+    return (len(replies) - 1) * 1e6 / (replies[-1][1] - replies[0][1])
+
+
 def main() -> dict:
     subprocess.run(
         ["make", "-s", "-C", str(FIRMWARE), "firmware", "simavr"], check=True, capture_output=True
@@ -112,8 +125,7 @@ def main() -> dict:
     rx_p, wall_p = _run(script, end)
     got = _replies(rx_p, t_start)
     answered = len(got)
-    span_us = got[-1][2] - got[0][1] if got else float("inf")
-    sustained_hz = (answered - 1) * 1e6 / span_us if answered > 1 else 0.0
+    sustained_hz = _sustained_hz(got)
     status = encode_frame(MsgType.GET_STATUS, 1)
     rx_s, _ = _run([*script, (end, status)], end + 20_000)
     status_frames = [
