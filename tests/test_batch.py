@@ -1341,3 +1341,51 @@ def test_angle_errors_count_an_object_stored_only_under_a_later_condition() -> N
     assert errors["n"] == 2  # C22 once, S1 from its only (later-condition) row
     assert errors["over_mean_deg"] == pytest.approx(5.0)
     assert errors["under_mean_deg"] == pytest.approx(5.0)
+
+
+def _report_row(controller: str, **extra: object) -> dict:
+    """A stored trial as ``ResultStore.rows`` gives it, with what the report's tables and
+    pairs read."""
+    row: dict = {"object": "C22", "object_class": "test", "height_in": 2.5, "predictor": "net",
+                 "controller": controller, "condition": "nominal", "repeat": 0, "success": True,
+                 "firm": True, "dropped": False, "undergrasps": 0, "undergrasps_sensed": 0,
+                 "faulty_activations": 0, "error": None, "targets": {"I": 50.0}}  # fmt: skip
+    row.update(extra)
+    row["key"] = "|".join(str(row[k]) for k in ("object", "height_in", "predictor", "controller"))
+    return row
+
+
+def test_report_pairs_open_loop_with_event_whichever_finished_first() -> None:
+    """With event and event-mass in one plan, the traces' event-based side was whichever of
+    the two a worker stored first: two runs of one plan drew different trials."""
+    from handctl.experiments.report import _pairs
+
+    first = [_report_row("open-loop"), _report_row("event-mass"), _report_row("event")]
+    later = [first[0], first[2], first[1]]
+    for rows in (first, later):
+        ((ol, ev),) = _pairs(rows)
+        assert (ol["controller"], ev["controller"]) == ("open-loop", "event")
+
+
+def test_report_angle_errors_and_tables_do_not_follow_the_storing_order() -> None:
+    """angle_errors (batch report --json) listed predictors in the order their first trials
+    were stored (the workers' finishing order), and the tables sorted heights as text, so
+    12.5 in came before 2.5 in."""
+    from handctl.experiments.report import _group, _table, angle_errors
+
+    taught = {("C22", 2.5): {"pattern": {"I": 40.0}}}
+    rows = [_report_row("event", predictor=p) for p in ("zeta", "alpha", "mid")]
+    assert list(angle_errors(rows, taught, ["I"])) == ["alpha", "mid", "zeta"]
+    table = _table("t", _group([_report_row("event", height_in=h) for h in (12.5, 2.5)],
+                               "height_in"), ["height (in)"])  # fmt: skip
+    cells = [line.split(" | ")[0] for line in table.splitlines() if line.startswith("| ")]
+    assert cells[2:] == ["| 2.5", "| 12.5"]  # after the head and its rule
+
+
+def test_report_error_reasons_tied_in_count_are_listed_by_name() -> None:
+    """report.md's error reasons: ties in count came in stored order, which two runs of
+    one plan need not share."""
+    from handctl.experiments.report import _error_reasons
+
+    rows = [_report_row("event", error=e) for e in ("b  lost", "a lost", "c lost", "c lost")]
+    assert _error_reasons(rows) == [("c lost", 2), ("a lost", 1), ("b lost", 1)]

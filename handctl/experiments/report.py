@@ -62,13 +62,19 @@ def _stats(rows: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+def _order(key: tuple[Any, ...]) -> tuple[tuple[int, float, str], ...]:
+    """A table row's sort key: numbers (heights, in) by value, names as text (as text,
+    heights sorted 12.5 in before 2.5 in)."""
+    return tuple((0, float(x), "") if isinstance(x, int | float) else (1, 0.0, str(x)) for x in key)
+
+
 def _table(
     title: str, groups: dict[tuple[Any, ...], list[dict[str, Any]]], names: list[str]
 ) -> str:
     head = [*names, "trials", "held", "success", "firm", "drops"]
     head += ["undergrasps (sensed fingers)", "faulty"]
     lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
-    for key in sorted(groups, key=lambda k: tuple(str(x) for x in k)):
+    for key in sorted(groups, key=_order):
         s = _stats(groups[key])
         rate = "-" if s["success_rate"] is None else f"{100 * s['success_rate']:.1f} %"
         cells = [
@@ -83,6 +89,16 @@ def _table(
         ]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _error_reasons(errored: list[dict[str, Any]]) -> list[tuple[str, int]]:
+    """Each distinct error (white space collapsed) and how many trials ended in it, most
+    first, ties by name (in stored order, as Counter.most_common leaves them, two runs of
+    one plan listed them differently)."""
+    from collections import Counter
+
+    counts = Counter(" ".join(str(r["error"]).split()) for r in errored)
+    return sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
 
 
 def _plt() -> Any:
@@ -185,7 +201,9 @@ def angle_errors(
         for m in motors:
             if m in r["targets"] and m in ref["pattern"]:
                 acc[r["predictor"]][m].append(float(r["targets"][m]) - float(ref["pattern"][m]))
-    for pred, per in acc.items():
+    # By name: in the order first stored (the workers' finishing order), --json's keys
+    # changed from run to run.
+    for pred, per in sorted(acc.items()):
         out[pred] = {}
         for m in motors:
             errs = per.get(m, [])
@@ -243,7 +261,12 @@ def _pairs(rows: list[dict[str, Any]]) -> list[tuple[dict[str, Any], dict[str, A
     out = []
     for group in by.values():
         ol = [r for r in group if r["controller"] == "open-loop"]
-        ev = [r for r in group if r["controller"] != "open-loop"]
+        # The plain event-based controller first, then others by name: in stored order, a
+        # plan with event and event-mass drew whichever a worker stored first.
+        ev = sorted(
+            (r for r in group if r["controller"] != "open-loop"),
+            key=lambda r: (r["controller"] != "event", r["controller"]),
+        )
         if ol and ev:
             out.append((ol[0], ev[0]))
 
@@ -653,9 +676,7 @@ def build_report(
         # Said, not only counted: a trial that could not run, or ran without its hold test,
         # is in the tables as not held with no undergrasp, which a file of failed trials made
         # read as grasps that all dropped cleanly.
-        from collections import Counter
-
-        reasons = Counter(" ".join(str(r["error"]).split()) for r in errored).most_common()
+        reasons = _error_reasons(errored)
         md += [
             # "1 of 1 trial", "1 of 2 trials": the noun goes with the number next to it.
             f"{len(errored)} of {counted(len(rows), 'trial')} ended in an error (the `error` "
