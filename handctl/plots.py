@@ -238,7 +238,13 @@ def trace_figure(result: GraspResult, profile: HandProfile, torque_unit: str = "
         ax_u.legend(title="motor", fontsize="small", loc="center left",
                     bbox_to_anchor=(1.005, 0.5))  # fmt: skip
 
-    verdict = "HELD" if result.success else ("ERROR" if result.error else "DROPPED")
+    # As the console words it: without a hold test (--hold 0, no object) nothing was dropped.
+    if result.success:
+        verdict = "HELD"
+    elif result.error:
+        verdict = "ERROR"
+    else:
+        verdict = "DROPPED" if result.hold is not None else "NOT TESTED"
     fig.suptitle(
         f"{result.hand} {result.controller} grasp of {result.object} at H = "
         f"{result.height_in:g} in: {verdict}"

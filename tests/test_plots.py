@@ -468,3 +468,17 @@ def test_snapshot_tiles_of_mixed_framing_are_not_called_one_scale(
 
     for ax, png in zip(fig.axes, pngs, strict=True):
         assert bool(_bars(ax)) == (read_scale(png) is not None)
+
+
+def test_a_trace_without_a_hold_test_is_not_titled_dropped(h2: HandProfile) -> None:
+    """``grasp --hold 0 --trace t.png``: the console says NOT TESTED, the figure's title said
+    DROPPED, a test that never ran."""
+    plan = GraspPlan.from_targets(h2, {"I": 45.0, "M": 50.0})
+    hand = FakeHand(h2, contact_deg={"I": 40.0, "M": 45.0})
+    hand.open()
+    result = run_grasp(
+        hand, make_controller("event", h2, plan), plan, object_name="C22", height_in=2.5,
+        hold_s=0.0,
+    )  # fmt: skip
+    assert result.hold is None and result.error is None
+    assert trace_figure(result, h2).get_suptitle().endswith(": NOT TESTED")
