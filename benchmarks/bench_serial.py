@@ -24,7 +24,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -32,7 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from handctl import session  # noqa: E402
 from handctl.control.controllers import EventBasedController  # noqa: E402
-from handctl.control.plan import GraspPlan  # noqa: E402
+from handctl.control.plan import Event, GraspPlan  # noqa: E402
 from handctl.control.runner import run_grasp  # noqa: E402
 from handctl.hardware.serial.backend import SerialHand  # noqa: E402
 from handctl.hardware.serial.emulator import Emulator  # noqa: E402
@@ -86,6 +86,40 @@ def _rate(profile, protocol: str, folder: Path, line_timing: bool) -> tuple[floa
     return CYCLES / wall, tx, rx
 
 
+Exchange = tuple[int, float, float, tuple[int, ...]]
+"""One logged cycle: (tick, write time s, reply time s, pulses us); the reply is the reading of
+that tick (``t_s = tick * period``)."""
+
+
+def _stop_delays(
+    events: Iterable[Event], log: Sequence[Exchange], period: float, names: Sequence[str]
+) -> tuple[list[float], list[int]]:
+    """For each threshold event, the wall time (s) from the reply that carried the crossing
+    reading to the write of the first frame that no longer closes that motor, and how many
+    ticks later that frame went out (1: with the next cycle).
+
+    Event times are seconds since the grasp began, which began at tick 0 (the reset's
+    reading), so an event at ``t`` was seen in the reply of tick ``round(t / period)``; of
+    that tick's exchanges (a suspect sensor is read again) the last gave the reading.
+    """
+    delays, ticks = [], []
+    for e in events:
+        if e.kind != "threshold":
+            continue
+        k = round(e.t / period)
+        seen = [n for n, x in enumerate(log) if x[0] == k]
+        if not seen:
+            continue
+        i = seen[-1]
+        m = names.index(e.motor)
+        for j in range(i + 1, len(log)):
+            if log[j][3][m] <= log[j - 1][3][m]:  # the first frame that no longer closes it
+                delays.append(log[j][1] - log[i][2])
+                ticks.append(log[j][0] - k)
+                break
+    return delays, ticks
+
+
 def _stop_delay(profile, folder: Path) -> dict[str, float]:
     obj = catalog()["C22"]
     taught = session.auto_teach(profile, obj, 2.5)
@@ -95,15 +129,17 @@ def _stop_delay(profile, folder: Path) -> dict[str, float]:
         _emulate(link, "--object", obj.id, "--height", "2.5"),
         SerialHand(profile, str(link), baudrate=BAUD, pace=True) as hand,
     ):
-        log: list[tuple[float, float, tuple[int, ...]]] = []  # (write time, reply time, pulses)
+        log: list[Exchange] = []
         driver = hand.driver
         assert driver is not None
         exchange = driver.exchange
 
         def timed(pulses: tuple[int, ...]) -> object:
-            t_write = time.perf_counter()
+            # The backend counts the tick up after the exchange: this is the tick whose
+            # reading the reply becomes.
+            tick, t_write = hand._tick, time.perf_counter()
             sample = exchange(pulses)
-            log.append((t_write, time.perf_counter(), tuple(pulses)))
+            log.append((tick, t_write, time.perf_counter(), tuple(pulses)))
             return sample
 
         driver.exchange = timed  # type: ignore[method-assign]
@@ -113,18 +149,7 @@ def _stop_delay(profile, folder: Path) -> dict[str, float]:
             hand, EventBasedController(profile, plan), plan, object_name="C22", height_in=2.5
         )
     period = hand.control_period_s
-    names = profile.motor_names
-    delays, ticks = [], []
-    for e in result.events:
-        if e.kind != "threshold":
-            continue
-        i = round(e.t / period)  # the cycle whose reply showed the crossing
-        m = names.index(e.motor)
-        for j in range(i + 1, len(log)):
-            if log[j][2][m] <= log[j - 1][2][m]:  # the first frame that no longer closes it
-                delays.append(log[j][0] - log[i][1])
-                ticks.append(j - i)
-                break
+    delays, ticks = _stop_delays(result.events, log, period, profile.motor_names)
     return {
         "thresholds_seen": len(delays),
         "stop_delay_mean_ms": round(1000 * statistics.fmean(delays), 2) if delays else None,

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-from benchmarks import bench_firmware
+from benchmarks import bench_firmware, bench_serial
+from handctl.control.plan import Event
 
 
 def test_firmware_sustained_rate_of_evenly_spaced_replies_is_their_rate() -> None:
@@ -21,3 +22,44 @@ def test_firmware_sustained_rate_of_evenly_spaced_replies_is_their_rate() -> Non
 def test_firmware_sustained_rate_needs_two_replies() -> None:
     assert bench_firmware._sustained_hz([]) == 0.0
     assert bench_firmware._sustained_hz([(0, 100, 2700)]) == 0.0
+
+
+def _serial_log(stop_tick: int, motor: int, ticks: int = 10) -> list[bench_serial.Exchange]:
+    """Ticks 1..ticks paced at 20 ms, each reply 2 ms + 0.5 ms a tick after its write (so
+    no two cycles look alike); ``motor``'s pulse rises by 10 us a tick until ``stop_tick``,
+    whose frame and the later ones hold it."""
+    log = []
+    for tick in range(1, ticks + 1):
+        pulses = [1500] * 8
+        pulses[motor] = 1000 + 10 * min(tick, stop_tick - 1)
+        log.append((tick, 0.020 * tick, 0.020 * tick + 0.002 + 0.0005 * tick, tuple(pulses)))
+    return log
+
+
+def test_serial_stop_delay_runs_from_the_crossing_reply_to_the_next_write() -> None:
+    names = ["T1", "T2", "T3", "T4", "I", "M", "R", "P"]
+    # Crossing seen in tick 4's reply (t = 4 periods); the stop went out with tick 5.
+    log = _serial_log(stop_tick=5, motor=4)
+    events = [Event(0.080, "I", "threshold"), Event(0.080, "M", "contact")]
+    delays, ticks = bench_serial._stop_delays(events, log, 0.020, names)
+    assert ticks == [1]
+    assert delays == [pytest.approx(0.100 - 0.084)]
+
+
+def test_serial_stop_delay_sees_a_stop_one_cycle_late() -> None:
+    names = ["T1", "T2", "T3", "T4", "I", "M", "R", "P"]
+    log = _serial_log(stop_tick=6, motor=4)
+    delays, ticks = bench_serial._stop_delays([Event(0.080, "I", "threshold")], log, 0.020, names)
+    assert ticks == [2]
+    assert delays == [pytest.approx(0.120 - 0.084)]
+
+
+def test_serial_stop_delay_takes_the_last_reply_of_a_tick_read_twice() -> None:
+    names = ["T1", "T2", "T3", "T4", "I", "M", "R", "P"]
+    log = _serial_log(stop_tick=5, motor=4)
+    # Tick 4's sensors were read again at once (same pulses): that reply gave the reading.
+    again = (4, 0.0845, 0.0885, log[3][3])
+    log.insert(4, again)
+    delays, ticks = bench_serial._stop_delays([Event(0.080, "I", "threshold")], log, 0.020, names)
+    assert ticks == [1]
+    assert delays == [pytest.approx(0.100 - 0.0885)]
