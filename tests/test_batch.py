@@ -1389,3 +1389,12 @@ def test_report_error_reasons_tied_in_count_are_listed_by_name() -> None:
 
     rows = [_report_row("event", error=e) for e in ("b  lost", "a lost", "c lost", "c lost")]
     assert _error_reasons(rows) == [("c lost", 2), ("a lost", 1), ("b lost", 1)]
+
+
+def test_a_snapshot_of_a_trial_that_ended_in_an_error_is_not_titled_dropped() -> None:
+    """A grasp that ended in an error (the hand lost in the hold, a safety stop) still has
+    its snapshot, so it can be in the grid: its tile said "dropped", its trace "failed"."""
+    from handctl.experiments.report import snapshot_title
+
+    row = _report_row("event", success=False, error="lost the hand during the hold test: x")
+    assert snapshot_title(row).endswith("(error)")

@@ -437,7 +437,8 @@ def snapshot_title(r: dict[str, Any]) -> str:
     """A final-grasp tile's title. The condition and repeat are named (unless nominal and
     the first): two trials of one object, height and predictor under two conditions had the
     same title, so the grid seemed to show one trial twice with two outcomes."""
-    verdict = "held" if r["success"] else "dropped"
+    # An error is said as one: such a grasp keeps its snapshot, and its tile read "dropped".
+    verdict = "held" if r["success"] else ("error" if r.get("error") else "dropped")
     extra = "" if r["condition"] == "nominal" else f", {r['condition']}"
     extra += "" if not r["repeat"] else f", repeat {r['repeat'] + 1}"
     return (
