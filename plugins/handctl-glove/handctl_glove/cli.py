@@ -707,12 +707,13 @@ def grasp_cmd(
     goes to the grasp network (--model), else the nearest taught grasp in the store, else
     the simulated operator, and the hand grasps it with the two-stage controller.
     """
-    from handctl.cli.common import backend_options, check_backend, check_controller, load_hand
+    from handctl.cli.common import backend_options, check_backend, check_controller
     from handctl.objects import check_height, parse_height
+    from handctl.profile import load_profile
     from handctl.units import parse_length
 
     output = Output(json_out)
-    profile = load_hand(hand)
+    profile = load_profile(hand)
     backend = check_backend(backend)
     # The glove has --port and --calibration of its own, so the hand's are --hand-port and
     # --hand-calibration: named here, as backend_options would name the hand commands' own.

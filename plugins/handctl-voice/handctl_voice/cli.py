@@ -26,7 +26,6 @@ from handctl.cli.common import (
     SeedOpt,
     backend_options,
     check_backend,
-    load_hand,
 )
 from handctl.cli.output import Output
 from handctl.errors import HandctlError
@@ -270,7 +269,9 @@ def run(
         from handctl_voice.mic import check_microphone
 
         check_microphone()  # likewise no sounddevice, or no input device
-    profile = load_hand(hand)
+    from handctl.profile import load_profile  # the plugin API (docs/plugins.md §6)
+
+    profile = load_profile(hand)
     backend_name = check_backend(backend)
     options = backend_options(
         backend_name,
