@@ -40,8 +40,13 @@ REPEATS = 3
 
 
 def _trial(
-    hand: SimHand, plan: GraspPlan, states: list[tuple[int, list[float], list[float]]] | None = None
+    hand: SimHand,
+    plan: GraspPlan,
+    states: list[tuple[int, list[float], list[float]]] | None = None,
+    timer: _TimedPyBullet | None = None,
 ) -> tuple[float, float, int]:
+    """One trial: (wall s of the grasp alone, simulated s, physics steps). With ``timer``,
+    its seconds are those of the stepSimulation calls in that same window."""
     hand.reset()
     obj = catalog()["C22"]
     hand.load_object(obj, in_to_m(2.5))
@@ -64,6 +69,9 @@ def _trial(
             return out
 
         hand._step = saving_step  # type: ignore[method-assign]
+    if timer is not None:
+        # The baseline counts the steps the trial's wall time counts: not the reset's.
+        timer.seconds = 0.0
     t0 = time.perf_counter()
     result = run_grasp(hand, ctrl, plan, object_name=obj.id, height_in=2.5)
     wall = time.perf_counter() - t0
@@ -116,6 +124,6 @@ class _TimedPyBullet:
 
 
 def _timed(hand: SimHand, plan: GraspPlan, timer: _TimedPyBullet) -> float:
-    timer.seconds = 0.0
-    _trial(hand, plan)
+    """Seconds (wall) spent in stepSimulation during one trial's grasp."""
+    _trial(hand, plan, timer=timer)
     return timer.seconds

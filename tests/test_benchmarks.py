@@ -3,10 +3,14 @@ benchmarks themselves are run by ``make bench``, never by the tests."""
 
 from __future__ import annotations
 
+import itertools
+from types import SimpleNamespace
+
 import pytest
 
-from benchmarks import bench_firmware, bench_serial
-from handctl.control.plan import Event
+from benchmarks import bench_firmware, bench_serial, bench_trial
+from handctl.control.plan import Event, GraspPlan
+from handctl.profile import load_profile
 
 
 def test_firmware_sustained_rate_of_evenly_spaced_replies_is_their_rate() -> None:
@@ -63,3 +67,35 @@ def test_serial_stop_delay_takes_the_last_reply_of_a_tick_read_twice() -> None:
     delays, ticks = bench_serial._stop_delays([Event(0.080, "I", "threshold")], log, 0.020, names)
     assert ticks == [1]
     assert delays == [pytest.approx(0.100 - 0.0885)]
+
+
+def test_trial_baseline_times_only_the_steps_the_trial_wall_time_covers(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # A clock that ticks once a call: each timed stepSimulation then adds exactly 1 s.
+    clock = itertools.count()
+    monkeypatch.setattr(bench_trial, "time", SimpleNamespace(perf_counter=lambda: next(clock)))
+    monkeypatch.setattr(bench_trial, "pb", SimpleNamespace(stepSimulation=lambda **kw: None))
+    timer = bench_trial._TimedPyBullet()
+    profile = load_profile("H2")
+
+    class Hand:
+        def __init__(self) -> None:
+            self.profile = profile
+            self.physics_steps = 0
+
+        def reset(self) -> None:  # the reset steps the scene too, before the trial begins
+            timer.stepSimulation(physicsClientId=0)
+
+        def load_object(self, obj: object, height_m: float) -> None:
+            pass
+
+    def grasp(hand: Hand, *args: object, **kwargs: object) -> SimpleNamespace:
+        for _ in range(3):
+            timer.stepSimulation(physicsClientId=0)
+            hand.physics_steps += 1
+        return SimpleNamespace(hold=object(), duration_s=0.012)
+
+    monkeypatch.setattr(bench_trial, "run_grasp", grasp)
+    plan = GraspPlan.from_targets(profile, bench_trial.PATTERN, source="test")
+    assert bench_trial._timed(Hand(), plan, timer) == 3  # type: ignore[arg-type]
