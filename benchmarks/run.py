@@ -18,12 +18,21 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("names", nargs="*", help="benchmarks to run (default: all)")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     files = sorted(HERE.glob("bench_*.py"))
+    known = [f.stem.removeprefix("bench_") for f in files]
+    unknown = [n for n in args.names if n not in known]
+    if unknown:
+        # A misspelt name used to run nothing and exit 0, which looks like a quiet success.
+        print(
+            f"run.py: no benchmark {unknown[0]!r}; choose from {', '.join(known)}",
+            file=sys.stderr,
+        )
+        return 2
     if args.names:
         files = [f for f in files if f.stem.removeprefix("bench_") in args.names]
     results = {}

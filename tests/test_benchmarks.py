@@ -9,6 +9,7 @@ from types import SimpleNamespace
 import pytest
 
 from benchmarks import bench_firmware, bench_serial, bench_trial
+from benchmarks import run as bench_run
 from handctl.control.plan import Event, GraspPlan
 from handctl.profile import load_profile
 
@@ -99,3 +100,16 @@ def test_trial_baseline_times_only_the_steps_the_trial_wall_time_covers(
     monkeypatch.setattr(bench_trial, "run_grasp", grasp)
     plan = GraspPlan.from_targets(profile, bench_trial.PATTERN, source="test")
     assert bench_trial._timed(Hand(), plan, timer) == 3  # type: ignore[arg-type]
+
+
+def test_runner_refuses_an_unknown_benchmark_name_before_running_any(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # "trial" is real, "trail" is not: nothing may run, and the error names the bad value.
+    assert bench_run.main(["trial", "trail"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    err = captured.err.strip()
+    assert len(err.splitlines()) == 1
+    assert "'trail'" in err
+    assert "batch, dataset, firmware" in err
