@@ -482,3 +482,21 @@ def test_a_trace_without_a_hold_test_is_not_titled_dropped(h2: HandProfile) -> N
     )  # fmt: skip
     assert result.hold is None and result.error is None
     assert trace_figure(result, h2).get_suptitle().endswith(": NOT TESTED")
+
+
+def test_report_success_bar_of_no_trials_is_not_labelled_zero(monkeypatch) -> None:
+    """A partial run (``batch run --limit``): a predictor with no trial yet under a controller
+    got a bar labelled 0, read as 0 % held; it is labelled "-" (no trial), a real 0 % still 0."""
+    from handctl.experiments import report
+
+    figures: list = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figures.append(fig))
+    rows = [
+        {"controller": c, "predictor": p, "height_in": 2.5, "success": ok, "undergrasps": 0}
+        for c, p, ok in [("open-loop", "a", False), ("open-loop", "b", True), ("event", "a", True)]
+    ]
+    report.plot_success(rows, Path("unused.png"))
+    (fig,) = figures
+    labels = [t.get_text() for t in fig.axes[0].texts]
+    # bars by controller (event, then open-loop), each over predictors a, b
+    assert labels == ["100", "-", "0", "100"]

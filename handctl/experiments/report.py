@@ -141,14 +141,17 @@ def plot_success(rows: list[dict[str, Any]], path: Path, *, subject: str = "") -
     )
     width = 0.8 / max(1, len(controllers))
     for j, ctrl in enumerate(controllers):
-        rates = []
+        rates: list[float | None] = []
         for p in predictors:
             sel = [r for r in rows if r["controller"] == ctrl and r["predictor"] == p]
-            rates.append(100 * sum(r["success"] for r in sel) / len(sel) if sel else 0.0)
-        bars = ax1.bar([i + j * width for i in range(len(predictors))], rates, width,
-                       label=ctrl, color=colours[ctrl])  # fmt: skip
-        # The value on each bar: a 0 % or 0-undergrasp bar is otherwise no bar at all.
-        ax1.bar_label(bars, fmt="%.0f", fontsize=8, padding=2)
+            rates.append(100 * sum(r["success"] for r in sel) / len(sel) if sel else None)
+        bars = ax1.bar([i + j * width for i in range(len(predictors))],
+                       [0.0 if v is None else v for v in rates], width, label=ctrl,
+                       color=colours[ctrl])  # fmt: skip
+        # The value on each bar: a 0 % or 0-undergrasp bar is otherwise no bar at all. A
+        # predictor with no trial under this controller yet (a partial run) is "-", not 0 %.
+        ax1.bar_label(bars, labels=["-" if v is None else f"{v:.0f}" for v in rates],
+                      fontsize=8, padding=2)  # fmt: skip
         unders = [
             sum(r["undergrasps"] for r in rows if r["controller"] == ctrl and r["height_in"] == h)
             for h in heights
