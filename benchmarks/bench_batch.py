@@ -5,11 +5,13 @@ targets; open-loop and event-based; the source's 2 s hold), into a fresh results
 time, with one worker process and with two. Only the trial phase is timed (the run also
 teaches each object once for the report's reference; that is the data-set benchmark's
 business). Each trial opens a fresh simulated hand, grasps, hold-tests, renders a 320x240
-snapshot and is committed. The baseline is the same 8 trials run one after another in this
-process by :func:`run_trial` with no pool and no store: ``pool / serial`` is what the pool,
-the pickling and the per-trial commit cost. Each trial's own CPU time (``process_time`` in the
-worker, stored with the trial) does not depend on what else runs on the shared machine; wall
-times and the scaling do, so the load average at the start is reported with them.
+snapshot and is committed. Best of two runs each. The baseline is the same 8 trials run one
+after another in this process by :func:`run_trial` with no pool and no store, also best of
+two (until 2026-12-15 one run, against the pools' best of two): ``pool / serial`` is what
+the pool, the pickling and the per-trial commit cost. Each trial's own CPU time
+(``process_time`` in the worker, stored with the trial) does not depend on what else runs
+on the shared machine; wall times and the scaling do, so the load average at the start is
+reported with them.
 
 Aim: scaling 1 -> 2 workers >= 1.8 (trials are independent).
 """
@@ -52,6 +54,8 @@ id = "UC1"
 [[object]]
 id = "US1"
 """
+REPEATS = 2
+"""Runs of each: the serial baseline and each pool size (best of these)."""
 
 
 def _pooled(plan_path: Path, tmp: Path, workers: int) -> tuple[float, int, float]:
@@ -74,10 +78,14 @@ def _serial(plan_path: Path) -> tuple[float, float, int]:
         tr = replace(tr, targets=angles, active=active)
         jobs.append(TrialJob(plan.profile, "sim", tr, plan.hold_s, False, True))
     run_trial(jobs[0])  # imports and the renderer's first frame, as a warm worker has them
-    t0, cpu0 = time.perf_counter(), time.process_time()
-    for job in jobs:
-        run_trial(job)
-    return time.perf_counter() - t0, time.process_time() - cpu0, len(jobs)
+    runs = []
+    for _ in range(REPEATS):  # best of as many runs as each pool gets, so the ratio is fair
+        t0, cpu0 = time.perf_counter(), time.process_time()
+        for job in jobs:
+            run_trial(job)
+        runs.append((time.perf_counter() - t0, time.process_time() - cpu0))
+    wall, cpu = min(runs)
+    return wall, cpu, len(jobs)
 
 
 def main() -> dict:
@@ -87,8 +95,8 @@ def main() -> dict:
         plan_path = tmp / "bench.toml"
         plan_path.write_text(PLAN)
         serial_s, serial_cpu, n = _serial(plan_path)
-        one = min(_pooled(plan_path, tmp, 1) for _ in range(2))
-        two = min(_pooled(plan_path, tmp, 2) for _ in range(2))
+        one = min(_pooled(plan_path, tmp, 1) for _ in range(REPEATS))
+        two = min(_pooled(plan_path, tmp, 2) for _ in range(REPEATS))
     wall_1, trials, cpu_1 = one
     wall_2, _, cpu_2 = two
     return {

@@ -4,11 +4,12 @@ benchmarks themselves are run by ``make bench``, never by the tests."""
 from __future__ import annotations
 
 import itertools
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
 
-from benchmarks import bench_firmware, bench_serial, bench_trial
+from benchmarks import bench_batch, bench_firmware, bench_serial, bench_trial
 from benchmarks import run as bench_run
 from handctl.control.plan import Event, GraspPlan
 from handctl.profile import load_profile
@@ -113,3 +114,21 @@ def test_runner_refuses_an_unknown_benchmark_name_before_running_any(
     assert len(err.splitlines()) == 1
     assert "'trail'" in err
     assert "batch, dataset, firmware" in err
+
+
+def test_batch_serial_baseline_is_the_best_of_as_many_runs_as_each_pool(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    plan_path = tmp_path / "bench.toml"
+    plan_path.write_text(bench_batch.PLAN)
+    ran: list[object] = []
+    monkeypatch.setattr(bench_batch, "run_trial", ran.append)
+    # Two timed runs of the 8 trials: 10 s then 5 s of wall, 3 s then 2 s of CPU.
+    walls, cpus = iter([0.0, 10.0, 20.0, 25.0]), iter([0.0, 3.0, 3.0, 5.0])
+    monkeypatch.setattr(
+        bench_batch,
+        "time",
+        SimpleNamespace(perf_counter=lambda: next(walls), process_time=lambda: next(cpus)),
+    )
+    assert bench_batch._serial(plan_path) == (5.0, 2.0, 8)
+    assert len(ran) == 1 + bench_batch.REPEATS * 8  # one warm-up trial, then the runs
