@@ -195,7 +195,8 @@ def main() -> dict:
         mlp.fit(rng.normal(size=(100, 3)), rng.normal(size=(100, 8)))
     one = np.asarray([x_row])
     figures["sklearn_mlp_predict_us"] = round(_per_call(lambda: mlp.predict(one)) * 1e6, 2)
-    figures["predict_vs_sklearn"] = round(
+    # sklearn's time over ours: how many times faster Predictor.predict is (the docs' "ratio").
+    figures["predict_speedup_vs_sklearn"] = round(
         figures["sklearn_mlp_predict_us"] / figures["predict_us"], 1
     )
 
