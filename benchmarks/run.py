@@ -59,12 +59,28 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         meta = {
             "date": time.strftime("%Y-%m-%d"),
+            # docs/BENCHMARKS.md records when (to the minute) and on what CPU: the
+            # architecture alone ("x86_64") does not tell one machine from another.
+            "utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
             "machine": platform.machine(),
+            "cpu": _cpu_model(),
             "python": platform.python_version(),
             "cpus": _cpus(),
         }
         print(json.dumps({"meta": meta, "results": results}, indent=2))
     return 0
+
+
+def _cpu_model(cpuinfo: Path = Path("/proc/cpuinfo")) -> str:
+    """The CPU's model name from Linux's ``cpuinfo``, else what :mod:`platform` knows."""
+    try:
+        for line in cpuinfo.read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name" and value.strip():
+                return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def _cpus() -> int:

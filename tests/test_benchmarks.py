@@ -132,3 +132,14 @@ def test_batch_serial_baseline_is_the_best_of_as_many_runs_as_each_pool(
     )
     assert bench_batch._serial(plan_path) == (5.0, 2.0, 8)
     assert len(ran) == 1 + bench_batch.REPEATS * 8  # one warm-up trial, then the runs
+
+
+def test_runner_names_the_cpu_model_from_cpuinfo(tmp_path: Path) -> None:
+    info = tmp_path / "cpuinfo"
+    info.write_text(
+        "processor\t: 0\nvendor_id\t: GenuineIntel\n"
+        "model name\t: Intel(R) Xeon(R) CPU @ 2.20GHz\nprocessor\t: 1\n"
+    )
+    assert bench_run._cpu_model(info) == "Intel(R) Xeon(R) CPU @ 2.20GHz"
+    # No such file (not Linux): still a name, never an exception.
+    assert bench_run._cpu_model(tmp_path / "missing")
