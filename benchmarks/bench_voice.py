@@ -398,7 +398,8 @@ def denoised(dev_plain: Sequence[E.Condition]) -> dict[str, Any]:
 
 def main(only: str | None = None) -> dict[str, Any]:
     """Every figure of this benchmark; ``only="denoise"``: just the unadapted baseline and
-    the ``--denoise`` front end."""
+    the ``--denoise`` front end; ``only="own-denoise"``: just the unadapted baseline and own
+    voice in the room through the enhancement (``--only`` on the command line)."""
     ids = list(catalog())
     # The corpus and every decode are kept in the user's cache (corpus.default_cache_dir), so
     # a second run with the same recogniser reuses them (see evaluate.cached_recognition).
