@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -102,15 +102,33 @@ def _motor_title(name: str, outcome: MotorOutcome | None) -> str:
     return f"{name}: stopped by {outcome.stopped_by}{how}"
 
 
+def controller_thresholds_nm(
+    profile: HandProfile, controller: str, mass_kg: float | None
+) -> dict[str, float]:
+    """The torque thresholds (N*m per sensed motor) ``controller`` stops fingers at on an
+    object of ``mass_kg`` (kg): ``event-mass`` scales the profile's with the mass, the others
+    use them as they are."""
+    if controller == "event-mass":
+        from handctl.control.controllers import mass_thresholds_nm
+
+        return mass_thresholds_nm(profile, mass_kg)
+    return {m.name: m.threshold_nm for m in profile.motors if m.threshold_nm is not None}
+
+
 def plot_trace(
-    result: GraspResult, profile: HandProfile, path: str | Path, torque_unit: str = "nm"
+    result: GraspResult,
+    profile: HandProfile,
+    path: str | Path,
+    torque_unit: str = "nm",
+    *,
+    thresholds_nm: Mapping[str, float] | None = None,
 ) -> Path:
     """Draw ``result``'s trace as a PNG at ``path`` (written atomically); returns the path.
 
     Angles in servo degrees; torques in ``torque_unit`` ("nm" or "lbin"); time in seconds
-    since the grasp started.
+    since the grasp started; ``thresholds_nm``: as :func:`trace_figure` takes them.
     """
-    fig = trace_figure(result, profile, torque_unit)
+    fig = trace_figure(result, profile, torque_unit, thresholds_nm=thresholds_nm)
     out = Path(path)
     with atomic_write(out) as tmp:
         fig.savefig(tmp, format="png", dpi=110)
@@ -121,12 +139,20 @@ MIN_TRACE_WIDTH_IN = 8.5
 """Least width of a trace figure (inches): its title and a legend of two rows fit."""
 
 
-def trace_figure(result: GraspResult, profile: HandProfile, torque_unit: str = "nm") -> Figure:
+def trace_figure(
+    result: GraspResult,
+    profile: HandProfile,
+    torque_unit: str = "nm",
+    *,
+    thresholds_nm: Mapping[str, float] | None = None,
+) -> Figure:
     """The figure :func:`plot_trace` writes (an Agg canvas, no pyplot state).
 
     Per sensed motor, its commanded angle (servo degrees) above its torque (``torque_unit``)
-    against time (s); the unsensed motors' commands in one panel below; one legend for
-    every line and event under the panels.
+    against time (s), with the threshold the controller stopped it at dashed
+    (``thresholds_nm``, N*m per motor, as :func:`controller_thresholds_nm` gives them; by
+    default the profile's); the unsensed motors' commands in one panel below; one legend
+    for every line and event under the panels.
     """
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -206,8 +232,11 @@ def trace_figure(result: GraspResult, profile: HandProfile, torque_unit: str = "
         if loads:
             ax_t.plot(t, _values(loads, n, factor), color="0.55", linewidth=0.8)
             add_key("true load (sim)", color="0.55", linewidth=0.8)
-        if m.threshold_nm is not None:
-            ax_t.axhline(m.threshold_nm * factor, color="black", linestyle="--", linewidth=1.0)
+        threshold = (
+            m.threshold_nm if thresholds_nm is None else thresholds_nm.get(m.name, m.threshold_nm)
+        )
+        if threshold is not None:
+            ax_t.axhline(threshold * factor, color="black", linestyle="--", linewidth=1.0)
             add_key("torque threshold", color="black", linestyle="--", linewidth=1.0)
         mark(ax_t, m.name, tq, {"threshold", "regrip"})
         ax_t.set_ylabel(f"torque ({label})")
@@ -287,14 +316,20 @@ def write_trace_csv(result: GraspResult, path: str | Path) -> Path:
 
 
 def write_trace(
-    result: GraspResult, profile: HandProfile, path: str | Path, *, torque_unit: str = "nm"
+    result: GraspResult,
+    profile: HandProfile,
+    path: str | Path,
+    *,
+    torque_unit: str = "nm",
+    thresholds_nm: Mapping[str, float] | None = None,
 ) -> Path:
     """Write the trace as PNG or CSV, chosen by the suffix of ``path``.
 
-    Any other suffix raises HandctlError. ``torque_unit`` applies to the PNG; the CSV is
-    always in N*m (its column names say so).
+    Any other suffix raises HandctlError. ``torque_unit`` and ``thresholds_nm`` (N*m per
+    motor, the dashed lines; default the profile's) apply to the PNG; the CSV is always in
+    N*m (its column names say so).
     """
     out = check_trace_path(path)
     if out.suffix.lower() == ".png":
-        return plot_trace(result, profile, out, torque_unit)
+        return plot_trace(result, profile, out, torque_unit, thresholds_nm=thresholds_nm)
     return write_trace_csv(result, out)

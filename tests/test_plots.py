@@ -500,3 +500,27 @@ def test_report_success_bar_of_no_trials_is_not_labelled_zero(monkeypatch) -> No
     labels = [t.get_text() for t in fig.axes[0].texts]
     # bars by controller (event, then open-loop), each over predictors a, b
     assert labels == ["100", "-", "0", "100"]
+
+
+def test_an_event_mass_grasp_trace_draws_the_thresholds_it_stopped_at(h2: HandProfile) -> None:
+    """``grasp --controller event-mass --mass 0.9kg --trace t.png`` drew the profile's
+    thresholds, though the controller scaled them with the mass: its X markers sat far above
+    the dashed line, read as a finger stopped late."""
+    from handctl.control.controllers import mass_thresholds_nm
+    from handctl.plots import controller_thresholds_nm
+
+    scaled = mass_thresholds_nm(h2, 0.9)
+    assert controller_thresholds_nm(h2, "event-mass", 0.9) == scaled
+    base = {m.name: m.threshold_nm for m in h2.motors if m.threshold_nm is not None}
+    assert controller_thresholds_nm(h2, "event", 0.9) == base
+    assert scaled["I"] > base["I"]
+    plan = GraspPlan.from_targets(h2, {"I": 45.0, "M": 50.0})
+    hand = FakeHand(h2, contact_deg={"I": 40.0, "M": 45.0})
+    hand.open()
+    ctrl = make_controller("event-mass", h2, plan, mass_kg=0.9)
+    result = run_grasp(hand, ctrl, plan, object_name="C22", height_in=2.5)
+    fig = trace_figure(result, h2, thresholds_nm=scaled)
+    sensed = [m.name for m in h2.motors if m.sensor is not None]
+    panels = [ax for ax in fig.axes if ax.get_ylabel() == "torque (N*m)"]
+    for name, ax in zip(sensed, panels, strict=True):
+        assert _hlines(ax) == [pytest.approx(scaled[name])]

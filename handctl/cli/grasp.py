@@ -291,9 +291,13 @@ def grasp(
             backend_options=options,
         )
     if trace_path is not None:
-        from handctl.plots import write_trace
+        from handctl.plots import controller_thresholds_nm, write_trace
 
-        write_trace(result, profile, trace_path, torque_unit=unit)
+        # The thresholds this grasp's controller stopped at: event-mass scales them with the
+        # mass (as the session gave it), and the profile's lines sat below its X markers.
+        mass_kg = profile.scene.mass_kg(request.spec.mass_kg)
+        thresholds = controller_thresholds_nm(profile, result.controller, mass_kg)
+        write_trace(result, profile, trace_path, torque_unit=unit, thresholds_nm=thresholds)
     out.result(result.to_json(), lambda console: render_result(console, result, profile, unit))
     if trace_path is not None:
         out.note(f"trace written to {trace_path}")
