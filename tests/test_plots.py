@@ -195,11 +195,12 @@ def _marker_points(ax, shape: str) -> list[tuple[float, float]]:  # type: ignore
 
 
 def _hlines(ax) -> list[float]:  # type: ignore[no-untyped-def]
-    """The y of every horizontal dashed line across ``ax`` (axhline: two x in axes units)."""
+    """The y of every horizontal dashed (or dash-dotted: a mass-scaled threshold) line across
+    ``ax`` (axhline: two x in axes units)."""
     return [
         float(line.get_ydata()[0])
         for line in ax.get_lines()
-        if line.get_linestyle() == "--" and list(line.get_xdata()) == [0, 1]
+        if line.get_linestyle() in ("--", "-.") and list(line.get_xdata()) == [0, 1]
     ]
 
 
@@ -524,3 +525,32 @@ def test_an_event_mass_grasp_trace_draws_the_thresholds_it_stopped_at(h2: HandPr
     panels = [ax for ax in fig.axes if ax.get_ylabel() == "torque (N*m)"]
     for name, ax in zip(sensed, panels, strict=True):
         assert _hlines(ax) == [pytest.approx(scaled[name])]
+
+
+def test_a_report_trace_legend_says_an_event_mass_threshold_is_not_the_profiles(
+    monkeypatch,
+) -> None:
+    """Beside an event-mass trial the report draws its mass-scaled thresholds, but the legend
+    named the dashed line "torque threshold (profile)" only."""
+    from handctl.experiments import report
+    from handctl.profile import load_profile
+
+    h2 = load_profile("H2")
+    figures: list = []
+    monkeypatch.setattr(report, "_save", lambda fig, path: figures.append(fig))
+    ramp = [0.02 * i for i in range(10)]
+    base = {m: h2.motor(m).threshold_nm for m in ("I", "P")}
+    pairs = {
+        "event": (_trial("open-loop", [], {"I": ramp}), _trial("event", [], {"I": ramp})),
+        "event-mass": (
+            _trial("open-loop", [], {"I": ramp}),
+            {**_trial("event-mass", [], {"I": ramp}), "mass_kg": 0.4},
+        ),
+    }
+    names = {}
+    for ctrl, pair in pairs.items():
+        report.plot_traces(pair, Path("unused.png"), ["I"], thresholds=base, profile=h2)
+        names[ctrl] = {t.get_text() for t in figures[-1].legends[-1].get_texts()}
+    assert "torque threshold (scaled with the mass)" not in names["event"]
+    assert "torque threshold (scaled with the mass)" in names["event-mass"]
+    assert "torque threshold (profile)" in names["event-mass"]  # the open-loop side's

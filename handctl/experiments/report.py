@@ -372,9 +372,13 @@ def plot_traces(
             series = [float("nan") if v is None else v for v in tr["torque_nm"].get(m) or []]
             ax.plot(t[: len(series)], series, label=m, lw=1, **style[m])
             if m in col_thresholds:
-                ax.axhline(col_thresholds[m], color="black", ls="--", lw=1.0)
-                event_keys.setdefault("torque threshold (profile)",
-                                      Line2D([], [], color="black", ls="--", lw=1.0))  # fmt: skip
+                # An event-mass trial's line is its mass-scaled threshold, not the profile's:
+                # dash-dotted and named so (the legend called both the profile's).
+                own = col_thresholds is not thresholds
+                ls = "-." if own else "--"
+                ax.axhline(col_thresholds[m], color="black", ls=ls, lw=1.0)
+                text = f"torque threshold ({'scaled with the mass' if own else 'profile'})"
+                event_keys.setdefault(text, Line2D([], [], color="black", ls=ls, lw=1.0))
             for e in events:
                 if e["kind"] in _TORQUE_EVENTS and e["motor"] == m:
                     marker(ax, e["kind"], e["t"], value_at(t, series, e["t"]), style[m]["color"])
@@ -776,7 +780,8 @@ def build_report(
         md += ["## Traces: open-loop beside event-based", ""]
         md += [
             "Commanded angles of every motor on top; below, each sensed finger's torque (raw",
-            "samples, every 5th control tick) with its threshold dashed. The controller stops a",
+            "samples, every 5th control tick) with its threshold dashed (an event-mass trial's",
+            "scaled with its mass, dash-dotted). The controller stops a",
             "finger on its filtered torque (a moving average, confirmed on several ticks), so a",
             "single raw spike above the line does not stop it; an X marks where it did. A plus",
             "marks a finger whose torque fell away (grip lost) closing again in stage 2.",
