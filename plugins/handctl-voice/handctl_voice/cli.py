@@ -78,10 +78,12 @@ WAV_GIVE = "a sound file to recognise"
 """What an empty WAV file name is refused for wanting."""
 
 
-def _given(text: str, what: str, allowed: str) -> Path:
+def _given(text: str | Path, what: str, allowed: str) -> Path:
     """``text`` as a path, refusing an empty one: Path("") is the working directory, so
     ``voice recognize ''`` (an unset shell variable) said "WAV file '.' is a directory", a
-    value the user never typed."""
+    value the user never typed. A Path (a caller in Python) is taken as it is."""
+    if isinstance(text, Path):
+        return text
     if not text.strip():
         raise HandctlError(f"{what} {text!r} is empty; give {allowed}")
     return Path(text)
