@@ -3,8 +3,8 @@
 The guide's table of what a plugin may import is read from the guide itself, so the table,
 handctl's modules and the plugins' imports cannot drift apart unseen: every name it lists
 must exist, the example package may use nothing else, and every ``handctl`` import of
-plugins/handctl-keyboard, -voice and -glove must be in it, apart from the command-line
-borrowings listed in ``BORROWED`` (which the guide says a third party should not copy).
+plugins/handctl-keyboard, -voice and -glove, their commands included, must be in it: they
+are written as a third party would write theirs.
 """
 
 from __future__ import annotations
@@ -20,56 +20,6 @@ ROOT = Path(__file__).parent.parent
 GUIDE = ROOT / "docs" / "plugins.md"
 PLUGINS = ROOT / "plugins"
 FIRST_PARTY = ["handctl-keyboard", "handctl-voice", "handctl-glove"]
-
-# What the voice and glove *commands* take from handctl's own command line and learning code,
-# so that their flags, tables and grasp runs match `handctl grasp`'s (docs/plugins.md §6 says
-# so). Per file of a plugin: (module, name). A plugin import outside the guide's table that is
-# not here fails the test below; so does one listed here that is gone (keep the list true).
-BORROWED: dict[str, set[tuple[str, str]]] = {
-    "handctl-voice/handctl_voice/cli.py": {
-        ("handctl.cli.common", n)
-        for n in (
-            "BaudOpt",
-            "CalibrationOpt",
-            "HandOpt",
-            "JsonOpt",
-            "PaceOpt",
-            "PortOpt",
-            "ProtocolOpt",
-            "SeedOpt",
-            "backend_options",
-            "check_backend",
-        )
-    }
-    | {("handctl.cli.output", "Output")},
-    "handctl-glove/handctl_glove/cli.py": {
-        ("handctl.cli.common", n)
-        for n in (
-            "DEFAULT_HEIGHT",
-            "BackendOptionOpt",
-            "HandOpt",
-            "JsonOpt",
-            "PaceOpt",
-            "ProtocolOpt",
-            "SeedOpt",
-            "backend_options",
-            "check_backend",
-            "check_controller",
-            "terminate_as_interrupt",
-        )
-    }
-    | {
-        ("handctl.cli.output", "Output"),
-        ("handctl.cli.grasp", "render_result"),
-        ("handctl.learn.predictor", "Predictor"),
-        ("handctl.learn.store", "GraspStore"),
-        ("handctl.learn.taught", "nearest_taught"),
-    },
-    "handctl-glove/handctl_glove/data.py": {
-        ("handctl.learn.csvtext", "has_columns"),
-        ("handctl.learn.csvtext", "header_delimiter"),
-    },
-}
 
 
 def public_api() -> dict[str, set[str]]:
@@ -133,22 +83,14 @@ def test_first_party_plugins_import_only_the_plugin_api(plugin: str) -> None:
     api = public_api()
     files = sorted(p for p in (PLUGINS / plugin).rglob("*.py") if "egg-info" not in str(p))
     assert files
-    unlisted, stale = [], []
+    unlisted = []
     for path in files:
         rel = path.relative_to(PLUGINS).as_posix()
         used = handctl_imports(path.read_text(encoding="utf-8"))
-        borrowed = BORROWED.get(rel, set())
         outside = {(m, n) for m, n in used if n not in api.get(m, set())}
-        unlisted += [f"{rel}: from {m} import {n}" for m, n in sorted(outside - borrowed)]
-        stale += [f"{rel}: from {m} import {n}" for m, n in sorted(borrowed - used)]
+        unlisted += [f"{rel}: from {m} import {n}" for m, n in sorted(outside)]
         private = [f"{rel}: {m}.{n}" for m, n in used if n.startswith("_") or "._" in m]
         assert private == [], "a private handctl name: no plugin may import it"
     assert unlisted == [], (
         "imports outside docs/plugins.md §6: use the plugin API, or document the name there"
     )
-    assert stale == [], "no longer imported: take these out of BORROWED"
-
-
-def test_the_modalities_themselves_borrow_nothing() -> None:
-    """What the host runs (each entry module) is written as a third party would write it."""
-    assert not any(rel.endswith("__init__.py") for rel in BORROWED)

@@ -2,7 +2,7 @@
 
 Thin commands over the library (:mod:`handctl_glove.data`, ``classify``, ``sources``,
 ``emulator``): inputs are checked first and give one-line errors; results print through
-handctl's :class:`~handctl.cli.output.Output` (rich tables, or ``--json``); files are
+handctl's :class:`~handctl.plugin_cli.Output` (rich tables, or ``--json``); files are
 written atomically. numpy, scikit-learn and pyserial are imported inside the commands.
 """
 
@@ -15,17 +15,17 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from handctl.cli.common import (
+from handctl.errors import HandctlError
+from handctl.plugin_cli import (
     DEFAULT_HEIGHT,
     BackendOptionOpt,
     HandOpt,
     JsonOpt,
+    Output,
     PaceOpt,
     ProtocolOpt,
     SeedOpt,
 )
-from handctl.cli.output import Output
-from handctl.errors import HandctlError
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -320,7 +320,7 @@ def emulate_cmd(
     )
     emu = GloveEmulator(link, source, rate_hz=rate, bad_fraction=bad_frames, seed=seed)
     out = Output(False)
-    from handctl.cli.common import terminate_as_interrupt
+    from handctl.plugin_cli import terminate_as_interrupt
 
     # An emulator in the background (`... &`) is stopped with kill: SIGTERM must end it
     # like Ctrl-C, else the process dies with its link left pointing at a pty number the
@@ -707,8 +707,8 @@ def grasp_cmd(
     goes to the grasp network (--model), else the nearest taught grasp in the store, else
     the simulated operator, and the hand grasps it with the two-stage controller.
     """
-    from handctl.cli.common import backend_options, check_backend, check_controller
     from handctl.objects import check_height, parse_height
+    from handctl.plugin_cli import backend_options, check_backend, check_controller
     from handctl.profile import load_profile
     from handctl.units import parse_length
 
@@ -979,7 +979,7 @@ def _run_session(
 
 
 def _render_grasp(c: Console, result: dict[str, Any], grasp: Any, profile: Any) -> None:
-    from handctl.cli.grasp import render_result
+    from handctl.plugin_cli import render_result
 
     rec = result["recognised"]
     sized = result["sizing"].get(rec["shape"], "regressed")

@@ -15,11 +15,13 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.markup import escape
 
-from handctl.cli.common import (
+from handctl.errors import HandctlError
+from handctl.plugin_cli import (
     BaudOpt,
     CalibrationOpt,
     HandOpt,
     JsonOpt,
+    Output,
     PaceOpt,
     PortOpt,
     ProtocolOpt,
@@ -27,8 +29,6 @@ from handctl.cli.common import (
     backend_options,
     check_backend,
 )
-from handctl.cli.output import Output
-from handctl.errors import HandctlError
 
 if TYPE_CHECKING:
     from rich.console import Console
