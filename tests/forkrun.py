@@ -38,6 +38,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 # Imported once by the zygote: the libraries handctl loads lazily and that dominate a short
@@ -129,8 +130,17 @@ def _start_zygote() -> str | None:
             proc.kill()
             return None
         _zygote = (proc, path)
-        atexit.register(proc.kill)
+        atexit.register(_stop_zygote, proc, folder)
         return path
+
+
+def _stop_zygote(proc: subprocess.Popen[str], folder: str) -> None:
+    """At the worker's exit: the zygote killed and its socket's folder removed."""
+    import shutil
+
+    proc.kill()
+    proc.wait(timeout=30)
+    shutil.rmtree(folder, ignore_errors=True)
 
 
 def _fresh_needed(env: dict[str, str]) -> bool:
@@ -171,8 +181,6 @@ def _collect(
     sock: socket.socket, out_r: int, err_r: int, argv: list[str], timeout: float
 ) -> subprocess.CompletedProcess[str]:
     """Read the child's output to its end and its exit status, as ``communicate`` does."""
-    import time
-
     chunks: dict[int, list[bytes]] = {out_r: [], err_r: []}
     status = b""
     deadline = time.monotonic() + timeout
