@@ -40,6 +40,7 @@ import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import NoReturn
 
 # Imported once by the zygote: the libraries handctl loads lazily and that dominate a short
 # command's start-up. Never a handctl module: handctl.cli.app discovers plugins when it is
@@ -231,10 +232,12 @@ def _text(data: bytes, encoding: str) -> str:
     return data.decode(encoding).replace("\r\n", "\n").replace("\r", "\n")
 
 
-def _child(conn: socket.socket) -> None:
+def _child(conn: socket.socket) -> NoReturn:
     """In the forked child: take the request's descriptors, directory and environment, run
-    ``python -m handctl`` and send the exit status. Never returns."""
-    code = 1
+    ``python -m handctl`` and send the exit status. Never returns: once the command has run,
+    the child ends as the interpreter ends a fresh ``python -m handctl`` (atexit handlers,
+    finalizers, module teardown), which an ``os._exit`` would skip."""
+    code, ran = 1, False
     try:
         header, fds, _, _ = socket.recv_fds(conn, 4, 3)
         size = struct.unpack("!I", header)[0]
@@ -242,19 +245,22 @@ def _child(conn: socket.socket) -> None:
         while len(body) < size:
             part = conn.recv(size - len(body))
             if not part:
-                os._exit(1)
+                break
             body += part
-        request = json.loads(body)
-        for target, fd in zip((0, 1, 2), fds, strict=True):
-            os.dup2(fd, target)
-            os.close(fd)
-        conn.sendall(struct.pack("!i", os.getpid()))
-        code = _run_module(request["args"], request["cwd"], request["env"])
+        if len(body) == size:
+            request = json.loads(body)
+            for target, fd in zip((0, 1, 2), fds, strict=True):
+                os.dup2(fd, target)
+                os.close(fd)
+            conn.sendall(struct.pack("!i", os.getpid()))
+            code, ran = _run_module(request["args"], request["cwd"], request["env"]), True
     finally:
-        try:
+        with contextlib.suppress(OSError):
             conn.sendall(struct.pack("!i", code))
-        finally:
+        conn.close()
+        if not ran:  # a broken request: nothing of handctl's to finish
             os._exit(code)
+    raise SystemExit(code)
 
 
 def _run_module(args: list[str], cwd: str, env: dict[str, str]) -> int:
@@ -285,7 +291,6 @@ def _run_module(args: list[str], cwd: str, env: dict[str, str]) -> int:
         except BaseException:
             traceback.print_exc()
             code = 1
-        atexit._run_exitfuncs()
     finally:
         _flush()
     return code
