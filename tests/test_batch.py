@@ -961,8 +961,9 @@ def test_one_trial_is_counted_as_one_trial_not_trials(tmp_path: Path) -> None:
     out = tmp_path / "r.sqlite"
     proc = cli("batch", "run", str(plan), "--out", str(out), "--workers", "1", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
-    assert "1 of 1 trial stored (1 new, 0 resumed) in " in proc.stdout
-    assert "1 process worker ->" in proc.stdout
+    said = " ".join(proc.stdout.split())  # the summary wraps where a long path falls
+    assert "1 of 1 trial stored (1 new, 0 resumed) in " in said
+    assert "1 process worker ->" in said
     conn = sqlite3.connect(out)
     conn.execute("UPDATE trials SET success = 0, firm = 0, error = 'the port did not answer'")
     conn.commit()
