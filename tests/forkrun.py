@@ -234,10 +234,8 @@ def _text(data: bytes, encoding: str) -> str:
 
 def _child(conn: socket.socket) -> NoReturn:
     """In the forked child: take the request's descriptors, directory and environment, run
-    ``python -m handctl`` and send the exit status. Never returns: once the command has run,
-    the child ends as the interpreter ends a fresh ``python -m handctl`` (atexit handlers,
-    finalizers, module teardown), which an ``os._exit`` would skip."""
-    code, ran = 1, False
+    ``python -m handctl`` and send the exit status. Never returns."""
+    code = 1
     try:
         header, fds, _, _ = socket.recv_fds(conn, 4, 3)
         size = struct.unpack("!I", header)[0]
@@ -245,22 +243,19 @@ def _child(conn: socket.socket) -> NoReturn:
         while len(body) < size:
             part = conn.recv(size - len(body))
             if not part:
-                break
+                os._exit(1)
             body += part
-        if len(body) == size:
-            request = json.loads(body)
-            for target, fd in zip((0, 1, 2), fds, strict=True):
-                os.dup2(fd, target)
-                os.close(fd)
-            conn.sendall(struct.pack("!i", os.getpid()))
-            code, ran = _run_module(request["args"], request["cwd"], request["env"]), True
+        request = json.loads(body)
+        for target, fd in zip((0, 1, 2), fds, strict=True):
+            os.dup2(fd, target)
+            os.close(fd)
+        conn.sendall(struct.pack("!i", os.getpid()))
+        code = _run_module(request["args"], request["cwd"], request["env"])
     finally:
-        with contextlib.suppress(OSError):
+        try:
             conn.sendall(struct.pack("!i", code))
-        conn.close()
-        if not ran:  # a broken request: nothing of handctl's to finish
+        finally:
             os._exit(code)
-    raise SystemExit(code)
 
 
 def _run_module(args: list[str], cwd: str, env: dict[str, str]) -> int:
@@ -291,9 +286,20 @@ def _run_module(args: list[str], cwd: str, env: dict[str, str]) -> int:
         except BaseException:
             traceback.print_exc()
             code = 1
+        _finalize()
     finally:
         _flush()
     return code
+
+
+def _finalize() -> None:
+    """What the interpreter does at the end of a fresh ``python -m handctl`` before it tears
+    its modules down, in its order: wait for non-daemon threads and run threading's exit
+    hooks (a ProcessPoolExecutor's shutdown: without it, its workers' semaphores were left to
+    the resource tracker, which warned on stderr), then the atexit handlers. The module
+    teardown is skipped (os._exit): it would unload the preloaded libraries, about a second."""
+    threading._shutdown()  # type: ignore[attr-defined]
+    atexit._run_exitfuncs()
 
 
 def _exit_code(exc: SystemExit) -> int:
