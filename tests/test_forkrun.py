@@ -2,17 +2,25 @@
 
 from __future__ import annotations
 
-import os
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tests import forkrun
+from tests.cli import _env as cli_env
 
 
 def _env(tmp_path: Path, **extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if k not in ("HANDCTL_DEBUG", "HANDCTL_TEST_FRESH")}
-    return {**env, "HANDCTL_DATA_DIR": str(tmp_path / "data"), **extra}
+    """The environment tests.cli.run gives a command run in ``tmp_path``."""
+    return cli_env(tmp_path, extra)
+
+
+@pytest.fixture(autouse=True)
+def _forked(monkeypatch: pytest.MonkeyPatch) -> None:
+    """These tests are of the fork itself, even in a run with HANDCTL_TEST_FRESH=1."""
+    monkeypatch.delenv("HANDCTL_TEST_FRESH", raising=False)
 
 
 def test_a_forked_command_prints_and_exits_as_a_fresh_one(tmp_path: Path) -> None:
@@ -47,8 +55,6 @@ def test_an_environment_only_a_fresh_start_reads_runs_fresh(tmp_path: Path) -> N
 
 
 def test_a_command_killed_for_its_timeout_is_reported_as_subprocess_does(tmp_path: Path) -> None:
-    import pytest
-
     args = ["grasp", "--object", "C22", "--height", "2.5", "--hold", "30"]
     with pytest.raises(subprocess.TimeoutExpired):
         forkrun.run_handctl(args, cwd=tmp_path, env=_env(tmp_path), timeout=0.5)
